@@ -1,0 +1,1 @@
+"""Experiments on sync-env: reproduce the paper, benchmark controllers, train RL, measure speed."""

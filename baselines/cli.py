@@ -1,0 +1,50 @@
+"""The ``sync-env`` command: one subcommand per experiment, each in its own module.
+
+Subcommand modules are imported only when chosen, so ``sync-env simulate`` never
+imports torch and a missing optional dependency only affects its own subcommand.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+# name -> (module exposing main(argv) -> int, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("baselines.simulate", "run one scenario with a controller and print error metrics"),
+    "reproduce": ("baselines.reproduce", "reproduce the paper's Section 4 simulation (figures + table)"),
+    "bench": ("baselines.bench", "measure simulator speed (steps/s, overhead vs a bare RK4 kernel)"),
+    "benchmark": ("baselines.benchmark", "benchmark controllers across imperfect conditions"),
+    "train": ("baselines.train", "train an RL policy with stable-baselines3"),
+    "evaluate": ("baselines.evaluate", "evaluate scripted and learned policies on the same seeds"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: sync-env <command> [options]", "", "commands:"]
+    lines += [f"  {name:<10} {help_}" for name, (_, help_) in SUBCOMMANDS.items()]
+    lines += ["", "Run 'sync-env <command> --help' for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    if args[0] == "--version":
+        from sync_env import __version__
+
+        print(f"sync-env {__version__}")
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in SUBCOMMANDS:
+        print(f"sync-env: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(SUBCOMMANDS[name][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,87 @@
+"""sync-env: networked robot manipulators synchronising with a leader, as a
+PettingZoo parallel environment.
+
+>>> import sync_env
+>>> env = sync_env.parallel_env("paper")
+>>> obs, infos = env.reset(seed=0)
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pettingzoo.utils import parallel_to_aec, wrappers
+
+from sync_env import graph
+from sync_env.core import StepResult, SyncCore
+from sync_env.leader import PaperLeader, PointToPointLeader, SinusoidLeader
+from sync_env.observation import ObservationLayout
+from sync_env.parallel_env import ENV_NAME, SyncParallelEnv
+from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkArm, TwoLinkParams
+from sync_env.scenario import (
+    PRESETS,
+    Broadcast,
+    InitialState,
+    RewardWeights,
+    Scenario,
+    make_scenario,
+)
+from sync_env.spec import AgentSpec, describe_agents
+
+__version__ = "0.1.0"
+
+
+def parallel_env(scenario: str | Scenario = "paper", **overrides: Any) -> SyncParallelEnv:
+    """The ParallelEnv for a preset or Scenario; see :class:`SyncParallelEnv` for the
+    keyword arguments (``render_mode``, ``obs_dtype`` and any Scenario field)."""
+    return SyncParallelEnv(scenario, **overrides)
+
+
+def raw_env(scenario: str | Scenario = "paper", **overrides: Any) -> Any:
+    """The AEC version of :func:`parallel_env` (PettingZoo's parallel_to_aec)."""
+    return parallel_to_aec(parallel_env(scenario, **overrides))
+
+
+def env(scenario: str | Scenario = "paper", **overrides: Any) -> Any:
+    """:func:`raw_env` with PettingZoo's standard order-enforcing wrapper."""
+    return wrappers.OrderEnforcingWrapper(raw_env(scenario, **overrides))
+
+
+def _register() -> None:
+    """Register with PettingZoo's registry where the installed version has one (≥ 1.27)."""
+    try:
+        from pettingzoo import parallel_registry, register
+    except ImportError:  # older PettingZoo: no registry
+        return
+    if "sync-env/Sync-v0" not in parallel_registry:
+        register("parallel", "sync-env/Sync-v0", entry_point="sync_env:parallel_env")
+
+
+_register()
+
+__all__ = [
+    "ENV_NAME",
+    "PRESETS",
+    "TWO_LINK_ARM",
+    "AgentSpec",
+    "Broadcast",
+    "InitialState",
+    "LagrangianModel",
+    "ObservationLayout",
+    "PaperLeader",
+    "PointToPointLeader",
+    "RewardWeights",
+    "Scenario",
+    "SinusoidLeader",
+    "StepResult",
+    "SyncCore",
+    "SyncParallelEnv",
+    "TwoLinkArm",
+    "TwoLinkParams",
+    "describe_agents",
+    "env",
+    "graph",
+    "make_scenario",
+    "parallel_env",
+    "raw_env",
+]

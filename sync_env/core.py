@@ -1,0 +1,239 @@
+"""The one batched simulator core that every front end drives.
+
+:class:`SyncCore` owns the state of ``num_envs`` independent networks, shape
+(B, m, n), and does everything batched: reset through a mask, torque clipping, RK4
+under a zero-order hold, observations, rewards and episode ends. The PettingZoo
+ParallelEnv is this core with B = 1; the vector env and the SB3 adapter are thin
+fronts over it too. There is no second copy of the dynamics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sync_env.integrator import rk4_zoh
+from sync_env.observation import ObservationLayout, build_observations
+from sync_env.reward import reward_terms, total_reward
+from sync_env.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass
+class StepResult:
+    """What one batched step returns. B envs, m followers, n joints."""
+
+    obs: FloatArray  # (B, m, dim), observation dtype
+    reward: FloatArray  # (B, m), float64
+    reward_terms: dict[str, FloatArray]  # each (B, m); they sum exactly to ``reward``
+    terminated: BoolArray  # (B,): the network diverged (non-finite or over speed_bound)
+    truncated: BoolArray  # (B,): the horizon was reached
+    torque: FloatArray  # (B, m, n) torque actually applied, N·m
+    clipped: BoolArray  # (B, m): some joint's torque was clipped to the limit
+    obs_clipped: BoolArray  # (B,): a diverged state was sanitised to keep obs finite
+
+
+def leader_mask(scenario: Scenario) -> FloatArray:
+    """(m, 3): which of (q0, q̇0, q̈0) each follower receives."""
+    b = scenario.graph.pinning
+    bc = scenario.broadcast
+    position = {"pinned": b > 0, "all": np.ones_like(b, bool), "none": np.zeros_like(b, bool)}
+    mask = np.stack(
+        [position[bc.position], np.full(b.shape, bc.velocity), np.full(b.shape, bc.acceleration)],
+        axis=-1,
+    ).astype(float)
+    mask.setflags(write=False)
+    return mask
+
+
+class SyncCore:
+    """Batched state and step of ``num_envs`` copies of one scenario.
+
+    Args:
+        scenario: the experiment.
+        num_envs: B, how many independent networks step together.
+        obs_dtype: dtype of the observations (float32 default); physics is float64.
+    """
+
+    def __init__(self, scenario: Scenario, num_envs: int = 1, obs_dtype: type = np.float32) -> None:
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if np.dtype(obs_dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
+            raise ValueError(f"obs_dtype must be float32 or float64, got {obs_dtype!r}")
+        self.scenario = scenario
+        self.num_envs = B = int(num_envs)
+        self.model = scenario.model
+        self.m, self.n = m, n = scenario.num_followers, scenario.n_dof
+        self.obs_dtype = np.dtype(obs_dtype)
+        self.plant_params = scenario.plant_params  # (m, P); broadcasts against (B, m)
+        self.nbr_index, self.nbr_weight, self.nbr_mask = scenario.graph.padded_neighbours
+        self.pinning = scenario.graph.pinning
+        self.leader_mask = leader_mask(scenario)
+        self.layout = ObservationLayout(n_dof=n, max_degree=self.nbr_index.shape[1])
+        self.q_centre, self.qd_centre = scenario.initial.centres(m, n)
+        self.torque_limit = scenario.torque_limit
+        self.q = np.zeros((B, m, n))
+        self.qd = np.zeros((B, m, n))
+        self.t = np.zeros(B)  # [s]
+        self.steps = np.zeros(B, dtype=np.int64)
+        self.rng = np.random.default_rng()
+        self._obs = np.zeros((B, m, self.layout.dim))
+
+    # ------------------------------------------------------------------ reset
+
+    def seed(self, seed: int | None) -> None:
+        """Re-seed the core's generator (the only source of randomness)."""
+        self.rng = np.random.default_rng(seed)
+
+    def reset(
+        self,
+        mask: BoolArray | None = None,
+        seed: int | None = None,
+        q: FloatArray | None = None,
+        qd: FloatArray | None = None,
+    ) -> FloatArray:
+        """Reset the envs where ``mask`` (B,) is True (all if None); return all observations.
+
+        ``q`` (rad) and ``qd`` (rad/s), of shape (m, n), replace the scenario's initial
+        state for the envs being reset (the seeded spread is then not applied to them).
+        """
+        if seed is not None:
+            self.seed(seed)
+        explicit = {k: self._check_state(k, v) for k, v in (("q", q), ("qd", qd)) if v is not None}
+        idx = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        k = len(idx)
+        if k:
+            init = self.scenario.initial
+            shape = (k, self.m, self.n)
+            q_init = np.broadcast_to(self.q_centre, shape).copy()
+            qd_init = np.broadcast_to(self.qd_centre, shape).copy()
+            if init.q_spread > 0:
+                q_init += self.rng.uniform(-init.q_spread, init.q_spread, shape)
+            if init.qd_spread > 0:
+                qd_init += self.rng.uniform(-init.qd_spread, init.qd_spread, shape)
+            self.q[idx] = explicit.get("q", q_init)
+            self.qd[idx] = explicit.get("qd", qd_init)
+            self.t[idx] = 0.0
+            self.steps[idx] = 0
+        return self.observe()
+
+    def _check_state(self, name: str, value: FloatArray) -> FloatArray:
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != (self.m, self.n) or not np.all(np.isfinite(arr)):
+            raise ValueError(
+                f"initial {name} must be a finite array of shape ({self.m}, {self.n}) "
+                f"(followers, joints), got shape {arr.shape}"
+            )
+        return arr
+
+    # ------------------------------------------------------------------ step
+
+    def check_action(self, tau: FloatArray) -> FloatArray:
+        """Validate a torque batch (B, m, n); raise a clear error before touching state."""
+        tau = np.asarray(tau)
+        expected = (self.num_envs, self.m, self.n)
+        if tau.shape != expected:
+            raise ValueError(
+                f"torque batch must have shape {expected} (envs, followers, joints), got {tau.shape}"
+            )
+        if not np.issubdtype(tau.dtype, np.number) or np.issubdtype(tau.dtype, np.complexfloating):
+            raise TypeError(f"torques must be real numbers, got dtype {tau.dtype}")
+        if not np.all(np.isfinite(tau)):
+            bad = np.argwhere(~np.isfinite(tau))[0]
+            raise ValueError(
+                f"torque is not finite at (env, follower, joint) = {tuple(int(x) for x in bad)}: "
+                "actions must be finite numbers in N·m"
+            )
+        return tau.astype(np.float64, copy=False)
+
+    def step(self, tau: FloatArray) -> StepResult:
+        """Apply torques (B, m, n) in N·m for one control period and return the result."""
+        tau = self.check_action(tau)
+        if self.torque_limit is not None:
+            applied = np.clip(tau, -self.torque_limit, self.torque_limit)
+            clipped = np.any(applied != tau, axis=-1)
+        else:
+            applied, clipped = tau, np.zeros((self.num_envs, self.m), dtype=bool)
+        sc = self.scenario
+        with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
+            self.q, self.qd = rk4_zoh(
+                self.model, self.q, self.qd, applied, self.plant_params, sc.dt, sc.substeps
+            )
+        self.steps += 1
+        self.t = self.steps * sc.dt  # no accumulated round-off in t
+        diverged = self._diverged()
+        obs_clipped = diverged.copy()
+        if diverged.any():
+            self._sanitise(diverged)
+        q0, _, _ = leader = sc.leader.evaluate(self.t)
+        terms = reward_terms(sc.reward, self.q, q0, applied, self.nbr_index, self.nbr_weight)
+        return StepResult(
+            obs=self._observe(leader),
+            reward=total_reward(terms),
+            reward_terms=terms,
+            terminated=diverged,
+            truncated=(self.steps >= sc.max_steps) & ~diverged,
+            torque=applied,
+            clipped=clipped,
+            obs_clipped=obs_clipped,
+        )
+
+    def _diverged(self) -> BoolArray:
+        speed = np.abs(self.qd).max(axis=(1, 2))
+        finite = np.isfinite(self.q).all(axis=(1, 2)) & np.isfinite(speed)
+        return ~finite | (speed > self.scenario.speed_bound)
+
+    def _sanitise(self, envs: BoolArray) -> None:
+        """Make a diverged env's state finite and inside the speed bound so that its
+        terminal observation and reward are finite; the episode is over anyway."""
+        bound = self.scenario.speed_bound
+        self.q[envs] = np.nan_to_num(self.q[envs], nan=0.0, posinf=0.0, neginf=0.0)
+        self.qd[envs] = np.clip(np.nan_to_num(self.qd[envs], nan=0.0), -bound, bound)
+
+    # ------------------------------------------------------------------ views
+
+    def leader(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(q0, q̇0, q̈0) at each env's current time, each (B, n)."""
+        return self.scenario.leader.evaluate(self.t)
+
+    def observe(self) -> FloatArray:
+        """Observations of every agent at the current state, (B, m, dim)."""
+        return self._observe(self.leader())
+
+    def _observe(self, leader: tuple[FloatArray, FloatArray, FloatArray]) -> FloatArray:
+        nbr_mask = self.nbr_mask[None, :, :, None]  # padding slots read zeros
+        build_observations(
+            self.layout,
+            self.q,
+            self.qd,
+            self.q[:, self.nbr_index] * nbr_mask,
+            self.qd[:, self.nbr_index] * nbr_mask,
+            leader,
+            self.leader_mask,
+            self.pinning,
+            self.nbr_weight,
+            self.nbr_mask,
+            out=self._obs,
+        )
+        return self._obs.astype(self.obs_dtype)
+
+    @property
+    def state_dim(self) -> int:
+        return 2 * self.m * self.n + 3 * self.n + 1
+
+    def state(self) -> FloatArray:
+        """Global state for centralised critics, (B, state_dim), float64:
+        [q (m·n) rad, q̇ (m·n) rad/s, q0, q̇0, q̈0 (3n), t (1) s]."""
+        q0, qd0, qdd0 = self.leader()
+        B = self.num_envs
+        return np.concatenate(
+            [self.q.reshape(B, -1), self.qd.reshape(B, -1), q0, qd0, qdd0, self.t[:, None]], axis=1
+        )
+
+    def energy(self) -> FloatArray:
+        """Each follower's total mechanical energy, (B, m), J."""
+        return self.model.energy(self.q, self.qd, self.plant_params)

@@ -1,0 +1,264 @@
+"""PettingZoo ParallelEnv front end: glue over :class:`sync_env.core.SyncCore` with B = 1."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+from pettingzoo import ParallelEnv
+
+from sync_env.core import StepResult, SyncCore
+from sync_env.reward import REWARD_TERMS
+from sync_env.scenario import Scenario, make_scenario
+from sync_env.spec import AgentSpec, agent_names, describe_agents
+
+ENV_NAME = "sync_env_v0"
+
+
+def observation_space(core: SyncCore) -> spaces.Box:
+    low, high = core.layout.bounds(core.scenario.speed_bound)
+    return spaces.Box(low.astype(core.obs_dtype), high.astype(core.obs_dtype), dtype=core.obs_dtype)
+
+
+def action_space(core: SyncCore) -> spaces.Box:
+    limit = np.inf if core.torque_limit is None else core.torque_limit
+    return spaces.Box(-limit, limit, shape=(core.n,), dtype=core.obs_dtype)
+
+
+def state_space(core: SyncCore) -> spaces.Box:
+    return spaces.Box(-np.inf, np.inf, shape=(core.state_dim,), dtype=np.float64)
+
+
+class SyncParallelEnv(ParallelEnv):
+    """Networked manipulators synchronising with a leader (PettingZoo Parallel API).
+
+    ## Description
+    m follower manipulators, each an agent ``follower_i``, track a leader trajectory
+    q0(t) and stay synchronised with their neighbours in a weighted undirected graph
+    (adjacency A, pinning gains b). Each follower is a fully actuated Lagrangian system
+    M(q)q̈ + C(q, q̇)q̇ + g(q) = τ; by default the two-link planar arm of the paper. The
+    physics is RK4 with the torque held over the control period ``dt`` (``substeps``
+    RK4 steps per period). The default scenario ``"paper"`` is the paper's Section 4.
+
+    ## Action space
+    ``Box(-τ_max, τ_max, (n,))``: joint torques in N·m, for n joints (n = 2).
+
+    | index | action          | min    | max   | unit |
+    |-------|-----------------|--------|-------|------|
+    | 0     | torque, joint 1 | −τ_max | τ_max | N·m  |
+    | 1     | torque, joint 2 | −τ_max | τ_max | N·m  |
+
+    τ_max is ``torque_limit`` (unbounded when None, as in ``"paper"``). Actions outside
+    the box are clipped and ``info["torque_clipped"]`` is True. A non-finite or wrongly
+    shaped action raises ``ValueError`` and leaves the state untouched.
+
+    ## Observation space
+    ``Box`` of shape (6n + 4 + K(2n + 2),), float32 (``obs_dtype="float64"`` on request),
+    with K the graph's maximum degree. Follower i sees only itself, its neighbours and
+    what the leader sends it. Fields (slice them by name through ``env.layout``):
+
+    | field        | shape  | meaning                                   | min  | max  |
+    |--------------|--------|-------------------------------------------|------|------|
+    | own_q        | (n,)   | own joint angles, rad                     | −inf | inf  |
+    | own_qd       | (n,)   | own joint velocities, rad/s               | −v̄   | v̄    |
+    | leader_q     | (n,)   | leader position (pinned followers only)   | −inf | inf  |
+    | leader_qd    | (n,)   | leader velocity (if broadcast), rad/s     | −v̄   | v̄    |
+    | leader_qdd   | (n,)   | leader acceleration (if broadcast), rad/s²| −inf | inf  |
+    | leader_mask  | (3,)   | 1 where the three leader fields are real  | 0    | 1    |
+    | leader_gain  | (1,)   | own pinning gain b_i                      | 0    | inf  |
+    | nbr_q        | (K, n) | neighbours' joint angles, rad             | −inf | inf  |
+    | nbr_qd       | (K, n) | neighbours' joint velocities, rad/s       | −v̄   | v̄    |
+    | nbr_weight   | (K,)   | link weights a_ij                         | 0    | inf  |
+    | nbr_mask     | (K,)   | 1 for a real neighbour slot, 0 for padding| 0    | 1    |
+
+    v̄ is ``speed_bound``. Missing data (padding, or a leader signal not received) is 0.
+
+    ## Rewards
+    Per agent, r_i = tracking + sync + effort, each term ≤ 0:
+
+    | term     | value                              |
+    |----------|------------------------------------|
+    | tracking | −w_t ‖q_i − q0‖²                   |
+    | sync     | −w_s Σ_j a_ij ‖q_i − q_j‖²         |
+    | effort   | −w_e ‖τ_i‖² (applied torque)        |
+
+    The weights are ``reward`` (``RewardWeights``). ``info["reward_terms"]`` holds the
+    three terms; they sum exactly to the reward.
+
+    ## Starting state
+    ``initial`` (``InitialState``): fixed joint angles and velocities, or a seeded
+    uniform spread around them. ``"paper"``: (20, 20), (10, 10), (−10, −10) deg, at rest.
+
+    ## Episode end
+    - Truncation: after round(horizon / dt) steps (``"paper"``: 20 000 steps = 20 s).
+    - Termination: only on numerical divergence, a non-finite state or |q̇| > v̄ in any
+      joint. All agents end together; ``info["diverged"]`` is True and the terminal
+      observation is sanitised to stay finite (``info["obs_clipped"]``).
+
+    ## Info (per agent)
+    ``t`` (s), ``torque`` (applied, N·m), ``torque_clipped``, ``reward_terms``,
+    ``diverged``, ``obs_clipped``.
+
+    ## State
+    ``state()``: [q (m·n), q̇ (m·n), q0, q̇0, q̈0, t], float64, for centralised critics.
+
+    ## Arguments
+    - ``scenario``: a preset name (``"paper"``, ``"rl"``) or a ``Scenario``.
+    - ``render_mode``: None, ``"rgb_array"`` or ``"human"`` (matplotlib).
+    - ``obs_dtype``: ``"float32"`` (default) or ``"float64"``.
+    - ``**overrides``: any ``Scenario`` field, e.g. ``torque_limit=50.0``, ``dt=0.01``,
+      ``graph=sync_env.graph.ring(5)``, ``reward={"effort": 0.0}``. Unknown keys raise.
+
+    Reset options: ``{"q": (m, n) rad, "qd": (m, n) rad/s}`` set the initial state.
+
+    ## Version history
+    - v0: initial release.
+    """
+
+    metadata = {  # noqa: RUF012 (PettingZoo convention)
+        "name": ENV_NAME,
+        "render_modes": ["rgb_array", "human"],
+        "is_parallelizable": True,
+        "render_fps": 30,
+    }
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper",
+        render_mode: str | None = None,
+        obs_dtype: str | type = "float32",
+        **overrides: Any,
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        self.scenario = make_scenario(scenario, **overrides)
+        self.core = SyncCore(self.scenario, num_envs=1, obs_dtype=np.dtype(obs_dtype).type)
+        self.render_mode = render_mode
+        self.possible_agents = agent_names(self.scenario.num_followers)
+        self.agents: list[str] = []
+        self.agent_specs: dict[str, AgentSpec] = {s.name: s for s in describe_agents(self.scenario)}
+        obs_space, act_space = observation_space(self.core), action_space(self.core)
+        # one cached object per agent (PettingZoo requires the same object each call)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: act_space for a in self.possible_agents}
+        self.state_space = state_space(self.core)
+        self._renderer: Any = None
+
+    @property
+    def layout(self):  # type: ignore[no-untyped-def]
+        """The observation layout (named slices); see :mod:`sync_env.observation`."""
+        return self.core.layout
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self.action_spaces[agent]
+
+    # ------------------------------------------------------------------ API
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, NDArray], dict[str, dict[str, Any]]]:
+        options = dict(options or {})
+        obs = self.core.reset(seed=seed, q=options.pop("q", None), qd=options.pop("qd", None))
+        ignored = sorted(options)
+        self.agents = list(self.possible_agents)
+        infos = {a: {"t": 0.0} for a in self.agents}
+        if ignored:
+            for info in infos.values():
+                info["ignored_options"] = ignored
+        return self._split(obs[0]), infos
+
+    def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        if not self.agents:
+            raise RuntimeError("the episode is over (no live agents): call reset() before step()")
+        res = self.core.step(self._stack(actions))
+        done = bool(res.terminated[0] or res.truncated[0])
+        obs = self._split(res.obs[0])
+        rewards = {a: float(res.reward[0, i]) for i, a in enumerate(self.agents)}
+        term = {a: bool(res.terminated[0]) for a in self.agents}
+        trunc = {a: bool(res.truncated[0]) for a in self.agents}
+        infos = self._infos(res)
+        if done:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return obs, rewards, term, trunc, infos
+
+    def state(self) -> NDArray[np.float64]:
+        return self.core.state()[0]
+
+    def render(self, *_ignored: Any) -> NDArray[np.uint8] | None:
+        """Draw the arms (leader pose dashed). The extra positional argument that Ray
+        RLlib's wrapper passes is accepted and ignored."""
+        if self.render_mode is None:
+            return None
+        if self._renderer is None:
+            from sync_env.render import ArmRenderer
+
+            self._renderer = ArmRenderer(self.core, human=self.render_mode == "human")
+        return self._renderer.draw()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # figures do not pickle; a new one is made on demand
+        return state
+
+    # ------------------------------------------------------------------ glue
+
+    def _split(self, obs: NDArray) -> dict[str, NDArray]:
+        return {a: obs[i].copy() for i, a in enumerate(self.possible_agents)}
+
+    def _stack(self, actions: dict[str, Any]) -> NDArray[np.float64]:
+        if not isinstance(actions, dict):
+            raise TypeError(f"actions must be a dict agent -> torque array, got {type(actions).__name__}")
+        missing = [a for a in self.agents if a not in actions]
+        unknown = [a for a in actions if a not in self.agents]
+        if missing or unknown:
+            raise ValueError(
+                f"actions must cover exactly the live agents; missing {missing}, unknown {unknown}"
+            )
+        n = self.core.n
+        tau = np.empty((1, len(self.possible_agents), n))
+        for i, a in enumerate(self.possible_agents):
+            try:
+                act = np.asarray(actions[a], dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise TypeError(
+                    f"action of {a} must be an array of {n} torques in N·m, got {actions[a]!r}"
+                ) from exc
+            if act.shape != (n,):
+                raise ValueError(
+                    f"action of {a} must have shape ({n},) (one torque per joint, N·m), got {act.shape}"
+                )
+            if not np.all(np.isfinite(act)):
+                raise ValueError(
+                    f"action of {a} is not finite ({act}); torques must be finite numbers in N·m"
+                )
+            tau[0, i] = act
+        return tau
+
+    def _infos(self, res: StepResult) -> dict[str, dict[str, Any]]:
+        t = float(self.core.t[0])
+        diverged, obs_clipped = bool(res.terminated[0]), bool(res.obs_clipped[0])
+        return {
+            a: {
+                "t": t,
+                "torque": res.torque[0, i].copy(),
+                "torque_clipped": bool(res.clipped[0, i]),
+                "reward_terms": {k: float(res.reward_terms[k][0, i]) for k in REWARD_TERMS},
+                "diverged": diverged,
+                "obs_clipped": obs_clipped,
+            }
+            for i, a in enumerate(self.possible_agents)
+        }

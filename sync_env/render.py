@@ -1,0 +1,89 @@
+"""Matplotlib rendering of the arms (imported lazily: only when rendering)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from sync_env.core import SyncCore
+
+
+def _pyplot(human: bool) -> Any:
+    try:
+        import matplotlib
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError(
+            "rendering needs matplotlib: pip install 'sync-env[plot]' (or pip install matplotlib)"
+        ) from exc
+    if not human:
+        matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+class ArmRenderer:
+    """Draws env 0 of a core: each follower's arm side by side, the leader's pose dashed."""
+
+    def __init__(self, core: SyncCore, human: bool = False) -> None:
+        self.core = core
+        self.human = human
+        plt = _pyplot(human)
+        self._plt = plt
+        m = core.m
+        reach = float(np.max(core.model.reach(core.plant_params)))
+        self.spacing = 2.2 * reach
+        width = max(4.0, 1.6 * m)
+        if human:
+            plt.ion()
+            self.fig = plt.figure(figsize=(width, 3.2))
+        else:
+            from matplotlib.figure import Figure
+
+            self.fig = Figure(figsize=(width, 3.2), dpi=80)
+        self.ax = self.fig.add_subplot(1, 1, 1)
+        self.colors = [plt.get_cmap("tab10")(i % 10) for i in range(m)]
+
+    def draw(self) -> NDArray[np.uint8] | None:
+        core, ax = self.core, self.ax
+        ax.clear()
+        q0 = core.leader()[0][0]  # (n,)
+        params = core.plant_params
+        joints = core.model.forward_kinematics(core.q[0], params)  # (m, n+1, 2)
+        ghost = core.model.forward_kinematics(np.broadcast_to(q0, core.q[0].shape), params)
+        for i in range(core.m):
+            dx = i * self.spacing
+            ax.plot(ghost[i, :, 0] + dx, ghost[i, :, 1], "--", color="0.6", lw=1.5)
+            ax.plot(
+                joints[i, :, 0] + dx,
+                joints[i, :, 1],
+                "-o",
+                color=self.colors[i],
+                lw=3,
+                ms=4,
+                label=f"follower_{i + 1}",
+            )
+        r = self.spacing / 2.2
+        ax.set_xlim(-1.1 * r, (core.m - 1) * self.spacing + 1.1 * r)
+        ax.set_ylim(-1.1 * r, 1.1 * r)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_title(f"t = {core.t[0]:.3f} s   (dashed: leader pose)")
+        if self.human:
+            self.fig.canvas.draw_idle()
+            self._plt.pause(1e-3)
+            return None
+        self.fig.canvas.draw() if hasattr(self.fig.canvas, "draw") else None
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+        canvas = FigureCanvasAgg(self.fig)
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+    def close(self) -> None:
+        if self.human:
+            self._plt.close(self.fig)

@@ -1,0 +1,45 @@
+"""Per-agent reward terms (pure functions). Each term is ≤ 0; their sum is the reward."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sync_env.scenario import RewardWeights
+
+FloatArray = NDArray[np.float64]
+
+REWARD_TERMS = ("tracking", "sync", "effort")
+
+
+def reward_terms(
+    weights: RewardWeights,
+    q: FloatArray,
+    q0: FloatArray,
+    tau: FloatArray,
+    nbr_index: NDArray[np.int64],
+    nbr_weight: FloatArray,
+) -> dict[str, FloatArray]:
+    """The weighted, negated reward terms, each of shape (B, m).
+
+    tracking = −w_t ‖q_i − q0‖², sync = −w_s Σ_j a_ij ‖q_i − q_j‖², effort = −w_e ‖τ_i‖².
+
+    Args:
+        q: true joint angles (B, m, n), rad; q0: leader (B, n), rad; tau: applied
+            torque (B, m, n), N·m; nbr_index, nbr_weight: padded neighbours (m, K),
+            padding has weight 0.
+    """
+    track = np.sum((q - q0[:, None, :]) ** 2, axis=-1)
+    diff = q[:, :, None, :] - q[:, nbr_index, :]  # (B, m, K, n)
+    sync = np.einsum("mk,bmk->bm", nbr_weight, np.sum(diff * diff, axis=-1))
+    effort = np.sum(tau * tau, axis=-1)
+    return {
+        "tracking": -weights.tracking * track,
+        "sync": -weights.sync * sync,
+        "effort": -weights.effort * effort,
+    }
+
+
+def total_reward(terms: dict[str, FloatArray]) -> FloatArray:
+    """Sum the terms in the fixed order of REWARD_TERMS, so info terms add up exactly."""
+    return (terms["tracking"] + terms["sync"]) + terms["effort"]

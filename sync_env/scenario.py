@@ -1,0 +1,330 @@
+"""Scenarios: frozen, validated descriptions of one networked-manipulator experiment.
+
+A :class:`Scenario` holds everything the simulator needs: the robots, the graph, the
+leader, the initial state, timing, torque limit, reward weights and what the leader
+broadcasts. Presets are built by :func:`make_scenario`; keyword overrides are checked
+against the field names, so a typo is an error rather than a silent no-op.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sync_env.graph import Graph, paper_graph
+from sync_env.leader import LeaderTrajectory, PaperLeader
+from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkParams
+
+FloatArray = NDArray[np.float64]
+
+PositionBroadcast = Literal["pinned", "all", "none"]
+
+
+def _finite_nonneg(owner: str, name: str, value: float) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
+    if value < 0:
+        raise ValueError(f"{owner}.{name} must be >= 0, got {value}")
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Per-agent reward r_i = −(tracking·‖q_i − q0‖² + sync·Σ_j a_ij ‖q_i − q_j‖² + effort·‖τ_i‖²).
+
+    Units: tracking and sync in 1/rad², effort in 1/(N·m)².
+    """
+
+    tracking: float = 1.0
+    sync: float = 0.5
+    effort: float = 1e-4
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            _finite_nonneg("RewardWeights", f.name, getattr(self, f.name))
+
+
+@dataclass(frozen=True)
+class Broadcast:
+    """What the leader sends, and to whom.
+
+    Args:
+        position: who receives q0: "pinned" (b_i > 0, the paper's graph), "all", "none".
+        velocity: q̇0 to every follower (the paper's Remark 1).
+        acceleration: q̈0 to every follower (the paper's Remark 1).
+    """
+
+    position: PositionBroadcast = "pinned"
+    velocity: bool = True
+    acceleration: bool = True
+
+    def __post_init__(self) -> None:
+        if self.position not in ("pinned", "all", "none"):
+            raise ValueError(f"Broadcast.position must be 'pinned', 'all' or 'none', got {self.position!r}")
+        for name in ("velocity", "acceleration"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"Broadcast.{name} must be True or False")
+
+
+def _as_readonly(a: ArrayLike, name: str) -> FloatArray:
+    arr = np.array(a, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr}")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class InitialState:
+    """Initial joint state: a centre plus an optional seeded uniform spread.
+
+    q_i(0) = q[i] + U(−q_spread, q_spread) and q̇_i(0) = qd[i] + U(−qd_spread, qd_spread),
+    drawn per env and joint from the env's generator. ``q`` and ``qd`` have shape
+    (m, n), or (n,) to use the same centre for every follower.
+
+    Args:
+        q: centre joint angles, rad.
+        qd: centre joint velocities, rad/s.
+        q_spread: half-width of the uniform spread on q, rad (0: fixed).
+        qd_spread: half-width of the uniform spread on q̇, rad/s (0: fixed).
+    """
+
+    q: FloatArray = field(default_factory=lambda: np.zeros(2))
+    qd: FloatArray = field(default_factory=lambda: np.zeros(2))
+    q_spread: float = 0.0
+    qd_spread: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "q", _as_readonly(self.q, "InitialState.q"))
+        object.__setattr__(self, "qd", _as_readonly(self.qd, "InitialState.qd"))
+        _finite_nonneg("InitialState", "q_spread", self.q_spread)
+        _finite_nonneg("InitialState", "qd_spread", self.qd_spread)
+        for name in ("q", "qd"):
+            if getattr(self, name).ndim not in (1, 2):
+                raise ValueError(
+                    f"InitialState.{name} must have shape (n,) or (m, n), got {getattr(self, name).shape}"
+                )
+
+    @property
+    def is_random(self) -> bool:
+        return self.q_spread > 0 or self.qd_spread > 0
+
+    def centres(self, m: int, n: int) -> tuple[FloatArray, FloatArray]:
+        """(q, q̇) centres broadcast to shape (m, n); raises if the shapes do not fit."""
+        out = []
+        for name in ("q", "qd"):
+            arr = getattr(self, name)
+            if arr.shape not in ((n,), (m, n)):
+                raise ValueError(
+                    f"InitialState.{name} has shape {arr.shape} but the scenario has m = {m} "
+                    f"followers with n = {n} joints: give shape ({n},) or ({m}, {n})"
+                )
+            out.append(np.broadcast_to(arr, (m, n)))
+        return out[0], out[1]
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, InitialState):
+            return NotImplemented
+        return (
+            np.array_equal(self.q, other.q)
+            and np.array_equal(self.qd, other.qd)
+            and self.q_spread == other.q_spread
+            and self.qd_spread == other.qd_spread
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """One experiment. Build it with :func:`make_scenario` or directly; it validates itself.
+
+    Args:
+        name: a label, used in results and plots.
+        graph: adjacency A and pinning gains b (:mod:`sync_env.graph`).
+        robots: the plant's parameters, one per follower or a single one shared by all.
+        nominal_robots: what the controllers are told the robots are (their nominal
+            model); ``None`` means the plant itself (no model mismatch).
+        model: the robot model family (the two-link planar arm by default).
+        leader: the leader trajectory.
+        initial: the initial state (fixed or seeded random).
+        dt: control period, s. The action is held (zero-order hold) over it.
+        substeps: RK4 physics steps per control period (physics step dt / substeps).
+        horizon: episode length, s; episodes are truncated after round(horizon / dt) steps.
+        torque_limit: |τ| bound per joint, N·m; actions beyond it are clipped and the
+            clip is reported in ``info``. ``None``: unlimited.
+        reward: reward weights.
+        broadcast: what the leader broadcasts and to whom.
+        speed_bound: |q̇| above this (rad/s), or a non-finite state, ends the episode
+            as a divergence (termination).
+    """
+
+    name: str
+    graph: Graph
+    robots: tuple[Any, ...] = (TwoLinkParams(),)
+    nominal_robots: tuple[Any, ...] | None = None
+    model: LagrangianModel = TWO_LINK_ARM
+    leader: LeaderTrajectory = field(default_factory=PaperLeader)
+    initial: InitialState = field(default_factory=InitialState)
+    dt: float = 1e-3
+    substeps: int = 1
+    horizon: float = 20.0
+    torque_limit: float | None = None
+    reward: RewardWeights = field(default_factory=RewardWeights)
+    broadcast: Broadcast = field(default_factory=Broadcast)
+    speed_bound: float = 100.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.graph, Graph):
+            raise TypeError(f"Scenario.graph must be a sync_env.graph.Graph, got {type(self.graph).__name__}")
+        if isinstance(self.robots, TwoLinkParams) or not isinstance(self.robots, (tuple, list)):
+            object.__setattr__(self, "robots", (self.robots,))
+        object.__setattr__(self, "robots", tuple(self.robots))
+        if self.nominal_robots is not None:
+            nominal = self.nominal_robots
+            if not isinstance(nominal, (tuple, list)):
+                nominal = (nominal,)
+            object.__setattr__(self, "nominal_robots", tuple(nominal))
+        for label, robots in (("robots", self.robots), ("nominal_robots", self.nominal_robots)):
+            if robots is None:
+                continue
+            if len(robots) not in (1, self.num_followers):
+                raise ValueError(
+                    f"Scenario.{label} has {len(robots)} entries but the graph has "
+                    f"{self.num_followers} followers: give one per follower or a single one"
+                )
+            self.model.stack_params(robots)  # type-checks each entry
+        if self.leader.n_dof != self.model.n_dof:
+            raise ValueError(
+                f"the leader has {self.leader.n_dof} joints but {self.model.name} has {self.model.n_dof}"
+            )
+        self.initial.centres(self.num_followers, self.model.n_dof)
+        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"Scenario.dt must be a positive number of seconds, got {self.dt!r}")
+        if not isinstance(self.substeps, int) or isinstance(self.substeps, bool) or self.substeps < 1:
+            raise ValueError(f"Scenario.substeps must be an integer >= 1, got {self.substeps!r}")
+        if not (isinstance(self.horizon, (int, float)) and self.horizon >= self.dt):
+            raise ValueError(
+                f"Scenario.horizon must be at least one control period dt = {self.dt} s, got {self.horizon!r}"
+            )
+        if self.torque_limit is not None and not (
+            isinstance(self.torque_limit, (int, float)) and self.torque_limit > 0
+        ):
+            raise ValueError(
+                f"Scenario.torque_limit must be > 0 N·m or None (unlimited), got {self.torque_limit!r}"
+            )
+        if not (isinstance(self.speed_bound, (int, float)) and self.speed_bound > 0):
+            raise ValueError(f"Scenario.speed_bound must be > 0 rad/s, got {self.speed_bound!r}")
+        for name, cls in (("reward", RewardWeights), ("broadcast", Broadcast), ("initial", InitialState)):
+            if not isinstance(getattr(self, name), cls):
+                raise TypeError(f"Scenario.{name} must be a {cls.__name__}")
+
+    @property
+    def num_followers(self) -> int:
+        return self.graph.num_followers
+
+    @property
+    def n_dof(self) -> int:
+        return self.model.n_dof
+
+    @property
+    def max_steps(self) -> int:
+        """Control steps per episode."""
+        return round(self.horizon / self.dt)
+
+    def _params(self, robots: tuple[Any, ...]) -> FloatArray:
+        stacked = self.model.stack_params(robots)
+        return np.broadcast_to(stacked, (self.num_followers, stacked.shape[1])).copy()
+
+    @property
+    def plant_params(self) -> FloatArray:
+        """The plant's parameter array, shape (m, n_params)."""
+        return self._params(self.robots)
+
+    @property
+    def nominal_params(self) -> FloatArray:
+        """The controllers' nominal parameter array, shape (m, n_params)."""
+        return self._params(self.robots if self.nominal_robots is None else self.nominal_robots)
+
+    def replace(self, **overrides: Any) -> Scenario:
+        """A copy with some fields replaced; nested dataclass fields accept a dict."""
+        return dataclasses.replace(self, **_resolve_overrides(self, overrides))
+
+
+def _resolve_overrides(base: Any, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    names = {f.name for f in dataclasses.fields(base)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise TypeError(
+            f"unknown {type(base).__name__} option(s) {unknown}; valid options are {sorted(names)}"
+        )
+    out: dict[str, Any] = {}
+    for key, value in overrides.items():
+        current = getattr(base, key)
+        if isinstance(value, Mapping) and dataclasses.is_dataclass(current):
+            value = dataclasses.replace(current, **_resolve_overrides(current, value))
+        out[key] = value
+    return out
+
+
+# ----------------------------------------------------------------------------- presets
+
+
+def paper() -> Scenario:
+    """The paper's Section 4 case, exactly: 3 followers, A of eq. 43, b = (0.5, 0.4, 0),
+    leader sin t·sin(2 cos t) on both joints, q(0) = (20, 20), (10, 10), (−10, −10) deg,
+    q̇(0) = 0, dt = 1 ms, 20 s, no torque limit."""
+    return Scenario(
+        name="paper",
+        graph=paper_graph(),
+        initial=InitialState(q=np.deg2rad([[20.0, 20.0], [10.0, 10.0], [-10.0, -10.0]])),
+        dt=1e-3,
+        substeps=1,
+        horizon=20.0,
+        torque_limit=None,
+    )
+
+
+def rl() -> Scenario:
+    """The paper's network and leader at an RL-friendly control rate, with random starts
+    and a realistic torque limit. The reason for each number is beside it."""
+    return Scenario(
+        name="rl",
+        graph=paper_graph(),  # same network as the paper, so results compare with it
+        initial=InitialState(
+            q=np.zeros(2),  # the leader starts at q0(0) = 0 rad
+            q_spread=0.5,  # ±0.5 rad (±29°): as far off as the paper's starts, both signs
+            qd_spread=0.5,  # ±0.5 rad/s: arms not at rest when the episode starts
+        ),
+        dt=0.01,  # 100 Hz: a common robot control / RL decision rate; 10x fewer decisions
+        substeps=10,  # physics at 1 kHz, the paper's integration step
+        horizon=10.0,  # 1000 decisions; covers 1.6 periods (2π s) of the leader
+        torque_limit=50.0,  # ~2x the largest static gravity torque (23.9 N·m at joint 1)
+        reward=RewardWeights(tracking=1.0, sync=0.5, effort=1e-4),  # 50 N·m costs 0.25, like 0.5 rad
+        speed_bound=50.0,  # 5x the fastest the laws drive the arms; beyond it is a runaway
+    )
+
+
+PRESETS: dict[str, Callable[[], Scenario]] = {"paper": paper, "rl": rl}
+
+
+def make_scenario(scenario: str | Scenario = "paper", **overrides: Any) -> Scenario:
+    """A preset (by name) or a given scenario, with keyword overrides of its fields.
+
+    >>> make_scenario("paper", torque_limit=100.0).torque_limit
+    100.0
+    """
+    if isinstance(scenario, Scenario):
+        base = scenario
+    elif isinstance(scenario, str):
+        if scenario not in PRESETS:
+            raise ValueError(f"unknown scenario {scenario!r}; presets are {sorted(PRESETS)}")
+        base = PRESETS[scenario]()
+    else:
+        raise TypeError(f"scenario must be a preset name or a Scenario, got {type(scenario).__name__}")
+    return base.replace(**overrides) if overrides else base

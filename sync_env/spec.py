@@ -1,0 +1,85 @@
+"""The public description of each agent, from which scripted policies are built.
+
+It holds only what follower i may know: its own nominal robot model, its own link
+weights a_ij (in observation-slot order) and b_i, what it receives from the leader,
+and the observation layout. Never the simulator, never another agent's state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sync_env.core import leader_mask
+from sync_env.observation import LEADER_MASK_FIELDS, ObservationLayout
+from sync_env.robot import LagrangianModel
+from sync_env.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class AgentSpec:
+    """What follower ``index`` (agent ``name``) is configured with.
+
+    Attributes:
+        name: agent id, ``follower_{index + 1}``.
+        index: 0-based follower index.
+        model: the robot model family.
+        nominal_params: its own nominal parameters, shape (n_params,).
+        neighbour_weights: a_ij per observation neighbour slot, shape (K,) (0 = padding).
+        pinning_gain: b_i.
+        receives: which of "leader_q", "leader_qd", "leader_qdd" it gets.
+        layout: the observation layout.
+        dt: control period, s.
+        torque_limit: |τ| bound, N·m, or None.
+    """
+
+    name: str
+    index: int
+    model: LagrangianModel
+    nominal_params: FloatArray
+    neighbour_weights: FloatArray
+    pinning_gain: float
+    receives: frozenset[str]
+    layout: ObservationLayout
+    dt: float
+    torque_limit: float | None
+
+    @property
+    def n_dof(self) -> int:
+        return self.model.n_dof
+
+
+def agent_names(m: int) -> list[str]:
+    return [f"follower_{i + 1}" for i in range(m)]
+
+
+def describe_agents(scenario: Scenario) -> tuple[AgentSpec, ...]:
+    """One :class:`AgentSpec` per follower, in agent order."""
+    _, weight, _ = scenario.graph.padded_neighbours
+    layout = ObservationLayout(scenario.n_dof, weight.shape[1])
+    nominal = scenario.nominal_params
+    masks = leader_mask(scenario)
+    out = []
+    for i, name in enumerate(agent_names(scenario.num_followers)):
+        p, w = nominal[i].copy(), weight[i].copy()
+        p.setflags(write=False)
+        w.setflags(write=False)
+        out.append(
+            AgentSpec(
+                name=name,
+                index=i,
+                model=scenario.model,
+                nominal_params=p,
+                neighbour_weights=w,
+                pinning_gain=float(scenario.graph.pinning[i]),
+                receives=frozenset(f for f, on in zip(LEADER_MASK_FIELDS, masks[i], strict=False) if on),
+                layout=layout,
+                dt=scenario.dt,
+                torque_limit=scenario.torque_limit,
+            )
+        )
+    return tuple(out)
