@@ -37,6 +37,22 @@ class StepResult:
     obs_clipped: BoolArray  # (B,): a diverged state was sanitised to keep obs finite
 
 
+def observation_bounds(scenario: Scenario) -> tuple[float, tuple[float, float, float]]:
+    """(position bound in rad, leader bounds (rad, rad/s, rad/s²)) for the observation box.
+
+    A follower that stays under ``speed_bound`` cannot leave
+    max|q(0)| + speed_bound·horizon, so that is the position bound (crossing it counts
+    as divergence too). The leader's bounds are its largest values over the control
+    instants of one episode, plus a margin for round-off.
+    """
+    init = scenario.initial
+    start = max(float(np.abs(init.q).max()), 0.0) + init.q_spread
+    position = start + scenario.speed_bound * scenario.horizon + 1.0
+    t = np.arange(scenario.max_steps + 1) * scenario.dt
+    leader = [float(np.abs(x).max()) for x in scenario.leader.evaluate(t)]
+    return position, (1.01 * leader[0] + 1e-6, 1.01 * leader[1] + 1e-6, 1.01 * leader[2] + 1e-6)
+
+
 def leader_mask(scenario: Scenario) -> FloatArray:
     """(m, 3): which of (q0, q̇0, q̈0) each follower receives."""
     b = scenario.graph.pinning
@@ -76,6 +92,7 @@ class SyncCore:
         self.layout = ObservationLayout(n_dof=n, max_degree=self.nbr_index.shape[1])
         self.q_centre, self.qd_centre = scenario.initial.centres(m, n)
         self.torque_limit = scenario.torque_limit
+        self.position_bound, self.leader_bound = observation_bounds(scenario)
         self.q = np.zeros((B, m, n))
         self.qd = np.zeros((B, m, n))
         self.t = np.zeros(B)  # [s]
@@ -184,14 +201,16 @@ class SyncCore:
 
     def _diverged(self) -> BoolArray:
         speed = np.abs(self.qd).max(axis=(1, 2))
-        finite = np.isfinite(self.q).all(axis=(1, 2)) & np.isfinite(speed)
-        return ~finite | (speed > self.scenario.speed_bound)
+        angle = np.abs(self.q).max(axis=(1, 2))
+        finite = np.isfinite(angle) & np.isfinite(speed)
+        return ~finite | (speed > self.scenario.speed_bound) | (angle > self.position_bound)
 
     def _sanitise(self, envs: BoolArray) -> None:
         """Make a diverged env's state finite and inside the speed bound so that its
         terminal observation and reward are finite; the episode is over anyway."""
         bound = self.scenario.speed_bound
-        self.q[envs] = np.nan_to_num(self.q[envs], nan=0.0, posinf=0.0, neginf=0.0)
+        limit = self.position_bound
+        self.q[envs] = np.clip(np.nan_to_num(self.q[envs], nan=0.0), -limit, limit)
         self.qd[envs] = np.clip(np.nan_to_num(self.qd[envs], nan=0.0), -bound, bound)
 
     # ------------------------------------------------------------------ views

@@ -98,21 +98,35 @@ class ObservationLayout:
         except KeyError:
             raise KeyError(f"no observation field {name!r}; fields are {list(self.fields)}") from None
 
-    def bounds(self, speed_bound: float) -> tuple[FloatArray, FloatArray]:
+    def bounds(
+        self,
+        speed_bound: float,
+        position_bound: float,
+        leader_bound: tuple[float, float, float],
+        weight_bound: float,
+    ) -> tuple[FloatArray, FloatArray]:
         """(low, high) of the observation Box, float64 of shape (dim,).
 
-        Angles and the leader's acceleration are unbounded; velocities are bounded by
-        the divergence speed bound (beyond it the episode terminates); weights are
-        non-negative; masks lie in [0, 1].
+        Own and neighbour angles lie within ``position_bound`` rad and velocities within
+        ``speed_bound`` rad/s (beyond either the episode terminates as diverged); the
+        leader's fields lie within ``leader_bound`` = (rad, rad/s, rad/s²); weights are
+        in [0, ``weight_bound``]; masks lie in [0, 1].
         """
-        low = np.full(self.dim, -np.inf)
-        high = np.full(self.dim, np.inf)
-        for name in ("own_qd", "leader_qd", "nbr_qd"):
-            low[self.slice(name)], high[self.slice(name)] = -speed_bound, speed_bound
-        for name in ("leader_gain", "nbr_weight"):
-            low[self.slice(name)] = 0.0
+        low = np.zeros(self.dim)
+        high = np.full(self.dim, float(weight_bound))
+        symmetric = {
+            "own_q": position_bound,
+            "nbr_q": position_bound,
+            "own_qd": speed_bound,
+            "nbr_qd": speed_bound,
+            "leader_q": leader_bound[0],
+            "leader_qd": leader_bound[1],
+            "leader_qdd": leader_bound[2],
+        }
+        for name, bound in symmetric.items():
+            low[self.slice(name)], high[self.slice(name)] = -bound, bound
         for name in ("leader_mask", "nbr_mask"):
-            low[self.slice(name)], high[self.slice(name)] = 0.0, 1.0
+            high[self.slice(name)] = 1.0
         return low, high
 
 

@@ -18,7 +18,11 @@ ENV_NAME = "sync_env_v0"
 
 
 def observation_space(core: SyncCore) -> spaces.Box:
-    low, high = core.layout.bounds(core.scenario.speed_bound)
+    g = core.scenario.graph
+    weight_bound = float(max(g.adjacency.max(), g.pinning.max()))
+    low, high = core.layout.bounds(
+        core.scenario.speed_bound, core.position_bound, core.leader_bound, weight_bound
+    )
     return spaces.Box(low.astype(core.obs_dtype), high.astype(core.obs_dtype), dtype=core.obs_dtype)
 
 
@@ -61,19 +65,20 @@ class SyncParallelEnv(ParallelEnv):
 
     | field        | shape  | meaning                                   | min  | max  |
     |--------------|--------|-------------------------------------------|------|------|
-    | own_q        | (n,)   | own joint angles, rad                     | −inf | inf  |
+    | own_q        | (n,)   | own joint angles, rad                     | −p̄   | p̄    |
     | own_qd       | (n,)   | own joint velocities, rad/s               | −v̄   | v̄    |
-    | leader_q     | (n,)   | leader position (pinned followers only)   | −inf | inf  |
-    | leader_qd    | (n,)   | leader velocity (if broadcast), rad/s     | −v̄   | v̄    |
-    | leader_qdd   | (n,)   | leader acceleration (if broadcast), rad/s²| −inf | inf  |
+    | leader_q     | (n,)   | leader position (pinned followers only)   | −l̄0  | l̄0   |
+    | leader_qd    | (n,)   | leader velocity (if broadcast), rad/s     | −l̄1  | l̄1   |
+    | leader_qdd   | (n,)   | leader acceleration (if broadcast), rad/s²| −l̄2  | l̄2   |
     | leader_mask  | (3,)   | 1 where the three leader fields are real  | 0    | 1    |
-    | leader_gain  | (1,)   | own pinning gain b_i                      | 0    | inf  |
-    | nbr_q        | (K, n) | neighbours' joint angles, rad             | −inf | inf  |
+    | leader_gain  | (1,)   | own pinning gain b_i                      | 0    | w̄    |
+    | nbr_q        | (K, n) | neighbours' joint angles, rad             | −p̄   | p̄    |
     | nbr_qd       | (K, n) | neighbours' joint velocities, rad/s       | −v̄   | v̄    |
-    | nbr_weight   | (K,)   | link weights a_ij                         | 0    | inf  |
+    | nbr_weight   | (K,)   | link weights a_ij                         | 0    | w̄    |
     | nbr_mask     | (K,)   | 1 for a real neighbour slot, 0 for padding| 0    | 1    |
 
-    v̄ is ``speed_bound``. Missing data (padding, or a leader signal not received) is 0.
+    v̄ is ``speed_bound``; p̄ = max|q(0)| + v̄·horizon + 1 rad (a follower under v̄ cannot
+    leave it); l̄0, l̄1, l̄2 are the leader's extremes over the episode (+1%); w̄ = max(a_ij, b_i). Missing data (padding, or a leader signal not received) is 0.
 
     ## Rewards
     Per agent, r_i = tracking + sync + effort, each term ≤ 0:
