@@ -54,7 +54,7 @@ class SyncParallelEnv(ParallelEnv):
     | 0     | torque, joint 1 | −τ_max | τ_max | N·m  |
     | 1     | torque, joint 2 | −τ_max | τ_max | N·m  |
 
-    τ_max is ``torque_limit`` (unbounded when None, as in ``"paper"``). Actions outside
+    τ_max is ``torque_limit`` (5000 N·m in ``"paper"``, never reached there). Actions outside
     the box are clipped and ``info["torque_clipped"]`` is True. A non-finite or wrongly
     shaped action raises ``ValueError`` and leaves the state untouched.
 
@@ -78,7 +78,8 @@ class SyncParallelEnv(ParallelEnv):
     | nbr_mask     | (K,)   | 1 for a real neighbour slot, 0 for padding| 0    | 1    |
 
     v̄ is ``speed_bound``; p̄ = max|q(0)| + v̄·horizon + 1 rad (a follower under v̄ cannot
-    leave it); l̄0, l̄1, l̄2 are the leader's extremes over the episode (+1%); w̄ = max(a_ij, b_i). Missing data (padding, or a leader signal not received) is 0.
+    leave it); l̄0, l̄1, l̄2 are the leader's extremes over the episode (+1%);
+    w̄ = max(a_ij, b_i). Missing data (padding, a leader signal not received) is 0.
 
     ## Rewards
     Per agent, r_i = tracking + sync + effort, each term ≤ 0:

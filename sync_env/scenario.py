@@ -278,7 +278,9 @@ def _resolve_overrides(base: Any, overrides: Mapping[str, Any]) -> dict[str, Any
 def paper() -> Scenario:
     """The paper's Section 4 case, exactly: 3 followers, A of eq. 43, b = (0.5, 0.4, 0),
     leader sin t·sin(2 cos t) on both joints, q(0) = (20, 20), (10, 10), (−10, −10) deg,
-    q̇(0) = 0, dt = 1 ms, 20 s, no torque limit."""
+    q̇(0) = 0, dt = 1 ms, 20 s. The paper has no torque limit; the 5000 N·m here is
+    never reached (the laws peak at ≈ 740 N·m at t = 0) and keeps the action space
+    finite, as PettingZoo's checkers and bounded policies need."""
     return Scenario(
         name="paper",
         graph=paper_graph(),
@@ -286,7 +288,7 @@ def paper() -> Scenario:
         dt=1e-3,
         substeps=1,
         horizon=20.0,
-        torque_limit=None,
+        torque_limit=5000.0,
     )
 
 
