@@ -1,0 +1,108 @@
+"""Batched multi-agent vector env: ``num_envs`` networks stepping together.
+
+A thin front over :class:`sync_env.core.SyncCore`. Everything is an array with a
+leading env axis: observations (B, m, dim), rewards (B, m), terminations and
+truncations (B, m), infos a dict of arrays. Done envs are reset in the same call
+(autoreset through a mask); their last observation is kept in
+``infos["final_obs"]`` where ``infos["done"]`` is True.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from sync_env.core import SyncCore
+from sync_env.parallel_env import action_space, observation_space, state_space
+from sync_env.scenario import Scenario, make_scenario
+from sync_env.spec import AgentSpec, agent_names, describe_agents
+
+FloatArray = NDArray[np.floating]
+
+
+class SyncVectorEnv:
+    """``num_envs`` copies of one scenario, batched.
+
+    Args:
+        scenario: a preset name or a ``Scenario``.
+        num_envs: B, the number of networks.
+        obs_dtype: "float32" (default) or "float64".
+        autoreset: reset done envs inside ``step`` (default True).
+        **overrides: any ``Scenario`` field.
+
+    ``reset(seed=s)`` seeds one generator for the whole batch: the batch is
+    reproducible and its envs differ (each draws its own initial state).
+    """
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "paper",
+        num_envs: int = 1,
+        obs_dtype: str | type = "float32",
+        autoreset: bool = True,
+        **overrides: Any,
+    ) -> None:
+        self.scenario = make_scenario(scenario, **overrides)
+        self.core = SyncCore(self.scenario, num_envs=num_envs, obs_dtype=np.dtype(obs_dtype).type)
+        self.num_envs = self.core.num_envs
+        self.autoreset = autoreset
+        self.possible_agents = agent_names(self.scenario.num_followers)
+        self.num_agents = len(self.possible_agents)
+        self.agent_specs: tuple[AgentSpec, ...] = describe_agents(self.scenario)
+        self.single_observation_space: spaces.Box = observation_space(self.core)
+        self.single_action_space: spaces.Box = action_space(self.core)
+        self.state_space: spaces.Box = state_space(self.core)
+
+    @property
+    def layout(self):  # type: ignore[no-untyped-def]
+        return self.core.layout
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[FloatArray, dict[str, Any]]:
+        """Reset every env. ``options`` may hold "mask" (B,) bool to reset only some."""
+        options = dict(options or {})
+        mask = options.pop("mask", None)
+        if mask is not None:
+            mask = np.asarray(mask, dtype=bool)
+            if mask.shape != (self.num_envs,):
+                raise ValueError(f"reset mask must have shape ({self.num_envs},), got {mask.shape}")
+        if options:
+            raise ValueError(f"unknown reset options {sorted(options)}; the vector env takes 'mask'")
+        obs = self.core.reset(mask=mask, seed=seed)
+        return obs, {"t": self.core.t.copy()}
+
+    def step(
+        self, actions: FloatArray
+    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        """Step with torques (B, m, n) in N·m."""
+        res = self.core.step(actions)
+        done = res.terminated | res.truncated
+        m = self.num_agents
+        infos: dict[str, Any] = {
+            "t": self.core.t.copy(),
+            "torque": res.torque,
+            "torque_clipped": res.clipped,
+            "reward_terms": res.reward_terms,
+            "diverged": res.terminated.copy(),
+            "obs_clipped": res.obs_clipped,
+            "done": done,
+        }
+        obs = res.obs
+        if self.autoreset and done.any():
+            infos["final_obs"] = obs.copy()
+            infos["final_state"] = self.core.state()
+            obs = self.core.reset(mask=done)
+        terminated = np.repeat(res.terminated[:, None], m, axis=1)
+        truncated = np.repeat(res.truncated[:, None], m, axis=1)
+        return obs, res.reward, terminated, truncated, infos
+
+    def state(self) -> NDArray[np.float64]:
+        """Global state of every env, (B, state_dim)."""
+        return self.core.state()
+
+    def close(self) -> None:
+        pass
