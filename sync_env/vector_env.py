@@ -63,16 +63,20 @@ class SyncVectorEnv:
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[FloatArray, dict[str, Any]]:
-        """Reset every env. ``options`` may hold "mask" (B,) bool to reset only some."""
+        """Reset every env. ``options`` may hold "mask" (B,) bool to reset only some, and
+        "q" (rad) / "qd" (rad/s), shape (m, n), to start the reset envs from that state."""
         options = dict(options or {})
         mask = options.pop("mask", None)
+        q, qd = options.pop("q", None), options.pop("qd", None)
         if mask is not None:
             mask = np.asarray(mask, dtype=bool)
             if mask.shape != (self.num_envs,):
                 raise ValueError(f"reset mask must have shape ({self.num_envs},), got {mask.shape}")
         if options:
-            raise ValueError(f"unknown reset options {sorted(options)}; the vector env takes 'mask'")
-        obs = self.core.reset(mask=mask, seed=seed)
+            raise ValueError(
+                f"unknown reset options {sorted(options)}; the vector env takes 'mask', 'q' and 'qd'"
+            )
+        obs = self.core.reset(mask=mask, seed=seed, q=q, qd=qd)
         return obs, {"t": self.core.t.copy()}
 
     def step(
