@@ -208,9 +208,12 @@ class Scenario:
             raise ValueError(f"Scenario.dt must be a positive number of seconds, got {self.dt!r}")
         if not isinstance(self.substeps, int) or isinstance(self.substeps, bool) or self.substeps < 1:
             raise ValueError(f"Scenario.substeps must be an integer >= 1, got {self.substeps!r}")
-        if not (isinstance(self.horizon, (int, float)) and self.horizon >= self.dt):
+        if not (
+            isinstance(self.horizon, (int, float)) and math.isfinite(self.horizon) and self.horizon >= self.dt
+        ):
             raise ValueError(
-                f"Scenario.horizon must be at least one control period dt = {self.dt} s, got {self.horizon!r}"
+                f"Scenario.horizon must be a finite number of seconds, at least one control period "
+                f"dt = {self.dt} s, got {self.horizon!r}"
             )
         if self.torque_limit is not None and not (
             isinstance(self.torque_limit, (int, float)) and self.torque_limit > 0
