@@ -42,7 +42,7 @@ class ObservationLayout:
 
     >>> layout = ObservationLayout(n_dof=2, max_degree=2)
     >>> layout.dim
-    25
+    26
     >>> layout.shape("nbr_q")
     (2, 2)
     """

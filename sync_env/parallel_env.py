@@ -59,7 +59,7 @@ class SyncParallelEnv(ParallelEnv):
     shaped action raises ``ValueError`` and leaves the state untouched.
 
     ## Observation space
-    ``Box`` of shape (6n + 4 + K(2n + 2),), float32 (``obs_dtype="float64"`` on request),
+    ``Box`` of shape (5n + 4 + K(2n + 2),), float32 (``obs_dtype="float64"`` on request),
     with K the graph's maximum degree. Follower i sees only itself, its neighbours and
     what the leader sends it. Fields (slice them by name through ``env.layout``):
 
