@@ -145,6 +145,13 @@ class SyncCore:
                 f"initial {name} must be a finite array of shape ({self.m}, {self.n}) "
                 f"(followers, joints), got shape {arr.shape}"
             )
+        # beyond the divergence bounds the first observation would leave its Box
+        bound, unit = (self.position_bound, "rad") if name == "q" else (self.scenario.speed_bound, "rad/s")
+        if np.abs(arr).max(initial=0.0) > bound:
+            raise ValueError(
+                f"initial {name} reaches |{name}| = {np.abs(arr).max():g} {unit}, beyond the bound "
+                f"{bound:g} {unit} where an episode counts as diverged: give a state within it"
+            )
         return arr
 
     # ------------------------------------------------------------------ step
