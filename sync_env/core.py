@@ -14,10 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from sync_env.channel import make_channel
 from sync_env.integrator import rk4_zoh
 from sync_env.observation import ObservationLayout, build_observations
+from sync_env.perturbations import FrictionModel, disturbance_torque
 from sync_env.reward import reward_terms, total_reward
 from sync_env.scenario import Scenario
+from sync_env.topology import Topology
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -53,9 +56,10 @@ def observation_bounds(scenario: Scenario) -> tuple[float, tuple[float, float, f
     return position, (1.01 * leader[0] + 1e-6, 1.01 * leader[1] + 1e-6, 1.01 * leader[2] + 1e-6)
 
 
-def leader_mask(scenario: Scenario) -> FloatArray:
-    """(m, 3): which of (q0, q̇0, q̈0) each follower receives."""
-    b = scenario.graph.pinning
+def leader_mask(scenario: Scenario, pinning: FloatArray | None = None) -> FloatArray:
+    """(m, 3): which of (q0, q̇0, q̈0) each follower receives (under pinning gains
+    ``pinning``, default the scenario graph's)."""
+    b = scenario.graph.pinning if pinning is None else pinning
     bc = scenario.broadcast
     position = {"pinned": b > 0, "all": np.ones_like(b, bool), "none": np.zeros_like(b, bool)}
     mask = np.stack(
@@ -64,6 +68,26 @@ def leader_mask(scenario: Scenario) -> FloatArray:
     ).astype(float)
     mask.setflags(write=False)
     return mask
+
+
+def topology(scenario: Scenario) -> Topology | None:
+    """The scenario's switching topology in slot form, or None for a fixed graph."""
+    return None if scenario.topology is None else Topology(scenario.graph, scenario.topology, scenario.dt)
+
+
+def neighbour_slots(scenario: Scenario) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
+    """(index, weight, mask), each (m, K): the observation's neighbour slots (those of
+    every graph the scenario uses) with the initial graph's weights and mask."""
+    topo = topology(scenario)
+    if topo is None:
+        return scenario.graph.padded_neighbours
+    return topo.nbr_index, topo.weight[0], topo.mask[0]
+
+
+def observation_layout(scenario: Scenario) -> ObservationLayout:
+    """The scenario's observation layout (stale flags only when packet loss is on)."""
+    index, _, _ = neighbour_slots(scenario)
+    return ObservationLayout(scenario.n_dof, index.shape[1], stale_flags=scenario.loss.enabled)
 
 
 class SyncCore:
@@ -86,10 +110,19 @@ class SyncCore:
         self.m, self.n = m, n = scenario.num_followers, scenario.n_dof
         self.obs_dtype = np.dtype(obs_dtype)
         self.plant_params = scenario.plant_params  # (m, P); broadcasts against (B, m)
-        self.nbr_index, self.nbr_weight, self.nbr_mask = scenario.graph.padded_neighbours
+        if scenario.mismatch.random:  # redrawn per env at every reset
+            self.plant_params = np.broadcast_to(self.plant_params, (B, *self.plant_params.shape)).copy()
+        # the plant's dynamics: the model, plus joint friction when that option is on
+        friction = scenario.friction
+        self.plant_model = FrictionModel(self.model, friction.coefficient) if friction.enabled else self.model
+        self.nbr_index, self.nbr_weight, self.nbr_mask = neighbour_slots(scenario)
         self.pinning = scenario.graph.pinning
         self.leader_mask = leader_mask(scenario)
-        self.layout = ObservationLayout(n_dof=n, max_degree=self.nbr_index.shape[1])
+        self.layout = observation_layout(scenario)
+        self.topology = topology(scenario)
+        if self.topology is not None:
+            self._leader_masks = np.stack([leader_mask(scenario, b) for b in self.topology.pinning])
+        self.channel = make_channel(scenario, B, self.nbr_index)  # None: perfect communication
         self.q_centre, self.qd_centre = scenario.initial.centres(m, n)
         self.torque_limit = scenario.torque_limit
         self.position_bound, self.leader_bound = observation_bounds(scenario)
@@ -136,6 +169,13 @@ class SyncCore:
             self.qd[idx] = explicit.get("qd", qd_init)
             self.t[idx] = 0.0
             self.steps[idx] = 0
+            if self.scenario.mismatch.random:
+                base = self.scenario.plant_params
+                self.plant_params[idx] = self.scenario.mismatch.sample(
+                    self.model, self.scenario.robots[0], base, k, self.rng
+                )
+            if self.channel is not None:
+                self.channel.reset(idx, self.q, self.qd, self.rng)
         return self.observe()
 
     def _check_state(self, name: str, value: FloatArray) -> FloatArray:
@@ -183,9 +223,12 @@ class SyncCore:
         else:
             applied, clipped = tau, np.zeros((self.num_envs, self.m), dtype=bool)
         sc = self.scenario
+        plant_tau = applied
+        if sc.disturbances:  # external torques add to the (clipped) actuator torque
+            plant_tau = applied + disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
         with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
             self.q, self.qd = rk4_zoh(
-                self.model, self.q, self.qd, applied, self.plant_params, sc.dt, sc.substeps
+                self.plant_model, self.q, self.qd, plant_tau, self.plant_params, sc.dt, sc.substeps
             )
         self.steps += 1
         self.t = self.steps * sc.dt  # no accumulated round-off in t
@@ -193,8 +236,11 @@ class SyncCore:
         obs_clipped = diverged.copy()
         if diverged.any():
             self._sanitise(diverged)
+        if self.channel is not None:
+            self.channel.update(self.q, self.qd, self.steps, self.rng)
         q0, _, _ = leader = sc.leader.evaluate(self.t)
-        terms = reward_terms(sc.reward, self.q, q0, applied, self.nbr_index, self.nbr_weight)
+        weight = self.nbr_weight if self.topology is None else self._graph_now()[0]
+        terms = reward_terms(sc.reward, self.q, q0, applied, self.nbr_index, weight)
         return StepResult(
             obs=self._observe(leader),
             reward=total_reward(terms),
@@ -231,21 +277,40 @@ class SyncCore:
         return self._observe(self.leader())
 
     def _observe(self, leader: tuple[FloatArray, FloatArray, FloatArray]) -> FloatArray:
-        nbr_mask = self.nbr_mask[None, :, :, None]  # padding slots read zeros
+        weight, mask, gain, lmask = self.nbr_weight, self.nbr_mask, self.pinning, self.leader_mask
+        if self.topology is not None:
+            weight, mask, gain, lmask = self._graph_now()
+        ch = self.channel
+        if ch is None:
+            own_q, own_qd, stale = self.q, self.qd, None
+            nbr_q, nbr_qd = self.q[:, self.nbr_index], self.qd[:, self.nbr_index]
+        else:  # what the followers measure and receive (noisy, late, held)
+            own_q, own_qd, nbr_q, nbr_qd = ch.own_q, ch.own_qd, ch.nbr_q, ch.nbr_qd
+            leader = leader if ch.leader is None else ch.leader
+            stale = None if ch.nbr_stale is None else (ch.leader_stale * lmask.max(-1), ch.nbr_stale * mask)
+        nbr_mask = mask[..., None] if mask.ndim == 3 else mask[None, :, :, None]  # padding slots read zeros
         build_observations(
             self.layout,
-            self.q,
-            self.qd,
-            self.q[:, self.nbr_index] * nbr_mask,
-            self.qd[:, self.nbr_index] * nbr_mask,
+            own_q,
+            own_qd,
+            nbr_q * nbr_mask,
+            nbr_qd * nbr_mask,
             leader,
-            self.leader_mask,
-            self.pinning,
-            self.nbr_weight,
-            self.nbr_mask,
+            lmask,
+            gain,
+            weight,
+            mask,
             out=self._obs,
+            stale=stale,
         )
         return self._obs.astype(self.obs_dtype)
+
+    def _graph_now(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(weight (B, m, K), mask (B, m, K), pinning (B, m), leader mask (B, m, 3)) of
+        the graph active at each env's time, under a switching topology."""
+        topo = self.topology
+        g = topo.active(self.steps)
+        return topo.weight[g], topo.mask[g], topo.pinning[g], self._leader_masks[g]
 
     @property
     def state_dim(self) -> int:

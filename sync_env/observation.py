@@ -21,6 +21,13 @@ nbr_qd                    (K, n)     neighbour joint velocities q̇_j, rad/s
 nbr_weight                (K,)       link weights a_ij
 nbr_mask                  (K,)       1 for a real neighbour slot, 0 for padding
 ========================  =========  ======================================================
+
+With packet loss on (``ObservationLayout(stale_flags=True)``) two fields follow:
+
+========================  =========  ======================================================
+leader_stale              (1,)       1 when the leader fields are a held, stale packet
+nbr_stale                 (K,)       1 when slot k holds a held, stale packet
+========================  =========  ======================================================
 """
 
 from __future__ import annotations
@@ -49,6 +56,7 @@ class ObservationLayout:
 
     n_dof: int
     max_degree: int
+    stale_flags: bool = False  # packet loss on: add leader_stale and nbr_stale
 
     @cached_property
     def fields(self) -> dict[str, tuple[slice, tuple[int, ...]]]:
@@ -66,6 +74,8 @@ class ObservationLayout:
             ("nbr_weight", (K,)),
             ("nbr_mask", (K,)),
         ]
+        if self.stale_flags:
+            shapes += [("leader_stale", (1,)), ("nbr_stale", (K,))]
         out, start = {}, 0
         for name, shape in shapes:
             size = int(np.prod(shape))
@@ -125,8 +135,9 @@ class ObservationLayout:
         }
         for name, bound in symmetric.items():
             low[self.slice(name)], high[self.slice(name)] = -bound, bound
-        for name in ("leader_mask", "nbr_mask"):
-            high[self.slice(name)] = 1.0
+        for name in ("leader_mask", "nbr_mask", "leader_stale", "nbr_stale"):
+            if name in self.fields:
+                high[self.slice(name)] = 1.0
         return low, high
 
 
@@ -142,6 +153,7 @@ def build_observations(
     nbr_weight: FloatArray,
     nbr_mask: FloatArray,
     out: FloatArray,
+    stale: tuple[FloatArray, FloatArray] | None = None,
 ) -> FloatArray:
     """Write every agent's observation into ``out``, shape (B, m, dim).
 
@@ -149,10 +161,12 @@ def build_observations(
         q, qd: own state, (B, m, n).
         nbr_q, nbr_qd: received neighbour data per slot, (B, m, K, n); padding slots
             must already be zero.
-        leader: (q0, q̇0, q̈0), each (B, n).
+        leader: (q0, q̇0, q̈0), each (B, n), or (B, m, n) when each follower receives
+            its own (delayed or held) copy.
         leader_mask: (m, 3) or (B, m, 3); what each follower receives of the leader.
-        leader_gain: b, (m,).
+        leader_gain: b, (m,) or (B, m).
         nbr_weight, nbr_mask: (m, K) or (B, m, K).
+        stale: (leader_stale (B, m), nbr_stale (B, m, K)) for a ``stale_flags`` layout.
     """
     B, m, _n = q.shape
     get = layout.slice
@@ -160,11 +174,15 @@ def build_observations(
     out[..., get("own_qd")] = qd
     for k, name in enumerate(LEADER_MASK_FIELDS):
         # (B, 1, n) * (·, m, 1): zero where follower i does not receive this signal
-        out[..., get(name)] = leader[k][:, None, :] * leader_mask[..., k : k + 1]
+        lead = leader[k] if leader[k].ndim == 3 else leader[k][:, None, :]
+        out[..., get(name)] = lead * leader_mask[..., k : k + 1]
     out[..., get("leader_mask")] = leader_mask
-    out[..., get("leader_gain")] = leader_gain[:, None]
+    out[..., get("leader_gain")] = leader_gain[..., None]
     out[..., get("nbr_q")] = nbr_q.reshape(B, m, -1)
     out[..., get("nbr_qd")] = nbr_qd.reshape(B, m, -1)
     out[..., get("nbr_weight")] = nbr_weight
     out[..., get("nbr_mask")] = nbr_mask
+    if stale is not None:
+        out[..., get("leader_stale")] = stale[0][..., None]
+        out[..., get("nbr_stale")] = stale[1]
     return out

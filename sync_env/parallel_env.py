@@ -13,13 +13,14 @@ from sync_env.core import StepResult, SyncCore
 from sync_env.reward import REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
+from sync_env.topology import all_graphs
 
 ENV_NAME = "sync_env_v0"
 
 
 def observation_space(core: SyncCore) -> spaces.Box:
-    g = core.scenario.graph
-    weight_bound = float(max(g.adjacency.max(), g.pinning.max()))
+    # the largest link or pinning weight of every graph the followers use
+    weight_bound = max(float(max(g.adjacency.max(), g.pinning.max())) for g in all_graphs(core.scenario))
     low, high = core.layout.bounds(
         core.scenario.speed_bound, core.position_bound, core.leader_bound, weight_bound
     )

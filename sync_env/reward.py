@@ -26,12 +26,13 @@ def reward_terms(
 
     Args:
         q: true joint angles (B, m, n), rad; q0: leader (B, n), rad; tau: applied
-            torque (B, m, n), N·m; nbr_index, nbr_weight: padded neighbours (m, K),
-            padding has weight 0.
+            torque (B, m, n), N·m; nbr_index: padded neighbours (m, K); nbr_weight:
+            their weights, (m, K) or (B, m, K), padding has weight 0.
     """
     track = np.sum((q - q0[:, None, :]) ** 2, axis=-1)
     diff = q[:, :, None, :] - q[:, nbr_index, :]  # (B, m, K, n)
-    sync = np.einsum("mk,bmk->bm", nbr_weight, np.sum(diff * diff, axis=-1))
+    per_env = nbr_weight.ndim == 3  # (B, m, K) under a switching topology
+    sync = np.einsum("bmk,bmk->bm" if per_env else "mk,bmk->bm", nbr_weight, np.sum(diff * diff, axis=-1))
     effort = np.sum(tau * tau, axis=-1)
     return {
         "tracking": -weights.tracking * track,

@@ -17,9 +17,12 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from sync_env.channel import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.graph import Graph, paper_graph
 from sync_env.leader import LeaderTrajectory, PaperLeader
+from sync_env.perturbations import Disturbance, ModelMismatch, ViscousFriction, check_disturbances
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkParams
+from sync_env.topology import TopologySchedule
 
 FloatArray = NDArray[np.float64]
 
@@ -162,6 +165,19 @@ class Scenario:
         broadcast: what the leader broadcasts and to whom.
         speed_bound: |q̇| above this (rad/s), or a non-finite state, ends the episode
             as a divergence (termination).
+
+    Imperfections, each off by default (with all of them off every run is
+    bit-identical to a scenario without them):
+
+    Args:
+        noise: measurement noise on own and received data (:mod:`sync_env.channel`).
+        delay: communication delay per link, in control steps (:mod:`sync_env.channel`).
+        loss: packet loss per link with hold-last-value (:mod:`sync_env.channel`).
+        disturbances: external joint torques (:mod:`sync_env.perturbations`).
+        friction: joint viscous friction (:mod:`sync_env.perturbations`).
+        mismatch: plant vs nominal model error, fixed or random per reset
+            (:mod:`sync_env.perturbations`).
+        topology: graphs that take over at given times (:mod:`sync_env.topology`).
     """
 
     name: str
@@ -178,6 +194,13 @@ class Scenario:
     reward: RewardWeights = field(default_factory=RewardWeights)
     broadcast: Broadcast = field(default_factory=Broadcast)
     speed_bound: float = 100.0
+    noise: MeasurementNoise = field(default_factory=MeasurementNoise)
+    delay: CommDelay = field(default_factory=CommDelay)
+    loss: PacketLoss = field(default_factory=PacketLoss)
+    disturbances: tuple[Disturbance, ...] = ()
+    friction: ViscousFriction = field(default_factory=ViscousFriction)
+    mismatch: ModelMismatch = field(default_factory=ModelMismatch)
+    topology: TopologySchedule | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.graph, Graph):
@@ -223,9 +246,31 @@ class Scenario:
             )
         if not (isinstance(self.speed_bound, (int, float)) and self.speed_bound > 0):
             raise ValueError(f"Scenario.speed_bound must be > 0 rad/s, got {self.speed_bound!r}")
-        for name, cls in (("reward", RewardWeights), ("broadcast", Broadcast), ("initial", InitialState)):
+        for name, cls in (
+            ("reward", RewardWeights),
+            ("broadcast", Broadcast),
+            ("initial", InitialState),
+            ("noise", MeasurementNoise),
+            ("delay", CommDelay),
+            ("loss", PacketLoss),
+            ("friction", ViscousFriction),
+            ("mismatch", ModelMismatch),
+        ):
             if not isinstance(getattr(self, name), cls):
                 raise TypeError(f"Scenario.{name} must be a {cls.__name__}")
+        self._check_imperfections()
+
+    def _check_imperfections(self) -> None:
+        m, n = self.num_followers, self.n_dof
+        object.__setattr__(self, "disturbances", check_disturbances(self.disturbances, m, n))
+        self.friction.check(n)
+        if self.mismatch.enabled:
+            self.mismatch.check(self.robots)
+        if self.topology is not None:
+            if not isinstance(self.topology, TopologySchedule):
+                kind = type(self.topology).__name__
+                raise TypeError(f"Scenario.topology must be a TopologySchedule or None, got {kind}")
+            self.topology.check(self.graph)
 
     @property
     def num_followers(self) -> int:
@@ -246,8 +291,9 @@ class Scenario:
 
     @property
     def plant_params(self) -> FloatArray:
-        """The plant's parameter array, shape (m, n_params)."""
-        return self._params(self.robots)
+        """The plant's parameter array, shape (m, n_params): ``robots``, scaled by a fixed
+        ``mismatch`` (a random one is drawn per reset by the core)."""
+        return self._params(self.mismatch.fixed_plant(self.robots))
 
     @property
     def nominal_params(self) -> FloatArray:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from sync_env.core import leader_mask
+from sync_env.core import leader_mask, neighbour_slots, observation_layout
 from sync_env.observation import LEADER_MASK_FIELDS, ObservationLayout
 from sync_env.robot import LagrangianModel
 from sync_env.scenario import Scenario
@@ -59,8 +59,8 @@ def agent_names(m: int) -> list[str]:
 
 def describe_agents(scenario: Scenario) -> tuple[AgentSpec, ...]:
     """One :class:`AgentSpec` per follower, in agent order."""
-    _, weight, _ = scenario.graph.padded_neighbours
-    layout = ObservationLayout(scenario.n_dof, weight.shape[1])
+    _, weight, _ = neighbour_slots(scenario)
+    layout = observation_layout(scenario)
     nominal = scenario.nominal_params
     masks = leader_mask(scenario)
     out = []

@@ -1,0 +1,308 @@
+"""What the followers receive: measurement noise, communication delay and packet loss.
+
+Three scenario options, each off by default, and the batched :class:`Channel` that
+applies them in the core. With all three off the core never builds a channel and the
+observations are exactly the true signals.
+
+A *link* is one (receiver i, neighbour slot k) pair of the padded neighbour table,
+plus one leader link per follower. Each control step every link carries one packet:
+the sender's state, ``d`` steps old (delay), with the sender-side measurement noise
+added; the packet is lost with probability ``p`` and the receiver then keeps the last
+packet it got and sees a staleness flag (observation fields ``nbr_stale``,
+``leader_stale``, present only when loss is on). The agent's own state is never
+delayed or lost; it only carries its own measurement noise.
+
+Everything is batched over (env, follower, slot): the delay is a ring buffer of the
+last ``max_delay + 1`` true states per env, read with one gather; there is no Python
+loop over agents or links.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sync_env.checks import finite_nonneg, nonneg_int, probability
+
+if TYPE_CHECKING:
+    from sync_env.leader import LeaderTrajectory
+    from sync_env.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+Leader = tuple[FloatArray, FloatArray, FloatArray]
+
+
+@dataclass(frozen=True)
+class MeasurementNoise:
+    """Zero-mean Gaussian noise (standard deviations) on what each follower measures.
+
+    Args:
+        own_q: on the agent's own joint angles, rad.
+        own_qd: on the agent's own joint velocities, rad/s.
+        nbr_q: on each received neighbour joint angle, rad; drawn independently per
+            link (receiver, neighbour) and per packet.
+        nbr_qd: on each received neighbour joint velocity, rad/s.
+
+    Fresh noise is drawn every control step from the env's generator. The leader's
+    broadcast is a reference signal and carries no noise. All zero (the default) is
+    off: nothing is drawn and the observations are bit-identical to a noise-free run.
+    """
+
+    own_q: float = 0.0
+    own_qd: float = 0.0
+    nbr_q: float = 0.0
+    nbr_qd: float = 0.0
+
+    def __post_init__(self) -> None:
+        units = {"own_q": "rad", "own_qd": "rad/s", "nbr_q": "rad", "nbr_qd": "rad/s"}
+        for name, unit in units.items():
+            object.__setattr__(self, name, finite_nonneg("MeasurementNoise", name, getattr(self, name), unit))
+
+    @property
+    def enabled(self) -> bool:
+        return any(v > 0 for v in (self.own_q, self.own_qd, self.nbr_q, self.nbr_qd))
+
+
+@dataclass(frozen=True)
+class CommDelay:
+    """Communication delay on every link, in control steps (one step is ``Scenario.dt``).
+
+    Args:
+        steps: the delay of every link, or the smallest delay when ``max_steps`` is set.
+        max_steps: ``None`` for a constant delay; otherwise each link's delay is drawn
+            uniformly from the integers ``steps … max_steps`` at every reset (per env,
+            from the env's generator) and kept for the episode.
+        leader: the leader's broadcast is delayed too (q0(t − d·dt) and its
+            derivatives); if False only neighbour data is late.
+
+    Before d steps have passed the receiver sees the initial state (the buffer starts
+    full of it) and the leader at t = 0. ``steps = 0`` without ``max_steps`` is off.
+    """
+
+    steps: int = 0
+    max_steps: int | None = None
+    leader: bool = True
+
+    def __post_init__(self) -> None:
+        nonneg_int("CommDelay", "steps", self.steps, "control steps")
+        if self.max_steps is not None:
+            nonneg_int("CommDelay", "max_steps", self.max_steps, "control steps")
+            if self.max_steps < self.steps:
+                raise ValueError(
+                    f"CommDelay.max_steps ({self.max_steps}) must be >= steps ({self.steps}): "
+                    "delays are drawn from steps … max_steps"
+                )
+        if not isinstance(self.leader, bool):
+            raise TypeError("CommDelay.leader must be True or False")
+
+    @property
+    def longest(self) -> int:
+        return self.steps if self.max_steps is None else self.max_steps
+
+    @property
+    def random(self) -> bool:
+        return self.max_steps is not None and self.max_steps > self.steps
+
+    @property
+    def enabled(self) -> bool:
+        return self.longest > 0
+
+
+@dataclass(frozen=True)
+class PacketLoss:
+    """Independent packet loss on every link, every control step.
+
+    Args:
+        probability: chance that a link's packet is lost in a step, in [0, 1].
+        leader: the leader's broadcast is lossy too (one packet per follower carrying
+            q0, q̇0, q̈0).
+
+    A lost packet leaves the receiver holding the last value it got, with the
+    observation's ``nbr_stale`` (per slot) or ``leader_stale`` flag set to 1. Every
+    link delivers at reset. ``probability = 0`` is off (the layout then has no stale
+    fields).
+    """
+
+    probability: float = 0.0
+    leader: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "probability", probability("PacketLoss", "probability", self.probability))
+        if not isinstance(self.leader, bool):
+            raise TypeError("PacketLoss.leader must be True or False")
+
+    @property
+    def enabled(self) -> bool:
+        return self.probability > 0
+
+
+class Channel:
+    """Per-env received signals of every follower, updated once per control step.
+
+    Shapes: B envs, m followers, K neighbour slots, n joints. After :meth:`reset` or
+    :meth:`update` the attributes hold what the followers observe:
+    ``own_q``, ``own_qd`` (B, m, n); ``nbr_q``, ``nbr_qd`` (B, m, K, n) (padding slots
+    hold the follower's own state: the core masks them); ``leader`` a (q0, q̇0, q̈0)
+    triple of (B, m, n) arrays, or None when the leader link is perfect;
+    ``nbr_stale`` (B, m, K) and ``leader_stale`` (B, m) as 0/1 floats, or None without
+    loss.
+
+    Args:
+        noise, delay, loss: the options.
+        num_envs: B.
+        nbr_index: (m, K) neighbour of each slot.
+        n_dof: n.
+        leader: the leader trajectory (evaluated at delayed times).
+        dt: control period, s.
+        speed_bound: noisy velocities are clipped to ±this (rad/s) so observations
+            stay inside the observation space.
+    """
+
+    def __init__(
+        self,
+        noise: MeasurementNoise,
+        delay: CommDelay,
+        loss: PacketLoss,
+        num_envs: int,
+        nbr_index: IntArray,
+        n_dof: int,
+        leader: LeaderTrajectory,
+        dt: float,
+        speed_bound: float,
+    ) -> None:
+        self.noise, self.delay, self.loss = noise, delay, loss
+        self.nbr_index = nbr_index
+        self.leader_traj, self.dt, self.speed_bound = leader, dt, speed_bound
+        B, (m, K), n = num_envs, nbr_index.shape, n_dof
+        self._all = np.arange(B)
+        self.ring = delay.longest + 1  # R slots: the states of steps s−R+1 … s
+        if delay.enabled:
+            self.hist_q = np.zeros((B, self.ring, m, n))
+            self.hist_qd = np.zeros((B, self.ring, m, n))
+            self.nbr_delay = np.full((B, m, K), delay.steps, dtype=np.int64)  # [steps]
+            self.leader_delay = np.full((B, m), delay.steps if delay.leader else 0, dtype=np.int64)
+        self.own_q = np.zeros((B, m, n))
+        self.own_qd = np.zeros((B, m, n))
+        self.nbr_q = np.zeros((B, m, K, n))
+        self.nbr_qd = np.zeros((B, m, K, n))
+        self._leader_link = (delay.enabled and delay.leader) or (loss.enabled and loss.leader)
+        self.leader: Leader | None = (
+            (np.zeros((B, m, n)), np.zeros((B, m, n)), np.zeros((B, m, n))) if self._leader_link else None
+        )
+        self.nbr_stale = np.zeros((B, m, K)) if loss.enabled else None
+        self.leader_stale = np.zeros((B, m)) if loss.enabled else None
+
+    # ------------------------------------------------------------------ API
+
+    def reset(self, idx: IntArray, q: FloatArray, qd: FloatArray, rng: np.random.Generator) -> None:
+        """Start envs ``idx`` afresh from their state in ``q``, ``qd`` (B, m, n): the
+        delay buffer is filled with it, new random delays are drawn, every link delivers."""
+        if self.delay.enabled:
+            self.hist_q[idx] = q[idx][:, None]
+            self.hist_qd[idx] = qd[idx][:, None]
+            if self.delay.random:
+                lo, hi = self.delay.steps, self.delay.max_steps + 1
+                self.nbr_delay[idx] = rng.integers(lo, hi, size=self.nbr_delay[idx].shape)
+                if self.delay.leader:
+                    self.leader_delay[idx] = rng.integers(lo, hi, size=self.leader_delay[idx].shape)
+        self._receive(idx, q, qd, np.zeros(len(idx), dtype=np.int64), rng, lossless=True)
+
+    def update(self, q: FloatArray, qd: FloatArray, steps: IntArray, rng: np.random.Generator) -> None:
+        """Send and receive one step's packets for every env; ``steps`` (B,) is the
+        control step each env has just reached (its time is steps·dt)."""
+        if self.delay.enabled:
+            slot = steps % self.ring
+            self.hist_q[self._all, slot] = q
+            self.hist_qd[self._all, slot] = qd
+        self._receive(self._all, q, qd, steps, rng, lossless=False)
+
+    # ------------------------------------------------------------------ internals
+
+    def _receive(
+        self,
+        idx: IntArray,
+        q: FloatArray,
+        qd: FloatArray,
+        steps: IntArray,
+        rng: np.random.Generator,
+        lossless: bool,
+    ) -> None:
+        nq, nqd = self._sent_neighbours(idx, q, qd, steps)
+        lead = self._sent_leader(idx, steps) if self._leader_link else None
+        noise = self.noise
+        if noise.nbr_q > 0:
+            nq = nq + rng.normal(0.0, noise.nbr_q, nq.shape)
+        if noise.nbr_qd > 0:
+            nqd = np.clip(nqd + rng.normal(0.0, noise.nbr_qd, nqd.shape), -self.speed_bound, self.speed_bound)
+        if self.loss.enabled and not lossless:
+            p = self.loss.probability
+            got = rng.random(nq.shape[:3]) >= p  # (k, m, K)
+            keep = ~got[..., None]
+            nq = np.where(keep, self.nbr_q[idx], nq)
+            nqd = np.where(keep, self.nbr_qd[idx], nqd)
+            self.nbr_stale[idx] = keep[..., 0]
+            if lead is not None:
+                got_l = rng.random(nq.shape[:2]) >= p if self.loss.leader else np.ones(nq.shape[:2], bool)
+                keep_l = ~got_l[..., None]
+                lead = tuple(
+                    np.where(keep_l, held[idx], new) for held, new in zip(self.leader, lead, strict=True)
+                )
+                self.leader_stale[idx] = keep_l[..., 0]
+        elif self.loss.enabled:
+            self.nbr_stale[idx] = 0.0
+            self.leader_stale[idx] = 0.0
+        self.nbr_q[idx], self.nbr_qd[idx] = nq, nqd
+        if lead is not None:
+            for held, new in zip(self.leader, lead, strict=True):
+                held[idx] = new
+        own_q, own_qd = q[idx], qd[idx]
+        if noise.own_q > 0:
+            own_q = own_q + rng.normal(0.0, noise.own_q, own_q.shape)
+        if noise.own_qd > 0:
+            own_qd = np.clip(
+                own_qd + rng.normal(0.0, noise.own_qd, own_qd.shape), -self.speed_bound, self.speed_bound
+            )
+        self.own_q[idx], self.own_qd[idx] = own_q, own_qd
+
+    def _sent_neighbours(
+        self, idx: IntArray, q: FloatArray, qd: FloatArray, steps: IntArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """The neighbour states each link delivers now, (k, m, K, n): sent d steps ago."""
+        if not self.delay.enabled:
+            return q[idx][:, self.nbr_index], qd[idx][:, self.nbr_index]
+        # steps − d < 0 lands on slots still holding the initial state (filled at reset)
+        slot = (steps[:, None, None] - self.nbr_delay[idx]) % self.ring  # (k, m, K)
+        env = idx[:, None, None]
+        return self.hist_q[env, slot, self.nbr_index], self.hist_qd[env, slot, self.nbr_index]
+
+    def _sent_leader(self, idx: IntArray, steps: IntArray) -> Leader:
+        """(q0, q̇0, q̈0) each follower's leader link delivers now, each (k, m, n)."""
+        k, m = len(idx), self.nbr_index.shape[0]
+        if self.delay.enabled:
+            sent = np.maximum(steps[:, None] - self.leader_delay[idx], 0)  # (k, m) [steps]
+        else:
+            sent = np.broadcast_to(steps[:, None], (k, m))
+        values = self.leader_traj.evaluate((sent * self.dt).ravel())
+        return tuple(v.reshape(k, m, -1) for v in values)  # type: ignore[return-value]
+
+
+def make_channel(scenario: Scenario, num_envs: int, nbr_index: IntArray) -> Channel | None:
+    """The scenario's channel, or None when noise, delay and loss are all off."""
+    noise, delay, loss = scenario.noise, scenario.delay, scenario.loss
+    if not (noise.enabled or delay.enabled or loss.enabled):
+        return None
+    return Channel(
+        noise,
+        delay,
+        loss,
+        num_envs,
+        nbr_index,
+        scenario.n_dof,
+        scenario.leader,
+        scenario.dt,
+        scenario.speed_bound,
+    )
