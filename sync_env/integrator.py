@@ -1,11 +1,26 @@
-"""Fixed-step RK4 under a zero-order hold on the torque (pure functions)."""
+"""Fixed-step RK4 under a zero-order hold on the torque (pure functions).
+
+Two forms of the same classical RK4 step:
+
+- :func:`rk4_zoh` works for any :class:`~sync_env.robot.LagrangianModel` on joint arrays
+  (B, m, n), through ``model.forward_dynamics``.
+- :func:`rk4_two_link` is the two-link arm's step written elementwise (one joint
+  component per argument) on top of :func:`sync_env.robot.two_link_accel`. The same
+  Python function runs on numpy arrays (every arm at once) and, compiled by numba,
+  on scalars inside the per-arm loop of :mod:`sync_env.kernels`. It performs the
+  same floating-point operations in the same order as :func:`rk4_zoh`, so the two
+  agree bit for bit (tests/test_vector_env.py checks it).
+"""
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sync_env.robot import LagrangianModel
+from sync_env.robot import LagrangianModel, TwoLinkArm, two_link_accel
 
 FloatArray = NDArray[np.float64]
 
@@ -41,3 +56,56 @@ def rk4_zoh(
         q = q + (h / 6.0) * (k1q + 2.0 * k2q + 2.0 * k3q + k4q)
         qd = qd + (h / 6.0) * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
     return q, qd
+
+
+def rk4_two_link(q1, q2, qd1, qd2, tau1, tau2, m1, m2, l1, l2, g0, h, substeps):  # type: ignore[no-untyped-def]
+    """``substeps`` RK4 steps of ``h`` s of one two-link arm, elementwise.
+
+    Arguments are joint components (scalars, or arrays that broadcast together):
+    angles rad, velocities rad/s, torques N·m (held), parameters as in
+    :class:`~sync_env.robot.TwoLinkParams`. Returns (q1, q2, q̇1, q̇2) after
+    ``substeps``·h s. The stage order is that of :func:`rk4_zoh`.
+    """
+    for _ in range(substeps):
+        k1v1, k1v2 = two_link_accel(q1, q2, qd1, qd2, tau1, tau2, m1, m2, l1, l2, g0)
+        k2q1 = qd1 + 0.5 * h * k1v1
+        k2q2 = qd2 + 0.5 * h * k1v2
+        k2v1, k2v2 = two_link_accel(
+            q1 + 0.5 * h * qd1, q2 + 0.5 * h * qd2, k2q1, k2q2, tau1, tau2, m1, m2, l1, l2, g0
+        )
+        k3q1 = qd1 + 0.5 * h * k2v1
+        k3q2 = qd2 + 0.5 * h * k2v2
+        k3v1, k3v2 = two_link_accel(
+            q1 + 0.5 * h * k2q1, q2 + 0.5 * h * k2q2, k3q1, k3q2, tau1, tau2, m1, m2, l1, l2, g0
+        )
+        k4q1 = qd1 + h * k3v1
+        k4q2 = qd2 + h * k3v2
+        k4v1, k4v2 = two_link_accel(q1 + h * k3q1, q2 + h * k3q2, k4q1, k4q2, tau1, tau2, m1, m2, l1, l2, g0)
+        q1 = q1 + (h / 6.0) * (qd1 + 2.0 * k2q1 + 2.0 * k3q1 + k4q1)
+        q2 = q2 + (h / 6.0) * (qd2 + 2.0 * k2q2 + 2.0 * k3q2 + k4q2)
+        qd1 = qd1 + (h / 6.0) * (k1v1 + 2.0 * k2v1 + 2.0 * k3v1 + k4v1)
+        qd2 = qd2 + (h / 6.0) * (k1v2 + 2.0 * k2v2 + 2.0 * k3v2 + k4v2)
+    return q1, q2, qd1, qd2
+
+
+def rk4_two_link_arrays(
+    q: FloatArray, qd: FloatArray, tau: FloatArray, params: FloatArray, dt: float, substeps: int
+) -> tuple[FloatArray, FloatArray]:
+    """:func:`rk4_two_link` on whole batches: q, q̇, τ (B, m, 2); params (m, 5) or (B, m, 5).
+
+    The numpy form of the fused kernel; same result as ``rk4_zoh(TWO_LINK_ARM, …)``.
+    """
+    p = [params[..., k] for k in range(5)]
+    q1, q2, qd1, qd2 = rk4_two_link(
+        q[..., 0], q[..., 1], qd[..., 0], qd[..., 1], tau[..., 0], tau[..., 1], *p, dt / substeps, substeps
+    )
+    q_new = np.empty(np.broadcast_shapes(q.shape, qd.shape, tau.shape))
+    qd_new = np.empty_like(q_new)
+    q_new[..., 0], q_new[..., 1], qd_new[..., 0], qd_new[..., 1] = q1, q2, qd1, qd2
+    return q_new, qd_new
+
+
+def elementwise_rk4(model: LagrangianModel) -> Callable[..., Any] | None:
+    """The elementwise RK4 step of ``model`` when it has one (exactly the two-link arm;
+    a wrapped model, e.g. with friction, goes through :func:`rk4_zoh`)."""
+    return rk4_two_link if type(model) is TwoLinkArm else None

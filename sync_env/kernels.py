@@ -1,0 +1,291 @@
+"""Optional numba kernels: the core's per-step work as one compiled loop per stage.
+
+At the batch sizes of a PettingZoo env (3 arms) numpy spends its time in per-call
+overhead, about a microsecond for each of the ~150 small array operations of a step;
+at 4096 envs it spends it in memory traffic, one temporary array per operation.
+Each kernel below is a plain loop over (env, follower) that does a stage's arithmetic
+in registers and writes its result once.
+
+One implementation of the physics: the integration kernel calls
+:func:`sync_env.integrator.rk4_two_link`, which calls
+:func:`sync_env.robot.two_link_accel`; numba compiles those same Python functions
+(``register_jitable``), and the numpy path of the core runs them un-compiled on whole
+arrays. The observation and reward kernels are loops over the same formulas as the
+numpy functions :func:`sync_env.observation.build_observations` and
+:func:`sync_env.reward.reward_terms`, in the same order of operations;
+tests/test_vector_env.py checks that both paths agree bit for bit.
+
+The JIT is optional. :func:`load` returns ``None`` (and the core uses numpy) when numba
+is not installed, or ``SYNC_ENV_DISABLE_JIT=1`` or ``NUMBA_DISABLE_JIT=1`` is set.
+Compiled code is cached on disk (numba's ``cache=True``); the cache is keyed on the
+contents of every source file the kernels compile in (this file, integrator.py,
+robot.py), so editing the dynamics can never leave a stale compiled copy in use.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import inspect
+import os
+import time
+from dataclasses import dataclass
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from sync_env import integrator, robot
+
+DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
+
+# Modules whose functions are compiled into the kernels: their sources key the cache.
+_INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot)
+_INLINED_FUNCTIONS = (robot.two_link_terms, robot.two_link_accel, integrator.rk4_two_link)
+
+
+def _flag(name: str) -> bool:
+    return os.environ.get(name, "").strip().lower() not in ("", "0", "false", "no")
+
+
+def jit_unavailable_reason() -> str | None:
+    """Why the kernels cannot be used here, or None when they can."""
+    if _flag(DISABLE_ENV):
+        return f"{DISABLE_ENV} is set"
+    if _flag("NUMBA_DISABLE_JIT"):
+        return "NUMBA_DISABLE_JIT is set"
+    try:
+        import numba
+    except ImportError:
+        return "numba is not installed (pip install 'sync-env[fast]')"
+    if numba.config.DISABLE_JIT:
+        return "numba's JIT is disabled (numba.config.DISABLE_JIT)"
+    return None
+
+
+# ----------------------------------------------------------------------------- kernels
+# Plain Python loops; ``load`` compiles them. Shapes: B envs, m followers, n joints,
+# K neighbour slots. Arrays whose leading axis has length 1 are shared by every env.
+
+
+def integrate_two_link(q, qd, tau, params, h, substeps, q_out, qd_out):  # type: ignore[no-untyped-def]
+    """RK4 of every arm: q, q̇, τ (B, m, 2); params (1 or B, m, 5); writes q_out, q̇_out."""
+    shared = params.shape[0] == 1
+    for b in range(q.shape[0]):
+        p = params[0] if shared else params[b]
+        for i in range(q.shape[1]):
+            q1, q2, qd1, qd2 = integrator.rk4_two_link(
+                q[b, i, 0],
+                q[b, i, 1],
+                qd[b, i, 0],
+                qd[b, i, 1],
+                tau[b, i, 0],
+                tau[b, i, 1],
+                p[i, 0],
+                p[i, 1],
+                p[i, 2],
+                p[i, 3],
+                p[i, 4],
+                h,
+                substeps,
+            )
+            q_out[b, i, 0] = q1
+            q_out[b, i, 1] = q2
+            qd_out[b, i, 0] = qd1
+            qd_out[b, i, 1] = qd2
+
+
+def clip_torque(tau, limit, applied, clipped):  # type: ignore[no-untyped-def]
+    """applied = clip(τ, −limit, limit), (B, m, n); clipped (B, m): some joint was clipped."""
+    for b in range(tau.shape[0]):
+        for i in range(tau.shape[1]):
+            hit = False
+            for j in range(tau.shape[2]):
+                x = tau[b, i, j]
+                y = min(max(x, -limit), limit)
+                applied[b, i, j] = y
+                hit = hit or y != x
+            clipped[b, i] = hit
+
+
+def diverged(q, qd, speed_bound, position_bound, out):  # type: ignore[no-untyped-def]
+    """out[b] = some |q| > position_bound or |q̇| > speed_bound or non-finite, in env b."""
+    for b in range(q.shape[0]):
+        bad = False
+        for i in range(q.shape[1]):
+            for j in range(q.shape[2]):
+                # written as "not within" so that NaN counts as diverged
+                bad = bad or not (abs(q[b, i, j]) <= position_bound) or not (abs(qd[b, i, j]) <= speed_bound)
+        out[b] = bad
+
+
+def observations(  # type: ignore[no-untyped-def]
+    q, qd, nbr_index, nbr_mask, q0, qd0, qdd0, leader_mask, leader_gain, nbr_weight, starts, out
+):
+    """Every agent's observation, gathered straight from the true state, into ``out``.
+
+    q, q̇ (B, m, n); nbr_index, nbr_mask, nbr_weight (m, K); q0, q̇0, q̈0 (B, n);
+    leader_mask (m, 3); leader_gain (m,); ``starts`` the start of each field of
+    :class:`~sync_env.observation.ObservationLayout` in its order; out (B, m, dim).
+    Same values as gathering ``q[:, nbr_index] * nbr_mask`` and calling
+    :func:`~sync_env.observation.build_observations`.
+    """
+    n, K = q.shape[2], nbr_index.shape[1]
+    s_q, s_qd, s_l0, s_l1, s_l2, s_lm, s_lg, s_nq, s_nqd, s_nw, s_nm = (
+        starts[0],
+        starts[1],
+        starts[2],
+        starts[3],
+        starts[4],
+        starts[5],
+        starts[6],
+        starts[7],
+        starts[8],
+        starts[9],
+        starts[10],
+    )
+    for b in range(q.shape[0]):
+        for i in range(q.shape[1]):
+            o = out[b, i]
+            for c in range(n):
+                o[s_q + c] = q[b, i, c]
+                o[s_qd + c] = qd[b, i, c]
+                o[s_l0 + c] = q0[b, c] * leader_mask[i, 0]
+                o[s_l1 + c] = qd0[b, c] * leader_mask[i, 1]
+                o[s_l2 + c] = qdd0[b, c] * leader_mask[i, 2]
+            for c in range(3):
+                o[s_lm + c] = leader_mask[i, c]
+            o[s_lg] = leader_gain[i]
+            for k in range(K):
+                j, w = nbr_index[i, k], nbr_mask[i, k]
+                for c in range(n):
+                    o[s_nq + k * n + c] = q[b, j, c] * w
+                    o[s_nqd + k * n + c] = qd[b, j, c] * w
+                o[s_nw + k] = nbr_weight[i, k]
+                o[s_nm + k] = w
+
+
+def rewards(q, q0, tau, nbr_index, nbr_weight, w_track, w_sync, w_effort, out):  # type: ignore[no-untyped-def]
+    """out[0..3] = tracking, sync, effort terms and their total, each (B, m).
+
+    q (B, m, n) rad; q0 (B, n) rad; τ (B, m, n) N·m; nbr_index, nbr_weight (m, K).
+    Same formulas and order as :func:`sync_env.reward.reward_terms` and
+    :func:`~sync_env.reward.total_reward`.
+    """
+    n, K = q.shape[2], nbr_index.shape[1]
+    for b in range(q.shape[0]):
+        for i in range(q.shape[1]):
+            track = 0.0
+            effort = 0.0
+            for c in range(n):
+                d = q[b, i, c] - q0[b, c]
+                track += d * d
+                effort += tau[b, i, c] * tau[b, i, c]
+            sync = 0.0
+            for k in range(K):
+                j = nbr_index[i, k]
+                dist = 0.0
+                for c in range(n):
+                    d = q[b, i, c] - q[b, j, c]
+                    dist += d * d
+                sync += nbr_weight[i, k] * dist
+            t = -w_track * track
+            s = -w_sync * sync
+            e = -w_effort * effort
+            out[0, b, i] = t
+            out[1, b, i] = s
+            out[2, b, i] = e
+            out[3, b, i] = (t + s) + e
+
+
+_KERNELS = ("integrate_two_link", "clip_torque", "diverged", "observations", "rewards")
+
+
+# ----------------------------------------------------------------------------- compile
+
+
+@dataclass(frozen=True)
+class Kernels:
+    """The compiled kernels (numba dispatchers with the signatures above)."""
+
+    integrate_two_link: Any
+    clip_torque: Any
+    diverged: Any
+    observations: Any
+    rewards: Any
+    cache: str  # "disk" or why compiled code is not cached
+
+
+def sources_digest() -> str:
+    """sha256 over the sources compiled into the kernels (the disk cache's key)."""
+    digest = hashlib.sha256()
+    for module in (*_INLINED_MODULES, inspect.getmodule(sources_digest)):
+        with open(inspect.getfile(module), "rb") as f:  # type: ignore[arg-type]
+            digest.update(f.read())
+    return digest.hexdigest()
+
+
+def _cache_class(numba: Any) -> Any:
+    """numba's per-function disk cache, with the source stamp replaced by
+    :func:`sources_digest` (numba's own stamp covers only this file, so an edit of
+    robot.py would otherwise keep serving the old compiled dynamics)."""
+    from numba.core import caching
+
+    stamp = sources_digest()
+
+    def stamped(base: type) -> type:
+        return type(f"SyncEnv{base.__name__}", (base,), {"get_source_stamp": lambda self: stamp})
+
+    locators = [
+        stamped(c)
+        for c in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator, caching.UserWideCacheLocator)
+    ]
+    impl = type("SyncEnvCacheImpl", (caching.CompileResultCacheImpl,), {"_locator_classes": locators})
+    return type("SyncEnvFunctionCache", (caching.FunctionCache,), {"_impl_class": impl})
+
+
+@functools.cache
+def load() -> Kernels | None:
+    """Compile-on-first-call dispatchers for every kernel, or None without the JIT."""
+    if jit_unavailable_reason() is not None:
+        return None
+    import numba
+    from numba.extending import register_jitable
+
+    for fn in _INLINED_FUNCTIONS:
+        register_jitable(fn)
+    try:
+        cache_cls = _cache_class(numba)
+        cache = "disk"
+    except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
+        cache_cls, cache = None, f"no disk cache ({type(exc).__name__}: {exc})"
+    compiled = {}
+    for name in _KERNELS:
+        dispatcher = numba.njit(cache=False, nogil=True)(globals()[name])
+        if cache_cls is not None:
+            try:
+                dispatcher._cache = cache_cls(dispatcher.py_func)
+            except (OSError, RuntimeError) as exc:  # no writable cache directory
+                cache = f"no disk cache ({exc})"
+        compiled[name] = dispatcher
+    return Kernels(**compiled, cache=cache)
+
+
+def warm_up() -> float:
+    """Compile (or load from the disk cache) every kernel on exactly the argument types
+    the core passes, by stepping a small core for each observation dtype; returns the
+    seconds it took (0.0 without the JIT)."""
+    if load() is None:
+        return 0.0
+    from sync_env.core import SyncCore
+    from sync_env.scenario import make_scenario
+
+    start = time.perf_counter()
+    for dtype in (np.float32, np.float64):
+        core = SyncCore(make_scenario("paper"), num_envs=1, obs_dtype=dtype)
+        core.reset()
+        core.step(np.zeros((1, core.m, core.n)))
+    return time.perf_counter() - start
+
+
+__all__ = ["DISABLE_ENV", "Kernels", "jit_unavailable_reason", "load", "sources_digest", "warm_up"]
