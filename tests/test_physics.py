@@ -187,6 +187,27 @@ def test_core_with_b_envs_equals_b_cores_of_one(rng: np.random.Generator) -> Non
             assert res.terminated[b] == one.terminated[0] and res.truncated[b] == one.truncated[0]
 
 
+def test_masked_reset_touches_only_the_masked_envs(rng: np.random.Generator) -> None:
+    core = SyncCore(make_scenario("rl"), num_envs=4)
+    core.reset(seed=0)
+    for _ in range(20):
+        core.step(rng.uniform(-20, 20, (4, 3, 2)))
+    q, qd, t = core.q.copy(), core.qd.copy(), core.t.copy()
+    mask = np.array([False, True, False, True])
+    obs = core.reset(mask=mask)
+    keep = ~mask
+    np.testing.assert_array_equal(core.q[keep], q[keep])
+    np.testing.assert_array_equal(core.qd[keep], qd[keep])
+    np.testing.assert_array_equal(core.t[keep], t[keep])
+    np.testing.assert_array_equal(core.t[mask], 0.0)
+    np.testing.assert_array_equal(core.steps[mask], 0)
+    assert np.abs(core.q[mask]).max() <= core.scenario.initial.q_spread  # a fresh random start
+    assert not np.array_equal(core.q[1], core.q[3])  # each env draws its own start
+    np.testing.assert_array_equal(obs, core.observe())
+    core.reset(mask=np.zeros(4, bool))  # an empty mask changes nothing
+    np.testing.assert_array_equal(core.q[keep], q[keep])
+
+
 # ----------------------------------------------------------------------------- energy
 
 
