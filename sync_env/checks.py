@@ -6,9 +6,13 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 
 def is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
 
 
 def finite_nonneg(owner: str, name: str, value: Any, unit: str = "") -> float:
@@ -38,6 +42,8 @@ def finite_tuple(
 ) -> tuple[float, ...]:
     """A scalar or a sequence of finite numbers, as a tuple (a scalar becomes a 1-tuple)."""
     items = (value,) if is_number(value) else value
+    if isinstance(items, np.ndarray) and items.ndim == 1:
+        items = items.tolist()
     if not isinstance(items, Sequence) or isinstance(items, str) or len(items) == 0:
         raise ValueError(f"{owner}.{name} must be a number or a list of numbers{_unit(unit)}, got {value!r}")
     out = []
