@@ -109,7 +109,7 @@ def test_noise_is_reproducible_with_the_seed_and_does_not_touch_the_plant() -> N
 
 @pytest.mark.parametrize("d", [1, 3, 7])
 def test_delay_of_d_steps_shifts_received_data_by_exactly_d_steps(d: int) -> None:
-    core_t, obs_true, _, _ = rollout(paper())
+    _, obs_true, _, _ = rollout(paper())
     core, obs, _, _ = rollout(paper(delay=CommDelay(steps=d)))
     get = core.layout.get
     for name in ("nbr_q", "nbr_qd", "leader_q", "leader_qd", "leader_qdd"):
@@ -133,7 +133,7 @@ def test_random_delay_is_per_link_and_each_link_is_shifted_by_its_own_delay() ->
     sc = paper(
         graph=graph.random_connected(8, seed=2, average_degree=3.0), delay=CommDelay(steps=1, max_steps=6)
     )
-    core_t, obs_true, _, _ = rollout(sc.replace(delay=CommDelay()), B=3)
+    _, obs_true, _, _ = rollout(sc.replace(delay=CommDelay()), B=3)
     core, obs, _, _ = rollout(sc, B=3)
     delays = core.channel.nbr_delay  # (B, m, K), drawn at reset
     real = np.broadcast_to(core.nbr_mask.astype(bool), delays.shape)
