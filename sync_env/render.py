@@ -73,11 +73,11 @@ class ArmRenderer:
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_title(f"t = {core.t[0]:.3f} s   (dashed: leader pose)")
+        ax.legend(loc="upper right", fontsize="small", ncol=min(core.m, 4))
         if self.human:
             self.fig.canvas.draw_idle()
             self._plt.pause(1e-3)
             return None
-        self.fig.canvas.draw() if hasattr(self.fig.canvas, "draw") else None
         from matplotlib.backends.backend_agg import FigureCanvasAgg
 
         canvas = FigureCanvasAgg(self.fig)

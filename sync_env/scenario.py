@@ -29,6 +29,11 @@ FloatArray = NDArray[np.float64]
 PositionBroadcast = Literal["pinned", "all", "none"]
 
 
+def _is_real(value: object) -> bool:
+    """A real number, not a bool (True would silently mean 1 s)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
 def _finite_nonneg(owner: str, name: str, value: float) -> None:
     if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
         raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
@@ -227,7 +232,7 @@ class Scenario:
                 f"the leader has {self.leader.n_dof} joints but {self.model.name} has {self.model.n_dof}"
             )
         self.initial.centres(self.num_followers, self.model.n_dof)
-        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
+        if not (_is_real(self.dt) and math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"Scenario.dt must be a positive number of seconds, got {self.dt!r}")
         if not isinstance(self.substeps, int) or isinstance(self.substeps, bool) or self.substeps < 1:
             raise ValueError(f"Scenario.substeps must be an integer >= 1, got {self.substeps!r}")
@@ -239,13 +244,16 @@ class Scenario:
                 f"dt = {self.dt} s, got {self.horizon!r}"
             )
         if self.torque_limit is not None and not (
-            isinstance(self.torque_limit, (int, float)) and self.torque_limit > 0
+            _is_real(self.torque_limit) and math.isfinite(self.torque_limit) and self.torque_limit > 0
         ):
             raise ValueError(
-                f"Scenario.torque_limit must be > 0 N·m or None (unlimited), got {self.torque_limit!r}"
+                f"Scenario.torque_limit must be a finite number > 0 N·m or None (unlimited), "
+                f"got {self.torque_limit!r}"
             )
-        if not (isinstance(self.speed_bound, (int, float)) and self.speed_bound > 0):
-            raise ValueError(f"Scenario.speed_bound must be > 0 rad/s, got {self.speed_bound!r}")
+        if not (_is_real(self.speed_bound) and math.isfinite(self.speed_bound) and self.speed_bound > 0):
+            raise ValueError(
+                f"Scenario.speed_bound must be a finite number > 0 rad/s, got {self.speed_bound!r}"
+            )
         for name, cls in (
             ("reward", RewardWeights),
             ("broadcast", Broadcast),
