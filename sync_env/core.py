@@ -14,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from sync_env import kernels
 from sync_env.channel import make_channel
-from sync_env.integrator import rk4_zoh
+from sync_env.integrator import elementwise_rk4, rk4_two_link_arrays, rk4_zoh
 from sync_env.observation import ObservationLayout, build_observations
 from sync_env.perturbations import FrictionModel, disturbance_torque
-from sync_env.reward import reward_terms, total_reward
+from sync_env.reward import REWARD_TERMS, reward_terms, total_reward
 from sync_env.scenario import Scenario
 from sync_env.topology import Topology
 
@@ -70,6 +71,36 @@ def leader_mask(scenario: Scenario, pinning: FloatArray | None = None) -> FloatA
     return mask
 
 
+LEADER_TABLE_MAX_ROWS = 1 << 20
+"""Episodes of up to this many control steps get the leader precomputed at every step."""
+
+
+def leader_table(scenario: Scenario) -> FloatArray | None:
+    """(3, max_steps + 1, n): (q0, q̇0, q̈0) at every control instant k·dt of an episode,
+    evaluated once (None for episodes longer than LEADER_TABLE_MAX_ROWS steps). The
+    same times as the core's t = steps·dt, so the values are the ones evaluate gives."""
+    if scenario.max_steps + 1 > LEADER_TABLE_MAX_ROWS:
+        return None
+    table = np.stack(scenario.leader.evaluate(np.arange(scenario.max_steps + 1) * scenario.dt))
+    table.setflags(write=False)
+    return table
+
+
+def select_kernels(backend: str) -> kernels.Kernels | None:
+    """The compiled kernels for ``backend`` "numba", None for "numpy"; "auto" takes
+    numba when it is installed and not disabled (see :mod:`sync_env.kernels`)."""
+    if backend not in ("auto", "numba", "numpy"):
+        raise ValueError(f"backend must be 'auto', 'numba' or 'numpy', got {backend!r}")
+    if backend == "numpy":
+        return None
+    reason = kernels.jit_unavailable_reason()
+    if reason is not None:
+        if backend == "numba":
+            raise RuntimeError(f"backend 'numba' is not available: {reason}")
+        return None
+    return kernels.load()
+
+
 def topology(scenario: Scenario) -> Topology | None:
     """The scenario's switching topology in slot form, or None for a fixed graph."""
     return None if scenario.topology is None else Topology(scenario.graph, scenario.topology, scenario.dt)
@@ -97,9 +128,13 @@ class SyncCore:
         scenario: the experiment.
         num_envs: B, how many independent networks step together.
         obs_dtype: dtype of the observations (float32 default); physics is float64.
+        backend: "auto" (default: the numba kernels of :mod:`sync_env.kernels` when
+            available, else numpy), "numba" or "numpy". Both give the same numbers.
     """
 
-    def __init__(self, scenario: Scenario, num_envs: int = 1, obs_dtype: type = np.float32) -> None:
+    def __init__(
+        self, scenario: Scenario, num_envs: int = 1, obs_dtype: type = np.float32, backend: str = "auto"
+    ) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if np.dtype(obs_dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
@@ -132,6 +167,16 @@ class SyncCore:
         self.steps = np.zeros(B, dtype=np.int64)
         self.rng = np.random.default_rng()
         self._obs = np.zeros((B, m, self.layout.dim))
+        self._kernels = select_kernels(backend)
+        self.backend = "numpy" if self._kernels is None else "numba"
+        # the plain arm has a fused elementwise RK4 step; a wrapped plant (friction) does not
+        self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
+        self._leader_table = leader_table(scenario)
+        # the fixed graph with a leading env axis of 1, as the kernels take it
+        self._graph = (self.nbr_weight[None], self.nbr_mask[None], self.pinning[None], self.leader_mask[None])
+        self._obs_starts = np.array(
+            [self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS], dtype=np.int64
+        )
 
     # ------------------------------------------------------------------ reset
 
@@ -217,19 +262,13 @@ class SyncCore:
     def step(self, tau: FloatArray) -> StepResult:
         """Apply torques (B, m, n) in N·m for one control period and return the result."""
         tau = self.check_action(tau)
-        if self.torque_limit is not None:
-            applied = np.clip(tau, -self.torque_limit, self.torque_limit)
-            clipped = np.any(applied != tau, axis=-1)
-        else:
-            applied, clipped = tau, np.zeros((self.num_envs, self.m), dtype=bool)
+        applied, clipped = self._clip(tau)
         sc = self.scenario
         plant_tau = applied
         if sc.disturbances:  # external torques add to the (clipped) actuator torque
             plant_tau = applied + disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
         with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
-            self.q, self.qd = rk4_zoh(
-                self.plant_model, self.q, self.qd, plant_tau, self.plant_params, sc.dt, sc.substeps
-            )
+            self.q, self.qd = self._integrate(plant_tau)
         self.steps += 1
         self.t = self.steps * sc.dt  # no accumulated round-off in t
         diverged = self._diverged()
@@ -238,12 +277,12 @@ class SyncCore:
             self._sanitise(diverged)
         if self.channel is not None:
             self.channel.update(self.q, self.qd, self.steps, self.rng)
-        q0, _, _ = leader = sc.leader.evaluate(self.t)
+        q0, _, _ = leader = self.leader()
         weight = self.nbr_weight if self.topology is None else self._graph_now()[0]
-        terms = reward_terms(sc.reward, self.q, q0, applied, self.nbr_index, weight)
+        terms, reward = self._rewards(q0, applied, weight)
         return StepResult(
             obs=self._observe(leader),
-            reward=total_reward(terms),
+            reward=reward,
             reward_terms=terms,
             terminated=diverged,
             truncated=(self.steps >= sc.max_steps) & ~diverged,
@@ -252,7 +291,55 @@ class SyncCore:
             obs_clipped=obs_clipped,
         )
 
+    # Each stage below runs as one numba kernel when the backend is "numba" and as
+    # numpy array operations otherwise; both compute the same numbers.
+
+    def _clip(self, tau: FloatArray) -> tuple[FloatArray, BoolArray]:
+        """(applied torque (B, m, n) N·m, clipped (B, m)) under the torque limit."""
+        if self.torque_limit is None:
+            return tau, np.zeros((self.num_envs, self.m), dtype=bool)
+        if self._kernels is None:
+            applied = np.clip(tau, -self.torque_limit, self.torque_limit)
+            return applied, np.any(applied != tau, axis=-1)
+        applied = np.empty(tau.shape)
+        clipped = np.empty(tau.shape[:2], dtype=bool)
+        self._kernels.clip_torque(_plain(tau), float(self.torque_limit), applied, clipped)
+        return applied, clipped
+
+    def _integrate(self, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(q, q̇) after one control period under the held torque τ (B, m, n); new arrays."""
+        sc = self.scenario
+        if not self._fused_rk4:
+            return rk4_zoh(self.plant_model, self.q, self.qd, tau, self.plant_params, sc.dt, sc.substeps)
+        if self._kernels is None:
+            return rk4_two_link_arrays(self.q, self.qd, tau, self.plant_params, sc.dt, sc.substeps)
+        params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
+        q, qd = np.empty(self.q.shape), np.empty(self.qd.shape)
+        self._kernels.integrate_two_link(
+            self.q, self.qd, _plain(tau), _plain(params), sc.dt / sc.substeps, sc.substeps, q, qd
+        )
+        return q, qd
+
+    def _rewards(
+        self, q0: FloatArray, applied: FloatArray, weight: FloatArray
+    ) -> tuple[dict[str, FloatArray], FloatArray]:
+        """(reward terms, each (B, m), and their total (B, m)) at the current state."""
+        rw = self.scenario.reward
+        if self._kernels is None:
+            terms = reward_terms(rw, self.q, q0, applied, self.nbr_index, weight)
+            return terms, total_reward(terms)
+        out = np.empty((4, self.num_envs, self.m))
+        w = weight if weight.ndim == 3 else self._graph[0]
+        self._kernels.rewards(
+            self.q, q0, _plain(applied), self.nbr_index, w, rw.tracking, rw.sync, rw.effort, out
+        )
+        return dict(zip(REWARD_TERMS, out[:3], strict=True)), out[3]
+
     def _diverged(self) -> BoolArray:
+        if self._kernels is not None:
+            out = np.empty(self.num_envs, dtype=bool)
+            self._kernels.diverged(self.q, self.qd, self.scenario.speed_bound, self.position_bound, out)
+            return out
         speed = np.abs(self.qd).max(axis=(1, 2))
         angle = np.abs(self.q).max(axis=(1, 2))
         finite = np.isfinite(angle) & np.isfinite(speed)
@@ -270,6 +357,10 @@ class SyncCore:
 
     def leader(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(q0, q̇0, q̈0) at each env's current time, each (B, n)."""
+        table = self._leader_table
+        if table is not None and self.steps.max() < table.shape[1]:
+            q0, qd0, qdd0 = table[:, self.steps]
+            return q0, qd0, qdd0
         return self.scenario.leader.evaluate(self.t)
 
     def observe(self) -> FloatArray:
@@ -281,6 +372,22 @@ class SyncCore:
         if self.topology is not None:
             weight, mask, gain, lmask = self._graph_now()
         ch = self.channel
+        if ch is None and self._kernels is not None:
+            graph = self._graph if self.topology is None else (weight, mask, gain, lmask)
+            out = np.empty(self._obs.shape, dtype=self.obs_dtype)
+            self._kernels.observations(
+                self.q,
+                self.qd,
+                self.nbr_index,
+                graph[1],
+                *leader,
+                graph[3],
+                graph[2],
+                graph[0],
+                self._obs_starts,
+                out,
+            )
+            return out
         if ch is None:
             own_q, own_qd, stale = self.q, self.qd, None
             nbr_q, nbr_qd = self.q[:, self.nbr_index], self.qd[:, self.nbr_index]
@@ -328,3 +435,11 @@ class SyncCore:
     def energy(self) -> FloatArray:
         """Each follower's total mechanical energy, (B, m), J."""
         return self.model.energy(self.q, self.qd, self.plant_params)
+
+
+def _plain(a: FloatArray) -> FloatArray:
+    """``a`` as a writeable C-contiguous float64 array (a copy only when it is not one), so
+    each kernel is compiled for one array type."""
+    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
+        return a
+    return np.array(a, dtype=np.float64, order="C")

@@ -119,61 +119,72 @@ def diverged(q, qd, speed_bound, position_bound, out):  # type: ignore[no-untype
         out[b] = bad
 
 
+OBSERVATION_FIELDS = (
+    "own_q",
+    "own_qd",
+    "leader_q",
+    "leader_qd",
+    "leader_qdd",
+    "leader_mask",
+    "leader_gain",
+    "nbr_q",
+    "nbr_qd",
+    "nbr_weight",
+    "nbr_mask",
+)
+"""The fields :func:`observations` writes, in the order of its ``starts`` argument."""
+
+
 def observations(  # type: ignore[no-untyped-def]
     q, qd, nbr_index, nbr_mask, q0, qd0, qdd0, leader_mask, leader_gain, nbr_weight, starts, out
 ):
     """Every agent's observation, gathered straight from the true state, into ``out``.
 
-    q, q̇ (B, m, n); nbr_index, nbr_mask, nbr_weight (m, K); q0, q̇0, q̈0 (B, n);
-    leader_mask (m, 3); leader_gain (m,); ``starts`` the start of each field of
-    :class:`~sync_env.observation.ObservationLayout` in its order; out (B, m, dim).
-    Same values as gathering ``q[:, nbr_index] * nbr_mask`` and calling
+    q, q̇ (B, m, n); nbr_index (m, K); q0, q̇0, q̈0 (B, n); the graph's arrays have a
+    leading axis of 1 (fixed graph) or B (switching topology): nbr_mask, nbr_weight
+    (·, m, K), leader_mask (·, m, 3), leader_gain (·, m). ``starts`` holds the start of
+    each of OBSERVATION_FIELDS in the layout; out (B, m, dim). Same values as gathering
+    ``q[:, nbr_index] * nbr_mask`` and calling
     :func:`~sync_env.observation.build_observations`.
     """
     n, K = q.shape[2], nbr_index.shape[1]
-    s_q, s_qd, s_l0, s_l1, s_l2, s_lm, s_lg, s_nq, s_nqd, s_nw, s_nm = (
-        starts[0],
-        starts[1],
-        starts[2],
-        starts[3],
-        starts[4],
-        starts[5],
-        starts[6],
-        starts[7],
-        starts[8],
-        starts[9],
-        starts[10],
-    )
+    s_q, s_qd, s_l0, s_l1, s_l2 = starts[0], starts[1], starts[2], starts[3], starts[4]
+    s_lm, s_lg, s_nq, s_nqd, s_nw, s_nm = starts[5], starts[6], starts[7], starts[8], starts[9], starts[10]
+    shared = nbr_mask.shape[0] == 1
     for b in range(q.shape[0]):
+        g = 0 if shared else b
         for i in range(q.shape[1]):
             o = out[b, i]
+            lm = leader_mask[g, i]
             for c in range(n):
                 o[s_q + c] = q[b, i, c]
                 o[s_qd + c] = qd[b, i, c]
-                o[s_l0 + c] = q0[b, c] * leader_mask[i, 0]
-                o[s_l1 + c] = qd0[b, c] * leader_mask[i, 1]
-                o[s_l2 + c] = qdd0[b, c] * leader_mask[i, 2]
+                o[s_l0 + c] = q0[b, c] * lm[0]
+                o[s_l1 + c] = qd0[b, c] * lm[1]
+                o[s_l2 + c] = qdd0[b, c] * lm[2]
             for c in range(3):
-                o[s_lm + c] = leader_mask[i, c]
-            o[s_lg] = leader_gain[i]
+                o[s_lm + c] = lm[c]
+            o[s_lg] = leader_gain[g, i]
             for k in range(K):
-                j, w = nbr_index[i, k], nbr_mask[i, k]
+                j, w = nbr_index[i, k], nbr_mask[g, i, k]
                 for c in range(n):
                     o[s_nq + k * n + c] = q[b, j, c] * w
                     o[s_nqd + k * n + c] = qd[b, j, c] * w
-                o[s_nw + k] = nbr_weight[i, k]
+                o[s_nw + k] = nbr_weight[g, i, k]
                 o[s_nm + k] = w
 
 
 def rewards(q, q0, tau, nbr_index, nbr_weight, w_track, w_sync, w_effort, out):  # type: ignore[no-untyped-def]
     """out[0..3] = tracking, sync, effort terms and their total, each (B, m).
 
-    q (B, m, n) rad; q0 (B, n) rad; τ (B, m, n) N·m; nbr_index, nbr_weight (m, K).
-    Same formulas and order as :func:`sync_env.reward.reward_terms` and
-    :func:`~sync_env.reward.total_reward`.
+    q (B, m, n) rad; q0 (B, n) rad; τ (B, m, n) N·m; nbr_index (m, K); nbr_weight
+    (1 or B, m, K). Same formulas and order as :func:`sync_env.reward.reward_terms`
+    and :func:`~sync_env.reward.total_reward`.
     """
     n, K = q.shape[2], nbr_index.shape[1]
+    shared = nbr_weight.shape[0] == 1
     for b in range(q.shape[0]):
+        g = 0 if shared else b
         for i in range(q.shape[1]):
             track = 0.0
             effort = 0.0
@@ -188,7 +199,7 @@ def rewards(q, q0, tau, nbr_index, nbr_weight, w_track, w_sync, w_effort, out): 
                 for c in range(n):
                     d = q[b, i, c] - q[b, j, c]
                     dist += d * d
-                sync += nbr_weight[i, k] * dist
+                sync += nbr_weight[g, i, k] * dist
             t = -w_track * track
             s = -w_sync * sync
             e = -w_effort * effort
@@ -288,4 +299,12 @@ def warm_up() -> float:
     return time.perf_counter() - start
 
 
-__all__ = ["DISABLE_ENV", "Kernels", "jit_unavailable_reason", "load", "sources_digest", "warm_up"]
+__all__ = [
+    "DISABLE_ENV",
+    "OBSERVATION_FIELDS",
+    "Kernels",
+    "jit_unavailable_reason",
+    "load",
+    "sources_digest",
+    "warm_up",
+]
