@@ -1,0 +1,255 @@
+"""Stable-Baselines3 ``VecEnv`` adapter over the batched core, with parameter sharing.
+
+Every (network, learned follower) pair is one SB3 sub-env, so SB3 sees
+``num_envs × k`` sub-envs (k learned followers, all m by default) that share one policy.
+Sub-env ``b · k + j`` is follower ``learned[j]`` of network ``b``. The adapter is a thin
+front over :class:`sync_env.vector_env.SyncVectorEnv`: stepping, autoreset and the
+observations are the vector env's; the learned actions are mapped to torques by
+:class:`sync_env.single_agent.TeamActions` (plain, or residual on a scripted law), and
+the followers that are not learned run the scripted law.
+
+This module imports stable_baselines3; ``import sync_env`` does not import it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+from stable_baselines3.common.vec_env.base_vec_env import (
+    VecEnv,
+    VecEnvIndices,
+    VecEnvObs,
+    VecEnvStepReturn,
+)
+
+from sync_env.scenario import Scenario
+from sync_env.single_agent import TeamActions, TeamPolicy, learned_action_space
+from sync_env.vector_env import SyncVectorEnv
+
+FloatArray = NDArray[np.floating]
+
+
+@dataclass(frozen=True)
+class FollowerSlot:
+    """What one SB3 sub-env is: follower ``follower_index`` (agent ``agent``) of network ``env_index``."""
+
+    env_index: int
+    follower_index: int
+    agent: str
+
+
+class SyncSB3VecEnv(VecEnv):
+    """The networked-manipulator env as an SB3 ``VecEnv`` of num_envs × k sub-envs.
+
+    Args:
+        scenario: a preset name or a ``Scenario``.
+        num_envs: B, the number of networks simulated together.
+        learned: 0-based indices of the followers the SB3 policy drives (all by default).
+        scripted: batched team law ``(B, m, dim) -> (B, m, n)`` built for ``num_envs``
+            networks; it drives the other followers and is the residual's base.
+        residual_scale: N·m; ``None`` for a plain policy (τ = τ_max · a), a number s for
+            a residual one (τ = τ_law + s · a). See :class:`TeamActions`.
+        obs_dtype: "float32" (default) or "float64".
+        **overrides: any ``Scenario`` field.
+
+    The action space is [−1, 1]^n for every sub-env; the observation space is the
+    agent's observation box of the multi-agent env.
+
+    Seeding: the B networks share one generator (that is what makes the batch
+    reproducible), so ``seed(s)`` / ``reset`` seed it with the seed of the lowest
+    sub-env that has one (sub-env 0 after ``seed(s)``, so ``PPO(seed=s)`` reproduces).
+    Options given through ``set_options`` ("q" (m, n) rad, "qd" (m, n) rad/s) apply at
+    the next ``reset`` to the networks of the sub-envs they are given to; the sub-envs
+    of one network share its state, so they must be given the same options.
+
+    Autoreset: when a network's episode ends, each of its sub-envs' info holds
+    ``terminal_observation`` and ``TimeLimit.truncated`` (True for a horizon
+    truncation, so SB3 bootstraps from the terminal observation's value); the returned
+    observation is the first of the new episode. Infos also carry ``diverged`` and ``t``
+    (s, the time at the end of the step).
+    """
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "rl",
+        num_envs: int = 8,
+        learned: Sequence[int] | None = None,
+        scripted: TeamPolicy | None = None,
+        residual_scale: float | None = None,
+        obs_dtype: str | type = "float32",
+        **overrides: Any,
+    ) -> None:
+        self.vec = SyncVectorEnv(
+            scenario, num_envs=num_envs, obs_dtype=obs_dtype, autoreset=True, **overrides
+        )
+        self.scenario = self.vec.scenario
+        m, n = self.vec.num_agents, self.vec.core.n
+        learned = tuple(range(m)) if learned is None else tuple(sorted(int(i) for i in learned))
+        self.team = TeamActions(m, n, self.vec.core.torque_limit, learned, scripted, residual_scale)
+        self.learned = self.team.learned
+        self.num_networks = B = self.vec.num_envs
+        k = len(self.learned)
+        self.slots = tuple(
+            FollowerSlot(b, i, self.vec.possible_agents[i]) for b in range(B) for i in self.learned
+        )
+        self.render_mode: str | None = None
+        self._obs: FloatArray = np.zeros((B, m, self.vec.layout.dim), dtype=self.vec.core.obs_dtype)
+        self._actions: FloatArray | None = None
+        super().__init__(B * k, self.vec.single_observation_space, learned_action_space(n))
+
+    @property
+    def layout(self):  # type: ignore[no-untyped-def]
+        return self.vec.layout
+
+    # ------------------------------------------------------------------ reset / step
+
+    def reset(self) -> VecEnvObs:
+        seed = next((s for s in self._seeds if s is not None), None)
+        per_network = self._network_options()
+        obs, _ = self.vec.reset(seed=seed)
+        for options, mask in per_network:
+            obs, _ = self.vec.reset(options={**options, "mask": mask})
+        self.team.reset(self.num_networks)
+        self._obs = obs
+        self.reset_infos = [{"t": 0.0} for _ in range(self.num_envs)]
+        self._reset_seeds()
+        self._reset_options()
+        return self._learned_obs(obs)
+
+    def _network_options(self) -> list[tuple[dict[str, Any], NDArray[np.bool_]]]:
+        """Group the pending options by network; the sub-envs of a network must agree."""
+        k = len(self.learned)
+        by_network: list[dict[str, Any]] = []
+        for b in range(self.num_networks):
+            opts = self._options[b * k : (b + 1) * k]
+            first = opts[0]
+            if not all(_same_options(first, other) for other in opts[1:]):
+                raise ValueError(
+                    f"sub-envs {b * k}..{(b + 1) * k - 1} are the followers of network {b} and share its "
+                    "state: give them the same reset options"
+                )
+            unknown = sorted(set(first) - {"q", "qd"})
+            if unknown:
+                raise ValueError(f"unknown reset options {unknown}; the adapter takes 'q' and 'qd' (m, n)")
+            by_network.append(first)
+        groups: list[tuple[dict[str, Any], NDArray[np.bool_]]] = []
+        for b, options in enumerate(by_network):
+            if not options:
+                continue
+            for existing, mask in groups:
+                if _same_options(existing, options):
+                    mask[b] = True
+                    break
+            else:
+                mask = np.zeros(self.num_networks, dtype=bool)
+                mask[b] = True
+                groups.append((options, mask))
+        return groups
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        B, k = self.num_networks, len(self.learned)
+        actions = self._actions.reshape(B, k, -1)
+        self._actions = None
+        tau = self.team(self._obs, actions)
+        obs, reward, terminated, truncated, infos = self.vec.step(tau)
+        done = infos["done"]
+        if done.any():
+            self.team.reset(self.num_networks, done)  # the scripted law starts afresh with the new episodes
+        self._obs = obs
+        idx = list(self.learned)
+        rewards = reward[:, idx].reshape(-1).astype(np.float32)
+        dones = np.repeat(done, k)
+        diverged = infos["diverged"]
+        truncated_b = truncated[:, 0] & ~terminated[:, 0]
+        t_end = infos["t"]  # time at the end of this step (before any autoreset), s
+        out_infos: list[dict[str, Any]] = []
+        for b in range(B):
+            for j, i in enumerate(idx):
+                info: dict[str, Any] = {
+                    "TimeLimit.truncated": bool(truncated_b[b]),
+                    "diverged": bool(diverged[b]),
+                    "t": float(t_end[b]),
+                }
+                if done[b]:
+                    info["terminal_observation"] = infos["final_obs"][b, i].copy()
+                    self.reset_infos[b * k + j] = {"t": 0.0}
+                out_infos.append(info)
+        return self._learned_obs(obs), rewards, dones, out_infos
+
+    def _learned_obs(self, obs: FloatArray) -> FloatArray:
+        """(B, m, dim) -> (B · k, dim), in sub-env order."""
+        return obs[:, list(self.learned)].reshape(self.num_envs, -1).copy()
+
+    def close(self) -> None:
+        self.vec.close()
+
+    # ------------------------------------------------------------------ attributes
+
+    def _indices(self, indices: VecEnvIndices) -> list[int]:
+        out = list(self._get_indices(indices))
+        bad = [i for i in out if not 0 <= int(i) < self.num_envs]
+        if bad:
+            raise IndexError(f"sub-env indices {bad} out of range [0, {self.num_envs})")
+        return [int(i) for i in out]
+
+    def _require_all(self, indices: VecEnvIndices, what: str) -> list[int]:
+        idx = self._indices(indices)
+        if sorted(set(idx)) != list(range(self.num_envs)):
+            raise ValueError(
+                f"{what} acts on the one batched vector env that all {self.num_envs} sub-envs share; "
+                "call it for all of them (indices=None)"
+            )
+        return idx
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """A sub-env's own attribute (``env_index``, ``follower_index``, ``agent``,
+        ``render_mode``), else the shared vector env's (``scenario``, ``layout``, ...)."""
+        out = []
+        for i in self._indices(indices):
+            slot = self.slots[i]
+            if hasattr(slot, attr_name):
+                out.append(getattr(slot, attr_name))
+            elif attr_name == "render_mode":
+                out.append(None)
+            else:
+                out.append(getattr(self.vec, attr_name))  # AttributeError if absent, as SB3 expects
+        return out
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set an attribute of the shared vector env (every sub-env must be addressed)."""
+        self._require_all(indices, "set_attr")
+        if attr_name in FollowerSlot.__dataclass_fields__:
+            raise AttributeError(f"{attr_name!r} is fixed by the sub-env's position and cannot be set")
+        setattr(self.vec, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        """Call a method of the shared vector env once (every sub-env must be addressed);
+        each sub-env gets the result."""
+        idx = self._require_all(indices, "env_method")
+        result = getattr(self.vec, method_name)(*method_args, **method_kwargs)
+        return [result for _ in idx]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
+        """The sub-envs are views of a batched core, not Gymnasium envs: never wrapped."""
+        return [False for _ in self._indices(indices)]
+
+    def sub_env_indices(self, env_index: int) -> Iterable[int]:
+        """The sub-env indices of network ``env_index``."""
+        k = len(self.learned)
+        return range(env_index * k, (env_index + 1) * k)
+
+
+def _same_options(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(np.asarray(a[key]), np.asarray(b[key])) for key in a)
