@@ -19,7 +19,7 @@ from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_two_link_arrays, rk4_zoh
 from sync_env.observation import ObservationLayout, build_observations
 from sync_env.perturbations import FrictionModel, disturbance_torque
-from sync_env.reward import REWARD_TERMS, reward_terms, total_reward
+from sync_env.reward import reward_terms, total_reward
 from sync_env.scenario import Scenario
 from sync_env.topology import Topology
 
@@ -76,12 +76,13 @@ LEADER_TABLE_MAX_ROWS = 1 << 20
 
 
 def leader_table(scenario: Scenario) -> FloatArray | None:
-    """(3, max_steps + 1, n): (q0, q̇0, q̈0) at every control instant k·dt of an episode,
+    """(max_steps + 1, 3, n): (q0, q̇0, q̈0) at every control instant k·dt of an episode,
     evaluated once (None for episodes longer than LEADER_TABLE_MAX_ROWS steps). The
     same times as the core's t = steps·dt, so the values are the ones evaluate gives."""
     if scenario.max_steps + 1 > LEADER_TABLE_MAX_ROWS:
         return None
-    table = np.stack(scenario.leader.evaluate(np.arange(scenario.max_steps + 1) * scenario.dt))
+    t = np.arange(scenario.max_steps + 1) * scenario.dt
+    table = np.stack(scenario.leader.evaluate(t), axis=1)
     table.setflags(write=False)
     return table
 
@@ -172,6 +173,7 @@ class SyncCore:
         # the plain arm has a fused elementwise RK4 step; a wrapped plant (friction) does not
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
         self._leader_table = leader_table(scenario)
+        self._max_steps = scenario.max_steps
         # the fixed graph with a leading env axis of 1, as the kernels take it
         self._graph = (self.nbr_weight[None], self.nbr_mask[None], self.pinning[None], self.leader_mask[None])
         self._obs_starts = np.array(
@@ -249,9 +251,9 @@ class SyncCore:
             raise ValueError(
                 f"torque batch must have shape {expected} (envs, followers, joints), got {tau.shape}"
             )
-        if not np.issubdtype(tau.dtype, np.number) or np.issubdtype(tau.dtype, np.complexfloating):
+        if tau.dtype.kind not in "fiu":  # real numbers: float, signed or unsigned int
             raise TypeError(f"torques must be real numbers, got dtype {tau.dtype}")
-        if not np.all(np.isfinite(tau)):
+        if not np.isfinite(tau).all():
             bad = np.argwhere(~np.isfinite(tau))[0]
             raise ValueError(
                 f"torque is not finite at (env, follower, joint) = {tuple(int(x) for x in bad)}: "
@@ -267,8 +269,7 @@ class SyncCore:
         plant_tau = applied
         if sc.disturbances:  # external torques add to the (clipped) actuator torque
             plant_tau = applied + disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
-        with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
-            self.q, self.qd = self._integrate(plant_tau)
+        self.q, self.qd = self._integrate(plant_tau)
         self.steps += 1
         self.t = self.steps * sc.dt  # no accumulated round-off in t
         diverged = self._diverged()
@@ -285,7 +286,7 @@ class SyncCore:
             reward=reward,
             reward_terms=terms,
             terminated=diverged,
-            truncated=(self.steps >= sc.max_steps) & ~diverged,
+            truncated=(self.steps >= self._max_steps) & ~diverged,
             torque=applied,
             clipped=clipped,
             obs_clipped=obs_clipped,
@@ -309,10 +310,13 @@ class SyncCore:
     def _integrate(self, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(q, q̇) after one control period under the held torque τ (B, m, n); new arrays."""
         sc = self.scenario
-        if not self._fused_rk4:
-            return rk4_zoh(self.plant_model, self.q, self.qd, tau, self.plant_params, sc.dt, sc.substeps)
-        if self._kernels is None:
-            return rk4_two_link_arrays(self.q, self.qd, tau, self.plant_params, sc.dt, sc.substeps)
+        if self._kernels is None or not self._fused_rk4:
+            with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
+                if not self._fused_rk4:
+                    return rk4_zoh(
+                        self.plant_model, self.q, self.qd, tau, self.plant_params, sc.dt, sc.substeps
+                    )
+                return rk4_two_link_arrays(self.q, self.qd, tau, self.plant_params, sc.dt, sc.substeps)
         params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
         q, qd = np.empty(self.q.shape), np.empty(self.qd.shape)
         self._kernels.integrate_two_link(
@@ -333,7 +337,8 @@ class SyncCore:
         self._kernels.rewards(
             self.q, q0, _plain(applied), self.nbr_index, w, rw.tracking, rw.sync, rw.effort, out
         )
-        return dict(zip(REWARD_TERMS, out[:3], strict=True)), out[3]
+        tracking, sync, effort, total = out
+        return {"tracking": tracking, "sync": sync, "effort": effort}, total
 
     def _diverged(self) -> BoolArray:
         if self._kernels is not None:
@@ -358,10 +363,11 @@ class SyncCore:
     def leader(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(q0, q̇0, q̈0) at each env's current time, each (B, n)."""
         table = self._leader_table
-        if table is not None and self.steps.max() < table.shape[1]:
-            q0, qd0, qdd0 = table[:, self.steps]
-            return q0, qd0, qdd0
-        return self.scenario.leader.evaluate(self.t)
+        if table is not None and self.steps.max() < table.shape[0]:
+            rows = table.take(self.steps, axis=0)  # (B, 3, n)
+        else:
+            rows = np.stack(self.scenario.leader.evaluate(self.t), axis=1)
+        return rows[:, 0], rows[:, 1], rows[:, 2]
 
     def observe(self) -> FloatArray:
         """Observations of every agent at the current state, (B, m, dim)."""

@@ -185,13 +185,14 @@ class SyncParallelEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("the episode is over (no live agents): call reset() before step()")
         res = self.core.step(self._stack(actions))
-        done = bool(res.terminated[0] or res.truncated[0])
-        obs = self._split(res.obs[0])
-        rewards = {a: float(res.reward[0, i]) for i, a in enumerate(self.agents)}
-        term = {a: bool(res.terminated[0]) for a in self.agents}
-        trunc = {a: bool(res.truncated[0]) for a in self.agents}
+        terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
+        agents = self.agents  # every follower is live until they all end together
+        obs = dict(zip(agents, res.obs[0], strict=True))  # rows of a fresh array: nothing to copy
+        rewards = dict(zip(agents, res.reward[0].tolist(), strict=True))
+        term = dict.fromkeys(agents, terminated)
+        trunc = dict.fromkeys(agents, truncated)
         infos = self._infos(res)
-        if done:
+        if terminated or truncated:
             self.agents = []
         if self.render_mode == "human":
             self.render()
@@ -227,8 +228,21 @@ class SyncParallelEnv(ParallelEnv):
         return {a: obs[i].copy() for i, a in enumerate(self.possible_agents)}
 
     def _stack(self, actions: dict[str, Any]) -> NDArray[np.float64]:
+        """Torques (1, m, n) from the actions dict: one array build when the actions are
+        well formed, else the agent-by-agent check that names what is wrong."""
         if not isinstance(actions, dict):
             raise TypeError(f"actions must be a dict agent -> torque array, got {type(actions).__name__}")
+        if actions.keys() == set(self.agents):
+            try:
+                tau = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+            except (TypeError, ValueError):
+                tau = None
+            if tau is not None and tau.shape == (len(self.possible_agents), self.core.n):
+                if np.isfinite(tau).all():
+                    return tau[None]
+        return self._stack_checked(actions)
+
+    def _stack_checked(self, actions: dict[str, Any]) -> NDArray[np.float64]:
         missing = [a for a in self.agents if a not in actions]
         unknown = [a for a in actions if a not in self.agents]
         if missing or unknown:
@@ -258,12 +272,15 @@ class SyncParallelEnv(ParallelEnv):
     def _infos(self, res: StepResult) -> dict[str, dict[str, Any]]:
         t = float(self.core.t[0])
         diverged, obs_clipped = bool(res.terminated[0]), bool(res.obs_clipped[0])
+        torque = res.torque[0].copy()  # one copy; each agent's info holds its row
+        clipped = res.clipped[0].tolist()
+        terms = [res.reward_terms[k][0].tolist() for k in REWARD_TERMS]
         return {
             a: {
                 "t": t,
-                "torque": res.torque[0, i].copy(),
-                "torque_clipped": bool(res.clipped[0, i]),
-                "reward_terms": {k: float(res.reward_terms[k][0, i]) for k in REWARD_TERMS},
+                "torque": torque[i],
+                "torque_clipped": clipped[i],
+                "reward_terms": {k: v[i] for k, v in zip(REWARD_TERMS, terms, strict=True)},
                 "diverged": diverged,
                 "obs_clipped": obs_clipped,
             }
