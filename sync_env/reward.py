@@ -31,8 +31,12 @@ def reward_terms(
     """
     track = np.sum((q - q0[:, None, :]) ** 2, axis=-1)
     diff = q[:, :, None, :] - q[:, nbr_index, :]  # (B, m, K, n)
-    per_env = nbr_weight.ndim == 3  # (B, m, K) under a switching topology
-    sync = np.einsum("bmk,bmk->bm" if per_env else "mk,bmk->bm", nbr_weight, np.sum(diff * diff, axis=-1))
+    dist = np.sum(diff * diff, axis=-1)  # (B, m, K)
+    # nbr_weight is (m, K), or (B, m, K) under a switching topology. Summed slot by slot
+    # in order, as the numba kernel does, so that both give the same bits for any K.
+    sync = nbr_weight[..., 0] * dist[..., 0]
+    for k in range(1, nbr_index.shape[1]):
+        sync = sync + nbr_weight[..., k] * dist[..., k]
     effort = np.sum(tau * tau, axis=-1)
     return {
         "tracking": -weights.tracking * track,

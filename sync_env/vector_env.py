@@ -31,10 +31,14 @@ class SyncVectorEnv:
         num_envs: B, the number of networks.
         obs_dtype: "float32" (default) or "float64".
         autoreset: reset done envs inside ``step`` (default True).
+        backend: "auto" (numba kernels when available), "numba" or "numpy"; see
+            :class:`sync_env.core.SyncCore`. Both give the same numbers.
         **overrides: any ``Scenario`` field.
 
     ``reset(seed=s)`` seeds one generator for the whole batch: the batch is
-    reproducible and its envs differ (each draws its own initial state).
+    reproducible, and where the scenario's initial state is random (``"rl"``) its envs
+    differ, each drawing its own start (and again at each autoreset). With B = 1 it is
+    exactly the ParallelEnv reset with the same seed.
     """
 
     def __init__(
@@ -43,10 +47,13 @@ class SyncVectorEnv:
         num_envs: int = 1,
         obs_dtype: str | type = "float32",
         autoreset: bool = True,
+        backend: str = "auto",
         **overrides: Any,
     ) -> None:
         self.scenario = make_scenario(scenario, **overrides)
-        self.core = SyncCore(self.scenario, num_envs=num_envs, obs_dtype=np.dtype(obs_dtype).type)
+        self.core = SyncCore(
+            self.scenario, num_envs=num_envs, obs_dtype=np.dtype(obs_dtype).type, backend=backend
+        )
         self.num_envs = self.core.num_envs
         self.autoreset = autoreset
         self.possible_agents = agent_names(self.scenario.num_followers)
@@ -97,7 +104,7 @@ class SyncVectorEnv:
         }
         obs = res.obs
         if self.autoreset and done.any():
-            infos["final_obs"] = obs.copy()
+            infos["final_obs"] = obs  # the reset below returns a new array
             infos["final_state"] = self.core.state()
             obs = self.core.reset(mask=done)
         terminated = np.repeat(res.terminated[:, None], m, axis=1)
