@@ -1,0 +1,402 @@
+"""The RBF neural-network adaptive law (DESIGN.md §4; paper Section 3.2), corrected.
+
+The model term H_i = M_i α̇_i + C_i α_i + g_i is unknown to the controller (it uses no
+M, C or g); a Gaussian RBF network learns it online:
+
+    τ_i     = Ŵ_iᵀ φ(x_i) − p_i ξ_i − k_z,i z_i               (neighbour-only, default)
+    τ_i     = Ŵ_iᵀ φ(x_i) − p_i e_i − k_z,i z_i               (variant="paper", eq. 31)
+    dŴ_i/dt = −Γ_i (φ(x_i) z_iᵀ + σ_i Ŵ_i),   Ŵ_i(0) = Ŵ_init (zeros unless loaded)
+
+with φ_j(x) = exp(−½ ‖(x − c_j) / s‖²). The paper's eq. 37 has the opposite sign for
+τ = +Ŵᵀφ; this is the sign that makes ½ tr(W̃ᵀΓ⁻¹W̃) cancel the z-cross term.
+
+Discretisation: once per control step k, after the torque τ_k has been computed
+with Ŵ_k, the weights take one explicit-Euler step over the control period dt,
+Ŵ_{k+1} = Ŵ_k − dt·Γ (φ(x_k) z_kᵀ + σ Ŵ_k), with φ and z sampled at t_k (held over the
+period like the torque). The leak alone needs dt·Γ·σ < 2; the learning loop closes
+through the arm (z responds to Ŵ over many steps), and for the working preset at
+dt = 1 ms it stays stable up to Γ ≈ 3000 (measured; see PRESETS).
+
+Ŵ is explicit per-env, per-follower state of shape (B, m, N, n) (N features, n
+joints); ``reset(mask)`` returns the selected envs to Ŵ_init. ``save_weights`` /
+``load_weights`` store and restore it (npz, written atomically).
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
+from agents.errors import local_errors, virtual_control
+
+FloatArray = NDArray[np.float64]
+Variant = Literal["neighbour", "paper"]
+
+# input signals the network may read, each n-dimensional; "alpha"/"alpha_dot" are the
+# locally computed virtual control α_i and its rate α̇_i (DESIGN.md §2)
+INPUTS: dict[str, str] = {
+    "q": "own joint angles q_i, rad",
+    "qd": "own joint velocities q̇_i, rad/s",
+    "alpha": "virtual control α_i, rad/s",
+    "alpha_dot": "its rate α̇_i, rad/s²",
+    "leader_q": "leader position q0, rad (only where received)",
+    "leader_qd": "leader velocity q̇0, rad/s",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class RBFNetwork:
+    """Gaussian features φ_j(x) = exp(−½ ‖(x − c_j) / s‖²) on an input built from ``inputs``.
+
+    Attributes:
+        inputs: names from :data:`INPUTS`, concatenated in order into x (d = n·len).
+        centres: c_j, shape (N, d), in the inputs' units.
+        widths: s per input dimension, shape (d,), same units (s² is the paper's γ²).
+    """
+
+    inputs: tuple[str, ...]
+    centres: FloatArray
+    widths: FloatArray
+    _scaled: FloatArray = field(init=False, repr=False)
+    _scaled_sq: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        unknown = [i for i in self.inputs if i not in INPUTS]
+        if not self.inputs or unknown:
+            raise ValueError(
+                f"RBFNetwork inputs must be a non-empty subset of {list(INPUTS)}, got {self.inputs}"
+            )
+        c = np.array(self.centres, dtype=float)
+        s = np.array(self.widths, dtype=float)
+        if c.ndim != 2 or s.shape != (c.shape[1],):
+            raise ValueError(f"centres must be (N, d) and widths (d,), got {c.shape} and {s.shape}")
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(s)) and np.all(s > 0)):
+            raise ValueError("centres must be finite and widths finite and > 0")
+        for name, arr in (("centres", c), ("widths", s)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        scaled = c / s  # (N, d): distances are computed in width units
+        object.__setattr__(self, "_scaled", scaled.T.copy())
+        object.__setattr__(self, "_scaled_sq", np.sum(scaled * scaled, axis=1))
+
+    @property
+    def num_features(self) -> int:
+        return int(self.centres.shape[0])
+
+    @property
+    def input_dim(self) -> int:
+        return int(self.centres.shape[1])
+
+    def features(self, x: FloatArray) -> FloatArray:
+        """φ(x) for inputs (..., d): shape (..., N), in (0, 1]."""
+        xs = x / self.widths
+        # ‖x̃ − c̃‖² = ‖x̃‖² − 2 x̃·c̃ + ‖c̃‖²: one matmul instead of a (..., N, d) difference
+        sq = np.sum(xs * xs, axis=-1, keepdims=True) - 2.0 * (xs @ self._scaled) + self._scaled_sq
+        return np.exp(-0.5 * np.maximum(sq, 0.0))
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "inputs": list(self.inputs),
+            "num_features": self.num_features,
+            "widths": self.widths.tolist(),
+            "centre_min": self.centres.min(axis=0).tolist(),
+            "centre_max": self.centres.max(axis=0).tolist(),
+        }
+
+
+def grid_network(inputs: tuple[str, ...], n: int, ranges: dict[str, tuple[float, float, int]]) -> RBFNetwork:
+    """Centres on a Cartesian grid: ``ranges[name] = (low, high, points)`` per input
+    (the same for each of its n joints); the width of each dimension is its grid
+    spacing (the full range when it has one point), so neighbouring Gaussians overlap
+    at e^(−1/2)."""
+    axes, widths = [], []
+    for name in inputs:
+        if name not in ranges:
+            raise ValueError(f"grid_network needs a (low, high, points) range for input {name!r}")
+        lo, hi, pts = ranges[name]
+        if not (isinstance(pts, int) and pts >= 1 and hi > lo):
+            raise ValueError(f"range of {name!r} must be (low < high, points >= 1), got {ranges[name]}")
+        ax = np.linspace(lo, hi, pts) if pts > 1 else np.array([(lo + hi) / 2])
+        width = (hi - lo) / (pts - 1) if pts > 1 else hi - lo
+        axes += [ax] * n
+        widths += [width] * n
+    centres = np.array(list(itertools.product(*axes)), dtype=float)
+    return RBFNetwork(inputs=tuple(inputs), centres=centres, widths=np.array(widths))
+
+
+def paper_network(n: int = 2) -> RBFNetwork:
+    """The paper's Case 2 network: two Gaussians, both centred at 100 in every
+    dimension, γ² = 50, on x = [q_i, q̇_i, q0]. Every reachable input is ≈100 away in
+    each of the 3n dimensions, so φ ≈ exp(−3n·100²/100) ≈ 1e-259 for n = 2: the
+    network is switched off in practice."""
+    d = 3 * n
+    return RBFNetwork(
+        inputs=("q", "qd", "leader_q"), centres=np.full((2, d), 100.0), widths=np.full(d, np.sqrt(50.0))
+    )
+
+
+def working_network(n: int = 2) -> RBFNetwork:
+    """A network that learns H_i in the paper case within seconds.
+
+    x_i = [q_i, q̇_i, α_i, α̇_i] (all local to follower i). Centres on a grid over the
+    region the laws reach in the paper case after the first second: |q| ≤ 0.8 rad,
+    |q̇| ≤ 2.2 rad/s, and α̇ = −k ξ̇ + q̈0 up to ≈ ±25 rad/s² (k = 50 amplifies small
+    velocity errors; |q̈0| itself is ≤ 4.4). Per joint: q on 3 points in ±1 rad, q̇ on
+    3 points in ±2.5 rad/s, α̇ on 5 points in ±40 rad/s², each Gaussian as wide as
+    its grid spacing; α, which equals q̇ up to z, on one wide Gaussian (5 rad/s).
+    N = 9·9·1·25 = 2025 features. A grid only over |α̇| ≤ 5 rad/s² left the
+    network blind (φ ≈ 0) exactly in the fast phases of the leader where it is needed.
+    """
+    return grid_network(
+        ("q", "qd", "alpha", "alpha_dot"),
+        n,
+        {"q": (-1.0, 1.0, 3), "qd": (-2.5, 2.5, 3), "alpha": (-2.5, 2.5, 1), "alpha_dot": (-40.0, 40.0, 5)},
+    )
+
+
+@dataclass(frozen=True)
+class RBFPreset:
+    """Gains and network of a preset; tuples are per follower.
+
+    Attributes:
+        network: builds the RBFNetwork for n joints.
+        k: 1/s. p: N·m/rad. k_z: N·m·s/rad (None: k/2).
+        gamma: Γ, learning rate (N·m per unit feature per (rad/s), per s).
+        sigma: σ-modification leakage, 1/s per unit Γ.
+    """
+
+    network: Any
+    k: tuple[float, ...]
+    p: tuple[float, ...]
+    gamma: tuple[float, ...]
+    sigma: tuple[float, ...]
+    k_z: tuple[float, ...] | None = None
+
+
+PRESETS: dict[str, RBFPreset] = {
+    # Table 2, with the paper's network: faithful, and effectively τ = −pξ − (k/2)z.
+    # The paper's eq. 37 "k θ̃" leakage is not given a value; σ = 0 (Ŵ stays 0 anyway).
+    "paper": RBFPreset(
+        network=paper_network,
+        k=(50.0, 40.0, 40.0),
+        p=(200.0, 200.0, 250.0),
+        gamma=(0.002, 0.002, 0.002),
+        sigma=(0.0, 0.0, 0.0),
+    ),
+    # Table 2's k and p with a network that works. Γ = 500 adapts within one pass of
+    # the leader's period (2π s): in the paper case the tracking error is ≈ 30x below
+    # the network-off law's after one period. Γ ≈ 3000 makes the sampled loop chatter
+    # at dt = 1 ms, so 500 keeps a 6x margin. σ = 1e-3 bounds Ŵ (leak rate Γσ = 0.5
+    # 1/s where φ ≈ 0, i.e. away from the trajectory) without biasing it much there.
+    "working": RBFPreset(
+        network=working_network,
+        k=(50.0, 40.0, 40.0),
+        p=(200.0, 200.0, 250.0),
+        gamma=(500.0, 500.0, 500.0),
+        sigma=(1e-3, 1e-3, 1e-3),
+    ),
+}
+
+
+class RBFAdaptiveController(Controller):
+    """Model-free adaptive law with per-env, per-follower RBF weights Ŵ (B, m, N, n).
+
+    Args:
+        specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).
+        preset: "working" (default, learns) or "paper" (Table 2, network off).
+        variant: "neighbour" (default; ξ_i, neighbour-only) or "paper" (e_i = q_i − q0;
+            needs q0 at every follower).
+        network: replaces the preset's RBFNetwork.
+        k, p, k_z, gamma, sigma: override the preset's per-follower gains (scalar or
+            one per follower); gamma = 0 switches learning off.
+        hold_compensation: extrapolate the torque over the zero-order hold
+            (:mod:`agents.base`).
+    """
+
+    def __init__(
+        self,
+        specs: SpecsLike,
+        preset: str = "working",
+        variant: Variant = "neighbour",
+        network: RBFNetwork | None = None,
+        k: ArrayLike | None = None,
+        p: ArrayLike | None = None,
+        k_z: ArrayLike | None = None,
+        gamma: ArrayLike | None = None,
+        sigma: ArrayLike | None = None,
+        hold_compensation: bool = True,
+    ) -> None:
+        super().__init__(specs, hold_compensation)
+        if preset not in PRESETS:
+            raise ValueError(f"unknown RBF preset {preset!r}; presets are {sorted(PRESETS)}")
+        if variant not in ("neighbour", "paper"):
+            raise ValueError(f"variant must be 'neighbour' or 'paper', got {variant!r}")
+        pre = PRESETS[preset]
+        m = self.m
+        self.preset, self.variant = preset, variant
+        self.network = pre.network(self.n) if network is None else network
+        if not isinstance(self.network, RBFNetwork):
+            raise TypeError(f"network must be an RBFNetwork, got {type(self.network).__name__}")
+        if self.network.input_dim != self.n * len(self.network.inputs):
+            raise ValueError(
+                f"the network has {self.network.input_dim} input dimensions but its inputs "
+                f"{self.network.inputs} give {self.n * len(self.network.inputs)} for n = {self.n} joints"
+            )
+        self.k = per_follower(_pick(pre.k, k, m), m, "k")
+        self.p = per_follower(_pick(pre.p, p, m), m, "p")
+        kz_default = self.k / 2 if pre.k_z is None or k is not None else _pick(pre.k_z, None, m)
+        self.k_z = per_follower(kz_default if k_z is None else k_z, m, "k_z")
+        self.gamma = per_follower(_pick(pre.gamma, gamma, m), m, "gamma", allow_zero=True)
+        self.sigma = per_follower(_pick(pre.sigma, sigma, m), m, "sigma", allow_zero=True)
+        everyone = range(m)
+        pinned = [s.index for s in self.specs if s.pinning_gain > 0]
+        needs_q0 = variant == "paper" or "leader_q" in self.network.inputs
+        require_leader_signals(
+            self.specs,
+            {"leader_q": everyone if needs_q0 else pinned, "leader_qd": everyone, "leader_qdd": everyone},
+            f"RBFAdaptiveController(preset={preset!r}, variant={variant!r})",
+        )
+        N = self.network.num_features
+        self.initial_weights = np.zeros((1, m, N, self.n))  # Ŵ(0), broadcast over envs
+        self.weights = np.zeros((0, m, N, self.n))
+
+    # ------------------------------------------------------------------ law
+
+    def inputs(self, obs: FloatArray) -> tuple[FloatArray, Any, FloatArray]:
+        """(x (B, m, d), local errors, z (B, m, n)) for observations (B, m, obs_dim)."""
+        err = local_errors(self.layout, obs)
+        alpha, alpha_dot, z = virtual_control(err, self.k)
+        signal = {
+            "q": err.q,
+            "qd": err.qd,
+            "alpha": alpha,
+            "alpha_dot": alpha_dot,
+            "leader_q": self.layout.get(obs, "leader_q"),
+            "leader_qd": err.leader_qd,
+        }
+        x = np.concatenate([signal[name] for name in self.network.inputs], axis=-1)
+        return x, err, z
+
+    def _torque(self, obs: FloatArray) -> FloatArray:
+        x, err, z = self.inputs(obs)
+        phi = self.network.features(x)  # (B, m, N)
+        W = self.weights
+        estimate = np.matmul(phi[:, :, None, :], W)[:, :, 0, :]  # Ŵᵀφ, (B, m, n), N·m
+        if self.variant == "neighbour":
+            coupling = self.p[:, None] * err.xi
+        else:
+            coupling = self.p[:, None] * (err.q - self.layout.get(obs, "leader_q"))
+        tau = estimate - coupling - self.k_z[:, None] * z
+        # one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ) over the control period
+        rate = phi[..., :, None] * z[..., None, :] + self.sigma[:, None, None] * W
+        self.weights = W - (self.dt * self.gamma)[:, None, None] * rate
+        return tau
+
+    # ------------------------------------------------------------------ state
+
+    def _reset_state(self, mask: NDArray[np.bool_], resize: bool) -> None:
+        init = self.initial_weights  # (1, m, N, n) or (B, m, N, n)
+        if resize:
+            if len(init) not in (1, self.num_envs):
+                raise ValueError(
+                    f"the loaded weights are for {len(init)} envs, not {self.num_envs}: "
+                    "load them again with num_envs"
+                )
+            self.weights = np.broadcast_to(init, (self.num_envs, *init.shape[1:])).copy()
+        else:
+            self.weights[mask] = init[0] if len(init) == 1 else init[mask]
+
+    def signals(self) -> dict[str, FloatArray]:
+        """ "weight_norm": the Frobenius norm ‖Ŵ_i‖ per env and follower, (B, m)."""
+        return {"weight_norm": np.sqrt(np.sum(self.weights * self.weights, axis=(-1, -2)))}
+
+    def lyapunov_gains(self) -> tuple[FloatArray, FloatArray]:
+        return self.k, self.p
+
+    def config(self) -> dict[str, Any]:
+        return {
+            **super().config(),
+            "preset": self.preset,
+            "variant": self.variant,
+            "k": self.k.tolist(),
+            "p": self.p.tolist(),
+            "k_z": self.k_z.tolist(),
+            "gamma": self.gamma.tolist(),
+            "sigma": self.sigma.tolist(),
+            "network": self.network.describe(),
+        }
+
+    # ------------------------------------------------------------------ persistence
+
+    def save_weights(self, path: str | os.PathLike[str]) -> Path:
+        """Write the current Ŵ (B, m, N, n) and the network it belongs to to an .npz,
+        atomically (temporary file + rename). Refuses to overwrite an existing file."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(".npz")
+        if path.exists():
+            raise FileExistsError(f"{path} exists; choose a new file name (weights are never overwritten)")
+        if self.num_envs is None:
+            raise RuntimeError("no weights yet: run the controller (or reset(num_envs=B)) first")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp.npz")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(
+                    f,
+                    weights=self.weights,
+                    centres=self.network.centres,
+                    widths=self.network.widths,
+                    inputs=np.array(self.network.inputs),
+                )
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+    def load_weights(self, path: str | os.PathLike[str], num_envs: int | None = None) -> None:
+        """Restore Ŵ from :meth:`save_weights`; it becomes Ŵ(0) for later resets.
+
+        Args:
+            path: the .npz file.
+            num_envs: B to run with; weights saved from one env are copied to all B.
+        """
+        with np.load(Path(path), allow_pickle=False) as data:
+            W, centres, widths = data["weights"], data["centres"], data["widths"]
+            inputs = tuple(str(s) for s in data["inputs"])
+        net = self.network
+        if (
+            inputs != net.inputs
+            or centres.shape != net.centres.shape
+            or not (np.allclose(centres, net.centres) and np.allclose(widths, net.widths))
+        ):
+            raise ValueError(
+                f"{path} holds weights of a different network (inputs {inputs}, {centres.shape[0]} "
+                f"features); build the controller with the network they were learned with"
+            )
+        if W.shape[1:] != (self.m, net.num_features, self.n):
+            raise ValueError(
+                f"{path} holds weights for {W.shape[1]} followers and {W.shape[3]} joints, "
+                f"this controller has {self.m} and {self.n}"
+            )
+        B = W.shape[0] if num_envs is None else num_envs
+        if W.shape[0] not in (1, B):
+            raise ValueError(f"{path} holds weights of {W.shape[0]} envs; cannot spread them over {B}")
+        self.initial_weights = W.copy()
+        self.reset(num_envs=B)
+
+
+def _pick(preset: tuple[float, ...], override: ArrayLike | None, m: int) -> ArrayLike:
+    """The override if given, else the preset's values (its middle follower's for m ≠ 3)."""
+    if override is not None:
+        return override
+    return preset if len(preset) == m else preset[len(preset) // 2]

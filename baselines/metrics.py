@@ -1,0 +1,240 @@
+"""Error and effort metrics of a recorded rollout (pure functions on arrays).
+
+Every function takes a :class:`baselines.runner.Rollout` (or its arrays) and returns
+arrays with the env axis B and, per follower, the follower axis m. Norms over joints
+are ∞-norms (the largest joint error, rad), as in DESIGN.md's reference figures.
+
+Definitions (follower i, leader 0, neighbours j of i in the graph):
+
+- tracking error  ‖q_i − q0‖∞, rad; the network's is max_i of it;
+- sync error      max_j ‖q_i − q_j‖∞ over i's neighbours, rad (0 without neighbours);
+- velocity error  ‖q̇_i − q̇0‖∞, rad/s;
+- RMS tracking / sync error over a time window: root mean square over the window's
+  samples and the joints (and, for sync, i's neighbours), rad;
+- settling time to tolerance tol: the first sample time after which the error stays
+  ≤ tol until the end of the run, s (inf if it ends above tol);
+- peak torque max |τ| over time and joints, N·m;
+- effort ∫‖τ_i‖² dt, N²·m²·s, exact under the zero-order hold (stride 1);
+- V(t), DESIGN.md §3's Lyapunov function, from the recorded global state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from baselines.runner import Rollout
+
+FloatArray = NDArray[np.float64]
+
+# name -> (unit, description) of every entry of summarize()
+METRICS: dict[str, tuple[str, str]] = {
+    "tracking_at": ("rad", "max_i ‖q_i − q0‖∞ at time t"),
+    "tracking_max_after": ("rad", "largest max_i ‖q_i − q0‖∞ from time t to the end"),
+    "settling_time": ("s", "time after which max_i ‖q_i − q0‖∞ stays within tol"),
+    "rms_tracking": ("rad", "RMS of q_i − q0 over the window, all followers and joints"),
+    "rms_sync": ("rad", "RMS of q_i − q_j over the window, neighbour pairs and joints"),
+    "rms_velocity": ("rad/s", "RMS of q̇_i − q̇0 over the window"),
+    "peak_torque": ("N·m", "max |τ| over time, followers and joints"),
+    "effort": ("N²·m²·s", "Σ_i ∫‖τ_i‖² dt"),
+    "clip_fraction": ("", "fraction of follower control steps where the torque limit clipped"),
+}
+
+
+# ----------------------------------------------------------------------------- signals
+
+
+def tracking_error(r: Rollout) -> FloatArray:
+    """‖q_i − q0‖∞ per sample, env and follower, (K+1, B, m), rad."""
+    return np.max(np.abs(r.q - r.q0[:, None, None, :]), axis=-1)
+
+
+def velocity_error(r: Rollout) -> FloatArray:
+    """‖q̇_i − q̇0‖∞, (K+1, B, m), rad/s."""
+    return np.max(np.abs(r.qd - r.qd0[:, None, None, :]), axis=-1)
+
+
+def _neighbour_differences(r: Rollout) -> tuple[FloatArray, FloatArray]:
+    """q_i − q_j per neighbour slot, (K+1, B, m, K_max, n), and the slot mask (m, K_max)."""
+    index, _weight, mask = r.scenario.graph.padded_neighbours
+    return r.q[:, :, :, None, :] - r.q[:, :, index, :], mask
+
+
+def sync_error(r: Rollout) -> FloatArray:
+    """max_j ‖q_i − q_j‖∞ over i's neighbours, (K+1, B, m), rad (0 with no neighbours)."""
+    diff, mask = _neighbour_differences(r)
+    return np.max(np.max(np.abs(diff), axis=-1) * mask, axis=-1)
+
+
+def network(err: FloatArray) -> FloatArray:
+    """The worst follower's error, max over the follower axis: (..., m) -> (...)."""
+    return np.max(err, axis=-1)
+
+
+def lyapunov(r: Rollout, k: FloatArray, p: FloatArray) -> FloatArray:
+    """V = ½ eᵀ(H⊗I)e + Σ_i z_iᵀ M_i z_i / (2 p_i), (K+1, B), rad².
+
+    e_i = q_i − q0, ξ = (H⊗I)e, α_i = −k_i ξ_i + q̇0, z_i = q̇_i − α_i, with H = L + B
+    of the scenario's graph and M_i the plant's inertia. It needs every follower's
+    state and q0, so only an observer of the whole network can compute it.
+    """
+    sc = r.scenario
+    H = sc.graph.h_matrix
+    e = r.q - r.q0[:, None, None, :]  # (K+1, B, m, n)
+    xi = np.einsum("ij,kbjn->kbin", H, e)
+    z = r.qd - (r.qd0[:, None, None, :] - np.asarray(k)[:, None] * xi)
+    M = sc.model.mass_matrix(r.q, sc.plant_params)
+    kinetic = np.einsum("kbmi,kbmij,kbmj->kbm", z, M, z) / (2.0 * np.asarray(p))
+    return 0.5 * np.sum(e * xi, axis=(-1, -2)) + np.sum(kinetic, axis=-1)
+
+
+# ----------------------------------------------------------------------------- reductions
+
+
+def sample_index(t: FloatArray, times: Sequence[float]) -> NDArray[np.int64]:
+    """Index of the sample nearest to each time in ``times`` (s); raises outside the run."""
+    t_arr = np.asarray(times, dtype=float)
+    if np.any(t_arr < t[0] - 1e-12) or np.any(t_arr > t[-1] + 1e-9):
+        raise ValueError(f"times {list(times)} s must lie within the run [{t[0]}, {t[-1]}] s")
+    return np.clip(np.round((t_arr - t[0]) / (t[1] - t[0])).astype(np.int64), 0, len(t) - 1)
+
+
+def value_at(t: FloatArray, signal: FloatArray, times: Sequence[float]) -> FloatArray:
+    """``signal`` (K+1, ...) at the samples nearest ``times``: (len(times), ...)."""
+    return signal[sample_index(t, times)]
+
+
+def max_after(t: FloatArray, signal: FloatArray, t_start: float) -> FloatArray:
+    """Largest value of ``signal`` (K+1, ...) from ``t_start`` (s) to the end: (...)."""
+    return np.max(signal[sample_index(t, [t_start])[0] :], axis=0)
+
+
+def window_mask(t: FloatArray, window: tuple[float, float]) -> NDArray[np.bool_]:
+    lo, hi = window
+    if not lo < hi:
+        raise ValueError(f"window must be (start, end) with start < end, got {window}")
+    mask = (t >= lo - 1e-12) & (t <= hi + 1e-12)
+    if not mask.any():
+        raise ValueError(f"window {window} s holds no sample of the run [{t[0]}, {t[-1]}] s")
+    return mask
+
+
+def rms_tracking(r: Rollout, window: tuple[float, float]) -> FloatArray:
+    """RMS of q_i − q0 over the window's samples and joints, (B, m), rad."""
+    d = (r.q - r.q0[:, None, None, :])[window_mask(r.t, window)]
+    return np.sqrt(np.mean(d * d, axis=(0, -1)))
+
+
+def rms_velocity(r: Rollout, window: tuple[float, float]) -> FloatArray:
+    """RMS of q̇_i − q̇0 over the window, (B, m), rad/s."""
+    d = (r.qd - r.qd0[:, None, None, :])[window_mask(r.t, window)]
+    return np.sqrt(np.mean(d * d, axis=(0, -1)))
+
+
+def rms_sync(r: Rollout, window: tuple[float, float]) -> FloatArray:
+    """RMS of q_i − q_j over the window, i's neighbours j and joints, (B, m), rad."""
+    diff, mask = _neighbour_differences(r)
+    sq = np.mean(diff[window_mask(r.t, window)] ** 2, axis=(0, -1))  # (B, m, K_max)
+    count = np.maximum(mask.sum(axis=-1), 1.0)
+    return np.sqrt(np.sum(sq * mask, axis=-1) / count)
+
+
+def settling_time(t: FloatArray, err: FloatArray, tol: float) -> FloatArray:
+    """First time after which ``err`` (K+1, ...) stays ≤ tol to the end, (...), s.
+
+    0 if it never exceeds tol; inf if the last sample is above tol (or NaN: diverged).
+    """
+    if not tol > 0:
+        raise ValueError(f"tolerance must be > 0, got {tol}")
+    outside = ~(err <= tol)  # NaN counts as outside
+    last = len(t) - 1 - np.argmax(outside[::-1], axis=0)  # last index outside
+    settled = np.where(last + 1 < len(t), t[np.minimum(last + 1, len(t) - 1)], np.inf)
+    return np.where(outside.any(axis=0), settled, t[0])
+
+
+def peak_torque(r: Rollout) -> FloatArray:
+    """max |τ| over time and joints, (B, m), N·m (applied torque)."""
+    return np.nanmax(np.abs(r.tau), axis=(0, -1))
+
+
+def effort(r: Rollout) -> FloatArray:
+    """∫‖τ_i‖² dt, (B, m), N²·m²·s: the held torques' exact integral when stride = 1."""
+    return np.nansum(np.sum(r.tau * r.tau, axis=-1), axis=0) * (r.dt * r.stride)
+
+
+def clip_fraction(r: Rollout) -> FloatArray:
+    """Fraction of recorded control steps in which follower i's torque was clipped, (B, m)."""
+    return np.mean(r.clipped, axis=0)
+
+
+# ----------------------------------------------------------------------------- summary
+
+
+def summarize(
+    r: Rollout,
+    times: Sequence[float] = (1.0, 2.0, 5.0),
+    window: tuple[float, float] | None = None,
+    tol: float = 1e-3,
+) -> dict[str, FloatArray]:
+    """The standard metrics of each env, name -> (B,) (keys in :data:`METRICS`, with
+    the time or tolerance appended, e.g. "tracking_at_1s", "settling_time_0.001").
+
+    Args:
+        times: s, where to report the tracking error (and from where its maximum).
+        window: (start, end) s for the RMS errors; default the second half of the run.
+        tol: settling tolerance, rad.
+    """
+    window = (r.t[-1] / 2, r.t[-1]) if window is None else window
+    track = network(tracking_error(r))  # (K+1, B)
+    out: dict[str, FloatArray] = {}
+    for tt, v in zip(times, value_at(r.t, track, times), strict=True):
+        out[f"tracking_at_{tt:g}s"] = v
+    for tt in times:
+        out[f"tracking_max_after_{tt:g}s"] = max_after(r.t, track, tt)
+    out[f"settling_time_{tol:g}"] = settling_time(r.t, track, tol)
+    out["rms_tracking"] = np.sqrt(np.mean(rms_tracking(r, window) ** 2, axis=-1))
+    out["rms_sync"] = np.sqrt(np.mean(rms_sync(r, window) ** 2, axis=-1))
+    out["rms_velocity"] = np.sqrt(np.mean(rms_velocity(r, window) ** 2, axis=-1))
+    out["peak_torque"] = np.max(peak_torque(r), axis=-1)
+    out["effort"] = np.sum(effort(r), axis=-1)
+    out["clip_fraction"] = np.mean(clip_fraction(r), axis=-1)
+    out["diverged"] = r.diverged.astype(float)
+    return out
+
+
+def follower_summary(
+    r: Rollout,
+    times: Sequence[float] = (1.0, 2.0, 5.0),
+    window: tuple[float, float] | None = None,
+    tol: float = 1e-3,
+) -> dict[str, FloatArray]:
+    """The same metrics per follower, name -> (B, m)."""
+    window = (r.t[-1] / 2, r.t[-1]) if window is None else window
+    track = tracking_error(r)  # (K+1, B, m)
+    out: dict[str, FloatArray] = {}
+    for tt, v in zip(times, value_at(r.t, track, times), strict=True):
+        out[f"tracking_at_{tt:g}s"] = v
+    for tt in times:
+        out[f"tracking_max_after_{tt:g}s"] = max_after(r.t, track, tt)
+    out[f"settling_time_{tol:g}"] = settling_time(r.t, track, tol)
+    out["rms_tracking"] = rms_tracking(r, window)
+    out["rms_sync"] = rms_sync(r, window)
+    out["rms_velocity"] = rms_velocity(r, window)
+    out["peak_torque"] = peak_torque(r)
+    out["effort"] = effort(r)
+    out["clip_fraction"] = clip_fraction(r)
+    return out
+
+
+def metric_unit(key: str) -> str:
+    """The unit of a summarize() key ("" if dimensionless or unknown)."""
+    if key.startswith("settling_time"):
+        return "s"
+    for name, (unit, _) in METRICS.items():
+        if key.startswith(name):
+            return unit
+    return ""
