@@ -158,6 +158,7 @@ class Suite:
     conditions: tuple[Condition, ...]
     sweeps: tuple[Sweep, ...]
     quick: bool = False
+    digests: dict[str, str] = dataclasses.field(default_factory=dict)  # condition -> scenario digest
 
     def normalised(self) -> dict[str, Any]:
         """Everything that defines the suite's runs, JSON-ready (hashes the folder)."""
@@ -335,7 +336,7 @@ def parse_suite(data: Mapping[str, Any], quick: bool = False) -> Suite:
     )
     for cond in suite.conditions:  # every scenario must build before anything runs
         try:
-            build_scenario(suite, cond)
+            suite.digests[cond.name] = scenario_digest(build_scenario(suite, cond))
         except (ValueError, TypeError) as exc:
             raise SuiteError(f"condition {cond.name!r}: {exc}") from None
     return suite
@@ -601,8 +602,7 @@ class RunSpec:
         s = self.suite
         return _jsonable(
             {
-                "scenario": s.scenario,
-                "overrides": self.condition.overrides,
+                "scenario": s.digests[self.condition.name],  # the built scenario, not its spelling
                 "controller": {"target": self.controller.target, "options": self.controller.options},
                 "seed": self.seed,
                 "horizon": s.horizon,
@@ -615,6 +615,26 @@ class RunSpec:
     @property
     def key(self) -> str:
         return _digest(self.content())[:20]
+
+
+def scenario_digest(scenario: Scenario) -> str:
+    """A hash of every field of the built scenario (arrays by their bytes), so runs of
+    equal scenarios share a record however the suite spells them ("delay = 0" is "ideal")."""
+    return _digest(_describe(scenario))
+
+
+def _describe(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        fields = (f.name for f in dataclasses.fields(obj) if not f.name.startswith("_"))
+        return {"type": type(obj).__name__, **{name: _describe(getattr(obj, name)) for name in fields}}
+    if isinstance(obj, np.ndarray):
+        data = hashlib.sha256(np.ascontiguousarray(obj).tobytes()).hexdigest()
+        return {"array": data, "shape": list(obj.shape), "dtype": str(obj.dtype)}
+    if isinstance(obj, (list, tuple)):
+        return [_describe(v) for v in obj]
+    if obj is None or isinstance(obj, (bool, int, float, str, np.number)):
+        return obj
+    return repr(obj)  # e.g. the robot model, TwoLinkArm()
 
 
 def graph_facts(scenario: Scenario) -> dict[str, Any]:
@@ -807,7 +827,7 @@ def rows(suite: Suite, records: Mapping[str, dict[str, Any]]) -> list[dict[str, 
     for spec in suite.runs():
         rec = records[spec.key]
         cond = spec.condition
-        row = {
+        row: dict[str, Any] = {
             "condition": cond.name,
             "group": cond.group,
             "sweep": cond.sweep or "",

@@ -1,0 +1,270 @@
+"""``sync-env benchmark``: suite validation, the runs it plans, resume, no silent
+overwrite, and the quick default suite end to end."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baselines import benchmark
+from baselines.benchmark import ResultStore, SuiteError, build_scenario, load_suite, parse_suite
+from baselines.cli import main as cli_main
+from sync_env.leader import SinusoidLeader
+from sync_env.perturbations import ImpulseDisturbance, StepDisturbance
+
+TINY = """
+[suite]
+name = "tiny"
+seeds = [0, 1]
+horizon = 0.05
+times = [0.02]
+window = [0.02, 0.05]
+sync_after = 0.02
+sync_tol = 0.5
+
+[suite.overrides]
+initial = { q = [0.0, 0.0], q_spread = 0.1 }
+
+[controllers.bs]
+class = "backstepping"
+
+[controllers.pd]
+class = "pd"
+kp = 300.0
+
+[[conditions]]
+name = "ideal"
+
+[[sweeps]]
+name = "delay"
+label = "delay (ms)"
+paths = ["delay.steps"]
+values = [0, 3]
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "suite.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text), encoding="utf-8")
+    return path
+
+
+def run_cli(*args: str) -> int:
+    return benchmark.main([*args, "--no-progress", "--no-plots"])
+
+
+# ----------------------------------------------------------------------------- planning
+
+
+def test_suite_expands_sweeps_and_shares_identical_runs(tmp_path: Path) -> None:
+    suite = load_suite(write(tmp_path, TINY))
+    names = [c.name for c in suite.conditions]
+    assert names == ["ideal", "delay = 0", "delay = 3"]
+    runs = suite.runs()
+    assert len(runs) == 3 * 2 * 2
+    keys = {(r.condition.name, r.controller.name, r.seed): r.key for r in runs}
+    # "delay = 0" is the ideal scenario: the same content, so one record serves both
+    assert keys[("ideal", "bs", 0)] == keys[("delay = 0", "bs", 0)]
+    assert keys[("ideal", "bs", 0)] != keys[("delay = 3", "bs", 0)]
+    assert keys[("ideal", "bs", 0)] != keys[("ideal", "bs", 1)] != keys[("ideal", "pd", 1)]
+    assert build_scenario(suite, suite.conditions[2]).delay.steps == 3
+
+
+def test_scenario_tables_build_graphs_leaders_disturbances_topology_and_robots(tmp_path: Path) -> None:
+    overrides = (
+        '{ graph = { kind = "random", m = 6, seed = 3, average_degree = 3.0 }, '
+        'leader = { kind = "sinusoid", amplitude = [0.2, 0.1], frequency = [1.0, 0.5] }, '
+        'disturbances = [ { kind = "step", magnitude = [1.0, 2.0], start = 0.01 }, '
+        '{ kind = "impulse", impulse = 0.1, time = 0.02 } ], '
+        'topology = [ { t = 0.02, graph = { kind = "ring" } } ], robots = { m1 = 2.0 }, '
+        "noise = { own_q = 0.001 }, friction = { coefficient = 0.2 } }"
+    )
+    text = TINY + f'\n[[conditions]]\nname = "everything"\noverrides = {overrides}\n'
+    suite = load_suite(write(tmp_path, text))
+    sc = build_scenario(suite, next(c for c in suite.conditions if c.name == "everything"))
+    assert sc.num_followers == 6 and sc.horizon == 0.05
+    assert isinstance(sc.leader, SinusoidLeader) and sc.leader.amplitude == (0.2, 0.1)
+    assert isinstance(sc.disturbances[0], StepDisturbance) and isinstance(
+        sc.disturbances[1], ImpulseDisturbance
+    )
+    assert sc.topology.switches[0][1].num_followers == 6  # the ring inherits m
+    assert sc.plant_params[0, 0] == 2.0 and sc.noise.own_q == 0.001 and sc.friction.coefficient == (0.2,)
+    np.testing.assert_array_equal(sc.initial.q, [0.0, 0.0])  # the suite-wide overrides apply too
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (("[suite]", "[suite]\ncolour = 'red'"), r"\[suite\] has unknown key\(s\) \['colour'\]"),
+        (("seeds = [0, 1]", "seeds = []"), "seeds must be a non-empty list"),
+        (("seeds = [0, 1]", "seeds = [1, 1]"), "seeds has repeats"),
+        (("horizon = 0.05", "horizon = -1"), "horizon must be a positive number"),
+        (("window = [0.02, 0.05]", "window = [0.02, 5.0]"), "window .* must lie within the horizon"),
+        (('class = "backstepping"', 'class = "nosuch"'), "must be one of .*backstepping"),
+        (('class = "backstepping"', 'class = "agents.nosuch:Law"'), "cannot be imported"),
+        (("kp = 300.0", "kq = 300.0"), r"\[controllers.pd\]: .*kq.*PDController takes"),
+        (("values = [0, 3]", "values = []"), "values is empty"),
+        (
+            ('paths = ["delay.steps"]', 'paths = ["delay.stepz"]'),
+            r"unknown CommDelay option\(s\) \['stepz'\]",
+        ),
+        (('paths = ["delay.steps"]', 'paths = ["delay.steps"]\nfactors = [1, 2]'), "factors has 2 entries"),
+        (('name = "ideal"', 'name = "ideal"\ncontrollers = ["rbf"]'), r"names controllers \['rbf'\]"),
+        (('name = "ideal"', 'name = "delay = 3"'), "two conditions are named 'delay = 3'"),
+        (("sync_tol = 0.5", 'sync_tol = 0.5\nplot_metric = "speed"'), "plot_metric 'speed' is not one of"),
+        (
+            ("[suite.overrides]", '[suite.overrides]\ngraph = { kind = "hexagon" }'),
+            "unknown graph kind 'hexagon'",
+        ),
+        (
+            ("[suite.overrides]", "[suite.overrides]\ntorque_limt = 5.0"),
+            r"unknown Scenario option\(s\) \['torque_limt'\]",
+        ),
+        (("horizon = 0.05", 'horizon = "long"'), "key 'horizon' must be a number"),
+    ],
+)
+def test_bad_suites_raise_clear_errors(tmp_path: Path, edit: tuple[str, str], match: str) -> None:
+    old, new = edit
+    assert old in TINY
+    with pytest.raises(SuiteError, match=match):
+        load_suite(write(tmp_path, TINY.replace(old, new, 1)))
+
+
+def test_bad_toml_and_missing_suites(tmp_path: Path) -> None:
+    with pytest.raises(SuiteError, match="not valid TOML"):
+        load_suite(write(tmp_path, "[suite\nname = 1"))
+    with pytest.raises(SuiteError, match="no packaged suite of that name"):
+        load_suite("no-such-suite")
+    with pytest.raises(SuiteError, match=r"\[suite\] needs 'seeds'"):
+        parse_suite({"suite": {"name": "x", "horizon": 1.0}})
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def test_runs_write_records_and_resume_without_redoing_them(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    suite_file, out = write(tmp_path, TINY), tmp_path / "out"
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
+    suite = load_suite(suite_file)
+    unique = {r.key for r in suite.runs()}
+    records = sorted((out / "runs").glob("*.json"))
+    assert len(records) == len(unique) == 8  # 12 rows, 4 of them shared with "ideal"
+    assert not list(out.rglob("*.tmp"))
+    table = json.loads((out / "runs.json").read_text())["runs"]
+    assert len(table) == len(suite.runs())
+    assert (out / "runs.csv").read_text().count("\n") == len(table) + 1
+    stamps = {p: p.stat().st_mtime_ns for p in records}
+    capsys.readouterr()
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
+    assert "0 runs done now, 8 read back" in capsys.readouterr().out
+    assert {p: p.stat().st_mtime_ns for p in records} == stamps
+    records[0].unlink()  # a lost record is the only run redone
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
+    assert "1 runs done now, 7 read back" in capsys.readouterr().out
+
+
+def test_an_interrupted_benchmark_keeps_finished_runs_and_resumes(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    suite_file, out = write(tmp_path, TINY), tmp_path / "out"
+    real, calls = benchmark.execute, []
+
+    def flaky(spec):  # type: ignore[no-untyped-def]
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        calls.append(spec.key)
+        return real(spec)
+
+    monkeypatch.setattr(benchmark, "execute", flaky)
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 130
+    assert sorted(p.stem for p in (out / "runs").glob("*.json")) == sorted(calls)
+    monkeypatch.setattr(benchmark, "execute", real)
+    done: list[str] = []
+    monkeypatch.setattr(benchmark, "execute", lambda spec: done.append(spec.key) or real(spec))
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
+    assert len(done) == 5 and not set(done) & set(calls)
+
+
+def test_another_suite_never_overwrites_results_and_fresh_moves_them_aside(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "out"
+    assert run_cli("--suite", str(write(tmp_path, TINY)), "--out", str(out)) == 0
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    other = write(tmp_path, TINY.replace("values = [0, 3]", "values = [0, 4]"), "other.toml")
+    capsys.readouterr()
+    assert run_cli("--suite", str(other), "--out", str(out)) == 2
+    assert "holds the results of another suite" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert run_cli("--suite", str(other), "--out", str(out), "--fresh") == 0
+    (aside,) = tmp_path.glob("out.old-*")
+    assert {p.name: p.read_bytes() for p in aside.rglob("*") if p.is_file()} == before
+    assert json.loads((out / "suite.json").read_text())["digest"] == load_suite(other).digest
+
+
+def test_records_hold_metrics_graph_facts_and_captured_warnings(tmp_path: Path) -> None:
+    text = TINY.replace(
+        '[[conditions]]\nname = "ideal"',
+        '[[conditions]]\nname = "ideal"\noverrides = { graph = { kind = "star", m = 40 } }',
+    )
+    suite = load_suite(write(tmp_path, text))
+    store = ResultStore(tmp_path / "out", suite)
+    spec = next(r for r in suite.runs() if r.controller.name == "bs" and r.condition.name == "ideal")
+    record = benchmark.execute(spec)
+    store.save(record)
+    assert record["scenario"]["m"] == 40 and record["scenario"]["max_degree"] == 39
+    lam = float(np.linalg.eigvalsh(build_scenario(suite, spec.condition).graph.h_matrix)[0])
+    assert record["scenario"]["lambda_min_H"] == pytest.approx(lam)
+    assert record["slow_time_constant"] == pytest.approx(1 / (40.0 * lam))
+    assert record["sampling_ratio"] > 1  # the hub's degree is too high for 1 kHz
+    assert any("too high for the control period" in w for w in record["warnings"])
+    assert set(benchmark.summary_keys(suite.times, suite.tol)) <= set(record["metrics"])
+    assert store.load(spec.key) == json.loads(json.dumps(record))
+
+
+def test_loss_point_reads_the_sweep_in_order() -> None:
+    def pt(x: float, synced: int) -> dict:
+        return {"x": x, "synchronised": synced, "runs": 3, "condition": f"d = {x}"}
+
+    assert benchmark._loss_point([pt(1, 3), pt(2, 2), pt(5, 1), pt(10, 0)]) == "lost at 5 (kept at 2)"
+    assert benchmark._loss_point([pt(1, 3), pt(2, 3)]) == "kept up to 2"
+    assert benchmark._loss_point([pt(1, 0)]) == "lost at 1 (already at the first value)"
+
+
+def test_stats_and_formatting() -> None:
+    assert benchmark._stats([1.0, 3.0, "nan"]) == (2.0, 1.0, 2)
+    assert benchmark._fmt(2.0, 1.0, 2, 3) == "2 ± 1 (2/3)"
+    assert benchmark._fmt(*benchmark._stats(["inf", "inf"]), 2) == "never"
+    assert benchmark._fmt(*benchmark._stats(["nan"]), 1) == "—"
+
+
+# ----------------------------------------------------------------------------- default suite
+
+
+def test_default_suite_is_packaged_and_valid() -> None:
+    suite = load_suite("default")
+    names = {c.name for c in suite.conditions}
+    assert {"ideal", "delay = 10", "mass mismatch = 30", "ring = 1000", "line = 1000", "star = 100"} <= names
+    assert {"backstepping", "rbf", "pd"} == set(suite.controllers)
+    sizes = {build_scenario(suite, c).num_followers for c in suite.conditions if c.group == "graph size"}
+    assert sizes == {3, 10, 100, 1000}
+
+
+def test_quick_default_suite_end_to_end_through_the_cli(tmp_path: Path) -> None:
+    out = tmp_path / "quick"
+    assert cli_main(["benchmark", "--quick", "--out", str(out), "--no-progress"]) == 0
+    suite = load_suite("default", quick=True)
+    table = json.loads((out / "runs.json").read_text())["runs"]
+    assert len(table) == len(suite.runs())
+    assert {r["controller"] for r in table} == {"backstepping", "rbf", "pd"}
+    summary = (out / "summary.md").read_text()
+    assert (
+        "## Where each law loses synchronisation" in summary
+        and "| delay: communication delay (ms) |" in summary
+    )
+    assert "λmin(H)" in summary
+    plots = sorted(p.name for p in (out / "plots").glob("*.png"))
+    assert plots == sorted(
+        f"{benchmark._slug(s.group)}.png" for s in {s.group: s for s in suite.sweeps}.values()
+    )
+    assert all((out / "plots" / p).stat().st_size > 1000 for p in plots)
