@@ -13,10 +13,19 @@ from typing import Any
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from sync_env import graph
+from sync_env.channel import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.core import StepResult, SyncCore
 from sync_env.leader import PaperLeader, PointToPointLeader, SinusoidLeader
 from sync_env.observation import ObservationLayout
 from sync_env.parallel_env import ENV_NAME, SyncParallelEnv
+from sync_env.perturbations import (
+    ImpulseDisturbance,
+    ModelMismatch,
+    NoiseDisturbance,
+    SinusoidDisturbance,
+    StepDisturbance,
+    ViscousFriction,
+)
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkArm, TwoLinkParams
 from sync_env.scenario import (
     PRESETS,
@@ -27,6 +36,7 @@ from sync_env.scenario import (
     make_scenario,
 )
 from sync_env.spec import AgentSpec, describe_agents
+from sync_env.topology import TopologySchedule
 
 __version__ = "0.1.0"
 
@@ -65,19 +75,29 @@ __all__ = [
     "TWO_LINK_ARM",
     "AgentSpec",
     "Broadcast",
+    "CommDelay",
+    "ImpulseDisturbance",
     "InitialState",
     "LagrangianModel",
+    "MeasurementNoise",
+    "ModelMismatch",
+    "NoiseDisturbance",
     "ObservationLayout",
+    "PacketLoss",
     "PaperLeader",
     "PointToPointLeader",
     "RewardWeights",
     "Scenario",
+    "SinusoidDisturbance",
     "SinusoidLeader",
+    "StepDisturbance",
     "StepResult",
     "SyncCore",
     "SyncParallelEnv",
+    "TopologySchedule",
     "TwoLinkArm",
     "TwoLinkParams",
+    "ViscousFriction",
     "describe_agents",
     "env",
     "graph",
