@@ -514,7 +514,7 @@ def build_scenario(suite: Suite, cond: Condition) -> Scenario:
     if "topology" in overrides:
         built["topology"] = build_topology(overrides.pop("topology"), m)
     if "leader" in overrides:
-        built["leader"] = build_leader(overrides.pop("leader"))
+        built["leader"] = build_leader(overrides.pop("leader"), base.n_dof)
     if "disturbances" in overrides:
         built["disturbances"] = build_disturbances(overrides.pop("disturbances"))
     for key in ("robots", "nominal_robots"):
@@ -558,11 +558,24 @@ def build_topology(spec: Any, m: int) -> TopologySchedule:
     return TopologySchedule(tuple((s["t"], build_graph(s["graph"], m)) for s in spec))
 
 
-def build_leader(spec: Any) -> Any:
+LEADER_VECTORS = {"amplitude", "frequency", "phase", "offset", "start", "goal"}
+
+
+def build_leader(spec: Any, n_dof: int) -> Any:
+    """A leader from ``{kind, …}``; a per-joint field given as one number (as a sweep
+    sets it) applies to every joint."""
     kinds = {"paper": PaperLeader, "sinusoid": SinusoidLeader, "point_to_point": PointToPointLeader}
     if not isinstance(spec, Mapping) or spec.get("kind") not in kinds:
         raise ValueError(f"leader must be a table with kind one of {list(kinds)}, got {spec!r}")
-    opts = {k: tuple(v) if isinstance(v, list) else v for k, v in spec.items() if k != "kind"}
+    opts = {}
+    for k, v in spec.items():
+        if k == "kind":
+            continue
+        if isinstance(v, list):
+            v = tuple(v)
+        elif k in LEADER_VECTORS and isinstance(v, (int, float)):
+            v = (float(v),) * n_dof
+        opts[k] = v
     return kinds[spec["kind"]](**opts)
 
 

@@ -96,6 +96,16 @@ def test_scenario_tables_build_graphs_leaders_disturbances_topology_and_robots(t
     np.testing.assert_array_equal(sc.initial.q, [0.0, 0.0])  # the suite-wide overrides apply too
 
 
+def test_a_sweep_can_vary_a_leader_field_given_as_one_number(tmp_path: Path) -> None:
+    text = TINY + (
+        '\n[[sweeps]]\nname = "leader frequency"\npaths = ["leader.frequency"]\nvalues = [0.5, 2.0]\n'
+        'base = { leader = { kind = "sinusoid", amplitude = [0.5, 0.2] } }\n'
+    )
+    suite = load_suite(write(tmp_path, text))
+    leaders = [build_scenario(suite, c).leader for c in suite.conditions if c.sweep == "leader frequency"]
+    assert [lead.frequency for lead in leaders] == [(0.5, 0.5), (2.0, 2.0)]
+
+
 @pytest.mark.parametrize(
     ("edit", "match"),
     [
