@@ -176,9 +176,11 @@ class SyncCore:
         self._max_steps = scenario.max_steps
         # the fixed graph with a leading env axis of 1, as the kernels take it
         self._graph = (self.nbr_weight[None], self.nbr_mask[None], self.pinning[None], self.leader_mask[None])
-        self._obs_starts = np.array(
-            [self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS], dtype=np.int64
-        )
+        if self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
+            K = self.nbr_index.shape[1]
+            starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
+            self._observation_kernel = self._kernels.observations(n, K, starts)
+            self._reward_kernel = self._kernels.rewards(n, K)
 
     # ------------------------------------------------------------------ reset
 
@@ -334,7 +336,7 @@ class SyncCore:
             return terms, total_reward(terms)
         out = np.empty((4, self.num_envs, self.m))
         w = weight if weight.ndim == 3 else self._graph[0]
-        self._kernels.rewards(
+        self._reward_kernel(
             self.q, q0, _plain(applied), self.nbr_index, w, rw.tracking, rw.sync, rw.effort, out
         )
         tracking, sync, effort, total = out
@@ -379,20 +381,10 @@ class SyncCore:
             weight, mask, gain, lmask = self._graph_now()
         ch = self.channel
         if ch is None and self._kernels is not None:
-            graph = self._graph if self.topology is None else (weight, mask, gain, lmask)
+            if self.topology is None:  # the fixed graph with a leading env axis of 1
+                weight, mask, gain, lmask = self._graph
             out = np.empty(self._obs.shape, dtype=self.obs_dtype)
-            self._kernels.observations(
-                self.q,
-                self.qd,
-                self.nbr_index,
-                graph[1],
-                *leader,
-                graph[3],
-                graph[2],
-                graph[0],
-                self._obs_starts,
-                out,
-            )
+            self._observation_kernel(self.q, self.qd, self.nbr_index, mask, *leader, lmask, gain, weight, out)
             return out
         if ch is None:
             own_q, own_qd, stale = self.q, self.qd, None

@@ -29,7 +29,7 @@ import hashlib
 import inspect
 import os
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
 from types import ModuleType
 from typing import Any
 
@@ -132,99 +132,127 @@ OBSERVATION_FIELDS = (
     "nbr_weight",
     "nbr_mask",
 )
-"""The fields :func:`observations` writes, in the order of its ``starts`` argument."""
+"""The fields the observation kernel writes, in the order of its ``starts``."""
+
+# The observation and reward loops run over joints (n) and neighbour slots (K), a few
+# each. Made compile-time constants (closure variables), the loops unroll and every
+# field offset folds into the address: 2.3x faster at 4096 envs than the same loops
+# on run-time sizes. Each (n, K) is compiled once and cached on disk.
 
 
-def observations(  # type: ignore[no-untyped-def]
-    q, qd, nbr_index, nbr_mask, q0, qd0, qdd0, leader_mask, leader_gain, nbr_weight, starts, out
-):
-    """Every agent's observation, gathered straight from the true state, into ``out``.
+def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-untyped-def]
+    """The observation kernel for n joints, K neighbour slots and the layout whose
+    OBSERVATION_FIELDS start at ``starts``:
 
-    q, q̇ (B, m, n); nbr_index (m, K); q0, q̇0, q̈0 (B, n); the graph's arrays have a
-    leading axis of 1 (fixed graph) or B (switching topology): nbr_mask, nbr_weight
-    (·, m, K), leader_mask (·, m, 3), leader_gain (·, m). ``starts`` holds the start of
-    each of OBSERVATION_FIELDS in the layout; out (B, m, dim). Same values as gathering
-    ``q[:, nbr_index] * nbr_mask`` and calling
+    ``observations(q, qd, nbr_index, nbr_mask, q0, qd0, qdd0, leader_mask, leader_gain,
+    nbr_weight, out)`` writes every agent's observation, gathered straight from the
+    true state: q, q̇ (B, m, n); nbr_index (m, K); q0, q̇0, q̈0 (B, n); the graph's
+    arrays have a leading axis of 1 (fixed graph) or B (switching topology): nbr_mask,
+    nbr_weight (·, m, K), leader_mask (·, m, 3), leader_gain (·, m); out (B, m, dim).
+    Same values as gathering ``q[:, nbr_index] * nbr_mask`` and calling
     :func:`~sync_env.observation.build_observations`.
     """
-    n, K = q.shape[2], nbr_index.shape[1]
-    s_q, s_qd, s_l0, s_l1, s_l2 = starts[0], starts[1], starts[2], starts[3], starts[4]
-    s_lm, s_lg, s_nq, s_nqd, s_nw, s_nm = starts[5], starts[6], starts[7], starts[8], starts[9], starts[10]
-    shared = nbr_mask.shape[0] == 1
-    for b in range(q.shape[0]):
-        g = 0 if shared else b
-        for i in range(q.shape[1]):
-            o = out[b, i]
-            lm = leader_mask[g, i]
-            for c in range(n):
-                o[s_q + c] = q[b, i, c]
-                o[s_qd + c] = qd[b, i, c]
-                o[s_l0 + c] = q0[b, c] * lm[0]
-                o[s_l1 + c] = qd0[b, c] * lm[1]
-                o[s_l2 + c] = qdd0[b, c] * lm[2]
-            for c in range(3):
-                o[s_lm + c] = lm[c]
-            o[s_lg] = leader_gain[g, i]
-            for k in range(K):
-                j, w = nbr_index[i, k], nbr_mask[g, i, k]
+    s_q, s_qd, s_l0, s_l1, s_l2, s_lm, s_lg, s_nq, s_nqd, s_nw, s_nm = starts
+
+    def observations(q, qd, nbr_index, nbr_mask, q0, qd0, qdd0, leader_mask, leader_gain, nbr_weight, out):  # type: ignore[no-untyped-def]
+        shared = nbr_mask.shape[0] == 1
+        # plain indexing, no row views: a view costs two atomic reference-count updates
+        for b in range(q.shape[0]):
+            g = 0 if shared else b
+            for i in range(q.shape[1]):
                 for c in range(n):
-                    o[s_nq + k * n + c] = q[b, j, c] * w
-                    o[s_nqd + k * n + c] = qd[b, j, c] * w
-                o[s_nw + k] = nbr_weight[g, i, k]
-                o[s_nm + k] = w
+                    out[b, i, s_q + c] = q[b, i, c]
+                    out[b, i, s_qd + c] = qd[b, i, c]
+                    out[b, i, s_l0 + c] = q0[b, c] * leader_mask[g, i, 0]
+                    out[b, i, s_l1 + c] = qd0[b, c] * leader_mask[g, i, 1]
+                    out[b, i, s_l2 + c] = qdd0[b, c] * leader_mask[g, i, 2]
+                for c in range(3):
+                    out[b, i, s_lm + c] = leader_mask[g, i, c]
+                out[b, i, s_lg] = leader_gain[g, i]
+                for k in range(K):
+                    j, w = nbr_index[i, k], nbr_mask[g, i, k]
+                    for c in range(n):
+                        out[b, i, s_nq + k * n + c] = q[b, j, c] * w
+                        out[b, i, s_nqd + k * n + c] = qd[b, j, c] * w
+                    out[b, i, s_nw + k] = nbr_weight[g, i, k]
+                    out[b, i, s_nm + k] = w
+
+    return observations
 
 
-def rewards(q, q0, tau, nbr_index, nbr_weight, w_track, w_sync, w_effort, out):  # type: ignore[no-untyped-def]
-    """out[0..3] = tracking, sync, effort terms and their total, each (B, m).
+def reward_loop(n: int, K: int):  # type: ignore[no-untyped-def]
+    """The reward kernel for n joints and K neighbour slots:
 
+    ``rewards(q, q0, tau, nbr_index, nbr_weight, w_track, w_sync, w_effort, out)``
+    writes out[0..3] = tracking, sync, effort terms and their total, each (B, m).
     q (B, m, n) rad; q0 (B, n) rad; τ (B, m, n) N·m; nbr_index (m, K); nbr_weight
     (1 or B, m, K). Same formulas and order as :func:`sync_env.reward.reward_terms`
     and :func:`~sync_env.reward.total_reward`.
     """
-    n, K = q.shape[2], nbr_index.shape[1]
-    shared = nbr_weight.shape[0] == 1
-    for b in range(q.shape[0]):
-        g = 0 if shared else b
-        for i in range(q.shape[1]):
-            track = 0.0
-            effort = 0.0
-            for c in range(n):
-                d = q[b, i, c] - q0[b, c]
-                track += d * d
-                effort += tau[b, i, c] * tau[b, i, c]
-            sync = 0.0
-            for k in range(K):
-                j = nbr_index[i, k]
-                dist = 0.0
+
+    def rewards(q, q0, tau, nbr_index, nbr_weight, w_track, w_sync, w_effort, out):  # type: ignore[no-untyped-def]
+        shared = nbr_weight.shape[0] == 1
+        for b in range(q.shape[0]):
+            g = 0 if shared else b
+            for i in range(q.shape[1]):
+                track = 0.0
+                effort = 0.0
                 for c in range(n):
-                    d = q[b, i, c] - q[b, j, c]
-                    dist += d * d
-                sync += nbr_weight[g, i, k] * dist
-            t = -w_track * track
-            s = -w_sync * sync
-            e = -w_effort * effort
-            out[0, b, i] = t
-            out[1, b, i] = s
-            out[2, b, i] = e
-            out[3, b, i] = (t + s) + e
+                    d = q[b, i, c] - q0[b, c]
+                    track += d * d
+                    effort += tau[b, i, c] * tau[b, i, c]
+                sync = 0.0
+                for k in range(K):
+                    j = nbr_index[i, k]
+                    dist = 0.0
+                    for c in range(n):
+                        d = q[b, i, c] - q[b, j, c]
+                        dist += d * d
+                    sync += nbr_weight[g, i, k] * dist
+                t = -w_track * track
+                s = -w_sync * sync
+                e = -w_effort * effort
+                out[0, b, i] = t
+                out[1, b, i] = s
+                out[2, b, i] = e
+                out[3, b, i] = (t + s) + e
 
-
-_KERNELS = ("integrate_two_link", "clip_torque", "diverged", "observations", "rewards")
+    return rewards
 
 
 # ----------------------------------------------------------------------------- compile
 
 
-@dataclass(frozen=True)
 class Kernels:
-    """The compiled kernels (numba dispatchers with the signatures above)."""
+    """The compiled kernels (numba dispatchers with the signatures above); the
+    observation and reward kernels are built per (n, K) on first request."""
 
-    integrate_two_link: Any
-    clip_torque: Any
-    diverged: Any
-    observations: Any
-    rewards: Any
-    cache: str  # "disk" or why compiled code is not cached
+    def __init__(self, compile_fn: Callable[[Callable[..., Any]], Any], status: dict[str, str]) -> None:
+        self._compile = compile_fn
+        self._status = status
+        self.integrate_two_link = compile_fn(integrate_two_link)
+        self.clip_torque = compile_fn(clip_torque)
+        self.diverged = compile_fn(diverged)
+        self._specialised: dict[tuple[Any, ...], Any] = {}
+
+    @property
+    def cache(self) -> str:
+        """ "disk", or why compiled code is not cached on disk."""
+        return self._status["cache"]
+
+    def observations(self, n: int, K: int, starts: tuple[int, ...]) -> Any:
+        """The observation kernel for this layout (see :func:`observation_loop`)."""
+        key = ("observations", n, K, tuple(int(s) for s in starts))
+        if key not in self._specialised:
+            self._specialised[key] = self._compile(observation_loop(*key[1:]))
+        return self._specialised[key]
+
+    def rewards(self, n: int, K: int) -> Any:
+        """The reward kernel for n joints and K slots (see :func:`reward_loop`)."""
+        key = ("rewards", n, K)
+        if key not in self._specialised:
+            self._specialised[key] = self._compile(reward_loop(n, K))
+        return self._specialised[key]
 
 
 def sources_digest() -> str:
@@ -265,21 +293,22 @@ def load() -> Kernels | None:
 
     for fn in _INLINED_FUNCTIONS:
         register_jitable(fn)
+    status = {"cache": "disk"}
     try:
         cache_cls = _cache_class(numba)
-        cache = "disk"
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
-        cache_cls, cache = None, f"no disk cache ({type(exc).__name__}: {exc})"
-    compiled = {}
-    for name in _KERNELS:
-        dispatcher = numba.njit(cache=False, nogil=True)(globals()[name])
+        cache_cls, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
+
+    def compile_fn(fn: Callable[..., Any]) -> Any:
+        dispatcher = numba.njit(cache=False, nogil=True)(fn)
         if cache_cls is not None:
             try:
                 dispatcher._cache = cache_cls(dispatcher.py_func)
             except (OSError, RuntimeError) as exc:  # no writable cache directory
-                cache = f"no disk cache ({exc})"
-        compiled[name] = dispatcher
-    return Kernels(**compiled, cache=cache)
+                status["cache"] = f"no disk cache ({exc})"
+        return dispatcher
+
+    return Kernels(compile_fn, status)
 
 
 def warm_up() -> float:
