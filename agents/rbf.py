@@ -15,7 +15,8 @@ with Ŵ_k, the weights take one explicit-Euler step over the control period dt,
 Ŵ_{k+1} = Ŵ_k − dt·Γ (φ(x_k) z_kᵀ + σ Ŵ_k), with φ and z sampled at t_k (held over the
 period like the torque). The leak alone needs dt·Γ·σ < 2; the learning loop closes
 through the arm (z responds to Ŵ over many steps), and for the working preset at
-dt = 1 ms it stays stable up to Γ ≈ 3000 (measured; see PRESETS).
+dt = 1 ms it is smooth at Γ = 500, chatters at 1000 and breaks at 3000 (measured;
+see PRESETS).
 
 Ŵ is explicit per-env, per-follower state of shape (B, m, N, n) (N features, n
 joints); ``reset(mask)`` returns the selected envs to Ŵ_init. ``save_weights`` /
@@ -191,17 +192,18 @@ PRESETS: dict[str, RBFPreset] = {
         gamma=(0.002, 0.002, 0.002),
         sigma=(0.0, 0.0, 0.0),
     ),
-    # Table 2's k and p with a network that works. Γ = 500 adapts within one pass of
-    # the leader's period (2π s): in the paper case the tracking error is ≈ 30x below
-    # the network-off law's after one period. Γ ≈ 3000 makes the sampled loop chatter
-    # at dt = 1 ms, so 500 keeps a 6x margin. σ = 1e-3 bounds Ŵ (leak rate Γσ = 0.5
-    # 1/s where φ ≈ 0, i.e. away from the trajectory) without biasing it much there.
+    # Table 2's k and p with a network that works. Γ = 500 adapts within the first
+    # pass of the leader's period (2π s); measured in the paper case it brings the RMS
+    # tracking error over 10–20 s to 2e-4 rad against 5e-2 with the network off.
+    # Γ = 1000 starts to chatter (mean |Δτ| per step 4x larger) and 3000 breaks the
+    # sampled loop at dt = 1 ms. σ = 1e-4 (leak rate Γσ = 0.05 1/s) bounds Ŵ; σ = 1e-3
+    # made the torque chatter and tripled the error.
     "working": RBFPreset(
         network=working_network,
         k=(50.0, 40.0, 40.0),
         p=(200.0, 200.0, 250.0),
         gamma=(500.0, 500.0, 500.0),
-        sigma=(1e-3, 1e-3, 1e-3),
+        sigma=(1e-4, 1e-4, 1e-4),
     ),
 }
 

@@ -1,0 +1,457 @@
+"""``sync-env reproduce``: the paper's Section 4 simulation with the corrected laws.
+
+Runs Case 1 (backstepping, Table 1) and Case 2 (RBF adaptive law, Table 2), each as
+the paper prints it (eq. 9 / eq. 31 with the sign errors corrected, q0 broadcast to
+every follower as they need) and as the corrected neighbour-only default, plus the
+checks that explain the numbers: the default without sample-and-hold compensation,
+the adaptive law with its network switched off (Γ = 0), a model-free PD baseline,
+and the default at a 10 kHz control rate (≈ continuous evaluation, DESIGN.md's
+reference). Writes PNG figures equivalent to the paper's Figs. 5–12 plus V(t) and
+‖Ŵ(t)‖, and the metrics table as Markdown, CSV and JSON.
+
+    sync-env reproduce                      # full run, results/reproduce/
+    sync-env reproduce --quick --out /tmp/r # 2 s smoke run
+
+An existing non-empty output folder is never overwritten silently: the run goes to a
+new timestamped folder beside it unless ``--overwrite`` is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agents import BacksteppingController, PDController, RBFAdaptiveController
+from agents.base import Controller
+from baselines import metrics
+from baselines.runner import Rollout, run
+from sync_env.scenario import make_scenario
+from sync_env.spec import AgentSpec, describe_agents
+
+DEFAULT_OUT = Path("results/reproduce")
+BROADCAST_ALL = {"position": "all"}  # the paper variants need q0 at every follower
+TOL = 1e-3  # rad, settling tolerance of DESIGN.md's reference
+ZOH_CHECK_HORIZON = 6.0  # s: the 10 kHz run is 10x the steps; 6 s covers the 1, 2, 5 s figures
+
+# DESIGN.md §3, reference behaviour of Case 1 (exact model, controller evaluated
+# continuously). Quoted, not measured: the table prints it for comparison.
+REFERENCE = {
+    "tracking_at_1s": 7e-4,
+    "tracking_at_2s": 3e-6,
+    "tracking_max_after_5s": 1e-8,  # "below 1e-8 from 5 s on"
+    f"settling_time_{TOL:g}": 0.94,
+    "peak_torque": 737.0,
+}
+
+Build = Callable[[tuple[AgentSpec, ...]], Controller]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One run of the reproduction.
+
+    Attributes:
+        key: file-name-safe id.
+        group: "Case 1", "Case 2" or "baseline".
+        label: what is run, for the table and legends.
+        build: controller factory from the agent specs.
+        overrides: Scenario overrides on the "paper" preset.
+        horizon: run length in s (None: the command's horizon).
+    """
+
+    key: str
+    group: str
+    label: str
+    build: Build
+    overrides: dict[str, Any] = field(default_factory=dict)
+    horizon: float | None = None
+
+
+CASES: tuple[Case, ...] = (
+    Case(
+        "case1-paper",
+        "Case 1",
+        "eq. 9 as printed (g sign fixed, e = q − q0), Table 1",
+        lambda s: BacksteppingController(s, variant="paper"),
+        {"broadcast": BROADCAST_ALL},
+    ),
+    Case(
+        "case1-default",
+        "Case 1",
+        "neighbour-only backstepping (corrected), Table 1",
+        lambda s: BacksteppingController(s),
+    ),
+    Case(
+        "case1-plain-hold",
+        "Case 1",
+        "neighbour-only, no hold compensation (plain ZOH)",
+        lambda s: BacksteppingController(s, hold_compensation=False),
+    ),
+    Case(
+        "case1-10khz",
+        "Case 1",
+        "neighbour-only at dt = 0.1 ms (≈ continuous), 0–6 s",
+        lambda s: BacksteppingController(s),
+        {"dt": 1e-4},
+        horizon=ZOH_CHECK_HORIZON,
+    ),
+    Case(
+        "case2-paper",
+        "Case 2",
+        "eq. 31 (update sign fixed), Table 2, paper's 2 Gaussians",
+        lambda s: RBFAdaptiveController(s, preset="paper", variant="paper"),
+        {"broadcast": BROADCAST_ALL},
+    ),
+    Case(
+        "case2-default",
+        "Case 2",
+        "neighbour-only adaptive, working RBF network",
+        lambda s: RBFAdaptiveController(s),
+    ),
+    Case(
+        "case2-no-learning",
+        "Case 2",
+        "neighbour-only adaptive, network off (Γ = 0)",
+        lambda s: RBFAdaptiveController(s, gamma=0.0),
+    ),
+    Case("pd", "baseline", "model-free distributed PD (K_p = 400, K_d = 40)", lambda s: PDController(s)),
+)
+QUICK_SKIP = ("case1-10khz",)  # the dt → 0 check is the slow one
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def run_cases(cases: Sequence[Case], horizon: float, progress: bool = True) -> dict[str, Rollout]:
+    """Run every case (one env each, the paper's fixed start) with one progress bar."""
+    scenarios = {c.key: make_scenario("paper", **c.overrides) for c in cases}
+    horizons = {c.key: min(horizon, c.horizon) if c.horizon else horizon for c in cases}
+    total = sum(round(horizons[c.key] / scenarios[c.key].dt) for c in cases)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, unit="step", desc="reproduce", dynamic_ncols=True)
+    out: dict[str, Rollout] = {}
+    try:
+        for c in cases:
+            sc = scenarios[c.key]
+            if bar is not None:
+                bar.set_description(c.key)
+            out[c.key] = run(c.build(describe_agents(sc)), sc, horizon=horizons[c.key], progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    return out
+
+
+def case_metrics(r: Rollout) -> tuple[dict[str, float], dict[str, list[float]]]:
+    """(network metrics, per-follower metrics) of a single-env rollout, JSON-ready."""
+    end = float(r.t[-1])
+    times = tuple(t for t in (1.0, 2.0, 5.0) if t <= end + 1e-9)
+    window = (end / 2, end)
+    overall = metrics.summarize(r, times=times, window=window, tol=TOL)
+    per = metrics.follower_summary(r, times=times, window=window, tol=TOL)
+    return ({k: float(v[0]) for k, v in overall.items()}, {k: v[0].tolist() for k, v in per.items()})
+
+
+# ----------------------------------------------------------------------------- table
+
+COLUMNS: tuple[tuple[str, str], ...] = (
+    ("tracking_at_1s", "err @1 s [rad]"),
+    ("tracking_at_2s", "err @2 s [rad]"),
+    ("tracking_at_5s", "err @5 s [rad]"),
+    ("tracking_max_after_5s", "max err ≥5 s [rad]"),
+    (f"settling_time_{TOL:g}", f"settle {TOL:g} rad [s]"),
+    ("rms_tracking", "RMS err, 2nd half [rad]"),
+    ("rms_sync", "RMS sync, 2nd half [rad]"),
+    ("peak_torque", "peak |τ| [N·m]"),
+    ("effort", "∫‖τ‖² dt [N²·m²·s]"),
+)
+
+
+def _fmt(v: float | None) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "–"
+    if math.isinf(v):
+        return "never"
+    return f"{v:.3g}"
+
+
+def build_rows(cases: Sequence[Case], rollouts: dict[str, Rollout]) -> list[dict[str, Any]]:
+    rows = []
+    for c in cases:
+        r = rollouts[c.key]
+        overall, per = case_metrics(r)
+        rows.append(
+            {
+                "key": c.key,
+                "group": c.group,
+                "label": c.label,
+                "dt": r.dt,
+                "horizon": float(r.t[-1]),
+                "metrics": overall,
+                "per_follower": per,
+                "controller": r.config,
+                "diverged": bool(r.diverged[0]),
+            }
+        )
+    return rows
+
+
+def markdown_table(rows: Sequence[dict[str, Any]], reference: bool = True) -> str:
+    head = ["run", "law", *(name for _, name in COLUMNS)]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        cells = [row["key"], row["label"], *(_fmt(row["metrics"].get(k)) for k, _ in COLUMNS)]
+        lines.append("| " + " | ".join(cells) + " |")
+    if reference:
+        cells = ["DESIGN.md reference", "Case 1, continuous evaluation (quoted)"]
+        cells += [
+            ("< " if k == "tracking_max_after_5s" else "≈ ") + _fmt(REFERENCE[k]) if k in REFERENCE else ""
+            for k, _ in COLUMNS
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def csv_table(rows: Sequence[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    keys = [k for k, _ in COLUMNS] + [k for k in rows[0]["metrics"] if k not in dict(COLUMNS)]
+    writer = csv.writer(buf)
+    writer.writerow(["key", "group", "label", "dt_s", "horizon_s", *keys])
+    for row in rows:
+        writer.writerow(
+            [row["key"], row["group"], row["label"], row["dt"], row["horizon"]]
+            + [row["metrics"].get(k, "") for k in keys]
+        )
+    return buf.getvalue()
+
+
+# ----------------------------------------------------------------------------- figures
+
+
+def make_figures(rollouts: dict[str, Rollout]) -> dict[str, Any]:
+    """File name -> Figure, for the runs present (a subset of cases is fine)."""
+    from baselines import plots
+
+    figs: dict[str, Any] = {}
+    paper_label, default_label = "paper's law as printed (corrected signs)", "neighbour-only law (default)"
+    groups = [
+        ("case1", "Case 1 (backstepping, Table 1)", 5),
+        ("case2", "Case 2 (RBF adaptive, Table 2)", 9),
+    ]
+    for prefix, title, first in groups:
+        keys = [k for k in (f"{prefix}-paper", f"{prefix}-default") if k in rollouts]
+        if not keys:
+            continue
+        runs = [rollouts[k] for k in keys]
+        labels = [paper_label if k.endswith("paper") else default_label for k in keys]
+        figs[f"fig{first:02d}_{prefix}_joint_angles.png"] = plots.joint_panels(
+            runs, labels, "q", f"{title}: joint angles vs leader (paper Fig. {first})"
+        )
+        figs[f"fig{first + 1:02d}_{prefix}_joint_velocities.png"] = plots.joint_panels(
+            runs, labels, "qd", f"{title}: joint velocities vs leader (paper Fig. {first + 1})"
+        )
+        figs[f"fig{first + 2:02d}_{prefix}_tracking_error.png"] = plots.error_panels(
+            runs, labels, "tracking", f"{title}: tracking error (paper Fig. {first + 2})"
+        )
+        figs[f"fig{first + 3:02d}_{prefix}_sync_error.png"] = plots.error_panels(
+            runs, labels, "sync", f"{title}: synchronisation error with neighbours (paper Fig. {first + 3})"
+        )
+    lyap = [k for k in ("case1-paper", "case1-default") if k in rollouts]
+    if lyap:
+        figs["lyapunov_case1.png"] = plots.signal_panels(
+            [rollouts[k] for k in lyap],
+            [paper_label if k.endswith("paper") else default_label for k in lyap],
+            "V",
+            "V(t) [rad²]",
+            "Case 1: V = ½ eᵀ(H⊗I)e + Σ z_iᵀM_i z_i/(2p_i) (DESIGN.md §3)",
+        )
+    wn = [k for k in ("case2-paper", "case2-default") if k in rollouts]
+    if wn:
+        figs["weight_norm_case2.png"] = plots.signal_panels(
+            [rollouts[k] for k in wn],
+            ["paper's network (φ ≈ 1e-259)" if k.endswith("paper") else "working network" for k in wn],
+            "weight_norm",
+            "‖Ŵ_i‖_F [N·m]",
+            "Case 2: norm of the learned RBF weights",
+            log=False,
+        )
+    zoh = [k for k in ("case1-plain-hold", "case1-default", "case1-10khz") if k in rollouts]
+    if len(zoh) > 1:
+        names = {
+            "case1-plain-hold": "1 kHz, plain zero-order hold",
+            "case1-default": "1 kHz, hold-compensated (default)",
+            "case1-10khz": "10 kHz, hold-compensated (≈ continuous)",
+        }
+        figs["zoh_effect_case1.png"] = plots.network_error(
+            [rollouts[k] for k in zoh],
+            [names[k] for k in zoh],
+            "Case 1 default law: effect of the zero-order hold",
+            tol=TOL,
+        )
+    compare = [k for k in ("case1-default", "case2-default", "case2-no-learning", "pd") if k in rollouts]
+    if len(compare) > 1:
+        names = {
+            "case1-default": "backstepping (model known)",
+            "case2-default": "RBF adaptive (model unknown, learning)",
+            "case2-no-learning": "RBF adaptive, Γ = 0 (network off)",
+            "pd": "model-free PD",
+        }
+        figs["controllers_compared.png"] = plots.network_error(
+            [rollouts[k] for k in compare],
+            [names[k] for k in compare],
+            "Paper case: what each law buys",
+            tol=TOL,
+        )
+    return figs
+
+
+# ----------------------------------------------------------------------------- output
+
+
+def choose_output(out: Path, overwrite: bool) -> Path:
+    """``out`` if it is absent or empty, or if ``overwrite``; else a new timestamped
+    folder beside it (results are never overwritten silently)."""
+    if overwrite or not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        return out
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    candidate = out.with_name(f"{out.name}-{stamp}")
+    n = 2
+    while candidate.exists():
+        candidate = out.with_name(f"{out.name}-{stamp}-{n}")
+        n += 1
+    return candidate
+
+
+def write_results(out: Path, files: dict[str, bytes], overwrite: bool) -> None:
+    """Write all files into a temporary folder, then move it into place in one rename
+    (the old folder, with --overwrite, is removed only after the new one is complete)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
+    try:
+        for name, data in files.items():
+            (tmp / name).write_bytes(data)
+        if out.exists():
+            if not overwrite and any(out.iterdir()):
+                raise FileExistsError(f"{out} appeared while running; not overwriting it")
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _jsonable(x: Any) -> Any:
+    """Strict JSON: NaN (undefined) becomes null and ±inf (e.g. never settled) "inf"/"-inf"."""
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
+    return x
+
+
+def _png_bytes(fig: Any) -> bytes:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    return buf.getvalue()
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(
+        prog="sync-env reproduce",
+        description="Reproduce the paper's Section 4 simulation (Cases 1 and 2) with the corrected laws.",
+    )
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    ap.add_argument("--horizon", type=float, default=None, help="simulated seconds per run (default 20)")
+    ap.add_argument(
+        "--quick", action="store_true", help="test mode: 2 s runs, no 10 kHz check (about 10 s in all)"
+    )
+    ap.add_argument(
+        "--cases",
+        default=None,
+        help=f"comma-separated subset of: {', '.join(c.key for c in CASES)}",
+    )
+    ap.add_argument("--no-figures", action="store_true", help="write the table only")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return ap.parse_args(argv)
+
+
+def select_cases(spec: str | None, quick: bool) -> list[Case]:
+    if spec is None:
+        return [c for c in CASES if not (quick and c.key in QUICK_SKIP)]
+    wanted = [s.strip() for s in spec.split(",") if s.strip()]
+    known = {c.key: c for c in CASES}
+    unknown = [w for w in wanted if w not in known]
+    if unknown or not wanted:
+        raise SystemExit(f"sync-env reproduce: unknown case(s) {unknown}; choose from {sorted(known)}")
+    return [known[w] for w in wanted]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    horizon = args.horizon if args.horizon is not None else (2.0 if args.quick else 20.0)
+    if not (math.isfinite(horizon) and horizon >= 0.01):
+        raise SystemExit(f"sync-env reproduce: --horizon must be at least 0.01 s, got {horizon}")
+    cases = select_cases(args.cases, args.quick)
+    out = choose_output(args.out, args.overwrite)
+    started = time.perf_counter()
+    rollouts = run_cases(cases, horizon, progress=not args.no_progress)
+    rows = build_rows(cases, rollouts)
+    table = markdown_table(rows)
+    elapsed = time.perf_counter() - started
+    meta = {
+        "command": "sync-env reproduce",
+        "horizon_s": horizon,
+        "settling_tolerance_rad": TOL,
+        "reference_design_md": REFERENCE,
+        "notes": (
+            "errors are ∞-norms over joints, max over followers; RMS over the second half of each run; "
+            "the paper variants run with the leader's position broadcast to every follower"
+        ),
+        "rows": rows,
+        "simulation_seconds": round(elapsed, 2),
+    }
+    files: dict[str, bytes] = {
+        "table.md": table.encode(),
+        "table.csv": csv_table(rows).encode(),
+        "table.json": json.dumps(_jsonable(meta), indent=2, allow_nan=False).encode(),
+    }
+    if not args.no_figures:
+        for name, fig in make_figures(rollouts).items():
+            files[name] = _png_bytes(fig)
+    write_results(out, files, args.overwrite)
+    print(table)
+    if out != args.out:
+        print(f"{args.out} already holds results; this run went to a new folder instead")
+    print(f"wrote {len(files)} files to {out} in {time.perf_counter() - started:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

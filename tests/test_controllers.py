@@ -1,0 +1,322 @@
+"""Scripted controllers: locality, interface, convergence and the presets' claims."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+import agents
+import sync_env
+from agents import BacksteppingController, PDController, RBFAdaptiveController, sampling_ratio
+from agents.rbf import paper_network
+from baselines import metrics
+from baselines.runner import run
+from sync_env import graph
+from sync_env.core import SyncCore
+from sync_env.leader import SinusoidLeader
+from sync_env.observation import build_observations
+
+ALL_BROADCAST = {"position": "all"}
+
+
+def build(name: str, scenario: sync_env.Scenario) -> agents.Controller:
+    specs = sync_env.describe_agents(scenario)
+    return {
+        "backstepping": lambda: BacksteppingController(specs),
+        "backstepping-paper": lambda: BacksteppingController(specs, variant="paper"),
+        "rbf": lambda: RBFAdaptiveController(specs),
+        "rbf-paper": lambda: RBFAdaptiveController(specs, preset="paper", variant="paper"),
+        "pd": lambda: PDController(specs),
+    }[name]()
+
+
+def observe(
+    scenario: sync_env.Scenario, q: np.ndarray, qd: np.ndarray, leader_shift: float = 0.0
+) -> np.ndarray:
+    """float64 observations (1, m, dim) of the state (q, q̇) at t = 0.7 s, built by the
+    env's own observation function; ``leader_shift`` (rad) moves only the leader's position."""
+    core = SyncCore(scenario, num_envs=1, obs_dtype=np.float64)
+    core.reset(q=q, qd=qd)
+    q0, qd0, qdd0 = scenario.leader.evaluate(np.array([0.7]))
+    mask = core.nbr_mask[None, :, :, None]
+    out = np.zeros((1, core.m, core.layout.dim))
+    return build_observations(
+        core.layout,
+        core.q,
+        core.qd,
+        core.q[:, core.nbr_index] * mask,
+        core.qd[:, core.nbr_index] * mask,
+        (q0 + leader_shift, qd0, qdd0),
+        core.leader_mask,
+        core.pinning,
+        core.nbr_weight,
+        core.nbr_mask,
+        out=out,
+    )
+
+
+# ----------------------------------------------------------------------------- locality
+
+LOCALITY_CASES = [
+    ("backstepping", {}),
+    ("backstepping-paper", {"broadcast": ALL_BROADCAST}),
+    ("rbf", {}),
+    ("rbf-paper", {"broadcast": ALL_BROADCAST}),
+    ("pd", {}),
+]
+
+
+@pytest.mark.parametrize("graph_name", ["paper", "ring5"])
+@pytest.mark.parametrize(("name", "overrides"), LOCALITY_CASES)
+def test_action_depends_only_on_own_observation(name, overrides, graph_name, rng):
+    """Perturb everything outside follower i's observation: the states of its
+    non-neighbours and, if it is unpinned, the leader's position. Its torque must not
+    change, bit for bit, even for stateful laws mid-run."""
+    g = graph.paper_graph() if graph_name == "paper" else graph.ring(5, pinned=[0], weight=0.6, gain=0.5)
+    sc = sync_env.make_scenario("paper", graph=g, initial={"q": np.zeros(2)}, **overrides)
+    m, n = sc.num_followers, sc.n_dof
+    ctl = build(name, sc)
+    q, qd = rng.uniform(-0.6, 0.6, (m, n)), rng.uniform(-1, 1, (m, n))
+    for _ in range(3):  # give stateful laws (weights, hold memory) a non-trivial state
+        ctl(observe(sc, q + 0.01 * rng.standard_normal((m, n)), qd))
+    base_obs = observe(sc, q, qd)
+    base = copy.deepcopy(ctl)(base_obs)
+    checked = 0
+    for i in range(m):
+        outside = [j for j in range(m) if j != i and j not in g.neighbours[i]]
+        q2, qd2 = q.copy(), qd.copy()
+        q2[outside] += rng.uniform(0.2, 0.5, (len(outside), n))
+        qd2[outside] -= rng.uniform(0.2, 0.5, (len(outside), n))
+        variants = [observe(sc, q2, qd2)] if outside else []
+        if g.pinning[i] == 0 and sc.broadcast.position == "pinned":
+            moved = observe(sc, q, qd, leader_shift=0.3)  # only the leader's position moves
+            assert not np.array_equal(moved, base_obs), "the shifted leader must change someone's observation"
+            variants.append(moved)
+        for obs in variants:
+            assert np.array_equal(obs[0, i], base_obs[0, i]), (
+                "perturbation leaked into agent i's own observation"
+            )
+            assert not np.array_equal(obs, base_obs)
+            tau = copy.deepcopy(ctl)(obs)
+            np.testing.assert_array_equal(tau[0, i], base[0, i])
+            checked += 1
+        # and garbage in every other agent's row changes nothing for agent i
+        junk = base_obs.copy()
+        others = [j for j in range(m) if j != i]
+        junk[0, others] = rng.uniform(-5, 5, junk[0, others].shape)
+        np.testing.assert_array_equal(copy.deepcopy(ctl)(junk)[0, i], base[0, i])
+    assert checked >= 1
+
+
+# ----------------------------------------------------------------------------- interface
+
+
+def test_batched_call_matches_per_env_and_dict_call(rng):
+    """One batched call over B envs equals B single-env calls and the PettingZoo dict call."""
+    sc = sync_env.make_scenario("paper")
+    states = [(rng.uniform(-0.5, 0.5, (3, 2)), rng.uniform(-1, 1, (3, 2))) for _ in range(4)]
+    obs = np.concatenate([observe(sc, q, qd) for q, qd in states])
+    for name in ("backstepping", "rbf", "pd"):
+        batched = build(name, sc)(obs)
+        for b in range(4):
+            single = build(name, sc)
+            np.testing.assert_allclose(single(obs[b : b + 1])[0], batched[b], rtol=1e-12, atol=1e-9)
+            as_dict = build(name, sc).act({f"follower_{i + 1}": obs[b, i] for i in range(3)})
+            np.testing.assert_allclose(np.stack(list(as_dict.values())), batched[b], rtol=1e-12, atol=1e-9)
+
+
+def test_act_drives_the_parallel_env():
+    env = sync_env.parallel_env("paper", obs_dtype="float64")
+    policy = BacksteppingController(env.agent_specs)
+    obs, _ = env.reset(seed=0)
+    for _ in range(200):
+        obs, *_ = env.step(policy.act(obs))
+    err = max(np.abs(env.core.q[0, i] - env.core.leader()[0][0]).max() for i in range(3))
+    assert err < 0.2  # from 0.35 rad at t = 0: the law is acting, through the dict API
+    env.close()
+
+
+def test_bad_input_gets_clear_errors():
+    specs = sync_env.describe_agents(sync_env.make_scenario("paper"))
+    ctl = BacksteppingController(specs)
+    dim = specs[0].layout.dim
+    with pytest.raises(ValueError, match=f"num_envs, 3, {dim}"):
+        ctl(np.zeros((3, dim)))
+    with pytest.raises(ValueError, match="missing \\['follower_3'\\]"):
+        ctl.act({"follower_1": np.zeros(dim), "follower_2": np.zeros(dim)})
+    with pytest.raises(ValueError, match="one value per follower"):
+        BacksteppingController(specs, k=[1.0, 2.0])
+    with pytest.raises(ValueError, match="> 0"):
+        BacksteppingController(specs, p=0.0)
+    with pytest.raises(TypeError, match="AgentSpec"):
+        BacksteppingController([object()])
+    with pytest.raises(ValueError, match="unknown controller"):
+        agents.make_controller("lqr", specs)
+    ctl(np.zeros((2, 3, dim)))
+    with pytest.raises(ValueError, match="reset\\(num_envs=5\\)"):
+        ctl(np.zeros((5, 3, dim)))
+
+
+@pytest.mark.parametrize("name", ["backstepping-paper", "rbf-paper"])
+def test_paper_variants_refuse_without_q0_everywhere(name):
+    """Follower 3 (b3 = 0) does not receive q0 in the paper's graph; eq. 9 / eq. 31 need it."""
+    specs = sync_env.describe_agents(sync_env.make_scenario("paper"))
+    with pytest.raises(ValueError, match=r"follower_3.*broadcast=\{'position': 'all'\}"):
+        agents.make_controller(name, specs)
+
+
+def test_neighbour_law_needs_leader_velocity_and_acceleration():
+    sc = sync_env.make_scenario("paper", broadcast={"acceleration": False})
+    with pytest.raises(ValueError, match=r"acceleration q̈0.*broadcast=\{'acceleration': True\}"):
+        BacksteppingController(sync_env.describe_agents(sc))
+
+
+# ----------------------------------------------------------------------------- backstepping
+
+
+@pytest.fixture(scope="module")
+def paper_case():
+    sc = sync_env.make_scenario("paper")
+    return run(BacksteppingController(sync_env.describe_agents(sc)), sc)
+
+
+def test_default_backstepping_converges_in_the_paper_case(paper_case):
+    """Tracking error under 1e-5 rad by t = 3 s and kept there to 20 s; DESIGN.md's
+    reference behaviour at 1 s, for the settling time and the peak torque."""
+    r = paper_case
+    track = metrics.network(metrics.tracking_error(r))[:, 0]
+    assert metrics.max_after(r.t, track, 3.0) < 1e-5
+    assert 5e-4 < metrics.value_at(r.t, track, [1.0])[0] < 1e-3  # reference ≈ 7e-4
+    assert metrics.settling_time(r.t, track, 1e-3) == pytest.approx(0.94, abs=0.02)
+    assert metrics.peak_torque(r).max() == pytest.approx(737, abs=1.0)  # at t = 0
+    assert np.nanmax(metrics.sync_error(r)[r.t >= 3.0]) < 1e-5
+
+
+def test_lyapunov_function_never_increases(paper_case):
+    """V(t) of DESIGN.md §3 decreases at every control step while it is above the floor
+    that sampling leaves (V ≈ 1e-14 rad² here); any later increase is within 1e-12·V(0)."""
+    V = paper_case.signals["V"][:, 0]
+    dV = np.diff(V)
+    assert V[0] > 10  # the paper's start is far from the leader
+    assert np.all(dV[V[:-1] > 1e-10] < 0)
+    assert np.all(dV <= 1e-12 * V[0])
+    assert V[-1] < 1e-12
+
+
+def test_plain_zero_order_hold_leaves_a_floor_proportional_to_dt():
+    """Without hold compensation the half-period lag of the hold leaves ≈ 1e-4 rad at
+    1 kHz (linear in dt); the compensation removes 99% of it."""
+    sc = sync_env.make_scenario("paper", horizon=6.0)
+    specs = sync_env.describe_agents(sc)
+    plain = run(BacksteppingController(specs, hold_compensation=False), sc)
+    comp = run(BacksteppingController(specs), sc)
+    floor = {
+        k: metrics.max_after(r.t, metrics.network(metrics.tracking_error(r))[:, 0], 4.0)
+        for k, r in (("plain", plain), ("comp", comp))
+    }
+    assert 5e-5 < floor["plain"] < 3e-4
+    assert floor["comp"] < 0.01 * floor["plain"]
+
+
+def test_table1_is_unstable_on_the_rl_preset_and_rl_gains_converge():
+    sc = sync_env.make_scenario("rl")
+    specs = sync_env.describe_agents(sc)
+    with pytest.warns(UserWarning, match="sampled-data limit"):
+        table1 = BacksteppingController(specs, gains="paper")
+    assert sampling_ratio(specs, table1.k, table1.k_z).max() > 2
+    bad = run(table1, sc, num_envs=4, seed=3)
+    tuned = run(BacksteppingController(specs, gains="rl"), sc, num_envs=4, seed=3)
+    late = {
+        k: metrics.max_after(r.t, metrics.network(metrics.tracking_error(r)), 5.0)
+        for k, r in (("bad", bad), ("tuned", tuned))
+    }
+    assert np.all(late["bad"] > 0.01)  # chattering at the 50 N·m limit
+    assert metrics.clip_fraction(bad).mean() > 0.3
+    assert not tuned.diverged.any()
+    assert np.all(late["tuned"] < 1e-3)
+
+
+# ----------------------------------------------------------------------------- RBF
+
+
+def test_paper_network_is_switched_off():
+    """Two Gaussians at 100 with γ² = 50 give φ ≈ 1e-259 at every reachable input."""
+    net = paper_network(2)
+    x = np.random.default_rng(0).uniform(-3, 3, (1000, 6))  # far beyond |q|, |q̇| reached
+    phi = net.features(x)
+    assert phi.max() < 1e-230
+    assert net.features(np.zeros((1, 6)))[0, 0] == pytest.approx(np.exp(-600.0), rel=1e-9)  # ≈ 2.6e-261
+    sc = sync_env.make_scenario("paper", horizon=2.0, broadcast=ALL_BROADCAST)
+    r = run(build("rbf-paper", sc), sc)
+    assert np.nanmax(r.signals["weight_norm"]) < 1e-250
+
+
+@pytest.fixture(scope="module")
+def adaptive_runs():
+    sc = sync_env.make_scenario("paper", horizon=10.0)
+    specs = sync_env.describe_agents(sc)
+    learning = RBFAdaptiveController(specs)
+    return learning, run(learning, sc), run(RBFAdaptiveController(specs, gamma=0.0), sc)
+
+
+def test_working_network_beats_its_own_network_switched_off(adaptive_runs):
+    _, on, off = adaptive_runs
+    window = (6.3, 10.0)  # after one period of the leader (2π s)
+    rms_on = metrics.rms_tracking(on, window).max()
+    rms_off = metrics.rms_tracking(off, window).max()
+    assert rms_on < 0.05 * rms_off
+    w = on.signals["weight_norm"][:, 0]  # (K+1, m)
+    assert np.all(w[0] == 0) and np.all(w[-1] > 1.0)  # it learned something
+    assert np.all(off.signals["weight_norm"] == 0)
+
+
+def test_weights_save_restore_and_reset(adaptive_runs, tmp_path):
+    learned, _, _ = adaptive_runs
+    path = learned.save_weights(tmp_path / "w.npz")
+    with pytest.raises(FileExistsError):
+        learned.save_weights(path)
+    specs = learned.specs
+    fresh = RBFAdaptiveController(specs)
+    fresh.load_weights(path, num_envs=3)
+    assert fresh.weights.shape == (3, *learned.weights.shape[1:])
+    np.testing.assert_array_equal(fresh.weights[2], learned.weights[0])
+    # a masked reset returns only the chosen env to the loaded Ŵ(0)
+    fresh.weights[:] += 1.0
+    fresh.reset(mask=np.array([False, True, False]))
+    np.testing.assert_array_equal(fresh.weights[1], learned.weights[0])
+    np.testing.assert_array_equal(fresh.weights[0], learned.weights[0] + 1.0)
+    with pytest.raises(ValueError, match="different network"):
+        small = agents.grid_network(("q",), 2, {"q": (-1.0, 1.0, 3)})
+        RBFAdaptiveController(specs, network=small).load_weights(path)
+
+
+# ----------------------------------------------------------------------------- PD
+
+
+def test_pd_converges_to_its_gravity_bound():
+    """With the leader at rest the PD law settles where −K_p ξ = g(q) (no gravity
+    compensation), so ‖e‖∞ ≤ ‖H⁻¹‖∞ · max|g| / K_p = 0.24 rad with max|g| = 23.9 N·m."""
+    hold = SinusoidLeader(amplitude=(0.0, 0.0), offset=(0.3, -0.4))
+    sc = sync_env.make_scenario("paper", leader=hold, horizon=6.0)
+    r = run(PDController(sync_env.describe_agents(sc)), sc)
+    gmax = 1.8 * 9.81 * 1.0 + 0.8 * 9.81 * 0.8  # (m1 + m2) g0 l1 + m2 g0 l2, N·m
+    bound = agents.quasi_static_bound(sc.graph.h_matrix, 400.0, gmax)
+    assert bound == pytest.approx(0.24, abs=0.005)
+    final = np.abs(r.q[-1, 0] - r.q0[-1]).max()
+    assert 0.01 < final < bound  # bounded, but not zero: gravity is not compensated
+    assert np.abs(r.qd[-1]).max() < 1e-4  # at rest: converged to the equilibrium
+    xi = sc.graph.h_matrix @ (r.q[-1, 0] - r.q0[-1])
+    # the equilibrium of τ = −K_p ξ against gravity, to 0.01 N·m (still creeping in)
+    np.testing.assert_allclose(-400.0 * xi, sc.model.gravity(r.q[-1, 0], sc.plant_params), atol=0.01)
+
+
+def test_pd_on_the_paper_trajectory_stays_bounded():
+    """On the moving trajectory the PD error is bounded (≤ 0.6 rad) but far from the
+    model-based laws (it never enters 1e-3 rad)."""
+    sc = sync_env.make_scenario("paper", horizon=8.0)
+    r = run(PDController(sync_env.describe_agents(sc)), sc)
+    track = metrics.network(metrics.tracking_error(r))[:, 0]
+    assert track.max() < 0.6
+    assert track[r.t >= 2].min() > 1e-3
