@@ -1,0 +1,653 @@
+"""``sync-env bench``: how fast the simulator steps, and how close to its arithmetic.
+
+Prints one table and saves it, with the machine it ran on, as JSON. Every figure is
+the median over ``--repeats`` timed repeats taken in this one process after a
+warm-up (the JIT's compile time is the exception: it is one cold start, measured in a
+fresh subprocess with an empty cache). Sections:
+
+- ``parallel``: the PettingZoo ParallelEnv on ``paper``, steps/s, with pre-sampled
+  random torques, on the numba and on the numpy backend.
+- ``vector``: the vector env on the ``paper`` network (1 RK4 substep per step) and on
+  the ``rl`` preset (10 substeps) at num_envs = 1, 64, 1024, 4096: env-steps/s,
+  agent-steps/s, and the **overhead ratio**: our step time divided by the time of a
+  bare RK4 kernel on the same batch (the same backend's integration loop alone, in
+  place, no observations, rewards or checks), both timed in alternation in each
+  repeat so that machine noise hits them alike. A plain numpy RK4 (``rk4_zoh``) on
+  the same batch is timed too, as the reference kernel the issue quotes.
+- ``stages``: where a step's time goes (each stage of the core timed alone).
+- ``controller``: the backstepping law's batched throughput (agent-actions/s), and
+  its time next to the step's.
+- ``scale``: m = 10 … 10 000 followers on a ring and on a seeded random graph
+  (average degree 4), one env: agent-steps/s and the cost per agent-step; graph and
+  env construction time; peak traced memory at the largest size.
+
+Torques are uniform in ±10 N·m: the ``paper`` action box is ±5000 N·m, and torques
+drawn from all of it drive the arms past the divergence bound within three steps, so
+the timing would be of resets. Done envs reset as they would in training.
+
+    sync-env bench                 # full run (about a minute on 2 cores)
+    sync-env bench --quick         # seconds; small sizes only (used by the tests)
+    sync-env bench --out my.json   # where to save (never overwrites)
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sync_env import graph as graphs
+from sync_env import kernels
+from sync_env.core import SyncCore
+from sync_env.integrator import rk4_two_link_arrays, rk4_zoh
+from sync_env.parallel_env import SyncParallelEnv
+from sync_env.scenario import Scenario, make_scenario
+from sync_env.vector_env import SyncVectorEnv
+
+TORQUE = 10.0  # [N·m] half-width of the random torques
+TARGETS = {
+    "parallel_steps_per_s": 20_000.0,  # ≥, ParallelEnv on paper
+    "vector_env_steps_per_s": 1_000_000.0,  # ≥, paper network, 4096 envs
+    "overhead_ratio": 1.5,  # ≤, same run, 4096 envs
+    "ring_agent_steps_per_s": 1_000_000.0,  # ≥, m = 10 000 ring, one env
+    "per_agent_growth": 1.5,  # ≤, cost per agent-step at the largest m over 1/10 of it
+    "controller_over_step": 1.0,  # ≤, backstepping time / step time at the largest batch
+}
+
+
+TARGET_BATCH = 4096  # the vector-env and controller targets are for this many envs
+TARGET_M = 10_000  # the scale targets are for this many followers
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What to measure and how hard."""
+
+    repeats: int
+    batches: tuple[int, ...]
+    scale_sizes: tuple[int, ...]
+    budget: float  # [s] target length of one timed repeat
+    compile_time: bool
+
+
+FULL = Plan(
+    repeats=7, batches=(1, 64, 1024, 4096), scale_sizes=(10, 100, 1000, 10_000), budget=0.1, compile_time=True
+)
+QUICK = Plan(repeats=3, batches=(1, 64), scale_sizes=(10, 100), budget=0.005, compile_time=False)
+
+
+@dataclass
+class Row:
+    """One figure of the table: the median over the repeats of wall-clock timings, and
+    the same figure from CPU time (this process's, so time the shared machine gave to
+    other processes is not counted)."""
+
+    section: str
+    name: str
+    value: float
+    unit: str
+    config: dict[str, Any] = field(default_factory=dict)
+    spread: tuple[float, float] | None = None  # (min, max) over the repeats, wall clock
+    cpu: float | None = None  # the median from CPU time
+    target: str = ""
+    met: bool | None = None  # judged on the wall-clock median
+    met_cpu: bool | None = None  # judged on the CPU-time median
+
+
+# ----------------------------------------------------------------------------- timing
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Seconds per call, one value per repeat: wall clock and this process's CPU time."""
+
+    wall: np.ndarray
+    cpu: np.ndarray
+
+
+def _calls_for(fn: Callable[[], Any], budget: float) -> int:
+    """How many calls of ``fn`` fill about ``budget`` seconds (after one warm-up call)."""
+    fn()
+    start = time.perf_counter()
+    fn()
+    once = max(time.perf_counter() - start, 1e-7)
+    return max(3, int(budget / once))
+
+
+def time_alternating(fns: dict[str, Callable[[], Any]], repeats: int, budget: float) -> dict[str, Timing]:
+    """Seconds per call of each function in each of ``repeats`` repeats.
+
+    In each repeat every function runs its block of calls in turn, so slow phases of a
+    shared machine fall on all of them alike; a first, untimed round is the warm-up.
+    """
+    calls = {name: _calls_for(fn, budget) for name, fn in fns.items()}
+    wall: dict[str, list[float]] = {name: [] for name in fns}
+    cpu: dict[str, list[float]] = {name: [] for name in fns}
+    for rep in range(repeats + 1):
+        for name, fn in fns.items():
+            n = calls[name]
+            w0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(n):
+                fn()
+            w1, c1 = time.perf_counter(), time.process_time()
+            if rep:
+                wall[name].append((w1 - w0) / n)
+                cpu[name].append((c1 - c0) / n)
+    return {name: Timing(np.array(wall[name]), np.array(cpu[name])) for name in fns}
+
+
+def _median(x: np.ndarray) -> float:
+    return float(np.median(x))
+
+
+def _spread(x: np.ndarray) -> tuple[float, float]:
+    return float(np.min(x)), float(np.max(x))
+
+
+def _rate(section: str, name: str, t: Timing, per_call: float, unit: str, **config: Any) -> Row:
+    """per_call / seconds: env-steps/s and the like."""
+    rates = per_call / t.wall
+    return Row(section, name, _median(rates), unit, config, _spread(rates), cpu=_median(per_call / t.cpu))
+
+
+def _micros(section: str, name: str, t: Timing, **config: Any) -> Row:
+    us = t.wall * 1e6
+    return Row(section, name, _median(us), "µs", config, _spread(us), cpu=_median(t.cpu * 1e6))
+
+
+def _ratio(section: str, name: str, a: Timing, b: Timing, **config: Any) -> Row:
+    """a / b, paired repeat by repeat (both timed in the same repeat)."""
+    r = a.wall / b.wall
+    return Row(section, name, _median(r), "x", config, _spread(r), cpu=_median(a.cpu / b.cpu))
+
+
+def _check(row: Row, target: float, at_least: bool) -> Row:
+    row.target = f"{'≥' if at_least else '≤'} {target:g}"
+
+    def ok(v: float | None) -> bool | None:
+        return None if v is None else (v >= target if at_least else v <= target)
+
+    row.met, row.met_cpu = ok(row.value), ok(row.cpu)
+    return row
+
+
+@contextmanager
+def _backend_env(backend: str) -> Iterator[None]:
+    """Build envs on ``backend`` through the documented switch (SYNC_ENV_DISABLE_JIT)."""
+    old = os.environ.get(kernels.DISABLE_ENV)
+    if backend == "numpy":
+        os.environ[kernels.DISABLE_ENV] = "1"
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(kernels.DISABLE_ENV, None)
+        else:
+            os.environ[kernels.DISABLE_ENV] = old
+
+
+def _torque_pool(shape: tuple[int, ...], seed: int, size: int = 16) -> Iterator[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return itertools.cycle([rng.uniform(-TORQUE, TORQUE, shape) for _ in range(size)])
+
+
+def _backends() -> tuple[str, ...]:
+    return ("numba", "numpy") if kernels.jit_unavailable_reason() is None else ("numpy",)
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+def bench_parallel(plan: Plan) -> list[Row]:
+    rows = []
+    for backend in _backends():
+        with _backend_env(backend):
+            env = SyncParallelEnv("paper")
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        actions = [
+            {a: rng.uniform(-TORQUE, TORQUE, 2).astype(np.float32) for a in env.possible_agents}
+            for _ in range(256)
+        ]
+        pool = itertools.cycle(actions)
+
+        def step(env: SyncParallelEnv = env, pool: Iterator[dict] = pool) -> None:
+            if not env.agents:  # the episode ended: start the next, as a training loop would
+                env.reset()
+            env.step(next(pool))
+
+        t = time_alternating({"step": step}, plan.repeats, plan.budget)["step"]
+        row = _rate("parallel", f"ParallelEnv paper, {backend}", t, 1.0, "steps/s", backend=backend)
+        rows.append(_check(row, TARGETS["parallel_steps_per_s"], True) if backend == _backends()[0] else row)
+    return rows
+
+
+def _bare_kernels(core: SyncCore, tau: np.ndarray) -> dict[str, Callable[[], Any]]:
+    """The integration alone on the core's batch: the backend's own loop, in place, and
+    numpy's generic RK4 (the issue's reference kernel)."""
+    sc = core.scenario
+    q, qd = core.q.copy(), core.qd.copy()
+    params = core.plant_params
+    out: dict[str, Callable[[], Any]] = {
+        "numpy rk4_zoh": lambda: rk4_zoh(core.model, q, qd, tau, params, sc.dt, sc.substeps),
+    }
+    k = kernels.load() if core.backend == "numba" else None
+    if k is None:
+        out["bare"] = lambda: rk4_two_link_arrays(q, qd, tau, params, sc.dt, sc.substeps)
+    else:
+        p3 = np.ascontiguousarray(params[None] if params.ndim == 2 else params)
+        q_out, qd_out = np.empty_like(q), np.empty_like(qd)
+        h = sc.dt / sc.substeps
+        out["bare"] = lambda: k.integrate_two_link(q, qd, tau, p3, h, sc.substeps, q_out, qd_out)
+    return out
+
+
+def bench_vector(plan: Plan) -> list[Row]:
+    rows = []
+    presets = {"paper": make_scenario("paper"), "rl": make_scenario("rl")}
+    for (preset, scenario), B, backend in itertools.product(presets.items(), plan.batches, _backends()):
+        env = SyncVectorEnv(scenario, num_envs=B, backend=backend)
+        env.reset(seed=0)
+        m = env.num_agents
+        pool = _torque_pool((B, m, 2), seed=B)
+        fns = {"step": lambda env=env, pool=pool: env.step(next(pool))}
+        fns.update(_bare_kernels(env.core, next(pool)))
+        t = time_alternating(fns, plan.repeats, plan.budget)
+        cfg = {"preset": preset, "num_envs": B, "substeps": scenario.substeps, "backend": backend}
+        tag = f"{preset} B={B} {backend}"
+        env_rate = _rate("vector", f"{tag}: env-steps/s", t["step"], B, "env-steps/s", **cfg)
+        ratio = _ratio("vector", f"{tag}: step / bare kernel", t["step"], t["bare"], **cfg)
+        if preset == "paper" and B == TARGET_BATCH and backend == _backends()[0]:
+            _check(env_rate, TARGETS["vector_env_steps_per_s"], True)
+            _check(ratio, TARGETS["overhead_ratio"], False)
+        rows += [
+            env_rate,
+            _rate("vector", f"{tag}: agent-steps/s", t["step"], B * m, "agent-steps/s", **cfg),
+            _micros("vector", f"{tag}: step time", t["step"], **cfg),
+            _micros("vector", f"{tag}: bare kernel", t["bare"], **cfg),
+            ratio,
+            _rate(
+                "vector", f"{tag}: numpy rk4_zoh arm-steps/s", t["numpy rk4_zoh"], B * m, "arm-steps/s", **cfg
+            ),
+        ]
+    return rows
+
+
+def bench_stages(plan: Plan) -> list[Row]:
+    """Each stage of the core's step alone, on the paper network at B = 1 and at the
+    largest batch: what the overhead ratio is made of. Stages timed alone run on
+    warm caches; "in-step remainder" is the whole step minus their sum (Python glue,
+    plus the cache misses of running the stages one after another)."""
+    rows = []
+    for B in sorted({1, max(plan.batches)}):
+        core = SyncCore(make_scenario("paper"), num_envs=B)
+        core.reset(seed=0)
+        tau = next(_torque_pool((B, core.m, core.n), seed=1))
+        leader = core.leader()
+        fns = {
+            # the step counter is rewound so that the leader stays in its table
+            "whole step": lambda core=core, tau=tau: (core.steps.fill(0), core.step(tau)),
+            "check action": lambda core=core, tau=tau: core.check_action(tau),
+            "clip": lambda core=core, tau=tau: core._clip(tau),
+            "integrate": lambda core=core, tau=tau: core._integrate(tau),
+            "divergence": lambda core=core: core._diverged(),
+            "leader": lambda core=core: core.leader(),
+            "rewards": lambda core=core, tau=tau, q0=leader[0]: core._rewards(q0, tau, core.nbr_weight),
+            "observations": lambda core=core, leader=leader: core._observe(leader),
+        }
+        t = time_alternating(fns, plan.repeats, plan.budget)
+        cfg = {"num_envs": B, "backend": core.backend}
+        for name, v in t.items():
+            rows.append(_micros("stages", f"paper B={B} {core.backend}: {name}", v, **cfg))
+        parts = [v for k, v in t.items() if k != "whole step"]
+        rest = Timing(
+            t["whole step"].wall - sum(p.wall for p in parts), t["whole step"].cpu - sum(p.cpu for p in parts)
+        )
+        rows.append(_micros("stages", f"paper B={B} {core.backend}: in-step remainder", rest, **cfg))
+    return rows
+
+
+def bench_controller(plan: Plan) -> list[Row]:
+    try:
+        from agents.backstepping import BacksteppingController
+    except ImportError as exc:  # agents/ ships with this repo; say so if it is missing
+        return [Row("controller", f"backstepping unavailable ({exc})", float("nan"), "")]
+    rows = []
+    for B in plan.batches:
+        env = SyncVectorEnv("paper", num_envs=B)
+        obs, _ = env.reset(seed=0)
+        policy = BacksteppingController(env.agent_specs, gains="paper")
+        policy.reset(num_envs=B)
+        pool = _torque_pool((B, env.num_agents, 2), seed=B)
+        t = time_alternating(
+            {"policy": lambda p=policy, o=obs: p(o), "step": lambda env=env, pool=pool: env.step(next(pool))},
+            plan.repeats,
+            plan.budget,
+        )
+        cfg = {"num_envs": B, "preset": "paper"}
+        share = _ratio(
+            "controller", f"backstepping B={B}: policy time / step time", t["policy"], t["step"], **cfg
+        )
+        if B == TARGET_BATCH:
+            _check(share, TARGETS["controller_over_step"], False)
+        rows += [
+            _rate(
+                "controller",
+                f"backstepping B={B}: agent-actions/s",
+                t["policy"],
+                B * env.num_agents,
+                "agent-actions/s",
+                **cfg,
+            ),
+            _micros("controller", f"backstepping B={B}: policy call", t["policy"], **cfg),
+            share,
+        ]
+    return rows
+
+
+def _scale_graph(kind: str, m: int) -> graphs.Graph:
+    return graphs.ring(m) if kind == "ring" else graphs.random_connected(m, seed=0, average_degree=4.0)
+
+
+def _scale_scenario(g: graphs.Graph) -> Scenario:
+    """The paper's arm, leader and rates (1 ms, 1 substep) on graph ``g``, all at rest at 0."""
+    return make_scenario("paper", graph=g, initial={"q": np.zeros(2)})
+
+
+def bench_scale(plan: Plan) -> list[Row]:
+    rows = []
+    largest = max(plan.scale_sizes)
+    cost: dict[tuple[str, int], float] = {}
+    for kind, m in itertools.product(("ring", "random"), plan.scale_sizes):
+        trace = m == largest  # peak memory at the largest size (tracing slows allocation)
+        if trace:
+            tracemalloc.start()
+        start = time.perf_counter()
+        g = _scale_graph(kind, m)
+        g.padded_neighbours  # noqa: B018 (built lazily; part of construction)
+        built = time.perf_counter() - start
+        env = SyncVectorEnv(_scale_scenario(g), num_envs=1)
+        env.reset(seed=0)
+        made = time.perf_counter() - start - built
+        if trace:
+            build_peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+        cfg = {"graph": kind, "m": m, "max_degree": g.max_degree, "edges": sum(map(len, g.neighbours)) // 2}
+        pool = _torque_pool((1, m, 2), seed=m)
+        t = time_alternating(
+            {"step": lambda env=env, pool=pool: env.step(next(pool))}, plan.repeats, plan.budget
+        )
+        rate = _rate("scale", f"{kind} m={m}: agent-steps/s", t["step"], m, "agent-steps/s", **cfg)
+        per_agent = Timing(t["step"].wall / m * 1e9, t["step"].cpu / m * 1e9)
+        cost[kind, m] = _median(per_agent.wall)
+        if kind == "ring" and m == TARGET_M:
+            _check(rate, TARGETS["ring_agent_steps_per_s"], True)
+        rows += [
+            rate,
+            Row(
+                "scale",
+                f"{kind} m={m}: cost per agent-step",
+                _median(per_agent.wall),
+                "ns",
+                cfg,
+                _spread(per_agent.wall),
+                cpu=_median(per_agent.cpu),
+            ),
+            Row("scale", f"{kind} m={m}: graph construction", built, "s", cfg),
+            Row("scale", f"{kind} m={m}: env construction", made, "s", cfg),
+        ]
+        if trace:
+            tracemalloc.start()
+            for _ in range(10):
+                env.step(next(pool))
+            step_peak = tracemalloc.get_traced_memory()[1]
+            tracemalloc.stop()
+            rows += [
+                Row(
+                    "scale",
+                    f"{kind} m={m}: peak memory, graph + env construction",
+                    build_peak / 2**20,
+                    "MiB",
+                    cfg,
+                ),
+                Row("scale", f"{kind} m={m}: peak memory while stepping", step_peak / 2**20, "MiB", cfg),
+            ]
+        del env, g
+    sizes = sorted(plan.scale_sizes)
+    if len(sizes) >= 2:
+        lo = max([s for s in sizes if s <= sizes[-1] // 10] or sizes[:1])  # a tenth of the largest
+        for kind in ("ring", "random"):
+            growth = cost[kind, sizes[-1]] / cost[kind, lo]
+            row = Row(
+                "scale", f"{kind}: cost per agent at m={sizes[-1]} / at m={lo}", growth, "x", {"graph": kind}
+            )
+            rows.append(_check(row, TARGETS["per_agent_growth"], False) if sizes[-1] == TARGET_M else row)
+    peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
+    rows.append(Row("scale", "process peak RSS (whole run)", peak_rss, "MiB"))
+    return rows
+
+
+COMPILE_SNIPPET = """
+import json, time
+start = time.perf_counter()
+from sync_env import kernels
+imported = time.perf_counter() - start
+seconds = kernels.warm_up()
+print(json.dumps({"import": imported, "warm_up": seconds, "cache": kernels.load().cache}))
+"""
+
+
+def bench_compile(plan: Plan, cache_dir: Path) -> list[Row]:
+    """First-call compile time in a fresh process with an empty disk cache, then the
+    load time from that cache in a second fresh process."""
+    if not plan.compile_time or kernels.jit_unavailable_reason() is not None:
+        return []
+    rows = []
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
+    for label in ("cold (empty cache): compile", "warm (disk cache): load"):
+        done = subprocess.run(
+            [sys.executable, "-c", COMPILE_SNIPPET], env=env, capture_output=True, text=True
+        )
+        if done.returncode != 0:
+            error = (done.stderr.strip().splitlines() or ["no output"])[-1]
+            rows.append(Row("jit", f"first step, {label}: failed ({error})", float("nan"), "s"))
+            continue
+        result = json.loads(done.stdout.strip().splitlines()[-1])
+        rows.append(
+            Row(
+                "jit",
+                f"first step, {label}",
+                result["warm_up"],
+                "s",
+                {"cache": result["cache"], "single_shot": True},
+            )
+        )
+    return rows
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def machine() -> dict[str, Any]:
+    def version(pkg: str) -> str | None:
+        try:
+            return metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            return None
+
+    cpu = "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    threads = {
+        k: os.environ.get(k)
+        for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS")
+    }
+    if kernels.jit_unavailable_reason() is None:
+        import numba
+
+        threads["numba.config.NUMBA_NUM_THREADS"] = numba.config.NUMBA_NUM_THREADS
+    try:
+        commit = (
+            subprocess.run(
+                ["git", "rev-parse", "HEAD"],
+                capture_output=True,
+                text=True,
+                cwd=Path(__file__).parent,
+                check=False,
+            ).stdout.strip()
+            or None
+        )
+    except OSError:
+        commit = None
+    return {
+        "cpu": cpu,
+        "cpu_count": os.cpu_count(),
+        "usable_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "versions": {
+            p: version(p) for p in ("numpy", "numba", "llvmlite", "gymnasium", "pettingzoo", "sync-env")
+        },
+        "threads": threads,
+        "kernels_single_threaded": True,
+        "jit": kernels.jit_unavailable_reason() or "numba kernels",
+        "git_commit": commit,
+    }
+
+
+def format_table(rows: Sequence[Row]) -> str:
+    def fmt(v: float | None) -> str:
+        if v is None or not np.isfinite(v):
+            return ""
+        if abs(v) >= 1e5:
+            return f"{v:,.0f}"
+        return f"{v:.3g}" if abs(v) < 10 else f"{v:,.1f}"
+
+    def verdict(r: Row) -> str:
+        if r.met is None:
+            return ""
+        word = {True: "met", False: "MISSED"}
+        return f"{r.target}  wall {word[r.met]}" + ("" if r.met_cpu is None else f", cpu {word[r.met_cpu]}")
+
+    width = max(len(r.name) for r in rows)
+    head = (
+        f"{'figure':<{width}}  {'median':>13}  {'cpu-time':>13}  {'unit':<16}{'min … max (wall)':>26}  target"
+    )
+    lines, section = [], None
+    for r in rows:
+        if r.section != section:
+            section = r.section
+            lines += ["", f"[{section}]", head]
+        spread = f"{fmt(r.spread[0])} … {fmt(r.spread[1])}" if r.spread else ""
+        line = f"{r.name:<{width}}  {fmt(r.value):>13}  {fmt(r.cpu):>13}  {r.unit:<16}{spread:>26}"
+        lines.append(f"{line}  {verdict(r)}".rstrip())
+    return "\n".join(lines)
+
+
+def default_out() -> Path:
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    return Path("results") / "bench" / f"bench-{stamp}.json"
+
+
+def run(plan: Plan, progress: bool = True, cache_dir: Path | None = None) -> tuple[list[Row], dict[str, Any]]:
+    """All sections; returns (rows, run info)."""
+    import tempfile
+
+    sections: list[tuple[str, Callable[[], list[Row]]]] = [
+        ("parallel", lambda: bench_parallel(plan)),
+        ("vector", lambda: bench_vector(plan)),
+        ("stages", lambda: bench_stages(plan)),
+        ("controller", lambda: bench_controller(plan)),
+        ("scale", lambda: bench_scale(plan)),
+    ]
+    info: dict[str, Any] = {"load_average_before": os.getloadavg()}
+    kernels.warm_up()
+    bar = None
+    if progress:
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(sections) + plan.compile_time, desc="bench", file=sys.stderr)
+        except ImportError:
+            bar = None
+    rows: list[Row] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        rows += bench_compile(plan, cache_dir or Path(tmp))
+    if bar is not None and plan.compile_time:
+        bar.update()
+    for name, fn in sections:
+        if bar is not None:
+            bar.set_postfix_str(name)
+        rows += fn()
+        if bar is not None:
+            bar.update()
+    if bar is not None:
+        bar.close()
+    info["load_average_after"] = os.getloadavg()
+    return rows, info
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from baselines.benchmark import write_atomic
+
+    parser = argparse.ArgumentParser(prog="sync-env bench", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="small sizes and short repeats (seconds)")
+    parser.add_argument("--out", type=Path, default=None, help="JSON file to write (default results/bench/…)")
+    parser.add_argument("--repeats", type=int, default=None, help="timed repeats per figure (median)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    plan = QUICK if args.quick else FULL
+    if args.repeats is not None:
+        if args.repeats < 1:
+            parser.error("--repeats must be >= 1")
+        plan = Plan(**{**asdict(plan), "repeats": args.repeats})
+    out = args.out or default_out()
+    if out.exists():
+        print(
+            f"sync-env bench: {out} exists; give another --out (results are never overwritten)",
+            file=sys.stderr,
+        )
+        return 2
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    rows, info = run(plan, progress=not args.no_progress)
+    table = format_table(rows)
+    print(table.lstrip("\n"))
+    record = {
+        "command": "sync-env bench" + (" --quick" if args.quick else ""),
+        "started": started,
+        "plan": asdict(plan),
+        "torque_half_width_Nm": TORQUE,
+        "targets": TARGETS,
+        "machine": machine(),
+        **info,
+        "rows": [asdict(r) for r in rows],
+    }
+    if out.exists():
+        print(f"sync-env bench: {out} appeared while running; not overwriting it", file=sys.stderr)
+        return 2
+    write_atomic(out, json.dumps(record, indent=2, default=float) + "\n")
+    print(f"\nsaved {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
