@@ -1,0 +1,134 @@
+"""``sync-env simulate``: run one scenario with one controller and print its error metrics.
+
+    sync-env simulate                                   # paper case, backstepping
+    sync-env simulate --controller rbf --horizon 10
+    sync-env simulate --scenario rl --num-envs 16 --controller backstepping
+    sync-env simulate --controller backstepping-paper --broadcast-position all
+    sync-env simulate --controller pd --option kp=300 --option kd=30 --json
+
+Rollouts go through the shared runner and the numbers through the shared metrics
+module. With several envs the table shows the mean and the worst env.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from agents import CONTROLLERS, make_controller
+from baselines import metrics
+from baselines.runner import run
+from sync_env.scenario import PRESETS, make_scenario
+from sync_env.spec import describe_agents
+
+
+def _option(text: str) -> tuple[str, Any]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"--option must look like name=value, got {text!r}")
+    key, raw = text.split("=", 1)
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw  # a bare word, e.g. gains=rl
+    return key.strip(), value
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(
+        prog="sync-env simulate", description="Run one scenario with a controller and print error metrics."
+    )
+    ap.add_argument("--scenario", default="paper", choices=sorted(PRESETS), help="scenario preset")
+    ap.add_argument("--controller", default="backstepping", choices=sorted(CONTROLLERS))
+    ap.add_argument(
+        "--option",
+        action="append",
+        type=_option,
+        default=[],
+        metavar="NAME=VALUE",
+        help="controller keyword argument (JSON value or bare word), e.g. gains=rl, k=[10,10,10]",
+    )
+    ap.add_argument("--horizon", type=float, default=None, help="seconds to simulate (default: scenario's)")
+    ap.add_argument("--num-envs", type=int, default=1, help="envs run together (seeded random starts differ)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dt", type=float, default=None, help="override the control period, s")
+    ap.add_argument("--torque-limit", type=float, default=None, help="override the torque limit, N·m")
+    ap.add_argument(
+        "--broadcast-position",
+        choices=("pinned", "all", "none"),
+        default=None,
+        help="who receives q0 (the paper variants need 'all')",
+    )
+    ap.add_argument("--tol", type=float, default=1e-3, help="settling tolerance, rad")
+    ap.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    ap.add_argument("--progress", action="store_true", help="show a progress bar")
+    return ap.parse_args(argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    overrides: dict[str, Any] = {}
+    if args.dt is not None:
+        overrides["dt"] = args.dt
+    if args.torque_limit is not None:
+        overrides["torque_limit"] = args.torque_limit
+    if args.broadcast_position is not None:
+        overrides["broadcast"] = {"position": args.broadcast_position}
+    try:
+        sc = make_scenario(args.scenario, **overrides)
+        options = dict(args.option)
+        if args.scenario == "rl" and args.controller.startswith("backstepping") and "gains" not in options:
+            options["gains"] = "rl"  # Table 1 chatters at 100 Hz (agents.backstepping.GAIN_PRESETS)
+        controller = make_controller(args.controller, describe_agents(sc), **options)
+    except (TypeError, ValueError) as exc:
+        hint = " (here: --broadcast-position all)" if "'position': 'all'" in str(exc) else ""
+        print(f"sync-env simulate: {exc}{hint}", file=sys.stderr)
+        return 2
+    horizon = sc.horizon if args.horizon is None else args.horizon
+    r = run(controller, sc, num_envs=args.num_envs, horizon=horizon, seed=args.seed, progress=args.progress)
+    times = tuple(t for t in (1.0, 2.0, 5.0) if t <= r.t[-1] + 1e-9)
+    summary = metrics.summarize(r, times=times, tol=args.tol)
+    if args.json:
+        out = {
+            "scenario": sc.name,
+            "controller": controller.config(),
+            "num_envs": r.num_envs,
+            "horizon_s": float(r.t[-1]),
+            "metrics": {k: [_finite(x) for x in v.tolist()] for k, v in summary.items()},
+        }
+        print(json.dumps(out, indent=2))
+        return 0
+    print(
+        f"{args.controller} on {sc.name!r}: {r.num_envs} env(s), {r.t[-1]:g} s at dt = {sc.dt:g} s"
+        f"{'' if sc.torque_limit is None else f', |τ| ≤ {sc.torque_limit:g} N·m'}"
+    )
+    width = max(len(k) for k in summary)
+    header = f"{'metric':<{width}}  {'unit':<9}  {'mean':>10}  {'worst':>10}"
+    print(header)
+    print("-" * len(header))
+    for key, values in summary.items():
+        unit = metrics.metric_unit(key)
+        worst = np.nanmax(values)  # every metric is "larger is worse"
+        print(f"{key:<{width}}  {unit:<9}  {_fmt(np.nanmean(values)):>10}  {_fmt(worst):>10}")
+    if r.diverged.any():
+        print(f"{int(r.diverged.sum())} env(s) diverged")
+    return 0
+
+
+def _fmt(v: float) -> str:
+    return "never" if math.isinf(v) else f"{v:.3g}"
+
+
+def _finite(v: float) -> float | str | None:
+    if math.isnan(v):
+        return None
+    return ("inf" if v > 0 else "-inf") if math.isinf(v) else v
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,74 @@
+"""``sync-env reproduce`` end to end in its short test mode."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from baselines import cli, reproduce
+
+
+@pytest.mark.slow
+def test_reproduce_quick_writes_figures_and_tables(tmp_path, capsys):
+    out = tmp_path / "rep"
+    assert cli.main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "| case1-default |" in printed and "DESIGN.md reference" in printed
+    names = {p.name for p in out.iterdir()}
+    for fig in (5, 6, 7, 8, 9, 10, 11, 12):
+        assert any(n.startswith(f"fig{fig:02d}_") and n.endswith(".png") for n in names), fig
+    assert {"lyapunov_case1.png", "weight_norm_case2.png", "table.md", "table.csv", "table.json"} <= names
+    assert not any(n.endswith(".tmp.png") or n.startswith(".") for n in names)
+    for n in names:
+        if n.endswith(".png"):
+            assert (out / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    data = json.loads((out / "table.json").read_text())
+    rows = {r["key"]: r for r in data["rows"]}
+    assert set(rows) == {c.key for c in reproduce.CASES} - set(reproduce.QUICK_SKIP)
+    assert data["horizon_s"] == 2.0
+    # the 2 s run already shows the corrected law's behaviour at 1 s and its peak torque
+    m = rows["case1-default"]["metrics"]
+    assert 5e-4 < m["tracking_at_1s"] < 1e-3
+    assert m["peak_torque"] == pytest.approx(737, abs=1)
+    assert rows["case2-paper"]["controller"]["preset"] == "paper"
+    csv_lines = (out / "table.csv").read_text().splitlines()
+    assert len(csv_lines) == 1 + len(rows)
+
+
+def test_reproduce_never_overwrites_silently(tmp_path, capsys):
+    out = tmp_path / "rep"
+    args = [
+        "--horizon",
+        "0.05",
+        "--cases",
+        "case1-default",
+        "--no-figures",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    assert reproduce.main(args) == 0
+    first = (out / "table.json").read_text()
+    assert reproduce.main(args) == 0
+    assert "went to a new folder" in capsys.readouterr().out
+    siblings = sorted(p.name for p in tmp_path.iterdir())
+    assert len(siblings) == 2 and siblings[0] == "rep" and siblings[1].startswith("rep-")
+    assert (out / "table.json").read_text() == first  # untouched
+    assert reproduce.main([*args, "--overwrite", "--cases", "pd"]) == 0
+    assert json.loads((out / "table.json").read_text())["rows"][0]["key"] == "pd"
+    assert sorted(p.name for p in tmp_path.iterdir()) == siblings  # no leftover temp folders
+    with pytest.raises(SystemExit, match="unknown case"):
+        reproduce.main([*args, "--cases", "case9"])
+
+
+def test_simulate_prints_metrics_and_explains_bad_options(capsys):
+    assert cli.main(["simulate", "--horizon", "1", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["controller"]["controller"] == "BacksteppingController"
+    assert 5e-4 < data["metrics"]["tracking_at_1s"][0] < 1e-3
+    assert cli.main(["simulate", "--scenario", "rl", "--horizon", "0.5", "--num-envs", "2"]) == 0
+    assert "worst" in capsys.readouterr().out
+    assert cli.main(["simulate", "--controller", "backstepping-paper", "--horizon", "0.1"]) == 2
+    assert "--broadcast-position all" in capsys.readouterr().err
+    assert cli.main(["simulate", "--controller", "pd", "--option", "kq=3", "--horizon", "0.1"]) == 2
