@@ -83,9 +83,13 @@ def lyapunov(r: Rollout, k: FloatArray, p: FloatArray) -> FloatArray:
     state and q0, so only an observer of the whole network can compute it.
     """
     sc = r.scenario
-    H = sc.graph.h_matrix
     e = r.q - r.q0[:, None, None, :]  # (K+1, B, m, n)
-    xi = np.einsum("ij,kbjn->kbin", H, e)
+    # ξ = (H⊗I)e through the sparse neighbour slots, (He)_i = b_i e_i + Σ_j a_ij (e_i − e_j):
+    # O(m·degree) per sample, where the dense H costs O(m²) (minutes at m = 1000)
+    index, weight, _mask = sc.graph.padded_neighbours
+    xi = sc.graph.pinning[:, None] * e
+    for slot in range(index.shape[1]):
+        xi += weight[:, slot, None] * (e - e[:, :, index[:, slot], :])
     z = r.qd - (r.qd0[:, None, None, :] - np.asarray(k)[:, None] * xi)
     M = sc.model.mass_matrix(r.q, sc.plant_params)
     kinetic = np.einsum("kbmi,kbmij,kbmj->kbm", z, M, z) / (2.0 * np.asarray(p))
