@@ -202,9 +202,15 @@ def _backend_env(backend: str) -> Iterator[None]:
             os.environ[kernels.DISABLE_ENV] = old
 
 
-def _torque_pool(shape: tuple[int, ...], seed: int, size: int = 16) -> Iterator[np.ndarray]:
+def _torques(shape: tuple[int, ...], seed: int, size: int = 16) -> list[np.ndarray]:
+    """``size`` pre-sampled torque batches, N·m; cycled through, so each step reads its
+    actions from memory as it would from a policy."""
     rng = np.random.default_rng(seed)
-    return itertools.cycle([rng.uniform(-TORQUE, TORQUE, shape) for _ in range(size)])
+    return [rng.uniform(-TORQUE, TORQUE, shape) for _ in range(size)]
+
+
+def _torque_pool(shape: tuple[int, ...], seed: int, size: int = 16) -> Iterator[np.ndarray]:
+    return itertools.cycle(_torques(shape, seed, size))
 
 
 def _backends() -> tuple[str, ...]:
@@ -238,23 +244,25 @@ def bench_parallel(plan: Plan) -> list[Row]:
     return rows
 
 
-def _bare_kernels(core: SyncCore, tau: np.ndarray) -> dict[str, Callable[[], Any]]:
-    """The integration alone on the core's batch: the backend's own loop, in place, and
-    numpy's generic RK4 (the issue's reference kernel)."""
+def _bare_kernels(core: SyncCore, torques: list[np.ndarray]) -> dict[str, Callable[[], Any]]:
+    """The integration alone on the core's batch, with the same torques as the step:
+    the backend's own loop writing into preallocated arrays, and numpy's generic RK4
+    (the issue's reference kernel)."""
     sc = core.scenario
     q, qd = core.q.copy(), core.qd.copy()
     params = core.plant_params
+    reference, bare = itertools.cycle(torques), itertools.cycle(torques)
     out: dict[str, Callable[[], Any]] = {
-        "numpy rk4_zoh": lambda: rk4_zoh(core.model, q, qd, tau, params, sc.dt, sc.substeps),
+        "numpy rk4_zoh": lambda: rk4_zoh(core.model, q, qd, next(reference), params, sc.dt, sc.substeps),
     }
     k = kernels.load() if core.backend == "numba" else None
     if k is None:
-        out["bare"] = lambda: rk4_two_link_arrays(q, qd, tau, params, sc.dt, sc.substeps)
+        out["bare"] = lambda: rk4_two_link_arrays(q, qd, next(bare), params, sc.dt, sc.substeps)
     else:
         p3 = np.ascontiguousarray(params[None] if params.ndim == 2 else params)
         q_out, qd_out = np.empty_like(q), np.empty_like(qd)
         h = sc.dt / sc.substeps
-        out["bare"] = lambda: k.integrate_two_link(q, qd, tau, p3, h, sc.substeps, q_out, qd_out)
+        out["bare"] = lambda: k.integrate_two_link(q, qd, next(bare), p3, h, sc.substeps, q_out, qd_out)
     return out
 
 
@@ -265,9 +273,10 @@ def bench_vector(plan: Plan) -> list[Row]:
         env = SyncVectorEnv(scenario, num_envs=B, backend=backend)
         env.reset(seed=0)
         m = env.num_agents
-        pool = _torque_pool((B, m, 2), seed=B)
+        torques = _torques((B, m, 2), seed=B)
+        pool = itertools.cycle(torques)
         fns = {"step": lambda env=env, pool=pool: env.step(next(pool))}
-        fns.update(_bare_kernels(env.core, next(pool)))
+        fns.update(_bare_kernels(env.core, torques))
         t = time_alternating(fns, plan.repeats, plan.budget)
         cfg = {"preset": preset, "num_envs": B, "substeps": scenario.substeps, "backend": backend}
         tag = f"{preset} B={B} {backend}"

@@ -266,15 +266,9 @@ class SyncCore:
     def step(self, tau: FloatArray) -> StepResult:
         """Apply torques (B, m, n) in N·m for one control period and return the result."""
         tau = self.check_action(tau)
-        applied, clipped = self._clip(tau)
-        sc = self.scenario
-        plant_tau = applied
-        if sc.disturbances:  # external torques add to the (clipped) actuator torque
-            plant_tau = applied + disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
-        self.q, self.qd = self._integrate(plant_tau)
+        applied, clipped, diverged = self._advance(tau)
         self.steps += 1
-        self.t = self.steps * sc.dt  # no accumulated round-off in t
-        diverged = self._diverged()
+        self.t = self.steps * self.scenario.dt  # no accumulated round-off in t
         obs_clipped = diverged.copy()
         if diverged.any():
             self._sanitise(diverged)
@@ -296,6 +290,42 @@ class SyncCore:
 
     # Each stage below runs as one numba kernel when the backend is "numba" and as
     # numpy array operations otherwise; both compute the same numbers.
+
+    def _advance(self, tau: FloatArray) -> tuple[FloatArray, BoolArray, BoolArray]:
+        """Clip τ (B, m, n), add the external torques, integrate one control period (the
+        state becomes new arrays) and check divergence. Returns (applied torque N·m,
+        clipped (B, m), diverged (B,))."""
+        sc = self.scenario
+        if self._kernels is not None and self._fused_rk4 and not sc.disturbances:
+            # the plain arm: clip, RK4 and the divergence check in one pass over the arms
+            limit = np.inf if self.torque_limit is None else float(self.torque_limit)
+            applied, q, qd = np.empty(tau.shape), np.empty(self.q.shape), np.empty(self.qd.shape)
+            clipped, diverged = np.empty(tau.shape[:2], dtype=bool), np.empty(self.num_envs, dtype=bool)
+            params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
+            self._kernels.advance_two_link(
+                self.q,
+                self.qd,
+                _plain(tau),
+                limit,
+                _plain(params),
+                sc.dt / sc.substeps,
+                sc.substeps,
+                float(sc.speed_bound),
+                float(self.position_bound),
+                q,
+                qd,
+                applied,
+                clipped,
+                diverged,
+            )
+            self.q, self.qd = q, qd
+            return applied, clipped, diverged
+        applied, clipped = self._clip(tau)
+        plant_tau = applied
+        if sc.disturbances:  # external torques add to the (clipped) actuator torque
+            plant_tau = applied + disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
+        self.q, self.qd = self._integrate(plant_tau)
+        return applied, clipped, self._diverged()
 
     def _clip(self, tau: FloatArray) -> tuple[FloatArray, BoolArray]:
         """(applied torque (B, m, n) N·m, clipped (B, m)) under the torque limit."""

@@ -95,16 +95,25 @@ def integrate_two_link(q, qd, tau, params, h, substeps, q_out, qd_out):  # type:
             qd_out[b, i, 1] = qd2
 
 
+def clip_value(x, limit):  # type: ignore[no-untyped-def]
+    """x clipped to [−limit, limit] (np.clip's value for finite x)."""
+    return min(max(x, -limit), limit)
+
+
+def within(x, bound):  # type: ignore[no-untyped-def]
+    """|x| ≤ bound; False for NaN, so a NaN state counts as diverged."""
+    return abs(x) <= bound
+
+
 def clip_torque(tau, limit, applied, clipped):  # type: ignore[no-untyped-def]
     """applied = clip(τ, −limit, limit), (B, m, n); clipped (B, m): some joint was clipped."""
     for b in range(tau.shape[0]):
         for i in range(tau.shape[1]):
             hit = False
             for j in range(tau.shape[2]):
-                x = tau[b, i, j]
-                y = min(max(x, -limit), limit)
+                y = clip_value(tau[b, i, j], limit)
                 applied[b, i, j] = y
-                hit = hit or y != x
+                hit = hit or y != tau[b, i, j]
             clipped[b, i] = hit
 
 
@@ -114,8 +123,47 @@ def diverged(q, qd, speed_bound, position_bound, out):  # type: ignore[no-untype
         bad = False
         for i in range(q.shape[1]):
             for j in range(q.shape[2]):
-                # written as "not within" so that NaN counts as diverged
-                bad = bad or not (abs(q[b, i, j]) <= position_bound) or not (abs(qd[b, i, j]) <= speed_bound)
+                bad = bad or not (within(q[b, i, j], position_bound) and within(qd[b, i, j], speed_bound))
+        out[b] = bad
+
+
+def advance_two_link(  # type: ignore[no-untyped-def]
+    q, qd, tau, limit, params, h, substeps, speed_bound, position_bound, q_out, qd_out, applied, clipped, out
+):
+    """:func:`clip_torque`, :func:`integrate_two_link` and :func:`diverged` in one pass
+    over the arms, each arm's numbers staying in registers (no external torques:
+    the integrated torque is the clipped action). Same results as the three in turn."""
+    shared = params.shape[0] == 1
+    for b in range(q.shape[0]):
+        p = params[0] if shared else params[b]
+        bad = False
+        for i in range(q.shape[1]):
+            t1 = clip_value(tau[b, i, 0], limit)
+            t2 = clip_value(tau[b, i, 1], limit)
+            applied[b, i, 0] = t1
+            applied[b, i, 1] = t2
+            clipped[b, i] = t1 != tau[b, i, 0] or t2 != tau[b, i, 1]
+            q1, q2, qd1, qd2 = integrator.rk4_two_link(
+                q[b, i, 0],
+                q[b, i, 1],
+                qd[b, i, 0],
+                qd[b, i, 1],
+                t1,
+                t2,
+                p[i, 0],
+                p[i, 1],
+                p[i, 2],
+                p[i, 3],
+                p[i, 4],
+                h,
+                substeps,
+            )
+            q_out[b, i, 0] = q1
+            q_out[b, i, 1] = q2
+            qd_out[b, i, 0] = qd1
+            qd_out[b, i, 1] = qd2
+            ok = within(q1, position_bound) and within(q2, position_bound)
+            bad = bad or not (ok and within(qd1, speed_bound) and within(qd2, speed_bound))
         out[b] = bad
 
 
@@ -233,6 +281,7 @@ class Kernels:
         self.integrate_two_link = compile_fn(integrate_two_link)
         self.clip_torque = compile_fn(clip_torque)
         self.diverged = compile_fn(diverged)
+        self.advance_two_link = compile_fn(advance_two_link)
         self._specialised: dict[tuple[Any, ...], Any] = {}
 
     @property
@@ -291,7 +340,7 @@ def load() -> Kernels | None:
     import numba
     from numba.extending import register_jitable
 
-    for fn in _INLINED_FUNCTIONS:
+    for fn in (*_INLINED_FUNCTIONS, clip_value, within):
         register_jitable(fn)
     status = {"cache": "disk"}
     try:

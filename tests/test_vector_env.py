@@ -19,6 +19,7 @@ import pytest
 
 from sync_env import SyncCore, SyncParallelEnv, TwoLinkParams, graph, kernels, make_scenario
 from sync_env.integrator import rk4_two_link_arrays, rk4_zoh
+from sync_env.perturbations import StepDisturbance
 from sync_env.reward import REWARD_TERMS
 from sync_env.robot import TWO_LINK_ARM
 from sync_env.topology import TopologySchedule
@@ -61,6 +62,8 @@ def _scenarios() -> dict[str, Any]:
         "mismatch": make_scenario("rl", mismatch={"mass": 0.2, "length": 0.1, "random": True}),
         "topology": make_scenario("rl", topology=topo),
         "friction_unlimited": make_scenario("rl", friction={"coefficient": (0.3, 0.2)}, torque_limit=None),
+        "unlimited": make_scenario("rl", torque_limit=None),
+        "disturbed": make_scenario("rl", disturbances=(StepDisturbance(magnitude=(2.0, -1.0), start=0.05),)),
     }
 
 
@@ -101,6 +104,26 @@ def test_numba_kernels_write_float64_observations_too(rng: np.random.Generator) 
         a, b = fast.step(tau), slow.step(tau)
         assert a.obs.dtype == np.float64
         np.testing.assert_array_equal(a.obs, b.obs)
+
+
+@needs_jit
+def test_a_diverging_env_is_reported_alike_by_both_backends() -> None:
+    scenario = make_scenario("rl", torque_limit=None)
+    fast = SyncCore(scenario, num_envs=3, backend="numba")
+    slow = SyncCore(scenario, num_envs=3, backend="numpy")
+    fast.reset(seed=4)
+    slow.reset(seed=4)
+    tau = np.zeros((3, 3, 2))
+    tau[1] = 1e4  # N·m: env 1 runs away
+    for _ in range(30):
+        a, b = fast.step(tau), slow.step(tau)
+        for field in ("obs", "reward", "terminated", "truncated", "torque", "clipped", "obs_clipped"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+        np.testing.assert_array_equal(fast.q, slow.q)
+        if a.terminated.any():
+            break
+    np.testing.assert_array_equal(a.terminated, [False, True, False])
+    assert a.obs_clipped[1] and np.all(np.isfinite(a.obs))
 
 
 @needs_jit
