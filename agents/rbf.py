@@ -269,6 +269,7 @@ class RBFAdaptiveController(Controller):
         N = self.network.num_features
         self.initial_weights = np.zeros((1, m, N, self.n))  # Ŵ(0), broadcast over envs
         self.weights = np.zeros((0, m, N, self.n))
+        self.estimate = np.zeros((0, m, self.n))  # Ŵᵀφ at the last control step, N·m
 
     # ------------------------------------------------------------------ law
 
@@ -297,6 +298,7 @@ class RBFAdaptiveController(Controller):
         else:
             coupling = self.p[:, None] * (err.q - self.layout.get(obs, "leader_q"))
         tau = estimate - coupling - self.k_z[:, None] * z
+        self.estimate = estimate
         # one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ) over the control period
         rate = phi[..., :, None] * z[..., None, :] + self.sigma[:, None, None] * W
         self.weights = W - (self.dt * self.gamma)[:, None, None] * rate
@@ -313,12 +315,22 @@ class RBFAdaptiveController(Controller):
                     "load them again with num_envs"
                 )
             self.weights = np.broadcast_to(init, (self.num_envs, *init.shape[1:])).copy()
+            self.estimate = np.zeros((self.num_envs, self.m, self.n))
         else:
             self.weights[mask] = init[0] if len(init) == 1 else init[mask]
+            self.estimate[mask] = 0.0
 
     def signals(self) -> dict[str, FloatArray]:
-        """ "weight_norm": the Frobenius norm ‖Ŵ_i‖ per env and follower, (B, m)."""
-        return {"weight_norm": np.sqrt(np.sum(self.weights * self.weights, axis=(-1, -2)))}
+        """Recorded by the runner before each step.
+
+        "weight_norm": the Frobenius norm ‖Ŵ_i‖ of the weights the next step uses,
+        (B, m), N·m; "estimate": the network's torque Ŵᵀφ(x_i) of the last step,
+        (B, m, n), N·m (zero before the first step).
+        """
+        return {
+            "weight_norm": np.sqrt(np.sum(self.weights * self.weights, axis=(-1, -2))),
+            "estimate": self.estimate.copy(),
+        }
 
     def lyapunov_gains(self) -> tuple[FloatArray, FloatArray]:
         return self.k, self.p

@@ -187,6 +187,43 @@ def signal_panels(
     return fig
 
 
+def torque_share(rollout: Rollout, title: str, signal: str = "estimate") -> Figure:
+    """Applied torque τ_i (solid) against the part a controller signal carries (dashed,
+    e.g. the RBF network's Ŵᵀφ), one row per joint, one colour per follower. The y axis
+    spans the second half of the run (the start transient goes off scale)."""
+    if signal not in rollout.signals:
+        raise KeyError(f"the rollout recorded no signal {signal!r}; it has {sorted(rollout.signals)}")
+    part = rollout.signals[signal][1:, 0]  # sample k+1 holds the value of step k, (K, m, n)
+    tau = rollout.tau[:, 0]
+    t = rollout.t[:-1]
+    n = tau.shape[-1]
+    fig = _figure(n, 1, width=9.0, height=2.8)
+    axes = fig.subplots(n, 1, squeeze=False, sharex=True)[:, 0]
+    for j, ax in enumerate(axes):
+        for i in range(tau.shape[1]):
+            ax.plot(t, tau[:, i, j], color=follower_colour(i), linewidth=1.0, label=f"τ, follower {i + 1}")
+            ax.plot(
+                t,
+                part[:, i, j],
+                color=follower_colour(i),
+                linewidth=1.0,
+                linestyle="--",
+                label=f"Ŵᵀφ, follower {i + 1}",
+            )
+        ax.set_ylabel(f"joint {j + 1} torque [N·m]")
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time t [s]")
+    late = tau[t >= t[-1] / 2]  # scale to the second half: the start transient would hide it
+    for j, ax in enumerate(axes):
+        lo, hi = np.nanmin(late[..., j]), np.nanmax(late[..., j])
+        pad = max(0.5 * (hi - lo), 1.0)
+        ax.set_ylim(lo - pad, hi + pad)
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="outside lower center", ncol=tau.shape[1], fontsize=8)
+    fig.suptitle(title)
+    return fig
+
+
 def save_figure(fig: Figure, path: str | os.PathLike[str]) -> Path:
     """Write ``fig`` as PNG to ``path`` atomically (temporary file, then rename)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agents import BacksteppingController, PDController, RBFAdaptiveController
 from agents.base import Controller
 from baselines import metrics
@@ -189,11 +191,22 @@ def _fmt(v: float | None) -> str:
     return f"{v:.3g}"
 
 
+def network_share(r: Rollout) -> float:
+    """1 − RMS(τ − Ŵᵀφ) / RMS(τ) over the second half of the run: how much of the
+    applied torque the adaptive law's network supplies (1: all of it)."""
+    late = r.t[:-1] >= r.t[-1] / 2
+    tau = r.tau[late, 0]
+    rest = tau - r.signals["estimate"][1:][late, 0]  # sample k+1 holds step k's estimate
+    return float(1.0 - np.sqrt(np.mean(rest**2)) / np.sqrt(np.mean(tau**2)))
+
+
 def build_rows(cases: Sequence[Case], rollouts: dict[str, Rollout]) -> list[dict[str, Any]]:
     rows = []
     for c in cases:
         r = rollouts[c.key]
         overall, per = case_metrics(r)
+        if "estimate" in r.signals:
+            overall["network_share"] = network_share(r)
         rows.append(
             {
                 "key": c.key,
@@ -288,6 +301,11 @@ def make_figures(rollouts: dict[str, Rollout]) -> dict[str, Any]:
             "‖Ŵ_i‖_F [N·m]",
             "Case 2: norm of the learned RBF weights",
             log=False,
+        )
+    if "case2-default" in rollouts:
+        figs["torque_share_case2.png"] = plots.torque_share(
+            rollouts["case2-default"],
+            "Case 2, working network: torque τ (solid) and the network's part Ŵᵀφ (dashed)",
         )
     zoh = [k for k in ("case1-plain-hold", "case1-default", "case1-10khz") if k in rollouts]
     if len(zoh) > 1:

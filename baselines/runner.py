@@ -46,8 +46,9 @@ class Rollout:
         q0, qd0: (K+1, n) leader position (rad) and velocity (rad/s).
         tau: (K, B, m, n) applied torque, N·m. tau_cmd: the same, before clipping.
         clipped: (K, B, m) the torque limit clipped some joint.
-        signals: internal signals, name -> (K+1, B, m) or (K+1, B) (e.g. "weight_norm",
-            and "V" when the policy exposes Lyapunov gains).
+        signals: internal signals, name -> (K+1, B, ...): whatever per-env shape the
+            policy's ``signals()`` returns, e.g. "weight_norm" (K+1, B, m); "V" (K+1, B)
+            when the policy exposes Lyapunov gains.
         diverged_at: (B,) time (s) the env diverged, NaN if it never did.
         dt: seconds between consecutive ``tau`` samples' control periods (= scenario.dt).
         stride: control steps between recorded samples.

@@ -270,6 +270,10 @@ def test_working_network_beats_its_own_network_switched_off(adaptive_runs):
     w = on.signals["weight_norm"][:, 0]  # (K+1, m)
     assert np.all(w[0] == 0) and np.all(w[-1] > 1.0)  # it learned something
     assert np.all(off.signals["weight_norm"] == 0)
+    # after one period the network, not the feedback, supplies the torque: Ŵᵀφ ≈ τ
+    late = on.t[:-1] >= 6.3
+    tau, part = on.tau[late, 0], on.signals["estimate"][1:][late, 0]
+    assert np.sqrt(np.mean((tau - part) ** 2)) < 0.05 * np.sqrt(np.mean(tau**2))
 
 
 def test_weights_save_restore_and_reset(adaptive_runs, tmp_path):

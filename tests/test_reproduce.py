@@ -18,7 +18,13 @@ def test_reproduce_quick_writes_figures_and_tables(tmp_path, capsys):
     names = {p.name for p in out.iterdir()}
     for fig in (5, 6, 7, 8, 9, 10, 11, 12):
         assert any(n.startswith(f"fig{fig:02d}_") and n.endswith(".png") for n in names), fig
-    assert {"lyapunov_case1.png", "weight_norm_case2.png", "table.md", "table.csv", "table.json"} <= names
+    expected = {
+        "lyapunov_case1.png",
+        "weight_norm_case2.png",
+        "torque_share_case2.png",
+        "zoh_effect_case1.png",
+    }
+    assert expected | {"table.md", "table.csv", "table.json", "controllers_compared.png"} <= names
     assert not any(n.endswith(".tmp.png") or n.startswith(".") for n in names)
     for n in names:
         if n.endswith(".png"):
