@@ -831,6 +831,7 @@ def _bar(total: int, done: int, enabled: bool) -> Any:
 
 # ----------------------------------------------------------------------------- reports
 
+BASELINE = "ideal"  # a condition of this name is the reference row of the loss table
 SUMMARY_COLUMNS = ("worst_after", "rms_tracking", "rms_sync", "settling", "peak_torque")
 
 
@@ -980,8 +981,18 @@ def summary_markdown(
     by_name = {(e["condition"], e["controller"]): e for e in agg}
     if suite.sweeps:
         ctrls = list(suite.controllers)
-        lines += ["## Where each law loses synchronisation", ""]
+        lines += [
+            "## Where each law loses synchronisation",
+            "",
+            "Along each sweep, in the listed order: the first value at which most seeds lose "
+            "synchronisation. The first row is the reference condition without imperfections.",
+            "",
+        ]
         lines += ["| sweep | " + " | ".join(ctrls) + " |", "|---" * (len(ctrls) + 1) + "|"]
+        if BASELINE in {c.name for c in suite.conditions}:
+            cells = [by_name.get((BASELINE, c)) for c in ctrls]
+            text = [f"in sync {e['synchronised']}/{e['runs']}" if e else "—" for e in cells]
+            lines.append(f"| {BASELINE} (reference) | " + " | ".join(text) + " |")
         for sw in suite.sweeps:
             cells = []
             for c in ctrls:
