@@ -278,9 +278,9 @@ def parse_suite(data: Mapping[str, Any], quick: bool = False) -> Suite:
     stride = head.get("stride", 1)
     if stride < 1:
         raise SuiteError(f"[suite] stride must be >= 1, got {stride}")
-    times = tuple(float(t) for t in head.get("times", [horizon / 2]))
-    window = tuple(float(t) for t in head.get("window", [horizon / 2, horizon]))
-    sync_after = float(head.get("sync_after", horizon / 2))
+    times = _numbers("[suite] times", head.get("times", [horizon / 2]))
+    window = _numbers("[suite] window", head.get("window", [horizon / 2, horizon]))
+    (sync_after,) = _numbers("[suite] sync_after", [head.get("sync_after", horizon / 2)])
     for label, values in (("times", times), ("window", window), ("sync_after", (sync_after,))):
         if not all(0 <= t <= horizon for t in values):
             raise SuiteError(f"[suite] {label} {list(values)} s must lie within the horizon [0, {horizon}] s")
@@ -464,6 +464,12 @@ def _check_keys(where: str, table: Mapping[str, Any], allowed: Mapping[str, Any]
 def _kind_name(kind: Any) -> str:
     names = {str: "a string", list: "a list", dict: "a table", int: "an integer", bool: "true or false"}
     return "a number" if isinstance(kind, tuple) else names.get(kind, str(kind))
+
+
+def _numbers(where: str, values: list[Any]) -> tuple[float, ...]:
+    if not values or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        raise SuiteError(f"{where} must be a non-empty list of numbers (s), got {values!r}")
+    return tuple(float(v) for v in values)
 
 
 def _positive(where: str, value: Any) -> float:
@@ -740,6 +746,11 @@ class ResultStore:
     def __init__(self, out: Path, suite: Suite, fresh: bool = False) -> None:
         self.out = Path(out)
         manifest = self.out / "suite.json"
+        if self.out.exists() and not manifest.exists() and any(self.out.iterdir()):
+            raise SuiteError(
+                f"{self.out} exists and is not a benchmark folder (no suite.json); nothing was "
+                "written: choose another --out"
+            )
         if manifest.exists():
             stored = json.loads(manifest.read_text(encoding="utf-8"))
             if stored.get("digest") != suite.digest:

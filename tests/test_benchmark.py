@@ -135,6 +135,7 @@ def test_a_sweep_can_vary_a_leader_field_given_as_one_number(tmp_path: Path) -> 
             r"unknown Scenario option\(s\) \['torque_limt'\]",
         ),
         (("horizon = 0.05", 'horizon = "long"'), "key 'horizon' must be a number"),
+        (("times = [0.02]", 'times = ["soon"]'), r"\[suite\] times must be a non-empty list of numbers"),
     ],
 )
 def test_bad_suites_raise_clear_errors(tmp_path: Path, edit: tuple[str, str], match: str) -> None:
@@ -210,6 +211,11 @@ def test_another_suite_never_overwrites_results_and_fresh_moves_them_aside(tmp_p
     (aside,) = tmp_path.glob("out.old-*")
     assert {p.name: p.read_bytes() for p in aside.rglob("*") if p.is_file()} == before
     assert json.loads((out / "suite.json").read_text())["digest"] == load_suite(other).digest
+    unrelated = tmp_path / "notes"
+    unrelated.mkdir()
+    (unrelated / "todo.txt").write_text("keep me")
+    assert run_cli("--suite", str(other), "--out", str(unrelated)) == 2
+    assert sorted(p.name for p in unrelated.iterdir()) == ["todo.txt"]
 
 
 def test_records_hold_metrics_graph_facts_and_captured_warnings(tmp_path: Path) -> None:
