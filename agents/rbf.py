@@ -26,6 +26,7 @@ joints); ``reset(mask)`` returns the selected envs to Ŵ_init. ``save_weights`` 
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import tempfile
 from dataclasses import dataclass, field
@@ -61,11 +62,16 @@ class RBFNetwork:
         inputs: names from :data:`INPUTS`, concatenated in order into x (d = n·len).
         centres: c_j, shape (N, d), in the inputs' units.
         widths: s per input dimension, shape (d,), same units (s² is the paper's γ²).
+        floor: features below this are set to exactly 0 (0: keep every value). Far
+            Gaussians otherwise underflow into subnormal numbers, whose arithmetic is
+            ~100x slower than normal floats; 1e-12 of a weight is far below any error
+            the law can see.
     """
 
     inputs: tuple[str, ...]
     centres: FloatArray
     widths: FloatArray
+    floor: float = 0.0
     _scaled: FloatArray = field(init=False, repr=False)
     _scaled_sq: FloatArray = field(init=False, repr=False)
 
@@ -81,6 +87,8 @@ class RBFNetwork:
             raise ValueError(f"centres must be (N, d) and widths (d,), got {c.shape} and {s.shape}")
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(s)) and np.all(s > 0)):
             raise ValueError("centres must be finite and widths finite and > 0")
+        if not (isinstance(self.floor, (int, float)) and 0.0 <= self.floor < 1.0):
+            raise ValueError(f"floor must be in [0, 1), got {self.floor!r}")
         for name, arr in (("centres", c), ("widths", s)):
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
@@ -97,27 +105,44 @@ class RBFNetwork:
         return int(self.centres.shape[1])
 
     def features(self, x: FloatArray) -> FloatArray:
-        """φ(x) for inputs (..., d): shape (..., N), in (0, 1]."""
+        """φ(x) for inputs (..., d): shape (..., N), in [0, 1]."""
         xs = x / self.widths
-        # ‖x̃ − c̃‖² = ‖x̃‖² − 2 x̃·c̃ + ‖c̃‖²: one matmul instead of a (..., N, d) difference
-        sq = np.sum(xs * xs, axis=-1, keepdims=True) - 2.0 * (xs @ self._scaled) + self._scaled_sq
-        return np.exp(-0.5 * np.maximum(sq, 0.0))
+        # −½‖x̃ − c̃‖² = x̃·c̃ − ½‖x̃‖² − ½‖c̃‖²: one matmul instead of a (..., N, d)
+        # difference, then in-place updates of the one (..., N) array
+        arg = xs @ self._scaled
+        arg -= 0.5 * np.sum(xs * xs, axis=-1, keepdims=True)
+        arg -= 0.5 * self._scaled_sq
+        np.minimum(arg, 0.0, out=arg)  # round-off can make a distance² slightly negative
+        if self.floor == 0.0:
+            return np.exp(arg, out=arg)
+        low = math.log(self.floor)
+        below = arg < low
+        np.maximum(arg, low, out=arg)
+        np.exp(arg, out=arg)
+        arg[below] = 0.0
+        return arg
 
     def describe(self) -> dict[str, Any]:
         return {
             "inputs": list(self.inputs),
             "num_features": self.num_features,
             "widths": self.widths.tolist(),
+            "floor": self.floor,
             "centre_min": self.centres.min(axis=0).tolist(),
             "centre_max": self.centres.max(axis=0).tolist(),
         }
 
 
-def grid_network(inputs: tuple[str, ...], n: int, ranges: dict[str, tuple[float, float, int]]) -> RBFNetwork:
+def grid_network(
+    inputs: tuple[str, ...],
+    n: int,
+    ranges: dict[str, tuple[float, float, int]],
+    floor: float = 1e-12,
+) -> RBFNetwork:
     """Centres on a Cartesian grid: ``ranges[name] = (low, high, points)`` per input
     (the same for each of its n joints); the width of each dimension is its grid
     spacing (the full range when it has one point), so neighbouring Gaussians overlap
-    at e^(−1/2)."""
+    at e^(−1/2). ``floor``: see :class:`RBFNetwork`."""
     axes, widths = [], []
     for name in inputs:
         if name not in ranges:
@@ -130,7 +155,7 @@ def grid_network(inputs: tuple[str, ...], n: int, ranges: dict[str, tuple[float,
         axes += [ax] * n
         widths += [width] * n
     centres = np.array(list(itertools.product(*axes)), dtype=float)
-    return RBFNetwork(inputs=tuple(inputs), centres=centres, widths=np.array(widths))
+    return RBFNetwork(inputs=tuple(inputs), centres=centres, widths=np.array(widths), floor=floor)
 
 
 def paper_network(n: int = 2) -> RBFNetwork:
@@ -268,8 +293,11 @@ class RBFAdaptiveController(Controller):
         )
         N = self.network.num_features
         self.initial_weights = np.zeros((1, m, N, self.n))  # Ŵ(0), broadcast over envs
-        self.weights = np.zeros((0, m, N, self.n))
+        # stored as (B, m, n, N) so the long feature axis is the contiguous inner loop
+        # (numpy loops over a length-2 inner axis are ~10x slower); see ``weights``
+        self._w = np.zeros((0, m, self.n, N))
         self.estimate = np.zeros((0, m, self.n))  # Ŵᵀφ at the last control step, N·m
+        self._scratch = np.empty((0, m, self.n, N))  # reused buffer for the z φᵀ term
 
     # ------------------------------------------------------------------ law
 
@@ -291,20 +319,32 @@ class RBFAdaptiveController(Controller):
     def _torque(self, obs: FloatArray) -> FloatArray:
         x, err, z = self.inputs(obs)
         phi = self.network.features(x)  # (B, m, N)
-        W = self.weights
-        estimate = np.matmul(phi[:, :, None, :], W)[:, :, 0, :]  # Ŵᵀφ, (B, m, n), N·m
+        W = self._w  # (B, m, n, N)
+        estimate = np.matmul(W, phi[..., None])[..., 0]  # Ŵᵀφ, (B, m, n), N·m
         if self.variant == "neighbour":
             coupling = self.p[:, None] * err.xi
         else:
             coupling = self.p[:, None] * (err.q - self.layout.get(obs, "leader_q"))
         tau = estimate - coupling - self.k_z[:, None] * z
         self.estimate = estimate
-        # one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ) over the control period
-        rate = phi[..., :, None] * z[..., None, :] + self.sigma[:, None, None] * W
-        self.weights = W - (self.dt * self.gamma)[:, None, None] * rate
+        # one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ) over the control period,
+        # Ŵ ← (1 − dtΓσ) Ŵ − dtΓ φ zᵀ, in place: Ŵ is (B, m, N, n), the largest array here
+        step = self.dt * self.gamma  # (m,)
+        if np.any(self.sigma > 0):
+            W *= (1.0 - step * self.sigma)[:, None, None]
+        if np.any(step > 0):
+            if self._scratch.shape != W.shape:
+                self._scratch = np.empty_like(W)
+            np.multiply((step[:, None] * z)[..., None], phi[:, :, None, :], out=self._scratch)
+            W -= self._scratch
         return tau
 
     # ------------------------------------------------------------------ state
+
+    @property
+    def weights(self) -> FloatArray:
+        """Ŵ, shape (B, m, N, n), N·m per unit feature: a writable view of the state."""
+        return self._w.transpose(0, 1, 3, 2)
 
     def _reset_state(self, mask: NDArray[np.bool_], resize: bool) -> None:
         init = self.initial_weights  # (1, m, N, n) or (B, m, N, n)
@@ -314,10 +354,12 @@ class RBFAdaptiveController(Controller):
                     f"the loaded weights are for {len(init)} envs, not {self.num_envs}: "
                     "load them again with num_envs"
                 )
-            self.weights = np.broadcast_to(init, (self.num_envs, *init.shape[1:])).copy()
+            self._w = np.ascontiguousarray(
+                np.broadcast_to(init, (self.num_envs, *init.shape[1:])).transpose(0, 1, 3, 2)
+            )
             self.estimate = np.zeros((self.num_envs, self.m, self.n))
         else:
-            self.weights[mask] = init[0] if len(init) == 1 else init[mask]
+            self.weights[mask] = init[0] if len(init) == 1 else init[mask]  # writes through
             self.estimate[mask] = 0.0
 
     def signals(self) -> dict[str, FloatArray]:
@@ -328,7 +370,7 @@ class RBFAdaptiveController(Controller):
         (B, m, n), N·m (zero before the first step).
         """
         return {
-            "weight_norm": np.sqrt(np.sum(self.weights * self.weights, axis=(-1, -2))),
+            "weight_norm": np.sqrt(np.einsum("bmnk,bmnk->bm", self._w, self._w)),
             "estimate": self.estimate.copy(),
         }
 
