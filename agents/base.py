@@ -11,6 +11,10 @@ only, sliced by field name through ``spec.layout``:
   envs where the (B,) ``mask`` is True, as a vector env's autoreset needs);
 - ``policy.signals()``: internal signals worth recording (e.g. ‖Ŵ‖), each (B, m).
 
+Observations may be float32 (the envs' default) or float64; they are used in float64.
+float32 rounds angles to ≈ 3e-8 rad, so pass ``obs_dtype="float64"`` to the env when
+errors below ~1e-7 rad matter (the experiment runner always does).
+
 Each call is one control step: stateful parts (the adaptive law's weights, the hold
 compensation's memory) advance on every call, so call ``reset`` when the env resets.
 
