@@ -10,6 +10,7 @@ fronts over it too. There is no second copy of the dynamics.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -168,19 +169,34 @@ class SyncCore:
         self.steps = np.zeros(B, dtype=np.int64)
         self.rng = np.random.default_rng()
         self._obs = np.zeros((B, m, self.layout.dim))
-        self._kernels = select_kernels(backend)
-        self.backend = "numpy" if self._kernels is None else "numba"
         # the plain arm has a fused elementwise RK4 step; a wrapped plant (friction) does not
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
         self._leader_table = leader_table(scenario)
         self._max_steps = scenario.max_steps
         # the fixed graph with a leading env axis of 1, as the kernels take it
         self._graph = (self.nbr_weight[None], self.nbr_mask[None], self.pinning[None], self.leader_mask[None])
+        self._requested_backend = backend
+        self._bind_kernels()
+
+    def _bind_kernels(self) -> None:
+        """Pick the backend's kernels (again after unpickling: compiled code does not pickle)."""
+        self._kernels = select_kernels(self._requested_backend)
+        self.backend = "numpy" if self._kernels is None else "numba"
         if self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
             K = self.nbr_index.shape[1]
             starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
-            self._observation_kernel = self._kernels.observations(n, K, starts)
-            self._reward_kernel = self._kernels.rewards(n, K)
+            self._observation_kernel = self._kernels.observations(self.n, K, starts)
+            self._reward_kernel = self._kernels.rewards(self.n, K)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        for key in ("_kernels", "_observation_kernel", "_reward_kernel"):
+            state.pop(key, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._bind_kernels()
 
     # ------------------------------------------------------------------ reset
 
