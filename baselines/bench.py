@@ -469,22 +469,22 @@ def bench_compile(plan: Plan, cache_dir: Path) -> list[Row]:
         return []
     rows = []
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
-    for label in ("cold (empty cache): compile", "warm (disk cache): load"):
+    for label in ("cold (empty disk cache): compile", "warm (disk cache): load"):
         done = subprocess.run(
             [sys.executable, "-c", COMPILE_SNIPPET], env=env, capture_output=True, text=True
         )
         if done.returncode != 0:
             error = (done.stderr.strip().splitlines() or ["no output"])[-1]
-            rows.append(Row("jit", f"first step, {label}: failed ({error})", float("nan"), "s"))
+            rows.append(Row("jit", f"first steps, {label}: failed ({error})", float("nan"), "s"))
             continue
         result = json.loads(done.stdout.strip().splitlines()[-1])
         rows.append(
             Row(
                 "jit",
-                f"first step, {label}",
+                f"first steps incl. numba import, {label}",
                 result["warm_up"],
                 "s",
-                {"cache": result["cache"], "single_shot": True},
+                {"cache": result["cache"], "single_shot": True, "import_sync_env_s": result["import"]},
             )
         )
     return rows

@@ -361,17 +361,24 @@ def load() -> Kernels | None:
 
 
 def warm_up() -> float:
-    """Compile (or load from the disk cache) every kernel on exactly the argument types
-    the core passes, by stepping a small core for each observation dtype; returns the
-    seconds it took (0.0 without the JIT)."""
+    """Compile (or load from the disk cache) the kernels on exactly the argument types
+    the core passes, by stepping small cores: the paper preset for each observation
+    dtype (the fused step), and once with an external torque (the staged kernels).
+    Returns the seconds it took (0.0 without the JIT)."""
     if load() is None:
         return 0.0
     from sync_env.core import SyncCore
+    from sync_env.perturbations import StepDisturbance
     from sync_env.scenario import make_scenario
 
     start = time.perf_counter()
-    for dtype in (np.float32, np.float64):
-        core = SyncCore(make_scenario("paper"), num_envs=1, obs_dtype=dtype)
+    scenarios = [
+        (make_scenario("paper"), np.float32),
+        (make_scenario("paper"), np.float64),
+        (make_scenario("paper", disturbances=(StepDisturbance(),)), np.float32),
+    ]
+    for scenario, dtype in scenarios:
+        core = SyncCore(scenario, num_envs=1, obs_dtype=dtype)
         core.reset()
         core.step(np.zeros((1, core.m, core.n)))
     return time.perf_counter() - start

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import importlib.util
+import pickle
 import sys
 from typing import Any
 
@@ -141,6 +142,16 @@ def test_numba_divergence_check_equals_numpy() -> None:
     expected = [False, True, True, True, True, False]
     np.testing.assert_array_equal(fast._diverged(), expected)
     np.testing.assert_array_equal(slow._diverged(), expected)
+
+
+def test_a_pickled_core_rebinds_its_kernels_and_steps_identically(rng: np.random.Generator) -> None:
+    core = SyncCore(make_scenario("rl"), num_envs=2)
+    core.reset(seed=0)
+    twin = pickle.loads(pickle.dumps(core))
+    assert twin.backend == core.backend
+    for _ in range(5):
+        tau = rng.uniform(-60, 60, (2, 3, 2))
+        np.testing.assert_array_equal(core.step(tau).obs, twin.step(tau).obs)
 
 
 def test_jit_can_be_disabled(monkeypatch: pytest.MonkeyPatch) -> None:
