@@ -104,7 +104,7 @@ def sampling_ratio(specs: SpecsLike, k: ArrayLike, k_z: ArrayLike) -> FloatArray
 
 
 class BacksteppingController(Controller):
-    """Model-based backstepping synchronisation law (stateless).
+    """Model-based backstepping synchronisation law (its only state is the hold memory).
 
     Args:
         specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).

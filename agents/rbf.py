@@ -161,8 +161,9 @@ def grid_network(
 def paper_network(n: int = 2) -> RBFNetwork:
     """The paper's Case 2 network: two Gaussians, both centred at 100 in every
     dimension, γ² = 50, on x = [q_i, q̇_i, q0]. Every reachable input is ≈100 away in
-    each of the 3n dimensions, so φ ≈ exp(−3n·100²/100) ≈ 1e-259 for n = 2: the
-    network is switched off in practice."""
+    each of the 3n dimensions, so φ = exp(−‖x − c‖²/100) ≈ exp(−600) ≈ 3e-261 at
+    x = 0 and below 1e-254 wherever |q|, |q0| ≤ 0.75 rad and |q̇| ≤ 2 rad/s (n = 2):
+    the network is switched off in practice (DESIGN.md: φ ≈ 1e-259)."""
     d = 3 * n
     return RBFNetwork(
         inputs=("q", "qd", "leader_q"), centres=np.full((2, d), 100.0), widths=np.full(d, np.sqrt(50.0))
