@@ -29,20 +29,30 @@ def reward_terms(
             torque (B, m, n), N·m; nbr_index: padded neighbours (m, K); nbr_weight:
             their weights, (m, K) or (B, m, K), padding has weight 0.
     """
-    track = np.sum((q - q0[:, None, :]) ** 2, axis=-1)
-    diff = q[:, :, None, :] - q[:, nbr_index, :]  # (B, m, K, n)
-    dist = np.sum(diff * diff, axis=-1)  # (B, m, K)
+    track = _sum_of_squares(q - q0[:, None, :])
+    diff = q[:, :, None, :] - np.take(q, nbr_index, axis=1)  # (B, m, K, n)
+    dist = _sum_of_squares(diff)  # (B, m, K)
     # nbr_weight is (m, K), or (B, m, K) under a switching topology. Summed slot by slot
     # in order, as the numba kernel does, so that both give the same bits for any K.
     sync = nbr_weight[..., 0] * dist[..., 0]
     for k in range(1, nbr_index.shape[1]):
         sync = sync + nbr_weight[..., k] * dist[..., k]
-    effort = np.sum(tau * tau, axis=-1)
+    effort = _sum_of_squares(tau)
     return {
         "tracking": -weights.tracking * track,
         "sync": -weights.sync * sync,
         "effort": -weights.effort * effort,
     }
+
+
+def _sum_of_squares(x: FloatArray) -> FloatArray:
+    """Σ_c x[..., c]², summed in order over the (short) last axis: one array operation
+    per component, much faster than np.sum over an axis of length 2, and the same bits
+    as the kernels' loops."""
+    out = x[..., 0] * x[..., 0]
+    for c in range(1, x.shape[-1]):
+        out = out + x[..., c] * x[..., c]
+    return out
 
 
 def total_reward(terms: dict[str, FloatArray]) -> FloatArray:
