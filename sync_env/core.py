@@ -5,6 +5,14 @@
 under a zero-order hold, observations, rewards and episode ends. The PettingZoo
 ParallelEnv is this core with B = 1; the vector env and the SB3 adapter are thin
 fronts over it too. There is no second copy of the dynamics.
+
+Each stage of a step runs either as numpy array operations or, when numba is
+installed (the ``fast`` extra), as one compiled loop over (env, follower) from
+:mod:`sync_env.kernels`; both call the same elementwise dynamics
+(:func:`sync_env.robot.two_link_accel` through
+:func:`sync_env.integrator.rk4_two_link`) and give the same bits. The leader is
+evaluated once per episode, at every control instant, and looked up by step count.
+``sync-env bench`` measures both backends.
 """
 
 from __future__ import annotations
