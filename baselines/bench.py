@@ -577,17 +577,25 @@ def default_out() -> Path:
     return Path("results") / "bench" / f"bench-{stamp}.json"
 
 
-def run(plan: Plan, progress: bool = True, cache_dir: Path | None = None) -> tuple[list[Row], dict[str, Any]]:
-    """All sections; returns (rows, run info)."""
+SECTIONS: dict[str, Callable[[Plan], list[Row]]] = {
+    "parallel": bench_parallel,
+    "vector": bench_vector,
+    "stages": bench_stages,
+    "controller": bench_controller,
+    "scale": bench_scale,
+}
+
+
+def run(
+    plan: Plan, progress: bool = True, only: Sequence[str] | None = None, cache_dir: Path | None = None
+) -> tuple[list[Row], dict[str, Any]]:
+    """The sections named in ``only`` (default all, and the JIT compile time); returns
+    (rows, run info)."""
     import tempfile
 
-    sections: list[tuple[str, Callable[[], list[Row]]]] = [
-        ("parallel", lambda: bench_parallel(plan)),
-        ("vector", lambda: bench_vector(plan)),
-        ("stages", lambda: bench_stages(plan)),
-        ("controller", lambda: bench_controller(plan)),
-        ("scale", lambda: bench_scale(plan)),
-    ]
+    chosen = list(SECTIONS) if only is None else list(only)
+    sections = [(name, lambda name=name: SECTIONS[name](plan)) for name in chosen]
+    compile_time = plan.compile_time and (only is None or "jit" in only)
     info: dict[str, Any] = {"load_average_before": os.getloadavg()}
     kernels.warm_up()
     bar = None
@@ -595,14 +603,15 @@ def run(plan: Plan, progress: bool = True, cache_dir: Path | None = None) -> tup
         try:
             from tqdm import tqdm
 
-            bar = tqdm(total=len(sections) + plan.compile_time, desc="bench", file=sys.stderr)
+            bar = tqdm(total=len(sections) + compile_time, desc="bench", file=sys.stderr)
         except ImportError:
             bar = None
     rows: list[Row] = []
-    with tempfile.TemporaryDirectory() as tmp:
-        rows += bench_compile(plan, cache_dir or Path(tmp))
-    if bar is not None and plan.compile_time:
-        bar.update()
+    if compile_time:
+        with tempfile.TemporaryDirectory() as tmp:
+            rows += bench_compile(plan, cache_dir or Path(tmp))
+        if bar is not None:
+            bar.update()
     for name, fn in sections:
         if bar is not None:
             bar.set_postfix_str(name)
@@ -623,8 +632,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="JSON file to write (default results/bench/…)")
     parser.add_argument("--repeats", type=int, default=None, help="timed repeats per figure (median)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--only",
+        default=None,
+        help=f"comma-separated sections to run, of: jit, {', '.join(SECTIONS)} (default all)",
+    )
     args = parser.parse_args(argv)
     plan = QUICK if args.quick else FULL
+    only = None if args.only is None else [s.strip() for s in args.only.split(",") if s.strip()]
+    unknown = sorted(set(only or ()) - {"jit", *SECTIONS})
+    if unknown:
+        parser.error(f"unknown section(s) {unknown}; choose from jit, {', '.join(SECTIONS)}")
     if args.repeats is not None:
         if args.repeats < 1:
             parser.error("--repeats must be >= 1")
@@ -637,11 +655,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    rows, info = run(plan, progress=not args.no_progress)
+    rows, info = run(plan, progress=not args.no_progress, only=only)
     table = format_table(rows)
     print(table.lstrip("\n"))
     record = {
-        "command": "sync-env bench" + (" --quick" if args.quick else ""),
+        "command": " ".join(["sync-env bench", *(argv if argv is not None else sys.argv[1:])]),
         "started": started,
         "plan": asdict(plan),
         "torque_half_width_Nm": TORQUE,

@@ -15,6 +15,12 @@ numpy functions :func:`sync_env.observation.build_observations` and
 :func:`sync_env.reward.reward_terms`, in the same order of operations;
 tests/test_vector_env.py checks that both paths agree bit for bit.
 
+Why numba and not numpy with preallocated buffers: ``sync-env bench`` times both
+backends in one run. On this project's 2-core reference machine the kernels step the
+paper network 5-10x faster than numpy at 1 to 64 envs (where numpy's per-call
+overhead dominates) and about 3x faster at 4096 envs (where numpy's temporaries
+dominate); the numpy path remains the fallback.
+
 The JIT is optional. :func:`load` returns ``None`` (and the core uses numpy) when numba
 is not installed, or ``SYNC_ENV_DISABLE_JIT=1`` or ``NUMBA_DISABLE_JIT=1`` is set.
 Compiled code is cached on disk (numba's ``cache=True``); the cache is keyed on the

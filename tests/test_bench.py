@@ -24,7 +24,7 @@ def test_quick_bench_prints_the_table_and_saves_it(
         assert section in printed
     assert f"saved {out}" in printed
     record = json.loads(out.read_text(encoding="utf-8"))
-    assert record["command"] == "sync-env bench --quick"
+    assert record["command"].startswith("sync-env bench --quick")
     machine = record["machine"]
     assert machine["cpu_count"] >= 1 and machine["versions"]["numpy"] == np.__version__
     assert "NUMBA_NUM_THREADS" in machine["threads"]
@@ -84,8 +84,22 @@ def test_ratios_pair_the_repeats_and_targets_judge_both_clocks() -> None:
     assert "wall MISSED, cpu met" in table and "[vector]" in table
 
 
-def test_bad_arguments_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
+def test_only_runs_the_chosen_sections(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "parallel.json"
+    assert bench.main(["--quick", "--only", "parallel", "--out", str(out), "--no-progress"]) == 0
+    sections = {r["section"] for r in json.loads(out.read_text(encoding="utf-8"))["rows"]}
+    assert sections == {"parallel"}
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--repeats", "0"], "--repeats must be >= 1"),
+        (["--only", "vector,gpu"], "unknown section(s) ['gpu']"),
+    ],
+)
+def test_bad_arguments_are_refused(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
-        bench.main(["--repeats", "0"])
+        bench.main(argv)
     assert exc.value.code == 2
-    assert "--repeats must be >= 1" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
