@@ -307,15 +307,17 @@ def bench_stages(plan: Plan) -> list[Row]:
     for B in sorted({1, max(plan.batches)}):
         core = SyncCore(make_scenario("paper"), num_envs=B)
         core.reset(seed=0)
-        tau = next(_torque_pool((B, core.m, core.n), seed=1))
+        # τ = 0: the arms swing under gravity with bounded energy however often a stage
+        # is repeated (a held random torque would spin them up to divergence); the
+        # arithmetic does not depend on the values
+        tau = np.zeros((B, core.m, core.n))
         leader = core.leader()
         fns = {
             # the step counter is rewound so that the leader stays in its table
             "whole step": lambda core=core, tau=tau: (core.steps.fill(0), core.step(tau)),
             "check action": lambda core=core, tau=tau: core.check_action(tau),
-            "clip": lambda core=core, tau=tau: core._clip(tau),
-            "integrate": lambda core=core, tau=tau: core._integrate(tau),
-            "divergence": lambda core=core: core._diverged(),
+            # clip, RK4 and the divergence check (one fused kernel on the plain arm)
+            "advance": lambda core=core, tau=tau: core._advance(tau),
             "leader": lambda core=core: core.leader(),
             "rewards": lambda core=core, tau=tau, q0=leader[0]: core._rewards(q0, tau, core.nbr_weight),
             "observations": lambda core=core, leader=leader: core._observe(leader),
