@@ -595,7 +595,7 @@ def run(
     (rows, run info)."""
     import tempfile
 
-    chosen = list(SECTIONS) if only is None else list(only)
+    chosen = list(SECTIONS) if only is None else [name for name in only if name != "jit"]
     sections = [(name, lambda name=name: SECTIONS[name](plan)) for name in chosen]
     compile_time = plan.compile_time and (only is None or "jit" in only)
     info: dict[str, Any] = {"load_average_before": os.getloadavg()}

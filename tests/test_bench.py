@@ -86,7 +86,7 @@ def test_ratios_pair_the_repeats_and_targets_judge_both_clocks() -> None:
 
 def test_only_runs_the_chosen_sections(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "parallel.json"
-    assert bench.main(["--quick", "--only", "parallel", "--out", str(out), "--no-progress"]) == 0
+    assert bench.main(["--quick", "--only", "jit,parallel", "--out", str(out), "--no-progress"]) == 0
     sections = {r["section"] for r in json.loads(out.read_text(encoding="utf-8"))["rows"]}
     assert sections == {"parallel"}
 
