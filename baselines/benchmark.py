@@ -1115,9 +1115,14 @@ def plot_sweeps(suite: Suite, agg: list[dict[str, Any]], out: Path) -> list[Path
             )
         ax.set_yscale("log")
         if sweeps[0].x_log:
-            ax.set_xscale("symlog", linthresh=min(float(p) for p in _positive_x(sweeps, by_name)) or 1.0)
+            xs = _sweep_x(sweeps, by_name)
+            if min(xs) > 0:
+                ax.set_xscale("log")
+            else:  # a zero on a log axis: linear near 0, logarithmic beyond
+                ax.set_xscale("symlog", linthresh=min((x for x in xs if x > 0), default=1.0))
+                ax.set_xlim(left=0.0)
         ax.set_xlabel(sweeps[0].label)
-        ax.set_ylabel(f"{suite.plot_metric} ({unit})" if unit else suite.plot_metric)
+        ax.set_ylabel(_metric_label(suite.plot_metric, unit))
         ax.set_title(f"{group}: mean ± std over {len(suite.seeds)} seeds")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
@@ -1132,9 +1137,23 @@ def plot_sweeps(suite: Suite, agg: list[dict[str, Any]], out: Path) -> list[Path
     return paths
 
 
-def _positive_x(sweeps: Sequence[Sweep], by_name: Mapping[tuple[str, str], Any]) -> list[float]:
-    xs = [float(e["x"]) for (name, _), e in by_name.items() if any(name in s.conditions for s in sweeps)]
-    return [x for x in xs if x > 0] or [1.0]
+def _sweep_x(sweeps: Sequence[Sweep], by_name: Mapping[tuple[str, str], Any]) -> list[float]:
+    names = {name for s in sweeps for name in s.conditions}
+    return [float(e["x"]) for (name, _), e in by_name.items() if name in names and e["x"] != ""] or [1.0]
+
+
+def _metric_label(key: str, unit: str) -> str:
+    """An axis label for a summarize() key, e.g. "max_i ‖q_i − q0‖∞ after 3 s (rad)"."""
+    for prefix, text in (
+        ("tracking_max_after_", "max_i ‖q_i − q0‖∞ after {} s"),
+        ("tracking_at_", "max_i ‖q_i − q0‖∞ at {} s"),
+    ):
+        if key.startswith(prefix):
+            label = text.format(key[len(prefix) : -1])
+            break
+    else:
+        label = METRICS[key][1] if key in METRICS else key
+    return f"{label} ({unit})" if unit else label
 
 
 def _write_bytes_atomic(path: Path, data: bytes) -> None:
