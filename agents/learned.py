@@ -1,0 +1,254 @@
+"""A trained stable-baselines3 model as a team policy with the controllers' interface.
+
+:class:`LearnedPolicy` wraps a model trained by ``sync-env train`` (one network shared
+by every follower: parameter sharing) so that it is called exactly like a scripted
+controller: ``policy(obs (B, m, obs_dim)) -> torques (B, m, n)``, ``policy.act``,
+``policy.reset``. Each follower's row of the observation goes through the same
+network; its action in [−1, 1] becomes a torque through
+:class:`sync_env.single_agent.TeamActions`, the same map the training env used
+(plain: scaled to the torque limit; residual: added to the scripted law's torque).
+
+stable-baselines3 (and torch) are imported only when a model is loaded.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.base import Controller, SpecsLike
+from sync_env.single_agent import TeamActions
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+# File names inside a run folder, written by ``sync-env train`` (baselines/train.py).
+MODEL_FILE = "model.zip"
+CONFIG_FILE = "model.json"
+NORMALIZE_FILE = "vecnormalize.pkl"
+
+
+def _import_sb3() -> Any:
+    try:
+        import stable_baselines3
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise ImportError(
+            "loading a learned policy needs stable-baselines3 and torch: "
+            "pip install torch==2.13.0 (CPU build) and then pip install -e '.[rl]'"
+        ) from exc
+    return stable_baselines3
+
+
+class LearnedPolicy(Controller):
+    """An SB3 model acting for every follower of a team (shared parameters).
+
+    Args:
+        specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).
+        model: a trained SB3 model whose observation is one agent's observation and
+            whose action space is [−1, 1]^n.
+        residual_scale: N·m; ``None`` for a plain policy (τ = τ_max · a), a number for a
+            residual one (τ = τ_law + residual_scale · a).
+        law: the scripted law under the residual (a controller built from ``specs``);
+            required for a residual policy, unused otherwise.
+        normalizer: the VecNormalize statistics the model was trained with (an object
+            with ``normalize_obs``), or None if it saw raw observations.
+        info: what the run folder says about the model (configuration, budget), kept
+            for :meth:`config`.
+    """
+
+    def __init__(
+        self,
+        specs: SpecsLike,
+        model: Any,
+        residual_scale: float | None = None,
+        law: Controller | None = None,
+        normalizer: Any = None,
+        info: dict[str, Any] | None = None,
+    ) -> None:
+        # the network's output is used as trained: no sample-and-hold extrapolation
+        # (the residual's law applies its own, as it did in training)
+        super().__init__(specs, hold_compensation=False)
+        space = model.observation_space
+        if tuple(space.shape) != (self.layout.dim,):
+            raise ValueError(
+                f"the model observes vectors of shape {tuple(space.shape)} but these agents' "
+                f"observations have {self.layout.dim} entries: it was trained on another scenario layout"
+            )
+        act = model.action_space
+        if tuple(act.shape) != (self.n,) or not (np.all(act.low == -1.0) and np.all(act.high == 1.0)):
+            raise ValueError(f"the model's action space must be [-1, 1]^{self.n}, got {act}")
+        if residual_scale is None and law is not None:
+            raise ValueError("a plain policy does not use a scripted law; pass law only with residual_scale")
+        self.model = model
+        self.law = law
+        self.normalizer = normalizer
+        self.info = dict(info or {})
+        self.team = TeamActions(
+            self.m, self.n, self.specs[0].torque_limit, range(self.m), law, residual_scale
+        )
+
+    @classmethod
+    def load(cls, path: str | Path, specs: SpecsLike, law: Controller | None = None) -> LearnedPolicy:
+        """Load a model written by ``sync-env train``.
+
+        Args:
+            path: a model folder (a run folder or ``checkpoints/step_N``) or the
+                ``model.zip`` in one; ``model.json`` and ``vecnormalize.pkl`` beside it.
+            specs: the agents it will drive.
+            law: the residual's scripted law; by default it is rebuilt from the run's
+                configuration (``law`` and ``scenario`` in ``model.json``) with
+                :func:`agents.residual.make_law`.
+        """
+        model_path, folder = _resolve(Path(path))
+        info = _read_info(folder)
+        train = info.get("train_config", {})
+        algorithm = train.get("algorithm")
+        sb3 = _import_sb3()
+        if algorithm not in ("PPO", "SAC"):
+            raise ValueError(f"{folder / CONFIG_FILE} names algorithm {algorithm!r}; expected 'PPO' or 'SAC'")
+        model = getattr(sb3, algorithm).load(str(model_path), device="cpu")
+        residual_scale = float(train["residual_scale"]) if train.get("mode") == "residual" else None
+        if residual_scale is not None and law is None:
+            from agents.residual import make_law
+
+            law = make_law(train["law"], specs, scenario=train.get("scenario"))
+        normalizer = None
+        norm_path = folder / NORMALIZE_FILE
+        if norm_path.exists():
+            with open(norm_path, "rb") as fh:
+                normalizer = pickle.load(fh)  # SB3's VecNormalize, pickled without its env
+        return cls(specs, model, residual_scale, law, normalizer, info)
+
+    @property
+    def mode(self) -> str:
+        return self.team.mode
+
+    def predict(self, obs: FloatArray) -> FloatArray:
+        """The network's deterministic actions in [−1, 1], (B, m, n), for obs (B, m, dim)."""
+        B = obs.shape[0]
+        flat = obs.reshape(B * self.m, -1).astype(np.float32)
+        if self.normalizer is not None:
+            flat = self.normalizer.normalize_obs(flat)
+        action, _ = self.model.predict(flat, deterministic=True)
+        return np.asarray(action, dtype=np.float64).reshape(B, self.m, self.n)
+
+    def _torque(self, obs: FloatArray) -> FloatArray:
+        return self.team(obs, self.predict(obs))
+
+    def _reset_state(self, mask: BoolArray, resize: bool) -> None:
+        if self.law is not None:
+            if resize:
+                self.law.reset(num_envs=int(mask.shape[0]))
+            else:
+                self.law.reset(mask=mask)
+
+    def signals(self) -> dict[str, FloatArray]:
+        return {} if self.law is None else self.law.signals()
+
+    def config(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"controller": type(self).__name__, "mode": self.mode}
+        out.update(self.info)
+        if self.law is not None:
+            out["law"] = self.law.config()
+        return out
+
+
+def _resolve(path: Path) -> tuple[Path, Path]:
+    """(model file, model folder) for a model folder (a run or one of its checkpoints)
+    or a model file inside one."""
+    if path.is_dir():
+        model = path / MODEL_FILE
+        if not model.exists():
+            found = sorted((path / "checkpoints").glob("step_*"))
+            hint = f"; its newest checkpoint is {found[-1]}" if found else ""
+            raise FileNotFoundError(f"{path} has no {MODEL_FILE} (the run has not finished){hint}")
+        return model, path
+    if not path.exists():
+        raise FileNotFoundError(f"no model at {path}")
+    return path, path.parent
+
+
+def _read_info(folder: Path) -> dict[str, Any]:
+    config = folder / CONFIG_FILE
+    if not config.exists():
+        raise FileNotFoundError(
+            f"{folder} has no {CONFIG_FILE}: a learned policy needs the configuration it was "
+            "trained with, which sync-env train writes beside every model"
+        )
+    with open(config) as fh:
+        return json.load(fh)
+
+
+class MixedTeam(Controller):
+    """A team whose followers run different policies, given follower by follower.
+
+    Follower i's torque is row i of ``members[i]``'s output. Each distinct member is
+    called once per step on the whole observation batch (every policy reads only each
+    agent's own observation row, so the rows it does not drive change nothing for the
+    rows it does), and reset with the team.
+
+    Args:
+        specs: one AgentSpec per follower.
+        members: m policies (controllers or learned policies), one per follower; the
+            same object may drive several followers.
+    """
+
+    def __init__(self, specs: SpecsLike, members: Sequence[Controller]) -> None:
+        super().__init__(specs, hold_compensation=False)  # each member applies its own
+        members = list(members)
+        if len(members) != self.m:
+            raise ValueError(f"a mixed team needs one policy per follower ({self.m}), got {len(members)}")
+        self.members = members
+        self.groups: list[tuple[Controller, list[int]]] = []
+        for i, policy in enumerate(members):
+            if not callable(policy):
+                raise TypeError(f"member {i} must be a batched policy, got {type(policy).__name__}")
+            for existing, rows in self.groups:
+                if existing is policy:
+                    rows.append(i)
+                    break
+            else:
+                self.groups.append((policy, [i]))
+
+    def _torque(self, obs: FloatArray) -> FloatArray:
+        tau = np.empty((obs.shape[0], self.m, self.n))
+        for policy, rows in self.groups:
+            tau[:, rows] = np.asarray(policy(obs), dtype=np.float64)[:, rows]
+        return tau
+
+    def _reset_state(self, mask: BoolArray, resize: bool) -> None:
+        for policy, _ in self.groups:
+            reset = getattr(policy, "reset", None)
+            if callable(reset):
+                if resize:
+                    reset(num_envs=int(mask.shape[0]))
+                else:
+                    reset(mask=mask)
+
+    def signals(self) -> dict[str, FloatArray]:
+        """Each member's (B, m) signals on the followers it drives (NaN elsewhere)."""
+        out: dict[str, FloatArray] = {}
+        for policy, rows in self.groups:
+            get = getattr(policy, "signals", None)
+            for name, value in (get() if callable(get) else {}).items():
+                arr = np.asarray(value, dtype=float)
+                if arr.ndim != 2:
+                    continue  # per-env signals of one member do not describe the team
+                merged = out.setdefault(name, np.full(arr.shape, np.nan))
+                merged[:, rows] = arr[:, rows]
+        return out
+
+    def config(self) -> dict[str, Any]:
+        return {
+            "controller": type(self).__name__,
+            "members": {
+                self.agents[i]: p.config() if hasattr(p, "config") else type(p).__name__
+                for i, p in enumerate(self.members)
+            },
+        }

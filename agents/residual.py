@@ -1,0 +1,46 @@
+"""The scripted law, by name, under a residual policy or beside learned followers.
+
+A residual policy adds a bounded learned correction to a scripted law
+(:class:`sync_env.single_agent.TeamActions` defines τ = τ_law + s·a); in a team where
+only some followers are learned, the others run a scripted law. Training
+(``sync-env train --law``) and evaluation (``sync-env evaluate``) name the law the
+same way, and a saved model's ``model.json`` records the name and the scenario
+preset, so the law under a residual is rebuilt exactly as it was trained.
+
+Names are those of :data:`agents.CONTROLLERS`. A law takes the gain preset named
+after the scenario preset when it has one (the backstepping law's "rl" gains are
+stable under the rl preset's 100 Hz hold; Table 1's are not), else its defaults.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from agents.base import Controller, SpecsLike
+
+
+def law_names() -> list[str]:
+    """Every law name :func:`make_law` accepts."""
+    from agents import CONTROLLERS
+
+    return sorted(CONTROLLERS)
+
+
+def preset_options(name: str, scenario: str | None) -> dict[str, Any]:
+    """The keyword arguments that select law ``name``'s gain preset for ``scenario``."""
+    if name.startswith("backstepping"):
+        from agents.backstepping import GAIN_PRESETS
+
+        return {"gains": scenario} if scenario in GAIN_PRESETS else {}
+    if name == "rbf":
+        from agents.rbf import PRESETS
+
+        return {"preset": scenario} if scenario in PRESETS else {}
+    return {}
+
+
+def make_law(name: str, specs: SpecsLike, scenario: str | None = None) -> Controller:
+    """Scripted law ``name`` for these agents, with scenario preset ``scenario``'s gains."""
+    from agents import make_controller
+
+    return make_controller(name, specs, **preset_options(name, scenario))

@@ -1,0 +1,343 @@
+"""``sync-env evaluate``: scripted and learned policies on the same seeds, one table.
+
+Each ``--policy`` is ``[label=]SPEC`` where SPEC is
+
+- a scripted law by name (``backstepping``, ``rbf``, ``pd``, ...; :data:`agents.CONTROLLERS`),
+  built with the scenario's gain preset where it has one (:func:`agents.residual.make_law`);
+- a model trained by ``sync-env train``: its run folder, a checkpoint folder or a
+  ``model.zip`` (loaded with :meth:`agents.LearnedPolicy.load`; one shared network
+  drives every follower, a residual model on the law it was trained on);
+- a mixed team, follower by follower: m of the above joined by commas, e.g.
+  ``runs/ppo,backstepping,pd`` (follower_1 learned, follower_2 backstepping, ...).
+
+Every policy runs from the same initial states: seed s resets the env with
+``reset(seed=s)``. Rollouts go through the shared runner (:mod:`baselines.runner`) and
+the numbers through the shared metrics module (:mod:`baselines.metrics`). The output
+folder (never overwritten) gets ``table.md``, ``results.json`` (every seed's values)
+and ``errors.png`` (tracking and synchronisation errors over time, one panel per
+follower, all policies overlaid).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.base import Controller
+from agents.learned import LearnedPolicy, MixedTeam
+from agents.residual import law_names, make_law
+from baselines import metrics
+from baselines.runner import Rollout, run
+from sync_env import describe_agents, make_scenario
+from sync_env.scenario import PRESETS, Scenario
+
+
+@dataclass
+class Entry:
+    """One evaluated policy: its label, the policy and its training budget (learned only)."""
+
+    label: str
+    spec: str
+    policy: Controller
+    training: dict[str, Any] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- policies
+
+
+def build_scenario(preset: str, mass_mismatch: float) -> Scenario:
+    """The evaluation scenario: the preset, with the plant's masses off nominal if asked."""
+    if mass_mismatch == 0:
+        return make_scenario(preset)
+    return make_scenario(preset, mismatch={"mass": mass_mismatch})
+
+
+def parse_policy(text: str, scenario: Scenario, preset: str) -> Entry:
+    """``[label=]SPEC`` -> an Entry (see the module docstring for SPEC)."""
+    label, _, spec = text.rpartition("=")
+    spec = spec.strip()
+    if not spec:
+        raise ValueError(f"empty policy spec in {text!r}")
+    specs = describe_agents(scenario)
+    parts = [p.strip() for p in spec.split(",")]
+    cache: dict[str, Controller] = {}
+
+    def one(item: str) -> Controller:
+        if item not in cache:
+            if item in law_names():
+                cache[item] = make_law(item, specs, scenario=preset)
+            elif Path(item).exists():
+                cache[item] = LearnedPolicy.load(item, specs)
+            else:
+                raise ValueError(
+                    f"policy {item!r} is neither a scripted law ({', '.join(law_names())}) nor an "
+                    "existing model (a run folder, checkpoint folder or model.zip)"
+                )
+        return cache[item]
+
+    if len(parts) == 1:
+        policy = one(parts[0])
+    elif len(parts) == len(specs):
+        policy = MixedTeam(specs, [one(p) for p in parts])
+    else:
+        raise ValueError(
+            f"a mixed team lists one policy per follower ({len(specs)}), got {len(parts)} in {spec!r}"
+        )
+    learned = [p for p in cache.values() if isinstance(p, LearnedPolicy)]
+    training = {}
+    if learned:
+        info = learned[0].info
+        training = {
+            "timesteps": info.get("timesteps"),
+            "wall_clock_s": info.get("wall_clock_s"),
+            "throughput_steps_per_s": info.get("throughput_steps_per_s"),
+        }
+    return Entry(label=label.strip() or spec, spec=spec, policy=policy, training=training)
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+def evaluate(
+    entries: Sequence[Entry],
+    scenario: Scenario,
+    seeds: Sequence[int],
+    tol: float,
+    window: tuple[float, float] | None,
+    horizon: float | None = None,
+    progress: bool = True,
+) -> tuple[dict[str, dict[str, list[float]]], dict[str, list[Rollout]]]:
+    """Run every policy from every seed for ``horizon`` s (default the scenario's);
+    returns (label -> metric -> per-seed values, label -> rollouts)."""
+    from tqdm.auto import tqdm
+
+    values: dict[str, dict[str, list[float]]] = {}
+    rollouts: dict[str, list[Rollout]] = {}
+    steps = scenario.max_steps if horizon is None else round(horizon / scenario.dt)
+    bar = tqdm(total=len(entries) * len(seeds) * steps, unit="step", disable=not progress)
+    try:
+        for entry in entries:
+            per_metric: dict[str, list[float]] = {}
+            for seed in seeds:
+                r = run(entry.policy, scenario, num_envs=1, horizon=horizon, seed=int(seed), progress=bar)
+                times = tuple(t for t in REPORT_TIMES if t <= r.t[-1]) or (float(r.t[-1]),)
+                for key, v in metrics.summarize(r, times=times, window=window, tol=tol).items():
+                    per_metric.setdefault(key, []).append(float(v[0]))
+                rollouts.setdefault(entry.label, []).append(r)
+            values[entry.label] = per_metric
+    finally:
+        bar.close()
+    return values, rollouts
+
+
+REPORT_TIMES = (1.0, 2.0, 5.0)  # s: tracking error at these times (those within the run) in results.json
+
+
+def table(
+    entries: Sequence[Entry], values: dict[str, dict[str, list[float]]], tol: float, n_seeds: int
+) -> str:
+    """A markdown table: mean (± std for the RMS errors) over the seeds, plus training budget."""
+    settle_key = f"settling_time_{tol:g}"
+    head = [
+        "policy",
+        f"RMS tracking ({metrics.metric_unit('rms_tracking')})",
+        f"RMS sync ({metrics.metric_unit('rms_sync')})",
+        f"settling time to {tol:g} rad (s)",
+        f"peak torque ({metrics.metric_unit('peak_torque')})",
+        f"effort ({metrics.metric_unit('effort')})",
+        "diverged",
+        "training steps",
+        "training wall-clock (s)",
+        "throughput (steps/s)",
+    ]
+    rows = []
+    for e in entries:
+        v = values[e.label]
+        settle = np.array(v[settle_key])
+        done = np.isfinite(settle)
+        settle_text = f"{settle.mean():.2f}" if done.all() else f"not settled ({done.sum()}/{n_seeds})"
+        tr = e.training
+        rows.append(
+            [
+                e.label,
+                _pm(v["rms_tracking"]),
+                _pm(v["rms_sync"]),
+                settle_text,
+                f"{np.mean(v['peak_torque']):.1f}",
+                f"{np.mean(v['effort']):.4g}",
+                f"{int(np.sum(v['diverged']))}/{n_seeds}",
+                _num(tr.get("timesteps"), "{:,}"),
+                _num(tr.get("wall_clock_s"), "{:.0f}"),
+                _num(tr.get("throughput_steps_per_s"), "{:.0f}"),
+            ]
+        )
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _pm(xs: Sequence[float]) -> str:
+    a = np.asarray(xs, dtype=float)
+    return f"{a.mean():.3g} ± {a.std():.2g}"
+
+
+def _num(x: Any, fmt: str) -> str:
+    return "—" if x is None else fmt.format(x)
+
+
+def plot(rollouts: dict[str, list[Rollout]], path: Path, tol: float) -> None:
+    """Tracking and sync errors over time: one column per follower, one line per policy
+    (median over seeds, band from the best to the worst seed), log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    first = next(iter(rollouts.values()))[0]
+    m = first.q.shape[2]
+    fig, axes = plt.subplots(2, m, figsize=(4.2 * m, 6.5), sharex=True, sharey="row", squeeze=False)
+    colours = plt.get_cmap("tab10")
+    for c, (label, rs) in enumerate(rollouts.items()):
+        t = rs[0].t
+        for row, signal in enumerate((metrics.tracking_error, metrics.sync_error)):
+            err = np.stack([signal(r)[:, 0, :] for r in rs])  # (seeds, K+1, m)
+            err = np.maximum(err, 1e-12)  # log axis
+            for i in range(m):
+                ax = axes[row, i]
+                ax.plot(t, np.nanmedian(err[:, :, i], axis=0), color=colours(c % 10), label=label, lw=1.2)
+                ax.fill_between(
+                    t, np.nanmin(err[:, :, i], axis=0), np.nanmax(err[:, :, i], axis=0),
+                    color=colours(c % 10), alpha=0.15, lw=0,
+                )  # fmt: skip
+    for i in range(m):
+        axes[0, i].set_title(f"follower_{i + 1}")
+        axes[1, i].set_xlabel("time t (s)")
+        axes[0, i].axhline(tol, color="grey", ls=":", lw=0.8)
+        for row in range(2):
+            axes[row, i].set_yscale("log")
+            axes[row, i].grid(True, which="major", alpha=0.3)
+    axes[0, 0].set_ylabel("tracking error ‖q_i − q0‖∞ (rad)")
+    axes[1, 0].set_ylabel("sync error max_j ‖q_i − q_j‖∞ (rad)")
+    axes[0, 0].legend(fontsize=8, loc="upper right")
+    n_seeds = len(next(iter(rollouts.values())))
+    fig.suptitle(f"scenario {first.scenario.name!r}: median over {n_seeds} seeds, band best to worst seed")
+    fig.tight_layout()
+    tmp = path.with_name(".tmp_" + path.name)
+    fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sync-env evaluate",
+        description="Evaluate scripted laws, trained models and mixed teams on the same seeds.",
+    )
+    p.add_argument(
+        "--policy",
+        action="append",
+        required=True,
+        metavar="[LABEL=]SPEC",
+        help="a law (backstepping, rbf, pd), a trained run folder / model.zip, or m of those "
+        "joined by commas (a mixed team, follower by follower); repeat for each policy",
+    )
+    p.add_argument("--scenario", default="rl", choices=sorted(PRESETS), help="scenario preset (default rl)")
+    p.add_argument(
+        "--mass-mismatch",
+        type=float,
+        default=0.0,
+        help="plant masses = nominal × (1 + this); 0.3: the laws' model is 30%% too light",
+    )
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="reset seeds (default 0..4)")
+    p.add_argument("--horizon", type=float, help="seconds to run (default: the scenario's episode)")
+    p.add_argument("--tol", type=float, default=1e-2, help="settling tolerance, rad (default 0.01)")
+    p.add_argument(
+        "--window", type=float, nargs=2, metavar=("START", "END"), help="RMS window, s (default: second half)"
+    )
+    p.add_argument("--out", type=Path, required=True, help="results folder to create (must not exist)")
+    p.add_argument("--no-plot", action="store_true", help="skip errors.png")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.out.exists():
+            raise FileExistsError(
+                f"{args.out} already exists; choose a new --out (results are never overwritten)"
+            )
+        if not (math.isfinite(args.mass_mismatch) and args.mass_mismatch > -1):
+            raise ValueError(f"--mass-mismatch must be a relative error > -1, got {args.mass_mismatch}")
+        if not args.tol > 0:
+            raise ValueError(f"--tol must be > 0 rad, got {args.tol}")
+        scenario = build_scenario(args.scenario, args.mass_mismatch)
+        entries = [parse_policy(text, scenario, args.scenario) for text in args.policy]
+        labels = [e.label for e in entries]
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"policy labels must be distinct, got {labels}; name them with LABEL=SPEC")
+    except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
+        print(f"sync-env evaluate: {exc}", file=sys.stderr)
+        return 2
+    window = None if args.window is None else (float(args.window[0]), float(args.window[1]))
+    values, rollouts = evaluate(entries, scenario, args.seeds, args.tol, window, args.horizon)
+    text = table(entries, values, args.tol, len(args.seeds))
+    span = "the second half of the run" if window is None else f"{window[0]:g}–{window[1]:g} s"
+    caption = (
+        f"Scenario {args.scenario!r}, plant mass error {args.mass_mismatch:+.0%}, seeds {args.seeds}; "
+        f"mean over seeds (± std for the RMS errors, over {span})."
+    )
+    print(caption + "\n\n" + text)
+    args.out.mkdir(parents=True)
+    _write(args.out / "table.md", caption + "\n\n" + text + "\n")
+    results = {
+        "scenario": args.scenario,
+        "mass_mismatch": args.mass_mismatch,
+        "seeds": list(args.seeds),
+        "tol": args.tol,
+        "window": window,
+        "policies": {
+            e.label: {
+                "spec": e.spec,
+                "config": e.policy.config(),
+                "training": e.training,
+                "per_seed": values[e.label],
+            }
+            for e in entries
+        },
+        "command": ["sync-env", "evaluate", *(argv if argv is not None else sys.argv[1:])],
+    }
+    _write(args.out / "results.json", json.dumps(results, indent=2, default=_json_default) + "\n")
+    if not args.no_plot:
+        plot(rollouts, args.out / "errors.png", args.tol)
+    print(f"\nwritten to {args.out}", file=sys.stderr)
+    return 0
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return str(x)
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(".tmp_" + path.name)
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,143 @@
+"""Every setting of an RL training run, in one dataclass (``sync-env train`` reads it).
+
+The command line exposes each field as ``--field-name``; the run folder's
+``config.json`` holds the exact values a run used, so a run is reproduced from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+from agents.residual import law_names
+from sync_env.scenario import PRESETS
+
+Algorithm = Literal["PPO", "SAC"]
+Mode = Literal["plain", "residual"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyperparameters and set-up of one ``sync-env train`` run."""
+
+    algorithm: Algorithm = "PPO"
+    """RL algorithm from stable-baselines3: "PPO" or "SAC"."""
+    scenario: str = "rl"
+    """Scenario preset the policy is trained on."""
+    mode: Mode = "plain"
+    """"plain": τ = τ_max · a; "residual": τ = τ_law + residual_scale · a on ``law``."""
+    law: str = "backstepping"
+    """Scripted law (by name) that is the residual's base and drives the followers not learned."""
+    residual_scale: float = 10.0
+    """Bound of the residual correction per joint, N·m (used in residual mode only)."""
+    learned: tuple[int, ...] = ()
+    """0-based indices of the followers the policy drives; () means every follower."""
+    horizon: float | None = None
+    """Episode length, s; None: the preset's (rl: 10 s)."""
+    mass_mismatch: float = 0.0
+    """Plant masses = nominal × (1 + this); 0.3: the scripted law's model is 30% too light."""
+    total_timesteps: int = 300_000
+    """Training budget in agent-steps (one follower for one 10 ms control period is one step)."""
+    seed: int = 0
+    """Seed of the policy, of SB3's generators and of the training envs' initial states."""
+    num_envs: int = 8
+    """Networks simulated in parallel; SB3 sees num_envs × (learned followers) sub-envs."""
+    learning_rate: float = 3e-4
+    """Adam learning rate (PPO and SAC)."""
+    reward_scale: float = 1.0
+    """Training reward exp(r / reward_scale) − 1 for the env's reward r (saturates at −1)."""
+    gamma: float = 0.99
+    """Discount factor per 10 ms step (an effective horizon of about 1 s)."""
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer sizes of the actor and of the critic."""
+    log_std_init: float = -1.0
+    """Initial log std of the Gaussian policy in the [-1, 1] action box (-1: σ ≈ 0.37)."""
+    n_steps: int = 256
+    """PPO: steps per sub-env per rollout (rollout size n_steps × sub-envs)."""
+    batch_size: int = 512
+    """PPO minibatch size; SAC batch size."""
+    n_epochs: int = 5
+    """PPO: optimisation epochs per rollout."""
+    gae_lambda: float = 0.95
+    """PPO: GAE λ (residual runs use 1.0, Monte-Carlo advantages; see docs/RL.md)."""
+    clip_range: float = 0.2
+    """PPO: clipping range of the probability ratio."""
+    normalize_advantage: bool = True
+    """PPO: rescale advantages to zero mean and unit std per minibatch."""
+    ent_coef: float = 0.0
+    """PPO: entropy bonus coefficient."""
+    max_grad_norm: float = 0.5
+    """PPO: gradient-norm clip."""
+    buffer_size: int = 300_000
+    """SAC: replay buffer size, transitions."""
+    learning_starts: int = 5_000
+    """SAC: transitions collected with the initial policy before learning starts."""
+    tau: float = 0.005
+    """SAC: Polyak coefficient of the target networks."""
+    train_freq: int = 1
+    """SAC: vectorised env steps between gradient updates."""
+    gradient_steps: int = 1
+    """SAC: gradient steps per update."""
+    checkpoint_every: int = 50_000
+    """Agent-steps between checkpoints (written atomically; the last one is kept)."""
+    torch_threads: int = 1
+    """torch CPU threads (the machine is shared; the simulator itself is single-threaded)."""
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ("PPO", "SAC"):
+            raise ValueError(f"algorithm must be 'PPO' or 'SAC', got {self.algorithm!r}")
+        if self.scenario not in PRESETS:
+            raise ValueError(f"scenario must be a preset, one of {sorted(PRESETS)}; got {self.scenario!r}")
+        if self.mode not in ("plain", "residual"):
+            raise ValueError(f"mode must be 'plain' or 'residual', got {self.mode!r}")
+        if self.law not in law_names():
+            raise ValueError(f"law must be one of {law_names()}, got {self.law!r}")
+        object.__setattr__(self, "learned", tuple(int(i) for i in self.learned))
+        object.__setattr__(self, "net_arch", tuple(int(i) for i in self.net_arch))
+        if any(i < 0 for i in self.learned) or len(set(self.learned)) != len(self.learned):
+            raise ValueError(f"learned must be distinct follower indices >= 0, got {self.learned}")
+        if not self.net_arch or any(h < 1 for h in self.net_arch):
+            raise ValueError(f"net_arch needs at least one layer of size >= 1, got {self.net_arch}")
+        positive_ints = (
+            "total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs", "buffer_size",
+            "train_freq", "gradient_steps", "checkpoint_every", "torch_threads",
+        )  # fmt: skip
+        for name in positive_ints:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
+            raise ValueError(f"learning_starts must be an integer >= 0, got {self.learning_starts!r}")
+        positive = ("residual_scale", "reward_scale", "learning_rate", "clip_range", "max_grad_norm")
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        for name in ("gamma", "gae_lambda", "tau"):
+            value = getattr(self, name)
+            if not 0 < value <= 1:
+                raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+        if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"horizon must be a positive number of seconds or None, got {self.horizon!r}")
+        if not (math.isfinite(self.mass_mismatch) and self.mass_mismatch > -1):
+            raise ValueError(f"mass_mismatch must be a relative error > -1, got {self.mass_mismatch!r}")
+        if not math.isfinite(self.log_std_init) or self.ent_coef < 0:
+            raise ValueError("log_std_init must be finite and ent_coef >= 0")
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready values (tuples as lists)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are an error naming the valid ones."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown TrainConfig field(s) {unknown}; valid fields are {sorted(names)}")
+        tuples = {f.name for f in dataclasses.fields(cls) if str(f.type).startswith("tuple")}
+        return cls(**{k: tuple(v) if k in tuples else v for k, v in data.items()})

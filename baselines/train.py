@@ -1,0 +1,439 @@
+"""``sync-env train``: train a shared (parameter-sharing) policy with stable-baselines3.
+
+Reads top to bottom: configuration -> scenario and scripted law -> training env ->
+model -> learn with checkpoints -> final model. Every setting is a field of
+:class:`baselines.rl_config.TrainConfig` and a ``--field-name`` option.
+
+A run folder holds::
+
+    config.json            the exact TrainConfig, scenario options and versions (written first)
+    tb/                    TensorBoard logs (rollout/ep_rew_mean is the env's own return)
+    checkpoints/step_N/    periodic checkpoints, each written to a temporary folder and renamed
+    model.zip              the final model, with vecnormalize.pkl (observation statistics)
+    model.json             the configuration beside it, plus timesteps, wall-clock and throughput
+
+Every model folder (the run folder, each checkpoint) is self-contained and loads
+with ``agents.LearnedPolicy.load(folder, specs)``. Ctrl-C (or SIGTERM) writes a
+checkpoint and exits; ``--resume FOLDER`` continues from the newest checkpoint.
+
+Training reward: r' = exp(r / reward_scale) − 1 with a divergence charge (see
+``TrainingReward``); logs and evaluation use the env's reward and metrics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import os
+import platform
+import shutil
+import signal
+import sys
+import time
+import types
+import typing
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import stable_baselines3 as sb3
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
+
+from agents.residual import make_law
+from baselines.rl_config import TrainConfig
+from sync_env import Scenario, describe_agents, make_scenario
+from sync_env.sb3_vec_env import SyncSB3VecEnv
+
+CHECKPOINTS = "checkpoints"
+KEEP_CHECKPOINTS = 2
+
+
+# ----------------------------------------------------------------------------- set-up
+
+
+def build_scenario(cfg: TrainConfig) -> Scenario:
+    """The training scenario: the preset, with the episode length and the plant's
+    masses (off the controllers' nominal model) as configured."""
+    overrides: dict[str, Any] = {}
+    if cfg.horizon is not None:
+        overrides["horizon"] = cfg.horizon
+    if cfg.mass_mismatch != 0:
+        overrides["mismatch"] = {"mass": cfg.mass_mismatch}
+    return make_scenario(cfg.scenario, **overrides)
+
+
+def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
+    """SB3 adapter -> VecMonitor (env returns) -> TrainingReward -> VecNormalize (observations)."""
+    m = scenario.num_followers
+    learned = cfg.learned or tuple(range(m))
+    if any(i >= m for i in learned):
+        raise ValueError(f"learned followers {cfg.learned} out of range: the scenario has {m} followers")
+    needs_law = cfg.mode == "residual" or len(learned) < m
+    law = make_law(cfg.law, describe_agents(scenario), scenario=cfg.scenario) if needs_law else None
+    env = SyncSB3VecEnv(
+        scenario,
+        num_envs=cfg.num_envs,
+        learned=learned,
+        scripted=law,
+        residual_scale=cfg.residual_scale if cfg.mode == "residual" else None,
+    )
+    return VecNormalize(
+        TrainingReward(VecMonitor(env), cfg.reward_scale, cfg.gamma),
+        norm_obs=True,
+        norm_reward=False,
+        gamma=cfg.gamma,
+    )
+
+
+class TrainingReward(VecEnvWrapper):
+    """The reward PPO/SAC optimise: r' = exp(r / scale) − 1 ∈ (−1, 0] for the env's r ≤ 0.
+
+    Near perfect tracking r' ≈ r / scale, the env's reward; far from it r' saturates at
+    −1, so the spinning arms of an early random policy (r ≈ −1000 per step) do not
+    swamp the value function. A divergence (the env's termination) is charged −1, the
+    worst value, for every step left in the episode, discounted:
+    −γ (1 − γ^left) / (1 − γ). Without that charge ending the episode stops the costs
+    (the raw reward is always ≤ 0), and PPO learned to diverge within 0.3 s. Sits above
+    VecMonitor, so logged returns are the env's own.
+    """
+
+    def __init__(self, venv: VecEnv, scale: float, gamma: float) -> None:
+        super().__init__(venv)
+        self.scale, self.gamma = float(scale), float(gamma)
+        scenario = venv.unwrapped.scenario  # type: ignore[attr-defined]
+        self.max_steps, self.dt = scenario.max_steps, scenario.dt
+
+    def reset(self) -> Any:
+        return self.venv.reset()
+
+    def step_wait(self) -> Any:
+        obs, reward, done, infos = self.venv.step_wait()
+        shaped = np.expm1(np.asarray(reward, dtype=np.float64) / self.scale)
+        for k, info in enumerate(infos):
+            if info.get("diverged"):
+                left = self.max_steps - round(info["t"] / self.dt)
+                shaped[k] -= self.gamma * (1.0 - self.gamma**left) / (1.0 - self.gamma)
+        return obs, shaped.astype(np.float32), done, infos
+
+
+def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
+    policy_kwargs = {"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init}
+    common = {
+        "learning_rate": cfg.learning_rate,
+        "gamma": cfg.gamma,
+        "seed": cfg.seed,
+        "device": "cpu",
+        "tensorboard_log": str(tb_dir),
+        "verbose": 0,
+    }
+    if cfg.algorithm == "PPO":
+        return sb3.PPO(
+            "MlpPolicy",
+            env,
+            n_steps=cfg.n_steps,
+            batch_size=cfg.batch_size,
+            n_epochs=cfg.n_epochs,
+            gae_lambda=cfg.gae_lambda,
+            clip_range=cfg.clip_range,
+            ent_coef=cfg.ent_coef,
+            normalize_advantage=cfg.normalize_advantage,
+            max_grad_norm=cfg.max_grad_norm,
+            policy_kwargs=policy_kwargs,
+            **common,
+        )
+    return sb3.SAC(
+        "MlpPolicy",
+        env,
+        buffer_size=cfg.buffer_size,
+        batch_size=cfg.batch_size,
+        learning_starts=cfg.learning_starts,
+        tau=cfg.tau,
+        train_freq=cfg.train_freq,
+        gradient_steps=cfg.gradient_steps,
+        policy_kwargs=policy_kwargs,
+        **common,
+    )
+
+
+# ----------------------------------------------------------------------------- saving
+
+
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write JSON atomically (temporary file, then rename)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=2)
+        fh.write("\n")
+    os.replace(tmp, path)
+
+
+def save_model_folder(folder: Path, model: Any, info: dict[str, Any]) -> None:
+    """model.zip, vecnormalize.pkl (and SAC's replay_buffer.pkl), model.json into ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    model.save(str(folder / "model.zip"))
+    model.get_vec_normalize_env().save(str(folder / "vecnormalize.pkl"))
+    if hasattr(model, "replay_buffer") and model.replay_buffer is not None and info.get("checkpoint"):
+        model.save_replay_buffer(str(folder / "replay_buffer.pkl"))
+    write_json(folder / "model.json", info)
+
+
+def save_checkpoint(run: Path, model: Any, info: dict[str, Any]) -> Path:
+    """checkpoints/step_N: written in full to a temporary folder, then renamed, so a
+    checkpoint folder is always complete; the newest KEEP_CHECKPOINTS are kept."""
+    root = run / CHECKPOINTS
+    root.mkdir(exist_ok=True)
+    final = root / f"step_{model.num_timesteps:010d}"
+    if final.exists():
+        return final
+    tmp = root / f".tmp_{final.name}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    save_model_folder(tmp, model, {**info, "checkpoint": True})
+    os.replace(tmp, final)
+    for old in sorted(root.glob("step_*"))[:-KEEP_CHECKPOINTS]:
+        shutil.rmtree(old)
+    return final
+
+
+def latest_checkpoint(run: Path) -> Path | None:
+    found = sorted((run / CHECKPOINTS).glob("step_*"))
+    return found[-1] if found else None
+
+
+def versions() -> dict[str, str]:
+    import gymnasium
+    import stable_baselines3
+    import torch
+
+    import sync_env
+
+    return {
+        "python": platform.python_version(),
+        "sync_env": sync_env.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "torch": torch.__version__,
+        "gymnasium": gymnasium.__version__,
+        "numpy": np.__version__,
+    }
+
+
+# ----------------------------------------------------------------------------- callbacks
+
+
+def make_callback(cfg: TrainConfig, run: Path, info: dict[str, Any], clock: Clock) -> Any:
+    from tqdm.auto import tqdm
+
+    class _Callback(BaseCallback):
+        """Progress bar and periodic atomic checkpoints."""
+
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(
+                total=cfg.total_timesteps,
+                initial=self.model.num_timesteps,
+                unit="step",
+                mininterval=2.0,
+                desc=run.name,
+            )
+            self.last = self.model.num_timesteps
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.model.num_timesteps - self.bar.n)
+            if self.model.num_timesteps - self.last >= cfg.checkpoint_every:
+                self.last = self.model.num_timesteps
+                save_checkpoint(run, self.model, clock.budget(info, self.model.num_timesteps))
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    return _Callback()
+
+
+@dataclasses.dataclass
+class Clock:
+    """Training wall-clock across sessions (a resumed run adds to the earlier time)."""
+
+    before: float = 0.0  # s spent in earlier sessions
+    start: float = dataclasses.field(default_factory=time.perf_counter)
+
+    def seconds(self) -> float:
+        return self.before + time.perf_counter() - self.start
+
+    def budget(self, info: dict[str, Any], timesteps: int) -> dict[str, Any]:
+        wall = self.seconds()
+        return {
+            **info,
+            "timesteps": int(timesteps),
+            "wall_clock_s": round(wall, 2),
+            "throughput_steps_per_s": round(timesteps / wall, 1) if wall > 0 else None,
+        }
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def _field_type(f: dataclasses.Field) -> Any:
+    hints = typing.get_type_hints(TrainConfig)
+    return hints[f.name]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="sync-env train",
+        description="Train a shared policy (plain or residual on a scripted law) with stable-baselines3.",
+    )
+    p.add_argument("--out", type=Path, help="run folder to create (must not exist)")
+    p.add_argument("--resume", type=Path, help="continue the run in this folder from its newest checkpoint")
+    doc = _field_docs()
+    for f in dataclasses.fields(TrainConfig):
+        hint = _field_type(f)
+        if typing.get_origin(hint) in (types.UnionType, typing.Union):  # "X | None": parse X
+            hint = next(a for a in typing.get_args(hint) if a is not type(None))
+        flag = "--" + f.name.replace("_", "-")
+        origin = typing.get_origin(hint)
+        if origin is tuple:
+            p.add_argument(
+                flag, type=int, nargs="*", default=None, help=f"{doc[f.name]} (default: {f.default})"
+            )
+        elif hint is bool:
+            p.add_argument(
+                flag,
+                type=_parse_bool,
+                default=None,
+                metavar="{true,false}",
+                help=f"{doc[f.name]} (default: {f.default})",
+            )
+        elif origin is typing.Literal:
+            p.add_argument(flag, choices=typing.get_args(hint), default=None, help=doc[f.name])
+        else:
+            p.add_argument(flag, type=hint, default=None, help=f"{doc[f.name]} (default: {f.default})")
+    return p
+
+
+def _parse_bool(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _field_docs() -> dict[str, str]:
+    """The one-line docstring under each TrainConfig field (read from the source)."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(TrainConfig))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    out: dict[str, str] = {}
+    for node, nxt in itertools.pairwise(body):
+        documented = isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
+        if isinstance(node, ast.AnnAssign) and documented:
+            out[node.target.id] = str(nxt.value.value).replace("%", "%%")  # type: ignore[attr-defined]
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    names = [f.name for f in dataclasses.fields(TrainConfig)]
+    given = {name: getattr(args, name) for name in names if getattr(args, name) is not None}
+    if (args.out is None) == (args.resume is None):
+        print("sync-env train: give one of --out (a new run) or --resume (an existing run)", file=sys.stderr)
+        return 2
+    try:
+        if args.resume is not None:
+            run = args.resume
+            saved = json.loads((run / "config.json").read_text())
+            extra = sorted(set(given) - {"total_timesteps"})
+            if extra:
+                raise ValueError(
+                    f"--resume continues the run as configured in {run / 'config.json'}; only "
+                    f"--total-timesteps may change, not {extra}"
+                )
+            cfg = TrainConfig.from_dict({**saved["train_config"], **given})
+        else:
+            run = args.out
+            if run.exists():
+                raise FileExistsError(
+                    f"{run} already exists; choose a new --out, or continue it with --resume {run}"
+                )
+            cfg = TrainConfig(**given)
+    except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
+        print(f"sync-env train: {exc}", file=sys.stderr)
+        return 2
+    return train(cfg, run, resume=args.resume is not None, argv=list(argv or sys.argv[1:]))
+
+
+def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | None = None) -> int:
+    """Train (or resume) the run in folder ``run``; returns an exit code (130: interrupted)."""
+    import torch
+
+    torch.set_num_threads(cfg.torch_threads)
+    env = build_env(cfg, build_scenario(cfg))
+    info = {
+        "train_config": cfg.to_dict(),
+        "training_reward": TrainingReward.__doc__.split("\n\n")[1].strip(),
+        "versions": versions(),
+        "command": ["sync-env", "train", *(argv or [])],
+    }
+    earlier_s = 0.0
+    if resume:
+        ckpt = latest_checkpoint(run)
+        if ckpt is None:
+            print(f"sync-env train: {run} has no checkpoint to resume from", file=sys.stderr)
+            return 2
+        earlier_s = float(json.loads((ckpt / "model.json").read_text())["wall_clock_s"])
+        env = VecNormalize.load(str(ckpt / "vecnormalize.pkl"), env.venv)
+        model = getattr(sb3, cfg.algorithm).load(str(ckpt / "model.zip"), env=env, device="cpu")
+        if (ckpt / "replay_buffer.pkl").exists():
+            model.load_replay_buffer(str(ckpt / "replay_buffer.pkl"))
+        model.set_random_seed(cfg.seed + model.num_timesteps)  # fresh episodes, reproducible
+        print(f"resuming {run} from {ckpt.name} ({model.num_timesteps} steps)", file=sys.stderr)
+    else:
+        run.mkdir(parents=True)
+        write_json(run / "config.json", info)
+        model = build_model(cfg, env, run / "tb")
+    remaining = cfg.total_timesteps - model.num_timesteps
+    if remaining <= 0 and (run / "model.zip").exists():
+        print(f"{run} has finished its {cfg.total_timesteps} steps; raise --total-timesteps to continue")
+        return 0
+    clock = Clock(before=earlier_s)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # a kill from nohup also checkpoints
+    try:
+        if remaining > 0:
+            model.learn(
+                remaining,
+                callback=make_callback(cfg, run, info, clock),
+                reset_num_timesteps=False,
+                tb_log_name="run",
+            )
+    except KeyboardInterrupt:
+        ckpt = save_checkpoint(run, model, clock.budget(info, model.num_timesteps))
+        print(
+            f"\ninterrupted at {model.num_timesteps} steps; checkpoint {ckpt}; "
+            f"continue with: sync-env train --resume {run}",
+            file=sys.stderr,
+        )
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    final = clock.budget(info, model.num_timesteps)
+    save_model_folder(run, model, final)
+    print(
+        f"trained {final['timesteps']} steps in {final['wall_clock_s']} s "
+        f"({final['throughput_steps_per_s']} steps/s); model: {run / 'model.zip'}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

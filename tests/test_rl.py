@@ -1,0 +1,399 @@
+"""RL baselines: the SB3 adapter, the single-agent view, residual policies, training,
+learned policies and evaluation. Budgets are tiny; the whole file runs in well under
+two minutes on one core."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium.utils.env_checker as gym_checker
+import numpy as np
+import pytest
+from stable_baselines3 import PPO
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+import baselines.train as train_mod
+from agents import BacksteppingController, PDController
+from agents.learned import LearnedPolicy, MixedTeam
+from agents.residual import make_law
+from baselines import evaluate as evaluate_mod
+from baselines.rl_config import TrainConfig
+from baselines.runner import run
+from sync_env import describe_agents, make_scenario
+from sync_env.sb3_vec_env import SyncSB3VecEnv
+from sync_env.single_agent import SingleAgentEnv, TeamActions
+from sync_env.vector_env import SyncVectorEnv
+
+SHORT = {"horizon": 0.1}  # 10 control steps per episode, so autoreset happens often
+
+
+def rl_law(scenario=None):  # type: ignore[no-untyped-def]
+    sc = make_scenario("rl", **SHORT) if scenario is None else scenario
+    return make_law("backstepping", describe_agents(sc), scenario="rl")
+
+
+# ----------------------------------------------------------------------------- single-agent view
+
+
+@pytest.mark.parametrize("residual_scale", [None, 10.0])
+def test_single_agent_view_passes_gymnasium_and_sb3_checkers(residual_scale: float | None) -> None:
+    sc = make_scenario("rl")
+    env = SingleAgentEnv(sc, follower=2, scripted=rl_law(sc), residual_scale=residual_scale)
+    gym_checker.check_env(env, skip_render_check=True)
+    # SB3's checker warns on anything it dislikes; pytest turns warnings into errors
+    sb3_check_env(SingleAgentEnv(sc, follower=0, scripted=rl_law(sc), residual_scale=residual_scale))
+
+
+def test_single_agent_view_others_run_the_law_and_action_scales_to_the_limit() -> None:
+    sc = make_scenario("rl")
+    env = SingleAgentEnv(sc, follower=1, scripted=rl_law(sc))
+    obs, _ = env.reset(seed=4)
+    ref = SyncVectorEnv(sc, num_envs=1, autoreset=False)
+    ref_obs, _ = ref.reset(seed=4)
+    law = rl_law(sc)
+    np.testing.assert_array_equal(obs, ref_obs[0, 1])
+    for _ in range(5):
+        a = np.array([0.3, -0.7], dtype=np.float32)
+        tau = law(ref_obs)
+        tau[0, 1] = sc.torque_limit * a.astype(np.float64)  # learned: a ∈ [−1, 1] to ±τ_max
+        obs, reward, _, _, info = env.step(a)
+        ref_obs, ref_reward, *_ = ref.step(tau)
+        np.testing.assert_array_equal(obs, ref_obs[0, 1])
+        assert reward == ref_reward[0, 1]
+        np.testing.assert_allclose(info["torque"], sc.torque_limit * a.astype(np.float64))
+
+
+def test_team_actions_validate_their_configuration() -> None:
+    with pytest.raises(ValueError, match="scripted law"):
+        TeamActions(3, 2, 50.0, learned=(0,))  # the other followers need a law
+    with pytest.raises(ValueError, match="scripted law"):
+        TeamActions(3, 2, 50.0, learned=(0, 1, 2), residual_scale=5.0)
+    with pytest.raises(ValueError, match="torque_limit"):
+        TeamActions(3, 2, None, learned=(0, 1, 2))
+    with pytest.raises(ValueError, match="distinct"):
+        TeamActions(3, 2, 50.0, learned=(0, 0, 1), scripted=rl_law())
+    team = TeamActions(3, 2, 50.0, learned=(0, 1, 2))
+    with pytest.raises(ValueError, match="shape"):
+        team(np.zeros((1, 3, 26)), np.zeros((1, 2, 2)))
+
+
+# ----------------------------------------------------------------------------- residual = law at zero
+
+
+def test_residual_with_zero_correction_reproduces_the_scripted_law_exactly() -> None:
+    """Adapter and single-agent view, over several autoresets: bit-identical to the law."""
+    sc = make_scenario("rl", **SHORT)
+    B, steps = 2, 25
+    adapter = SyncSB3VecEnv(sc, num_envs=B, scripted=rl_law(sc), residual_scale=10.0)
+    adapter.seed(7)
+    obs = adapter.reset()
+    ref = SyncVectorEnv(sc, num_envs=B)
+    ref_obs, _ = ref.reset(seed=7)
+    law = rl_law(sc)
+    law.reset(num_envs=B)
+    np.testing.assert_array_equal(obs, ref_obs.reshape(B * 3, -1))
+    for _ in range(steps):
+        obs, rewards, dones, _ = adapter.step(np.zeros((B * 3, 2), dtype=np.float32))
+        ref_obs, ref_rewards, _, _, info = ref.step(law(ref_obs))
+        if info["done"].any():
+            law.reset(mask=info["done"])
+        np.testing.assert_array_equal(obs, ref_obs.reshape(B * 3, -1))
+        np.testing.assert_array_equal(rewards, ref_rewards.reshape(-1).astype(np.float32))
+    assert dones.dtype == bool
+
+    single = SingleAgentEnv(sc, follower=0, scripted=rl_law(sc), residual_scale=10.0)
+    s_obs, _ = single.reset(seed=3)
+    ref1 = SyncVectorEnv(sc, num_envs=1, autoreset=False)
+    r_obs, _ = ref1.reset(seed=3)
+    law1 = rl_law(sc)
+    for _ in range(sc.max_steps):
+        s_obs, s_rew, *_ = single.step(np.zeros(2, dtype=np.float32))
+        r_obs, r_rew, *_ = ref1.step(law1(r_obs))
+        np.testing.assert_array_equal(s_obs, r_obs[0, 0])
+        assert s_rew == r_rew[0, 0]
+
+
+# ----------------------------------------------------------------------------- adapter interface
+
+
+def test_adapter_autoreset_gives_terminal_observation_and_truncation_flag() -> None:
+    sc = make_scenario("rl", **SHORT)
+    adapter = SyncSB3VecEnv(sc, num_envs=2)
+    ref = SyncVectorEnv(sc, num_envs=2, autoreset=False)
+    adapter.seed(1)
+    adapter.reset()
+    ref.reset(seed=1)
+    actions = np.full((6, 2), 0.25, dtype=np.float32)  # exact in float32
+    for step in range(sc.max_steps):
+        obs, _, dones, infos = adapter.step(actions)
+        ref_obs, *_ = ref.step(np.full((2, 3, 2), 0.25 * sc.torque_limit))
+        last = step == sc.max_steps - 1
+        assert dones.tolist() == [last] * 6
+        assert all(info["TimeLimit.truncated"] is last for info in infos)
+    for k, info in enumerate(infos):
+        np.testing.assert_array_equal(info["terminal_observation"], ref_obs.reshape(6, -1)[k])
+        assert info["t"] == pytest.approx(sc.horizon)
+    _, qd0, _ = sc.leader.evaluate(np.zeros(1))  # the returned observation starts a new episode
+    np.testing.assert_allclose(adapter.layout.get(obs, "leader_qd"), np.broadcast_to(qd0, (6, 2)), rtol=1e-6)
+    assert adapter.reset_infos == [{"t": 0.0}] * 6
+
+
+def test_adapter_seed_and_options_apply_at_the_next_reset() -> None:
+    sc = make_scenario("rl", **SHORT)
+    adapter = SyncSB3VecEnv(sc, num_envs=2)
+    ref = SyncVectorEnv(sc, num_envs=2)
+    adapter.seed(5)
+    np.testing.assert_array_equal(adapter.reset(), ref.reset(seed=5)[0].reshape(6, -1))
+    assert not np.array_equal(adapter.reset(), ref.reset(seed=5)[0].reshape(6, -1))  # seed used once
+    q = np.full((3, 2), 0.25)
+    adapter.set_options([{"q": q}] * 3 + [{}] * 3)  # network 0 starts at q, network 1 at random
+    obs = adapter.reset()
+    own_q = adapter.layout.get(obs, "own_q")
+    np.testing.assert_array_equal(own_q[:3], q.astype(np.float32))
+    assert not np.allclose(own_q[3:], 0.25)
+    adapter.set_options([{"q": q}] + [{}] * 5)
+    with pytest.raises(ValueError, match="same reset options"):
+        adapter.reset()
+    adapter.set_options({"speed": 1})
+    with pytest.raises(ValueError, match="unknown reset options"):
+        adapter.reset()
+
+
+def test_adapter_attributes_and_methods() -> None:
+    adapter = SyncSB3VecEnv("rl", num_envs=2, learned=(0, 2), scripted=rl_law(make_scenario("rl")))
+    assert adapter.num_envs == 4  # 2 networks x 2 learned followers
+    assert adapter.get_attr("follower_index") == [0, 2, 0, 2]
+    assert adapter.get_attr("env_index", indices=[1, 2]) == [0, 1]
+    assert adapter.get_attr("agent", indices=3) == ["follower_3"]
+    assert all(s is adapter.scenario for s in adapter.get_attr("scenario"))
+    with pytest.raises(AttributeError):
+        adapter.get_attr("no_such_attribute")
+    assert adapter.has_attr("scenario") and not adapter.has_attr("no_such_attribute")
+    adapter.reset()
+    states = adapter.env_method("state")
+    assert len(states) == 4 and states[0].shape == (2, adapter.vec.core.state_dim)
+    with pytest.raises(ValueError, match="all of them"):
+        adapter.env_method("state", indices=[0])
+    with pytest.raises(ValueError, match="all of them"):
+        adapter.set_attr("autoreset", True, indices=[1])
+    adapter.set_attr("marker", 3)
+    assert adapter.get_attr("marker") == [3] * 4
+    assert adapter.env_is_wrapped(VecMonitor) == [False] * 4
+    with pytest.raises(IndexError):
+        adapter.get_attr("agent", indices=[4])
+
+
+# ----------------------------------------------------------------------------- PPO
+
+
+def _ppo_run(seed: int) -> tuple[list[np.ndarray], np.ndarray]:
+    env = VecMonitor(SyncSB3VecEnv("rl", num_envs=2, **SHORT))
+    model = PPO("MlpPolicy", env, n_steps=16, batch_size=48, n_epochs=2, seed=seed, device="cpu")
+    model.learn(2 * 16 * 6)
+    params = [p.detach().numpy().copy() for p in model.policy.parameters()]
+    return params, model.rollout_buffer.rewards.copy()
+
+
+def test_ppo_on_the_adapter_is_reproducible_with_a_fixed_seed() -> None:
+    params_a, rewards_a = _ppo_run(0)
+    params_b, rewards_b = _ppo_run(0)
+    for a, b in zip(params_a, params_b, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(rewards_a, rewards_b)
+    params_c, _ = _ppo_run(1)
+    assert any(not np.array_equal(a, c) for a, c in zip(params_a, params_c, strict=True))
+
+
+# ----------------------------------------------------------------------------- training CLI
+
+
+# A short run on an easy setting: half-second episodes in which the untrained policy
+# (torques ≈ 0) lets the arms fall under gravity, so pushing against gravity pays at
+# once. Seeds 0, 1, 2 improved the evaluation return by 53%, 53% and 32% at this
+# budget; the test requires 25%.
+EASY = [
+    "--mode", "plain", "--horizon", "0.5", "--total-timesteps", "60000", "--num-envs", "8",
+    "--n-steps", "50", "--batch-size", "600", "--n-epochs", "10", "--checkpoint-every", "30000",
+]  # fmt: skip
+EVAL_SEEDS = (100, 101, 102)
+MARGIN = 0.25  # the trained policy's return must beat the untrained one's by 25%
+
+
+def episode_return(policy, scenario, seeds) -> float:  # type: ignore[no-untyped-def]
+    """Mean over seeds of the team's summed env reward over one episode."""
+    total = []
+    for seed in seeds:
+        env = SyncVectorEnv(scenario, num_envs=1)
+        obs, _ = env.reset(seed=seed)
+        policy.reset(num_envs=1)
+        ret = 0.0
+        for _ in range(scenario.max_steps):
+            obs, reward, *_ = env.step(policy(obs))
+            ret += float(reward.sum())
+        total.append(ret)
+    return float(np.mean(total))
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    run_dir = tmp_path_factory.mktemp("rl") / "easy"
+    assert train_mod.main(["--out", str(run_dir), *EASY]) == 0
+    return run_dir
+
+
+def test_short_training_improves_the_return_on_the_evaluation_seeds(trained_run: Path) -> None:
+    cfg = TrainConfig.from_dict(json.loads((trained_run / "config.json").read_text())["train_config"])
+    scenario = train_mod.build_scenario(cfg)
+    specs = describe_agents(scenario)
+    env = train_mod.build_env(cfg, scenario)
+    untrained = LearnedPolicy(
+        specs, train_mod.build_model(cfg, env, trained_run / "unused_tb"), normalizer=env
+    )
+    trained = LearnedPolicy.load(trained_run, specs)
+    before = episode_return(untrained, scenario, EVAL_SEEDS)
+    after = episode_return(trained, scenario, EVAL_SEEDS)
+    assert before < 0 and after > before * (1 - MARGIN), (before, after)  # returns are ≤ 0
+
+
+def test_run_folder_holds_config_checkpoints_logs_and_budget(trained_run: Path) -> None:
+    info = json.loads((trained_run / "model.json").read_text())
+    assert info["train_config"]["horizon"] == 0.5 and info["train_config"]["mode"] == "plain"
+    assert info["timesteps"] >= 60000 and info["wall_clock_s"] > 0
+    assert info["throughput_steps_per_s"] == pytest.approx(info["timesteps"] / info["wall_clock_s"], rel=0.01)
+    assert any((trained_run / "tb").rglob("events.out.tfevents*"))
+    checkpoints = sorted((trained_run / "checkpoints").glob("step_*"))
+    assert checkpoints and all((c / "model.zip").exists() for c in checkpoints)
+    assert not list((trained_run / "checkpoints").glob(".tmp_*"))
+    before = (trained_run / "model.zip").read_bytes()
+    assert train_mod.main(["--out", str(trained_run), "--total-timesteps", "100"]) == 2  # never overwrite
+    assert (trained_run / "model.zip").read_bytes() == before
+
+
+def test_model_save_load_round_trip(tmp_path: Path) -> None:
+    cfg = TrainConfig(mode="residual", num_envs=1, n_steps=8, batch_size=24, total_timesteps=24)
+    scenario = train_mod.build_scenario(cfg)
+    env = train_mod.build_env(cfg, scenario)
+    model = train_mod.build_model(cfg, env, tmp_path / "tb")
+    model.learn(24)
+    train_mod.save_model_folder(tmp_path / "run", model, {"train_config": cfg.to_dict()})
+    specs = describe_agents(scenario)
+    loaded = LearnedPolicy.load(tmp_path / "run" / "model.zip", specs)
+    obs = SyncVectorEnv(scenario, num_envs=3).reset(seed=0)[0].astype(np.float64)
+    expected, _ = model.predict(env.normalize_obs(obs.reshape(9, -1).astype(np.float32)), deterministic=True)
+    np.testing.assert_array_equal(loaded.predict(obs), expected.reshape(3, 3, 2))
+    law = make_law("backstepping", specs, "rl")
+    correction = 10.0 * expected.astype(np.float64).reshape(3, 3, 2)
+    np.testing.assert_allclose(loaded(obs), law(obs) + correction, rtol=0, atol=1e-12)
+    assert loaded.mode == "residual" and loaded.config()["train_config"]["mode"] == "residual"
+
+
+def test_ctrl_c_leaves_a_usable_checkpoint_and_resume_finishes(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    real = train_mod.make_callback
+
+    def interrupting(*args, **kwargs):  # type: ignore[no-untyped-def]
+        cb = real(*args, **kwargs)
+        inner = cb._on_step
+
+        def on_step() -> bool:
+            inner()
+            if cb.model.num_timesteps >= 300:
+                raise KeyboardInterrupt
+            return True
+
+        cb._on_step = on_step
+        return cb
+
+    run_dir = tmp_path / "run"
+    argv = ["--out", str(run_dir), "--total-timesteps", "600", "--num-envs", "1", "--n-steps", "50",
+            "--batch-size", "50", "--n-epochs", "1"]  # fmt: skip
+    monkeypatch.setattr(train_mod, "make_callback", interrupting)
+    assert train_mod.main(argv) == 130
+    monkeypatch.setattr(train_mod, "make_callback", real)
+    (checkpoint,) = sorted((run_dir / "checkpoints").glob("step_*"))
+    state = json.loads((checkpoint / "model.json").read_text())
+    assert state["timesteps"] >= 300 and not (run_dir / "model.zip").exists()
+    LearnedPolicy.load(checkpoint, describe_agents(make_scenario("rl")))  # usable as it is
+    assert train_mod.main(["--resume", str(run_dir), "--learning-rate", "1"]) == 2  # config is fixed
+    assert train_mod.main(["--resume", str(run_dir)]) == 0
+    final = json.loads((run_dir / "model.json").read_text())
+    assert final["timesteps"] >= 600 and final["wall_clock_s"] >= state["wall_clock_s"]
+
+
+def test_train_config_fields_are_documented_and_on_the_command_line() -> None:
+    docs = train_mod._field_docs()
+    parser_flags = {a.dest for a in train_mod.build_parser()._actions}
+    for name in TrainConfig.__dataclass_fields__:
+        assert docs.get(name, "").strip(), f"TrainConfig.{name} has no one-line docstring"
+        assert name in parser_flags
+    with pytest.raises(ValueError, match="scenario must be a preset"):
+        TrainConfig(scenario="nope")
+    with pytest.raises(ValueError, match="unknown TrainConfig"):
+        TrainConfig.from_dict({"learning_rte": 1.0})
+
+
+# ----------------------------------------------------------------------------- teams and evaluation
+
+
+def test_mixed_team_runs_each_follower_on_its_own_policy(trained_run: Path) -> None:
+    sc = make_scenario("rl")
+    specs = describe_agents(sc)
+    learned = LearnedPolicy.load(trained_run, specs)
+    law, pd = BacksteppingController(specs, gains="rl"), PDController(specs)
+    team = MixedTeam(specs, [learned, law, pd])
+    obs = SyncVectorEnv(sc, num_envs=2).reset(seed=0)[0].astype(np.float64)
+    team.reset(num_envs=2)
+    tau = team(obs)
+    fresh = [
+        LearnedPolicy.load(trained_run, specs),
+        BacksteppingController(specs, gains="rl"),
+        PDController(specs),
+    ]
+    for i, member in enumerate(fresh):
+        member.reset(num_envs=2)
+        np.testing.assert_array_equal(tau[:, i], member(obs)[:, i])
+    rollout = run(team, sc, num_envs=2, horizon=0.5, seed=1)
+    assert np.all(np.isfinite(rollout.q)) and rollout.config["controller"] == "MixedTeam"
+    with pytest.raises(ValueError, match="one policy per follower"):
+        MixedTeam(specs, [law, pd])
+
+
+def test_evaluate_cli_compares_laws_models_and_a_mixed_team(trained_run: Path, tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "eval"
+    argv = [
+        "--scenario", "rl", "--mass-mismatch", "0.3", "--seeds", "0", "1", "--horizon", "1.0",
+        "--out", str(out), "--policy", "backstepping", "--policy", f"ppo={trained_run}",
+        "--policy", f"team={trained_run},backstepping,pd",
+    ]  # fmt: skip
+    assert evaluate_mod.main(argv) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["policies"]) == ["backstepping", "ppo", "team"]
+    assert len(results["policies"]["team"]["per_seed"]["rms_tracking"]) == 2
+    assert results["policies"]["ppo"]["training"]["timesteps"] >= 60000
+    table = (out / "table.md").read_text()
+    assert "RMS tracking (rad)" in table and "| ppo |" in table
+    assert (out / "errors.png").stat().st_size > 0
+    assert evaluate_mod.main(argv) == 2  # the results folder is never overwritten
+    assert evaluate_mod.main([*argv[:-1], str(tmp_path / "x"), "--policy", "nonsense"]) == 2
+
+
+def test_importing_the_env_and_agents_does_not_import_sb3_or_torch() -> None:
+    code = (
+        "import sys, sync_env, agents, agents.learned, sync_env.single_agent; "
+        "bad = [m for m in ('stable_baselines3', 'torch') if m in sys.modules]; "
+        "sys.exit(1 if bad else 0)"
+    )
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_vecnormalize_is_the_only_observation_transform(trained_run: Path) -> None:
+    """The loaded policy normalises exactly as training did (same VecNormalize statistics)."""
+    with open(trained_run / "vecnormalize.pkl", "rb") as fh:
+        import pickle
+
+        stats = pickle.load(fh)
+    assert isinstance(stats, VecNormalize) and stats.norm_obs and not stats.norm_reward
