@@ -782,13 +782,13 @@ class ResultStore:
         write_atomic(self.path(record["key"]), _dumps(record))
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename (never half-written)."""
+def write_atomic(path: Path, data: str | bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename (never half-written)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            f.write(text)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data.encode("utf-8") if isinstance(data, str) else data)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -963,15 +963,21 @@ def _note(suite: Suite, e: dict[str, Any]) -> str:
     if ratio is not None and ratio >= 1:
         notes.append(f"dt·(k_z/λmin(M) + k·d_i) = {_g(ratio)} ≥ 1: too fast for the 1/dt sampled loop")
     slow = e["slow_time_constant_s"]
-    if slow is not None and e["synchronised"] < e["runs"] and slow > suite.horizon / 3:
+    if slow is not None and e["synchronised"] < e["runs"] and slow > 0.2 * suite.horizon:
         notes.append(f"slowest mode 1/(k·λmin(H)) = {_g(slow)} s vs a {suite.horizon:g} s run")
     return "; ".join(notes)
 
 
 def summary_markdown(
-    suite: Suite, agg: list[dict[str, Any]], command: str, wall: float, total_runs: int
+    suite: Suite,
+    agg: list[dict[str, Any]],
+    command: str,
+    records: Mapping[str, dict[str, Any]],
+    total_runs: int,
 ) -> str:
     """summary.md: the loss-of-synchronisation table, then one table per group."""
+    unique_runs = len(records)
+    compute = sum(float(r["wall_time_s"]) for r in records.values())
     lines = [
         f"# Controller benchmark: {suite.name}{' (quick)' if suite.quick else ''}",
         "",
@@ -986,7 +992,8 @@ def summary_markdown(
         f"A run *keeps synchronisation* when it never diverges and max_i ‖q_i − q0‖∞ stays ≤ "
         f"{suite.sync_tol:g} rad from t = {suite.sync_after:g} s to the end.",
         "",
-        f"Reproduce: `{command}` ({_g(wall)} s of wall-clock for the runs done in that call).",
+        f"Reproduce: `{command}`. The {total_runs} rows come from {unique_runs} distinct runs (equal "
+        f"scenarios share one) that took {_g(compute)} s of wall-clock in total, summed over runs.",
         "",
     ]
     by_name = {(e["condition"], e["controller"]): e for e in agg}
@@ -1128,11 +1135,10 @@ def plot_sweeps(suite: Suite, agg: list[dict[str, Any]], out: Path) -> list[Path
         ax.legend(fontsize=8)
         fig.tight_layout()
         path = out / "plots" / f"{_slug(group)}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=120)
         plt.close(fig)
-        _write_bytes_atomic(path, buf.getvalue())
+        write_atomic(path, buf.getvalue())
         paths.append(path)
     return paths
 
@@ -1154,13 +1160,6 @@ def _metric_label(key: str, unit: str) -> str:
     else:
         label = METRICS[key][1] if key in METRICS else key
     return f"{label} ({unit})" if unit else label
-
-
-def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    os.replace(tmp, path)
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -1248,7 +1247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_tables(suite, table, out)
     agg = aggregate(suite, table)
     command = " ".join(["sync-env benchmark", *(argv if argv is not None else sys.argv[1:])])
-    write_atomic(out / "summary.md", summary_markdown(suite, agg, command, wall, len(table)))
+    write_atomic(out / "summary.md", summary_markdown(suite, agg, command, records, len(table)))
     plots = [] if args.no_plots else plot_sweeps(suite, agg, out)
     print(f"{done} runs done now, {len(records) - done} read back; {len(table)} rows in {wall:.1f} s")
     print(f"wrote {out / 'summary.md'}, runs.csv, runs.json" + (f" and {len(plots)} plots" if plots else ""))
