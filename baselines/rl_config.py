@@ -48,6 +48,8 @@ class TrainConfig:
     """Adam learning rate (PPO and SAC)."""
     reward_scale: float = 1.0
     """Training reward exp(r / reward_scale) − 1 for the env's reward r (saturates at −1)."""
+    survival_bonus: float = 0.0
+    """Added to the training reward per step alive, in [0, 1] (1: every step alive pays)."""
     gamma: float = 0.99
     """Discount factor per 10 ms step (an effective horizon of about 1 s)."""
     net_arch: tuple[int, ...] = (64, 64)
@@ -121,6 +123,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be in (0, 1], got {value!r}")
         if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
             raise ValueError(f"horizon must be a positive number of seconds or None, got {self.horizon!r}")
+        if not 0 <= self.survival_bonus <= 1:
+            raise ValueError(f"survival_bonus must be in [0, 1], got {self.survival_bonus!r}")
         if not (math.isfinite(self.mass_mismatch) and self.mass_mismatch > -1):
             raise ValueError(f"mass_mismatch must be a relative error > -1, got {self.mass_mismatch!r}")
         if not math.isfinite(self.log_std_init) or self.ent_coef < 0:

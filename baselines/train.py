@@ -16,7 +16,7 @@ Every model folder (the run folder, each checkpoint) is self-contained and loads
 with ``agents.LearnedPolicy.load(folder, specs)``. Ctrl-C (or SIGTERM) writes a
 checkpoint and exits; ``--resume FOLDER`` continues from the newest checkpoint.
 
-Training reward: r' = exp(r / reward_scale) − 1 with a divergence charge (see
+Training reward: r' = exp(r / reward_scale) − 1 + survival_bonus (see
 ``TrainingReward``); logs and evaluation use the env's reward and metrics.
 """
 
@@ -82,7 +82,7 @@ def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
         residual_scale=cfg.residual_scale if cfg.mode == "residual" else None,
     )
     return VecNormalize(
-        TrainingReward(VecMonitor(env), cfg.reward_scale, cfg.gamma),
+        TrainingReward(VecMonitor(env), cfg.reward_scale, cfg.gamma, cfg.survival_bonus),
         norm_obs=True,
         norm_reward=False,
         gamma=cfg.gamma,
@@ -90,20 +90,23 @@ def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
 
 
 class TrainingReward(VecEnvWrapper):
-    """The reward PPO/SAC optimise: r' = exp(r / scale) − 1 ∈ (−1, 0] for the env's r ≤ 0.
+    """The reward PPO/SAC optimise, from the env's reward r ≤ 0:
 
-    Near perfect tracking r' ≈ r / scale, the env's reward; far from it r' saturates at
-    −1, so the spinning arms of an early random policy (r ≈ −1000 per step) do not
-    swamp the value function. A divergence (the env's termination) is charged −1, the
-    worst value, for every step left in the episode, discounted:
-    −γ (1 − γ^left) / (1 − γ). Without that charge ending the episode stops the costs
-    (the raw reward is always ≤ 0), and PPO learned to diverge within 0.3 s. Sits above
-    VecMonitor, so logged returns are the env's own.
+        r' = exp(r / scale) − 1 + bonus
+
+    exp(r / scale) − 1 ∈ (−1, 0] is ≈ r / scale near perfect tracking and saturates
+    at −1 far from it, so the spinning arms of an early random policy (r ≈ −1000 per
+    step) do not swamp the value function. A divergence (the env's termination) is
+    charged the worst value, bonus − 1, for every step left in the episode, discounted:
+    (bonus − 1) γ (1 − γ^left) / (1 − γ), so ending an episode early never pays;
+    with the raw reward (always ≤ 0) it stops the costs, and PPO learned to diverge
+    within 0.3 s. bonus = 1 makes every step alive worth (0, 1] (a survival bonus)
+    and needs no charge. Sits above VecMonitor, so logged returns are the env's own.
     """
 
-    def __init__(self, venv: VecEnv, scale: float, gamma: float) -> None:
+    def __init__(self, venv: VecEnv, scale: float, gamma: float, bonus: float = 0.0) -> None:
         super().__init__(venv)
-        self.scale, self.gamma = float(scale), float(gamma)
+        self.scale, self.gamma, self.bonus = float(scale), float(gamma), float(bonus)
         scenario = venv.unwrapped.scenario  # type: ignore[attr-defined]
         self.max_steps, self.dt = scenario.max_steps, scenario.dt
 
@@ -112,11 +115,12 @@ class TrainingReward(VecEnvWrapper):
 
     def step_wait(self) -> Any:
         obs, reward, done, infos = self.venv.step_wait()
-        shaped = np.expm1(np.asarray(reward, dtype=np.float64) / self.scale)
+        shaped = np.expm1(np.asarray(reward, dtype=np.float64) / self.scale) + self.bonus
+        worst = self.bonus - 1.0
         for k, info in enumerate(infos):
-            if info.get("diverged"):
+            if info.get("diverged") and worst < 0:
                 left = self.max_steps - round(info["t"] / self.dt)
-                shaped[k] -= self.gamma * (1.0 - self.gamma**left) / (1.0 - self.gamma)
+                shaped[k] += worst * self.gamma * (1.0 - self.gamma**left) / (1.0 - self.gamma)
         return obs, shaped.astype(np.float32), done, infos
 
 
