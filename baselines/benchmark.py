@@ -974,6 +974,7 @@ def summary_markdown(
     command: str,
     records: Mapping[str, dict[str, Any]],
     total_runs: int,
+    plots: Sequence[Path] = (),
 ) -> str:
     """summary.md: the loss-of-synchronisation table, then one table per group."""
     unique_runs = len(records)
@@ -1049,6 +1050,10 @@ def summary_markdown(
                 _note(suite, e),
             ]
             lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    if plots:
+        lines += ["## Degradation curves", ""]
+        lines += [f"![{p.stem}]({p.as_posix()})" for p in plots]
         lines.append("")
     return "\n".join(lines)
 
@@ -1247,8 +1252,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_tables(suite, table, out)
     agg = aggregate(suite, table)
     command = " ".join(["sync-env benchmark", *(argv if argv is not None else sys.argv[1:])])
-    write_atomic(out / "summary.md", summary_markdown(suite, agg, command, records, len(table)))
     plots = [] if args.no_plots else plot_sweeps(suite, agg, out)
+    summary = summary_markdown(suite, agg, command, records, len(table), [p.relative_to(out) for p in plots])
+    write_atomic(out / "summary.md", summary)
     print(f"{done} runs done now, {len(records) - done} read back; {len(table)} rows in {wall:.1f} s")
     print(f"wrote {out / 'summary.md'}, runs.csv, runs.json" + (f" and {len(plots)} plots" if plots else ""))
     return 0
