@@ -1204,6 +1204,18 @@ def _slug(text: str) -> str:
 # ----------------------------------------------------------------------------- CLI
 
 
+def _missing_optional(progress: bool, plots: bool) -> str | None:
+    """Say what to install before any run starts, rather than fail at the end."""
+    import importlib.util
+
+    needs = [("tqdm", "the progress bar", "--no-progress")] if progress else []
+    needs += [("matplotlib", "the degradation plots", "--no-plots")] if plots else []
+    for module, what, flag in needs:
+        if importlib.util.find_spec(module) is None:
+            return f"{what} need {module}: pip install 'sync-env[plot]' (or pass {flag})"
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="sync-env benchmark",
@@ -1222,6 +1234,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    missing = _missing_optional(progress=not args.no_progress, plots=not args.no_plots and not args.list)
+    if missing:
+        print(f"sync-env benchmark: {missing}", file=sys.stderr)
+        return 2
     try:
         suite = load_suite(args.suite, quick=args.quick)
     except SuiteError as exc:
