@@ -284,3 +284,12 @@ def test_quick_default_suite_end_to_end_through_the_cli(tmp_path: Path) -> None:
         f"{benchmark._slug(s.group)}.png" for s in {s.group: s for s in suite.sweeps}.values()
     )
     assert all((out / "plots" / p).stat().st_size > 1000 for p in plots)
+
+
+def test_parallel_workers_write_the_same_records_as_one_process(tmp_path: Path) -> None:
+    suite_file = write(tmp_path, TINY)
+    assert run_cli("--suite", str(suite_file), "--out", str(tmp_path / "one")) == 0
+    assert run_cli("--suite", str(suite_file), "--out", str(tmp_path / "two"), "--jobs", "2") == 0
+    one = {p.name: json.loads(p.read_text())["metrics"] for p in (tmp_path / "one" / "runs").glob("*.json")}
+    two = {p.name: json.loads(p.read_text())["metrics"] for p in (tmp_path / "two" / "runs").glob("*.json")}
+    assert one == two and len(one) == 8
