@@ -187,25 +187,15 @@ def summarize(
     """The standard metrics of each env, name -> (B,) (keys in :data:`METRICS`, with
     the time or tolerance appended, e.g. "tracking_at_1s", "settling_time_0.001").
 
+    Errors are the worst follower's, RMS values the RMS over followers, peak torque
+    the largest, effort the sum and clip fraction the mean over followers.
+
     Args:
         times: s, where to report the tracking error (and from where its maximum).
         window: (start, end) s for the RMS errors; default the second half of the run.
         tol: settling tolerance, rad.
     """
-    window = (r.t[-1] / 2, r.t[-1]) if window is None else window
-    track = network(tracking_error(r))  # (K+1, B)
-    out: dict[str, FloatArray] = {}
-    for tt, v in zip(times, value_at(r.t, track, times), strict=True):
-        out[f"tracking_at_{tt:g}s"] = v
-    for tt in times:
-        out[f"tracking_max_after_{tt:g}s"] = max_after(r.t, track, tt)
-    out[f"settling_time_{tol:g}"] = settling_time(r.t, track, tol)
-    out["rms_tracking"] = np.sqrt(np.mean(rms_tracking(r, window) ** 2, axis=-1))
-    out["rms_sync"] = np.sqrt(np.mean(rms_sync(r, window) ** 2, axis=-1))
-    out["rms_velocity"] = np.sqrt(np.mean(rms_velocity(r, window) ** 2, axis=-1))
-    out["peak_torque"] = np.max(peak_torque(r), axis=-1)
-    out["effort"] = np.sum(effort(r), axis=-1)
-    out["clip_fraction"] = np.mean(clip_fraction(r), axis=-1)
+    out = _metrics(r, times, window, tol, over_followers=True)
     out["diverged"] = r.diverged.astype(float)
     return out
 
@@ -217,20 +207,42 @@ def follower_summary(
     tol: float = 1e-3,
 ) -> dict[str, FloatArray]:
     """The same metrics per follower, name -> (B, m)."""
+    return _metrics(r, times, window, tol, over_followers=False)
+
+
+def _metrics(
+    r: Rollout,
+    times: Sequence[float],
+    window: tuple[float, float] | None,
+    tol: float,
+    over_followers: bool,
+) -> dict[str, FloatArray]:
+    """The metrics per follower (B, m), or reduced over the followers to (B,)."""
     window = (r.t[-1] / 2, r.t[-1]) if window is None else window
     track = tracking_error(r)  # (K+1, B, m)
+    if over_followers:
+        track = network(track)
     out: dict[str, FloatArray] = {}
     for tt, v in zip(times, value_at(r.t, track, times), strict=True):
         out[f"tracking_at_{tt:g}s"] = v
     for tt in times:
         out[f"tracking_max_after_{tt:g}s"] = max_after(r.t, track, tt)
     out[f"settling_time_{tol:g}"] = settling_time(r.t, track, tol)
-    out["rms_tracking"] = rms_tracking(r, window)
-    out["rms_sync"] = rms_sync(r, window)
-    out["rms_velocity"] = rms_velocity(r, window)
-    out["peak_torque"] = peak_torque(r)
-    out["effort"] = effort(r)
-    out["clip_fraction"] = clip_fraction(r)
+    per = {  # each (B, m)
+        "rms_tracking": rms_tracking(r, window),
+        "rms_sync": rms_sync(r, window),
+        "rms_velocity": rms_velocity(r, window),
+        "peak_torque": peak_torque(r),
+        "effort": effort(r),
+        "clip_fraction": clip_fraction(r),
+    }
+    if over_followers:
+        for key in ("rms_tracking", "rms_sync", "rms_velocity"):
+            per[key] = np.sqrt(np.mean(per[key] ** 2, axis=-1))
+        per["peak_torque"] = np.max(per["peak_torque"], axis=-1)
+        per["effort"] = np.sum(per["effort"], axis=-1)
+        per["clip_fraction"] = np.mean(per["clip_fraction"], axis=-1)
+    out.update(per)
     return out
 
 
