@@ -19,14 +19,27 @@ M_i, C_i, g_i come from the follower's own nominal model (``spec.model`` with
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents import kernels
 from agents.base import Controller, SpecsLike, as_specs, per_follower, require_leader_signals
-from agents.errors import local_errors, matvec, virtual_control
+from agents.errors import (
+    Offsets,
+    column,
+    consensus_error,
+    field_major,
+    local_errors,
+    matvec,
+    offsets,
+    virtual_control,
+    virtual_control_terms,
+)
+from sync_env.robot import TwoLinkArm, two_link_coriolis, two_link_terms
 from sync_env.spec import AgentSpec
 
 FloatArray = NDArray[np.float64]
@@ -103,6 +116,66 @@ def sampling_ratio(specs: SpecsLike, k: ArrayLike, k_z: ArrayLike) -> FloatArray
     return specs[0].dt * (k_z / lam + k * d)
 
 
+def two_link_backstepping(
+    fields: Any, at: Offsets, K: int, k: Any, p: Any, k_z: Any, params: tuple[Any, ...], paper: bool
+) -> tuple[Any, Any]:
+    """(τ1, τ2) of the law on the two-link arm, N·m, written out elementwise with one
+    evaluation of the model's terms (:func:`sync_env.robot.two_link_terms`).
+
+    Same convention as :func:`agents.errors.consensus_error`: on one agent's
+    observation (obs_dim,) with its gains and params (m1, m2, l1, l2, g0) as scalars,
+    or on field-major observations (obs_dim, m, B) with (m, 1) columns. The terms are
+    those of the matrix form (:meth:`BacksteppingController._torque_generic`), added
+    in the same order; the two agree to rounding (≈1e-14 relative: ``np.matmul``
+    fuses its multiply-adds).
+    """
+    n = 2
+    q1, q2 = fields[at.own_q], fields[at.own_q + 1]
+    qd1, qd2 = fields[at.own_qd], fields[at.own_qd + 1]
+    xi1 = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, 0)
+    xi2 = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, 1)
+    xd1 = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, 0)
+    xd2 = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, 1)
+    a1, ad1, z1 = virtual_control_terms(xi1, xd1, qd1, fields[at.leader_qd], fields[at.leader_qdd], k)
+    a2, ad2, z2 = virtual_control_terms(xi2, xd2, qd2, fields[at.leader_qd + 1], fields[at.leader_qdd + 1], k)
+    m1, m2, l1, l2, g0 = params
+    M11, M12, M22, Cqd1, Cqd2, g1, g2 = two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0)
+    # M α̇ + C(q, q̇) v + g, with v = q̇ (paper variant: C q̇ as the model gives it) or α
+    if paper:
+        c1, c2 = Cqd1, Cqd2
+    else:
+        C11, C12, C21 = two_link_coriolis(q2, qd1, qd2, m2, l1, l2)
+        c1, c2 = C11 * a1 + C12 * a2, C21 * a1  # C22 = 0
+    model1 = ((M11 * ad1 + M12 * ad2) + c1) + g1
+    model2 = ((M12 * ad1 + M22 * ad2) + c2) + g2
+    if paper:
+        e1 = q1 - fields[at.leader_q]
+        e2 = q2 - fields[at.leader_q + 1]
+        return (model1 - k_z * z1) - p * e1, (model2 - k_z * z2) - p * e2
+    return (model1 - p * xi1) - k_z * z1, (model2 - p * xi2) - k_z * z2
+
+
+def backstepping_loop(at: Offsets, K: int, paper: bool) -> Callable[..., None]:
+    """The compiled form of :func:`two_link_backstepping` (see :mod:`agents.kernels`):
+
+    ``backstepping(obs, k, p, k_z, params, out)`` writes τ (B, m, 2), N·m, for
+    observations (B, m, obs_dim) in float32 or float64, gains (m,) and params (m, 5).
+    """
+
+    def backstepping(obs, k, p, k_z, params, out):  # type: ignore[no-untyped-def]
+        row = np.empty(obs.shape[2])  # one arm's observation, in float64
+        for b in range(obs.shape[0]):
+            for i in range(obs.shape[1]):
+                for j in range(obs.shape[2]):
+                    row[j] = obs[b, i, j]
+                robot = (params[i, 0], params[i, 1], params[i, 2], params[i, 3], params[i, 4])
+                tau1, tau2 = two_link_backstepping(row, at, K, k[i], p[i], k_z[i], robot, paper)
+                out[b, i, 0] = tau1
+                out[b, i, 1] = tau2
+
+    return backstepping
+
+
 class BacksteppingController(Controller):
     """Model-based backstepping synchronisation law (its only state is the hold memory).
 
@@ -117,7 +190,15 @@ class BacksteppingController(Controller):
         k_z: overrides k_z,i, N·m·s/rad (default k_i / 2).
         hold_compensation: extrapolate the torque over the zero-order hold
             (:mod:`agents.base`); False sends the sampled law as is.
+
+    Attributes:
+        backend: "numba" (the law as one compiled loop over the arms, :mod:`agents.kernels`)
+            or "numpy" (no numba, or the JIT disabled when the controller was built);
+            both give the same bits. Models other than the plain TwoLinkArm run the
+            matrix form M α̇ + C α + g on numpy.
     """
+
+    _reads_float32 = True  # the compiled loop and field_major read float32 as float64
 
     def __init__(
         self,
@@ -141,6 +222,12 @@ class BacksteppingController(Controller):
         self.k_z = per_follower(default_kz if k_z is None else k_z, self.m, "k_z")
         self.model = self.specs[0].model
         self.params = np.stack([s.nominal_params for s in self.specs])  # (m, P), broadcasts over B
+        # the plain two-link arm has the law written out elementwise (one trig evaluation);
+        # any other model (a subclass may change the dynamics) takes the matrix form
+        self._two_link = type(self.model) is TwoLinkArm
+        self._at = offsets(self.layout)
+        self.backend = "numba" if self._two_link and kernels.available() else "numpy"
+        self._fields: FloatArray | None = None  # the numpy path's field-major buffer
         everyone = range(self.m)
         pinned = [s.index for s in self.specs if s.pinning_gain > 0]
         law = f"BacksteppingController(variant={variant!r})"
@@ -164,7 +251,32 @@ class BacksteppingController(Controller):
                 stacklevel=2,
             )
 
-    def _torque(self, obs: FloatArray) -> FloatArray:
+    def _torque(self, obs: NDArray[np.floating]) -> FloatArray:
+        if not self._two_link:
+            return self._torque_generic(np.asarray(obs, dtype=np.float64))
+        K, paper = self.layout.max_degree, self.variant == "paper"
+        tau = np.empty((obs.shape[0], self.m, 2))
+        if self.backend == "numba":
+            obs = np.ascontiguousarray(obs)  # one compiled layout
+            loop = kernels.kernel(backstepping_loop, self._at, K, paper)
+            loop(obs, self.k, self.p, self.k_z, self.params, tau)
+            return tau
+        self._fields = field_major(obs, self._fields)
+        tau1, tau2 = two_link_backstepping(
+            self._fields,
+            self._at,
+            K,
+            column(self.k),
+            column(self.p),
+            column(self.k_z),
+            tuple(column(c) for c in self.params.T),
+            paper,
+        )
+        tau[..., 0], tau[..., 1] = tau1.T, tau2.T
+        return tau
+
+    def _torque_generic(self, obs: FloatArray) -> FloatArray:
+        """The law in matrix form, for any LagrangianModel."""
         err = local_errors(self.layout, obs)
         alpha, alpha_dot, z = virtual_control(err, self.k)
         q, qd, params = err.q, err.qd, self.params

@@ -37,7 +37,7 @@ torque limit and reports the clip.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -134,6 +134,11 @@ class Controller:
             (see the module docstring); False sends the law's sampled value as is.
     """
 
+    # True when the subclass's _torque takes float32 observations as they are (and
+    # reads them in float64 itself), sparing a converted copy of the batch; otherwise
+    # _torque always receives float64
+    _reads_float32: ClassVar[bool] = False
+
     def __init__(self, specs: SpecsLike, hold_compensation: bool = True) -> None:
         if not isinstance(hold_compensation, bool):
             raise TypeError(f"hold_compensation must be True or False, got {hold_compensation!r}")
@@ -162,9 +167,12 @@ class Controller:
         tau = self._torque(obs)
         if not self.hold_compensation:
             return tau
-        # (B, 1, 1): envs that have a previous sample extrapolate, fresh ones hold
-        has = self._has_prev[:, None, None]
-        out = np.where(has, 1.5 * tau - 0.5 * self._prev_tau, tau)
+        if self._has_prev.all():  # the usual case: no temporaries beyond the result
+            out = 1.5 * tau
+            out -= 0.5 * self._prev_tau
+        else:  # envs that have a previous sample extrapolate, fresh ones hold
+            has = self._has_prev[:, None, None]
+            out = np.where(has, 1.5 * tau - 0.5 * self._prev_tau, tau)
         self._prev_tau = tau
         self._has_prev[:] = True
         return out
@@ -230,8 +238,10 @@ class Controller:
 
     # ------------------------------------------------------------------ helpers
 
-    def _check_obs(self, obs: ArrayLike) -> FloatArray:
-        arr = np.asarray(obs, dtype=np.float64)
+    def _check_obs(self, obs: ArrayLike) -> NDArray[np.floating]:
+        arr = np.asarray(obs)
+        if not (self._reads_float32 and arr.dtype == np.float32):
+            arr = np.asarray(arr, dtype=np.float64)
         expected = (self.m, self.layout.dim)
         if arr.ndim != 3 or arr.shape[1:] != expected:
             raise ValueError(

@@ -9,11 +9,26 @@ For follower i, with neighbours j (weights a_ij) and pinning gain b_i:
 Weights a_ij and b_i are read from the observation (``nbr_weight`` masked by
 ``nbr_mask``, ``leader_gain``), so the law follows the graph the agent observes. The
 leader terms of an unpinned follower are multiplied by b_i = 0, so it never uses q0.
+
+The formulas are written once, elementwise (:func:`consensus_error`,
+:func:`virtual_control_terms`), on ``fields[j]``, the observation's entry j:
+
+- on one agent's observation vector (obs_dim,), they give its scalars (the compiled
+  per-arm loops of :mod:`agents.kernels`);
+- on :func:`field_major` observations (obs_dim, m, B), they give every agent at once,
+  one contiguous (m, B) array per entry, with per-follower gains as (m, 1) columns.
+
+Numpy operations over the short axes of (B, m, obs_dim) (a sum over the K slots,
+length-2 or length-m inner loops, strided field views) cost several times more per
+element, and at large B each strided field read pulls the whole observation array
+through the cache.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,6 +36,68 @@ from numpy.typing import NDArray
 from sync_env.observation import ObservationLayout
 
 FloatArray = NDArray[np.float64]
+
+
+class Offsets(NamedTuple):
+    """Where the fields the laws read start in the flat observation vector."""
+
+    own_q: int
+    own_qd: int
+    leader_q: int
+    leader_qd: int
+    leader_qdd: int
+    leader_gain: int
+    nbr_q: int
+    nbr_qd: int
+    nbr_weight: int
+    nbr_mask: int
+
+
+@functools.cache
+def offsets(layout: ObservationLayout) -> Offsets:
+    """The field offsets of ``layout`` (cached: layouts are frozen)."""
+    return Offsets(*(layout.slice(name).start for name in Offsets._fields))
+
+
+def field_major(obs: NDArray[np.floating], out: FloatArray | None = None) -> FloatArray:
+    """Observations (B, m, obs_dim), float32 or float64, as a float64 copy with the
+    axes reversed, (obs_dim, m, B): each entry is one contiguous (m, B) block.
+
+    ``out``: a buffer to reuse when it has that shape (a controller keeps one: at large
+    B a fresh multi-megabyte array per call costs more in page faults than the copy).
+    """
+    if out is None or out.shape != obs.shape[::-1]:
+        out = np.empty(obs.shape[::-1])
+    out[...] = obs.T
+    return out
+
+
+def column(values: FloatArray) -> FloatArray:
+    """Per-follower values (m,) as an (m, 1) column, to broadcast against (m, B)."""
+    return values[:, None]
+
+
+def consensus_error(fields: Any, own: int, nbr: int, leader: int, at: Offsets, K: int, n: int, c: int) -> Any:
+    """Σ_k a_ik (x_c − x_kc) + b_i (x_c − x0_c) for joint c of the signal x whose own
+    value starts at entry ``own``, its neighbours' at ``nbr`` (K slots of n joints) and
+    the leader's at ``leader``: ξ_i (x = q) or ξ̇_i (x = q̇). Slot weights are
+    ``nbr_weight·nbr_mask`` (padding slots have weight 0). The slots are summed in
+    order, which gives the same bits as a numpy sum over the slot axis."""
+    x = fields[own + c]
+    s = 0.0  # adding the first slot to 0.0 is exact
+    for k in range(K):
+        w = fields[at.nbr_weight + k] * fields[at.nbr_mask + k]
+        s = s + w * (x - fields[nbr + k * n + c])
+    return s + fields[at.leader_gain] * (x - fields[leader + c])
+
+
+def virtual_control_terms(
+    xi: Any, xi_dot: Any, qd: Any, leader_qd: Any, leader_qdd: Any, k: Any
+) -> tuple[Any, Any, Any]:
+    """(α, α̇, z) elementwise: α = q̇0 − k ξ (rad/s), α̇ = q̈0 − k ξ̇ (rad/s²), z = q̇ − α
+    (rad/s); the gain k (1/s) broadcasts against the other arguments."""
+    alpha = leader_qd - k * xi
+    return alpha, leader_qdd - k * xi_dot, qd - alpha
 
 
 @dataclass(frozen=True)
@@ -37,15 +114,22 @@ class LocalErrors:
 
 def local_errors(layout: ObservationLayout, obs: FloatArray) -> LocalErrors:
     """ξ and ξ̇ of every follower from observations (B, m, obs_dim)."""
+    at, K, n = offsets(layout), layout.max_degree, layout.n_dof
+    fields = field_major(obs)
+    xi = np.empty((*obs.shape[:2], n))
+    xi_dot = np.empty_like(xi)
+    for c in range(n):
+        xi[..., c] = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, c).T
+        xi_dot[..., c] = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, c).T
     get = layout.get
-    q, qd = get(obs, "own_q"), get(obs, "own_qd")
-    w = (get(obs, "nbr_weight") * get(obs, "nbr_mask"))[..., None]  # (B, m, K, 1)
-    b = get(obs, "leader_gain")  # (B, m, 1)
-    q0, qd0 = get(obs, "leader_q"), get(obs, "leader_qd")
-    # Σ_j a_ij (x_i − x_j) + b_i (x_i − x0): padding slots have weight 0
-    xi = np.sum(w * (q[:, :, None, :] - get(obs, "nbr_q")), axis=2) + b * (q - q0)
-    xi_dot = np.sum(w * (qd[:, :, None, :] - get(obs, "nbr_qd")), axis=2) + b * (qd - qd0)
-    return LocalErrors(q=q, qd=qd, xi=xi, xi_dot=xi_dot, leader_qd=qd0, leader_qdd=get(obs, "leader_qdd"))
+    return LocalErrors(
+        q=get(obs, "own_q"),
+        qd=get(obs, "own_qd"),
+        xi=xi,
+        xi_dot=xi_dot,
+        leader_qd=get(obs, "leader_qd"),
+        leader_qdd=get(obs, "leader_qdd"),
+    )
 
 
 def virtual_control(err: LocalErrors, k: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -53,10 +137,7 @@ def virtual_control(err: LocalErrors, k: FloatArray) -> tuple[FloatArray, FloatA
 
     α = −k ξ + q̇0 (rad/s), α̇ = −k ξ̇ + q̈0 (rad/s²), z = q̇ − α (rad/s).
     """
-    kk = k[:, None]
-    alpha = err.leader_qd - kk * err.xi
-    alpha_dot = err.leader_qdd - kk * err.xi_dot
-    return alpha, alpha_dot, err.qd - alpha
+    return virtual_control_terms(err.xi, err.xi_dot, err.qd, err.leader_qd, err.leader_qdd, k[:, None])
 
 
 def matvec(A: FloatArray, x: FloatArray) -> FloatArray:

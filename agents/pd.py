@@ -16,13 +16,15 @@ buy: see :func:`quasi_static_bound`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents import kernels
 from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
-from agents.errors import local_errors
+from agents.errors import Offsets, column, consensus_error, field_major, offsets
 
 FloatArray = NDArray[np.float64]
 
@@ -31,6 +33,32 @@ FloatArray = NDArray[np.float64]
 # consensus mode, and dt·K_d·d_i/λmin(M) ≤ 0.47 keeps the sampled loop stable.
 DEFAULT_KP = 400.0
 DEFAULT_KD = 40.0
+
+
+def pd_torque(fields: Any, at: Offsets, K: int, n: int, c: int, kp: Any, kd: Any, inertia: Any) -> Any:
+    """τ of joint c, N·m, elementwise (the convention of :func:`agents.errors.consensus_error`:
+    one agent's observation with scalar gains, or field-major (obs_dim, m, B) with (m, 1)
+    columns): −K_p ξ − K_d ξ̇ + J q̈0."""
+    xi = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, c)
+    xi_dot = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, c)
+    return (-kp * xi - kd * xi_dot) + inertia * fields[at.leader_qdd + c]
+
+
+def pd_loop(at: Offsets, K: int, n: int) -> Callable[..., None]:
+    """The compiled form of :func:`pd_torque` (see :mod:`agents.kernels`):
+    ``pd(obs, kp, kd, inertia, out)`` writes τ (B, m, n), N·m, for observations
+    (B, m, obs_dim) in float32 or float64 and gains (m,)."""
+
+    def pd(obs, kp, kd, inertia, out):  # type: ignore[no-untyped-def]
+        row = np.empty(obs.shape[2])  # one arm's observation, in float64
+        for b in range(obs.shape[0]):
+            for i in range(obs.shape[1]):
+                for j in range(obs.shape[2]):
+                    row[j] = obs[b, i, j]
+                for c in range(n):
+                    out[b, i, c] = pd_torque(row, at, K, n, c, kp[i], kd[i], inertia[i])
+
+    return pd
 
 
 class PDController(Controller):
@@ -43,7 +71,14 @@ class PDController(Controller):
         feedforward_inertia: J_i, kg·m², multiplies the broadcast q̈0 (0: none).
         hold_compensation: extrapolate the torque over the zero-order hold
             (:mod:`agents.base`).
+
+    Attributes:
+        backend: "numba" (the law as one compiled loop over the arms, :mod:`agents.kernels`)
+            or "numpy" (no numba, or the JIT disabled when the controller was built);
+            both give the same bits.
     """
+
+    _reads_float32 = True  # the compiled loop and field_major read float32 as float64
 
     def __init__(
         self,
@@ -62,11 +97,22 @@ class PDController(Controller):
         if np.any(self.inertia > 0):
             needs["leader_qdd"] = [i for i in range(self.m) if self.inertia[i] > 0]
         require_leader_signals(self.specs, needs, "PDController")
+        self._at = offsets(self.layout)
+        self.backend = "numba" if kernels.available() else "numpy"
+        self._fields: FloatArray | None = None  # the numpy path's field-major buffer
 
-    def _torque(self, obs: FloatArray) -> FloatArray:
-        err = local_errors(self.layout, obs)
-        tau = -self.kp[:, None] * err.xi - self.kd[:, None] * err.xi_dot
-        return tau + self.inertia[:, None] * err.leader_qdd
+    def _torque(self, obs: NDArray[np.floating]) -> FloatArray:
+        K, n = self.layout.max_degree, self.n
+        tau = np.empty((obs.shape[0], self.m, n))
+        if self.backend == "numba":
+            obs = np.ascontiguousarray(obs)  # one compiled layout
+            kernels.kernel(pd_loop, self._at, K, n)(obs, self.kp, self.kd, self.inertia, tau)
+            return tau
+        self._fields = field_major(obs, self._fields)
+        gains = column(self.kp), column(self.kd), column(self.inertia)
+        for c in range(n):
+            tau[..., c] = pd_torque(self._fields, self._at, K, n, c, *gains).T
+        return tau
 
     def config(self) -> dict[str, Any]:
         return {

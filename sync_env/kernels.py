@@ -35,7 +35,7 @@ import hashlib
 import inspect
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from types import ModuleType
 from typing import Any
 
@@ -310,22 +310,21 @@ class Kernels:
         return self._specialised[key]
 
 
-def sources_digest() -> str:
-    """sha256 over the sources compiled into the kernels (the disk cache's key)."""
+def sources_digest(modules: Sequence[ModuleType] = ()) -> str:
+    """sha256 over the sources compiled into the kernels (the disk cache's key), then
+    over those of ``modules`` (the files of other kernels built with :func:`compiler`)."""
     digest = hashlib.sha256()
-    for module in (*_INLINED_MODULES, inspect.getmodule(sources_digest)):
+    for module in (*_INLINED_MODULES, inspect.getmodule(sources_digest), *modules):
         with open(inspect.getfile(module), "rb") as f:  # type: ignore[arg-type]
             digest.update(f.read())
     return digest.hexdigest()
 
 
-def _cache_class(numba: Any) -> Any:
-    """numba's per-function disk cache, with the source stamp replaced by
+def _cache_class(numba: Any, stamp: str) -> Any:
+    """numba's per-function disk cache, with the source stamp replaced by ``stamp``, a
     :func:`sources_digest` (numba's own stamp covers only this file, so an edit of
     robot.py would otherwise keep serving the old compiled dynamics)."""
     from numba.core import caching
-
-    stamp = sources_digest()
 
     def stamped(base: type) -> type:
         return type(f"SyncEnv{base.__name__}", (base,), {"get_source_stamp": lambda self: stamp})
@@ -343,14 +342,26 @@ def load() -> Kernels | None:
     """Compile-on-first-call dispatchers for every kernel, or None without the JIT."""
     if jit_unavailable_reason() is not None:
         return None
-    import numba
     from numba.extending import register_jitable
 
     for fn in (*_INLINED_FUNCTIONS, clip_value, within):
         register_jitable(fn)
+    compile_fn, status = compiler()
+    return Kernels(compile_fn, status)
+
+
+def compiler(
+    modules: Sequence[ModuleType] = (),
+) -> tuple[Callable[[Callable[..., Any]], Any], dict[str, str]]:
+    """(compile, status): ``compile(fn)`` is ``numba.njit(nogil=True)(fn)`` with the
+    disk cache keyed on :func:`sources_digest` of ``modules`` (every file, beyond this
+    one's, whose functions the compiled code inlines); ``status["cache"]`` is "disk"
+    or why not. Needs numba: check :func:`jit_unavailable_reason` first."""
+    import numba
+
     status = {"cache": "disk"}
     try:
-        cache_cls = _cache_class(numba)
+        cache_cls = _cache_class(numba, sources_digest(modules))
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
         cache_cls, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
 
@@ -363,7 +374,7 @@ def load() -> Kernels | None:
                 status["cache"] = f"no disk cache ({exc})"
         return dispatcher
 
-    return Kernels(compile_fn, status)
+    return compile_fn, status
 
 
 def warm_up() -> float:
@@ -394,6 +405,7 @@ __all__ = [
     "DISABLE_ENV",
     "OBSERVATION_FIELDS",
     "Kernels",
+    "compiler",
     "jit_unavailable_reason",
     "load",
     "sources_digest",

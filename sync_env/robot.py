@@ -125,6 +125,16 @@ def two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0):  # type: ignore[no-unt
     return M11, M12, M22, Cqd1, Cqd2, g1, g2
 
 
+def two_link_coriolis(q2, qd1, qd2, m2, l1, l2):  # type: ignore[no-untyped-def]
+    """Elementwise entries (C11, C12, C21) of the two-link arm's C(q, q̇); C22 = 0.
+
+    For laws that need C times a vector other than q̇ (a controller's C α); same
+    scalars-or-arrays convention as :func:`two_link_terms`.
+    """
+    h = -m2 * l1 * l2 * np.sin(q2)
+    return h * qd2, h * (qd1 + qd2), -h * qd1
+
+
 def two_link_accel(q1, q2, qd1, qd2, tau1, tau2, m1, m2, l1, l2, g0):  # type: ignore[no-untyped-def]
     """Elementwise forward dynamics q̈ = M⁻¹(τ − C q̇ − g) of the two-link arm, rad/s².
 
@@ -178,10 +188,9 @@ class TwoLinkArm:
 
     def coriolis_matrix(self, q: FloatArray, qd: FloatArray, params: FloatArray) -> FloatArray:
         _m1, m2, l1, l2, _g0 = self._unpack(params)
-        h = -m2 * l1 * l2 * np.sin(q[..., 1])
-        qd1, qd2 = qd[..., 0], qd[..., 1]
-        zero = np.zeros_like(h * qd1)
-        return np.stack([np.stack([h * qd2, h * (qd1 + qd2)], -1), np.stack([-h * qd1, zero], -1)], -2)
+        C11, C12, C21 = two_link_coriolis(q[..., 1], qd[..., 0], qd[..., 1], m2, l1, l2)
+        zero = np.zeros_like(C21)
+        return np.stack([np.stack([C11, C12], -1), np.stack([C21, zero], -1)], -2)
 
     def gravity(self, q: FloatArray, params: FloatArray) -> FloatArray:
         zeros = np.zeros_like(q[..., 0])
