@@ -643,6 +643,8 @@ def scenario_digest(scenario: Scenario) -> str:
 
 
 def _describe(obj: Any) -> Any:
+    if isinstance(obj, graphs.Graph):  # by its dense A and b, as before Graph stored links (record keys)
+        return {"type": "Graph", "adjacency": _describe(obj.adjacency), "pinning": _describe(obj.pinning)}
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         fields = (f.name for f in dataclasses.fields(obj) if not f.name.startswith("_"))
         return {"type": type(obj).__name__, **{name: _describe(getattr(obj, name)) for name in fields}}

@@ -20,7 +20,9 @@ ENV_NAME = "sync_env_v0"
 
 def observation_space(core: SyncCore) -> spaces.Box:
     # the largest link or pinning weight of every graph the followers use
-    weight_bound = max(float(max(g.adjacency.max(), g.pinning.max())) for g in all_graphs(core.scenario))
+    weight_bound = max(
+        float(max(g.weights.max(initial=0.0), g.pinning.max())) for g in all_graphs(core.scenario)
+    )
     low, high = core.layout.bounds(
         core.scenario.speed_bound, core.position_bound, core.leader_bound, weight_bound
     )

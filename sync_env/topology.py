@@ -82,9 +82,14 @@ class TopologySchedule:
 
 def union_graph(graphs: tuple[Graph, ...]) -> Graph:
     """A graph with every link of any of ``graphs`` (weights: the largest), for slot layout."""
-    A = np.max([g.adjacency for g in graphs], axis=0)
+    edges = np.concatenate([g.edges for g in graphs])
+    weights = np.concatenate([g.weights for g in graphs])
+    order = np.lexsort((-weights, edges[:, 1], edges[:, 0]))  # each link's largest weight first
+    edges, weights = edges[order], weights[order]
+    first = np.ones(len(edges), dtype=bool)
+    first[1:] = np.any(edges[1:] != edges[:-1], axis=1)
     b = np.max([g.pinning for g in graphs], axis=0)
-    return Graph(A, b)
+    return Graph.from_edges(graphs[0].num_followers, edges[first], weights[first], b)
 
 
 class Topology:
@@ -106,7 +111,7 @@ class Topology:
         self.union = union_graph(self.graphs)
         self.nbr_index, _, slot_mask = self.union.padded_neighbours
         rows = np.arange(base.num_followers)[:, None]
-        self.weight = np.stack([g.adjacency[rows, self.nbr_index] * slot_mask for g in self.graphs])
+        self.weight = np.stack([g.link_weights(rows, self.nbr_index) * slot_mask for g in self.graphs])
         self.mask = (self.weight > 0).astype(float)
         self.pinning = np.stack([g.pinning for g in self.graphs])
 
