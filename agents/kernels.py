@@ -42,7 +42,7 @@ def _compile() -> tuple[Callable[[Callable[..., Any]], Any], dict[str, str]]:
     """numba's compile function, after registering every function the loops inline."""
     from numba.extending import register_jitable
 
-    from agents import backstepping, errors, pd
+    from agents import backstepping, errors, pd, rbf
     from sync_env import robot
 
     # Inlined into the loop at numba's IR level: as plain calls, the laws' calls (a
@@ -60,7 +60,7 @@ def _compile() -> tuple[Callable[[Callable[..., Any]], Any], dict[str, str]]:
         register_jitable(inline="always")(fn)
     register_jitable(errors.consensus_error)
     env_kernels.load()  # registers robot.two_link_terms (as a call, like the core's kernels)
-    compile_fn, status = env_kernels.compiler((robot, errors, backstepping, pd, sys.modules[__name__]))
+    compile_fn, status = env_kernels.compiler((robot, errors, backstepping, pd, rbf, sys.modules[__name__]))
     return compile_fn, status
 
 

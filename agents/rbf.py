@@ -29,6 +29,7 @@ import itertools
 import math
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -36,6 +37,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents import kernels
 from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
 from agents.errors import local_errors, virtual_control
 
@@ -73,7 +75,7 @@ class RBFNetwork:
     widths: FloatArray
     floor: float = 0.0
     _scaled: FloatArray = field(init=False, repr=False)
-    _scaled_sq: FloatArray = field(init=False, repr=False)
+    _half_sq: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         unknown = [i for i in self.inputs if i not in INPUTS]
@@ -94,7 +96,7 @@ class RBFNetwork:
             object.__setattr__(self, name, arr)
         scaled = c / s  # (N, d): distances are computed in width units
         object.__setattr__(self, "_scaled", scaled.T.copy())
-        object.__setattr__(self, "_scaled_sq", np.sum(scaled * scaled, axis=1))
+        object.__setattr__(self, "_half_sq", 0.5 * np.sum(scaled * scaled, axis=1))  # ½‖c̃_j‖²
 
     @property
     def num_features(self) -> int:
@@ -106,16 +108,28 @@ class RBFNetwork:
 
     def features(self, x: FloatArray) -> FloatArray:
         """φ(x) for inputs (..., d): shape (..., N), in [0, 1]."""
+        return self._features(x, kernels.available())
+
+    def _features(self, x: FloatArray, compiled: bool) -> FloatArray:
+        """:meth:`features`, with the compiled pass (numba) or numpy: the same bits."""
         xs = x / self.widths
         # −½‖x̃ − c̃‖² = x̃·c̃ − ½‖x̃‖² − ½‖c̃‖²: one matmul instead of a (..., N, d)
         # difference, then in-place updates of the one (..., N) array
         arg = xs @ self._scaled
-        arg -= 0.5 * np.sum(xs * xs, axis=-1, keepdims=True)
-        arg -= 0.5 * self._scaled_sq
+        half_xx = 0.5 * np.sum(xs * xs, axis=-1, keepdims=True)
+        low = math.log(self.floor) if self.floor > 0.0 else -math.inf
+        if compiled:  # the steps below in one pass, then numpy's exp
+            flat = arg.reshape(-1, arg.shape[-1])
+            below = np.empty(flat.shape, dtype=bool)
+            kernels.kernel(exponent_loop)(flat, half_xx.reshape(-1), self._half_sq, low, below)
+            np.exp(arg, out=arg)
+            np.copyto(flat, 0.0, where=below)
+            return arg
+        arg -= half_xx
+        arg -= self._half_sq
         np.minimum(arg, 0.0, out=arg)  # round-off can make a distance² slightly negative
         if self.floor == 0.0:
             return np.exp(arg, out=arg)
-        low = math.log(self.floor)
         below = arg < low
         np.maximum(arg, low, out=arg)
         np.exp(arg, out=arg)
@@ -187,6 +201,49 @@ def working_network(n: int = 2) -> RBFNetwork:
         n,
         {"q": (-1.0, 1.0, 3), "qd": (-2.5, 2.5, 3), "alpha": (-2.5, 2.5, 1), "alpha_dot": (-40.0, 40.0, 5)},
     )
+
+
+def exponent_loop() -> Callable[..., None]:
+    """Compiled (see :mod:`agents.kernels`): ``exponent(arg, half_xx, half_cc, low, below)``
+    takes arg = x̃·c̃ (R, N) to min(arg − ½‖x̃‖² − ½‖c̃‖², 0) clamped at ``low`` = ln(floor),
+    in place, and sets ``below`` (R, N) where it was under ``low``: the steps of
+    :meth:`RBFNetwork.features` before the exp, with the same bits, in one pass."""
+
+    def exponent(arg, half_xx, half_cc, low, below):  # type: ignore[no-untyped-def]
+        for r in range(arg.shape[0]):
+            h = half_xx[r]
+            for j in range(arg.shape[1]):
+                a = (arg[r, j] - h) - half_cc[j]
+                if a > 0.0:  # as np.minimum(a, 0): NaN stays NaN
+                    a = 0.0
+                under = a < low
+                below[r, j] = under
+                arg[r, j] = low if under else a
+
+    return exponent
+
+
+def euler_loop(leaks: bool, learns: bool) -> Callable[..., None]:
+    """Compiled (see :mod:`agents.kernels`): ``euler(W, leak, sz, phi)`` does the weight
+    step Ŵ ← leak·Ŵ − sz φᵀ in one pass over W (B, m, n, N), in place, with leak (m,)
+    = 1 − dtΓσ, sz (B, m, n) = dtΓ z and φ (B, m, N); ``leaks``/``learns`` False skip
+    a factor. The same operations as the numpy path in
+    :meth:`RBFAdaptiveController._torque`, so the same bits."""
+
+    def euler(W, leak, sz, phi):  # type: ignore[no-untyped-def]
+        for b in range(W.shape[0]):
+            for i in range(W.shape[1]):
+                for c in range(W.shape[2]):
+                    s = sz[b, i, c]
+                    for j in range(W.shape[3]):
+                        w = W[b, i, c, j]
+                        if leaks:
+                            w = w * leak[i]
+                        if learns:
+                            w = w - s * phi[b, i, j]
+                        W[b, i, c, j] = w
+
+    return euler
 
 
 @dataclass(frozen=True)
@@ -299,6 +356,7 @@ class RBFAdaptiveController(Controller):
         self._w = np.zeros((0, m, self.n, N))
         self.estimate = np.zeros((0, m, self.n))  # Ŵᵀφ at the last control step, N·m
         self._scratch = np.empty((0, m, self.n, N))  # reused buffer for the z φᵀ term
+        self.backend = "numba" if kernels.available() else "numpy"
 
     # ------------------------------------------------------------------ law
 
@@ -319,7 +377,7 @@ class RBFAdaptiveController(Controller):
 
     def _torque(self, obs: FloatArray) -> FloatArray:
         x, err, z = self.inputs(obs)
-        phi = self.network.features(x)  # (B, m, N)
+        phi = self.network._features(x, self.backend == "numba")  # (B, m, N)
         W = self._w  # (B, m, n, N)
         estimate = np.matmul(W, phi[..., None])[..., 0]  # Ŵᵀφ, (B, m, n), N·m
         if self.variant == "neighbour":
@@ -331,9 +389,14 @@ class RBFAdaptiveController(Controller):
         # one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ) over the control period,
         # Ŵ ← (1 − dtΓσ) Ŵ − dtΓ φ zᵀ, in place: Ŵ is (B, m, N, n), the largest array here
         step = self.dt * self.gamma  # (m,)
-        if np.any(self.sigma > 0):
+        leaks, learns = bool(np.any(self.sigma > 0)), bool(np.any(step > 0))
+        if self.backend == "numba":
+            if leaks or learns:
+                kernels.kernel(euler_loop, leaks, learns)(W, 1.0 - step * self.sigma, step[:, None] * z, phi)
+            return tau
+        if leaks:
             W *= (1.0 - step * self.sigma)[:, None, None]
-        if np.any(step > 0):
+        if learns:
             if self._scratch.shape != W.shape:
                 self._scratch = np.empty_like(W)
             np.multiply((step[:, None] * z)[..., None], phi[:, :, None, :], out=self._scratch)

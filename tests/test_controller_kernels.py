@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 import sync_env
-from agents import BacksteppingController, PDController, kernels
+from agents import BacksteppingController, PDController, RBFAdaptiveController, kernels
 from agents.errors import local_errors
+from agents.rbf import working_network
 from sync_env import graph
 from sync_env.kernels import DISABLE_ENV
 from sync_env.observation import ObservationLayout
@@ -31,6 +32,8 @@ LAWS = {
     "backstepping": lambda specs: BacksteppingController(specs),
     "backstepping-paper": lambda specs: BacksteppingController(specs, variant="paper"),
     "pd": lambda specs: PDController(specs, feedforward_inertia=0.1),
+    "rbf": lambda specs: RBFAdaptiveController(specs),
+    "rbf-paper": lambda specs: RBFAdaptiveController(specs, preset="paper", variant="paper"),
 }
 needs_jit = pytest.mark.skipif(not kernels.available(), reason="numba unavailable or disabled")
 
@@ -71,6 +74,22 @@ def test_compiled_and_numpy_paths_give_the_same_bits(law, graph_name, dtype, mon
     plain = LAWS[law](specs)
     assert (compiled.backend, plain.backend) == ("numba", "numpy")
     np.testing.assert_array_equal(run(compiled, batches), run(plain, batches))
+    for name, value in plain.signals().items():  # the RBF weights, too
+        np.testing.assert_array_equal(compiled.signals()[name], value)
+
+
+@needs_jit
+@pytest.mark.parametrize("floor", [0.0, 1e-12])
+def test_compiled_rbf_features_give_the_same_bits(floor, rng):
+    """Inputs from the centre of the grid to far outside it (features above, near and
+    below the floor), and a NaN input, which must stay NaN."""
+    base = working_network(2)
+    net = dataclasses.replace(base, floor=floor)
+    x = rng.normal(size=(64, 3, net.input_dim)) * rng.uniform(0.0, 30.0, size=(64, 3, 1))
+    x[0, 0, 0] = np.nan
+    phi = net._features(x, compiled=True)
+    np.testing.assert_array_equal(phi, net._features(x, compiled=False))
+    assert np.isnan(phi[0, 0]).all() and 0 < np.mean(phi == 0) < 1
 
 
 @pytest.mark.parametrize("variant", ["neighbour", "paper"])
