@@ -27,12 +27,14 @@ through the cache.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
+from agents import kernels
 from sync_env.observation import ObservationLayout
 
 FloatArray = NDArray[np.float64]
@@ -112,15 +114,41 @@ class LocalErrors:
     leader_qdd: FloatArray  # q̈0 as observed (0 where not received), rad/s²
 
 
+def errors_loop(at: Offsets, K: int, n: int) -> Callable[..., None]:
+    """The compiled form of :func:`consensus_error` over every arm and joint (see
+    :mod:`agents.kernels`): ``errors(obs, xi, xi_dot)`` writes ξ and ξ̇ (B, m, n) for
+    observations (B, m, obs_dim)."""
+
+    def errors(obs, xi, xi_dot):  # type: ignore[no-untyped-def]
+        row = np.empty(obs.shape[2])  # one arm's observation, in float64
+        for b in range(obs.shape[0]):
+            for i in range(obs.shape[1]):
+                for j in range(obs.shape[2]):
+                    row[j] = obs[b, i, j]
+                for c in range(n):
+                    xi[b, i, c] = consensus_error(row, at.own_q, at.nbr_q, at.leader_q, at, K, n, c)
+                    xi_dot[b, i, c] = consensus_error(row, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, c)
+
+    return errors
+
+
 def local_errors(layout: ObservationLayout, obs: FloatArray) -> LocalErrors:
     """ξ and ξ̇ of every follower from observations (B, m, obs_dim)."""
+    return _local_errors(layout, obs, kernels.available())
+
+
+def _local_errors(layout: ObservationLayout, obs: FloatArray, compiled: bool) -> LocalErrors:
+    """:func:`local_errors` with the compiled loop (numba) or on numpy: the same bits."""
     at, K, n = offsets(layout), layout.max_degree, layout.n_dof
-    fields = field_major(obs)
     xi = np.empty((*obs.shape[:2], n))
     xi_dot = np.empty_like(xi)
-    for c in range(n):
-        xi[..., c] = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, c).T
-        xi_dot[..., c] = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, c).T
+    if compiled:
+        kernels.kernel(errors_loop, at, K, n)(np.ascontiguousarray(obs), xi, xi_dot)
+    else:
+        fields = field_major(obs)
+        for c in range(n):
+            xi[..., c] = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, c).T
+            xi_dot[..., c] = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, c).T
     get = layout.get
     return LocalErrors(
         q=get(obs, "own_q"),

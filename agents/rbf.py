@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents import kernels
 from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
-from agents.errors import local_errors, virtual_control
+from agents.errors import _local_errors, virtual_control
 
 FloatArray = NDArray[np.float64]
 Variant = Literal["neighbour", "paper"]
@@ -362,7 +362,7 @@ class RBFAdaptiveController(Controller):
 
     def inputs(self, obs: FloatArray) -> tuple[FloatArray, Any, FloatArray]:
         """(x (B, m, d), local errors, z (B, m, n)) for observations (B, m, obs_dim)."""
-        err = local_errors(self.layout, obs)
+        err = _local_errors(self.layout, obs, self.backend == "numba")
         alpha, alpha_dot, z = virtual_control(err, self.k)
         signal = {
             "q": err.q,

@@ -15,7 +15,7 @@ import pytest
 
 import sync_env
 from agents import BacksteppingController, PDController, RBFAdaptiveController, kernels
-from agents.errors import local_errors
+from agents.errors import _local_errors
 from agents.rbf import working_network
 from sync_env import graph
 from sync_env.kernels import DISABLE_ENV
@@ -114,8 +114,12 @@ def test_float32_observations_are_read_exactly(law):
     np.testing.assert_array_equal(run(single, batches), run(double, batches.astype(np.float64)))
 
 
+PATHS = [pytest.param(True, id="compiled", marks=needs_jit), pytest.param(False, id="numpy")]
+
+
+@pytest.mark.parametrize("compiled", PATHS)
 @pytest.mark.parametrize("graph_name", list(GRAPHS))
-def test_local_errors_match_the_slot_sum(graph_name):
+def test_local_errors_match_the_slot_sum(graph_name, compiled):
     specs, batches = observations(graph_name, "float64", steps=3)
     layout = specs[0].layout
     obs = batches[-1]
@@ -125,18 +129,19 @@ def test_local_errors_match_the_slot_sum(graph_name):
     q, qd = get(obs, "own_q"), get(obs, "own_qd")
     xi = np.sum(w * (q[:, :, None] - get(obs, "nbr_q")), axis=2) + b * (q - get(obs, "leader_q"))
     xi_dot = np.sum(w * (qd[:, :, None] - get(obs, "nbr_qd")), axis=2) + b * (qd - get(obs, "leader_qd"))
-    err = local_errors(layout, obs)
+    err = _local_errors(layout, obs, compiled)
     np.testing.assert_array_equal(err.xi, xi)
     np.testing.assert_array_equal(err.xi_dot, xi_dot)
 
 
-def test_local_errors_without_neighbour_slots():
+@pytest.mark.parametrize("compiled", PATHS)
+def test_local_errors_without_neighbour_slots(compiled):
     """A layout with no neighbour slots leaves only the leader term b_i (x − x0)."""
     layout = ObservationLayout(n_dof=2, max_degree=0)
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(4, 3, layout.dim))
     get = layout.get
-    err = local_errors(layout, obs)
+    err = _local_errors(layout, obs, compiled)
     b = get(obs, "leader_gain")
     np.testing.assert_array_equal(err.xi, b * (get(obs, "own_q") - get(obs, "leader_q")))
     np.testing.assert_array_equal(err.xi_dot, b * (get(obs, "own_qd") - get(obs, "leader_qd")))
