@@ -4,20 +4,24 @@ A law's formulas are written once, elementwise, on an observation's entries (see
 :mod:`agents.errors`); the numpy path evaluates them on whole field-major arrays and
 the compiled loop on one arm at a time, copying the arm's observation row into a
 float64 buffer first (so float32 observations are read as they are, with no
-converted copy of the batch). The loops themselves live beside their law
-(``backstepping_loop``, ``pd_loop``); this module compiles them.
+converted copy of the batch). The loops live beside their law (``backstepping_loop``,
+``pd_loop``, ``errors_loop``, and the RBF weight step); this module compiles them.
+tests/test_controller_kernels.py checks that both paths give the same bits.
 
-Why: at 4096 envs on the paper network the compiled backstepping loop takes ≈0.9 ms
-against ≈1.5 ms for the numpy path (whose time goes to ~100 array operations of
-12 288 elements each, plus a transposed copy of the observations), and at one env
-≈1 µs against ≈50 µs of numpy per-call overhead (measured with
-``sync-env bench --only controller`` and its numpy twin on the 2-core reference
-machine).
+Why numba: both paths timed per call in one run on the paper network (2-core
+reference machine, the numba env step timed alongside): backstepping takes ≈4.5 µs
+compiled against ≈60 µs on numpy at 1 env, where numpy's per-operation overhead
+dominates, and ≈0.43 ms against ≈1.5 ms at 4096 envs (0.24x and 0.83x the env step),
+where numpy's ~100 temporaries of 12 288 elements and a transposed copy of the
+observations dominate; PD ≈0.2 ms against ≈0.8 ms at 4096 envs. The compiled
+loop's own time is mostly its four sin/cos (libm, scalar). ``sync-env bench --only
+controller`` times the compiled backstepping law.
 
-The JIT is optional and follows :mod:`sync_env.kernels`: no numba, or
-``SYNC_ENV_DISABLE_JIT=1`` / ``NUMBA_DISABLE_JIT=1`` at the controller's construction,
-and the laws run on numpy, with the same bits. Compiled code is cached on disk, keyed
-on every source file the loops inline.
+The JIT is optional and follows :mod:`sync_env.kernels`: without numba, or with
+``SYNC_ENV_DISABLE_JIT=1`` / ``NUMBA_DISABLE_JIT=1`` when the controller is built,
+the laws run on numpy. Compiled code is cached on disk, keyed on every source file
+the loops inline; a cold compile takes ≈1.5 s for the backstepping loop (with
+numba's start-up) and ≈0.3 s for PD.
 """
 
 from __future__ import annotations
