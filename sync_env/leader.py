@@ -103,8 +103,10 @@ class PointToPointLeader:
             raise ValueError(
                 f"PointToPointLeader.start has {len(self.start)} joints but goal has {len(self.goal)}"
             )
-        if not self.duration > 0:
-            raise ValueError(f"PointToPointLeader.duration must be > 0 s, got {self.duration}")
+        if not (math.isfinite(self.duration) and self.duration > 0):
+            raise ValueError(
+                f"PointToPointLeader.duration must be a finite number > 0 s, got {self.duration}"
+            )
         if not all(math.isfinite(v) for v in (*self.start, *self.goal, self.t_start)):
             raise ValueError("PointToPointLeader start, goal and t_start must be finite")
 

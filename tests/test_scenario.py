@@ -11,6 +11,7 @@ import pytest
 import sync_env
 from sync_env import InitialState, RewardWeights, Scenario, TwoLinkParams, graph, make_scenario
 from sync_env.graph import Graph
+from sync_env.leader import PointToPointLeader, SinusoidLeader
 
 PAPER_A = np.array([[0.0, 0.0, 0.8], [0.0, 0.0, 0.7], [0.8, 0.7, 0.0]])
 PAPER_B = np.array([0.5, 0.4, 0.0])
@@ -278,3 +279,29 @@ def test_rl_preset_is_coarse_random_and_torque_limited() -> None:
     # the limit must exceed the largest static gravity torque, or the arm cannot hold itself up
     g_max = (1.0 + 0.8) * 9.81 * 1.0 + 0.8 * 9.81 * 0.8
     assert g_max == pytest.approx(23.9, abs=0.05) and sc.torque_limit > g_max
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: SinusoidLeader(amplitude=(1.0, 1.0), frequency=(0.2,)), r"frequency has 1 entries"),
+        (lambda: SinusoidLeader(frequency=(-0.1, 0.2)), r"frequency must be >= 0 Hz"),
+        (lambda: SinusoidLeader(phase=(float("nan"), 0.0)), r"phase must be finite"),
+        (lambda: PointToPointLeader(start=(0.0,), goal=(1.0, 2.0)), r"start has 1 joints but goal has 2"),
+        (lambda: PointToPointLeader(duration=0.0), r"duration must be a finite number > 0 s"),
+        (lambda: PointToPointLeader(duration=float("inf")), r"duration must be a finite number > 0 s"),
+    ],
+)
+def test_leader_trajectories_reject_bad_settings(make, match) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_point_to_point_leader_is_smooth_and_reaches_the_goal() -> None:
+    leader = PointToPointLeader(start=(0.0, 0.5), goal=(1.0, -0.5), duration=2.0, t_start=0.5)
+    q0, qd0, qdd0 = leader.evaluate(np.array([0.0, 0.5, 1.5, 2.5, 3.0]))
+    np.testing.assert_allclose(q0[0], [0.0, 0.5])
+    np.testing.assert_allclose(q0[2], [0.5, 0.0])  # halfway in time is halfway in space
+    np.testing.assert_allclose(q0[-1], [1.0, -0.5])
+    np.testing.assert_allclose(qd0[[0, 1, 3, 4]], 0.0, atol=1e-12)
+    np.testing.assert_allclose(qdd0[[0, 1, 3, 4]], 0.0, atol=1e-12)
