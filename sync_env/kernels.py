@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from sync_env import integrator, robot
+from sync_env.observation import ObservationLayout
 
 DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
 
@@ -173,20 +174,9 @@ def advance_two_link(  # type: ignore[no-untyped-def]
         out[b] = bad
 
 
-OBSERVATION_FIELDS = (
-    "own_q",
-    "own_qd",
-    "leader_q",
-    "leader_qd",
-    "leader_qdd",
-    "leader_mask",
-    "leader_gain",
-    "nbr_q",
-    "nbr_qd",
-    "nbr_weight",
-    "nbr_mask",
-)
-"""The fields the observation kernel writes, in the order of its ``starts``."""
+OBSERVATION_FIELDS: tuple[str, ...] = ObservationLayout(n_dof=1, max_degree=1).names
+"""The fields the observation kernel writes, in the order of its ``starts``: the
+layout's fields without the packet-loss flags (the kernel runs only without a channel)."""
 
 # The observation and reward loops run over joints (n) and neighbour slots (K), a few
 # each. Made compile-time constants (closure variables), the loops unroll and every
