@@ -176,7 +176,7 @@ class SyncCore:
         self.t = np.zeros(B)  # [s]
         self.steps = np.zeros(B, dtype=np.int64)
         self.rng = np.random.default_rng()
-        self._obs = np.zeros((B, m, self.layout.dim))
+        self._obs_shape = (B, m, self.layout.dim)
         # the plain arm has a fused elementwise RK4 step; a wrapped plant (friction) does not
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
         self._leader_table = leader_table(scenario)
@@ -299,10 +299,10 @@ class SyncCore:
         if self.channel is not None:
             self.channel.update(self.q, self.qd, self.steps, self.rng)
         q0, _, _ = leader = self.leader()
-        weight = self.nbr_weight if self.topology is None else self._graph_now()[0]
-        terms, reward = self._rewards(q0, applied, weight)
+        graph = self._graph_now()
+        terms, reward = self._rewards(q0, applied, graph[0])
         return StepResult(
-            obs=self._observe(leader),
+            obs=self._observe(leader, graph),
             reward=reward,
             reward_terms=terms,
             terminated=diverged,
@@ -427,17 +427,19 @@ class SyncCore:
 
     def observe(self) -> FloatArray:
         """Observations of every agent at the current state, (B, m, dim)."""
-        return self._observe(self.leader())
+        return self._observe(self.leader(), self._graph_now())
 
-    def _observe(self, leader: tuple[FloatArray, FloatArray, FloatArray]) -> FloatArray:
-        weight, mask, gain, lmask = self.nbr_weight, self.nbr_mask, self.pinning, self.leader_mask
-        if self.topology is not None:
-            weight, mask, gain, lmask = self._graph_now()
+    def _observe(
+        self,
+        leader: tuple[FloatArray, FloatArray, FloatArray],
+        graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+    ) -> FloatArray:
+        weight, mask, gain, lmask = graph
         ch = self.channel
         if ch is None and self._kernels is not None:
             if self.topology is None:  # the fixed graph with a leading env axis of 1
                 weight, mask, gain, lmask = self._graph
-            out = np.empty(self._obs.shape, dtype=self.obs_dtype)
+            out = np.empty(self._obs_shape, dtype=self.obs_dtype)
             self._observation_kernel(self.q, self.qd, self.nbr_index, mask, *leader, lmask, gain, weight, out)
             return out
         if ch is None:
@@ -449,7 +451,7 @@ class SyncCore:
             leader = leader if ch.leader is None else ch.leader
             stale = None if ch.nbr_stale is None else (ch.leader_stale * lmask.max(-1), ch.nbr_stale * mask)
         nbr_mask = mask[..., None] if mask.ndim == 3 else mask[None, :, :, None]  # padding slots read zeros
-        out = np.empty(self._obs.shape, dtype=self.obs_dtype)  # written once, in the output dtype
+        out = np.empty(self._obs_shape, dtype=self.obs_dtype)  # written once, in the output dtype
         build_observations(
             self.layout,
             own_q,
@@ -467,9 +469,12 @@ class SyncCore:
         return out
 
     def _graph_now(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """(weight (B, m, K), mask (B, m, K), pinning (B, m), leader mask (B, m, 3)) of
-        the graph active at each env's time, under a switching topology."""
+        """(weight, mask, pinning, leader mask) of the graph active at each env's time:
+        (B, m, K), (B, m, K), (B, m), (B, m, 3) under a switching topology, else the
+        fixed graph's (m, K), (m, K), (m,), (m, 3)."""
         topo = self.topology
+        if topo is None:
+            return self.nbr_weight, self.nbr_mask, self.pinning, self.leader_mask
         g = topo.active(self.steps)
         return topo.weight[g], topo.mask[g], topo.pinning[g], self._leader_masks[g]
 
