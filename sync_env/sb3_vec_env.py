@@ -13,7 +13,7 @@ This module imports stable_baselines3; ``import sync_env`` does not import it.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -244,11 +244,6 @@ class SyncSB3VecEnv(VecEnv):
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:
         """The sub-envs are views of a batched core, not Gymnasium envs: never wrapped."""
         return [False for _ in self._indices(indices)]
-
-    def sub_env_indices(self, env_index: int) -> Iterable[int]:
-        """The sub-env indices of network ``env_index``."""
-        k = len(self.learned)
-        return range(env_index * k, (env_index + 1) * k)
 
 
 def _same_options(a: dict[str, Any], b: dict[str, Any]) -> bool:
