@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from sync_env.core import StepResult, SyncCore
+from sync_env.observation import ObservationLayout
 from sync_env.reward import REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
@@ -158,7 +159,7 @@ class SyncParallelEnv(ParallelEnv):
         self._renderer: Any = None
 
     @property
-    def layout(self):  # type: ignore[no-untyped-def]
+    def layout(self) -> ObservationLayout:
         """The observation layout (named slices); see :mod:`sync_env.observation`."""
         return self.core.layout
 

@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
+from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario
 from sync_env.single_agent import TeamActions, TeamPolicy, learned_action_space
 from sync_env.vector_env import SyncVectorEnv
@@ -103,7 +104,8 @@ class SyncSB3VecEnv(VecEnv):
         super().__init__(B * k, self.vec.single_observation_space, learned_action_space(n))
 
     @property
-    def layout(self):  # type: ignore[no-untyped-def]
+    def layout(self) -> ObservationLayout:
+        """The agents' observation layout (named fields of the flat vector)."""
         return self.vec.layout
 
     # ------------------------------------------------------------------ reset / step

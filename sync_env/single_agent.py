@@ -25,6 +25,7 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from sync_env.observation import ObservationLayout
 from sync_env.reward import REWARD_TERMS
 from sync_env.scenario import Scenario
 from sync_env.vector_env import SyncVectorEnv
@@ -213,7 +214,8 @@ class SingleAgentEnv(gym.Env):
         self._obs: FloatArray | None = None
 
     @property
-    def layout(self):  # type: ignore[no-untyped-def]
+    def layout(self) -> ObservationLayout:
+        """The agents' observation layout (named fields of the flat vector)."""
         return self.vec.layout
 
     def reset(

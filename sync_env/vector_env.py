@@ -16,6 +16,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from sync_env.core import SyncCore
+from sync_env.observation import ObservationLayout
 from sync_env.parallel_env import action_space, observation_space, state_space
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
@@ -64,7 +65,8 @@ class SyncVectorEnv:
         self.state_space: spaces.Box = state_space(self.core)
 
     @property
-    def layout(self):  # type: ignore[no-untyped-def]
+    def layout(self) -> ObservationLayout:
+        """The agents' observation layout (named fields of the flat vector)."""
         return self.core.layout
 
     def reset(
