@@ -311,7 +311,7 @@ def bench_stages(plan: Plan) -> list[Row]:
         # is repeated (a held random torque would spin them up to divergence); the
         # arithmetic does not depend on the values
         tau = np.zeros((B, core.m, core.n))
-        leader = core.leader()
+        leader, graph = core.leader(), core._graph_now()
         fns = {
             # the step counter is rewound so that the leader stays in its table
             "whole step": lambda core=core, tau=tau: (core.steps.fill(0), core.step(tau)),
@@ -320,7 +320,7 @@ def bench_stages(plan: Plan) -> list[Row]:
             "advance": lambda core=core, tau=tau: core._advance(tau),
             "leader": lambda core=core: core.leader(),
             "rewards": lambda core=core, tau=tau, q0=leader[0]: core._rewards(q0, tau, core.nbr_weight),
-            "observations": lambda core=core, leader=leader: core._observe(leader),
+            "observations": lambda core=core, leader=leader, graph=graph: core._observe(leader, graph),
         }
         t = time_alternating(fns, plan.repeats, plan.budget)
         cfg = {"num_envs": B, "backend": core.backend}
