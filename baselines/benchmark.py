@@ -61,7 +61,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 import time
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
@@ -72,6 +71,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.atomic import write_atomic
 from baselines.metrics import METRICS, metric_unit, summarize
 from baselines.runner import run as run_rollout
 from sync_env import graph as graphs
@@ -782,19 +782,6 @@ class ResultStore:
 
     def save(self, record: dict[str, Any]) -> None:
         write_atomic(self.path(record["key"]), _dumps(record))
-
-
-def write_atomic(path: Path, data: str | bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename (never half-written)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode("utf-8") if isinstance(data, str) else data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # ----------------------------------------------------------------------------- running

@@ -36,6 +36,7 @@ from agents.base import Controller
 from agents.learned import LearnedPolicy, MixedTeam
 from agents.residual import law_names, make_law
 from baselines import metrics
+from baselines.atomic import write_atomic
 from baselines.runner import Rollout, run
 from sync_env import describe_agents, make_scenario
 from sync_env.scenario import PRESETS, Scenario
@@ -300,7 +301,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(caption + "\n\n" + text)
     args.out.mkdir(parents=True)
-    _write(args.out / "table.md", caption + "\n\n" + text + "\n")
+    write_atomic(args.out / "table.md", caption + "\n\n" + text + "\n")
     results = {
         "scenario": args.scenario,
         "mass_mismatch": args.mass_mismatch,
@@ -318,7 +319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         },
         "command": ["sync-env", "evaluate", *(argv if argv is not None else sys.argv[1:])],
     }
-    _write(args.out / "results.json", json.dumps(results, indent=2, default=_json_default) + "\n")
+    write_atomic(args.out / "results.json", json.dumps(results, indent=2, default=_json_default) + "\n")
     if not args.no_plot:
         plot(rollouts, args.out / "errors.png", args.tol)
     print(f"\nwritten to {args.out}", file=sys.stderr)
@@ -331,12 +332,6 @@ def _json_default(x: Any) -> Any:
     if isinstance(x, np.ndarray):
         return x.tolist()
     return str(x)
-
-
-def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(".tmp_" + path.name)
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 if __name__ == "__main__":

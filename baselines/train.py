@@ -44,6 +44,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
 from agents.residual import make_law
+from baselines.atomic import write_atomic
 from baselines.rl_config import TrainConfig
 from sync_env import Scenario, describe_agents, make_scenario
 from sync_env.sb3_vec_env import SyncSB3VecEnv
@@ -168,11 +169,7 @@ def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write JSON atomically (temporary file, then rename)."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=2)
-        fh.write("\n")
-    os.replace(tmp, path)
+    write_atomic(path, json.dumps(data, indent=2) + "\n")
 
 
 def save_model_folder(folder: Path, model: Any, info: dict[str, Any]) -> None:
