@@ -17,6 +17,7 @@ buy: see :func:`quasi_static_bound`.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,6 +34,33 @@ FloatArray = NDArray[np.float64]
 # consensus mode, and dt·K_d·d_i/λmin(M) ≤ 0.47 keeps the sampled loop stable.
 DEFAULT_KP = 400.0
 DEFAULT_KD = 40.0
+
+
+@dataclass(frozen=True)
+class PDGains:
+    """Gains of a preset, the same for every follower: kp in N·m/rad, kd in N·m·s/rad."""
+
+    kp: float
+    kd: float
+
+
+PRESETS: dict[str, PDGains] = {
+    # The paper case (dt = 1 ms): see DEFAULT_KP / DEFAULT_KD.
+    "paper": PDGains(kp=DEFAULT_KP, kd=DEFAULT_KD),
+    # The "rl" scenario (10 ms hold, |τ| ≤ 50 N·m). The paper gains break there: the
+    # own-velocity feedback K_d·d_i/λmin(M)·dt is 40·1.5/0.129·0.01 = 4.7 for follower 3
+    # (d = 1.3, 1.1, 1.5; λmin(M) = 0.129 kg·m²), past the limit of 1 that the hold
+    # compensation leaves, so joint 2 chatters between the limits. K_d = 6 gives 0.70
+    # (K_d = 7: 0.81, and 29% of the steps clip, measured; 8: 54%). One K_d per follower
+    # must also damp joint 1, whose inertia reaches ≈ 4 kg·m²: the damping ratio
+    # K_d·d/(2√(K_p·d·M)) falls as K_p grows, so K_p is capped well below the paper's.
+    # K_p = 120: measured on 5 random starts, RMS tracking over 5–10 s falls with K_p up
+    # to 120–140 (K_p = 60, 100, 120, 140: 0.60, 0.47, 0.42, 0.40 rad) while the
+    # fraction of clipped steps rises past it (5.7%, 7.8%, 11% at K_p = 120, 140, 160;
+    # 24% at 200). No gravity compensation: ‖H⁻¹‖∞ = 4.0 on this graph, so holding the
+    # 23.9 N·m static gravity torque alone costs up to ≈ 0.8 rad (quasi_static_bound).
+    "rl": PDGains(kp=120.0, kd=6.0),
+}
 
 
 def pd_torque(fields: Any, at: Offsets, K: int, n: int, c: int, kp: Any, kd: Any, inertia: Any) -> Any:
@@ -66,8 +94,10 @@ class PDController(Controller):
 
     Args:
         specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).
-        kp: K_p,i, N·m/rad (scalar or one per follower).
-        kd: K_d,i, N·m·s/rad.
+        preset: gain preset, a key of :data:`PRESETS`: "paper" (default, dt = 1 ms) or
+            "rl" (stable under the rl scenario's 100 Hz hold).
+        kp: K_p,i, N·m/rad (scalar or one per follower); overrides the preset's.
+        kd: K_d,i, N·m·s/rad; overrides the preset's.
         feedforward_inertia: J_i, kg·m², multiplies the broadcast q̈0 (0: none).
         hold_compensation: extrapolate the torque over the zero-order hold
             (:mod:`agents.base`).
@@ -83,14 +113,19 @@ class PDController(Controller):
     def __init__(
         self,
         specs: SpecsLike,
-        kp: ArrayLike = DEFAULT_KP,
-        kd: ArrayLike = DEFAULT_KD,
+        preset: str = "paper",
+        kp: ArrayLike | None = None,
+        kd: ArrayLike | None = None,
         feedforward_inertia: ArrayLike = 0.0,
         hold_compensation: bool = True,
     ) -> None:
         super().__init__(specs, hold_compensation)
-        self.kp = per_follower(kp, self.m, "kp")
-        self.kd = per_follower(kd, self.m, "kd", allow_zero=True)
+        if preset not in PRESETS:
+            raise ValueError(f"unknown PD preset {preset!r}; presets are {sorted(PRESETS)}")
+        self.preset = preset
+        gains = PRESETS[preset]
+        self.kp = per_follower(gains.kp if kp is None else kp, self.m, "kp")
+        self.kd = per_follower(gains.kd if kd is None else kd, self.m, "kd", allow_zero=True)
         self.inertia = per_follower(feedforward_inertia, self.m, "feedforward_inertia", allow_zero=True)
         pinned = [s.index for s in self.specs if s.pinning_gain > 0]
         needs = {"leader_q": pinned, "leader_qd": pinned if np.any(self.kd > 0) else []}
@@ -117,6 +152,7 @@ class PDController(Controller):
     def config(self) -> dict[str, Any]:
         return {
             **super().config(),
+            "preset": self.preset,
             "kp": self.kp.tolist(),
             "kd": self.kd.tolist(),
             "feedforward_inertia": self.inertia.tolist(),

@@ -8,12 +8,14 @@ same way, and a saved model's ``model.json`` records the name and the scenario
 preset, so the law under a residual is rebuilt exactly as it was trained.
 
 Names are those of :data:`agents.CONTROLLERS`. A law takes the gain preset named
-after the scenario preset when it has one (the backstepping law's "rl" gains are
-stable under the rl preset's 100 Hz hold; Table 1's are not), else its defaults.
+after the scenario preset when it has one (the "rl" gains of the backstepping, RBF
+and PD laws are stable under the rl preset's 100 Hz hold; the paper-case gains are
+not), else its defaults.
 """
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 from agents.base import Controller, SpecsLike
@@ -26,17 +28,23 @@ def law_names() -> list[str]:
     return sorted(CONTROLLERS)
 
 
+# law name prefix -> (module, its preset table, the keyword that selects a preset);
+# "rbf-paper" is not here: it fixes its own preset
+_PRESET_KEYWORD: dict[str, tuple[str, str, str]] = {
+    "backstepping": ("agents.backstepping", "GAIN_PRESETS", "gains"),
+    "rbf": ("agents.rbf", "PRESETS", "preset"),
+    "pd": ("agents.pd", "PRESETS", "preset"),
+}
+
+
 def preset_options(name: str, scenario: str | None) -> dict[str, Any]:
     """The keyword arguments that select law ``name``'s gain preset for ``scenario``."""
-    if name.startswith("backstepping"):
-        from agents.backstepping import GAIN_PRESETS
-
-        return {"gains": scenario} if scenario in GAIN_PRESETS else {}
-    if name == "rbf":
-        from agents.rbf import PRESETS
-
-        return {"preset": scenario} if scenario in PRESETS else {}
-    return {}
+    key = "backstepping" if name.startswith("backstepping") else name
+    if key not in _PRESET_KEYWORD:
+        return {}
+    module, table, keyword = _PRESET_KEYWORD[key]
+    presets = getattr(importlib.import_module(module), table)
+    return {keyword: scenario} if scenario in presets else {}
 
 
 def make_law(name: str, specs: SpecsLike, scenario: str | None = None) -> Controller:
