@@ -30,10 +30,13 @@ def law_names() -> list[str]:
 
 # law name prefix -> (module, its preset table, the keyword that selects a preset);
 # "rbf-paper" is not here: it fixes its own preset
-_PRESET_KEYWORD: dict[str, tuple[str, str, str]] = {
-    "backstepping": ("agents.backstepping", "GAIN_PRESETS", "gains"),
-    "rbf": ("agents.rbf", "PRESETS", "preset"),
-    "pd": ("agents.pd", "PRESETS", "preset"),
+_PRESET_KEYWORD: dict[str, tuple[str, str, str, frozenset[str]]] = {
+    # law: (module, preset table, keyword, scenario names not to map to a preset)
+    "backstepping": ("agents.backstepping", "GAIN_PRESETS", "gains", frozenset()),
+    # RBF's "paper" preset is the paper's switched-off network (it needs q0 everywhere),
+    # a reproduction case rather than gains for the paper scenario: that gets the default
+    "rbf": ("agents.rbf", "PRESETS", "preset", frozenset({"paper"})),
+    "pd": ("agents.pd", "PRESETS", "preset", frozenset()),
 }
 
 
@@ -42,9 +45,9 @@ def preset_options(name: str, scenario: str | None) -> dict[str, Any]:
     key = "backstepping" if name.startswith("backstepping") else name
     if key not in _PRESET_KEYWORD:
         return {}
-    module, table, keyword = _PRESET_KEYWORD[key]
+    module, table, keyword, skip = _PRESET_KEYWORD[key]
     presets = getattr(importlib.import_module(module), table)
-    return {keyword: scenario} if scenario in presets else {}
+    return {keyword: scenario} if scenario in presets and scenario not in skip else {}
 
 
 def make_law(name: str, specs: SpecsLike, scenario: str | None = None) -> Controller:

@@ -36,6 +36,9 @@ def test_the_scenario_name_selects_each_laws_gain_preset(rl_specs):
     pd_paper = make_law("pd", paper_specs, "paper")
     assert (pd_paper.kp.tolist(), pd_paper.kd.tolist()) == ([400.0] * 3, [40.0] * 3)
     assert make_law("rbf", paper_specs, None).config()["preset"] == "working"
+    # RBF's "paper" preset is the switched-off reproduction case (it needs q0 at every
+    # follower), so the paper scenario gets the working network, and it builds
+    assert make_law("rbf", paper_specs, "paper").config()["preset"] == "working"
     assert make_law("pd", paper_specs, "nonesuch").preset == "paper"
 
 
