@@ -195,6 +195,8 @@ class Channel:
         )
         self.nbr_stale = np.zeros((B, m, K)) if loss.enabled else None
         self.leader_stale = np.zeros((B, m)) if loss.enabled else None
+        # (B,): some noisy velocity was clipped to ±speed_bound in the last update
+        self.velocity_clipped = np.zeros(B, dtype=bool)
 
     # ------------------------------------------------------------------ API
 
@@ -236,8 +238,10 @@ class Channel:
         noise = self.noise
         if noise.nbr_q > 0:
             nq = nq + rng.normal(0.0, noise.nbr_q, nq.shape)
+        clipped = np.zeros(len(idx), dtype=bool)
         if noise.nbr_qd > 0:
-            nqd = np.clip(nqd + rng.normal(0.0, noise.nbr_qd, nqd.shape), -self.speed_bound, self.speed_bound)
+            nqd, clipped_nbr = self._clip_speed(nqd + rng.normal(0.0, noise.nbr_qd, nqd.shape))
+            clipped |= clipped_nbr
         if self.loss.enabled and not lossless:
             p = self.loss.probability
             got = rng.random(nq.shape[:3]) >= p  # (k, m, K)
@@ -263,10 +267,15 @@ class Channel:
         if noise.own_q > 0:
             own_q = own_q + rng.normal(0.0, noise.own_q, own_q.shape)
         if noise.own_qd > 0:
-            own_qd = np.clip(
-                own_qd + rng.normal(0.0, noise.own_qd, own_qd.shape), -self.speed_bound, self.speed_bound
-            )
+            own_qd, clipped_own = self._clip_speed(own_qd + rng.normal(0.0, noise.own_qd, own_qd.shape))
+            clipped |= clipped_own
         self.own_q[idx], self.own_qd[idx] = own_q, own_qd
+        self.velocity_clipped[idx] = clipped
+
+    def _clip_speed(self, qd: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+        """Noisy velocities (k, ...) clipped to ±speed_bound, and which envs (k,) were."""
+        out = np.clip(qd, -self.speed_bound, self.speed_bound)
+        return out, np.any(out != qd, axis=tuple(range(1, qd.ndim)))
 
     def _sent_neighbours(
         self, idx: IntArray, q: FloatArray, qd: FloatArray, steps: IntArray

@@ -47,7 +47,8 @@ class StepResult:
     truncated: BoolArray  # (B,): the horizon was reached
     torque: FloatArray  # (B, m, n) torque actually applied, N·m
     clipped: BoolArray  # (B, m): some joint's torque was clipped to the limit
-    obs_clipped: BoolArray  # (B,): a diverged state was sanitised to keep obs finite
+    obs_clipped: BoolArray  # (B,): a diverged state was sanitised to keep obs finite, or
+    # a noisy velocity was clipped to ±speed_bound to keep the observation in its space
 
 
 def observation_bounds(scenario: Scenario) -> tuple[float, tuple[float, float, float]]:
@@ -298,6 +299,7 @@ class SyncCore:
             self._sanitise(diverged)
         if self.channel is not None:
             self.channel.update(self.q, self.qd, self.steps, self.rng)
+            obs_clipped |= self.channel.velocity_clipped
         q0, _, _ = leader = self.leader()
         graph = self._graph_now()
         terms, reward = self._rewards(q0, applied, graph[0])

@@ -109,7 +109,8 @@ class SyncParallelEnv(ParallelEnv):
 
     ## Info (per agent)
     ``t`` (s), ``torque`` (applied, N·m), ``torque_clipped``, ``reward_terms``,
-    ``diverged``, ``obs_clipped``.
+    ``diverged``, ``obs_clipped`` (True when the observation was sanitised: a diverged
+    state, or a noisy velocity clipped to ±v̄ under measurement noise).
 
     ## State
     ``state()``: [q (m·n), q̇ (m·n), q0, q̇0, q̈0, t], float64, for centralised critics.

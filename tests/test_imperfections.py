@@ -426,3 +426,19 @@ def test_other_leaders_run_in_the_core(leader) -> None:  # type: ignore[no-untyp
 def test_bad_options_raise_clear_errors(build, match) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises((ValueError, TypeError), match=match):
         build()
+
+
+def test_noisy_velocities_beyond_the_speed_bound_are_clipped_and_flagged() -> None:
+    bound = 5.0
+    env = SyncParallelEnv("paper", speed_bound=bound, noise=MeasurementNoise(own_qd=50.0))
+    env.reset(seed=0)
+    zero = {a: np.zeros(2) for a in env.agents}
+    obs, _, _, _, infos = env.step(zero)
+    space = env.observation_space("follower_1")
+    assert all(space.contains(o) for o in obs.values())
+    assert all(np.abs(env.layout.get(o, "own_qd")).max() <= bound for o in obs.values())
+    assert infos["follower_1"]["obs_clipped"] and not infos["follower_1"]["diverged"]
+    quiet = SyncParallelEnv("paper", speed_bound=bound, noise=MeasurementNoise(own_qd=1e-6))
+    quiet.reset(seed=0)
+    _, _, _, _, infos = quiet.step(zero)
+    assert not infos["follower_1"]["obs_clipped"]
