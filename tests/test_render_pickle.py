@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import pickle
 import subprocess
 import sys
@@ -87,3 +88,22 @@ def test_import_does_not_pull_torch_or_matplotlib() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
     )
     assert out.stdout.strip() == "", f"import sync_env pulled in: {out.stdout.strip()}"
+
+
+def test_human_render_mode_draws_without_a_display() -> None:
+    # "human" opens a pyplot window; with the non-interactive Agg backend (no display
+    # here) it must still draw every step, return None and close cleanly.
+    code = (
+        "import numpy as np, sync_env\n"
+        "env = sync_env.parallel_env('paper', render_mode='human')\n"
+        "env.reset(seed=0)\n"
+        "assert env.render() is None\n"
+        "for _ in range(3):\n"
+        "    env.step({a: np.zeros(2) for a in env.agents})\n"
+        "import matplotlib.pyplot as plt\n"
+        "assert plt.get_fignums(), 'human mode should keep a pyplot figure open'\n"
+        "env.close()\n"
+        "assert not plt.get_fignums(), 'close() should close the figure'\n"
+    )
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    subprocess.run([sys.executable, "-W", "error", "-c", code], check=True, env=env, timeout=120)
