@@ -292,7 +292,8 @@ PRESETS: dict[str, RBFPreset] = {
     # break there: the own-velocity feedback k_z/λmin(M)·dt is 25/0.129·0.01 = 1.9
     # (λmin(M) = 0.129 kg·m²), past the limit of 1 the hold compensation leaves, and
     # Γ = 500 integrates z so fast that Ŵ winds up against the torque limit (97% of
-    # steps clip already at Γ = 100 with k_z = 5, measured). k_z = 6 gives 0.47. k = 20
+    # steps clip already at Γ = 100 with k_z = 5, measured). k_z = 6 brings that ratio to
+    # 6/0.129·0.01 = 0.47. k = 20
     # and p = 60 make the position stiffness (p + k_z·k)·d_i ≈ 270 N·m/rad for follower 3 (d = 1.5), so
     # stiffness/λmin·dt² = 0.21 (ω·dt ≈ 0.46), and hold the arms while Ŵ is still 0.
     # Measured on 5 random starts (RMS tracking over 5–10 s; one gain changed at a time):
