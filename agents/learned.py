@@ -75,11 +75,14 @@ class LearnedPolicy(Controller):
         # (the residual's law applies its own, as it did in training)
         super().__init__(specs, hold_compensation=False)
         space = model.observation_space
-        if tuple(space.shape) != (self.layout.dim,):
+        local_dim = getattr(model.policy, "local_dim", space.shape[0])  # MAPPO: local part + state
+        if local_dim != self.layout.dim:
             raise ValueError(
-                f"the model observes vectors of shape {tuple(space.shape)} but these agents' "
-                f"observations have {self.layout.dim} entries: it was trained on another scenario layout"
+                f"the model's actor observes vectors of {local_dim} entries but these agents' "
+                f"observations have {self.layout.dim}: it was trained on another scenario layout"
             )
+        # a centralised critic's state entries: the actor multiplies them by zero
+        self._critic_pad = int(space.shape[0]) - local_dim
         act = model.action_space
         if tuple(act.shape) != (self.n,) or not (np.all(act.low == -1.0) and np.all(act.high == 1.0)):
             raise ValueError(f"the model's action space must be [-1, 1]^{self.n}, got {act}")
@@ -133,6 +136,8 @@ class LearnedPolicy(Controller):
         """The network's deterministic actions in [−1, 1], (B, m, n), for obs (B, m, dim)."""
         B = obs.shape[0]
         flat = obs.reshape(B * self.m, -1).astype(np.float32)
+        if self._critic_pad:
+            flat = np.concatenate([flat, np.zeros((flat.shape[0], self._critic_pad), np.float32)], axis=1)
         if self.normalizer is not None:
             flat = self.normalizer.normalize_obs(flat)
         action, _ = self.model.predict(flat, deterministic=True)

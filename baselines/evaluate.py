@@ -10,6 +10,13 @@ Each ``--policy`` is ``[label=]SPEC`` where SPEC is
 - a mixed team, follower by follower: m of the above joined by commas, e.g.
   ``runs/ppo,backstepping,pd`` (follower_1 learned, follower_2 backstepping, ...).
 
+Policies given the same label are one configuration trained from several seeds
+(``--policy ppo=runs/ppo_s0 --policy ppo=runs/ppo_s1 ...``): its row reports the
+mean ± std over the training runs of each run's mean over the evaluation seeds. A
+single policy's ± is the std over the evaluation seeds. The ``return`` column is the
+env's own episode return per follower (:mod:`sync_env.reward`), so a reader can check
+that it ranks the policies as their errors do.
+
 Every policy runs from the same initial states: seed s resets the env with
 ``reset(seed=s)``. Rollouts go through the shared runner (:mod:`baselines.runner`) and
 the numbers through the shared metrics module (:mod:`baselines.metrics`). The output
@@ -127,14 +134,13 @@ def evaluate(
     bar = tqdm(total=len(entries) * len(seeds) * steps, unit="step", disable=not progress)
     try:
         for entry in entries:
-            per_metric: dict[str, list[float]] = {}
+            per_metric = values.setdefault(entry.label, {})  # a repeated label: one more training run
             for seed in seeds:
                 r = run(entry.policy, scenario, num_envs=1, horizon=horizon, seed=int(seed), progress=bar)
                 times = tuple(t for t in REPORT_TIMES if t <= r.t[-1]) or (float(r.t[-1]),)
                 for key, v in metrics.summarize(r, times=times, window=window, tol=tol).items():
                     per_metric.setdefault(key, []).append(float(v[0]))
                 rollouts.setdefault(entry.label, []).append(r)
-            values[entry.label] = per_metric
     finally:
         bar.close()
     return values, rollouts
@@ -146,12 +152,16 @@ REPORT_TIMES = (1.0, 2.0, 5.0)  # s: tracking error at these times (those within
 def table(
     entries: Sequence[Entry], values: dict[str, dict[str, list[float]]], tol: float, n_seeds: int
 ) -> str:
-    """A markdown table: mean (± std for the RMS errors) over the seeds, plus training budget."""
+    """A markdown table, a row per label: mean ± std over the evaluation seeds (one run)
+    or over the training runs of each run's seed mean (a label given several runs),
+    plus the training budget (per run)."""
     settle_key = f"settling_time_{tol:g}"
     head = [
         "policy",
+        "runs",
         f"RMS tracking ({metrics.metric_unit('rms_tracking')})",
         f"RMS sync ({metrics.metric_unit('rms_sync')})",
+        "return per follower",
         f"settling time to {tol:g} rad (s)",
         f"peak torque ({metrics.metric_unit('peak_torque')})",
         f"effort ({metrics.metric_unit('effort')})",
@@ -161,29 +171,45 @@ def table(
         "throughput (steps/s)",
     ]
     rows = []
+    groups: dict[str, list[Entry]] = {}
     for e in entries:
-        v = values[e.label]
+        groups.setdefault(e.label, []).append(e)
+    for label, group in groups.items():
+        v = values[label]
+        runs = len(group)
+
+        def stat(key: str, v: dict[str, list[float]] = v, runs: int = runs) -> str:
+            per_run = np.asarray(v[key], dtype=float).reshape(runs, n_seeds)
+            return _pm(per_run.mean(axis=1) if runs > 1 else per_run[0])
+
         settle = np.array(v[settle_key])
         done = np.isfinite(settle)
-        settle_text = f"{settle.mean():.2f}" if done.all() else f"not settled ({done.sum()}/{n_seeds})"
-        tr = e.training
+        settle_text = f"{settle.mean():.2f}" if done.all() else f"not settled ({done.sum()}/{settle.size})"
+        training = [e.training for e in group]
         rows.append(
             [
-                e.label,
-                _pm(v["rms_tracking"]),
-                _pm(v["rms_sync"]),
+                label,
+                str(runs),
+                stat("rms_tracking"),
+                stat("rms_sync"),
+                stat("return"),
                 settle_text,
                 f"{np.mean(v['peak_torque']):.1f}",
                 f"{np.mean(v['effort']):.4g}",
-                f"{int(np.sum(v['diverged']))}/{n_seeds}",
-                _num(tr.get("timesteps"), "{:,}"),
-                _num(tr.get("wall_clock_s"), "{:.0f}"),
-                _num(tr.get("throughput_steps_per_s"), "{:.0f}"),
+                f"{int(np.sum(v['diverged']))}/{settle.size}",
+                _num(_mean(tr.get("timesteps") for tr in training), "{:,.0f}"),
+                _num(_mean(tr.get("wall_clock_s") for tr in training), "{:.0f}"),
+                _num(_mean(tr.get("throughput_steps_per_s") for tr in training), "{:.0f}"),
             ]
         )
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def _mean(xs: Any) -> float | None:
+    known = [float(x) for x in xs if x is not None]
+    return float(np.mean(known)) if known else None
 
 
 def _pm(xs: Sequence[float]) -> str:
@@ -285,9 +311,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(f"--tol must be > 0 rad, got {args.tol}")
         scenario = build_scenario(args.scenario, args.mass_mismatch)
         entries = [parse_policy(text, scenario, args.scenario) for text in args.policy]
-        labels = [e.label for e in entries]
-        if len(set(labels)) != len(labels):
-            raise ValueError(f"policy labels must be distinct, got {labels}; name them with LABEL=SPEC")
+        specs_by_label: dict[str, list[str]] = {}
+        for e in entries:
+            specs_by_label.setdefault(e.label, []).append(e.spec)
+        for label, given in specs_by_label.items():
+            if len(set(given)) != len(given):
+                raise ValueError(f"policy {label!r} is given the same spec twice: {given}")
     except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
         print(f"sync-env evaluate: {exc}", file=sys.stderr)
         return 2
@@ -297,7 +326,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     span = "the second half of the run" if window is None else f"{window[0]:g}–{window[1]:g} s"
     caption = (
         f"Scenario {args.scenario!r}, plant mass error {args.mass_mismatch:+.0%}, seeds {args.seeds}; "
-        f"mean over seeds (± std for the RMS errors, over {span})."
+        f"mean ± std over the evaluation seeds, or over the training runs where runs > 1; RMS errors "
+        f"over {span}; return: the env's episode return per follower."
     )
     print(caption + "\n\n" + text)
     args.out.mkdir(parents=True)
@@ -309,13 +339,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "tol": args.tol,
         "window": window,
         "policies": {
-            e.label: {
-                "spec": e.spec,
-                "config": e.policy.config(),
-                "training": e.training,
-                "per_seed": values[e.label],
+            label: {
+                "specs": [e.spec for e in entries if e.label == label],
+                "config": [e.policy.config() for e in entries if e.label == label],
+                "training": [e.training for e in entries if e.label == label],
+                "per_seed": values[label],  # run-major: run 0's seeds, then run 1's, ...
             }
-            for e in entries
+            for label in specs_by_label
         },
         "command": ["sync-env", "evaluate", *(argv if argv is not None else sys.argv[1:])],
     }

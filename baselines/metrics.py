@@ -42,6 +42,7 @@ METRICS: dict[str, tuple[str, str]] = {
     "peak_torque": ("N·m", "max |τ| over time, followers and joints"),
     "effort": ("N²·m²·s", "Σ_i ∫‖τ_i‖² dt"),
     "clip_fraction": ("", "fraction of follower control steps where the torque limit clipped"),
+    "return": ("", "the env's episode return per follower (mean over followers)"),
 }
 
 
@@ -197,6 +198,7 @@ def summarize(
     """
     out = _metrics(r, times, window, tol, over_followers=True)
     out["diverged"] = r.diverged.astype(float)
+    out["return"] = np.mean(r.returns, axis=-1)
     return out
 
 

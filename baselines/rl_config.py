@@ -16,6 +16,7 @@ from sync_env.scenario import PRESETS
 
 Algorithm = Literal["PPO", "SAC"]
 Mode = Literal["plain", "residual"]
+Critic = Literal["local", "central"]
 
 
 @dataclass(frozen=True)
@@ -30,8 +31,10 @@ class TrainConfig:
     """"plain": τ = τ_max · a; "residual": τ = τ_law + residual_scale · a on ``law``."""
     law: str = "backstepping"
     """Scripted law (by name) that is the residual's base and drives the followers not learned."""
-    residual_scale: float = 10.0
+    residual_scale: float = 0.5
     """Bound of the residual correction per joint, N·m (used in residual mode only)."""
+    critic: Critic = "local"
+    """PPO value function input: "local" (the agent's observation) or "central" (MAPPO: plus state())."""
     learned: tuple[int, ...] = ()
     """0-based indices of the followers the policy drives; () means every follower."""
     horizon: float | None = None
@@ -46,12 +49,8 @@ class TrainConfig:
     """Networks simulated in parallel; SB3 sees num_envs × (learned followers) sub-envs."""
     learning_rate: float = 3e-4
     """Adam learning rate (PPO and SAC)."""
-    reward_scale: float = 1.0
-    """Training reward exp(r / reward_scale) − 1 for the env's reward r (saturates at −1)."""
-    survival_bonus: float = 0.0
-    """Added to the training reward per step alive, in [0, 1] (1: every step alive pays)."""
     gamma: float = 0.99
-    """Discount factor per 10 ms step (an effective horizon of about 1 s)."""
+    """Discount per 10 ms step (about 1 s); also the env's reward.discount (divergence charge)."""
     net_arch: tuple[int, ...] = (64, 64)
     """Hidden layer sizes of the actor and of the critic."""
     log_std_init: float = -1.0
@@ -94,6 +93,10 @@ class TrainConfig:
             raise ValueError(f"scenario must be a preset, one of {sorted(PRESETS)}; got {self.scenario!r}")
         if self.mode not in ("plain", "residual"):
             raise ValueError(f"mode must be 'plain' or 'residual', got {self.mode!r}")
+        if self.critic not in ("local", "central"):
+            raise ValueError(f"critic must be 'local' or 'central', got {self.critic!r}")
+        if self.critic == "central" and self.algorithm != "PPO":
+            raise ValueError("critic='central' (MAPPO) needs algorithm='PPO'")
         if self.law not in law_names():
             raise ValueError(f"law must be one of {law_names()}, got {self.law!r}")
         object.__setattr__(self, "learned", tuple(int(i) for i in self.learned))
@@ -112,19 +115,19 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
             raise ValueError(f"learning_starts must be an integer >= 0, got {self.learning_starts!r}")
-        positive = ("residual_scale", "reward_scale", "learning_rate", "clip_range", "max_grad_norm")
+        positive = ("residual_scale", "learning_rate", "clip_range", "max_grad_norm")
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-        for name in ("gamma", "gae_lambda", "tau"):
+        for name in ("gae_lambda", "tau"):
             value = getattr(self, name)
             if not 0 < value <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+        if not 0 < self.gamma < 1:
+            raise ValueError(f"gamma must be in (0, 1) (the env's divergence charge is 1/(1 - gamma)), got {self.gamma!r}")
         if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
             raise ValueError(f"horizon must be a positive number of seconds or None, got {self.horizon!r}")
-        if not 0 <= self.survival_bonus <= 1:
-            raise ValueError(f"survival_bonus must be in [0, 1], got {self.survival_bonus!r}")
         if not (math.isfinite(self.mass_mismatch) and self.mass_mismatch > -1):
             raise ValueError(f"mass_mismatch must be a relative error > -1, got {self.mass_mismatch!r}")
         if not math.isfinite(self.log_std_init) or self.ent_coef < 0:

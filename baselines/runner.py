@@ -50,6 +50,8 @@ class Rollout:
             policy's ``signals()`` returns, e.g. "weight_norm" (K+1, B, m); "V" (K+1, B)
             when the policy exposes Lyapunov gains.
         diverged_at: (B,) time (s) the env diverged, NaN if it never did.
+        returns: (B, m) each follower's episode return, the sum of the env's reward over
+            every control step it ran (with the divergence term on the step it diverged).
         dt: seconds between consecutive ``tau`` samples' control periods (= scenario.dt).
         stride: control steps between recorded samples.
         config: the policy's configuration (``policy.config()`` if it has one).
@@ -66,6 +68,7 @@ class Rollout:
     clipped: BoolArray
     signals: dict[str, FloatArray]
     diverged_at: FloatArray
+    returns: FloatArray
     dt: float
     stride: int = 1
     config: dict[str, Any] = field(default_factory=dict)
@@ -133,6 +136,7 @@ def run(
     signals: dict[str, list[FloatArray]] = {}
     alive = np.ones(B, dtype=bool)
     diverged_at = np.full(B, np.nan)
+    returns = np.zeros((B, m))
     bar, own_bar = _progress(progress, steps)
 
     def record_state(k: int) -> None:
@@ -155,6 +159,7 @@ def run(
             # a diverged env's sanitised state means nothing; hold it at zero torque
             command = np.where(alive[:, None, None], command, 0.0)
             res = core.step(command)
+            returns[alive] += res.reward[alive]
             obs = res.obs
             newly = res.terminated & alive
             if (step + 1) % stride == 0 or newly.any():
@@ -185,6 +190,7 @@ def run(
         clipped=clipped,
         signals={name: np.stack(v) for name, v in signals.items()},
         diverged_at=diverged_at,
+        returns=returns,
         dt=sc.dt,
         stride=stride,
         config=policy.config() if hasattr(policy, "config") else {},

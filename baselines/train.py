@@ -16,8 +16,10 @@ Every model folder (the run folder, each checkpoint) is self-contained and loads
 with ``agents.LearnedPolicy.load(folder, specs)``. Ctrl-C (or SIGTERM) writes a
 checkpoint and exits; ``--resume FOLDER`` continues from the newest checkpoint.
 
-Training reward: r' = exp(r / reward_scale) − 1 + survival_bonus (see
-``TrainingReward``); logs and evaluation use the env's reward and metrics.
+PPO/SAC optimise the env's own reward (:mod:`sync_env.reward`): bounded, and with the
+divergence charge sized for ``gamma`` (passed to the env as ``reward.discount``), so
+no training wrapper changes it. ``--critic central`` trains MAPPO: the value function
+also reads the global state (:mod:`agents.central_critic`).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from typing import Any
 import numpy as np
 import stable_baselines3 as sb3
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from agents.residual import make_law
 from baselines.atomic import write_atomic
@@ -57,9 +59,9 @@ KEEP_CHECKPOINTS = 2
 
 
 def build_scenario(cfg: TrainConfig) -> Scenario:
-    """The training scenario: the preset, with the episode length and the plant's
-    masses (off the controllers' nominal model) as configured."""
-    overrides: dict[str, Any] = {}
+    """The training scenario: the preset, with the episode length, the plant's masses
+    (off the controllers' nominal model) and the reward's discount as configured."""
+    overrides: dict[str, Any] = {"reward": {"discount": cfg.gamma}}
     if cfg.horizon is not None:
         overrides["horizon"] = cfg.horizon
     if cfg.mass_mismatch != 0:
@@ -68,7 +70,7 @@ def build_scenario(cfg: TrainConfig) -> Scenario:
 
 
 def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
-    """SB3 adapter -> VecMonitor (env returns) -> TrainingReward -> VecNormalize (observations)."""
+    """SB3 adapter -> VecMonitor (env returns) -> VecNormalize (observations only)."""
     m = scenario.num_followers
     learned = cfg.learned or tuple(range(m))
     if any(i >= m for i in learned):
@@ -81,52 +83,13 @@ def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
         learned=learned,
         scripted=law,
         residual_scale=cfg.residual_scale if cfg.mode == "residual" else None,
+        critic_state=cfg.critic == "central",
     )
-    return VecNormalize(
-        TrainingReward(VecMonitor(env), cfg.reward_scale, cfg.gamma, cfg.survival_bonus),
-        norm_obs=True,
-        norm_reward=False,
-        gamma=cfg.gamma,
-    )
-
-
-class TrainingReward(VecEnvWrapper):
-    """The reward PPO/SAC optimise, from the env's reward r ≤ 0:
-
-        r' = exp(r / scale) − 1 + bonus
-
-    exp(r / scale) − 1 ∈ (−1, 0] is ≈ r / scale near perfect tracking and saturates
-    at −1 far from it, so the spinning arms of an early random policy (r ≈ −1000 per
-    step) do not swamp the value function. A divergence (the env's termination) is
-    charged the worst value, bonus − 1, for every step left in the episode, discounted:
-    (bonus − 1) γ (1 − γ^left) / (1 − γ), so ending an episode early never pays;
-    with the raw reward (always ≤ 0) it stops the costs, and PPO learned to diverge
-    within 0.3 s. bonus = 1 makes every step alive worth (0, 1] (a survival bonus)
-    and needs no charge. Sits above VecMonitor, so logged returns are the env's own.
-    """
-
-    def __init__(self, venv: VecEnv, scale: float, gamma: float, bonus: float = 0.0) -> None:
-        super().__init__(venv)
-        self.scale, self.gamma, self.bonus = float(scale), float(gamma), float(bonus)
-        scenario = venv.unwrapped.scenario  # type: ignore[attr-defined]
-        self.max_steps, self.dt = scenario.max_steps, scenario.dt
-
-    def reset(self) -> Any:
-        return self.venv.reset()
-
-    def step_wait(self) -> Any:
-        obs, reward, done, infos = self.venv.step_wait()
-        shaped = np.expm1(np.asarray(reward, dtype=np.float64) / self.scale) + self.bonus
-        worst = self.bonus - 1.0
-        for k, info in enumerate(infos):
-            if info.get("diverged") and worst < 0:
-                left = self.max_steps - round(info["t"] / self.dt)
-                shaped[k] += worst * self.gamma * (1.0 - self.gamma**left) / (1.0 - self.gamma)
-        return obs, shaped.astype(np.float32), done, infos
+    return VecNormalize(VecMonitor(env), norm_obs=True, norm_reward=False, gamma=cfg.gamma)
 
 
 def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
-    policy_kwargs = {"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init}
+    policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init}
     common = {
         "learning_rate": cfg.learning_rate,
         "gamma": cfg.gamma,
@@ -136,8 +99,14 @@ def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
         "verbose": 0,
     }
     if cfg.algorithm == "PPO":
+        policy: Any = "MlpPolicy"
+        if cfg.critic == "central":
+            from agents.central_critic import CentralCriticPolicy
+
+            policy = CentralCriticPolicy
+            policy_kwargs["local_dim"] = env.get_attr("layout", [0])[0].dim
         return sb3.PPO(
-            "MlpPolicy",
+            policy,
             env,
             n_steps=cfg.n_steps,
             batch_size=cfg.batch_size,
@@ -377,7 +346,7 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
     env = build_env(cfg, build_scenario(cfg))
     info = {
         "train_config": cfg.to_dict(),
-        "training_reward": TrainingReward.__doc__.split("\n\n")[1].strip(),
+        "reward": dataclasses.asdict(build_scenario(cfg).reward),
         "versions": versions(),
         "command": ["sync-env", "train", *(argv or [])],
     }

@@ -26,12 +26,12 @@ from sync_env.perturbations import (
     StepDisturbance,
     ViscousFriction,
 )
+from sync_env.reward import Reward
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkArm, TwoLinkParams
 from sync_env.scenario import (
     PRESETS,
     Broadcast,
     InitialState,
-    RewardWeights,
     Scenario,
     make_scenario,
 )
@@ -86,7 +86,7 @@ __all__ = [
     "PacketLoss",
     "PaperLeader",
     "PointToPointLeader",
-    "RewardWeights",
+    "Reward",
     "Scenario",
     "SinusoidDisturbance",
     "SinusoidLeader",

@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from sync_env import kernels
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_two_link_arrays, rk4_zoh
-from sync_env.observation import ObservationLayout, build_observations
+from sync_env.observation import ObservationLayout, build_observations, write_features
 from sync_env.perturbations import FrictionModel, disturbance_torque
 from sync_env.reward import reward_terms, total_reward
 from sync_env.scenario import Scenario
@@ -129,7 +129,12 @@ def neighbour_slots(scenario: Scenario) -> tuple[NDArray[np.int64], FloatArray, 
 def observation_layout(scenario: Scenario) -> ObservationLayout:
     """The scenario's observation layout (stale flags only when packet loss is on)."""
     index, _, _ = neighbour_slots(scenario)
-    return ObservationLayout(scenario.n_dof, index.shape[1], stale_flags=scenario.loss.enabled)
+    return ObservationLayout(
+        scenario.n_dof,
+        index.shape[1],
+        stale_flags=scenario.loss.enabled,
+        features=scenario.learning_features,
+    )
 
 
 class SyncCore:
@@ -182,6 +187,7 @@ class SyncCore:
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
         self._leader_table = leader_table(scenario)
         self._max_steps = scenario.max_steps
+        self._effort_scale = scenario.effort_scale if scenario.reward.shape == "log" else 1.0
         # the fixed graph with a leading env axis of 1, as the kernels take it
         self._graph = (self.nbr_weight[None], self.nbr_mask[None], self.pinning[None], self.leader_mask[None])
         self._requested_backend = backend
@@ -195,11 +201,10 @@ class SyncCore:
             K = self.nbr_index.shape[1]
             starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
             self._observation_kernel = self._kernels.observations(self.n, K, starts)
-            self._reward_kernel = self._kernels.rewards(self.n, K)
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        for key in ("_kernels", "_observation_kernel", "_reward_kernel"):
+        for key in ("_kernels", "_observation_kernel"):
             state.pop(key, None)
         return state
 
@@ -291,6 +296,7 @@ class SyncCore:
     def step(self, tau: FloatArray) -> StepResult:
         """Apply torques (B, m, n) in N·m for one control period and return the result."""
         tau = self.check_action(tau)
+        q_applied = self.q  # the state τ is applied in (the step replaces the arrays)
         applied, clipped, diverged = self._advance(tau)
         self.steps += 1
         self.t = self.steps * self.scenario.dt  # no accumulated round-off in t
@@ -302,7 +308,7 @@ class SyncCore:
             obs_clipped |= self.channel.velocity_clipped
         q0, _, _ = leader = self.leader()
         graph = self._graph_now()
-        terms, reward = self._rewards(q0, applied, graph[0])
+        terms, reward = self._rewards(q_applied, q0, applied, graph[0], diverged)
         return StepResult(
             obs=self._observe(leader, graph),
             reward=reward,
@@ -383,20 +389,21 @@ class SyncCore:
         return q, qd
 
     def _rewards(
-        self, q0: FloatArray, applied: FloatArray, weight: FloatArray
+        self, q_applied: FloatArray, q0: FloatArray, applied: FloatArray, weight: FloatArray, diverged: BoolArray
     ) -> tuple[dict[str, FloatArray], FloatArray]:
-        """(reward terms, each (B, m), and their total (B, m)) at the current state."""
-        rw = self.scenario.reward
-        if self._kernels is None:
-            terms = reward_terms(rw, self.q, q0, applied, self.nbr_index, weight)
-            return terms, total_reward(terms)
-        out = np.empty((4, self.num_envs, self.m))
-        w = weight if weight.ndim == 3 else self._graph[0]
-        self._reward_kernel(
-            self.q, q0, _plain(applied), self.nbr_index, w, rw.tracking, rw.sync, rw.effort, out
+        """(reward terms, each (B, m), and their total (B, m)) at the current state, for the
+        torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad."""
+        spec = self.scenario.reward
+        static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
+        terms = reward_terms(
+            spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale
         )
-        tracking, sync, effort, total = out
-        return {"tracking": tracking, "sync": sync, "effort": effort}, total
+        divergence = np.zeros((self.num_envs, self.m))
+        if diverged.any():
+            steps_left = self._max_steps - self.steps[diverged] + 1  # counting this step
+            divergence[diverged] = spec.divergence_charge(steps_left)[:, None]
+        terms["divergence"] = divergence
+        return terms, total_reward(terms)
 
     def _diverged(self) -> BoolArray:
         if self._kernels is not None:
@@ -443,7 +450,7 @@ class SyncCore:
                 weight, mask, gain, lmask = self._graph
             out = np.empty(self._obs_shape, dtype=self.obs_dtype)
             self._observation_kernel(self.q, self.qd, self.nbr_index, mask, *leader, lmask, gain, weight, out)
-            return out
+            return write_features(self.layout, out) if self.layout.features else out
         if ch is None:
             own_q, own_qd, stale = self.q, self.qd, None
             # np.take: 6x faster than q[:, nbr_index], same values
@@ -468,7 +475,7 @@ class SyncCore:
             out=out,
             stale=stale,
         )
-        return out
+        return write_features(self.layout, out) if self.layout.features else out
 
     def _graph_now(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """(weight, mask, pinning, leader mask) of the graph active at each env's time:
@@ -485,13 +492,28 @@ class SyncCore:
         return 2 * self.m * self.n + 3 * self.n + 1
 
     def state(self) -> FloatArray:
-        """Global state for centralised critics, (B, state_dim), float64:
+        """Global state for centralised critics, (B, state_dim), in the observation dtype:
         [q (m·n) rad, q̇ (m·n) rad/s, q0, q̇0, q̈0 (3n), t (1) s]."""
         q0, qd0, qdd0 = self.leader()
         B = self.num_envs
-        return np.concatenate(
-            [self.q.reshape(B, -1), self.qd.reshape(B, -1), q0, qd0, qdd0, self.t[:, None]], axis=1
+        parts = [self.q.reshape(B, -1), self.qd.reshape(B, -1), q0, qd0, qdd0, self.t[:, None]]
+        return np.concatenate(parts, axis=1).astype(self.obs_dtype)
+
+    def state_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """(low, high) of :meth:`state`, each (state_dim,): the observation's bounds for
+        the joints and the leader, [0, horizon] for t."""
+        mn, n = self.m * self.n, self.n
+        high = np.concatenate(
+            [
+                np.full(mn, self.position_bound),
+                np.full(mn, float(self.scenario.speed_bound)),
+                np.repeat(np.asarray(self.leader_bound), n),
+                [self.scenario.max_steps * self.scenario.dt],
+            ]
         )
+        low = -high
+        low[-1] = 0.0
+        return low, high
 
     def energy(self) -> FloatArray:
         """Each follower's total mechanical energy, (B, m), J."""

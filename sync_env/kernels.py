@@ -10,9 +10,8 @@ One implementation of the physics: the integration kernel calls
 :func:`sync_env.integrator.rk4_two_link`, which calls
 :func:`sync_env.robot.two_link_accel`; numba compiles those same Python functions
 (``register_jitable``), and the numpy path of the core runs them un-compiled on whole
-arrays. The observation and reward kernels are loops over the same formulas as the
-numpy functions :func:`sync_env.observation.build_observations` and
-:func:`sync_env.reward.reward_terms`, in the same order of operations;
+arrays. The observation kernel is a loop over the same formulas as the numpy function
+:func:`sync_env.observation.build_observations`, in the same order of operations;
 tests/test_vector_env.py checks that both paths agree bit for bit.
 
 Why numba and not numpy with preallocated buffers: ``sync-env bench`` times both
@@ -178,7 +177,7 @@ OBSERVATION_FIELDS: tuple[str, ...] = ObservationLayout(n_dof=1, max_degree=1).n
 """The fields the observation kernel writes, in the order of its ``starts``: the
 layout's fields without the packet-loss flags (the kernel runs only without a channel)."""
 
-# The observation and reward loops run over joints (n) and neighbour slots (K), a few
+# The observation loop runs over joints (n) and neighbour slots (K), a few
 # each. Made compile-time constants (closure variables), the loops unroll and every
 # field offset folds into the address: 2.3x faster at 4096 envs than the same loops
 # on run-time sizes. Each (n, K) is compiled once and cached on disk.
@@ -224,52 +223,12 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
     return observations
 
 
-def reward_loop(n: int, K: int):  # type: ignore[no-untyped-def]
-    """The reward kernel for n joints and K neighbour slots:
-
-    ``rewards(q, q0, tau, nbr_index, nbr_weight, w_track, w_sync, w_effort, out)``
-    writes out[0..3] = tracking, sync, effort terms and their total, each (B, m).
-    q (B, m, n) rad; q0 (B, n) rad; τ (B, m, n) N·m; nbr_index (m, K); nbr_weight
-    (1 or B, m, K). Same formulas and order as :func:`sync_env.reward.reward_terms`
-    and :func:`~sync_env.reward.total_reward`.
-    """
-
-    def rewards(q, q0, tau, nbr_index, nbr_weight, w_track, w_sync, w_effort, out):  # type: ignore[no-untyped-def]
-        shared = nbr_weight.shape[0] == 1
-        for b in range(q.shape[0]):
-            g = 0 if shared else b
-            for i in range(q.shape[1]):
-                track = 0.0
-                effort = 0.0
-                for c in range(n):
-                    d = q[b, i, c] - q0[b, c]
-                    track += d * d
-                    effort += tau[b, i, c] * tau[b, i, c]
-                sync = 0.0
-                for k in range(K):
-                    j = nbr_index[i, k]
-                    dist = 0.0
-                    for c in range(n):
-                        d = q[b, i, c] - q[b, j, c]
-                        dist += d * d
-                    sync += nbr_weight[g, i, k] * dist
-                t = -w_track * track
-                s = -w_sync * sync
-                e = -w_effort * effort
-                out[0, b, i] = t
-                out[1, b, i] = s
-                out[2, b, i] = e
-                out[3, b, i] = (t + s) + e
-
-    return rewards
-
-
 # ----------------------------------------------------------------------------- compile
 
 
 class Kernels:
     """The compiled kernels (numba dispatchers with the signatures above); the
-    observation and reward kernels are built per (n, K) on first request."""
+    observation kernels are built per (n, K) on first request."""
 
     def __init__(self, compile_fn: Callable[[Callable[..., Any]], Any], status: dict[str, str]) -> None:
         self._compile = compile_fn
@@ -290,13 +249,6 @@ class Kernels:
         key = ("observations", n, K, tuple(int(s) for s in starts))
         if key not in self._specialised:
             self._specialised[key] = self._compile(observation_loop(*key[1:]))
-        return self._specialised[key]
-
-    def rewards(self, n: int, K: int) -> Any:
-        """The reward kernel for n joints and K slots (see :func:`reward_loop`)."""
-        key = ("rewards", n, K)
-        if key not in self._specialised:
-            self._specialised[key] = self._compile(reward_loop(n, K))
         return self._specialised[key]
 
 

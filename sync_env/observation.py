@@ -28,6 +28,29 @@ With packet loss on (``ObservationLayout(stale_flags=True)``) two fields follow:
 leader_stale              (1,)       1 when the leader fields are a held, stale packet
 nbr_stale                 (K,)       1 when slot k holds a held, stale packet
 ========================  =========  ======================================================
+
+With learning features on (``Scenario(learning_features=True)``, on in the ``rl``
+preset) these follow, computed from the fields above, so from what the agent itself
+observes (they add no information, only a form a network learns from easily). Fixed
+scales, no running normalisation needed; each lies within about [−1, 1] in normal
+operation. ``symlog(x) = sign(x)·log(1 + |x|/ε)/log(1 + X/ε)`` resolves every decade
+of a small error, with (ε, X) given beside it:
+
+========================  =========  ======================================================
+feat_sin_q, feat_cos_q    (n,)       sin q_i, cos q_i
+feat_qd                   (n,)       q̇_i / 10 rad/s
+feat_xi                   (n,)       ξ_i = Σ_j a_ij (q_i − q_j) + b_i (q_i − q0), over 1 rad
+feat_xi_log               (n,)       symlog(ξ_i), (ε, X) = (1e-4, π) rad
+feat_xi_rate              (n,)       ξ̇_i = Σ_j a_ij (q̇_i − q̇_j) + b_i (q̇_i − q̇0), over 10 rad/s
+feat_xi_rate_log          (n,)       symlog(ξ̇_i), (ε, X) = (1e-3, 10π) rad/s
+feat_e                    (n,)       e_i = q_i − q0 over 1 rad, where q0 is received (else 0)
+feat_e_log                (n,)       symlog(e_i), (ε, X) = (1e-4, π) rad
+feat_leader_qd            (n,)       q̇0 / 10 rad/s (0 unless received)
+feat_leader_qdd           (n,)       q̈0 / 10 rad/s² (0 unless received)
+========================  =========  ======================================================
+
+ξ_i and ξ̇_i use the leader terms only where the follower receives them (b_i q0 needs
+q0, b_i q̇0 needs q̇0), as the analytic laws do.
 """
 
 from __future__ import annotations
@@ -41,6 +64,23 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.floating]
 
 LEADER_MASK_FIELDS = ("leader_q", "leader_qd", "leader_qdd")
+
+FEATURE_FIELDS = (
+    "feat_sin_q", "feat_cos_q", "feat_qd", "feat_xi", "feat_xi_log", "feat_xi_rate",
+    "feat_xi_rate_log", "feat_e", "feat_e_log", "feat_leader_qd", "feat_leader_qdd",
+)  # fmt: skip
+"""The learning-feature fields, each (n,), in layout order."""
+
+ANGLE_SCALE = 1.0  # rad
+SPEED_SCALE = 10.0  # rad/s
+ACCEL_SCALE = 10.0  # rad/s²
+ANGLE_LOG = (1e-4, np.pi)  # (ε, X) of symlog for angle errors, rad
+SPEED_LOG = (1e-3, 10 * np.pi)  # (ε, X) of symlog for rate errors, rad/s
+
+
+def symlog(x: FloatArray, floor: float, ceiling: float) -> FloatArray:
+    """sign(x)·log(1 + |x|/ε)/log(1 + X/ε): ±1 at |x| = X, log-linear between ε and X."""
+    return np.sign(x) * (np.log1p(np.abs(x) / floor) / np.log1p(ceiling / floor))
 
 
 @dataclass(frozen=True)
@@ -57,6 +97,7 @@ class ObservationLayout:
     n_dof: int
     max_degree: int
     stale_flags: bool = False  # packet loss on: add leader_stale and nbr_stale
+    features: bool = False  # add the learning features (FEATURE_FIELDS)
 
     @cached_property
     def fields(self) -> dict[str, tuple[slice, tuple[int, ...]]]:
@@ -76,6 +117,8 @@ class ObservationLayout:
         ]
         if self.stale_flags:
             shapes += [("leader_stale", (1,)), ("nbr_stale", (K,))]
+        if self.features:
+            shapes += [(name, (n,)) for name in FEATURE_FIELDS]
         out, start = {}, 0
         for name, shape in shapes:
             size = int(np.prod(shape))
@@ -138,6 +181,27 @@ class ObservationLayout:
         for name in ("leader_mask", "nbr_mask", "leader_stale", "nbr_stale"):
             if name in self.fields:
                 high[self.slice(name)] = 1.0
+        if self.features:
+            # |ξ_i| ≤ (Σ_j a_ij + b_i)·(p̄ + p̄), with Σ_j a_ij + b_i ≤ (K + 1) w̄
+            gain = (self.max_degree + 1) * weight_bound
+            speed = max(speed_bound, leader_bound[1])
+            xi, xi_rate = gain * 2 * position_bound, gain * 2 * speed
+            error = position_bound + leader_bound[0]
+            feature_bounds = {
+                "feat_sin_q": 1.0,
+                "feat_cos_q": 1.0,
+                "feat_qd": speed_bound / SPEED_SCALE,
+                "feat_xi": xi / ANGLE_SCALE,
+                "feat_xi_log": float(symlog(np.array(xi), *ANGLE_LOG)),
+                "feat_xi_rate": xi_rate / SPEED_SCALE,
+                "feat_xi_rate_log": float(symlog(np.array(xi_rate), *SPEED_LOG)),
+                "feat_e": error / ANGLE_SCALE,
+                "feat_e_log": float(symlog(np.array(error), *ANGLE_LOG)),
+                "feat_leader_qd": leader_bound[1] / SPEED_SCALE,
+                "feat_leader_qdd": leader_bound[2] / ACCEL_SCALE,
+            }
+            for name, bound in feature_bounds.items():
+                low[self.slice(name)], high[self.slice(name)] = -bound, bound
         return low, high
 
 
@@ -186,3 +250,35 @@ def build_observations(
         out[..., get("leader_stale")] = stale[0][..., None]
         out[..., get("nbr_stale")] = stale[1]
     return out
+
+
+def write_features(layout: ObservationLayout, obs: FloatArray) -> FloatArray:
+    """Fill the learning-feature fields of ``obs`` (B, m, dim) in place from its other
+    fields, so from what each agent observes; returns ``obs``."""
+    get = layout.get
+    dtype = np.float64
+    q, qd = get(obs, "own_q").astype(dtype), get(obs, "own_qd").astype(dtype)  # (B, m, n)
+    weight = (get(obs, "nbr_weight") * get(obs, "nbr_mask")).astype(dtype)[..., None]  # (B, m, K, 1)
+    lmask = get(obs, "leader_mask").astype(dtype)  # (B, m, 3)
+    gain = get(obs, "leader_gain").astype(dtype)  # (B, m, 1)
+    q0, qd0 = get(obs, "leader_q").astype(dtype), get(obs, "leader_qd").astype(dtype)
+    has_q0, has_qd0 = lmask[..., 0:1], lmask[..., 1:2]
+    xi = np.sum(weight * (q[:, :, None] - get(obs, "nbr_q")), axis=2) + gain * has_q0 * (q - q0)
+    xi_rate = np.sum(weight * (qd[:, :, None] - get(obs, "nbr_qd")), axis=2) + gain * has_qd0 * (qd - qd0)
+    e = has_q0 * (q - q0)
+    values = {
+        "feat_sin_q": np.sin(q),
+        "feat_cos_q": np.cos(q),
+        "feat_qd": qd / SPEED_SCALE,
+        "feat_xi": xi / ANGLE_SCALE,
+        "feat_xi_log": symlog(xi, *ANGLE_LOG),
+        "feat_xi_rate": xi_rate / SPEED_SCALE,
+        "feat_xi_rate_log": symlog(xi_rate, *SPEED_LOG),
+        "feat_e": e / ANGLE_SCALE,
+        "feat_e_log": symlog(e, *ANGLE_LOG),
+        "feat_leader_qd": qd0 / SPEED_SCALE,
+        "feat_leader_qdd": get(obs, "leader_qdd") / ACCEL_SCALE,
+    }
+    for name, value in values.items():
+        obs[..., layout.slice(name)] = value
+    return obs

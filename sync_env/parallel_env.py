@@ -36,7 +36,8 @@ def action_space(core: SyncCore) -> spaces.Box:
 
 
 def state_space(core: SyncCore) -> spaces.Box:
-    return spaces.Box(-np.inf, np.inf, shape=(core.state_dim,), dtype=np.float64)
+    low, high = core.state_bounds()
+    return spaces.Box(low.astype(core.obs_dtype), high.astype(core.obs_dtype), dtype=core.obs_dtype)
 
 
 class SyncParallelEnv(ParallelEnv):
@@ -113,7 +114,8 @@ class SyncParallelEnv(ParallelEnv):
     state, or a noisy velocity clipped to ±v̄ under measurement noise).
 
     ## State
-    ``state()``: [q (m·n), q̇ (m·n), q0, q̇0, q̈0, t], float64, for centralised critics.
+    ``state()``: [q (m·n), q̇ (m·n), q0, q̇0, q̈0, t], in ``obs_dtype``, for centralised
+    critics; ``state_space`` is finite (the observation's bounds, t in [0, horizon]).
 
     ## Arguments
     - ``scenario``: a preset name (``"paper"``, ``"rl"``) or a ``Scenario``.

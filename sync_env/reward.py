@@ -1,54 +1,174 @@
-"""Per-agent reward terms (pure functions). Each term is ≤ 0; their sum is the reward."""
+"""The per-agent reward: its configuration and the pure functions that compute it.
+
+Two shapes, chosen by :attr:`Reward.shape`:
+
+``"log"`` (the default) encodes the control objective, precise tracking and
+synchronisation, on a bounded per-step scale. Each term is a cost in [0, 1]:
+
+    c(x)      = min(1, log(1 + (x/ε)²) / log(1 + (E/ε)²))     ε = error_floor, E = error_ceiling
+    tracking  = c(‖q_i − q0‖)                                  rad
+    sync      = c(√(Σ_j a_ij ‖q_i − q_j‖² / Σ_j a_ij))          rad (weighted RMS distance; 0 alone)
+    effort    = min(1, ‖τ_i − g_i(q_i)‖² / (n τ_s²))           τ_s = effort_scale, N·m
+
+    r_i = −(w_t·tracking + w_s·sync + w_e·effort) / (w_t + w_s + w_e)  ∈ [−1, 0]
+
+c costs the same for every decade of error between ε and E (a log shape, as
+safe-control-gym's exponential cost resolves small errors), so the reward separates
+1e-2 from 1e-3 from 1e-4 rad; a quadratic is flat there. Effort is charged on the
+torque beyond the static load g_i(q_i) of the true plant at the state the torque was
+applied in, so holding an arm up costs nothing.
+
+``"quadratic"`` is round one's reward, kept for comparison: r_i = −(w_t ‖q_i − q0‖² +
+w_s Σ_j a_ij ‖q_i − q_j‖² + w_e ‖τ_i‖²). It is unbounded, charges holding the arms up
+(84% of backstepping's return on ``rl``) and has no divergence charge: under it a
+policy can gain by diverging, which is why it is not the default.
+
+Divergence (the env's termination) adds a fifth term, ``divergence``, on the step it
+happens, for the log shape: −(N + 1) with N = max(steps left in the episode counting
+this one, 1 / (1 − γ)), γ = ``discount``. A continuation costs at most 1 per step, so
+at most the steps left undiscounted and at most 1 / (1 − γ) discounted (bootstrapped
+past the horizon too): ending the episode by diverging is strictly worse than any
+continuation, for every client, with no wrapper.
+"""
 
 from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sync_env.scenario import RewardWeights
-
 FloatArray = NDArray[np.float64]
 
-REWARD_TERMS = ("tracking", "sync", "effort")
+RewardShape = Literal["log", "quadratic"]
+
+REWARD_TERMS = ("tracking", "sync", "effort", "divergence")
+"""The reward's terms, in the order they are summed (``info["reward_terms"]``)."""
+
+
+@dataclass(frozen=True)
+class Reward:
+    """How the per-agent reward is computed (see the module docstring for the formulas).
+
+    Args:
+        shape: "log" (default: bounded, resolves small errors, effort beyond gravity) or
+            "quadratic" (round one's, for comparison).
+        tracking: weight of the tracking term w_t (dimensionless for "log", 1/rad² for
+            "quadratic").
+        sync: weight of the synchronisation term w_s (as ``tracking``).
+        effort: weight of the effort term w_e (dimensionless for "log", 1/(N·m)² for
+            "quadratic").
+        error_floor: ε, rad ("log"): errors below it cost ≈ (x/ε)² / log(1 + (E/ε)²),
+            errors above it cost log-linearly.
+        error_ceiling: E, rad ("log"): errors at or beyond it cost the full 1.
+        effort_scale: τ_s, N·m ("log"): a torque beyond the static load of τ_s on every
+            joint costs the full 1. None: the scenario's torque limit.
+        discount: γ in (0, 1) ("log"): the discount the divergence charge is sized for.
+    """
+
+    shape: RewardShape = "log"
+    tracking: float = 1.0
+    sync: float = 0.5
+    effort: float = 0.1
+    error_floor: float = 1e-5
+    error_ceiling: float = math.pi
+    effort_scale: float | None = None
+    discount: float = 0.99
+
+    def __post_init__(self) -> None:
+        if self.shape not in ("log", "quadratic"):
+            raise ValueError(f"Reward.shape must be 'log' or 'quadratic', got {self.shape!r}")
+        for name in ("tracking", "sync", "effort"):
+            _check_number(name, getattr(self, name), minimum=0.0, strict=False)
+        if self.tracking + self.sync + self.effort <= 0:
+            raise ValueError("Reward: at least one of tracking, sync and effort must be > 0")
+        _check_number("error_floor", self.error_floor, minimum=0.0, strict=True)
+        _check_number("error_ceiling", self.error_ceiling, minimum=self.error_floor, strict=True)
+        if self.effort_scale is not None:
+            _check_number("effort_scale", self.effort_scale, minimum=0.0, strict=True)
+        _check_number("discount", self.discount, minimum=0.0, strict=True)
+        if self.discount >= 1:
+            raise ValueError(f"Reward.discount must be in (0, 1), got {self.discount!r}")
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """(lowest, highest) per-step reward without the divergence term ("log": (−1, 0))."""
+        return (-1.0, 0.0) if self.shape == "log" else (-math.inf, 0.0)
+
+    def divergence_charge(self, steps_left: NDArray[np.int64]) -> FloatArray:
+        """The (negative) divergence term for envs that diverged with ``steps_left``
+        control steps of the episode still to run, counting the current one (B,)."""
+        if self.shape == "quadratic":
+            return np.zeros(steps_left.shape)
+        horizon = np.maximum(steps_left.astype(np.float64), 1.0 / (1.0 - self.discount))
+        return -(horizon + 1.0)
+
+
+def _check_number(name: str, value: object, minimum: float, strict: bool) -> None:
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+        raise ValueError(f"Reward.{name} must be a finite number, got {value!r}")
+    if value < minimum or (strict and value == minimum):
+        raise ValueError(f"Reward.{name} must be {'>' if strict else '>='} {minimum:g}, got {value!r}")
+
+
+def log_cost(x: FloatArray, floor: float, ceiling: float) -> FloatArray:
+    """c(x) = min(1, log(1 + (x/ε)²) / log(1 + (E/ε)²)) for error magnitudes x ≥ 0 (rad)."""
+    return np.minimum(1.0, np.log1p(np.square(x / floor)) / math.log1p((ceiling / floor) ** 2))
 
 
 def reward_terms(
-    weights: RewardWeights,
+    spec: Reward,
     q: FloatArray,
     q0: FloatArray,
     tau: FloatArray,
+    static_load: FloatArray,
     nbr_index: NDArray[np.int64],
     nbr_weight: FloatArray,
+    effort_scale: float,
 ) -> dict[str, FloatArray]:
-    """The weighted, negated reward terms, each of shape (B, m).
-
-    tracking = −w_t ‖q_i − q0‖², sync = −w_s Σ_j a_ij ‖q_i − q_j‖², effort = −w_e ‖τ_i‖².
+    """The reward's terms except ``divergence``, each (B, m) and ≤ 0.
 
     Args:
-        q: true joint angles (B, m, n), rad; q0: leader (B, n), rad; tau: applied
-            torque (B, m, n), N·m; nbr_index: padded neighbours (m, K); nbr_weight:
-            their weights, (m, K) or (B, m, K), padding has weight 0.
+        spec: the reward's configuration.
+        q: true joint angles after the step (B, m, n), rad; q0: leader (B, n), rad.
+        tau: applied torque (B, m, n), N·m.
+        static_load: g_i(q_i) of the plant at the state τ was applied in (B, m, n), N·m
+            (used by the log shape only).
+        nbr_index: padded neighbours (m, K); nbr_weight: their weights, (m, K) or
+            (B, m, K) under a switching topology; padding has weight 0.
+        effort_scale: τ_s, N·m (the resolved ``spec.effort_scale``).
     """
-    track = _sum_of_squares(q - q0[:, None, :])
+    track = _sum_of_squares(q - q0[:, None, :])  # (B, m), rad²
     diff = q[:, :, None, :] - np.take(q, nbr_index, axis=1)  # (B, m, K, n)
-    dist = _sum_of_squares(diff)  # (B, m, K)
-    # nbr_weight is (m, K), or (B, m, K) under a switching topology. Summed slot by slot
-    # in order, as the numba kernel does, so that both give the same bits for any K.
-    sync = nbr_weight[..., 0] * dist[..., 0]
-    for k in range(1, nbr_index.shape[1]):
-        sync = sync + nbr_weight[..., k] * dist[..., k]
-    effort = _sum_of_squares(tau)
+    weighted = np.sum(nbr_weight * _sum_of_squares(diff), axis=-1)  # Σ_j a_ij ‖q_i − q_j‖², rad²
+    if spec.shape == "quadratic":
+        costs = (track, weighted, _sum_of_squares(tau))
+        scale = 1.0
+    else:
+        degree = np.sum(nbr_weight, axis=-1)  # (m,) or (B, m)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms_distance = np.sqrt(np.where(degree > 0, weighted / degree, 0.0))
+        n = q.shape[-1]
+        excess = _sum_of_squares(tau - static_load) / (n * effort_scale**2)
+        costs = (
+            log_cost(np.sqrt(track), spec.error_floor, spec.error_ceiling),
+            log_cost(rms_distance, spec.error_floor, spec.error_ceiling),
+            np.minimum(1.0, excess),
+        )
+        scale = 1.0 / (spec.tracking + spec.sync + spec.effort)
     return {
-        "tracking": -weights.tracking * track,
-        "sync": -weights.sync * sync,
-        "effort": -weights.effort * effort,
+        "tracking": -(spec.tracking * scale) * costs[0],
+        "sync": -(spec.sync * scale) * costs[1],
+        "effort": -(spec.effort * scale) * costs[2],
     }
 
 
 def _sum_of_squares(x: FloatArray) -> FloatArray:
-    """Σ_c x[..., c]², summed in order over the (short) last axis: one array operation
-    per component, much faster than np.sum over an axis of length 2, and the same bits
-    as the kernels' loops."""
+    """Σ_c x[..., c]² over the (short) last axis, one array operation per component
+    (much faster than np.sum over an axis of length 2)."""
     out = x[..., 0] * x[..., 0]
     for c in range(1, x.shape[-1]):
         out = out + x[..., c] * x[..., c]
@@ -57,4 +177,7 @@ def _sum_of_squares(x: FloatArray) -> FloatArray:
 
 def total_reward(terms: dict[str, FloatArray]) -> FloatArray:
     """Sum the terms in the fixed order of REWARD_TERMS, so info terms add up exactly."""
-    return (terms["tracking"] + terms["sync"]) + terms["effort"]
+    total = terms[REWARD_TERMS[0]]
+    for name in REWARD_TERMS[1:]:
+        total = total + terms[name]
+    return total

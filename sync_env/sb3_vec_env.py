@@ -56,10 +56,15 @@ class SyncSB3VecEnv(VecEnv):
         residual_scale: N·m; ``None`` for a plain policy (τ = τ_max · a), a number s for
             a residual one (τ = τ_law + s · a). See :class:`TeamActions`.
         obs_dtype: "float32" (default) or "float64".
+        critic_state: append the network's global state (``state()``) to every
+            sub-env's observation, for a centralised critic (MAPPO; the actor must
+            read only the first ``layout.dim`` entries, as
+            :class:`agents.central_critic.CentralCriticPolicy` does).
         **overrides: any ``Scenario`` field.
 
     The action space is [−1, 1]^n for every sub-env; the observation space is the
-    agent's observation box of the multi-agent env.
+    agent's observation box of the multi-agent env (followed by the state box with
+    ``critic_state``).
 
     Seeding: the B networks share one generator (that is what makes the batch
     reproducible), so ``seed(s)`` / ``reset`` seed it with the seed of the lowest
@@ -83,6 +88,7 @@ class SyncSB3VecEnv(VecEnv):
         scripted: TeamPolicy | None = None,
         residual_scale: float | None = None,
         obs_dtype: str | type = "float32",
+        critic_state: bool = False,
         **overrides: Any,
     ) -> None:
         self.vec = SyncVectorEnv(
@@ -101,7 +107,14 @@ class SyncSB3VecEnv(VecEnv):
         self.render_mode: str | None = None
         self._obs: FloatArray = np.zeros((B, m, self.vec.layout.dim), dtype=self.vec.core.obs_dtype)
         self._actions: FloatArray | None = None
-        super().__init__(B * k, self.vec.single_observation_space, learned_action_space(n))
+        self.critic_state = bool(critic_state)
+        space = self.vec.single_observation_space
+        if self.critic_state:
+            state = self.vec.state_space
+            space = gym.spaces.Box(
+                np.concatenate([space.low, state.low]), np.concatenate([space.high, state.high]), dtype=space.dtype
+            )
+        super().__init__(B * k, space, learned_action_space(n))
 
     @property
     def layout(self) -> ObservationLayout:
@@ -121,7 +134,7 @@ class SyncSB3VecEnv(VecEnv):
         self.reset_infos = [{"t": 0.0} for _ in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
-        return self._learned_obs(obs)
+        return self._learned_obs(obs, self.vec.state())
 
     def _network_options(self) -> list[tuple[dict[str, Any], NDArray[np.bool_]]]:
         """Group the pending options by network; the sub-envs of a network must agree."""
@@ -183,14 +196,23 @@ class SyncSB3VecEnv(VecEnv):
                     "t": float(t_end[b]),
                 }
                 if done[b]:
-                    info["terminal_observation"] = infos["final_obs"][b, i].copy()
+                    final = infos["final_obs"][b, i]
+                    if self.critic_state:
+                        final = np.concatenate([final, infos["final_state"][b]])
+                    info["terminal_observation"] = final.copy()
                     self.reset_infos[b * k + j] = {"t": 0.0}
                 out_infos.append(info)
-        return self._learned_obs(obs), rewards, dones, out_infos
+        return self._learned_obs(obs, self.vec.state()), rewards, dones, out_infos
 
-    def _learned_obs(self, obs: FloatArray) -> FloatArray:
-        """(B, m, dim) -> (B · k, dim), in sub-env order."""
-        return obs[:, list(self.learned)].reshape(self.num_envs, -1).copy()
+    def _learned_obs(self, obs: FloatArray, state: FloatArray) -> FloatArray:
+        """(B, m, dim) -> (B · k, dim), in sub-env order; with ``critic_state`` each row is
+        followed by its network's state (B, state_dim)."""
+        learned = obs[:, list(self.learned)]
+        if self.critic_state:
+            k = len(self.learned)
+            shared = np.broadcast_to(state[:, None, :], (self.num_networks, k, state.shape[-1]))
+            learned = np.concatenate([learned, shared], axis=-1)
+        return learned.reshape(self.num_envs, -1).copy()
 
     def close(self) -> None:
         self.vec.close()

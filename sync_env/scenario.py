@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from sync_env.channel import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.graph import Graph, paper_graph
 from sync_env.leader import LeaderTrajectory, PaperLeader
+from sync_env.reward import Reward
 from sync_env.perturbations import Disturbance, ModelMismatch, ViscousFriction, check_disturbances
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkParams
 from sync_env.topology import TopologySchedule
@@ -39,22 +40,6 @@ def _finite_nonneg(owner: str, name: str, value: float) -> None:
         raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
     if value < 0:
         raise ValueError(f"{owner}.{name} must be >= 0, got {value}")
-
-
-@dataclass(frozen=True)
-class RewardWeights:
-    """Per-agent reward r_i = −(tracking·‖q_i − q0‖² + sync·Σ_j a_ij ‖q_i − q_j‖² + effort·‖τ_i‖²).
-
-    Units: tracking and sync in 1/rad², effort in 1/(N·m)².
-    """
-
-    tracking: float = 1.0
-    sync: float = 0.5
-    effort: float = 1e-4
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            _finite_nonneg("RewardWeights", f.name, getattr(self, f.name))
 
 
 @dataclass(frozen=True)
@@ -166,10 +151,13 @@ class Scenario:
         horizon: episode length, s; episodes are truncated after round(horizon / dt) steps.
         torque_limit: |τ| bound per joint, N·m; actions beyond it are clipped and the
             clip is reported in ``info``. ``None``: unlimited.
-        reward: reward weights.
+        reward: the reward's shape, weights, scales and discount (:class:`sync_env.reward.Reward`).
         broadcast: what the leader broadcasts and to whom.
         speed_bound: |q̇| above this (rad/s), or a non-finite state, ends the episode
             as a divergence (termination).
+        learning_features: append fixed-scale features to each observation, computed
+            from the agent's own observation (sin/cos q_i, its consensus error ξ_i and
+            rate, its leader error; :mod:`sync_env.observation`).
 
     Imperfections, each off by default (with all of them off every run is
     bit-identical to a scenario without them):
@@ -196,9 +184,10 @@ class Scenario:
     substeps: int = 1
     horizon: float = 20.0
     torque_limit: float | None = None
-    reward: RewardWeights = field(default_factory=RewardWeights)
+    reward: Reward = field(default_factory=Reward)
     broadcast: Broadcast = field(default_factory=Broadcast)
     speed_bound: float = 100.0
+    learning_features: bool = False
     noise: MeasurementNoise = field(default_factory=MeasurementNoise)
     delay: CommDelay = field(default_factory=CommDelay)
     loss: PacketLoss = field(default_factory=PacketLoss)
@@ -254,8 +243,10 @@ class Scenario:
             raise ValueError(
                 f"Scenario.speed_bound must be a finite number > 0 rad/s, got {self.speed_bound!r}"
             )
+        if not isinstance(self.learning_features, bool):
+            raise TypeError(f"Scenario.learning_features must be True or False, got {self.learning_features!r}")
         for name, cls in (
-            ("reward", RewardWeights),
+            ("reward", Reward),
             ("broadcast", Broadcast),
             ("initial", InitialState),
             ("noise", MeasurementNoise),
@@ -266,6 +257,11 @@ class Scenario:
         ):
             if not isinstance(getattr(self, name), cls):
                 raise TypeError(f"Scenario.{name} must be a {cls.__name__}")
+        if self.reward.effort_scale is None and self.torque_limit is None:
+            raise ValueError(
+                "Scenario.reward.effort_scale must be given (N·m) when torque_limit is None: "
+                "the effort term is scaled by the torque limit by default"
+            )
         self._check_imperfections()
 
     def _check_imperfections(self) -> None:
@@ -287,6 +283,13 @@ class Scenario:
     @property
     def n_dof(self) -> int:
         return self.model.n_dof
+
+    @property
+    def effort_scale(self) -> float:
+        """τ_s of the reward's effort term, N·m: ``reward.effort_scale`` or the torque limit."""
+        scale = self.reward.effort_scale if self.reward.effort_scale is not None else self.torque_limit
+        assert scale is not None  # checked in __post_init__
+        return float(scale)
 
     @property
     def max_steps(self) -> int:
@@ -364,8 +367,9 @@ def rl() -> Scenario:
         substeps=10,  # physics at 1 kHz, the paper's integration step
         horizon=10.0,  # 1000 decisions; covers 1.6 periods (2π s) of the leader
         torque_limit=50.0,  # ~2x the largest static gravity torque (23.9 N·m at joint 1)
-        reward=RewardWeights(tracking=1.0, sync=0.5, effort=1e-4),  # 50 N·m costs 0.25, like 0.5 rad
+        reward=Reward(),  # bounded log shape; effort beyond gravity, scaled by the 50 N·m limit
         speed_bound=50.0,  # 5x the fastest the laws drive the arms; beyond it is a runaway
+        learning_features=True,  # ξ_i, ξ̇_i, e_i at fixed scales: what a network learns from
     )
 
 
