@@ -319,7 +319,9 @@ def bench_stages(plan: Plan) -> list[Row]:
             # clip, RK4 and the divergence check (one fused kernel on the plain arm)
             "advance": lambda core=core, tau=tau: core._advance(tau),
             "leader": lambda core=core: core.leader(),
-            "rewards": lambda core=core, tau=tau, q0=leader[0]: core._rewards(q0, tau, core.nbr_weight),
+            "rewards": lambda core=core, tau=tau, q0=leader[0], alive=np.zeros(core.num_envs, bool): (
+                core._rewards(core.q, q0, tau, core.nbr_weight, alive)
+            ),
             "observations": lambda core=core, leader=leader, graph=graph: core._observe(leader, graph),
         }
         t = time_alternating(fns, plan.repeats, plan.budget)

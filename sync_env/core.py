@@ -395,6 +395,8 @@ class SyncCore:
         torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad."""
         spec = self.scenario.reward
         static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
+        if diverged.any():  # a poked, non-finite start state: charge the whole torque
+            static_load = np.where(np.isfinite(static_load), static_load, 0.0)
         terms = reward_terms(
             spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale
         )

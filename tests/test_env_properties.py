@@ -12,6 +12,7 @@ from hypothesis.extra import numpy as hnp
 
 import sync_env
 from sync_env import SyncParallelEnv
+from sync_env.reward import REWARD_TERMS
 
 AGENTS = ["follower_1", "follower_2", "follower_3"]
 RL_LIMIT = 50.0  # N·m, the "rl" preset's torque limit
@@ -268,10 +269,46 @@ def test_core_rejects_bad_torque_batches_before_touching_state() -> None:
 # ----------------------------------------------------------------------------- rewards
 
 
+def _log_cost(x: float, w) -> float:
+    """The log shape's c(x), written out independently of sync_env.reward."""
+    return min(1.0, np.log(1 + (x / w.error_floor) ** 2) / np.log(1 + (w.error_ceiling / w.error_floor) ** 2))
+
+
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 1000), torques=in_range)
 def test_reward_terms_sum_exactly_to_the_reward(seed: int, torques: np.ndarray) -> None:
     env = sync_env.parallel_env("rl")
+    env.reset(seed=seed)
+    w = env.scenario.reward
+    A = env.scenario.graph.adjacency
+    total_weight = w.tracking + w.sync + w.effort
+    model, params = env.scenario.model, env.core.plant_params
+    for tau in torques:
+        q_before = env.core.q[0].copy()
+        _, rewards, _, _, infos = env.step(as_actions(tau))
+        q, q0 = env.core.q[0], env.core.leader()[0][0]
+        for i, agent in enumerate(AGENTS):
+            terms = infos[agent]["reward_terms"]
+            assert list(terms) == list(REWARD_TERMS)
+            assert sum(terms.values()) == rewards[agent]  # exactly, in the documented order
+            assert all(v <= 0 for v in terms.values()) and -1.0 <= rewards[agent] <= 0.0
+            # each term against its definition, from the true state
+            track = np.linalg.norm(q[i] - q0)
+            dist = np.sqrt(sum(A[i, j] * np.sum((q[i] - q[j]) ** 2) for j in range(3)) / A[i].sum())
+            excess = tau[i].astype(float) - model.gravity(q_before[i], params[i])
+            effort = min(1.0, np.sum(excess**2) / (2 * RL_LIMIT**2))
+            assert terms["tracking"] == pytest.approx(
+                -w.tracking / total_weight * _log_cost(track, w), rel=1e-12
+            )
+            assert terms["sync"] == pytest.approx(-w.sync / total_weight * _log_cost(dist, w), rel=1e-12)
+            assert terms["effort"] == pytest.approx(-w.effort / total_weight * effort, rel=1e-12)
+            assert terms["divergence"] == 0.0
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 1000), torques=in_range)
+def test_quadratic_reward_is_round_ones_formula(seed: int, torques: np.ndarray) -> None:
+    env = sync_env.parallel_env("rl", reward={"shape": "quadratic", "effort": 1e-4})
     env.reset(seed=seed)
     w = env.scenario.reward
     A = env.scenario.graph.adjacency
@@ -280,23 +317,39 @@ def test_reward_terms_sum_exactly_to_the_reward(seed: int, torques: np.ndarray) 
         q, q0 = env.core.q[0], env.core.leader()[0][0]
         for i, agent in enumerate(AGENTS):
             terms = infos[agent]["reward_terms"]
-            assert list(terms) == ["tracking", "sync", "effort"]
-            assert sum(terms.values()) == rewards[agent]  # exactly, in the documented order
-            assert all(v <= 0 for v in terms.values())
-            # each term against its definition, from the true state
+            assert sum(terms.values()) == rewards[agent]
             sync = sum(A[i, j] * np.sum((q[i] - q[j]) ** 2) for j in range(3))
+            applied = np.clip(tau[i].astype(float), -RL_LIMIT, RL_LIMIT)
             assert terms["tracking"] == pytest.approx(-w.tracking * np.sum((q[i] - q0) ** 2), rel=1e-12)
             assert terms["sync"] == pytest.approx(-w.sync * sync, rel=1e-12)
-            assert terms["effort"] == pytest.approx(-w.effort * np.sum(tau[i].astype(float) ** 2), rel=1e-12)
+            assert terms["effort"] == pytest.approx(-w.effort * np.sum(applied**2), rel=1e-12)
+
+
+def test_holding_an_arm_up_costs_no_effort() -> None:
+    """τ = g(q) exactly (the static load) is charged nothing; any other torque is."""
+    env = sync_env.parallel_env("rl", obs_dtype="float64")
+    env.reset(seed=0)
+    g = env.scenario.model.gravity(env.core.q[0], env.core.plant_params)
+    _, _, _, _, infos = env.step(as_actions(g))
+    assert all(infos[a]["reward_terms"]["effort"] == 0.0 for a in AGENTS)
+    env.reset(seed=0)
+    _, _, _, _, infos = env.step(as_actions(g + 1.0))
+    assert all(infos[a]["reward_terms"]["effort"] < 0.0 for a in AGENTS)
 
 
 def test_effort_is_charged_on_the_applied_torque() -> None:
-    env = sync_env.parallel_env("rl")
-    env.reset(seed=0)
-    _, _, _, _, infos = env.step(as_actions(np.full((3, 2), 1e4, np.float32)))
-    expected = -env.scenario.reward.effort * 2 * RL_LIMIT**2
+    """A command beyond the limit costs what the clipped torque costs, at most the full
+    effort weight."""
+    w = sync_env.make_scenario("rl").reward
+    results = []
+    for command in (1e4, RL_LIMIT):
+        env = sync_env.parallel_env("rl")
+        env.reset(seed=0)
+        results.append(env.step(as_actions(np.full((3, 2), command, np.float32)))[4])
     for agent in AGENTS:
-        assert infos[agent]["reward_terms"]["effort"] == pytest.approx(expected, rel=1e-15)
+        effort = results[0][agent]["reward_terms"]["effort"]
+        assert effort == results[1][agent]["reward_terms"]["effort"]
+        assert -w.effort / (w.tracking + w.sync + w.effort) <= effort < 0
 
 
 # ----------------------------------------------------------------------------- divergence
@@ -324,6 +377,10 @@ def test_divergence_terminates_cleanly(preset: str, poke) -> None:
         assert infos[agent]["diverged"] is True and infos[agent]["obs_clipped"] is True
         assert np.all(np.isfinite(obs[agent])) and env.observation_space(agent).contains(obs[agent])
         assert np.isfinite(rewards[agent]) and np.isfinite(sum(infos[agent]["reward_terms"].values()))
+        # the divergence charge: one worst step more than the worst continuation
+        steps_left = env.scenario.max_steps - 1
+        charge = -(max(steps_left, 1 / (1 - env.scenario.reward.discount)) + 1)
+        assert infos[agent]["reward_terms"]["divergence"] == pytest.approx(charge, rel=1e-12)
     assert np.all(np.isfinite(env.state()))
     with pytest.raises(RuntimeError, match="call reset"):
         env.step(as_actions(np.zeros((3, 2), np.float32)))

@@ -27,6 +27,7 @@ def rollout(q: np.ndarray, q0: np.ndarray, tau: np.ndarray | None = None, dt: fl
         clipped=kw.get("clipped", np.zeros((K1 - 1, B, 3), dtype=bool)),
         signals={},
         diverged_at=np.full(B, np.nan),
+        returns=np.zeros((B, 3)),
         dt=dt,
     )
 

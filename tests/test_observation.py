@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sync_env import ObservationLayout, graph
-from sync_env.observation import LEADER_MASK_FIELDS
+from sync_env.observation import FEATURE_FIELDS, LEADER_MASK_FIELDS, symlog, write_features
 
 FIELDS = (
     "own_q",
@@ -99,6 +99,9 @@ GRAPHS = {
 }
 
 
+NEIGHBOUR_FEATURES = ("feat_xi", "feat_xi_log", "feat_xi_rate", "feat_xi_rate_log")
+
+
 @pytest.mark.parametrize("name", sorted(GRAPHS))
 def test_non_neighbour_perturbation_changes_nothing(make_env, rng, name: str) -> None:
     g = GRAPHS[name]
@@ -124,6 +127,9 @@ def test_non_neighbour_perturbation_changes_nothing(make_env, rng, name: str) ->
                 for field in ("nbr_q", "nbr_qd"):
                     sl = env.layout.slice(field)
                     allowed |= set(range(sl.start + 2 * k, sl.start + 2 * k + 2))
+                for field in NEIGHBOUR_FEATURES:  # ξ_i and ξ̇_i sum over i's neighbours
+                    sl = env.layout.slice(field)
+                    allowed |= set(range(sl.start, sl.stop))
                 assert set(changed) <= allowed  # only neighbour j's slot moved
                 checked_nbr += 1
             else:
@@ -192,3 +198,56 @@ def test_broadcast_switches(make_env, broadcast: dict, expected: dict) -> None:
             np.testing.assert_array_equal(env.layout.get(obs[agent], field), leader[field] if on else 0.0)
         spec = env.agent_specs[agent]
         assert spec.receives == {f for f in LEADER_MASK_FIELDS if expected[f][i]}
+
+
+# ----------------------------------------------------------------------------- learning features
+
+
+@pytest.mark.parametrize("name", sorted(GRAPHS))
+def test_learning_features_are_the_consensus_errors_of_the_true_state(make_env, rng, name: str) -> None:
+    """ξ_i = Σ_j a_ij (q_i − q_j) + b_i (q_i − q0) and its rate, e_i where q0 is received,
+    against the graph's A and b and the true state (float64 observations)."""
+    g = GRAPHS[name]
+    env = make_env("rl", graph=g, obs_dtype="float64")
+    assert env.layout.features
+    env.reset(seed=2)
+    for _ in range(5):
+        obs, *_ = env.step({a: rng.uniform(-20, 20, 2) for a in env.agents})
+    core = env.core
+    q, qd = core.q[0], core.qd[0]
+    q0, qd0, qdd0 = (x[0] for x in core.leader())
+    A, b = g.adjacency, g.pinning
+    layout = env.layout
+    for i, agent in enumerate(env.possible_agents):
+        o = obs[agent]
+        xi = sum(A[i, j] * (q[i] - q[j]) for j in range(g.num_followers)) + b[i] * (q[i] - q0)
+        xi_rate = sum(A[i, j] * (qd[i] - qd[j]) for j in range(g.num_followers)) + b[i] * (qd[i] - qd0)
+        np.testing.assert_allclose(layout.get(o, "feat_xi"), xi, atol=1e-12)
+        np.testing.assert_allclose(layout.get(o, "feat_xi_rate") * 10.0, xi_rate, atol=1e-12)
+        np.testing.assert_allclose(layout.get(o, "feat_e"), (q[i] - q0) if b[i] > 0 else 0.0, atol=1e-12)
+        np.testing.assert_allclose(layout.get(o, "feat_sin_q"), np.sin(q[i]), atol=1e-15)
+        np.testing.assert_allclose(layout.get(o, "feat_leader_qdd") * 10.0, qdd0, atol=1e-12)
+        # symlog is odd, monotone and ±1 at its ceiling
+        log = layout.get(o, "feat_xi_log")
+        assert np.all(np.sign(log) == np.sign(xi)) and np.all(np.abs(log) <= 1.0 + 1e-12)
+
+
+def test_learning_features_are_computed_from_the_agents_own_observation(make_env, rng) -> None:
+    """Zero every feature entry and recompute them from the rest of the row: the same
+    values, so no feature carries anything the agent does not observe."""
+    env = make_env("rl", obs_dtype="float64", noise={"own_q": 1e-3, "nbr_q": 1e-3, "nbr_qd": 1e-2})
+    env.reset(seed=0)
+    for _ in range(3):
+        obs, *_ = env.step({a: rng.uniform(-20, 20, 2) for a in env.agents})
+    batch = np.stack([obs[a] for a in env.possible_agents])[None]
+    stripped = batch.copy()
+    for name in FEATURE_FIELDS:
+        stripped[..., env.layout.slice(name)] = 0.0
+    np.testing.assert_array_equal(write_features(env.layout, stripped), batch)
+
+
+@pytest.mark.parametrize("value", [1e-4, 1e-3, 1e-2, 0.1])
+def test_symlog_resolves_every_decade(value: float) -> None:
+    """Each decade of error below the ceiling moves the feature by a visible step."""
+    lo, hi = symlog(np.array([value, 10 * value]), 1e-4, np.pi)
+    assert 0 < lo < hi <= 1 and hi - lo > 0.009

@@ -74,12 +74,13 @@ def test_state_is_the_global_state(make_env, actions_for, rng, preset: str) -> N
     for _ in range(3):
         env.step(actions_for(env, rng, fraction=0.01))
     s = env.state()
-    assert s.shape == env.state_space.shape and s.dtype == np.float64
+    assert s.shape == env.state_space.shape and s.dtype == env.observation_space("follower_1").dtype
+    assert np.all(np.isfinite(env.state_space.low)) and np.all(np.isfinite(env.state_space.high))
     assert env.state_space.contains(s)
     core, m, n = env.core, env.core.m, env.core.n
     q0, qd0, qdd0 = core.leader()
     expected = np.concatenate([core.q[0].ravel(), core.qd[0].ravel(), q0[0], qd0[0], qdd0[0], core.t])
-    np.testing.assert_array_equal(s, expected)
+    np.testing.assert_array_equal(s, expected.astype(s.dtype))
     assert s[-1] == pytest.approx(3 * env.scenario.dt)
     assert s.size == 2 * m * n + 3 * n + 1
 

@@ -211,16 +211,18 @@ def test_ppo_on_the_adapter_is_reproducible_with_a_fixed_seed() -> None:
 # ----------------------------------------------------------------------------- training CLI
 
 
-# A short run on an easy setting: half-second episodes in which the untrained policy
-# (torques ≈ 0) lets the arms fall under gravity, so pushing against gravity pays at
-# once. Seeds 0, 1, 2 improved the evaluation return by 53%, 53% and 32% at this
-# budget; the test requires 25%.
+# A short run on a setting where learning pays at once: a residual (bound 10 N·m) on the
+# backstepping law whose model is 30% too light, 2 s episodes. The untrained network
+# (fresh observation statistics) is far off; at this budget seeds 0, 1 and 2 improved
+# the evaluation return by 19%, 18% and 18% (to about the law's own return); the test
+# requires 10%.
 EASY = [
-    "--mode", "plain", "--horizon", "0.5", "--total-timesteps", "60000", "--num-envs", "8",
+    "--mode", "residual", "--residual-scale", "10", "--mass-mismatch", "0.3", "--gae-lambda", "1.0",
+    "--horizon", "2", "--total-timesteps", "60000", "--num-envs", "8",
     "--n-steps", "50", "--batch-size", "600", "--n-epochs", "10", "--checkpoint-every", "30000",
 ]  # fmt: skip
 EVAL_SEEDS = (100, 101, 102)
-MARGIN = 0.25  # the trained policy's return must beat the untrained one's by 25%
+MARGIN = 0.10  # the trained policy's return must beat the untrained one's by 10%
 
 
 def episode_return(policy, scenario, seeds) -> float:  # type: ignore[no-untyped-def]
@@ -261,7 +263,7 @@ def test_short_training_improves_the_return_on_the_evaluation_seeds(trained_run:
 
 def test_run_folder_holds_config_checkpoints_logs_and_budget(trained_run: Path) -> None:
     info = json.loads((trained_run / "model.json").read_text())
-    assert info["train_config"]["horizon"] == 0.5 and info["train_config"]["mode"] == "plain"
+    assert info["train_config"]["horizon"] == 2.0 and info["train_config"]["mode"] == "residual"
     assert info["timesteps"] >= 60000 and info["wall_clock_s"] > 0
     assert info["throughput_steps_per_s"] == pytest.approx(info["timesteps"] / info["wall_clock_s"], rel=0.01)
     assert any((trained_run / "tb").rglob("events.out.tfevents*"))
@@ -286,7 +288,7 @@ def test_model_save_load_round_trip(tmp_path: Path) -> None:
     expected, _ = model.predict(env.normalize_obs(obs.reshape(9, -1).astype(np.float32)), deterministic=True)
     np.testing.assert_array_equal(loaded.predict(obs), expected.reshape(3, 3, 2))
     law = make_law("backstepping", specs, "rl")
-    correction = 10.0 * expected.astype(np.float64).reshape(3, 3, 2)
+    correction = cfg.residual_scale * expected.astype(np.float64).reshape(3, 3, 2)
     np.testing.assert_allclose(loaded(obs), law(obs) + correction, rtol=0, atol=1e-12)
     assert loaded.mode == "residual" and loaded.config()["train_config"]["mode"] == "residual"
 
@@ -373,7 +375,7 @@ def test_evaluate_cli_compares_laws_models_and_a_mixed_team(trained_run: Path, t
     results = json.loads((out / "results.json").read_text())
     assert list(results["policies"]) == ["backstepping", "ppo", "team"]
     assert len(results["policies"]["team"]["per_seed"]["rms_tracking"]) == 2
-    assert results["policies"]["ppo"]["training"]["timesteps"] >= 60000
+    assert results["policies"]["ppo"]["training"][0]["timesteps"] >= 60000
     table = (out / "table.md").read_text()
     assert "RMS tracking (rad)" in table and "| ppo |" in table
     assert (out / "errors.png").stat().st_size > 0

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import sync_env
-from sync_env import InitialState, RewardWeights, Scenario, TwoLinkParams, graph, make_scenario
+from sync_env import InitialState, Reward, Scenario, TwoLinkParams, graph, make_scenario
 from sync_env.graph import Graph
 from sync_env.leader import PointToPointLeader, SinusoidLeader
 
@@ -181,11 +181,19 @@ def test_paper_graph_matches_design() -> None:
         ({"dt": True}, ValueError, r"dt must be a positive number"),
         ({"speed_bound": -1.0}, ValueError, r"speed_bound must be a finite number > 0 rad/s"),
         ({"bogus": 1}, TypeError, r"unknown Scenario option\(s\) \['bogus'\]; valid options are"),
-        ({"reward": {"bogus": 1}}, TypeError, r"unknown RewardWeights option\(s\) \['bogus'\]"),
+        ({"reward": {"bogus": 1}}, TypeError, r"unknown Reward option\(s\) \['bogus'\]"),
+        ({"reward": {"shape": "cubic"}}, ValueError, r"Reward.shape must be 'log' or 'quadratic'"),
+        ({"reward": {"discount": 1.0}}, ValueError, r"Reward.discount must be in \(0, 1\)"),
+        ({"reward": {"error_floor": 0.0}}, ValueError, r"Reward.error_floor must be > 0"),
+        ({"reward": {"error_ceiling": 1e-6}}, ValueError, r"Reward.error_ceiling must be > 1e-05"),
+        ({"reward": {"effort_scale": -1.0}}, ValueError, r"Reward.effort_scale must be > 0"),
+        ({"reward": {"tracking": 0.0, "sync": 0.0, "effort": 0.0}}, ValueError, r"at least one of"),
+        ({"torque_limit": None}, ValueError, r"reward.effort_scale must be given \(N·m\) when torque_limit"),
+        ({"learning_features": 1}, TypeError, r"learning_features must be True or False"),
         ({"initial": {"spread": 1.0}}, TypeError, r"unknown InitialState option\(s\) \['spread'\]"),
         ({"broadcast": {"velocity": 1}}, TypeError, r"Broadcast.velocity must be True or False"),
         ({"broadcast": {"position": "some"}}, ValueError, r"'pinned', 'all' or 'none'"),
-        ({"reward": {"sync": -1.0}}, ValueError, r"RewardWeights.sync must be >= 0"),
+        ({"reward": {"sync": -1.0}}, ValueError, r"Reward.sync must be >= 0"),
         ({"initial": {"q_spread": -0.1}}, ValueError, r"InitialState.q_spread must be >= 0"),
         (
             {"initial": InitialState(q=np.zeros((4, 2)))},
@@ -227,7 +235,7 @@ def test_unknown_preset_and_bad_types() -> None:
 def test_overrides_replace_only_what_they_name() -> None:
     base = make_scenario("rl")
     sc = make_scenario("rl", reward={"effort": 0.0}, graph=graph.ring(3), initial={"q_spread": 0.1})
-    assert sc.reward == RewardWeights(tracking=base.reward.tracking, sync=base.reward.sync, effort=0.0)
+    assert sc.reward == Reward(tracking=base.reward.tracking, sync=base.reward.sync, effort=0.0)
     assert sc.initial.q_spread == 0.1 and sc.initial.qd_spread == base.initial.qd_spread
     assert sc.graph == graph.ring(3) and sc.dt == base.dt
     assert make_scenario(sc) is sc
