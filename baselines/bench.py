@@ -312,6 +312,7 @@ def bench_stages(plan: Plan) -> list[Row]:
         # arithmetic does not depend on the values
         tau = np.zeros((B, core.m, core.n))
         leader, graph = core.leader(), core._graph_now()
+        alive = np.zeros(B, dtype=bool)  # no env diverges in the timed calls
         fns = {
             # the step counter is rewound so that the leader stays in its table
             "whole step": lambda core=core, tau=tau: (core.steps.fill(0), core.step(tau)),
@@ -319,8 +320,8 @@ def bench_stages(plan: Plan) -> list[Row]:
             # clip, RK4 and the divergence check (one fused kernel on the plain arm)
             "advance": lambda core=core, tau=tau: core._advance(tau),
             "leader": lambda core=core: core.leader(),
-            "rewards": lambda core=core, tau=tau, q0=leader[0], alive=np.zeros(core.num_envs, bool): (
-                core._rewards(core.q, q0, tau, core.nbr_weight, alive)
+            "rewards": lambda core=core, tau=tau, q0=leader[0], alive=alive: core._rewards(
+                core.q, q0, tau, core.nbr_weight, alive
             ),
             "observations": lambda core=core, leader=leader, graph=graph: core._observe(leader, graph),
         }

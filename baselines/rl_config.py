@@ -17,6 +17,7 @@ from sync_env.scenario import PRESETS
 Algorithm = Literal["PPO", "SAC"]
 Mode = Literal["plain", "residual"]
 Critic = Literal["local", "central"]
+Schedule = Literal["constant", "linear"]
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,9 @@ class TrainConfig:
     num_envs: int = 8
     """Networks simulated in parallel; SB3 sees num_envs × (learned followers) sub-envs."""
     learning_rate: float = 3e-4
-    """Adam learning rate (PPO and SAC)."""
+    """Adam learning rate (PPO and SAC); the initial one under a "linear" schedule."""
+    lr_schedule: Schedule = "constant"
+    """Learning rate over training: "constant", or "linear" decay to 0 at total_timesteps."""
     gamma: float = 0.99
     """Discount per 10 ms step (about 1 s); also the env's reward.discount (divergence charge)."""
     net_arch: tuple[int, ...] = (64, 64)
@@ -93,6 +96,8 @@ class TrainConfig:
             raise ValueError(f"scenario must be a preset, one of {sorted(PRESETS)}; got {self.scenario!r}")
         if self.mode not in ("plain", "residual"):
             raise ValueError(f"mode must be 'plain' or 'residual', got {self.mode!r}")
+        if self.lr_schedule not in ("constant", "linear"):
+            raise ValueError(f"lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
         if self.critic not in ("local", "central"):
             raise ValueError(f"critic must be 'local' or 'central', got {self.critic!r}")
         if self.critic == "central" and self.algorithm != "PPO":
@@ -125,7 +130,9 @@ class TrainConfig:
             if not 0 < value <= 1:
                 raise ValueError(f"{name} must be in (0, 1], got {value!r}")
         if not 0 < self.gamma < 1:
-            raise ValueError(f"gamma must be in (0, 1) (the env's divergence charge is 1/(1 - gamma)), got {self.gamma!r}")
+            raise ValueError(
+                f"gamma must be in (0, 1) (the env's divergence charge is 1/(1 - gamma)), got {self.gamma!r}"
+            )
         if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
             raise ValueError(f"horizon must be a positive number of seconds or None, got {self.horizon!r}")
         if not (math.isfinite(self.mass_mismatch) and self.mass_mismatch > -1):

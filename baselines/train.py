@@ -91,7 +91,9 @@ def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
 def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
     policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init}
     common = {
-        "learning_rate": cfg.learning_rate,
+        "learning_rate": cfg.learning_rate
+        if cfg.lr_schedule == "constant"
+        else LinearDecay(cfg.learning_rate),
         "gamma": cfg.gamma,
         "seed": cfg.seed,
         "device": "cpu",
@@ -131,6 +133,16 @@ def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
         policy_kwargs=policy_kwargs,
         **common,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class LinearDecay:
+    """SB3 learning-rate schedule: ``initial`` × the fraction of training remaining."""
+
+    initial: float
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.initial * progress_remaining
 
 
 # ----------------------------------------------------------------------------- saving

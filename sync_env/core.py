@@ -389,7 +389,12 @@ class SyncCore:
         return q, qd
 
     def _rewards(
-        self, q_applied: FloatArray, q0: FloatArray, applied: FloatArray, weight: FloatArray, diverged: BoolArray
+        self,
+        q_applied: FloatArray,
+        q0: FloatArray,
+        applied: FloatArray,
+        weight: FloatArray,
+        diverged: BoolArray,
     ) -> tuple[dict[str, FloatArray], FloatArray]:
         """(reward terms, each (B, m), and their total (B, m)) at the current state, for the
         torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad."""

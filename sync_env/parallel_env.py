@@ -86,17 +86,28 @@ class SyncParallelEnv(ParallelEnv):
     leave it); l̄0, l̄1, l̄2 are the leader's extremes over the episode (+1%);
     w̄ = max(a_ij, b_i). Missing data (padding, a leader signal not received) is 0.
 
+    With ``learning_features=True`` (the ``rl`` preset) eleven fixed-scale fields of n
+    entries follow, computed from the fields above (sin/cos q_i, q̇_i/10, the consensus
+    error ξ_i and its rate, linear and log-scaled, e_i = q_i − q0 where q0 is received,
+    q̇0/10, q̈0/10); see :mod:`sync_env.observation` for the table and bounds.
+
     ## Rewards
-    Per agent, r_i = tracking + sync + effort, each term ≤ 0:
+    Per agent (``reward``: :class:`sync_env.reward.Reward`, default shape ``"log"``), with
+    c(x) = min(1, log(1 + (x/ε)²)/log(1 + (E/ε)²)), ε = 1e-5 rad, E = π rad:
 
-    | term     | value                              |
-    |----------|------------------------------------|
-    | tracking | −w_t ‖q_i − q0‖²                   |
-    | sync     | −w_s Σ_j a_ij ‖q_i − q_j‖²         |
-    | effort   | −w_e ‖τ_i‖² (applied torque)        |
+    | term       | value (W = w_t + w_s + w_e)                                       |
+    |------------|-------------------------------------------------------------------|
+    | tracking   | −(w_t/W) c(‖q_i − q0‖)                                            |
+    | sync       | −(w_s/W) c(√(Σ_j a_ij ‖q_i − q_j‖² / Σ_j a_ij))                    |
+    | effort     | −(w_e/W) min(1, ‖τ_i − g_i(q_i)‖² / (n τ_s²)), τ_s = torque limit  |
+    | divergence | −(max(steps left, 1/(1 − γ)) + 1) on the diverging step, else 0   |
 
-    The weights are ``reward`` (``RewardWeights``). ``info["reward_terms"]`` holds the
-    three terms; they sum exactly to the reward.
+    Weights (w_t, w_s, w_e) = (1, 0.5, 0.1); γ = ``reward.discount`` = 0.99. Without the
+    divergence term each step's reward is in [−1, 0]; holding an arm up against gravity
+    (τ = g(q)) costs nothing, and diverging is worse than any continuation.
+    ``info["reward_terms"]`` holds the four terms; they sum exactly to the reward.
+    ``reward={"shape": "quadratic"}`` gives round one's −(w_t‖q_i − q0‖² + w_s Σ_j
+    a_ij‖q_i − q_j‖² + w_e‖τ_i‖²), for comparison.
 
     ## Starting state
     ``initial`` (``InitialState``): fixed joint angles and velocities, or a seeded

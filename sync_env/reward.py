@@ -33,7 +33,6 @@ continuation, for every client, with no wrapper.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal

@@ -112,7 +112,9 @@ class SyncSB3VecEnv(VecEnv):
         if self.critic_state:
             state = self.vec.state_space
             space = gym.spaces.Box(
-                np.concatenate([space.low, state.low]), np.concatenate([space.high, state.high]), dtype=space.dtype
+                np.concatenate([space.low, state.low]),
+                np.concatenate([space.high, state.high]),
+                dtype=space.dtype,
             )
         super().__init__(B * k, space, learned_action_space(n))
 

@@ -20,8 +20,8 @@ from numpy.typing import ArrayLike, NDArray
 from sync_env.channel import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.graph import Graph, paper_graph
 from sync_env.leader import LeaderTrajectory, PaperLeader
-from sync_env.reward import Reward
 from sync_env.perturbations import Disturbance, ModelMismatch, ViscousFriction, check_disturbances
+from sync_env.reward import Reward
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkParams
 from sync_env.topology import TopologySchedule
 
@@ -244,7 +244,9 @@ class Scenario:
                 f"Scenario.speed_bound must be a finite number > 0 rad/s, got {self.speed_bound!r}"
             )
         if not isinstance(self.learning_features, bool):
-            raise TypeError(f"Scenario.learning_features must be True or False, got {self.learning_features!r}")
+            raise TypeError(
+                f"Scenario.learning_features must be True or False, got {self.learning_features!r}"
+            )
         for name, cls in (
             ("reward", Reward),
             ("broadcast", Broadcast),

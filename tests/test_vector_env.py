@@ -62,7 +62,9 @@ def _scenarios() -> dict[str, Any]:
         "random_graph": make_scenario("rl", graph=graph.random_connected(30, seed=1, average_degree=6.0)),
         "mismatch": make_scenario("rl", mismatch={"mass": 0.2, "length": 0.1, "random": True}),
         "topology": make_scenario("rl", topology=topo),
-        "friction_unlimited": make_scenario("rl", friction={"coefficient": (0.3, 0.2)}, torque_limit=None, reward={"effort_scale": 50.0}),
+        "friction_unlimited": make_scenario(
+            "rl", friction={"coefficient": (0.3, 0.2)}, torque_limit=None, reward={"effort_scale": 50.0}
+        ),
         "unlimited": make_scenario("rl", torque_limit=None, reward={"effort_scale": 50.0}),
         "disturbed": make_scenario("rl", disturbances=(StepDisturbance(magnitude=(2.0, -1.0), start=0.05),)),
     }
@@ -258,7 +260,9 @@ def test_each_env_of_a_batch_matches_a_parallel_env_from_its_start(rng: np.rando
 
 
 def test_autoreset_resets_only_the_done_envs_and_keeps_their_final_obs() -> None:
-    scenario = make_scenario("rl", torque_limit=None, reward={"effort_scale": 50.0})  # unlimited: env 1 can be driven to diverge
+    scenario = make_scenario(
+        "rl", torque_limit=None, reward={"effort_scale": 50.0}
+    )  # unlimited: env 1 can be driven to diverge
     auto, manual = SyncVectorEnv(scenario, num_envs=3), SyncVectorEnv(scenario, num_envs=3, autoreset=False)
     auto.reset(seed=1)
     manual.reset(seed=1)

@@ -33,7 +33,11 @@ class LengthLog(BaseCallback):
         buf = self.model.ep_info_buffer
         if buf:
             self.rows.append(
-                (self.num_timesteps, float(np.mean([e["l"] for e in buf])), float(np.mean([e["r"] for e in buf])))
+                (
+                    self.num_timesteps,
+                    float(np.mean([e["l"] for e in buf])),
+                    float(np.mean([e["r"] for e in buf])),
+                )
             )
 
     def _on_step(self) -> bool:
@@ -64,8 +68,11 @@ def main() -> None:
             w.writerow([t, f"{length:.1f}", f"{length / horizon:.3f}", f"{ret:.2f}"])
     os.replace(tmp, args.out)
     t, length, ret = log.rows[-1]
-    print(f"seed {args.seed}: at {t} steps ep_len_mean = {length:.1f} steps ({length / horizon:.1%} of {horizon}), "
-          f"ep_rew_mean = {ret:.1f}; min over training {min(r[1] for r in log.rows) / horizon:.1%}")
+    print(
+        f"seed {args.seed}: at {t} steps ep_len_mean = {length:.1f} steps "
+        f"({length / horizon:.1%} of {horizon}), "
+        f"ep_rew_mean = {ret:.1f}; min over training {min(r[1] for r in log.rows) / horizon:.1%}"
+    )
 
 
 if __name__ == "__main__":
