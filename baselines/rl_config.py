@@ -54,7 +54,7 @@ class TrainConfig:
     """Learning rate over training: "constant", or "linear" decay to 0 at total_timesteps."""
     gamma: float = 0.99
     """Discount per 10 ms step (about 1 s); also the env's reward.discount (divergence charge)."""
-    net_arch: tuple[int, ...] = (64, 64)
+    net_arch: tuple[int, ...] = (128, 128)
     """Hidden layer sizes of the actor and of the critic."""
     log_std_init: float = -1.0
     """Initial log std of the Gaussian policy in the [-1, 1] action box (-1: σ ≈ 0.37)."""

@@ -6,7 +6,8 @@ logs the mean episode length (of the last 100 episodes) during training. Run wit
     python docs/rl/sb3_defaults_check.py --out docs/rl/sb3_defaults_seed0.csv --seed 0
 
 Writes a CSV (timesteps, ep_len_mean in steps, ep_len_mean as a fraction of the
-horizon, ep_rew_mean) and prints the last row.
+horizon, ep_rew_mean) and prints the last row. ``--plot a.csv b.csv ... --out x.png``
+draws the episode-length curves of several runs instead.
 """
 
 from __future__ import annotations
@@ -44,14 +45,43 @@ class LengthLog(BaseCallback):
         return True
 
 
+def plot(csvs: list[Path], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for path in csvs:
+        with open(path) as f:
+            rows = list(csv.DictReader(f))
+        ax.plot(
+            [int(r["timesteps"]) for r in rows],
+            [100 * float(r["ep_len_fraction"]) for r in rows],
+            label=path.stem,
+        )
+    ax.axhline(90, color="k", ls=":", lw=1, label="90% of the horizon")
+    ax.set(xlabel="timesteps (agent-steps)", ylabel="mean episode length (% of horizon)", ylim=(0, 105))
+    ax.set_title("PPO, SB3 defaults, on SyncSB3VecEnv('rl'), default reward")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = out.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    os.replace(tmp, out)
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timesteps", type=int, default=300_000)
+    p.add_argument("--plot", type=Path, nargs="+", help="CSV files to draw into --out (a .png)")
     args = p.parse_args()
     if args.out.exists():
         raise SystemExit(f"{args.out} exists; choose another --out")
+    if args.plot:
+        plot(args.plot, args.out)
+        return
     import torch
 
     torch.set_num_threads(1)
