@@ -293,6 +293,38 @@ def test_model_save_load_round_trip(tmp_path: Path) -> None:
     assert loaded.mode == "residual" and loaded.config()["train_config"]["mode"] == "residual"
 
 
+def test_mappo_actor_reads_only_the_local_observation(tmp_path: Path) -> None:
+    """MAPPO (critic='central'): the adapter appends the network's state to every
+    sub-env's observation; the value function depends on it, the action does not, and
+    the saved model deploys on the local observation alone."""
+    import torch
+
+    cfg = TrainConfig(critic="central", num_envs=2, n_steps=8, batch_size=48, total_timesteps=48)
+    scenario = train_mod.build_scenario(cfg)
+    env = train_mod.build_env(cfg, scenario)
+    local = env.get_attr("layout", [0])[0].dim
+    assert env.observation_space.shape == (local + 2 * 3 * 2 + 3 * 2 + 1,)
+    model = train_mod.build_model(cfg, env, tmp_path / "tb")
+    model.learn(48)
+    obs = env.reset()
+    shifted = obs.copy()
+    shifted[:, local:] += 3.0  # another global state, the same local observations
+    with torch.no_grad():
+        t_obs, t_shifted = (model.policy.obs_to_tensor(x)[0] for x in (obs, shifted))
+        assert torch.equal(
+            model.policy.get_distribution(t_obs).distribution.mean,
+            model.policy.get_distribution(t_shifted).distribution.mean,
+        )
+        assert not torch.equal(model.policy.predict_values(t_obs), model.policy.predict_values(t_shifted))
+    train_mod.save_model_folder(tmp_path / "run", model, {"train_config": cfg.to_dict()})
+    specs = describe_agents(scenario)
+    loaded = LearnedPolicy.load(tmp_path / "run", specs)
+    local_obs = SyncVectorEnv(scenario, num_envs=1).reset(seed=0)[0].astype(np.float64)
+    padded = np.concatenate([local_obs.reshape(3, -1), np.zeros((3, obs.shape[1] - local))], axis=1)
+    expected, _ = model.predict(env.normalize_obs(padded.astype(np.float32)), deterministic=True)
+    np.testing.assert_array_equal(loaded.predict(local_obs), expected.reshape(1, 3, 2))
+
+
 def test_ctrl_c_leaves_a_usable_checkpoint_and_resume_finishes(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     real = train_mod.make_callback
 
@@ -381,6 +413,32 @@ def test_evaluate_cli_compares_laws_models_and_a_mixed_team(trained_run: Path, t
     assert (out / "errors.png").stat().st_size > 0
     assert evaluate_mod.main(argv) == 2  # the results folder is never overwritten
     assert evaluate_mod.main([*argv[:-1], str(tmp_path / "x"), "--policy", "nonsense"]) == 2
+
+
+def test_evaluate_groups_runs_given_one_label_into_mean_and_std_over_runs(tmp_path: Path) -> None:
+    """Two policies under one label are one configuration over two training runs: one
+    row, runs = 2, mean ± std over the runs of each run's seed mean."""
+    out = tmp_path / "eval"
+    argv = [
+        "--scenario", "rl", "--seeds", "0", "1", "--horizon", "0.5", "--out", str(out), "--no-plot",
+        "--policy", "laws=backstepping", "--policy", "laws=pd", "--policy", "backstepping",
+    ]  # fmt: skip
+    assert evaluate_mod.main(argv) == 0
+    results = json.loads((out / "results.json").read_text())
+    per_seed = results["policies"]["laws"]["per_seed"]
+    assert len(per_seed["rms_tracking"]) == 4 and results["policies"]["laws"]["specs"] == [
+        "backstepping",
+        "pd",
+    ]
+    run_means = np.asarray(per_seed["rms_tracking"]).reshape(2, 2).mean(axis=1)
+    row = next(line for line in (out / "table.md").read_text().splitlines() if line.startswith("| laws |"))
+    assert row.split(" | ")[1] == "2"
+    assert row.split(" | ")[2] == f"{run_means.mean():.3g} ± {run_means.std():.2g}"
+    # the return column ranks them as their errors do: backstepping alone beats the mix with PD
+    single = results["policies"]["backstepping"]["per_seed"]
+    assert np.mean(single["return"]) > np.mean(per_seed["return"])
+    same_twice = ["--scenario", "rl", "--out", str(tmp_path / "dup"), "--policy", "a=pd", "--policy", "a=pd"]
+    assert evaluate_mod.main(same_twice) == 2  # one run given twice is not two runs
 
 
 def test_importing_the_env_and_agents_does_not_import_sb3_or_torch() -> None:
