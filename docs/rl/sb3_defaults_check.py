@@ -76,6 +76,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--timesteps", type=int, default=300_000)
     p.add_argument("--plot", type=Path, nargs="+", help="CSV files to draw into --out (a .png)")
+    p.add_argument("--quadratic", action="store_true", help="round one's quadratic reward instead")
     args = p.parse_args()
     if args.out.exists():
         raise SystemExit(f"{args.out} exists; choose another --out")
@@ -85,7 +86,8 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    adapter = SyncSB3VecEnv("rl")
+    quadratic = {"reward": {"shape": "quadratic", "tracking": 1.0, "sync": 0.5, "effort": 1e-4}}
+    adapter = SyncSB3VecEnv("rl", **(quadratic if args.quadratic else {}))
     horizon = adapter.scenario.max_steps
     model = PPO("MlpPolicy", VecMonitor(adapter), seed=args.seed, device="cpu")
     log = LengthLog()
