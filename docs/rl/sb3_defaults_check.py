@@ -62,7 +62,7 @@ def plot(csvs: list[Path], out: Path) -> None:
         )
     ax.axhline(90, color="k", ls=":", lw=1, label="90% of the horizon")
     ax.set(xlabel="timesteps (agent-steps)", ylabel="mean episode length (% of horizon)", ylim=(0, 105))
-    ax.set_title("PPO, SB3 defaults, on SyncSB3VecEnv('rl'), default reward")
+    ax.set_title("PPO with SB3's defaults on SyncSB3VecEnv('rl')")
     ax.legend(fontsize=8)
     fig.tight_layout()
     tmp = out.with_suffix(".tmp.png")
