@@ -26,9 +26,10 @@ from numpy.typing import NDArray
 from sync_env import kernels
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_two_link_arrays, rk4_zoh
-from sync_env.observation import ObservationLayout, build_observations, write_features
+from sync_env.observation import FEATURE_FIELDS, ObservationLayout, build_observations, write_features
 from sync_env.perturbations import FrictionModel, disturbance_torque
 from sync_env.reward import reward_terms, total_reward
+from sync_env.robot import TwoLinkArm
 from sync_env.scenario import Scenario
 from sync_env.topology import Topology
 
@@ -191,20 +192,30 @@ class SyncCore:
         # the fixed graph with a leading env axis of 1, as the kernels take it
         self._graph = (self.nbr_weight[None], self.nbr_mask[None], self.pinning[None], self.leader_mask[None])
         self._requested_backend = backend
+        self._feature_kernel: Any = None
+        self._reward_kernel: Any = None
         self._bind_kernels()
 
     def _bind_kernels(self) -> None:
         """Pick the backend's kernels (again after unpickling: compiled code does not pickle)."""
         self._kernels = select_kernels(self._requested_backend)
+        self._feature_kernel = self._reward_kernel = None
         self.backend = "numpy" if self._kernels is None else "numba"
         if self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
             K = self.nbr_index.shape[1]
             starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
             self._observation_kernel = self._kernels.observations(self.n, K, starts)
+            if self.layout.features:
+                names = (*kernels.FEATURE_INPUTS, *FEATURE_FIELDS)
+                self._feature_kernel = self._kernels.features(
+                    self.n, K, tuple(self.layout.slice(name).start for name in names)
+                )
+            if isinstance(self.model, TwoLinkArm) and self.scenario.reward.shape == "log":
+                self._reward_kernel = self._kernels.rewards(K)
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        for key in ("_kernels", "_observation_kernel"):
+        for key in ("_kernels", "_observation_kernel", "_feature_kernel", "_reward_kernel"):
             state.pop(key, None)
         return state
 
@@ -399,12 +410,24 @@ class SyncCore:
         """(reward terms, each (B, m), and their total (B, m)) at the current state, for the
         torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad."""
         spec = self.scenario.reward
-        static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
-        if diverged.any():  # a poked, non-finite start state: charge the whole torque
-            static_load = np.where(np.isfinite(static_load), static_load, 0.0)
-        terms = reward_terms(
-            spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale
-        )
+        if self._reward_kernel is not None:
+            out = np.empty((4, self.num_envs, self.m))
+            w = weight if weight.ndim == 3 else self._graph[0]
+            params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
+            scale = 1.0 / (spec.tracking + spec.sync + spec.effort)
+            self._reward_kernel(
+                self.q, _plain(q_applied), q0, _plain(applied), _plain(params), self.nbr_index, w,
+                spec.tracking * scale, spec.sync * scale, spec.effort * scale, spec.error_floor,
+                spec.log_norm, self.n * self._effort_scale * self._effort_scale, out,
+            )  # fmt: skip
+            terms = {"tracking": out[0], "sync": out[1], "effort": out[2]}
+        else:
+            static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
+            if diverged.any():  # a poked, non-finite start state: charge the whole torque
+                static_load = np.where(np.isfinite(static_load), static_load, 0.0)
+            terms = reward_terms(
+                spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale
+            )
         divergence = np.zeros((self.num_envs, self.m))
         if diverged.any():
             steps_left = self._max_steps - self.steps[diverged] + 1  # counting this step
@@ -457,7 +480,7 @@ class SyncCore:
                 weight, mask, gain, lmask = self._graph
             out = np.empty(self._obs_shape, dtype=self.obs_dtype)
             self._observation_kernel(self.q, self.qd, self.nbr_index, mask, *leader, lmask, gain, weight, out)
-            return write_features(self.layout, out) if self.layout.features else out
+            return self._features(out)
         if ch is None:
             own_q, own_qd, stale = self.q, self.qd, None
             # np.take: 6x faster than q[:, nbr_index], same values
@@ -482,7 +505,16 @@ class SyncCore:
             out=out,
             stale=stale,
         )
-        return write_features(self.layout, out) if self.layout.features else out
+        return self._features(out)
+
+    def _features(self, out: FloatArray) -> FloatArray:
+        """``out`` (B, m, dim) with its learning-feature fields filled (when the layout has them)."""
+        if not self.layout.features:
+            return out
+        if self._feature_kernel is None:
+            return write_features(self.layout, out)
+        self._feature_kernel(out)
+        return out
 
     def _graph_now(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """(weight, mask, pinning, leader mask) of the graph active at each env's time:

@@ -10,8 +10,10 @@ One implementation of the physics: the integration kernel calls
 :func:`sync_env.integrator.rk4_two_link`, which calls
 :func:`sync_env.robot.two_link_accel`; numba compiles those same Python functions
 (``register_jitable``), and the numpy path of the core runs them un-compiled on whole
-arrays. The observation kernel is a loop over the same formulas as the numpy function
-:func:`sync_env.observation.build_observations`, in the same order of operations;
+arrays. The observation, feature and reward kernels are loops over the same formulas as
+the numpy functions :func:`sync_env.observation.build_observations`,
+:func:`~sync_env.observation.write_features` and :func:`sync_env.reward.reward_terms`
+(sharing their elementwise helpers), in the same order of operations;
 tests/test_vector_env.py checks that both paths agree bit for bit.
 
 Why numba and not numpy with preallocated buffers: ``sync-env bench`` times both
@@ -40,14 +42,21 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import integrator, robot
+from sync_env import integrator, observation, reward, robot
 from sync_env.observation import ObservationLayout
 
 DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
 
 # Modules whose functions are compiled into the kernels: their sources key the cache.
-_INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot)
-_INLINED_FUNCTIONS = (robot.two_link_terms, robot.two_link_accel, integrator.rk4_two_link)
+_INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot, reward, observation)
+_INLINED_FUNCTIONS = (
+    robot.two_link_gravity,
+    robot.two_link_terms,
+    robot.two_link_accel,
+    integrator.rk4_two_link,
+    reward.log_cost,
+    observation.symlog,
+)
 
 
 def _flag(name: str) -> bool:
@@ -223,6 +232,120 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
     return observations
 
 
+def reward_loop(K: int):  # type: ignore[no-untyped-def]
+    """The log-shaped reward kernel of the two-link arm, for K neighbour slots:
+
+    ``rewards(q, q_applied, q0, tau, params, nbr_index, nbr_weight, w_track, w_sync,
+    w_effort, floor, log_norm, effort_norm, out)`` writes out[0..3] = tracking, sync,
+    effort terms and their sum, each (B, m). q (after the step) and q_applied (where τ
+    was applied), τ: (B, m, 2); q0 (B, n); params (1 or B, m, 5); nbr_index (m, K);
+    nbr_weight (1 or B, m, K); w_*: the weights over their sum; effort_norm = n τ_s².
+    The formulas and order of :func:`sync_env.reward.reward_terms` (log shape) and
+    :func:`~sync_env.reward.total_reward`.
+    """
+
+    def rewards(  # type: ignore[no-untyped-def]
+        q, q_applied, q0, tau, params, nbr_index, nbr_weight, w_track, w_sync, w_effort, floor, log_norm,
+        effort_norm, out,
+    ):  # fmt: skip
+        shared_w = nbr_weight.shape[0] == 1
+        shared_p = params.shape[0] == 1
+        for b in range(q.shape[0]):
+            g = 0 if shared_w else b
+            pb = 0 if shared_p else b
+            for i in range(q.shape[1]):
+                d0 = q[b, i, 0] - q0[b, 0]
+                d1 = q[b, i, 1] - q0[b, 1]
+                track = d0 * d0 + d1 * d1
+                weighted = 0.0
+                degree = 0.0
+                for k in range(K):
+                    j = nbr_index[i, k]
+                    e0 = q[b, i, 0] - q[b, j, 0]
+                    e1 = q[b, i, 1] - q[b, j, 1]
+                    w = nbr_weight[g, i, k]
+                    weighted += w * (e0 * e0 + e1 * e1)
+                    degree += w
+                rms = np.sqrt(weighted / degree) if degree > 0 else 0.0
+                g1, g2 = robot.two_link_gravity(
+                    q_applied[b, i, 0],
+                    q_applied[b, i, 1],
+                    params[pb, i, 0],
+                    params[pb, i, 1],
+                    params[pb, i, 2],
+                    params[pb, i, 3],
+                    params[pb, i, 4],
+                )
+                g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
+                g2 = g2 if np.isfinite(g2) else 0.0
+                x0 = tau[b, i, 0] - g1
+                x1 = tau[b, i, 1] - g2
+                excess = (x0 * x0 + x1 * x1) / effort_norm
+                t = -w_track * reward.log_cost(np.sqrt(track), floor, log_norm)
+                s = -w_sync * reward.log_cost(rms, floor, log_norm)
+                e = -w_effort * np.minimum(excess, 1.0)
+                out[0, b, i] = t
+                out[1, b, i] = s
+                out[2, b, i] = e
+                out[3, b, i] = (t + s) + e
+
+    return rewards
+
+
+FEATURE_INPUTS = (
+    "own_q", "own_qd", "leader_q", "leader_qd", "leader_qdd", "leader_mask", "leader_gain",
+    "nbr_q", "nbr_qd", "nbr_weight", "nbr_mask",
+)  # fmt: skip
+"""The fields the feature kernel reads, in the order of its ``starts`` (then FEATURE_FIELDS)."""
+
+
+def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-untyped-def]
+    """The learning-feature kernel for n joints and K slots: ``features(out)`` fills the
+    feature fields of every row of ``out`` (B, m, dim) from its other fields, with the
+    formulas and order of :func:`sync_env.observation.write_features`. ``starts``: the
+    starts of FEATURE_INPUTS, then of observation.FEATURE_FIELDS."""
+    s_q, s_qd, s_l0, s_l1, s_l2, s_lm, s_lg, s_nq, s_nqd, s_nw, s_nm = starts[:11]
+    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2 = starts[11:]
+    a_floor, s_floor = observation.ANGLE_LOG[0], observation.SPEED_LOG[0]
+    a_norm, s_norm = observation.log_norm(observation.ANGLE_LOG), observation.log_norm(observation.SPEED_LOG)
+    angle, speed, accel = observation.ANGLE_SCALE, observation.SPEED_SCALE, observation.ACCEL_SCALE
+
+    def features(out):  # type: ignore[no-untyped-def]
+        for b in range(out.shape[0]):
+            for i in range(out.shape[1]):
+                gain = np.float64(out[b, i, s_lg])
+                gain_q = gain * np.float64(out[b, i, s_lm])
+                gain_qd = gain * np.float64(out[b, i, s_lm + 1])
+                has_q0 = np.float64(out[b, i, s_lm])
+                for c in range(n):
+                    q = np.float64(out[b, i, s_q + c])
+                    qd = np.float64(out[b, i, s_qd + c])
+                    q0 = np.float64(out[b, i, s_l0 + c])
+                    qd0 = np.float64(out[b, i, s_l1 + c])
+                    xi = 0.0
+                    xi_rate = 0.0
+                    for k in range(K):
+                        w = np.float64(out[b, i, s_nw + k]) * np.float64(out[b, i, s_nm + k])
+                        xi += w * (q - np.float64(out[b, i, s_nq + k * n + c]))
+                        xi_rate += w * (qd - np.float64(out[b, i, s_nqd + k * n + c]))
+                    xi = xi + gain_q * (q - q0)
+                    xi_rate = xi_rate + gain_qd * (qd - qd0)
+                    e = has_q0 * (q - q0)
+                    out[b, i, f_sin + c] = np.sin(q)
+                    out[b, i, f_cos + c] = np.cos(q)
+                    out[b, i, f_qd + c] = qd / speed
+                    out[b, i, f_xi + c] = xi / angle
+                    out[b, i, f_xil + c] = observation.symlog(xi, a_floor, a_norm)
+                    out[b, i, f_xir + c] = xi_rate / speed
+                    out[b, i, f_xirl + c] = observation.symlog(xi_rate, s_floor, s_norm)
+                    out[b, i, f_e + c] = e / angle
+                    out[b, i, f_el + c] = observation.symlog(e, a_floor, a_norm)
+                    out[b, i, f_l1 + c] = qd0 / speed
+                    out[b, i, f_l2 + c] = np.float64(out[b, i, s_l2 + c]) / accel
+
+    return features
+
+
 # ----------------------------------------------------------------------------- compile
 
 
@@ -243,6 +366,20 @@ class Kernels:
     def cache(self) -> str:
         """ "disk", or why compiled code is not cached on disk."""
         return self._status["cache"]
+
+    def rewards(self, K: int) -> Any:
+        """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`)."""
+        key = ("rewards", K)
+        if key not in self._specialised:
+            self._specialised[key] = self._compile(reward_loop(K))
+        return self._specialised[key]
+
+    def features(self, n: int, K: int, starts: tuple[int, ...]) -> Any:
+        """The learning-feature kernel for this layout (see :func:`feature_loop`)."""
+        key = ("features", n, K, tuple(int(s) for s in starts))
+        if key not in self._specialised:
+            self._specialised[key] = self._compile(feature_loop(*key[1:]))
+        return self._specialised[key]
 
     def observations(self, n: int, K: int, starts: tuple[int, ...]) -> Any:
         """The observation kernel for this layout (see :func:`observation_loop`)."""

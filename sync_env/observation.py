@@ -55,6 +55,7 @@ q0, b_i q̇0 needs q̇0), as the analytic laws do.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -78,9 +79,16 @@ ANGLE_LOG = (1e-4, np.pi)  # (ε, X) of symlog for angle errors, rad
 SPEED_LOG = (1e-3, 10 * np.pi)  # (ε, X) of symlog for rate errors, rad/s
 
 
-def symlog(x: FloatArray, floor: float, ceiling: float) -> FloatArray:
-    """sign(x)·log(1 + |x|/ε)/log(1 + X/ε): ±1 at |x| = X, log-linear between ε and X."""
-    return np.sign(x) * (np.log1p(np.abs(x) / floor) / np.log1p(ceiling / floor))
+def symlog(x, floor, log_norm):  # type: ignore[no-untyped-def]
+    """sign(x)·log(1 + |x|/ε)/log(1 + X/ε), ``log_norm`` = log(1 + X/ε): ±1 at |x| = X,
+    log-linear between ε and X. Elementwise on scalars or arrays (numpy and the
+    compiled feature kernel share it)."""
+    return np.sign(x) * (np.log1p(np.abs(x) / floor) / log_norm)
+
+
+def log_norm(scale: tuple[float, float]) -> float:
+    """log(1 + X/ε) of a symlog scale (ε, X)."""
+    return math.log1p(scale[1] / scale[0])
 
 
 @dataclass(frozen=True)
@@ -192,11 +200,11 @@ class ObservationLayout:
                 "feat_cos_q": 1.0,
                 "feat_qd": speed_bound / SPEED_SCALE,
                 "feat_xi": xi / ANGLE_SCALE,
-                "feat_xi_log": float(symlog(np.array(xi), *ANGLE_LOG)),
+                "feat_xi_log": float(symlog(xi, ANGLE_LOG[0], log_norm(ANGLE_LOG))),
                 "feat_xi_rate": xi_rate / SPEED_SCALE,
-                "feat_xi_rate_log": float(symlog(np.array(xi_rate), *SPEED_LOG)),
+                "feat_xi_rate_log": float(symlog(xi_rate, SPEED_LOG[0], log_norm(SPEED_LOG))),
                 "feat_e": error / ANGLE_SCALE,
-                "feat_e_log": float(symlog(np.array(error), *ANGLE_LOG)),
+                "feat_e_log": float(symlog(error, ANGLE_LOG[0], log_norm(ANGLE_LOG))),
                 "feat_leader_qd": leader_bound[1] / SPEED_SCALE,
                 "feat_leader_qdd": leader_bound[2] / ACCEL_SCALE,
             }
@@ -254,30 +262,41 @@ def build_observations(
 
 def write_features(layout: ObservationLayout, obs: FloatArray) -> FloatArray:
     """Fill the learning-feature fields of ``obs`` (B, m, dim) in place from its other
-    fields, so from what each agent observes; returns ``obs``."""
-    get = layout.get
-    dtype = np.float64
-    q, qd = get(obs, "own_q").astype(dtype), get(obs, "own_qd").astype(dtype)  # (B, m, n)
-    weight = (get(obs, "nbr_weight") * get(obs, "nbr_mask")).astype(dtype)[..., None]  # (B, m, K, 1)
-    lmask = get(obs, "leader_mask").astype(dtype)  # (B, m, 3)
-    gain = get(obs, "leader_gain").astype(dtype)  # (B, m, 1)
-    q0, qd0 = get(obs, "leader_q").astype(dtype), get(obs, "leader_qd").astype(dtype)
+    fields, so from what each agent observes; returns ``obs``.
+
+    Computed in float64 with sums in slot order, as the compiled kernel
+    (:func:`sync_env.kernels.feature_loop`) does, so that both give the same bits."""
+
+    def get(name: str) -> FloatArray:
+        return layout.get(obs, name).astype(np.float64)
+
+    q, qd = get("own_q"), get("own_qd")  # (B, m, n)
+    nbr_q, nbr_qd = get("nbr_q"), get("nbr_qd")  # (B, m, K, n)
+    weight = get("nbr_weight") * get("nbr_mask")  # (B, m, K)
+    lmask, gain = get("leader_mask"), get("leader_gain")  # (B, m, 3), (B, m, 1)
+    q0, qd0, qdd0 = get("leader_q"), get("leader_qd"), get("leader_qdd")
     has_q0, has_qd0 = lmask[..., 0:1], lmask[..., 1:2]
-    xi = np.sum(weight * (q[:, :, None] - get(obs, "nbr_q")), axis=2) + gain * has_q0 * (q - q0)
-    xi_rate = np.sum(weight * (qd[:, :, None] - get(obs, "nbr_qd")), axis=2) + gain * has_qd0 * (qd - qd0)
+    xi, xi_rate = np.zeros(q.shape), np.zeros(q.shape)
+    for k in range(layout.max_degree):
+        w = weight[..., k : k + 1]
+        xi = xi + w * (q - nbr_q[:, :, k])
+        xi_rate = xi_rate + w * (qd - nbr_qd[:, :, k])
+    xi = xi + (gain * has_q0) * (q - q0)
+    xi_rate = xi_rate + (gain * has_qd0) * (qd - qd0)
     e = has_q0 * (q - q0)
+    angle_norm, speed_norm = log_norm(ANGLE_LOG), log_norm(SPEED_LOG)
     values = {
         "feat_sin_q": np.sin(q),
         "feat_cos_q": np.cos(q),
         "feat_qd": qd / SPEED_SCALE,
         "feat_xi": xi / ANGLE_SCALE,
-        "feat_xi_log": symlog(xi, *ANGLE_LOG),
+        "feat_xi_log": symlog(xi, ANGLE_LOG[0], angle_norm),
         "feat_xi_rate": xi_rate / SPEED_SCALE,
-        "feat_xi_rate_log": symlog(xi_rate, *SPEED_LOG),
+        "feat_xi_rate_log": symlog(xi_rate, SPEED_LOG[0], speed_norm),
         "feat_e": e / ANGLE_SCALE,
-        "feat_e_log": symlog(e, *ANGLE_LOG),
+        "feat_e_log": symlog(e, ANGLE_LOG[0], angle_norm),
         "feat_leader_qd": qd0 / SPEED_SCALE,
-        "feat_leader_qdd": get(obs, "leader_qdd") / ACCEL_SCALE,
+        "feat_leader_qdd": qdd0 / ACCEL_SCALE,
     }
     for name, value in values.items():
         obs[..., layout.slice(name)] = value

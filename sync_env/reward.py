@@ -93,6 +93,11 @@ class Reward:
             raise ValueError(f"Reward.discount must be in (0, 1), got {self.discount!r}")
 
     @property
+    def log_norm(self) -> float:
+        """log(1 + (E/ε)²), the log shape's normaliser."""
+        return math.log1p((self.error_ceiling / self.error_floor) ** 2)
+
+    @property
     def bounds(self) -> tuple[float, float]:
         """(lowest, highest) per-step reward without the divergence term ("log": (−1, 0))."""
         return (-1.0, 0.0) if self.shape == "log" else (-math.inf, 0.0)
@@ -113,9 +118,14 @@ def _check_number(name: str, value: object, minimum: float, strict: bool) -> Non
         raise ValueError(f"Reward.{name} must be {'>' if strict else '>='} {minimum:g}, got {value!r}")
 
 
-def log_cost(x: FloatArray, floor: float, ceiling: float) -> FloatArray:
-    """c(x) = min(1, log(1 + (x/ε)²) / log(1 + (E/ε)²)) for error magnitudes x ≥ 0 (rad)."""
-    return np.minimum(1.0, np.log1p(np.square(x / floor)) / math.log1p((ceiling / floor) ** 2))
+def log_cost(x, floor, log_norm):  # type: ignore[no-untyped-def]
+    """c(x) = min(1, log(1 + (x/ε)²) / log(1 + (E/ε)²)) for error magnitudes x ≥ 0 (rad),
+    with ε = ``floor`` and ``log_norm`` = log(1 + (E/ε)²) (:meth:`Reward.log_norm`).
+
+    Elementwise on scalars or arrays, so that one formula serves numpy and the compiled
+    reward kernel of :mod:`sync_env.kernels` alike."""
+    r = x / floor
+    return np.minimum(np.log1p(r * r) / log_norm, 1.0)
 
 
 def reward_terms(
@@ -130,6 +140,9 @@ def reward_terms(
 ) -> dict[str, FloatArray]:
     """The reward's terms except ``divergence``, each (B, m) and ≤ 0.
 
+    Sums run in order over joints and neighbour slots, as the compiled kernel's loops
+    do, so that both give the same bits.
+
     Args:
         spec: the reward's configuration.
         q: true joint angles after the step (B, m, n), rad; q0: leader (B, n), rad.
@@ -141,21 +154,24 @@ def reward_terms(
         effort_scale: τ_s, N·m (the resolved ``spec.effort_scale``).
     """
     track = _sum_of_squares(q - q0[:, None, :])  # (B, m), rad²
-    diff = q[:, :, None, :] - np.take(q, nbr_index, axis=1)  # (B, m, K, n)
-    weighted = np.sum(nbr_weight * _sum_of_squares(diff), axis=-1)  # Σ_j a_ij ‖q_i − q_j‖², rad²
+    dist = _sum_of_squares(q[:, :, None, :] - np.take(q, nbr_index, axis=1))  # (B, m, K), rad²
+    weighted = nbr_weight[..., 0] * dist[..., 0]  # Σ_j a_ij ‖q_i − q_j‖², rad²
+    degree = nbr_weight[..., 0]  # Σ_j a_ij
+    for k in range(1, nbr_index.shape[1]):
+        weighted = weighted + nbr_weight[..., k] * dist[..., k]
+        degree = degree + nbr_weight[..., k]
     if spec.shape == "quadratic":
         costs = (track, weighted, _sum_of_squares(tau))
         scale = 1.0
     else:
-        degree = np.sum(nbr_weight, axis=-1)  # (m,) or (B, m)
         with np.errstate(invalid="ignore", divide="ignore"):
-            rms_distance = np.sqrt(np.where(degree > 0, weighted / degree, 0.0))
-        n = q.shape[-1]
-        excess = _sum_of_squares(tau - static_load) / (n * effort_scale**2)
+            rms_distance = np.where(degree > 0, np.sqrt(weighted / degree), 0.0)
+        excess = _sum_of_squares(tau - static_load) / (q.shape[-1] * effort_scale * effort_scale)
+        norm = spec.log_norm
         costs = (
-            log_cost(np.sqrt(track), spec.error_floor, spec.error_ceiling),
-            log_cost(rms_distance, spec.error_floor, spec.error_ceiling),
-            np.minimum(1.0, excess),
+            log_cost(np.sqrt(track), spec.error_floor, norm),
+            log_cost(rms_distance, spec.error_floor, norm),
+            np.minimum(excess, 1.0),
         )
         scale = 1.0 / (spec.tracking + spec.sync + spec.effort)
     return {

@@ -119,10 +119,15 @@ def two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0):  # type: ignore[no-unt
     # C q̇ with C = [[h q̇2, h (q̇1 + q̇2)], [−h q̇1, 0]]
     Cqd1 = h * qd2 * qd1 + h * (qd1 + qd2) * qd2
     Cqd2 = -h * qd1 * qd1
-    c12 = np.cos(q1 + q2)
-    g2 = m2 * g0 * l2 * c12
-    g1 = (m1 + m2) * g0 * l1 * np.cos(q1) + g2
+    g1, g2 = two_link_gravity(q1, q2, m1, m2, l1, l2, g0)
     return M11, M12, M22, Cqd1, Cqd2, g1, g2
+
+
+def two_link_gravity(q1, q2, m1, m2, l1, l2, g0):  # type: ignore[no-untyped-def]
+    """Elementwise g(q) = (g1, g2) of the two-link arm, N·m (scalars or arrays)."""
+    g2 = m2 * g0 * l2 * np.cos(q1 + q2)
+    g1 = (m1 + m2) * g0 * l1 * np.cos(q1) + g2
+    return g1, g2
 
 
 def two_link_coriolis(q2, qd1, qd2, m2, l1, l2):  # type: ignore[no-untyped-def]
@@ -193,8 +198,7 @@ class TwoLinkArm:
         return np.stack([np.stack([C11, C12], -1), np.stack([C21, zero], -1)], -2)
 
     def gravity(self, q: FloatArray, params: FloatArray) -> FloatArray:
-        zeros = np.zeros_like(q[..., 0])
-        *_, g1, g2 = two_link_terms(q[..., 0], q[..., 1], zeros, zeros, *self._unpack(params))
+        g1, g2 = two_link_gravity(q[..., 0], q[..., 1], *self._unpack(params))
         return np.stack([g1, g2], -1)
 
     def forward_dynamics(

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sync_env import ObservationLayout, graph
-from sync_env.observation import FEATURE_FIELDS, LEADER_MASK_FIELDS, symlog, write_features
+from sync_env.observation import FEATURE_FIELDS, LEADER_MASK_FIELDS, log_norm, symlog, write_features
 
 FIELDS = (
     "own_q",
@@ -249,5 +249,5 @@ def test_learning_features_are_computed_from_the_agents_own_observation(make_env
 @pytest.mark.parametrize("value", [1e-4, 1e-3, 1e-2, 0.1])
 def test_symlog_resolves_every_decade(value: float) -> None:
     """Each decade of error below the ceiling moves the feature by a visible step."""
-    lo, hi = symlog(np.array([value, 10 * value]), 1e-4, np.pi)
+    lo, hi = symlog(np.array([value, 10 * value]), 1e-4, log_norm((1e-4, np.pi)))
     assert 0 < lo < hi <= 1 and hi - lo > 0.009
