@@ -17,25 +17,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.residual import make_law
+from agents.scaled import ScaledPolicy
 from baselines.runner import run
 from sync_env import describe_agents, make_scenario
 from sync_env.reward import Reward
 from sync_env.vector_env import SyncVectorEnv
 
 SEEDS = (0, 1, 2, 3, 4)
-
-
-class Scaled:
-    """A law with its torque multiplied by ``factor``."""
-
-    def __init__(self, law, factor: float) -> None:  # type: ignore[no-untyped-def]
-        self.law, self.factor = law, factor
-
-    def reset(self, **kwargs) -> None:  # type: ignore[no-untyped-def]
-        self.law.reset(**kwargs)
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.factor * self.law(obs)
 
 
 def returns(policy, scenario) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -50,8 +38,8 @@ def ranked() -> dict[str, np.ndarray]:
     law = make_law("backstepping", specs, scenario="rl")
     policies = {
         "backstepping": law,
-        "backstepping x 0.99": Scaled(make_law("backstepping", specs, scenario="rl"), 0.99),
-        "backstepping x 0.95": Scaled(make_law("backstepping", specs, scenario="rl"), 0.95),
+        "backstepping x 0.99": ScaledPolicy(make_law("backstepping", specs, scenario="rl"), 0.99),
+        "backstepping x 0.95": ScaledPolicy(make_law("backstepping", specs, scenario="rl"), 0.95),
         "pd": make_law("pd", specs, scenario="rl"),
         "zero torque": lambda obs: np.zeros((obs.shape[0], 3, 2)),
     }
@@ -74,7 +62,7 @@ def test_quadratic_reward_ranks_wrongly_which_is_why_it_is_not_the_default() -> 
     sc = make_scenario("rl", reward={"shape": "quadratic", "tracking": 1.0, "sync": 0.5, "effort": 1e-4})
     specs = describe_agents(sc)
     exact = returns(make_law("backstepping", specs, scenario="rl"), sc).mean()
-    scaled = returns(Scaled(make_law("backstepping", specs, scenario="rl"), 0.99), sc).mean()
+    scaled = returns(ScaledPolicy(make_law("backstepping", specs, scenario="rl"), 0.99), sc).mean()
     assert scaled > exact
 
 

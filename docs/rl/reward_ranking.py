@@ -16,24 +16,12 @@ import argparse
 import numpy as np
 
 from agents.residual import make_law
+from agents.scaled import ScaledPolicy
 from baselines import metrics
 from baselines.runner import run
 from sync_env import describe_agents, make_scenario
 
 SEEDS = (0, 1, 2, 3, 4)
-
-
-class Scaled:
-    """A law with its torque multiplied by ``factor``."""
-
-    def __init__(self, law, factor: float) -> None:  # type: ignore[no-untyped-def]
-        self.law, self.factor = law, factor
-
-    def reset(self, **kwargs) -> None:  # type: ignore[no-untyped-def]
-        self.law.reset(**kwargs)
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.factor * self.law(obs)
 
 
 def main() -> None:
@@ -49,8 +37,8 @@ def main() -> None:
 
     policies = {
         "backstepping": law("backstepping"),
-        "backstepping × 0.99": Scaled(law("backstepping"), 0.99),
-        "backstepping × 0.95": Scaled(law("backstepping"), 0.95),
+        "backstepping × 0.99": ScaledPolicy(law("backstepping"), 0.99),
+        "backstepping × 0.95": ScaledPolicy(law("backstepping"), 0.95),
         "rbf": law("rbf"),
         "pd": law("pd"),
         "zero torque": lambda obs: np.zeros((obs.shape[0], sc.num_followers, sc.n_dof)),
