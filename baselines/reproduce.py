@@ -340,10 +340,45 @@ def make_figures(rollouts: dict[str, Rollout]) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- output
 
 
+REPRODUCE_SUFFIXES = {".png", ".md", ".json", ".csv"}
+
+
+def foreign_entries(out: Path) -> list[str]:
+    """What in ``out`` is not an earlier output of ``sync-env reproduce`` (empty: it is one).
+
+    An earlier output has a table.json whose "command" is "sync-env reproduce" and holds
+    only files it writes (figures and tables); --overwrite replaces nothing else."""
+    table = out / "table.json"
+    try:
+        command = json.loads(table.read_text()).get("command")
+    except (OSError, ValueError, AttributeError):
+        command = None
+    foreign = sorted(
+        entry.name + ("/" if entry.is_dir() else "")
+        for entry in out.iterdir()
+        if entry.is_dir() or entry.suffix not in REPRODUCE_SUFFIXES or command != "sync-env reproduce"
+    )
+    if command != "sync-env reproduce":
+        foreign.append("no table.json written by sync-env reproduce")
+    return foreign
+
+
 def choose_output(out: Path, overwrite: bool) -> Path:
-    """``out`` if it is absent or empty, or if ``overwrite``; else a new timestamped
-    folder beside it (results are never overwritten silently)."""
-    if overwrite or not out.exists() or (out.is_dir() and not any(out.iterdir())):
+    """``out`` if it is absent or empty, or (with ``overwrite``) an earlier reproduce
+    output; else a new timestamped folder beside it (results are never overwritten
+    silently). ``overwrite`` on a folder holding anything else is an error."""
+    if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        return out
+    if overwrite:
+        if not out.is_dir():
+            raise SystemExit(f"sync-env reproduce: --out {out} is a file, not a results folder")
+        foreign = foreign_entries(out)
+        if foreign:
+            raise SystemExit(
+                f"sync-env reproduce: --overwrite only replaces an earlier output of sync-env reproduce, "
+                f"and {out} holds {', '.join(foreign[:5])}{' ...' if len(foreign) > 5 else ''}; "
+                "nothing was changed: choose another --out"
+            )
         return out
     stamp = time.strftime("%Y%m%d-%H%M%S")
     candidate = out.with_name(f"{out.name}-{stamp}")
@@ -405,7 +440,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         description="Reproduce the paper's Section 4 simulation (Cases 1 and 2) with the corrected laws.",
     )
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
-    ap.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    ap.add_argument(
+        "--overwrite", action="store_true", help="replace an earlier output of sync-env reproduce in --out"
+    )
     ap.add_argument("--horizon", type=float, default=None, help="simulated seconds per run (default 20)")
     ap.add_argument(
         "--quick", action="store_true", help="test mode: 2 s runs, no 10 kHz check (about 10 s in all)"

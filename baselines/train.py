@@ -13,8 +13,11 @@ A run folder holds::
     model.json             the configuration beside it, plus timesteps, wall-clock and throughput
 
 Every model folder (the run folder, each checkpoint) is self-contained and loads
-with ``agents.LearnedPolicy.load(folder, specs)``. Ctrl-C (or SIGTERM) writes a
-checkpoint and exits; ``--resume FOLDER`` continues from the newest checkpoint.
+with ``agents.LearnedPolicy.load(folder, specs)``. Ctrl-C or SIGTERM only sets a flag:
+training stops at the next environment step, writes a checkpoint there (never in the
+middle of another write) and exits with 130. ``--resume FOLDER`` continues from the
+newest complete model (the final one or a checkpoint; an unreadable one is reported
+and the next older one used); a finished run is reported and left as it is.
 
 PPO/SAC optimise the env's own reward (:mod:`sync_env.reward`): bounded, and with the
 divergence charge sized for ``gamma`` (passed to the env as ``reward.discount``), so
@@ -154,8 +157,12 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
 
 
 def save_model_folder(folder: Path, model: Any, info: dict[str, Any]) -> None:
-    """model.zip, vecnormalize.pkl (and SAC's replay_buffer.pkl), model.json into ``folder``."""
+    """model.zip, vecnormalize.pkl (and SAC's replay_buffer.pkl), model.json into ``folder``.
+
+    model.json goes last and the old one first, so a write cut short never leaves a
+    folder that looks complete (see :func:`model_folders`)."""
     folder.mkdir(parents=True, exist_ok=True)
+    (folder / "model.json").unlink(missing_ok=True)
     model.save(str(folder / "model.zip"))
     model.get_vec_normalize_env().save(str(folder / "vecnormalize.pkl"))
     if hasattr(model, "replay_buffer") and model.replay_buffer is not None and info.get("checkpoint"):
@@ -176,14 +183,29 @@ def save_checkpoint(run: Path, model: Any, info: dict[str, Any]) -> Path:
         shutil.rmtree(tmp)
     save_model_folder(tmp, model, {**info, "checkpoint": True})
     os.replace(tmp, final)
-    for old in sorted(root.glob("step_*"))[:-KEEP_CHECKPOINTS]:
+    ours = sorted(p for p in root.glob("step_*") if p.name[5:].isdigit())  # never a stray folder
+    for old in ours[:-KEEP_CHECKPOINTS]:
         shutil.rmtree(old)
     return final
 
 
-def latest_checkpoint(run: Path) -> Path | None:
-    found = sorted((run / CHECKPOINTS).glob("step_*"))
-    return found[-1] if found else None
+def model_folders(run: Path) -> list[tuple[int, Path]]:
+    """Every complete model folder of a run, newest first: (timesteps, folder). The
+    final model (the run folder) and each checkpoint count; a folder whose model.json
+    is unreadable or lacks its model files is left out (a stray or broken folder is
+    never taken for a model)."""
+    found = []
+    checkpoints = sorted(p for p in (run / CHECKPOINTS).glob("step_*") if p.name[5:].isdigit())
+    for folder in [run, *checkpoints]:
+        if not all((folder / name).is_file() for name in ("model.zip", "vecnormalize.pkl", "model.json")):
+            continue
+        try:
+            timesteps = int(json.loads((folder / "model.json").read_text())["timesteps"])
+        except (OSError, ValueError, KeyError, TypeError):
+            print(f"sync-env train: ignoring {folder}: its model.json is unreadable", file=sys.stderr)
+            continue
+        found.append((timesteps, folder))
+    return sorted(found, key=lambda item: (item[0], item[1] == run), reverse=True)
 
 
 def versions() -> dict[str, str]:
@@ -206,11 +228,13 @@ def versions() -> dict[str, str]:
 # ----------------------------------------------------------------------------- callbacks
 
 
-def make_callback(cfg: TrainConfig, run: Path, info: dict[str, Any], clock: Clock) -> Any:
+def make_callback(
+    cfg: TrainConfig, run: Path, info: dict[str, Any], clock: Clock, stop: StopRequest | None = None
+) -> Any:
     from tqdm.auto import tqdm
 
     class _Callback(BaseCallback):
-        """Progress bar and periodic atomic checkpoints."""
+        """Progress bar, periodic atomic checkpoints, and a stop when a signal came."""
 
         def _on_training_start(self) -> None:
             self.bar = tqdm(
@@ -227,7 +251,7 @@ def make_callback(cfg: TrainConfig, run: Path, info: dict[str, Any], clock: Cloc
             if self.model.num_timesteps - self.last >= cfg.checkpoint_every:
                 self.last = self.model.num_timesteps
                 save_checkpoint(run, self.model, clock.budget(info, self.model.num_timesteps))
-            return True
+            return stop is None or stop.signum is None
 
         def _on_training_end(self) -> None:
             self.bar.close()
@@ -364,45 +388,57 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
     }
     earlier_s = 0.0
     if resume:
-        ckpt = latest_checkpoint(run)
-        if ckpt is None:
-            print(f"sync-env train: {run} has no checkpoint to resume from", file=sys.stderr)
+        candidates = model_folders(run)
+        if not candidates:
+            print(
+                f"sync-env train: {run} has no complete model or checkpoint to resume from", file=sys.stderr
+            )
             return 2
-        earlier_s = float(json.loads((ckpt / "model.json").read_text())["wall_clock_s"])
-        env = VecNormalize.load(str(ckpt / "vecnormalize.pkl"), env.venv)
-        model = getattr(sb3, cfg.algorithm).load(str(ckpt / "model.zip"), env=env, device="cpu")
-        if (ckpt / "replay_buffer.pkl").exists():
-            model.load_replay_buffer(str(ckpt / "replay_buffer.pkl"))
+        if candidates[0][1] == run and candidates[0][0] >= cfg.total_timesteps:
+            print(
+                f"{run} has finished: its final model has {candidates[0][0]} steps of the "
+                f"{cfg.total_timesteps} asked for; raise --total-timesteps to continue"
+            )
+            return 0
+        loaded = _load_newest(candidates, env, cfg)
+        if loaded is None:
+            print(f"sync-env train: no model in {run} could be loaded (see above)", file=sys.stderr)
+            return 2
+        model, source, earlier_s = loaded
+        env = model.get_env()
         model.set_random_seed(cfg.seed + model.num_timesteps)  # fresh episodes, reproducible
-        print(f"resuming {run} from {ckpt.name} ({model.num_timesteps} steps)", file=sys.stderr)
+        print(f"resuming {run} from {source} ({model.num_timesteps} steps)", file=sys.stderr)
     else:
         run.mkdir(parents=True)
         write_json(run / "config.json", info)
         model = build_model(cfg, env, run / "tb")
     remaining = cfg.total_timesteps - model.num_timesteps
-    if remaining <= 0 and (run / "model.zip").exists():
-        print(f"{run} has finished its {cfg.total_timesteps} steps; raise --total-timesteps to continue")
-        return 0
     clock = Clock(before=earlier_s)
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)  # a kill from nohup also checkpoints
+    stop = StopRequest()
+    previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         if remaining > 0:
             model.learn(
                 remaining,
-                callback=make_callback(cfg, run, info, clock),
+                callback=make_callback(cfg, run, info, clock, stop),
                 reset_num_timesteps=False,
                 tb_log_name="run",
             )
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # raised by code that bypasses the handlers (a callback, a thread)
+        stop.signum = signal.SIGINT
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if stop.signum is not None:
+        # the handlers only set a flag: the checkpoint is written here, at a safe point,
+        # with the default handlers back, so a second signal ends the process at once
         ckpt = save_checkpoint(run, model, clock.budget(info, model.num_timesteps))
         print(
-            f"\ninterrupted at {model.num_timesteps} steps; checkpoint {ckpt}; "
-            f"continue with: sync-env train --resume {run}",
+            f"\ninterrupted ({signal.Signals(stop.signum).name}) at {model.num_timesteps} steps; "
+            f"checkpoint {ckpt}; continue with: sync-env train --resume {run}",
             file=sys.stderr,
         )
         return 130
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     final = clock.budget(info, model.num_timesteps)
     save_model_folder(run, model, final)
     print(
@@ -413,8 +449,34 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
     return 0
 
 
-def _raise_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
+class StopRequest:
+    """A signal handler that only records the signal (SIGINT, SIGTERM): training stops
+    at the next environment step and checkpoints there, never inside a write."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.signum = signum
+
+
+def _load_newest(
+    candidates: list[tuple[int, Path]], env: VecNormalize, cfg: TrainConfig
+) -> tuple[Any, Path, float] | None:
+    """(model, its folder, earlier wall-clock s) from the newest loadable model folder;
+    a corrupt one is reported and the next older one tried."""
+    for _, folder in candidates:
+        try:
+            saved = json.loads((folder / "model.json").read_text())
+            venv = VecNormalize.load(str(folder / "vecnormalize.pkl"), env.venv)
+            model = getattr(sb3, cfg.algorithm).load(str(folder / "model.zip"), env=venv, device="cpu")
+            if (folder / "replay_buffer.pkl").exists():
+                model.load_replay_buffer(str(folder / "replay_buffer.pkl"))
+            return model, folder, float(saved.get("wall_clock_s", 0.0))
+        except Exception as exc:  # any unreadable or foreign file: try the next older folder
+            reason = f"{type(exc).__name__}: {exc}"
+            print(f"sync-env train: cannot load {folder} ({reason}); trying an older one", file=sys.stderr)
+    return None
 
 
 if __name__ == "__main__":

@@ -68,6 +68,25 @@ def test_reproduce_never_overwrites_silently(tmp_path, capsys):
         reproduce.main([*args, "--cases", "case9"])
 
 
+def test_overwrite_replaces_only_an_earlier_reproduce_output(tmp_path):
+    """--overwrite on a folder that holds anything else (a thesis) changes nothing."""
+    args = ["--horizon", "0.05", "--cases", "pd", "--no-figures", "--no-progress", "--overwrite"]
+    thesis = tmp_path / "thesis"
+    thesis.mkdir()
+    (thesis / "chapter1.tex").write_text("years of work")
+    with pytest.raises(SystemExit, match=r"only replaces an earlier output.*chapter1.tex"):
+        reproduce.main([*args, "--out", str(thesis)])
+    assert (thesis / "chapter1.tex").read_text() == "years of work"
+    assert sorted(p.name for p in thesis.iterdir()) == ["chapter1.tex"]
+    # an earlier output with a stray file of the user's in it is refused too
+    out = tmp_path / "rep"
+    assert reproduce.main([*args, "--out", str(out)]) == 0
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(SystemExit, match=r"notes.txt"):
+        reproduce.main([*args, "--out", str(out)])
+    assert (out / "notes.txt").read_text() == "mine"
+
+
 def test_simulate_prints_metrics_and_explains_bad_options(capsys):
     assert cli.main(["simulate", "--horizon", "1", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)

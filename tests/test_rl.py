@@ -5,6 +5,8 @@ two minutes on one core."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -355,6 +357,67 @@ def test_ctrl_c_leaves_a_usable_checkpoint_and_resume_finishes(tmp_path: Path, m
     assert train_mod.main(["--resume", str(run_dir)]) == 0
     final = json.loads((run_dir / "model.json").read_text())
     assert final["timesteps"] >= 600 and final["wall_clock_s"] >= state["wall_clock_s"]
+
+
+SMALL_RUN = ["--num-envs", "1", "--n-steps", "50", "--batch-size", "50", "--n-epochs", "1"]
+
+
+def test_sigterm_during_a_checkpoint_write_loses_nothing(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """A SIGTERM that lands while a checkpoint is being written only sets a flag: the
+    write completes, training stops at the next step with a second complete
+    checkpoint, exit 130, no temporary folder is left, and the run resumes."""
+    real = train_mod.save_model_folder
+    sent = []
+
+    def signalling(folder, model, info):  # type: ignore[no-untyped-def]
+        if not sent:
+            sent.append(folder)
+            os.kill(os.getpid(), signal.SIGTERM)  # mid-checkpoint, before any file is written
+        real(folder, model, info)
+
+    monkeypatch.setattr(train_mod, "save_model_folder", signalling)
+    run_dir = tmp_path / "run"
+    argv = ["--out", str(run_dir), "--total-timesteps", "2000", "--checkpoint-every", "100", *SMALL_RUN]
+    assert train_mod.main(argv) == 130
+    monkeypatch.setattr(train_mod, "save_model_folder", real)
+    assert sent and not list((run_dir / "checkpoints").glob(".tmp_*"))
+    complete = train_mod.model_folders(run_dir)
+    assert len(complete) >= 1 and not (run_dir / "model.zip").exists()
+    assert train_mod.main(["--resume", str(run_dir)]) == 0
+    assert json.loads((run_dir / "model.json").read_text())["timesteps"] >= 2000
+
+
+def test_resume_of_a_finished_run_keeps_its_final_model(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """The final model counts: resuming a finished run reports it, retrains nothing and
+    leaves model.zip as it was, even when the newest checkpoint is below the budget."""
+    run_dir = tmp_path / "run"
+    argv = ["--out", str(run_dir), "--total-timesteps", "260", "--checkpoint-every", "100", *SMALL_RUN]
+    assert train_mod.main(argv) == 0
+    newest_checkpoint = max(int(p.name.split("_")[1]) for p in (run_dir / "checkpoints").glob("step_*"))
+    final = json.loads((run_dir / "model.json").read_text())["timesteps"]
+    assert newest_checkpoint < 260 <= final
+    before = (run_dir / "model.zip").read_bytes()
+    capsys.readouterr()
+    assert train_mod.main(["--resume", str(run_dir)]) == 0
+    assert "has finished" in capsys.readouterr().out
+    assert (run_dir / "model.zip").read_bytes() == before
+
+
+def test_resume_falls_back_past_a_corrupt_newest_checkpoint(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    run_dir = tmp_path / "run"
+    argv = ["--out", str(run_dir), "--total-timesteps", "260", "--checkpoint-every", "100", *SMALL_RUN]
+    assert train_mod.main(argv) == 0
+    for name in ("model.zip", "model.json", "vecnormalize.pkl"):  # the run as if cut before its end
+        (run_dir / name).unlink()
+    older, newest = sorted((run_dir / "checkpoints").glob("step_*"))
+    (newest / "model.zip").write_bytes(b"garbage")
+    (run_dir / "checkpoints" / "step_stray").mkdir()  # a stray folder is never taken for a model
+    capsys.readouterr()
+    assert train_mod.main(["--resume", str(run_dir), "--total-timesteps", "300"]) == 0
+    err = capsys.readouterr().err
+    assert f"cannot load {newest}" in err and f"from {older}" in err
+    assert json.loads((run_dir / "model.json").read_text())["timesteps"] >= 300
+    assert (run_dir / "checkpoints" / "step_stray").is_dir()  # pruning keeps what it did not write
 
 
 def test_train_config_fields_are_documented_and_on_the_command_line() -> None:
