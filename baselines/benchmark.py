@@ -735,6 +735,14 @@ def _short(message: str, limit: int = 240) -> str:
 # ----------------------------------------------------------------------------- the store
 
 
+RECORD_KEYS = ("key", "content", "condition", "controller", "seed", "metrics", "synchronised", "diverged_at")
+"""Keys every run record has (written by :func:`execute`)."""
+
+
+class RecordError(ValueError):
+    """A stored run record is truncated, garbled or not the run's."""
+
+
 class ResultStore:
     """The output folder: one atomic JSON record per run, and the suite it belongs to.
 
@@ -754,7 +762,15 @@ class ResultStore:
                 "written: choose another --out"
             )
         if manifest.exists():
-            stored = json.loads(manifest.read_text(encoding="utf-8"))
+            try:
+                stored = json.loads(manifest.read_text(encoding="utf-8"))
+                if not isinstance(stored, dict) or "digest" not in stored:
+                    raise ValueError("no suite digest in it")
+            except (OSError, ValueError) as exc:
+                raise SuiteError(
+                    f"{manifest} is unreadable ({type(exc).__name__}: {exc}), so {self.out} cannot be "
+                    "resumed; nothing was written: use --fresh to move the folder aside, or another --out"
+                ) from None
             if stored.get("digest") != suite.digest:
                 if not fresh:
                     raise SuiteError(
@@ -775,10 +791,31 @@ class ResultStore:
         return self.out / "runs" / f"{key}.json"
 
     def has(self, key: str) -> bool:
-        return self.path(key).exists()
+        """A complete record of run ``key`` is stored. A truncated, empty, garbled or
+        foreign file is reported and counts as missing, so the run is redone (its new
+        record replaces the file atomically)."""
+        path = self.path(key)
+        if not path.exists():
+            return False
+        try:
+            self.load(key)
+        except RecordError as exc:
+            print(f"sync-env benchmark: {exc}; running it again", file=sys.stderr)
+            return False
+        return True
 
     def load(self, key: str) -> dict[str, Any]:
-        return json.loads(self.path(key).read_text(encoding="utf-8"))
+        """The record of run ``key``; RecordError (naming the file) if it is not one."""
+        path = self.path(key)
+        try:
+            record = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise RecordError(f"{path} is not a readable run record ({type(exc).__name__}: {exc})") from None
+        missing = [k for k in RECORD_KEYS if not isinstance(record, dict) or k not in record]
+        if missing or record.get("key") != key:
+            what = f"lacks {missing}" if missing else f"holds run {record.get('key')!r}"
+            raise RecordError(f"{path} is not the record of run {key} (it {what})")
+        return record
 
     def save(self, record: dict[str, Any]) -> None:
         write_atomic(self.path(record["key"]), _dumps(record))
@@ -1253,13 +1290,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 130
     wall = time.perf_counter() - start
-    table = rows(suite, records)
-    write_tables(suite, table, out)
-    agg = aggregate(suite, table)
-    command = " ".join(["sync-env benchmark", *(argv if argv is not None else sys.argv[1:])])
-    plots = [] if args.no_plots else plot_sweeps(suite, agg, out)
-    summary = summary_markdown(suite, agg, command, records, len(table), [p.relative_to(out) for p in plots])
-    write_atomic(out / "summary.md", summary)
+    try:
+        table = rows(suite, records)
+        write_tables(suite, table, out)
+        agg = aggregate(suite, table)
+        command = " ".join(["sync-env benchmark", *(argv if argv is not None else sys.argv[1:])])
+        plots = [] if args.no_plots else plot_sweeps(suite, agg, out)
+        summary = summary_markdown(
+            suite, agg, command, records, len(table), [p.relative_to(out) for p in plots]
+        )
+        write_atomic(out / "summary.md", summary)
+    except KeyboardInterrupt:  # every file is written atomically: each is old or new, never half
+        print(
+            f"\ninterrupted while writing the report: all {len(records)} runs are kept in {out}/runs; "
+            "run the same command to write it",
+            file=sys.stderr,
+        )
+        return 130
     print(f"{done} runs done now, {len(records) - done} read back; {len(table)} rows in {wall:.1f} s")
     print(f"wrote {out / 'summary.md'}, runs.csv, runs.json" + (f" and {len(plots)} plots" if plots else ""))
     return 0

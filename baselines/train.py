@@ -371,7 +371,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
         print(f"sync-env train: {exc}", file=sys.stderr)
         return 2
-    return train(cfg, run, resume=args.resume is not None, argv=list(argv or sys.argv[1:]))
+    try:
+        return train(cfg, run, resume=args.resume is not None, argv=list(argv or sys.argv[1:]))
+    except KeyboardInterrupt:  # before training started or after it ended: nothing half-written
+        print(f"\nsync-env train: interrupted; {run} holds what was complete", file=sys.stderr)
+        return 130
 
 
 def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | None = None) -> int:
@@ -415,32 +419,32 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
     remaining = cfg.total_timesteps - model.num_timesteps
     clock = Clock(before=earlier_s)
     stop = StopRequest()
+    # the handlers stay until every file is written: a signal never interrupts a write
     previous = {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        if remaining > 0:
-            model.learn(
-                remaining,
-                callback=make_callback(cfg, run, info, clock, stop),
-                reset_num_timesteps=False,
-                tb_log_name="run",
+        try:
+            if remaining > 0:
+                model.learn(
+                    remaining,
+                    callback=make_callback(cfg, run, info, clock, stop),
+                    reset_num_timesteps=False,
+                    tb_log_name="run",
+                )
+        except KeyboardInterrupt:  # raised by code that bypasses the handlers (a callback, a thread)
+            stop.signum = signal.SIGINT
+        if stop.signum is not None:
+            ckpt = save_checkpoint(run, model, clock.budget(info, model.num_timesteps))
+            print(
+                f"\ninterrupted ({signal.Signals(stop.signum).name}) at {model.num_timesteps} steps; "
+                f"checkpoint {ckpt}; continue with: sync-env train --resume {run}",
+                file=sys.stderr,
             )
-    except KeyboardInterrupt:  # raised by code that bypasses the handlers (a callback, a thread)
-        stop.signum = signal.SIGINT
+            return 130
+        final = clock.budget(info, model.num_timesteps)
+        save_model_folder(run, model, final)
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    if stop.signum is not None:
-        # the handlers only set a flag: the checkpoint is written here, at a safe point,
-        # with the default handlers back, so a second signal ends the process at once
-        ckpt = save_checkpoint(run, model, clock.budget(info, model.num_timesteps))
-        print(
-            f"\ninterrupted ({signal.Signals(stop.signum).name}) at {model.num_timesteps} steps; "
-            f"checkpoint {ckpt}; continue with: sync-env train --resume {run}",
-            file=sys.stderr,
-        )
-        return 130
-    final = clock.budget(info, model.num_timesteps)
-    save_model_folder(run, model, final)
     print(
         f"trained {final['timesteps']} steps in {final['wall_clock_s']} s "
         f"({final['throughput_steps_per_s']} steps/s); model: {run / 'model.zip'}",

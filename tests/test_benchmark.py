@@ -178,6 +178,33 @@ def test_runs_write_records_and_resume_without_redoing_them(tmp_path: Path, caps
     assert "1 runs done now, 7 read back" in capsys.readouterr().out
 
 
+def test_corrupt_records_are_redone_and_a_corrupt_suite_file_is_named(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """A truncated, empty, garbled, foreign or incomplete record is reported by path and
+    its run done again; an unreadable suite.json stops with an error naming it."""
+    suite_file, out = write(tmp_path, TINY), tmp_path / "out"
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
+    records = sorted((out / "runs").glob("*.json"))
+    text = records[0].read_text()
+    records[0].write_text(text[: len(text) // 2])  # truncated
+    records[1].write_text("")  # empty
+    records[2].write_bytes(b"\x00\xff garbage")
+    records[3].write_text(records[4].read_text())  # another run's record
+    incomplete = json.loads(records[5].read_text())
+    del incomplete["metrics"]
+    records[5].write_text(json.dumps(incomplete))
+    capsys.readouterr()
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
+    captured = capsys.readouterr()
+    assert "5 runs done now, 3 read back" in captured.out
+    for path in records[:4] + records[5:6]:
+        assert str(path) in captured.err
+    assert all(json.loads(p.read_text())["key"] == p.stem for p in records)
+    for broken in ("", "{not json", "[]"):
+        (out / "suite.json").write_text(broken)
+        assert run_cli("--suite", str(suite_file), "--out", str(out)) == 2
+        assert f"{out / 'suite.json'} is unreadable" in capsys.readouterr().err
+
+
 def test_an_interrupted_benchmark_keeps_finished_runs_and_resumes(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     suite_file, out = write(tmp_path, TINY), tmp_path / "out"
     real, calls = benchmark.execute, []
@@ -196,6 +223,23 @@ def test_an_interrupted_benchmark_keeps_finished_runs_and_resumes(tmp_path: Path
     monkeypatch.setattr(benchmark, "execute", lambda spec: done.append(spec.key) or real(spec))
     assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
     assert len(done) == 5 and not set(done) & set(calls)
+
+
+def test_ctrl_c_while_writing_the_report_exits_130_and_keeps_the_runs(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    suite_file, out = write(tmp_path, TINY), tmp_path / "out"
+
+    def interrupted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(benchmark, "aggregate", interrupted)
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 130
+    assert "interrupted while writing the report" in capsys.readouterr().err
+    assert len(list((out / "runs").glob("*.json"))) == 8
+    monkeypatch.undo()
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
+    assert "0 runs done now, 8 read back" in capsys.readouterr().out
 
 
 def test_another_suite_never_overwrites_results_and_fresh_moves_them_aside(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]

@@ -387,6 +387,31 @@ def test_sigterm_during_a_checkpoint_write_loses_nothing(tmp_path: Path, monkeyp
     assert json.loads((run_dir / "model.json").read_text())["timesteps"] >= 2000
 
 
+def test_ctrl_c_twice_still_checkpoints_and_exits_130(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Two SIGINTs in a row (an impatient Ctrl-C Ctrl-C): no traceback, one complete
+    checkpoint, exit 130."""
+    real = train_mod.make_callback
+
+    def impatient(*args, **kwargs):  # type: ignore[no-untyped-def]
+        cb = real(*args, **kwargs)
+        inner = cb._on_step
+
+        def on_step() -> bool:
+            if cb.model.num_timesteps >= 300:
+                os.kill(os.getpid(), signal.SIGINT)
+                os.kill(os.getpid(), signal.SIGINT)
+            return inner()
+
+        cb._on_step = on_step
+        return cb
+
+    monkeypatch.setattr(train_mod, "make_callback", impatient)
+    run_dir = tmp_path / "run"
+    assert train_mod.main(["--out", str(run_dir), "--total-timesteps", "2000", *SMALL_RUN]) == 130
+    ((steps, folder),) = train_mod.model_folders(run_dir)
+    assert 300 <= steps < 2000 and folder.parent.name == "checkpoints"
+
+
 def test_resume_of_a_finished_run_keeps_its_final_model(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     """The final model counts: resuming a finished run reports it, retrains nothing and
     leaves model.zip as it was, even when the newest checkpoint is below the budget."""
