@@ -28,7 +28,6 @@ from __future__ import annotations
 import itertools
 import math
 import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from agents import kernels
 from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
 from agents.errors import _local_errors, virtual_control
+from sync_env.files import write_atomic
 
 FloatArray = NDArray[np.float64]
 Variant = Literal["neighbour", "paper"]
@@ -490,21 +490,13 @@ class RBFAdaptiveController(Controller):
             raise FileExistsError(f"{path} exists; choose a new file name (weights are never overwritten)")
         if self.num_envs is None:
             raise RuntimeError("no weights yet: run the controller (or reset(num_envs=B)) first")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp.npz")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(
-                    f,
-                    weights=self.weights,
-                    centres=self.network.centres,
-                    widths=self.network.widths,
-                    inputs=np.array(self.network.inputs),
-                )
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        arrays = {
+            "weights": self.weights,
+            "centres": self.network.centres,
+            "widths": self.network.widths,
+            "inputs": np.array(self.network.inputs),
+        }
+        write_atomic(path, lambda f: np.savez(f, **arrays))
         return path
 
     def load_weights(self, path: str | os.PathLike[str], num_envs: int | None = None) -> None:

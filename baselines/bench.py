@@ -630,7 +630,7 @@ def run(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from baselines.atomic import write_atomic
+    from sync_env.files import write_atomic
 
     parser = argparse.ArgumentParser(prog="sync-env bench", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small sizes and short repeats (seconds)")

@@ -71,10 +71,10 @@ from typing import Any
 
 import numpy as np
 
-from baselines.atomic import write_atomic
 from baselines.metrics import METRICS, metric_unit, summarize
 from baselines.runner import run as run_rollout
 from sync_env import graph as graphs
+from sync_env.files import write_atomic
 from sync_env.leader import PaperLeader, PointToPointLeader, SinusoidLeader
 from sync_env.perturbations import DISTURBANCES
 from sync_env.robot import TwoLinkParams

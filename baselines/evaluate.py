@@ -43,9 +43,9 @@ from agents.base import Controller
 from agents.learned import LearnedPolicy, MixedTeam
 from agents.residual import law_names, make_law
 from baselines import metrics
-from baselines.atomic import write_atomic
 from baselines.runner import Rollout, run
 from sync_env import describe_agents, make_scenario
+from sync_env.files import write_atomic
 from sync_env.scenario import PRESETS, Scenario
 
 

@@ -9,7 +9,6 @@ plots are on a log scale because the errors span many decades.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -17,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from baselines import metrics
+from sync_env.files import write_atomic
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -225,18 +225,9 @@ def torque_share(rollout: Rollout, title: str, signal: str = "estimate") -> Figu
 
 
 def save_figure(fig: Figure, path: str | os.PathLike[str]) -> Path:
-    """Write ``fig`` as PNG to ``path`` atomically (temporary file, then rename)."""
+    """Write ``fig`` as PNG to ``path`` atomically (:func:`sync_env.files.write_atomic`)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     FigureCanvasAgg(fig)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp.png")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    path = write_atomic(path, lambda f: fig.savefig(f, format="png"))
     return path

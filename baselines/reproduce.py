@@ -38,6 +38,7 @@ from agents import BacksteppingController, PDController, RBFAdaptiveController
 from agents.base import Controller
 from baselines import metrics
 from baselines.runner import Rollout, run
+from sync_env.files import umask_mode
 from sync_env.scenario import make_scenario
 from sync_env.spec import AgentSpec, describe_agents
 
@@ -395,6 +396,7 @@ def write_results(out: Path, files: dict[str, bytes], overwrite: bool) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
     try:
+        tmp.chmod(umask_mode(directory=True))  # mkdtemp's folder is private (0700)
         for name, data in files.items():
             (tmp / name).write_bytes(data)
         if out.exists():

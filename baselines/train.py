@@ -49,9 +49,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from agents.residual import make_law
-from baselines.atomic import write_atomic
 from baselines.rl_config import TrainConfig
 from sync_env import Scenario, describe_agents, make_scenario
+from sync_env.files import write_atomic
 from sync_env.sb3_vec_env import SyncSB3VecEnv
 
 CHECKPOINTS = "checkpoints"
@@ -382,6 +382,7 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
     """Train (or resume) the run in folder ``run``; returns an exit code (130: interrupted)."""
     import torch
 
+    run = Path(run).resolve()  # whatever the current folder is later, a run writes only here
     torch.set_num_threads(cfg.torch_threads)
     env = build_env(cfg, build_scenario(cfg))
     info = {
@@ -409,6 +410,7 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
             print(f"sync-env train: no model in {run} could be loaded (see above)", file=sys.stderr)
             return 2
         model, source, earlier_s = loaded
+        model.tensorboard_log = str(run / "tb")  # the saved path may be relative to another folder
         env = model.get_env()
         model.set_random_seed(cfg.seed + model.num_timesteps)  # fresh episodes, reproducible
         print(f"resuming {run} from {source} ({model.num_timesteps} steps)", file=sys.stderr)

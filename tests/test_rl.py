@@ -412,6 +412,22 @@ def test_ctrl_c_twice_still_checkpoints_and_exits_130(tmp_path: Path, monkeypatc
     assert 300 <= steps < 2000 and folder.parent.name == "checkpoints"
 
 
+def test_a_run_resumed_from_another_folder_writes_only_into_its_own(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Started with a relative --out, resumed from elsewhere: TensorBoard logs,
+    checkpoints and the final model all land in the run folder, none in the new cwd."""
+    first, second = tmp_path / "a", tmp_path / "b"
+    first.mkdir()
+    second.mkdir()
+    monkeypatch.chdir(first)
+    argv = ["--out", "run", "--total-timesteps", "100", "--checkpoint-every", "50", *SMALL_RUN]
+    assert train_mod.main(argv) == 0
+    monkeypatch.chdir(second)
+    assert train_mod.main(["--resume", str(first / "run"), "--total-timesteps", "250"]) == 0
+    assert list(second.iterdir()) == []
+    events = list((first / "run" / "tb").rglob("events.out.tfevents*"))
+    assert len(events) == 2  # the first session's log and the resumed one's (SB3 continues run_0)
+
+
 def test_resume_of_a_finished_run_keeps_its_final_model(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     """The final model counts: resuming a finished run reports it, retrains nothing and
     leaves model.zip as it was, even when the newest checkpoint is below the budget."""
