@@ -115,7 +115,12 @@ class LearnedPolicy(Controller):
         sb3 = _import_sb3()
         if algorithm not in ("PPO", "SAC"):
             raise ValueError(f"{folder / CONFIG_FILE} names algorithm {algorithm!r}; expected 'PPO' or 'SAC'")
-        model = getattr(sb3, algorithm).load(str(model_path), device="cpu")
+        try:
+            model = getattr(sb3, algorithm).load(str(model_path), device="cpu")
+        except Exception as exc:  # a truncated zip, a foreign file: say which, not a zipfile traceback
+            raise ValueError(
+                f"{model_path} is not a loadable {algorithm} model ({type(exc).__name__}: {exc})"
+            ) from None
         residual_scale = float(train["residual_scale"]) if train.get("mode") == "residual" else None
         if residual_scale is not None and law is None:
             from agents.residual import make_law
@@ -124,8 +129,15 @@ class LearnedPolicy(Controller):
         normalizer = None
         norm_path = folder / NORMALIZE_FILE
         if norm_path.exists():
-            with open(norm_path, "rb") as fh:
-                normalizer = pickle.load(fh)  # SB3's VecNormalize, pickled without its env
+            try:
+                with open(norm_path, "rb") as fh:
+                    normalizer = pickle.load(fh)  # SB3's VecNormalize, pickled without its env
+            except Exception as exc:  # a truncated or foreign pickle
+                raise ValueError(
+                    f"{norm_path} is not readable observation statistics ({type(exc).__name__}: {exc})"
+                ) from None
+            if not callable(getattr(normalizer, "normalize_obs", None)):
+                raise ValueError(f"{norm_path} holds a {type(normalizer).__name__}, not SB3's VecNormalize")
         return cls(specs, model, residual_scale, law, normalizer, info)
 
     @property
@@ -186,8 +198,16 @@ def _read_info(folder: Path) -> dict[str, Any]:
             f"{folder} has no {CONFIG_FILE}: a learned policy needs the configuration it was "
             "trained with, which sync-env train writes beside every model"
         )
-    with open(config) as fh:
-        return json.load(fh)
+    try:
+        with open(config) as fh:
+            info = json.load(fh)
+    except (OSError, ValueError) as exc:
+        raise ValueError(
+            f"{config} is not a readable model configuration ({type(exc).__name__}: {exc})"
+        ) from None
+    if not isinstance(info, dict) or not isinstance(info.get("train_config"), dict):
+        raise ValueError(f"{config} has no 'train_config': it was not written by sync-env train")
+    return info
 
 
 class MixedTeam(Controller):

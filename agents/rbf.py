@@ -28,6 +28,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -506,9 +507,20 @@ class RBFAdaptiveController(Controller):
             path: the .npz file.
             num_envs: B to run with; weights saved from one env are copied to all B.
         """
-        with np.load(Path(path), allow_pickle=False) as data:
-            W, centres, widths = data["weights"], data["centres"], data["widths"]
-            inputs = tuple(str(s) for s in data["inputs"])
+        try:
+            with open(Path(path), "rb") as fh, np.load(fh, allow_pickle=False) as data:
+                W, centres, widths = data["weights"], data["centres"], data["widths"]
+                inputs = tuple(str(s) for s in data["inputs"])
+        except (
+            OSError,
+            ValueError,
+            KeyError,
+            EOFError,
+            zipfile.BadZipFile,
+        ) as exc:  # truncated, foreign, a key missing
+            raise ValueError(f"{path} is not an RBF weight file ({type(exc).__name__}: {exc})") from None
+        if W.ndim != 4 or not np.all(np.isfinite(W)):
+            raise ValueError(f"{path} holds weights that are not a finite (B, m, N, n) array; refusing them")
         net = self.network
         if (
             inputs != net.inputs

@@ -294,6 +294,25 @@ def test_weights_save_restore_and_reset(adaptive_runs, tmp_path):
     with pytest.raises(ValueError, match="different network"):
         small = agents.grid_network(("q",), 2, {"q": (-1.0, 1.0, 3)})
         RBFAdaptiveController(specs, network=small).load_weights(path)
+    # corrupt or poisoned files are refused with the path in the message
+    with np.load(path) as data:
+        arrays = dict(data)
+    arrays["weights"] = arrays["weights"].copy()
+    arrays["weights"][0, 0, 0, 0] = np.nan
+    poisoned = tmp_path / "nan.npz"
+    np.savez(poisoned, **arrays)
+    truncated = tmp_path / "cut.npz"
+    truncated.write_bytes(path.read_bytes()[:100])
+    missing = tmp_path / "missing.npz"
+    np.savez(missing, weights=arrays["weights"])
+    for bad, match in (
+        (poisoned, "not a finite"),
+        (truncated, "not an RBF weight file"),
+        (missing, "centres"),
+    ):
+        with pytest.raises(ValueError, match=match) as info:
+            RBFAdaptiveController(specs).load_weights(bad)
+        assert str(bad) in str(info.value)
 
 
 # ----------------------------------------------------------------------------- PD

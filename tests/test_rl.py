@@ -327,6 +327,30 @@ def test_mappo_actor_reads_only_the_local_observation(tmp_path: Path) -> None:
     np.testing.assert_array_equal(loaded.predict(local_obs), expected.reshape(1, 3, 2))
 
 
+@pytest.mark.parametrize(
+    ("name", "damage", "match"),
+    [
+        ("model.json", b"{trunc", "not a readable model configuration"),
+        ("model.json", b"[]", "has no 'train_config'"),
+        ("model.zip", b"PK\x03\x04 garbage", "is not a loadable PPO model"),
+        ("model.zip", b"", "is not a loadable PPO model"),
+        ("vecnormalize.pkl", b"\x80\x04garbage", "is not readable observation statistics"),
+    ],
+)
+def test_a_corrupt_model_file_is_named_in_a_clear_error(
+    tmp_path: Path, name: str, damage: bytes, match: str
+) -> None:
+    cfg = TrainConfig(num_envs=1, n_steps=8, batch_size=24, total_timesteps=24)
+    scenario = train_mod.build_scenario(cfg)
+    env = train_mod.build_env(cfg, scenario)
+    model = train_mod.build_model(cfg, env, tmp_path / "tb")
+    train_mod.save_model_folder(tmp_path / "run", model, {"train_config": cfg.to_dict()})
+    (tmp_path / "run" / name).write_bytes(damage)
+    with pytest.raises(ValueError, match=match) as info:
+        LearnedPolicy.load(tmp_path / "run", describe_agents(scenario))
+    assert str(tmp_path / "run" / name) in str(info.value)
+
+
 def test_ctrl_c_leaves_a_usable_checkpoint_and_resume_finishes(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     real = train_mod.make_callback
 
