@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from agents import CONTROLLERS, make_controller
+from agents.residual import preset_options
 from baselines import metrics
 from baselines.runner import run
 from sync_env.scenario import PRESETS, make_scenario
@@ -81,9 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides["broadcast"] = {"position": args.broadcast_position}
     try:
         sc = make_scenario(args.scenario, **overrides)
-        options = dict(args.option)
-        if args.scenario == "rl" and args.controller.startswith("backstepping") and "gains" not in options:
-            options["gains"] = "rl"  # Table 1 chatters at 100 Hz (agents.backstepping.GAIN_PRESETS)
+        # the scenario's gain preset, as evaluate and train pick it; --option overrides it
+        options = {**preset_options(args.controller, args.scenario), **dict(args.option)}
         controller = make_controller(args.controller, describe_agents(sc), **options)
     except (TypeError, ValueError) as exc:
         hint = " (here: --broadcast-position all)" if "'position': 'all'" in str(exc) else ""

@@ -87,6 +87,18 @@ def test_overwrite_replaces_only_an_earlier_reproduce_output(tmp_path):
     assert (out / "notes.txt").read_text() == "mine"
 
 
+@pytest.mark.parametrize("law", ["backstepping", "rbf", "pd"])
+def test_simulate_picks_a_laws_preset_as_evaluate_does(law: str, capsys) -> None:
+    """`simulate --scenario rl` runs the same configured law as `evaluate --scenario rl`."""
+    from agents.residual import make_law
+    from sync_env import describe_agents, make_scenario
+
+    assert cli.main(["simulate", "--scenario", "rl", "--controller", law, "--horizon", "0.05", "--json"]) == 0
+    config = json.loads(capsys.readouterr().out)["controller"]
+    expected = make_law(law, describe_agents(make_scenario("rl")), scenario="rl").config()
+    assert json.loads(json.dumps(expected)) == config
+
+
 def test_simulate_prints_metrics_and_explains_bad_options(capsys):
     assert cli.main(["simulate", "--horizon", "1", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
