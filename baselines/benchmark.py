@@ -743,6 +743,26 @@ class RecordError(ValueError):
     """A stored run record is truncated, garbled or not the run's."""
 
 
+def _lock_folder(out: Path) -> Any:
+    """An exclusive lock on output folder ``out`` (the file ``.OUT.lock`` beside it),
+    held while the returned file stays open; SuiteError if another process holds it."""
+    try:
+        import fcntl
+    except ImportError:  # no flock on this platform: run unlocked
+        return None
+    out.parent.mkdir(parents=True, exist_ok=True)
+    handle = open(out.parent / f".{out.name}.lock", "a")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.close()
+        raise SuiteError(
+            f"another sync-env benchmark is writing to {out} (it holds {handle.name}); wait for it to "
+            "finish or choose another --out"
+        ) from None
+    return handle
+
+
 class ResultStore:
     """The output folder: one atomic JSON record per run, and the suite it belongs to.
 
@@ -755,6 +775,14 @@ class ResultStore:
 
     def __init__(self, out: Path, suite: Suite, fresh: bool = False) -> None:
         self.out = Path(out)
+        self._lock = _lock_folder(self.out)  # held until close() or the process ends
+        try:
+            self._open(suite, fresh)
+        except BaseException:
+            self.close()
+            raise
+
+    def _open(self, suite: Suite, fresh: bool) -> None:
         manifest = self.out / "suite.json"
         if self.out.exists() and not manifest.exists() and any(self.out.iterdir()):
             raise SuiteError(
@@ -767,10 +795,12 @@ class ResultStore:
                 if not isinstance(stored, dict) or "digest" not in stored:
                     raise ValueError("no suite digest in it")
             except (OSError, ValueError) as exc:
-                raise SuiteError(
-                    f"{manifest} is unreadable ({type(exc).__name__}: {exc}), so {self.out} cannot be "
-                    "resumed; nothing was written: use --fresh to move the folder aside, or another --out"
-                ) from None
+                if not fresh:
+                    raise SuiteError(
+                        f"{manifest} is unreadable ({type(exc).__name__}: {exc}), so {self.out} cannot be "
+                        "resumed; nothing was written: use --fresh to move the folder aside, or another --out"
+                    ) from None
+                stored = {}  # moved aside below, as another suite's results are
             if stored.get("digest") != suite.digest:
                 if not fresh:
                     raise SuiteError(
@@ -786,6 +816,12 @@ class ResultStore:
             write_atomic(
                 manifest, _dumps({"name": suite.name, "digest": suite.digest, "suite": suite.normalised()})
             )
+
+    def close(self) -> None:
+        """Release the folder's lock (also released when the process ends)."""
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
 
     def path(self, key: str) -> Path:
         return self.out / "runs" / f"{key}.json"
@@ -1280,6 +1316,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SuiteError as exc:
         print(f"sync-env benchmark: {exc}", file=sys.stderr)
         return 2
+    try:
+        return _run_and_report(suite, store, args, argv, out)
+    finally:
+        store.close()
+
+
+def _run_and_report(
+    suite: Suite, store: ResultStore, args: argparse.Namespace, argv: Sequence[str] | None, out: Path
+) -> int:
+    """Run what ``store`` lacks, then write the tables, plots and summary (exit code)."""
     start = time.perf_counter()
     try:
         records, done = run_suite(suite, store, jobs=args.jobs, progress=not args.no_progress)

@@ -203,6 +203,8 @@ def test_corrupt_records_are_redone_and_a_corrupt_suite_file_is_named(tmp_path: 
         (out / "suite.json").write_text(broken)
         assert run_cli("--suite", str(suite_file), "--out", str(out)) == 2
         assert f"{out / 'suite.json'} is unreadable" in capsys.readouterr().err
+    assert run_cli("--suite", str(suite_file), "--out", str(out), "--fresh") == 0  # --fresh moves it aside
+    assert len(list(tmp_path.glob("out.old-*"))) == 1
 
 
 def test_an_interrupted_benchmark_keeps_finished_runs_and_resumes(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
@@ -240,6 +242,19 @@ def test_ctrl_c_while_writing_the_report_exits_130_and_keeps_the_runs(
     monkeypatch.undo()
     assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
     assert "0 runs done now, 8 read back" in capsys.readouterr().out
+
+
+def test_a_second_process_on_the_same_output_folder_gets_a_clear_error(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """The output folder is locked while a benchmark writes to it (flock on a file
+    beside it): a second run on it stops with an error and writes nothing."""
+    suite_file, out = write(tmp_path, TINY), tmp_path / "out"
+    holder = benchmark.ResultStore(out, load_suite(suite_file))  # another process, as far as flock sees
+    before = sorted(p.name for p in out.rglob("*"))
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 2
+    assert "another sync-env benchmark is writing to" in capsys.readouterr().err
+    assert sorted(p.name for p in out.rglob("*")) == before
+    holder._lock.close()  # the first one ends
+    assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
 
 
 def test_another_suite_never_overwrites_results_and_fresh_moves_them_aside(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
@@ -280,6 +295,7 @@ def test_records_hold_metrics_graph_facts_and_captured_warnings(tmp_path: Path) 
     assert any("too high for the control period" in w for w in record["warnings"])
     assert set(benchmark.summary_keys(suite.times, suite.tol)) <= set(record["metrics"])
     assert store.load(spec.key) == json.loads(json.dumps(record))
+    store.close()
 
 
 def test_loss_point_reads_the_sweep_in_order() -> None:
