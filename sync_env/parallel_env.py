@@ -40,6 +40,13 @@ def state_space(core: SyncCore) -> spaces.Box:
     return spaces.Box(low.astype(core.obs_dtype), high.astype(core.obs_dtype), dtype=core.obs_dtype)
 
 
+def _holds_a_bool(action: Any) -> bool:
+    """A list or tuple with a bool in it ([True, 1.0] would become [1.0, 1.0] N·m)."""
+    if isinstance(action, (list, tuple)):
+        return any(isinstance(v, (bool, np.bool_)) or _holds_a_bool(v) for v in action)
+    return False
+
+
 class SyncParallelEnv(ParallelEnv):
     """Networked manipulators synchronising with a leader (PettingZoo Parallel API).
 
@@ -190,6 +197,7 @@ class SyncParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, NDArray], dict[str, dict[str, Any]]]:
         options = dict(options or {})
         obs = self.core.reset(seed=seed, q=options.pop("q", None), qd=options.pop("qd", None))
+        # flagged, not refused: PettingZoo's own API test resets with options={"options": 1}
         ignored = sorted(options)
         self.agents = list(self.possible_agents)
         infos = {a: {"t": 0.0} for a in self.agents}
@@ -250,12 +258,15 @@ class SyncParallelEnv(ParallelEnv):
         if not isinstance(actions, dict):
             raise TypeError(f"actions must be a dict agent -> torque array, got {type(actions).__name__}")
         if actions.keys() == set(self.agents):
-            try:
-                tau = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
-            except (TypeError, ValueError):
-                tau = None
-            if tau is not None and tau.shape == (len(self.possible_agents), self.core.n):
-                if np.isfinite(tau).all():
+            values = [actions[a] for a in self.possible_agents]
+            # the fast path takes real-number arrays only: numpy would read True as 1 N·m
+            # and "1.5" as 1.5 N·m, so anything else goes through the checks below
+            if all(isinstance(v, np.ndarray) and v.dtype.kind in "fiu" for v in values):
+                try:
+                    tau = np.array(values, dtype=np.float64)
+                except ValueError:  # ragged shapes
+                    tau = None
+                if tau is not None and tau.shape == (len(values), self.core.n) and np.isfinite(tau).all():
                     return tau[None]
         return self._stack_checked(actions)
 
@@ -270,11 +281,17 @@ class SyncParallelEnv(ParallelEnv):
         tau = np.empty((1, len(self.possible_agents), n))
         for i, a in enumerate(self.possible_agents):
             try:
-                act = np.asarray(actions[a], dtype=np.float64)
+                raw = np.asarray(actions[a])
             except (TypeError, ValueError) as exc:
                 raise TypeError(
                     f"action of {a} must be an array of {n} torques in N·m, got {actions[a]!r}"
                 ) from exc
+            if raw.dtype.kind not in "fiu" or _holds_a_bool(actions[a]):  # bool, complex, str, object
+                raise TypeError(
+                    f"action of {a} must be real numbers (torques in N·m), "
+                    f"got dtype {raw.dtype}: {actions[a]!r}"
+                )
+            act = raw.astype(np.float64)
             if act.shape != (n,):
                 raise ValueError(
                     f"action of {a} must have shape ({n},) (one torque per joint, N·m), got {act.shape}"

@@ -63,6 +63,7 @@ class SyncVectorEnv:
         self.single_observation_space: spaces.Box = observation_space(self.core)
         self.single_action_space: spaces.Box = action_space(self.core)
         self.state_space: spaces.Box = state_space(self.core)
+        self._ended = np.zeros(self.num_envs, dtype=bool)  # without autoreset: episode over
 
     @property
     def layout(self) -> ObservationLayout:
@@ -78,7 +79,12 @@ class SyncVectorEnv:
         mask = options.pop("mask", None)
         q, qd = options.pop("q", None), options.pop("qd", None)
         if mask is not None:
-            mask = np.asarray(mask, dtype=bool)
+            mask = np.asarray(mask)
+            if mask.dtype != np.bool_:  # [0, 2] would silently mean "env 1 only"
+                raise TypeError(
+                    f"reset mask must be booleans of shape ({self.num_envs},), got dtype {mask.dtype}; "
+                    "to reset envs by index, pass a boolean mask with True at those indices"
+                )
             if mask.shape != (self.num_envs,):
                 raise ValueError(f"reset mask must have shape ({self.num_envs},), got {mask.shape}")
         if options:
@@ -86,14 +92,23 @@ class SyncVectorEnv:
                 f"unknown reset options {sorted(options)}; the vector env takes 'mask', 'q' and 'qd'"
             )
         obs = self.core.reset(mask=mask, seed=seed, q=q, qd=qd)
+        self._ended[slice(None) if mask is None else mask] = False
         return obs, {"t": self.core.t.copy()}
 
     def step(
         self, actions: FloatArray
     ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
-        """Step with torques (B, m, n) in N·m."""
+        """Step with torques (B, m, n) in N·m. Without autoreset, an env whose episode
+        has ended must be reset (``options={"mask": ...}``) before the next step."""
+        if not self.autoreset and self._ended.any():
+            raise RuntimeError(
+                f"envs {np.flatnonzero(self._ended).tolist()} have ended their episodes and autoreset is "
+                "off: reset them with reset(options={'mask': ended}) before stepping again"
+            )
         res = self.core.step(actions)
         done = res.terminated | res.truncated
+        if not self.autoreset:
+            self._ended |= done
         m = self.num_agents
         infos: dict[str, Any] = {
             "t": self.core.t.copy(),

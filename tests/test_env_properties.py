@@ -194,8 +194,9 @@ BAD_ACTIONS = [
     (np.zeros(3), ValueError, r"action of follower_\d must have shape \(2,\) .*got \(3,\)"),
     (np.zeros((1, 2)), ValueError, r"must have shape \(2,\) .*got \(1, 2\)"),
     (np.float32(1.0), ValueError, r"must have shape \(2,\) .*got \(\)"),
-    ("torque", TypeError, r"action of follower_\d must be an array of 2 torques in N·m"),
-    (None, ValueError, r"action of follower_\d must have shape \(2,\) .*got \(\)"),
+    ("torque", TypeError, r"action of follower_\d must be real numbers \(torques in N·m\), got dtype <U6"),
+    (None, TypeError, r"action of follower_\d must be real numbers \(torques in N·m\), got dtype object"),
+    (np.array([True, False]), TypeError, r"must be real numbers .*got dtype bool"),
 ]
 
 
@@ -416,5 +417,27 @@ def test_reset_options_set_the_state_and_are_validated() -> None:
         env.reset(options={"q": np.zeros((2, 2))})
     with pytest.raises(ValueError, match=r"initial qd must be a finite array"):
         env.reset(options={"qd": np.full((3, 2), np.nan)})
-    _, infos = env.reset(options={"q": q, "colour": "red"})
+    _, infos = env.reset(options={"q": q, "colour": "red"})  # flagged: PettingZoo's API test passes options
     assert infos["follower_1"]["ignored_options"] == ["colour"]
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        pytest.param(np.array([True, False]), id="bool"),
+        pytest.param(np.array([1 + 2j, 0j]), id="complex"),
+        pytest.param(np.array(["1.5", "0"]), id="strings"),
+        pytest.param([True, 1.0], id="bool_in_a_list"),
+    ],
+)
+def test_non_real_actions_are_refused_not_reinterpreted(bad) -> None:  # type: ignore[no-untyped-def]
+    """numpy would read True as 1 N·m and "1.5" as 1.5 N·m; the env refuses them and
+    leaves the state untouched."""
+    env = sync_env.parallel_env("rl")
+    env.reset(seed=0)
+    q = env.core.q.copy()
+    actions = {a: np.zeros(2, np.float32) for a in AGENTS}
+    actions["follower_2"] = bad
+    with pytest.raises(TypeError, match="follower_2 must be"):
+        env.step(actions)
+    np.testing.assert_array_equal(env.core.q, q)

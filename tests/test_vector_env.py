@@ -360,3 +360,18 @@ def test_reset_mask_and_bad_input() -> None:
     with pytest.raises(ValueError, match="not finite"):
         vec.step(np.full((3, 3, 2), np.nan))
     np.testing.assert_array_equal(vec.core.steps, [1, 0, 1])  # bad actions left the state alone
+
+
+def test_vector_env_refuses_an_integer_reset_mask_and_stepping_past_an_episode_end() -> None:
+    vec = SyncVectorEnv("rl", num_envs=3, autoreset=False, horizon=0.02)  # 2 control steps
+    vec.reset(seed=0)
+    with pytest.raises(TypeError, match="reset mask must be booleans"):
+        vec.reset(options={"mask": np.array([0, 2])})  # indices, not a mask
+    tau = np.zeros((3, 3, 2))
+    vec.step(tau)
+    _, _, _, truncated, _ = vec.step(tau)
+    assert truncated.all()
+    with pytest.raises(RuntimeError, match=r"envs \[0, 1, 2\] have ended their episodes"):
+        vec.step(tau)
+    vec.reset(options={"mask": np.array([True, True, True])})
+    vec.step(tau)  # a fresh episode steps again
