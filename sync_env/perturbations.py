@@ -250,6 +250,10 @@ class FrictionModel:
         self.name, self.n_dof, self.params_type = model.name, model.n_dof, model.params_type
 
     def __getattr__(self, name: str) -> Any:
+        # only reached for names not set on the instance; during unpickling "model" is
+        # not set yet, and delegating it would recurse forever
+        if name == "model" or name.startswith("__"):
+            raise AttributeError(name)
         return getattr(self.model, name)
 
     def forward_dynamics(
