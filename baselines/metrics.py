@@ -26,6 +26,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from sync_env.core import topology as core_topology
+
 if TYPE_CHECKING:
     from baselines.runner import Rollout
 
@@ -59,10 +61,25 @@ def velocity_error(r: Rollout) -> FloatArray:
     return np.max(np.abs(r.qd - r.qd0[:, None, None, :]), axis=-1)
 
 
+def graph_in_force(r: Rollout) -> tuple[NDArray[np.int64], FloatArray, FloatArray, FloatArray]:
+    """The communication graph at every sample, in neighbour-slot form: (index (m, K),
+    weight (S, m, K), mask (S, m, K), pinning (S, m)), S = 1 for a fixed graph (it
+    broadcasts), else one row per sample: under a switching topology each sample uses
+    the graph in force at its time, as the env does."""
+    sc = r.scenario
+    topo = core_topology(sc)
+    if topo is None:
+        index, weight, mask = sc.graph.padded_neighbours
+        return index, weight[None], mask[None], sc.graph.pinning[None]
+    active = topo.active(np.rint(r.t / sc.dt).astype(np.int64))
+    return topo.nbr_index, topo.weight[active], topo.mask[active], topo.pinning[active]
+
+
 def _neighbour_differences(r: Rollout) -> tuple[FloatArray, FloatArray]:
-    """q_i − q_j per neighbour slot, (K+1, B, m, K_max, n), and the slot mask (m, K_max)."""
-    index, _weight, mask = r.scenario.graph.padded_neighbours
-    return r.q[:, :, :, None, :] - r.q[:, :, index, :], mask
+    """q_i − q_j per neighbour slot, (K+1, B, m, K_max, n), and the slot mask in force,
+    (S, 1, m, K_max) with S = 1 or K+1 (see :func:`graph_in_force`)."""
+    index, _weight, mask, _pinning = graph_in_force(r)
+    return r.q[:, :, :, None, :] - r.q[:, :, index, :], mask[:, None]
 
 
 def sync_error(r: Rollout) -> FloatArray:
@@ -87,10 +104,10 @@ def lyapunov(r: Rollout, k: FloatArray, p: FloatArray) -> FloatArray:
     e = r.q - r.q0[:, None, None, :]  # (K+1, B, m, n)
     # ξ = (H⊗I)e through the sparse neighbour slots, (He)_i = b_i e_i + Σ_j a_ij (e_i − e_j):
     # O(m·degree) per sample, where the dense H costs O(m²) (minutes at m = 1000)
-    index, weight, _mask = sc.graph.padded_neighbours
-    xi = sc.graph.pinning[:, None] * e
+    index, weight, _mask, pinning = graph_in_force(r)  # the graph in force at each sample
+    xi = pinning[:, None, :, None] * e
     for slot in range(index.shape[1]):
-        xi += weight[:, slot, None] * (e - e[:, :, index[:, slot], :])
+        xi += weight[:, None, :, slot, None] * (e - e[:, :, index[:, slot], :])
     z = r.qd - (r.qd0[:, None, None, :] - np.asarray(k)[:, None] * xi)
     M = sc.model.mass_matrix(r.q, sc.plant_params)
     kinetic = np.einsum("kbmi,kbmij,kbmj->kbm", z, M, z) / (2.0 * np.asarray(p))
@@ -143,9 +160,11 @@ def rms_velocity(r: Rollout, window: tuple[float, float]) -> FloatArray:
 def rms_sync(r: Rollout, window: tuple[float, float]) -> FloatArray:
     """RMS of q_i − q_j over the window, i's neighbours j and joints, (B, m), rad."""
     diff, mask = _neighbour_differences(r)
-    sq = np.mean(diff[window_mask(r.t, window)] ** 2, axis=(0, -1))  # (B, m, K_max)
-    count = np.maximum(mask.sum(axis=-1), 1.0)
-    return np.sqrt(np.sum(sq * mask, axis=-1) / count)
+    inside = window_mask(r.t, window)
+    mask = np.broadcast_to(mask, (diff.shape[0], 1, *mask.shape[2:]))[inside]  # (W, 1, m, K_max)
+    sq = np.mean(diff[inside] ** 2, axis=-1) * mask  # (W, B, m, K_max), joints averaged
+    count = np.maximum(np.sum(mask, axis=(0, -1)), 1.0)  # neighbour-samples in the window
+    return np.sqrt(np.sum(sq, axis=(0, -1)) / count)
 
 
 def settling_time(t: FloatArray, err: FloatArray, tol: float) -> FloatArray:

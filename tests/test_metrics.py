@@ -133,3 +133,34 @@ def test_runner_records_divergence_and_stride():
         run(lambda obs: np.zeros((1, 3)), sc)
     with pytest.raises(ValueError, match="multiple of stride"):
         run(push, sc, stride=7)
+
+
+def test_sync_metrics_and_lyapunov_use_the_graph_in_force_under_switching_topology() -> None:
+    """After a switch to a line graph 1–2–3 the sync error of follower 1 is its distance
+    to follower 2 (its neighbour now), not to follower 3 (its neighbour before)."""
+    from sync_env import TopologySchedule, graph
+
+    line = graph.line(3, pinned=[0])
+    sc = sync_env.make_scenario("paper", topology=TopologySchedule(((0.05, line),)), horizon=0.1)
+    r = run(lambda obs: np.zeros((obs.shape[0], 3, 2)), sc, seed=0)
+    err = metrics.sync_error(r)[:, 0]  # (K+1, m)
+    q = r.q[:, 0]
+    inf = lambda a: np.max(np.abs(a), axis=-1)  # noqa: E731
+    before, after = r.t < 0.05 - 1e-12, r.t >= 0.05 - 1e-12
+    np.testing.assert_allclose(err[before, 0], inf(q[before, 0] - q[before, 2]))  # paper graph: 1–3
+    np.testing.assert_allclose(err[after, 0], inf(q[after, 0] - q[after, 1]))  # line graph: 1–2
+    np.testing.assert_allclose(
+        err[after, 1], np.maximum(inf(q[after, 1] - q[after, 0]), inf(q[after, 1] - q[after, 2]))
+    )
+    # V(t) uses H = L + B of the graph in force
+    k, p = np.full(3, 2.0), np.full(3, 5.0)
+    V = metrics.lyapunov(r, k, p)[:, 0]
+    e = r.q[:, 0] - r.q0[:, None, :]
+    for t_index in (0, len(r.t) - 1):
+        g = sc.graph if r.t[t_index] < 0.05 else line
+        H = g.h_matrix
+        xi = H @ e[t_index]
+        z = r.qd[t_index, 0] - (r.qd0[t_index] - k[:, None] * xi)
+        M = sc.model.mass_matrix(r.q[t_index, 0], sc.plant_params)
+        expected = 0.5 * np.sum(e[t_index] * xi) + np.sum(np.einsum("mi,mij,mj->m", z, M, z) / (2 * p))
+        assert V[t_index] == pytest.approx(expected, rel=1e-12)
