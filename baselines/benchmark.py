@@ -60,6 +60,7 @@ import io
 import json
 import math
 import os
+import signal
 import sys
 import time
 import warnings
@@ -751,11 +752,13 @@ def _lock_folder(out: Path) -> Any:
     except ImportError:  # no flock on this platform: run unlocked
         return None
     out.parent.mkdir(parents=True, exist_ok=True)
-    handle = open(out.parent / f".{out.name}.lock", "a")
+    handle = open(out.parent / f".{out.name}.lock", "a")  # kept open: it is the lock
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
+    except BaseException as exc:  # a busy lock, or an interrupt right here: do not leak the file
         handle.close()
+        if not isinstance(exc, BlockingIOError):
+            raise
         raise SuiteError(
             f"another sync-env benchmark is writing to {out} (it holds {handle.name}); wait for it to "
             "finish or choose another --out"
@@ -1279,6 +1282,16 @@ def _missing_optional(progress: bool, plots: bool) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``sync-env benchmark``; an interrupt anywhere exits with 130 and one line (every
+    file is written atomically, so finished runs are kept)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("\nsync-env benchmark: interrupted; finished runs are kept", file=sys.stderr)
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = argparse.ArgumentParser(
         prog="sync-env benchmark",
         description="Benchmark controllers across imperfect conditions (see baselines/benchmark.py).",
@@ -1316,10 +1329,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SuiteError as exc:
         print(f"sync-env benchmark: {exc}", file=sys.stderr)
         return 2
+    # a kill (SIGTERM) stops like Ctrl-C: every file is written atomically, so stopping
+    # anywhere keeps each finished record whole
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         return _run_and_report(suite, store, args, argv, out)
     finally:
+        signal.signal(signal.SIGTERM, previous)
         store.close()
+
+
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
 
 
 def _run_and_report(

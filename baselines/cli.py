@@ -42,8 +42,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if name not in SUBCOMMANDS:
         print(f"sync-env: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
-    module = importlib.import_module(SUBCOMMANDS[name][0])
-    return int(module.main(rest) or 0)
+    try:
+        module = importlib.import_module(SUBCOMMANDS[name][0])
+        return int(module.main(rest) or 0)
+    except KeyboardInterrupt:  # a Ctrl-C that no command handles itself: one line, exit 130
+        print(f"\nsync-env {name}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -344,6 +344,16 @@ def _field_docs() -> dict[str, str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``sync-env train``; an interrupt outside training (while parsing or building the
+    env) exits with 130 and one line, like one during training."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # nothing is half-written outside train()'s own handling
+        print("\nsync-env train: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     names = [f.name for f in dataclasses.fields(TrainConfig)]
     given = {name: getattr(args, name) for name in names if getattr(args, name) is not None}
@@ -371,11 +381,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
         print(f"sync-env train: {exc}", file=sys.stderr)
         return 2
-    try:
-        return train(cfg, run, resume=args.resume is not None, argv=list(argv or sys.argv[1:]))
-    except KeyboardInterrupt:  # before training started or after it ended: nothing half-written
-        print(f"\nsync-env train: interrupted; {run} holds what was complete", file=sys.stderr)
-        return 130
+    return train(cfg, run, resume=args.resume is not None, argv=list(argv or sys.argv[1:]))
 
 
 def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | None = None) -> int:
