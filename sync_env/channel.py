@@ -36,6 +36,12 @@ IntArray = NDArray[np.int64]
 Leader = tuple[FloatArray, FloatArray, FloatArray]
 
 
+MAX_DELAY_STEPS = 100_000
+"""Longest communication delay, control steps (the channel buffers this many states)."""
+MAX_NOISE_STD = 1e3
+"""Largest measurement-noise standard deviation, rad or rad/s."""
+
+
 @dataclass(frozen=True)
 class MeasurementNoise:
     """Zero-mean Gaussian noise (standard deviations) on what each follower measures.
@@ -61,6 +67,11 @@ class MeasurementNoise:
         units = {"own_q": "rad", "own_qd": "rad/s", "nbr_q": "rad", "nbr_qd": "rad/s"}
         for name, unit in units.items():
             object.__setattr__(self, name, finite_nonneg("MeasurementNoise", name, getattr(self, name), unit))
+            if getattr(self, name) > MAX_NOISE_STD:  # beyond it observations overflow float32
+                raise ValueError(
+                    f"MeasurementNoise.{name} must be at most {MAX_NOISE_STD:g} {unit}, "
+                    f"got {getattr(self, name)}"
+                )
 
     @property
     def enabled(self) -> bool:
@@ -91,6 +102,13 @@ class CommDelay:
         nonneg_int("CommDelay", "steps", self.steps, "control steps")
         if self.max_steps is not None:
             nonneg_int("CommDelay", "max_steps", self.max_steps, "control steps")
+        for name in ("steps", "max_steps"):
+            value = getattr(self, name)
+            if value is not None and value > MAX_DELAY_STEPS:  # the channel keeps a buffer this long
+                raise ValueError(
+                    f"CommDelay.{name} must be at most {MAX_DELAY_STEPS} control steps, got {value}"
+                )
+        if self.max_steps is not None:
             if self.max_steps < self.steps:
                 raise ValueError(
                     f"CommDelay.max_steps ({self.max_steps}) must be >= steps ({self.steps}): "

@@ -63,7 +63,10 @@ def observation_bounds(scenario: Scenario) -> tuple[float, tuple[float, float, f
     init = scenario.initial
     start = max(float(np.abs(init.q).max()), 0.0) + init.q_spread
     position = start + scenario.speed_bound * scenario.horizon + 1.0
-    t = np.arange(scenario.max_steps + 1) * scenario.dt
+    if scenario.max_steps + 1 <= LEADER_TABLE_MAX_ROWS:
+        t = np.arange(scenario.max_steps + 1) * scenario.dt
+    else:  # a long episode: a dense grid over it (the 1% margin covers what lies between)
+        t = np.linspace(0.0, scenario.max_steps * scenario.dt, LEADER_TABLE_MAX_ROWS)
     leader = [float(np.abs(x).max()) for x in scenario.leader.evaluate(t)]
     return position, (1.01 * leader[0] + 1e-6, 1.01 * leader[1] + 1e-6, 1.01 * leader[2] + 1e-6)
 

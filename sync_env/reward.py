@@ -85,9 +85,23 @@ class Reward:
         if self.tracking + self.sync + self.effort <= 0:
             raise ValueError("Reward: at least one of tracking, sync and effort must be > 0")
         _check_number("error_floor", self.error_floor, minimum=0.0, strict=True)
-        _check_number("error_ceiling", self.error_ceiling, minimum=self.error_floor, strict=True)
+        _check_number("error_ceiling", self.error_ceiling, minimum=0.0, strict=True)
+        if not self.error_ceiling > self.error_floor:
+            raise ValueError(
+                f"Reward.error_ceiling ({self.error_ceiling!r} rad) must be > "
+                f"error_floor ({self.error_floor!r} rad)"
+            )
+        if self.error_ceiling / self.error_floor > 1e100:  # (E/ε)² must stay a finite float
+            raise ValueError(
+                f"Reward.error_ceiling / error_floor must be at most 1e100, got "
+                f"{self.error_ceiling!r} / {self.error_floor!r}"
+            )
         if self.effort_scale is not None:
             _check_number("effort_scale", self.effort_scale, minimum=0.0, strict=True)
+            if not 1e-9 <= self.effort_scale <= 1e30:  # n τ_s² must be a positive finite float
+                raise ValueError(
+                    f"Reward.effort_scale must be in [1e-9, 1e30] N·m, got {self.effort_scale!r}"
+                )
         _check_number("discount", self.discount, minimum=0.0, strict=True)
         if self.discount >= 1:
             raise ValueError(f"Reward.discount must be in (0, 1), got {self.discount!r}")

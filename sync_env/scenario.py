@@ -29,6 +29,9 @@ FloatArray = NDArray[np.float64]
 
 PositionBroadcast = Literal["pinned", "all", "none"]
 
+MAX_EPISODE_STEPS = 10_000_000
+"""Longest episode in control steps (the observation bounds scan the leader over it)."""
+
 
 def _is_real(value: object) -> bool:
     """A real number, not a bool (True would silently mean 1 s)."""
@@ -65,7 +68,10 @@ class Broadcast:
 
 
 def _as_readonly(a: ArrayLike, name: str) -> FloatArray:
-    arr = np.array(a, dtype=float)
+    try:
+        arr = np.array(a, dtype=float)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be real numbers (an array), got {a!r}") from None
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr}")
     arr.setflags(write=False)
@@ -197,6 +203,27 @@ class Scenario:
     topology: TopologySchedule | None = None
 
     def __post_init__(self) -> None:
+        for name, cls in (
+            ("reward", Reward),
+            ("broadcast", Broadcast),
+            ("initial", InitialState),
+            ("noise", MeasurementNoise),
+            ("delay", CommDelay),
+            ("loss", PacketLoss),
+            ("friction", ViscousFriction),
+            ("mismatch", ModelMismatch),
+        ):
+            if not isinstance(getattr(self, name), cls):
+                raise TypeError(f"Scenario.{name} must be a {cls.__name__}, got {getattr(self, name)!r}")
+        if not (hasattr(self.leader, "n_dof") and callable(getattr(self.leader, "evaluate", None))):
+            raise TypeError(
+                "Scenario.leader must be a leader trajectory (PaperLeader, SinusoidLeader, "
+                f"PointToPointLeader, or one with n_dof and evaluate(t)), got {self.leader!r}"
+            )
+        for name in ("dt", "horizon", "speed_bound", "torque_limit"):  # 10**30 as a float, not an object
+            value = getattr(self, name)
+            if _is_real(value) and not isinstance(value, float):
+                object.__setattr__(self, name, float(value))
         if not isinstance(self.graph, Graph):
             raise TypeError(f"Scenario.graph must be a sync_env.graph.Graph, got {type(self.graph).__name__}")
         if isinstance(self.robots, TwoLinkParams) or not isinstance(self.robots, (tuple, list)):
@@ -215,16 +242,24 @@ class Scenario:
                     f"Scenario.{label} has {len(robots)} entries but the graph has "
                     f"{self.num_followers} followers: give one per follower or a single one"
                 )
-            self.model.stack_params(robots)  # type-checks each entry
-        if self.leader.n_dof != self.model.n_dof:
+            try:
+                self.model.stack_params(robots)  # type-checks each entry
+            except TypeError as exc:
+                raise TypeError(f"Scenario.{label}: {exc}") from None
+        if self.leader.n_dof != self.model.n_dof or isinstance(self.leader.n_dof, bool):
             raise ValueError(
-                f"the leader has {self.leader.n_dof} joints but {self.model.name} has {self.model.n_dof}"
+                f"the leader's n_dof = {self.leader.n_dof!r} joints does not match {self.model.name}'s "
+                f"{self.model.n_dof}"
             )
         self.initial.centres(self.num_followers, self.model.n_dof)
         if not (_is_real(self.dt) and math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"Scenario.dt must be a positive number of seconds, got {self.dt!r}")
-        if not isinstance(self.substeps, int) or isinstance(self.substeps, bool) or self.substeps < 1:
-            raise ValueError(f"Scenario.substeps must be an integer >= 1, got {self.substeps!r}")
+        if (
+            not isinstance(self.substeps, int)
+            or isinstance(self.substeps, bool)
+            or not 1 <= self.substeps <= 10**6
+        ):
+            raise ValueError(f"Scenario.substeps must be an integer in [1, 1e6], got {self.substeps!r}")
         if not (
             isinstance(self.horizon, (int, float)) and math.isfinite(self.horizon) and self.horizon >= self.dt
         ):
@@ -239,26 +274,34 @@ class Scenario:
                 f"Scenario.torque_limit must be a finite number > 0 N·m or None (unlimited), "
                 f"got {self.torque_limit!r}"
             )
+        if self.torque_limit is not None and not 1e-9 <= self.torque_limit <= 1e30:
+            # the action box is float32, and n τ² scales the reward's effort term
+            raise ValueError(f"Scenario.torque_limit must be in [1e-9, 1e30] N·m, got {self.torque_limit!r}")
+        if self.max_steps > MAX_EPISODE_STEPS:
+            raise ValueError(
+                f"Scenario.horizon / dt gives {self.max_steps:.3g} control steps per episode; at most "
+                f"{MAX_EPISODE_STEPS:,} are supported: shorten the horizon or lengthen dt"
+            )
         if not (_is_real(self.speed_bound) and math.isfinite(self.speed_bound) and self.speed_bound > 0):
             raise ValueError(
                 f"Scenario.speed_bound must be a finite number > 0 rad/s, got {self.speed_bound!r}"
+            )
+        fastest = float(np.abs(self.initial.qd).max(initial=0.0)) + self.initial.qd_spread
+        if fastest > self.speed_bound:  # the first observation would already be out of its box
+            raise ValueError(
+                f"Scenario.speed_bound ({self.speed_bound:g} rad/s) is below the initial joint speeds "
+                f"(up to {fastest:g} rad/s, from initial.qd and initial.qd_spread)"
+            )
+        farthest = float(np.abs(self.initial.q).max(initial=0.0)) + self.initial.q_spread
+        if farthest + self.speed_bound * self.horizon > 1e30:  # the position bound must fit float32
+            raise ValueError(
+                f"initial.q_spread, Scenario.speed_bound and Scenario.horizon give a position bound "
+                f"of {farthest + self.speed_bound * self.horizon:.3g} rad; it must stay below 1e30"
             )
         if not isinstance(self.learning_features, bool):
             raise TypeError(
                 f"Scenario.learning_features must be True or False, got {self.learning_features!r}"
             )
-        for name, cls in (
-            ("reward", Reward),
-            ("broadcast", Broadcast),
-            ("initial", InitialState),
-            ("noise", MeasurementNoise),
-            ("delay", CommDelay),
-            ("loss", PacketLoss),
-            ("friction", ViscousFriction),
-            ("mismatch", ModelMismatch),
-        ):
-            if not isinstance(getattr(self, name), cls):
-                raise TypeError(f"Scenario.{name} must be a {cls.__name__}")
         if self.reward.effort_scale is None and self.torque_limit is None:
             raise ValueError(
                 "Scenario.reward.effort_scale must be given (N·m) when torque_limit is None: "
