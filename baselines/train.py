@@ -363,7 +363,7 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         if args.resume is not None:
             run = args.resume
-            saved = json.loads((run / "config.json").read_text())
+            saved = _read_run_config(run / "config.json")
             extra = sorted(set(given) - {"total_timesteps"})
             if extra:
                 raise ValueError(
@@ -459,6 +459,21 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
         file=sys.stderr,
     )
     return 0
+
+
+def _read_run_config(path: Path) -> dict[str, Any]:
+    """A run folder's config.json; ValueError naming the file if it is not one."""
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} does not exist: --resume needs a folder written by sync-env train")
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(
+            f"{path} is not a readable run configuration ({type(exc).__name__}: {exc})"
+        ) from None
+    if not isinstance(saved, dict) or not isinstance(saved.get("train_config"), dict):
+        raise ValueError(f"{path} has no 'train_config': it was not written by sync-env train")
+    return saved
 
 
 class StopRequest:

@@ -351,6 +351,26 @@ def test_a_corrupt_model_file_is_named_in_a_clear_error(
     assert str(tmp_path / "run" / name) in str(info.value)
 
 
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        (None, "does not exist"),
+        ("{cut", "is not a readable run configuration"),
+        ("[1]", "has no 'train_config'"),
+    ],
+)
+def test_resume_with_a_missing_or_corrupt_config_names_the_file(
+    tmp_path: Path, capsys, content, match
+) -> None:  # type: ignore[no-untyped-def]
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    if content is not None:
+        (run_dir / "config.json").write_text(content)
+    assert train_mod.main(["--resume", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert match in err and str(run_dir / "config.json") in err
+
+
 def test_ctrl_c_leaves_a_usable_checkpoint_and_resume_finishes(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     real = train_mod.make_callback
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import tracemalloc
 from typing import Any
 
 import numpy as np
@@ -48,12 +49,17 @@ def test_hostile_scenario_values_build_a_working_env_or_raise_naming_the_field(
 ) -> None:
     name, overrides = case
     start = time.perf_counter()
+    tracemalloc.start()  # numpy's allocations are traced too
     try:
         sc = make_scenario("rl", **overrides)
         env = sync_env.parallel_env(sc)
     except (ValueError, TypeError) as exc:
         assert name in str(exc) or name.replace("_", " ") in str(exc), (overrides, str(exc))
         return
+    finally:
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    assert peak < 1 << 30, (overrides, peak)  # building the env took less than 1 GiB
     obs, _ = env.reset(seed=0)
     for _ in range(3):
         obs, *_ = env.step({a: np.zeros(sc.n_dof, np.float32) for a in env.agents})
