@@ -141,6 +141,28 @@ def observation_layout(scenario: Scenario) -> ObservationLayout:
     )
 
 
+MEMORY_LIMIT_BYTES = 4 << 30
+"""Largest working set a core may allocate (observations, channel buffers), bytes."""
+
+
+def _check_memory(scenario: Scenario, num_envs: int, K: int, obs_itemsize: int) -> None:
+    """Refuse up front a core whose arrays would not fit MEMORY_LIMIT_BYTES, saying how
+    much it would need (a star of 10⁵ followers pads every observation to 10⁵ slots)."""
+    m, n = scenario.num_followers, scenario.n_dof
+    dim = 5 * n + 4 + K * (2 * n + 2) + K + 1 + 11 * n  # an upper bound of the layout's size
+    need = num_envs * m * dim * (obs_itemsize + 8)  # the observations, and float64 work arrays
+    if scenario.delay.enabled:  # the delay ring of past states
+        need += 2 * num_envs * (scenario.delay.longest + 1) * m * n * 8
+    if scenario.noise.enabled or scenario.delay.enabled or scenario.loss.enabled:
+        need += 2 * num_envs * m * (K + 1) * n * 8  # received neighbour and own data
+    if need > MEMORY_LIMIT_BYTES:
+        raise ValueError(
+            f"this scenario with num_envs = {num_envs} needs about {need / 2**30:.1f} GiB "
+            f"({m} followers, {K} neighbour slots each, observations of up to {dim} entries); at most "
+            f"{MEMORY_LIMIT_BYTES / 2**30:.0f} GiB are allowed: use fewer envs, followers or a sparser graph"
+        )
+
+
 class SyncCore:
     """Batched state and step of ``num_envs`` copies of one scenario.
 
@@ -170,6 +192,10 @@ class SyncCore:
         # the plant's dynamics: the model, plus joint friction when that option is on
         friction = scenario.friction
         self.plant_model = FrictionModel(self.model, friction.coefficient) if friction.enabled else self.model
+        # before any array is built: the padded neighbour slots alone can be the problem
+        graphs = [scenario.graph] + ([g for _, g in scenario.topology.switches] if scenario.topology else [])
+        slots = min(scenario.num_followers, sum(max(g.max_degree, 1) for g in graphs))  # ≥ K of the union
+        _check_memory(scenario, B, slots, np.dtype(obs_dtype).itemsize)
         self.nbr_index, self.nbr_weight, self.nbr_mask = neighbour_slots(scenario)
         self.pinning = scenario.graph.pinning
         self.leader_mask = leader_mask(scenario)

@@ -241,3 +241,18 @@ def test_environments_at_large_m_build_no_dense_matrix() -> None:
         env.step(np.zeros((1, m, 2)))
         assert env.single_observation_space.shape[0] == env.core.layout.dim
     assert _dense_free(fixed) and _dense_free(first) and _dense_free(second)
+
+
+def test_a_core_that_would_not_fit_in_memory_is_refused_up_front_with_its_size() -> None:
+    """A star of 20 000 followers pads every observation to 19 999 neighbour slots: about
+    30 GiB of observations, refused before anything is allocated, the size given."""
+    import time
+
+    from sync_env import SyncCore, make_scenario
+
+    sc = make_scenario("rl", graph=graph.star(20_000, pinned=[0]))
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match=r"needs about \d+\.\d GiB \(20000 followers, 19999 neighbour slots"):
+        SyncCore(sc)
+    assert time.perf_counter() - start < 2.0
+    SyncCore(make_scenario("rl", graph=graph.ring(20_000, pinned=[0])))  # sparse: fine
