@@ -19,6 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import baselines.benchmark as benchmark
 import baselines.train as train_mod
@@ -29,16 +30,15 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 @contextmanager
-def signal_after(delay_s: float, signum: int) -> Iterator[None]:
-    """Send ``signum`` to this process after ``delay_s``; a signal that arrives after the
-    block (the command had already returned) is absorbed here, not by pytest."""
+def signal_after(delay_s: float, signum: int, interrupt: bool) -> Iterator[None]:
+    """Send ``signum`` to this process after ``delay_s``. Where the command has no
+    handler of its own, SIGINT raises KeyboardInterrupt as Python's default handler does
+    (if ``interrupt``) and SIGTERM, which would end the process, is absorbed; a signal
+    that arrives after the block (the command had returned) is absorbed too."""
     inside = [True]
 
     def default(signum: int, frame: object) -> None:
-        # while the command runs, SIGINT does what Python's default handler does; a
-        # SIGTERM that the command does not handle itself would end the process, which
-        # a test in this process cannot survive, so it is absorbed
-        if inside[0] and signum == signal.SIGINT:
+        if interrupt and inside[0] and signum == signal.SIGINT:
             raise KeyboardInterrupt
 
     previous = {s: signal.signal(s, default) for s in SIGNALS}
@@ -74,7 +74,10 @@ def test_training_survives_signals_at_random_instants(tmp_path: Path, capsys) ->
     outcomes = {0: 0, 130: 0}
     for k, delay, signum in _tries(seed=0, earliest_s=0.0, latest_s=0.4):  # a run: about 0.45 s here
         run_dir = tmp_path / f"run{k}"
-        with signal_after(delay, signum):
+        # train handles both signals itself while it trains; outside that window an
+        # in-process KeyboardInterrupt can land in an import or a __del__ and break this
+        # test process (a real one just exits), so there the signal is absorbed
+        with signal_after(delay, signum, interrupt=False):
             code = train_mod.main(["--out", str(run_dir), *small])
         outcomes[code] += 1  # KeyError (a test failure) for any other exit code
         err = capsys.readouterr().err
@@ -117,6 +120,8 @@ values = [0, 2, 4]
 """
 
 
+# an interrupt that lands in a __del__ is ignored by Python by design ("Exception ignored")
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_benchmark_survives_signals_at_random_instants(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     suite_file = tmp_path / "suite.toml"
     suite_file.write_text(SUITE)
@@ -128,7 +133,7 @@ def test_benchmark_survives_signals_at_random_instants(tmp_path: Path, capsys) -
     interrupted = 0
     for k, delay, signum in _tries(seed=1, earliest_s=0.0, latest_s=0.6):
         out = tmp_path / f"out{k}"
-        with signal_after(delay, signum):
+        with signal_after(delay, signum, interrupt=True):  # benchmark relies on KeyboardInterrupt
             code = run(out)
         assert code in (0, 130)
         interrupted += code == 130
