@@ -398,13 +398,11 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
         "command": ["sync-env", "train", *(argv or [])],
     }
     earlier_s = 0.0
-    if resume:
-        candidates = model_folders(run)
-        if not candidates:
-            print(
-                f"sync-env train: {run} has no complete model or checkpoint to resume from", file=sys.stderr
-            )
-            return 2
+    candidates = model_folders(run) if resume else []
+    if resume and not candidates:  # stopped before its first checkpoint: nothing to lose
+        print(f"{run} has no complete checkpoint yet: training it from step 0", file=sys.stderr)
+        model = build_model(cfg, env, run / "tb")
+    elif resume:
         if candidates[0][1] == run and candidates[0][0] >= cfg.total_timesteps:
             print(
                 f"{run} has finished: its final model has {candidates[0][0]} steps of the "

@@ -87,11 +87,7 @@ def test_training_survives_signals_at_random_instants(tmp_path: Path, capsys) ->
         assert not list((run_dir / "checkpoints").glob(".tmp_*"))
         if code == 130 and not run_dir.exists():
             continue  # interrupted before the run folder was made: nothing to lose
-        if code == 130 and not train_mod.model_folders(run_dir):
-            # interrupted before its first checkpoint: start it again
-            assert train_mod.main(["--resume", str(run_dir)]) == 2
-            continue
-        assert train_mod.main(["--resume", str(run_dir)]) == 0
+        assert train_mod.main(["--resume", str(run_dir)]) == 0  # from step 0 if it had no checkpoint
         assert json.loads((run_dir / "model.json").read_text())["timesteps"] >= 1000
     assert outcomes[130] >= TRIES // 2 and sum(outcomes.values()) == TRIES  # most landed mid-run
 

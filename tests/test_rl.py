@@ -472,6 +472,24 @@ def test_a_run_resumed_from_another_folder_writes_only_into_its_own(tmp_path: Pa
     assert len(events) == 2  # the first session's log and the resumed one's (SB3 continues run_0)
 
 
+def test_a_run_stopped_before_its_first_checkpoint_can_be_resumed_from_step_0(
+    tmp_path: Path, monkeypatch
+) -> None:  # type: ignore[no-untyped-def]
+    """Interrupted after its folder and config.json were written but before training:
+    --resume trains it from step 0 (it could neither resume nor restart before)."""
+
+    def interrupted(*args, **kwargs):  # type: ignore[no-untyped-def]
+        raise KeyboardInterrupt
+
+    run_dir = tmp_path / "run"
+    monkeypatch.setattr(train_mod, "build_model", interrupted)
+    assert train_mod.main(["--out", str(run_dir), "--total-timesteps", "100", *SMALL_RUN]) == 130
+    monkeypatch.undo()
+    assert (run_dir / "config.json").exists() and not train_mod.model_folders(run_dir)
+    assert train_mod.main(["--resume", str(run_dir)]) == 0
+    assert json.loads((run_dir / "model.json").read_text())["timesteps"] >= 100
+
+
 def test_resume_of_a_finished_run_keeps_its_final_model(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     """The final model counts: resuming a finished run reports it, retrains nothing and
     leaves model.zip as it was, even when the newest checkpoint is below the budget."""
