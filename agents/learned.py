@@ -198,16 +198,19 @@ def _read_info(folder: Path) -> dict[str, Any]:
             f"{folder} has no {CONFIG_FILE}: a learned policy needs the configuration it was "
             "trained with, which sync-env train writes beside every model"
         )
+    return read_train_json(config, "model configuration")
+
+
+def read_train_json(path: Path, what: str) -> dict[str, Any]:
+    """A JSON file written by ``sync-env train`` (model.json, config.json): a dict with a
+    "train_config"; ValueError naming the file (as ``what``) if it is not one."""
     try:
-        with open(config) as fh:
-            info = json.load(fh)
+        data = json.loads(Path(path).read_text())
     except (OSError, ValueError) as exc:
-        raise ValueError(
-            f"{config} is not a readable model configuration ({type(exc).__name__}: {exc})"
-        ) from None
-    if not isinstance(info, dict) or not isinstance(info.get("train_config"), dict):
-        raise ValueError(f"{config} has no 'train_config': it was not written by sync-env train")
-    return info
+        raise ValueError(f"{path} is not a readable {what} ({type(exc).__name__}: {exc})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("train_config"), dict):
+        raise ValueError(f"{path} has no 'train_config': it was not written by sync-env train")
+    return data
 
 
 class MixedTeam(Controller):

@@ -48,6 +48,7 @@ import stable_baselines3 as sb3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
+from agents.learned import read_train_json
 from agents.residual import make_law
 from baselines.rl_config import TrainConfig
 from sync_env import Scenario, describe_agents, make_scenario
@@ -463,15 +464,7 @@ def _read_run_config(path: Path) -> dict[str, Any]:
     """A run folder's config.json; ValueError naming the file if it is not one."""
     if not path.is_file():
         raise FileNotFoundError(f"{path} does not exist: --resume needs a folder written by sync-env train")
-    try:
-        saved = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        raise ValueError(
-            f"{path} is not a readable run configuration ({type(exc).__name__}: {exc})"
-        ) from None
-    if not isinstance(saved, dict) or not isinstance(saved.get("train_config"), dict):
-        raise ValueError(f"{path} has no 'train_config': it was not written by sync-env train")
-    return saved
+    return read_train_json(path, "run configuration")
 
 
 class StopRequest:
