@@ -134,6 +134,10 @@ class SyncSB3VecEnv(VecEnv):
         self.team.reset(self.num_networks)
         self._obs = obs
         self.reset_infos = [{"t": 0.0} for _ in range(self.num_envs)]
+        for i, options in enumerate(self._options):  # flagged, as the ParallelEnv and vector env do
+            ignored = sorted(set(options or {}) - {"q", "qd"})
+            if ignored:
+                self.reset_infos[i]["ignored_options"] = ignored
         self._reset_seeds()
         self._reset_options()
         return self._learned_obs(obs, self.vec.state())
@@ -150,10 +154,7 @@ class SyncSB3VecEnv(VecEnv):
                     f"sub-envs {b * k}..{(b + 1) * k - 1} are the followers of network {b} and share its "
                     "state: give them the same reset options"
                 )
-            unknown = sorted(set(first) - {"q", "qd"})
-            if unknown:
-                raise ValueError(f"unknown reset options {unknown}; the adapter takes 'q' and 'qd' (m, n)")
-            by_network.append(first)
+            by_network.append({key: value for key, value in first.items() if key in ("q", "qd")})
         groups: list[tuple[dict[str, Any], NDArray[np.bool_]]] = []
         for b, options in enumerate(by_network):
             if not options:

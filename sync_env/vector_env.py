@@ -74,7 +74,8 @@ class SyncVectorEnv:
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[FloatArray, dict[str, Any]]:
         """Reset every env. ``options`` may hold "mask" (B,) bool to reset only some, and
-        "q" (rad) / "qd" (rad/s), shape (m, n), to start the reset envs from that state."""
+        "q" (rad) / "qd" (rad/s), shape (m, n), to start the reset envs from that state;
+        any other key is ignored and listed in ``info["ignored_options"]``."""
         options = dict(options or {})
         mask = options.pop("mask", None)
         q, qd = options.pop("q", None), options.pop("qd", None)
@@ -87,13 +88,12 @@ class SyncVectorEnv:
                 )
             if mask.shape != (self.num_envs,):
                 raise ValueError(f"reset mask must have shape ({self.num_envs},), got {mask.shape}")
-        if options:
-            raise ValueError(
-                f"unknown reset options {sorted(options)}; the vector env takes 'mask', 'q' and 'qd'"
-            )
         obs = self.core.reset(mask=mask, seed=seed, q=q, qd=qd)
         self._ended[slice(None) if mask is None else mask] = False
-        return obs, {"t": self.core.t.copy()}
+        infos: dict[str, Any] = {"t": self.core.t.copy()}
+        if options:  # flagged, as the ParallelEnv must (PettingZoo's API test passes options)
+            infos["ignored_options"] = sorted(options)
+        return obs, infos
 
     def step(
         self, actions: FloatArray

@@ -160,9 +160,9 @@ def test_adapter_seed_and_options_apply_at_the_next_reset() -> None:
     adapter.set_options([{"q": q}] + [{}] * 5)
     with pytest.raises(ValueError, match="same reset options"):
         adapter.reset()
-    adapter.set_options({"speed": 1})
-    with pytest.raises(ValueError, match="unknown reset options"):
-        adapter.reset()
+    adapter.set_options({"speed": 1})  # an unknown option is flagged, as in every front end
+    adapter.reset()
+    assert all(info["ignored_options"] == ["speed"] for info in adapter.reset_infos)
 
 
 def test_adapter_attributes_and_methods() -> None:
@@ -623,3 +623,22 @@ def test_vecnormalize_is_the_only_observation_transform(trained_run: Path) -> No
 
         stats = pickle.load(fh)
     assert isinstance(stats, VecNormalize) and stats.norm_obs and not stats.norm_reward
+
+
+def test_every_front_flags_an_unknown_reset_option_the_same_way() -> None:
+    """PettingZoo's API test resets with options={"options": 1}, so the ParallelEnv must
+    accept unknown options; the vector env and the SB3 adapter treat them alike: used
+    options apply, the rest are listed in info["ignored_options"]."""
+    from sync_env import parallel_env
+
+    q = np.full((3, 2), 0.1)
+    _, infos = parallel_env("rl").reset(seed=0, options={"q": q, "colour": "red"})
+    assert all(info["ignored_options"] == ["colour"] for info in infos.values())
+    vec = SyncVectorEnv("rl", num_envs=2)
+    _, info = vec.reset(seed=0, options={"q": q, "colour": "red"})
+    assert info["ignored_options"] == ["colour"] and np.allclose(vec.core.q, 0.1)
+    adapter = SyncSB3VecEnv("rl", num_envs=1)
+    adapter.set_options({"q": q, "colour": "red"})
+    adapter.reset()
+    assert np.allclose(adapter.vec.core.q, 0.1)
+    assert all(info["ignored_options"] == ["colour"] for info in adapter.reset_infos)
