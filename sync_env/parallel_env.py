@@ -11,7 +11,7 @@ from pettingzoo import ParallelEnv
 
 from sync_env.core import StepResult, SyncCore
 from sync_env.observation import ObservationLayout
-from sync_env.reward import REWARD_TERMS
+from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
 from sync_env.topology import all_graphs
@@ -112,7 +112,8 @@ class SyncParallelEnv(ParallelEnv):
     Weights (w_t, w_s, w_e) = (1, 0.5, 0.1); γ = ``reward.discount`` = 0.99. Without the
     divergence term each step's reward is in [−1, 0]; holding an arm up against gravity
     (τ = g(q)) costs nothing, and diverging is worse than any continuation.
-    ``info["reward_terms"]`` holds the four terms; they sum exactly to the reward.
+    ``info["reward_tracking"]``, ``["reward_sync"]``, ``["reward_effort"]`` and
+    ``["reward_divergence"]`` hold the four terms; they sum exactly to the reward.
     ``reward={"shape": "quadratic"}`` gives round one's −(w_t‖q_i − q0‖² + w_s Σ_j
     a_ij‖q_i − q_j‖² + w_e‖τ_i‖²), for comparison.
 
@@ -127,7 +128,9 @@ class SyncParallelEnv(ParallelEnv):
       observation is sanitised to stay finite (``info["obs_clipped"]``).
 
     ## Info (per agent)
-    ``t`` (s), ``torque`` (applied, N·m), ``torque_clipped``, ``reward_terms``,
+    The same flat keys at reset (neutral values) and at every step, so clients that
+    tensorise infos (TorchRL, BenchMARL) can: ``t`` (s), ``torque`` (applied, N·m, (n,)),
+    ``torque_clipped``, the four ``reward_*`` terms,
     ``diverged``, ``obs_clipped`` (True when the observation was sanitised: a diverged
     state, or a noisy velocity clipped to ±v̄ under measurement noise).
 
@@ -200,7 +203,7 @@ class SyncParallelEnv(ParallelEnv):
         # flagged, not refused: PettingZoo's own API test resets with options={"options": 1}
         ignored = sorted(options)
         self.agents = list(self.possible_agents)
-        infos = {a: {"t": 0.0} for a in self.agents}
+        infos = self._reset_infos()
         if ignored:
             for info in infos.values():
                 info["ignored_options"] = ignored
@@ -304,6 +307,7 @@ class SyncParallelEnv(ParallelEnv):
         return tau
 
     def _infos(self, res: StepResult) -> dict[str, dict[str, Any]]:
+        """Every agent's info: the same flat keys and types as at reset (see INFO_KEYS)."""
         t = float(self.core.t[0])
         diverged, obs_clipped = bool(res.terminated[0]), bool(res.obs_clipped[0])
         torque = res.torque[0].copy()  # one copy; each agent's info holds its row
@@ -314,9 +318,24 @@ class SyncParallelEnv(ParallelEnv):
                 "t": t,
                 "torque": torque[i],
                 "torque_clipped": clipped[i],
-                "reward_terms": {k: v[i] for k, v in zip(REWARD_TERMS, terms, strict=True)},
+                **{key: v[i] for key, v in zip(REWARD_INFO_KEYS, terms, strict=True)},
                 "diverged": diverged,
                 "obs_clipped": obs_clipped,
+            }
+            for i, a in enumerate(self.possible_agents)
+        }
+
+    def _reset_infos(self) -> dict[str, dict[str, Any]]:
+        """The infos after reset: the step keys with neutral values (no torque yet)."""
+        zero = np.zeros((len(self.possible_agents), self.core.n))
+        return {
+            a: {
+                "t": float(self.core.t[0]),
+                "torque": zero[i],
+                "torque_clipped": False,
+                **dict.fromkeys(REWARD_INFO_KEYS, 0.0),
+                "diverged": False,
+                "obs_clipped": False,
             }
             for i, a in enumerate(self.possible_agents)
         }

@@ -45,7 +45,10 @@ FloatArray = NDArray[np.float64]
 RewardShape = Literal["log", "quadratic"]
 
 REWARD_TERMS = ("tracking", "sync", "effort", "divergence")
-"""The reward's terms, in the order they are summed (``info["reward_terms"]``)."""
+"""The reward's terms, in the order they are summed."""
+
+REWARD_INFO_KEYS = tuple(f"reward_{term}" for term in REWARD_TERMS)
+"""Their keys in an agent's ``info`` (flat floats, so every client can tensorise them)."""
 
 
 @dataclass(frozen=True)

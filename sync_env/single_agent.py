@@ -26,7 +26,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from sync_env.observation import ObservationLayout
-from sync_env.reward import REWARD_TERMS
+from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 from sync_env.scenario import Scenario
 from sync_env.vector_env import SyncVectorEnv
 
@@ -181,7 +181,7 @@ class SingleAgentEnv(gym.Env):
 
     Reset options: ``{"q": (m, n) rad, "qd": (m, n) rad/s}`` set the initial state.
     Info: ``t`` (s), ``torque`` (applied, N·m, this follower), ``torque_clipped``,
-    ``reward_terms``, ``diverged``.
+    the four ``reward_*`` terms (flat floats), ``diverged``.
     """
 
     metadata = {"render_modes": [], "render_fps": 30}  # noqa: RUF012 (Gymnasium convention)
@@ -239,7 +239,10 @@ class SingleAgentEnv(gym.Env):
             "t": float(infos["t"][0]),
             "torque": infos["torque"][0, i].copy(),
             "torque_clipped": bool(infos["torque_clipped"][0, i]),
-            "reward_terms": {k: float(infos["reward_terms"][k][0, i]) for k in REWARD_TERMS},
+            **{
+                key: float(infos["reward_terms"][k][0, i])
+                for k, key in zip(REWARD_TERMS, REWARD_INFO_KEYS, strict=True)
+            },
             "diverged": bool(infos["diverged"][0]),
         }
         done = bool(terminated[0, i] or truncated[0, i])

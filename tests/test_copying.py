@@ -32,6 +32,7 @@ from sync_env import (
     make_scenario,
 )
 from sync_env.leader import PaperLeader, PointToPointLeader, SinusoidLeader
+from sync_env.reward import REWARD_INFO_KEYS
 
 COPIERS: dict[str, Callable[[Any], Any]] = {
     "pickle": lambda x: pickle.loads(pickle.dumps(x)),
@@ -99,7 +100,8 @@ def test_a_copied_env_continues_bit_for_bit(scenario: str, how: str) -> None:
         for agent in env.possible_agents:
             np.testing.assert_array_equal(a[0][agent], b[0][agent])
             assert a[1][agent] == b[1][agent]
-            assert a[4][agent]["reward_terms"] == b[4][agent]["reward_terms"]
+            for key in REWARD_INFO_KEYS:
+                assert a[4][agent][key] == b[4][agent][key]
     env.reset()
     twin.reset()  # the generator travelled with the copy: the same next random start
     np.testing.assert_array_equal(env.core.q, twin.core.q)

@@ -12,10 +12,15 @@ from hypothesis.extra import numpy as hnp
 
 import sync_env
 from sync_env import SyncParallelEnv
-from sync_env.reward import REWARD_TERMS
+from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 
 AGENTS = ["follower_1", "follower_2", "follower_3"]
 RL_LIMIT = 50.0  # N·m, the "rl" preset's torque limit
+
+
+def _terms(info: dict) -> dict[str, float]:
+    """The reward terms of an agent's info, by term name, in the order they are summed."""
+    return {term: info[key] for term, key in zip(REWARD_TERMS, REWARD_INFO_KEYS, strict=True)}
 
 
 def as_actions(tau: np.ndarray) -> dict[str, np.ndarray]:
@@ -68,7 +73,9 @@ def test_same_seed_same_300_steps(preset: str) -> None:
     first = [env.reset(seed=11) for env in envs]
     for agent in AGENTS:
         np.testing.assert_array_equal(first[0][0][agent], first[1][0][agent])
-    assert first[0][1] == first[1][1]
+    for agent in AGENTS:
+        a, b = first[0][1][agent], first[1][1][agent]
+        assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
     clipped = 0
     for k in range(300):
         steps = [env.step(as_actions(torques[k])) for env in envs]
@@ -174,7 +181,7 @@ def test_out_of_range_action_is_exactly_the_bound(seed: int, tau: np.ndarray, be
     for i, agent in enumerate(AGENTS):
         np.testing.assert_array_equal(obs_r[agent], obs_c[agent])
         assert rew_r[agent] == rew_c[agent]
-        assert info_r[agent]["reward_terms"] == info_c[agent]["reward_terms"]
+        assert _terms(info_r[agent]) == _terms(info_c[agent])
         np.testing.assert_array_equal(info_r[agent]["torque"], bounded[i])
         np.testing.assert_array_equal(info_c[agent]["torque"], bounded[i])
         assert info_r[agent]["torque_clipped"] == bool(np.any(np.abs(tau[i]) > RL_LIMIT))
@@ -289,8 +296,8 @@ def test_reward_terms_sum_exactly_to_the_reward(seed: int, torques: np.ndarray) 
         _, rewards, _, _, infos = env.step(as_actions(tau))
         q, q0 = env.core.q[0], env.core.leader()[0][0]
         for i, agent in enumerate(AGENTS):
-            terms = infos[agent]["reward_terms"]
-            assert list(terms) == list(REWARD_TERMS)
+            terms = _terms(infos[agent])
+            assert set(REWARD_INFO_KEYS) <= set(infos[agent])  # flat keys, no nested dict
             assert sum(terms.values()) == rewards[agent]  # exactly, in the documented order
             assert all(v <= 0 for v in terms.values()) and -1.0 <= rewards[agent] <= 0.0
             # each term against its definition, from the true state
@@ -317,7 +324,7 @@ def test_quadratic_reward_is_round_ones_formula(seed: int, torques: np.ndarray) 
         _, rewards, _, _, infos = env.step(as_actions(tau))
         q, q0 = env.core.q[0], env.core.leader()[0][0]
         for i, agent in enumerate(AGENTS):
-            terms = infos[agent]["reward_terms"]
+            terms = _terms(infos[agent])
             assert sum(terms.values()) == rewards[agent]
             sync = sum(A[i, j] * np.sum((q[i] - q[j]) ** 2) for j in range(3))
             applied = np.clip(tau[i].astype(float), -RL_LIMIT, RL_LIMIT)
@@ -332,10 +339,10 @@ def test_holding_an_arm_up_costs_no_effort() -> None:
     env.reset(seed=0)
     g = env.scenario.model.gravity(env.core.q[0], env.core.plant_params)
     _, _, _, _, infos = env.step(as_actions(g))
-    assert all(infos[a]["reward_terms"]["effort"] == 0.0 for a in AGENTS)
+    assert all(infos[a]["reward_effort"] == 0.0 for a in AGENTS)
     env.reset(seed=0)
     _, _, _, _, infos = env.step(as_actions(g + 1.0))
-    assert all(infos[a]["reward_terms"]["effort"] < 0.0 for a in AGENTS)
+    assert all(infos[a]["reward_effort"] < 0.0 for a in AGENTS)
 
 
 def test_effort_is_charged_on_the_applied_torque() -> None:
@@ -348,8 +355,8 @@ def test_effort_is_charged_on_the_applied_torque() -> None:
         env.reset(seed=0)
         results.append(env.step(as_actions(np.full((3, 2), command, np.float32)))[4])
     for agent in AGENTS:
-        effort = results[0][agent]["reward_terms"]["effort"]
-        assert effort == results[1][agent]["reward_terms"]["effort"]
+        effort = results[0][agent]["reward_effort"]
+        assert effort == results[1][agent]["reward_effort"]
         assert -w.effort / (w.tracking + w.sync + w.effort) <= effort < 0
 
 
@@ -377,11 +384,11 @@ def test_divergence_terminates_cleanly(preset: str, poke) -> None:
     for agent in AGENTS:
         assert infos[agent]["diverged"] is True and infos[agent]["obs_clipped"] is True
         assert np.all(np.isfinite(obs[agent])) and env.observation_space(agent).contains(obs[agent])
-        assert np.isfinite(rewards[agent]) and np.isfinite(sum(infos[agent]["reward_terms"].values()))
+        assert np.isfinite(rewards[agent]) and np.isfinite(sum(_terms(infos[agent]).values()))
         # the divergence charge: one worst step more than the worst continuation
         steps_left = env.scenario.max_steps - 1
         charge = -(max(steps_left, 1 / (1 - env.scenario.reward.discount)) + 1)
-        assert infos[agent]["reward_terms"]["divergence"] == pytest.approx(charge, rel=1e-12)
+        assert infos[agent]["reward_divergence"] == pytest.approx(charge, rel=1e-12)
     assert np.all(np.isfinite(env.state()))
     with pytest.raises(RuntimeError, match="call reset"):
         env.step(as_actions(np.zeros((3, 2), np.float32)))
@@ -441,3 +448,21 @@ def test_non_real_actions_are_refused_not_reinterpreted(bad) -> None:  # type: i
     with pytest.raises(TypeError, match="follower_2 must be"):
         env.step(actions)
     np.testing.assert_array_equal(env.core.q, q)
+
+
+@pytest.mark.parametrize("preset", ["paper", "rl"])
+def test_reset_and_step_infos_have_the_same_flat_keys_and_types(preset: str) -> None:
+    """Clients that tensorise infos (TorchRL, BenchMARL) need the same keys, each a
+    number, bool or array, at reset and at every step; no nested dicts."""
+    env = sync_env.parallel_env(preset)
+    _, reset_infos = env.reset(seed=0)
+    _, _, _, _, step_infos = env.step(as_actions(np.full((3, 2), 5.0, np.float32)))
+    for agent in AGENTS:
+        first, later = reset_infos[agent], step_infos[agent]
+        assert list(first) == list(later)
+        for key in first:
+            assert type(first[key]) is type(later[key]), key
+            assert isinstance(first[key], (bool, float, np.ndarray)), key
+            if isinstance(first[key], np.ndarray):
+                assert first[key].shape == later[key].shape and first[key].dtype == later[key].dtype
+        assert first["torque"].tolist() == [0.0, 0.0] and first["reward_tracking"] == 0.0

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import sync_env
+from sync_env.reward import REWARD_INFO_KEYS
 
 AGENTS = ["follower_1", "follower_2", "follower_3"]
 
@@ -55,7 +56,7 @@ def test_pickled_env_steps_identically() -> None:
         obs_b, rew_b, term_b, trunc_b, info_b = copy.step(actions)
         for agent in AGENTS:
             np.testing.assert_array_equal(obs_a[agent], obs_b[agent])
-            assert info_a[agent]["reward_terms"] == info_b[agent]["reward_terms"]
+            assert all(info_a[agent][k] == info_b[agent][k] for k in REWARD_INFO_KEYS)
         assert rew_a == rew_b and term_a == term_b and trunc_a == trunc_b
     # the generator travelled too: the next random reset is the same
     env.reset()

@@ -261,7 +261,7 @@ def test_one_env_matches_the_parallel_env_step_for_step_through_autoresets(rng: 
             np.testing.assert_array_equal(info_v["torque"][0, i], info_p[a]["torque"])
             assert info_v["torque_clipped"][0, i] == info_p[a]["torque_clipped"]
             for key in REWARD_TERMS:
-                assert info_v["reward_terms"][key][0, i] == info_p[a]["reward_terms"][key]
+                assert info_v["reward_terms"][key][0, i] == info_p[a][f"reward_{key}"]
         if info_v["done"][0]:
             episodes += 1
             np.testing.assert_array_equal(info_v["final_obs"][0], np.stack([obs_p[a] for a in agents]))
