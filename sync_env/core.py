@@ -218,6 +218,12 @@ class SyncCore:
         self._leader_table = leader_table(scenario)
         self._max_steps = scenario.max_steps
         self._effort_scale = scenario.effort_scale if scenario.reward.shape == "log" else 1.0
+        rw = scenario.reward  # the reward kernel's scalars: weights over their sum, ε, its log norm, n τ_s²
+        scale = 1.0 / (rw.tracking + rw.sync + rw.effort)
+        self._reward_constants = (
+            rw.tracking * scale, rw.sync * scale, rw.effort * scale, rw.error_floor, rw.log_norm,
+            self.n * self._effort_scale * self._effort_scale,
+        )  # fmt: skip
         # the fixed graph with a leading env axis of 1, as the kernels take it
         self._graph = (self.nbr_weight[None], self.nbr_mask[None], self.pinning[None], self.leader_mask[None])
         self._requested_backend = backend
@@ -440,14 +446,12 @@ class SyncCore:
         torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad."""
         spec = self.scenario.reward
         if self._reward_kernel is not None:
-            out = np.empty((4, self.num_envs, self.m))
+            out = np.empty((3, self.num_envs, self.m))
             w = weight if weight.ndim == 3 else self._graph[0]
             params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
-            scale = 1.0 / (spec.tracking + spec.sync + spec.effort)
             self._reward_kernel(
                 self.q, _plain(q_applied), q0, _plain(applied), _plain(params), self.nbr_index, w,
-                spec.tracking * scale, spec.sync * scale, spec.effort * scale, spec.error_floor,
-                spec.log_norm, self.n * self._effort_scale * self._effort_scale, out,
+                *self._reward_constants, out,
             )  # fmt: skip
             terms = {"tracking": out[0], "sync": out[1], "effort": out[2]}
         else:

@@ -240,8 +240,7 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
     effort terms and their sum, each (B, m). q (after the step) and q_applied (where τ
     was applied), τ: (B, m, 2); q0 (B, n); params (1 or B, m, 5); nbr_index (m, K);
     nbr_weight (1 or B, m, K); w_*: the weights over their sum; effort_norm = n τ_s².
-    The formulas and order of :func:`sync_env.reward.reward_terms` (log shape) and
-    :func:`~sync_env.reward.total_reward`.
+    The formulas and order of :func:`sync_env.reward.reward_terms` (log shape).
     """
 
     def rewards(  # type: ignore[no-untyped-def]
@@ -287,7 +286,6 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
                 out[0, b, i] = t
                 out[1, b, i] = s
                 out[2, b, i] = e
-                out[3, b, i] = (t + s) + e
 
     return rewards
 

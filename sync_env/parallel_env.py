@@ -307,12 +307,34 @@ class SyncParallelEnv(ParallelEnv):
         return tau
 
     def _infos(self, res: StepResult) -> dict[str, dict[str, Any]]:
-        """Every agent's info: the same flat keys and types as at reset (see INFO_KEYS)."""
-        t = float(self.core.t[0])
-        diverged, obs_clipped = bool(res.terminated[0]), bool(res.obs_clipped[0])
-        torque = res.torque[0].copy()  # one copy; each agent's info holds its row
-        clipped = res.clipped[0].tolist()
+        """Every agent's info after a step (the keys of :meth:`_agent_infos`)."""
         terms = [res.reward_terms[k][0].tolist() for k in REWARD_TERMS]
+        return self._agent_infos(
+            res.torque[0].copy(),
+            res.clipped[0].tolist(),
+            terms,
+            bool(res.terminated[0]),
+            bool(res.obs_clipped[0]),
+        )
+
+    def _reset_infos(self) -> dict[str, dict[str, Any]]:
+        """The infos after reset: the step's keys with neutral values (no torque yet)."""
+        m = len(self.possible_agents)
+        return self._agent_infos(
+            np.zeros((m, self.core.n)), [False] * m, [[0.0] * m] * len(REWARD_TERMS), False, False
+        )
+
+    def _agent_infos(
+        self,
+        torque: NDArray,
+        clipped: list[bool],
+        terms: list[list[float]],
+        diverged: bool,
+        obs_clipped: bool,
+    ) -> dict[str, dict[str, Any]]:
+        """Per agent: the same flat keys and types at reset and at every step (clients that
+        tensorise infos need that). torque (m, n) N·m; terms: per term, per agent."""
+        t = float(self.core.t[0])
         return {
             a: {
                 "t": t,
@@ -321,21 +343,6 @@ class SyncParallelEnv(ParallelEnv):
                 **{key: v[i] for key, v in zip(REWARD_INFO_KEYS, terms, strict=True)},
                 "diverged": diverged,
                 "obs_clipped": obs_clipped,
-            }
-            for i, a in enumerate(self.possible_agents)
-        }
-
-    def _reset_infos(self) -> dict[str, dict[str, Any]]:
-        """The infos after reset: the step keys with neutral values (no torque yet)."""
-        zero = np.zeros((len(self.possible_agents), self.core.n))
-        return {
-            a: {
-                "t": float(self.core.t[0]),
-                "torque": zero[i],
-                "torque_clipped": False,
-                **dict.fromkeys(REWARD_INFO_KEYS, 0.0),
-                "diverged": False,
-                "obs_clipped": False,
             }
             for i, a in enumerate(self.possible_agents)
         }

@@ -114,11 +114,6 @@ class Reward:
         """log(1 + (E/ε)²), the log shape's normaliser."""
         return math.log1p((self.error_ceiling / self.error_floor) ** 2)
 
-    @property
-    def bounds(self) -> tuple[float, float]:
-        """(lowest, highest) per-step reward without the divergence term ("log": (−1, 0))."""
-        return (-1.0, 0.0) if self.shape == "log" else (-math.inf, 0.0)
-
     def divergence_charge(self, steps_left: NDArray[np.int64]) -> FloatArray:
         """The (negative) divergence term for envs that diverged with ``steps_left``
         control steps of the episode still to run, counting the current one (B,)."""

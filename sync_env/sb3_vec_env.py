@@ -140,7 +140,7 @@ class SyncSB3VecEnv(VecEnv):
                 self.reset_infos[i]["ignored_options"] = ignored
         self._reset_seeds()
         self._reset_options()
-        return self._learned_obs(obs, self.vec.state())
+        return self._learned_obs(obs)
 
     def _network_options(self) -> list[tuple[dict[str, Any], NDArray[np.bool_]]]:
         """Group the pending options by network; the sub-envs of a network must agree."""
@@ -205,13 +205,14 @@ class SyncSB3VecEnv(VecEnv):
                     info["terminal_observation"] = final.copy()
                     self.reset_infos[b * k + j] = {"t": 0.0}
                 out_infos.append(info)
-        return self._learned_obs(obs, self.vec.state()), rewards, dones, out_infos
+        return self._learned_obs(obs), rewards, dones, out_infos
 
-    def _learned_obs(self, obs: FloatArray, state: FloatArray) -> FloatArray:
+    def _learned_obs(self, obs: FloatArray) -> FloatArray:
         """(B, m, dim) -> (B · k, dim), in sub-env order; with ``critic_state`` each row is
         followed by its network's state (B, state_dim)."""
         learned = obs[:, list(self.learned)]
         if self.critic_state:
+            state = self.vec.state()
             k = len(self.learned)
             shared = np.broadcast_to(state[:, None, :], (self.num_networks, k, state.shape[-1]))
             learned = np.concatenate([learned, shared], axis=-1)
