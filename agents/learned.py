@@ -5,7 +5,7 @@ by every follower: parameter sharing) so that it is called exactly like a script
 controller: ``policy(obs (B, m, obs_dim)) -> torques (B, m, n)``, ``policy.act``,
 ``policy.reset``. Each follower's row of the observation goes through the same
 network; its action in [−1, 1] becomes a torque through
-:class:`sync_env.single_agent.TeamActions`, the same map the training env used
+:class:`sync_env.team_actions.TeamActions`, the same map the training env used
 (plain: scaled to the torque limit; residual: added to the scripted law's torque).
 
 stable-baselines3 (and torch) are imported only when a model is loaded.
@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.base import Controller, SpecsLike
-from sync_env.single_agent import TeamActions
+from sync_env.team_actions import TeamActions
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

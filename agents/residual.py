@@ -1,7 +1,7 @@
 """The scripted law, by name, under a residual policy or beside learned followers.
 
 A residual policy adds a bounded learned correction to a scripted law
-(:class:`sync_env.single_agent.TeamActions` defines τ = τ_law + s·a); in a team where
+(:class:`sync_env.team_actions.TeamActions` defines τ = τ_law + s·a); in a team where
 only some followers are learned, the others run a scripted law. Training
 (``sync-env train --law``) and evaluation (``sync-env evaluate``) name the law the
 same way, and a saved model's ``model.json`` records the name and the scenario

@@ -55,10 +55,10 @@ import numpy as np
 from sync_env import graph as graphs
 from sync_env import kernels
 from sync_env.core import SyncCore
+from sync_env.fronts.parallel_env import SyncParallelEnv
+from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.integrator import rk4_two_link_arrays, rk4_zoh
-from sync_env.parallel_env import SyncParallelEnv
 from sync_env.scenario import Scenario, make_scenario
-from sync_env.vector_env import SyncVectorEnv
 
 TORQUE = 10.0  # [N·m] half-width of the random torques
 TARGETS = {

@@ -53,7 +53,7 @@ from agents.residual import make_law
 from baselines.rl_config import TrainConfig
 from sync_env import Scenario, describe_agents, make_scenario
 from sync_env.files import write_atomic
-from sync_env.sb3_vec_env import SyncSB3VecEnv
+from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
 
 CHECKPOINTS = "checkpoints"
 KEEP_CHECKPOINTS = 2

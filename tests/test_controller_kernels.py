@@ -18,10 +18,10 @@ from agents import BacksteppingController, PDController, RBFAdaptiveController, 
 from agents.errors import _local_errors
 from agents.rbf import working_network
 from sync_env import graph
+from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.kernels import DISABLE_ENV
 from sync_env.observation import ObservationLayout
 from sync_env.robot import TwoLinkArm
-from sync_env.vector_env import SyncVectorEnv
 
 GRAPHS = {
     "paper": {},

@@ -110,7 +110,7 @@ def test_a_copied_env_continues_bit_for_bit(scenario: str, how: str) -> None:
 
 @pytest.mark.parametrize("how", sorted(COPIERS))
 def test_a_copied_vector_env_continues_bit_for_bit(how: str) -> None:
-    from sync_env.vector_env import SyncVectorEnv
+    from sync_env.fronts.vector_env import SyncVectorEnv
 
     vec = SyncVectorEnv(_everything_on(), num_envs=3)
     vec.reset(seed=1)

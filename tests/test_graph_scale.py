@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from sync_env import graph, make_scenario
+from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.graph import Graph
 from sync_env.topology import TopologySchedule
-from sync_env.vector_env import SyncVectorEnv
 
 DENSE = ("adjacency", "laplacian", "h_matrix")
 

@@ -10,8 +10,8 @@ import pytest
 from sync_env import graph
 from sync_env.channel import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.core import SyncCore, observation_layout
+from sync_env.fronts.parallel_env import SyncParallelEnv
 from sync_env.leader import PointToPointLeader, SinusoidLeader
-from sync_env.parallel_env import SyncParallelEnv
 from sync_env.perturbations import (
     ImpulseDisturbance,
     ModelMismatch,

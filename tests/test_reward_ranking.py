@@ -20,8 +20,8 @@ from agents.residual import make_law
 from agents.scaled import ScaledPolicy
 from baselines.runner import run
 from sync_env import describe_agents, make_scenario
+from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.reward import Reward
-from sync_env.vector_env import SyncVectorEnv
 
 SEEDS = (0, 1, 2, 3, 4)
 

@@ -26,9 +26,9 @@ from baselines import evaluate as evaluate_mod
 from baselines.rl_config import TrainConfig
 from baselines.runner import run
 from sync_env import describe_agents, make_scenario
-from sync_env.sb3_vec_env import SyncSB3VecEnv
-from sync_env.single_agent import SingleAgentEnv, TeamActions
-from sync_env.vector_env import SyncVectorEnv
+from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
+from sync_env.fronts.single_agent import SingleAgentEnv, TeamActions
+from sync_env.fronts.vector_env import SyncVectorEnv
 
 SHORT = {"horizon": 0.1}  # 10 control steps per episode, so autoreset happens often
 
@@ -609,7 +609,7 @@ def test_evaluate_groups_runs_given_one_label_into_mean_and_std_over_runs(tmp_pa
 
 def test_importing_the_env_and_agents_does_not_import_sb3_or_torch() -> None:
     code = (
-        "import sys, sync_env, agents, agents.learned, sync_env.single_agent; "
+        "import sys, sync_env, agents, agents.learned, sync_env.fronts.single_agent; "
         "bad = [m for m in ('stable_baselines3', 'torch') if m in sys.modules]; "
         "sys.exit(1 if bad else 0)"
     )

@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 
 from sync_env import SyncCore, SyncParallelEnv, TwoLinkParams, graph, kernels, make_scenario
+from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.integrator import rk4_two_link_arrays, rk4_zoh
 from sync_env.perturbations import StepDisturbance
 from sync_env.reward import REWARD_TERMS
 from sync_env.robot import TWO_LINK_ARM
 from sync_env.topology import TopologySchedule
-from sync_env.vector_env import SyncVectorEnv
 
 HAVE_JIT = kernels.jit_unavailable_reason() is None
 needs_jit = pytest.mark.skipif(

@@ -22,7 +22,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecMonitor
 
-from sync_env.sb3_vec_env import SyncSB3VecEnv
+from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
 
 
 class LengthLog(BaseCallback):

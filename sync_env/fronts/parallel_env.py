@@ -10,34 +10,13 @@ from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
 from sync_env.core import StepResult, SyncCore
+from sync_env.fronts.spaces import action_space, observation_space, state_space
 from sync_env.observation import ObservationLayout
 from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
-from sync_env.topology import all_graphs
 
 ENV_NAME = "sync_env_v0"
-
-
-def observation_space(core: SyncCore) -> spaces.Box:
-    # the largest link or pinning weight of every graph the followers use
-    weight_bound = max(
-        float(max(g.weights.max(initial=0.0), g.pinning.max())) for g in all_graphs(core.scenario)
-    )
-    low, high = core.layout.bounds(
-        core.scenario.speed_bound, core.position_bound, core.leader_bound, weight_bound
-    )
-    return spaces.Box(low.astype(core.obs_dtype), high.astype(core.obs_dtype), dtype=core.obs_dtype)
-
-
-def action_space(core: SyncCore) -> spaces.Box:
-    limit = np.inf if core.torque_limit is None else core.torque_limit
-    return spaces.Box(-limit, limit, shape=(core.n,), dtype=core.obs_dtype)
-
-
-def state_space(core: SyncCore) -> spaces.Box:
-    low, high = core.state_bounds()
-    return spaces.Box(low.astype(core.obs_dtype), high.astype(core.obs_dtype), dtype=core.obs_dtype)
 
 
 def _holds_a_bool(action: Any) -> bool:

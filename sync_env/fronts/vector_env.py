@@ -16,8 +16,8 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from sync_env.core import SyncCore
+from sync_env.fronts.spaces import action_space, observation_space, state_space
 from sync_env.observation import ObservationLayout
-from sync_env.parallel_env import action_space, observation_space, state_space
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
 

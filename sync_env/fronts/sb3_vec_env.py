@@ -3,9 +3,9 @@
 Every (network, learned follower) pair is one SB3 sub-env, so SB3 sees
 ``num_envs × k`` sub-envs (k learned followers, all m by default) that share one policy.
 Sub-env ``b · k + j`` is follower ``learned[j]`` of network ``b``. The adapter is a thin
-front over :class:`sync_env.vector_env.SyncVectorEnv`: stepping, autoreset and the
+front over :class:`sync_env.fronts.vector_env.SyncVectorEnv`: stepping, autoreset and the
 observations are the vector env's; the learned actions are mapped to torques by
-:class:`sync_env.single_agent.TeamActions` (plain, or residual on a scripted law), and
+:class:`sync_env.team_actions.TeamActions` (plain, or residual on a scripted law), and
 the followers that are not learned run the scripted law.
 
 This module imports stable_baselines3; ``import sync_env`` does not import it.
@@ -27,10 +27,10 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
+from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario
-from sync_env.single_agent import TeamActions, TeamPolicy, learned_action_space
-from sync_env.vector_env import SyncVectorEnv
+from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
 
 FloatArray = NDArray[np.floating]
 

@@ -1,0 +1,115 @@
+"""A single-agent Gymnasium view: one follower learned, the others running a scripted law.
+
+The action map is :class:`sync_env.team_actions.TeamActions`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from sync_env.fronts.vector_env import SyncVectorEnv
+from sync_env.observation import ObservationLayout
+from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
+from sync_env.scenario import Scenario
+from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
+
+FloatArray = NDArray[np.floating]
+BoolArray = NDArray[np.bool_]
+
+
+class SingleAgentEnv(gym.Env):
+    """One follower learned, every other follower running a scripted law (Gymnasium API).
+
+    A thin front over :class:`sync_env.fronts.vector_env.SyncVectorEnv` with one network. The
+    observation is the learned follower's own observation (the same layout as in the
+    multi-agent env); the action is in [−1, 1]^n and :class:`TeamActions` maps it to a
+    torque (plain: scaled to the torque limit; residual: added to the law's torque).
+    The reward is the learned follower's reward. Episodes end as in the multi-agent env.
+
+    Args:
+        scenario: a preset name or a ``Scenario``.
+        follower: 0-based index of the learned follower.
+        scripted: batched team law ``(1, m, dim) -> (1, m, n)``; drives the others and is
+            the residual's base. Required unless m = 1 in the plain mode.
+        residual_scale: N·m, or ``None`` for a plain policy (see :class:`TeamActions`).
+        obs_dtype: "float32" (default) or "float64".
+        render_mode: only ``None`` (use the ParallelEnv to render).
+        **overrides: any ``Scenario`` field.
+
+    Reset options: ``{"q": (m, n) rad, "qd": (m, n) rad/s}`` set the initial state.
+    Info: ``t`` (s), ``torque`` (applied, N·m, this follower), ``torque_clipped``,
+    the four ``reward_*`` terms (flat floats), ``diverged``.
+    """
+
+    metadata = {"render_modes": [], "render_fps": 30}  # noqa: RUF012 (Gymnasium convention)
+
+    def __init__(
+        self,
+        scenario: str | Scenario = "rl",
+        follower: int = 0,
+        scripted: TeamPolicy | None = None,
+        residual_scale: float | None = None,
+        obs_dtype: str | type = "float32",
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if render_mode is not None:
+            raise ValueError("SingleAgentEnv does not render; use sync_env.parallel_env(render_mode=...)")
+        self.render_mode = render_mode
+        self.vec = SyncVectorEnv(scenario, num_envs=1, obs_dtype=obs_dtype, autoreset=False, **overrides)
+        self.scenario = self.vec.scenario
+        m = self.vec.num_agents
+        if not isinstance(follower, (int, np.integer)) or not 0 <= follower < m:
+            raise ValueError(f"follower must be an index in [0, {m}), got {follower!r}")
+        self.follower = int(follower)
+        self.agent = self.vec.possible_agents[self.follower]
+        self.team = TeamActions(
+            m, self.vec.core.n, self.vec.core.torque_limit, (self.follower,), scripted, residual_scale
+        )
+        self.observation_space = self.vec.single_observation_space
+        self.action_space = learned_action_space(self.vec.core.n)
+        self._obs: FloatArray | None = None
+
+    @property
+    def layout(self) -> ObservationLayout:
+        """The agents' observation layout (named fields of the flat vector)."""
+        return self.vec.layout
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[FloatArray, dict[str, Any]]:
+        super().reset(seed=seed)
+        obs, _ = self.vec.reset(seed=seed, options=options)
+        self.team.reset(1)
+        self._obs = obs
+        return obs[0, self.follower].copy(), {"t": 0.0}
+
+    def step(self, action: FloatArray) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
+        a = np.asarray(action, dtype=np.float64).reshape(1, 1, -1)
+        tau = self.team(self._obs, a)
+        obs, reward, terminated, truncated, infos = self.vec.step(tau)
+        i = self.follower
+        self._obs = obs
+        info = {
+            "t": float(infos["t"][0]),
+            "torque": infos["torque"][0, i].copy(),
+            "torque_clipped": bool(infos["torque_clipped"][0, i]),
+            **{
+                key: float(infos["reward_terms"][k][0, i])
+                for k, key in zip(REWARD_TERMS, REWARD_INFO_KEYS, strict=True)
+            },
+            "diverged": bool(infos["diverged"][0]),
+        }
+        done = bool(terminated[0, i] or truncated[0, i])
+        if done:
+            self._obs = None  # Gymnasium semantics: the caller resets
+        return obs[0, i].copy(), float(reward[0, i]), bool(terminated[0, i]), bool(truncated[0, i]), info
+
+    def close(self) -> None:
+        self.vec.close()

@@ -1,0 +1,33 @@
+"""The spaces every front shares, built from a core (one definition of each box)."""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium import spaces
+
+from sync_env.core import SyncCore
+from sync_env.topology import all_graphs
+
+
+def observation_space(core: SyncCore) -> spaces.Box:
+    """One agent's observation box: the layout's bounds under the scenario's limits."""
+    # the largest link or pinning weight of every graph the followers use
+    weight_bound = max(
+        float(max(g.weights.max(initial=0.0), g.pinning.max())) for g in all_graphs(core.scenario)
+    )
+    low, high = core.layout.bounds(
+        core.scenario.speed_bound, core.position_bound, core.leader_bound, weight_bound
+    )
+    return spaces.Box(low.astype(core.obs_dtype), high.astype(core.obs_dtype), dtype=core.obs_dtype)
+
+
+def action_space(core: SyncCore) -> spaces.Box:
+    """One agent's torque box, N·m (unbounded without a torque limit)."""
+    limit = np.inf if core.torque_limit is None else core.torque_limit
+    return spaces.Box(-limit, limit, shape=(core.n,), dtype=core.obs_dtype)
+
+
+def state_space(core: SyncCore) -> spaces.Box:
+    """The global state box (``core.state()``), in the observation dtype."""
+    low, high = core.state_bounds()
+    return spaces.Box(low.astype(core.obs_dtype), high.astype(core.obs_dtype), dtype=core.obs_dtype)
