@@ -1,6 +1,6 @@
 """Error and effort metrics of a recorded rollout (pure functions on arrays).
 
-Every function takes a :class:`baselines.runner.Rollout` (or its arrays) and returns
+Every function takes a :class:`baselines.rollout.Rollout` (or its arrays) and returns
 arrays with the env axis B and, per follower, the follower axis m. Norms over joints
 are ∞-norms (the largest joint error, rad), as in DESIGN.md's reference figures.
 
@@ -21,17 +21,12 @@ Definitions (follower i, leader 0, neighbours j of i in the graph):
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from sync_env.core import topology as core_topology
-
-if TYPE_CHECKING:
-    from baselines.runner import Rollout
-
-FloatArray = NDArray[np.float64]
+from baselines.rollout import FloatArray, Rollout
+from sync_env.tables import topology as core_topology
 
 # name -> (unit, description) of every entry of summarize()
 METRICS: dict[str, tuple[str, str]] = {

@@ -26,12 +26,12 @@ from numpy.typing import NDArray
 from sync_env import kernels
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_two_link_arrays, rk4_zoh
-from sync_env.observation import FEATURE_FIELDS, ObservationLayout, build_observations, write_features
+from sync_env.observation import FEATURE_FIELDS, build_observations, write_features
 from sync_env.perturbations import FrictionModel, disturbance_torque
 from sync_env.reward import reward_terms, total_reward
 from sync_env.robot import TwoLinkArm
 from sync_env.scenario import Scenario
-from sync_env.topology import Topology
+from sync_env.tables import NetworkTables, check_memory
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -52,55 +52,6 @@ class StepResult:
     # a noisy velocity was clipped to ±speed_bound to keep the observation in its space
 
 
-def observation_bounds(scenario: Scenario) -> tuple[float, tuple[float, float, float]]:
-    """(position bound in rad, leader bounds (rad, rad/s, rad/s²)) for the observation box.
-
-    A follower that stays under ``speed_bound`` cannot leave
-    max|q(0)| + speed_bound·horizon, so that is the position bound (crossing it counts
-    as divergence too). The leader's bounds are its largest values over the control
-    instants of one episode, plus a margin for round-off.
-    """
-    init = scenario.initial
-    start = max(float(np.abs(init.q).max()), 0.0) + init.q_spread
-    position = start + scenario.speed_bound * scenario.horizon + 1.0
-    if scenario.max_steps + 1 <= LEADER_TABLE_MAX_ROWS:
-        t = np.arange(scenario.max_steps + 1) * scenario.dt
-    else:  # a long episode: a dense grid over it (the 1% margin covers what lies between)
-        t = np.linspace(0.0, scenario.max_steps * scenario.dt, LEADER_TABLE_MAX_ROWS)
-    leader = [float(np.abs(x).max()) for x in scenario.leader.evaluate(t)]
-    return position, (1.01 * leader[0] + 1e-6, 1.01 * leader[1] + 1e-6, 1.01 * leader[2] + 1e-6)
-
-
-def leader_mask(scenario: Scenario, pinning: FloatArray | None = None) -> FloatArray:
-    """(m, 3): which of (q0, q̇0, q̈0) each follower receives (under pinning gains
-    ``pinning``, default the scenario graph's)."""
-    b = scenario.graph.pinning if pinning is None else pinning
-    bc = scenario.broadcast
-    position = {"pinned": b > 0, "all": np.ones_like(b, bool), "none": np.zeros_like(b, bool)}
-    mask = np.stack(
-        [position[bc.position], np.full(b.shape, bc.velocity), np.full(b.shape, bc.acceleration)],
-        axis=-1,
-    ).astype(float)
-    mask.setflags(write=False)
-    return mask
-
-
-LEADER_TABLE_MAX_ROWS = 1 << 20
-"""Episodes of up to this many control steps get the leader precomputed at every step."""
-
-
-def leader_table(scenario: Scenario) -> FloatArray | None:
-    """(max_steps + 1, 3, n): (q0, q̇0, q̈0) at every control instant k·dt of an episode,
-    evaluated once (None for episodes longer than LEADER_TABLE_MAX_ROWS steps). The
-    same times as the core's t = steps·dt, so the values are the ones evaluate gives."""
-    if scenario.max_steps + 1 > LEADER_TABLE_MAX_ROWS:
-        return None
-    t = np.arange(scenario.max_steps + 1) * scenario.dt
-    table = np.stack(scenario.leader.evaluate(t), axis=1)
-    table.setflags(write=False)
-    return table
-
-
 def select_kernels(backend: str) -> kernels.Kernels | None:
     """The compiled kernels for ``backend`` "numba", None for "numpy"; "auto" takes
     numba when it is installed and not disabled (see :mod:`sync_env.kernels`)."""
@@ -114,53 +65,6 @@ def select_kernels(backend: str) -> kernels.Kernels | None:
             raise RuntimeError(f"backend 'numba' is not available: {reason}")
         return None
     return kernels.load()
-
-
-def topology(scenario: Scenario) -> Topology | None:
-    """The scenario's switching topology in slot form, or None for a fixed graph."""
-    return None if scenario.topology is None else Topology(scenario.graph, scenario.topology, scenario.dt)
-
-
-def neighbour_slots(scenario: Scenario) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
-    """(index, weight, mask), each (m, K): the observation's neighbour slots (those of
-    every graph the scenario uses) with the initial graph's weights and mask."""
-    topo = topology(scenario)
-    if topo is None:
-        return scenario.graph.padded_neighbours
-    return topo.nbr_index, topo.weight[0], topo.mask[0]
-
-
-def observation_layout(scenario: Scenario) -> ObservationLayout:
-    """The scenario's observation layout (stale flags only when packet loss is on)."""
-    index, _, _ = neighbour_slots(scenario)
-    return ObservationLayout(
-        scenario.n_dof,
-        index.shape[1],
-        stale_flags=scenario.loss.enabled,
-        features=scenario.learning_features,
-    )
-
-
-MEMORY_LIMIT_BYTES = 4 << 30
-"""Largest working set a core may allocate (observations, channel buffers), bytes."""
-
-
-def _check_memory(scenario: Scenario, num_envs: int, K: int, obs_itemsize: int) -> None:
-    """Refuse up front a core whose arrays would not fit MEMORY_LIMIT_BYTES, saying how
-    much it would need (a star of 10⁵ followers pads every observation to 10⁵ slots)."""
-    m, n = scenario.num_followers, scenario.n_dof
-    dim = 5 * n + 4 + K * (2 * n + 2) + K + 1 + 11 * n  # an upper bound of the layout's size
-    need = num_envs * m * dim * (obs_itemsize + 8)  # the observations, and float64 work arrays
-    if scenario.delay.enabled:  # the delay ring of past states
-        need += 2 * num_envs * (scenario.delay.longest + 1) * m * n * 8
-    if scenario.noise.enabled or scenario.delay.enabled or scenario.loss.enabled:
-        need += 2 * num_envs * m * (K + 1) * n * 8  # received neighbour and own data
-    if need > MEMORY_LIMIT_BYTES:
-        raise ValueError(
-            f"this scenario with num_envs = {num_envs} needs about {need / 2**30:.1f} GiB "
-            f"({m} followers, {K} neighbour slots each, observations of up to {dim} entries); at most "
-            f"{MEMORY_LIMIT_BYTES / 2**30:.0f} GiB are allowed: use fewer envs, followers or a sparser graph"
-        )
 
 
 class SyncCore:
@@ -192,21 +96,15 @@ class SyncCore:
         # the plant's dynamics: the model, plus joint friction when that option is on
         friction = scenario.friction
         self.plant_model = FrictionModel(self.model, friction.coefficient) if friction.enabled else self.model
-        # before any array is built: the padded neighbour slots alone can be the problem
-        graphs = [scenario.graph] + ([g for _, g in scenario.topology.switches] if scenario.topology else [])
-        slots = min(scenario.num_followers, sum(max(g.max_degree, 1) for g in graphs))  # ≥ K of the union
-        _check_memory(scenario, B, slots, np.dtype(obs_dtype).itemsize)
-        self.nbr_index, self.nbr_weight, self.nbr_mask = neighbour_slots(scenario)
-        self.pinning = scenario.graph.pinning
-        self.leader_mask = leader_mask(scenario)
-        self.layout = observation_layout(scenario)
-        self.topology = topology(scenario)
-        if self.topology is not None:
-            self._leader_masks = np.stack([leader_mask(scenario, b) for b in self.topology.pinning])
+        check_memory(scenario, B, self.obs_dtype.itemsize)  # before any array is built
+        self.tables = tables = NetworkTables.build(scenario)
+        self.layout = tables.layout
+        self.nbr_index, self.nbr_weight, self.nbr_mask = tables.nbr_index, tables.nbr_weight, tables.nbr_mask
+        self.pinning, self.leader_mask, self.topology = tables.pinning, tables.leader_mask, tables.topology
+        self.position_bound, self.leader_bound = tables.position_bound, tables.leader_bound
         self.channel = make_channel(scenario, B, self.nbr_index)  # None: perfect communication
         self.q_centre, self.qd_centre = scenario.initial.centres(m, n)
         self.torque_limit = scenario.torque_limit
-        self.position_bound, self.leader_bound = observation_bounds(scenario)
         self.q = np.zeros((B, m, n))
         self.qd = np.zeros((B, m, n))
         self.t = np.zeros(B)  # [s]
@@ -215,7 +113,6 @@ class SyncCore:
         self._obs_shape = (B, m, self.layout.dim)
         # the plain arm has a fused elementwise RK4 step; a wrapped plant (friction) does not
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
-        self._leader_table = leader_table(scenario)
         self._max_steps = scenario.max_steps
         self._effort_scale = scenario.effort_scale if scenario.reward.shape == "log" else 1.0
         rw = scenario.reward  # the reward kernel's scalars: weights over their sum, ε, its log norm, n τ_s²
@@ -490,7 +387,7 @@ class SyncCore:
 
     def leader(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(q0, q̇0, q̈0) at each env's current time, each (B, n)."""
-        table = self._leader_table
+        table = self.tables.leader_table
         if table is not None and self.steps.max() < table.shape[0]:
             rows = table.take(self.steps, axis=0)  # (B, 3, n)
         else:
@@ -557,7 +454,7 @@ class SyncCore:
         if topo is None:
             return self.nbr_weight, self.nbr_mask, self.pinning, self.leader_mask
         g = topo.active(self.steps)
-        return topo.weight[g], topo.mask[g], topo.pinning[g], self._leader_masks[g]
+        return topo.weight[g], topo.mask[g], topo.pinning[g], self.tables.leader_masks[g]
 
     @property
     def state_dim(self) -> int:

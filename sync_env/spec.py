@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from sync_env.core import leader_mask, neighbour_slots, observation_layout
 from sync_env.observation import LEADER_MASK_FIELDS, ObservationLayout
 from sync_env.robot import LagrangianModel
 from sync_env.scenario import Scenario
+from sync_env.tables import NetworkTables
 
 FloatArray = NDArray[np.float64]
 
@@ -59,10 +59,9 @@ def agent_names(m: int) -> list[str]:
 
 def describe_agents(scenario: Scenario) -> tuple[AgentSpec, ...]:
     """One :class:`AgentSpec` per follower, in agent order."""
-    _, weight, _ = neighbour_slots(scenario)
-    layout = observation_layout(scenario)
+    tables = NetworkTables.build(scenario)
+    weight, layout, masks = tables.nbr_weight, tables.layout, tables.leader_mask
     nominal = scenario.nominal_params
-    masks = leader_mask(scenario)
     out = []
     for i, name in enumerate(agent_names(scenario.num_followers)):
         p, w = nominal[i].copy(), weight[i].copy()

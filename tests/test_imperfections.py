@@ -9,7 +9,7 @@ import pytest
 
 from sync_env import graph
 from sync_env.channel import CommDelay, MeasurementNoise, PacketLoss
-from sync_env.core import SyncCore, observation_layout
+from sync_env.core import SyncCore
 from sync_env.fronts.parallel_env import SyncParallelEnv
 from sync_env.leader import PointToPointLeader, SinusoidLeader
 from sync_env.perturbations import (
@@ -24,6 +24,7 @@ from sync_env.perturbations import (
 from sync_env.robot import TwoLinkParams
 from sync_env.scenario import InitialState, make_scenario
 from sync_env.spec import describe_agents
+from sync_env.tables import observation_layout
 from sync_env.topology import TopologySchedule
 
 STEPS = 40

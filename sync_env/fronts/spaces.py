@@ -6,17 +6,13 @@ import numpy as np
 from gymnasium import spaces
 
 from sync_env.core import SyncCore
-from sync_env.topology import all_graphs
 
 
 def observation_space(core: SyncCore) -> spaces.Box:
     """One agent's observation box: the layout's bounds under the scenario's limits."""
-    # the largest link or pinning weight of every graph the followers use
-    weight_bound = max(
-        float(max(g.weights.max(initial=0.0), g.pinning.max())) for g in all_graphs(core.scenario)
-    )
+    t = core.tables
     low, high = core.layout.bounds(
-        core.scenario.speed_bound, core.position_bound, core.leader_bound, weight_bound
+        core.scenario.speed_bound, t.position_bound, t.leader_bound, t.weight_bound
     )
     return spaces.Box(low.astype(core.obs_dtype), high.astype(core.obs_dtype), dtype=core.obs_dtype)
 
