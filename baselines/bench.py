@@ -54,7 +54,7 @@ import numpy as np
 
 from sync_env import graph as graphs
 from sync_env import kernels
-from sync_env.core import SyncCore
+from sync_env.core import SyncCore, warm_up_kernels
 from sync_env.fronts.parallel_env import SyncParallelEnv
 from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.integrator import rk4_two_link_arrays, rk4_zoh
@@ -260,9 +260,26 @@ def _bare_kernels(core: SyncCore, torques: list[np.ndarray]) -> dict[str, Callab
         out["bare"] = lambda: rk4_two_link_arrays(q, qd, next(bare), params, sc.dt, sc.substeps)
     else:
         p3 = np.ascontiguousarray(params[None] if params.ndim == 2 else params)
-        q_out, qd_out = np.empty_like(q), np.empty_like(qd)
-        h = sc.dt / sc.substeps
-        out["bare"] = lambda: k.integrate_two_link(q, qd, next(bare), p3, h, sc.substeps, q_out, qd_out)
+        q_out, qd_out, applied = np.empty_like(q), np.empty_like(qd), np.empty_like(q)
+        clipped, diverged = np.empty(q.shape[:2], dtype=bool), np.empty(q.shape[0], dtype=bool)
+        h, inf = sc.dt / sc.substeps, np.inf  # no clipping, no bound: the RK4 of the fused step
+        out["bare"] = lambda: k.advance_two_link(
+            q,
+            qd,
+            next(bare),
+            None,
+            inf,
+            p3,
+            h,
+            sc.substeps,
+            inf,
+            inf,
+            q_out,
+            qd_out,
+            applied,
+            clipped,
+            diverged,
+        )
     return out
 
 
@@ -461,8 +478,9 @@ COMPILE_SNIPPET = """
 import json, time
 start = time.perf_counter()
 from sync_env import kernels
+from sync_env.core import warm_up_kernels
 imported = time.perf_counter() - start
-seconds = kernels.warm_up()
+seconds = warm_up_kernels()
 print(json.dumps({"import": imported, "warm_up": seconds, "cache": kernels.load().cache}))
 """
 
@@ -602,7 +620,7 @@ def run(
     sections = [(name, lambda name=name: SECTIONS[name](plan)) for name in chosen]
     compile_time = plan.compile_time and (only is None or "jit" in only)
     info: dict[str, Any] = {"load_average_before": os.getloadavg()}
-    kernels.warm_up()
+    warm_up_kernels()
     bar = None
     if progress:
         try:

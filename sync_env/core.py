@@ -17,6 +17,7 @@ evaluated once per episode, at every control instant, and looked up by step coun
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,10 +28,10 @@ from sync_env import kernels
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_two_link_arrays, rk4_zoh
 from sync_env.observation import FEATURE_FIELDS, build_observations, write_features
-from sync_env.perturbations import FrictionModel, disturbance_torque
+from sync_env.perturbations import FrictionModel, StepDisturbance, disturbance_torque
 from sync_env.reward import reward_terms, total_reward
 from sync_env.robot import TwoLinkArm
-from sync_env.scenario import Scenario
+from sync_env.scenario import Scenario, make_scenario
 from sync_env.tables import NetworkTables, check_memory
 
 FloatArray = NDArray[np.float64]
@@ -271,65 +272,41 @@ class SyncCore:
         state becomes new arrays) and check divergence. Returns (applied torque N·m,
         clipped (B, m), diverged (B,))."""
         sc = self.scenario
-        if self._kernels is not None and self._fused_rk4 and not sc.disturbances:
+        external = None
+        if sc.disturbances:  # external torques add to the (clipped) actuator torque
+            external = disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
+        if self._kernels is not None and self._fused_rk4:
             # the plain arm: clip, RK4 and the divergence check in one pass over the arms
             limit = np.inf if self.torque_limit is None else float(self.torque_limit)
             applied, q, qd = np.empty(tau.shape), np.empty(self.q.shape), np.empty(self.qd.shape)
             clipped, diverged = np.empty(tau.shape[:2], dtype=bool), np.empty(self.num_envs, dtype=bool)
             params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
             self._kernels.advance_two_link(
-                self.q,
-                self.qd,
-                _plain(tau),
-                limit,
-                _plain(params),
-                sc.dt / sc.substeps,
-                sc.substeps,
-                float(sc.speed_bound),
-                float(self.position_bound),
-                q,
-                qd,
-                applied,
-                clipped,
+                self.q, self.qd, _plain(tau), external, limit, _plain(params), sc.dt / sc.substeps,
+                sc.substeps, float(sc.speed_bound), float(self.position_bound), q, qd, applied, clipped,
                 diverged,
-            )
+            )  # fmt: skip
             self.q, self.qd = q, qd
             return applied, clipped, diverged
         applied, clipped = self._clip(tau)
-        plant_tau = applied
-        if sc.disturbances:  # external torques add to the (clipped) actuator torque
-            plant_tau = applied + disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
-        self.q, self.qd = self._integrate(plant_tau)
+        plant_tau = applied if external is None else applied + external
+        with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
+            if self._fused_rk4:
+                self.q, self.qd = rk4_two_link_arrays(
+                    self.q, self.qd, plant_tau, self.plant_params, sc.dt, sc.substeps
+                )
+            else:
+                self.q, self.qd = rk4_zoh(
+                    self.plant_model, self.q, self.qd, plant_tau, self.plant_params, sc.dt, sc.substeps
+                )
         return applied, clipped, self._diverged()
 
     def _clip(self, tau: FloatArray) -> tuple[FloatArray, BoolArray]:
         """(applied torque (B, m, n) N·m, clipped (B, m)) under the torque limit."""
         if self.torque_limit is None:
             return tau, np.zeros((self.num_envs, self.m), dtype=bool)
-        if self._kernels is None:
-            applied = np.clip(tau, -self.torque_limit, self.torque_limit)
-            return applied, np.any(applied != tau, axis=-1)
-        applied = np.empty(tau.shape)
-        clipped = np.empty(tau.shape[:2], dtype=bool)
-        self._kernels.clip_torque(_plain(tau), float(self.torque_limit), applied, clipped)
-        return applied, clipped
-
-    def _integrate(self, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(q, q̇) after one control period under the held torque τ (B, m, n); new arrays."""
-        sc = self.scenario
-        if self._kernels is None or not self._fused_rk4:
-            with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
-                if not self._fused_rk4:
-                    return rk4_zoh(
-                        self.plant_model, self.q, self.qd, tau, self.plant_params, sc.dt, sc.substeps
-                    )
-                return rk4_two_link_arrays(self.q, self.qd, tau, self.plant_params, sc.dt, sc.substeps)
-        params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
-        q, qd = np.empty(self.q.shape), np.empty(self.qd.shape)
-        self._kernels.integrate_two_link(
-            self.q, self.qd, _plain(tau), _plain(params), sc.dt / sc.substeps, sc.substeps, q, qd
-        )
-        return q, qd
+        applied = np.clip(tau, -self.torque_limit, self.torque_limit)
+        return applied, np.any(applied != tau, axis=-1)
 
     def _rewards(
         self,
@@ -366,10 +343,7 @@ class SyncCore:
         return terms, total_reward(terms)
 
     def _diverged(self) -> BoolArray:
-        if self._kernels is not None:
-            out = np.empty(self.num_envs, dtype=bool)
-            self._kernels.diverged(self.q, self.qd, self.scenario.speed_bound, self.position_bound, out)
-            return out
+        """(B,): some |q| over the position bound, |q̇| over speed_bound, or a non-finite state."""
         speed = np.abs(self.qd).max(axis=(1, 2))
         angle = np.abs(self.q).max(axis=(1, 2))
         finite = np.isfinite(angle) & np.isfinite(speed)
@@ -487,6 +461,26 @@ class SyncCore:
     def energy(self) -> FloatArray:
         """Each follower's total mechanical energy, (B, m), J."""
         return self.model.energy(self.q, self.qd, self.plant_params)
+
+
+def warm_up_kernels() -> float:
+    """Compile (or load from the disk cache) the kernels on exactly the argument types
+    the core passes, by stepping small cores: the paper preset for each observation
+    dtype (the fused step), and once with an external torque (the kernel's variant with external torques).
+    Returns the seconds it took (0.0 without the JIT)."""
+    if kernels.load() is None:
+        return 0.0
+    start = time.perf_counter()
+    scenarios = [
+        (make_scenario("paper"), np.float32),
+        (make_scenario("paper"), np.float64),
+        (make_scenario("paper", disturbances=(StepDisturbance(),)), np.float32),
+    ]
+    for scenario, dtype in scenarios:
+        core = SyncCore(scenario, num_envs=1, obs_dtype=dtype)
+        core.reset()
+        core.step(np.zeros((1, core.m, core.n)))
+    return time.perf_counter() - start
 
 
 def _plain(a: FloatArray) -> FloatArray:

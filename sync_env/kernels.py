@@ -35,7 +35,6 @@ import functools
 import hashlib
 import inspect
 import os
-import time
 from collections.abc import Callable, Sequence
 from types import ModuleType
 from typing import Any
@@ -83,33 +82,6 @@ def jit_unavailable_reason() -> str | None:
 # K neighbour slots. Arrays whose leading axis has length 1 are shared by every env.
 
 
-def integrate_two_link(q, qd, tau, params, h, substeps, q_out, qd_out):  # type: ignore[no-untyped-def]
-    """RK4 of every arm: q, q̇, τ (B, m, 2); params (1 or B, m, 5); writes q_out, q̇_out."""
-    shared = params.shape[0] == 1
-    for b in range(q.shape[0]):
-        p = params[0] if shared else params[b]
-        for i in range(q.shape[1]):
-            q1, q2, qd1, qd2 = integrator.rk4_two_link(
-                q[b, i, 0],
-                q[b, i, 1],
-                qd[b, i, 0],
-                qd[b, i, 1],
-                tau[b, i, 0],
-                tau[b, i, 1],
-                p[i, 0],
-                p[i, 1],
-                p[i, 2],
-                p[i, 3],
-                p[i, 4],
-                h,
-                substeps,
-            )
-            q_out[b, i, 0] = q1
-            q_out[b, i, 1] = q2
-            qd_out[b, i, 0] = qd1
-            qd_out[b, i, 1] = qd2
-
-
 def clip_value(x, limit):  # type: ignore[no-untyped-def]
     """x clipped to [−limit, limit] (np.clip's value for finite x)."""
     return min(max(x, -limit), limit)
@@ -120,34 +92,15 @@ def within(x, bound):  # type: ignore[no-untyped-def]
     return abs(x) <= bound
 
 
-def clip_torque(tau, limit, applied, clipped):  # type: ignore[no-untyped-def]
-    """applied = clip(τ, −limit, limit), (B, m, n); clipped (B, m): some joint was clipped."""
-    for b in range(tau.shape[0]):
-        for i in range(tau.shape[1]):
-            hit = False
-            for j in range(tau.shape[2]):
-                y = clip_value(tau[b, i, j], limit)
-                applied[b, i, j] = y
-                hit = hit or y != tau[b, i, j]
-            clipped[b, i] = hit
-
-
-def diverged(q, qd, speed_bound, position_bound, out):  # type: ignore[no-untyped-def]
-    """out[b] = some |q| > position_bound or |q̇| > speed_bound or non-finite, in env b."""
-    for b in range(q.shape[0]):
-        bad = False
-        for i in range(q.shape[1]):
-            for j in range(q.shape[2]):
-                bad = bad or not (within(q[b, i, j], position_bound) and within(qd[b, i, j], speed_bound))
-        out[b] = bad
-
-
 def advance_two_link(  # type: ignore[no-untyped-def]
-    q, qd, tau, limit, params, h, substeps, speed_bound, position_bound, q_out, qd_out, applied, clipped, out
-):
-    """:func:`clip_torque`, :func:`integrate_two_link` and :func:`diverged` in one pass
-    over the arms, each arm's numbers staying in registers (no external torques:
-    the integrated torque is the clipped action). Same results as the three in turn."""
+    q, qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q_out, qd_out, applied,
+    clipped, out,
+):  # fmt: skip
+    """One control period of every two-link arm, each arm's numbers staying in registers:
+    clip τ (B, m, 2) to ±limit (``applied``, ``clipped`` (B, m)), add the ``external``
+    torques (B, m, 2) or None (compiled out), integrate ``substeps`` RK4 steps of h s
+    with params (1 or B, m, 5) into q_out, q̇_out, and flag in out (B,) every env with
+    some |q| > position_bound, |q̇| > speed_bound or a non-finite value."""
     shared = params.shape[0] == 1
     for b in range(q.shape[0]):
         p = params[0] if shared else params[b]
@@ -158,21 +111,13 @@ def advance_two_link(  # type: ignore[no-untyped-def]
             applied[b, i, 0] = t1
             applied[b, i, 1] = t2
             clipped[b, i] = t1 != tau[b, i, 0] or t2 != tau[b, i, 1]
+            if external is not None:  # external torques add to the clipped actuator torque
+                t1 = t1 + external[b, i, 0]
+                t2 = t2 + external[b, i, 1]
             q1, q2, qd1, qd2 = integrator.rk4_two_link(
-                q[b, i, 0],
-                q[b, i, 1],
-                qd[b, i, 0],
-                qd[b, i, 1],
-                t1,
-                t2,
-                p[i, 0],
-                p[i, 1],
-                p[i, 2],
-                p[i, 3],
-                p[i, 4],
-                h,
-                substeps,
-            )
+                q[b, i, 0], q[b, i, 1], qd[b, i, 0], qd[b, i, 1], t1, t2,
+                p[i, 0], p[i, 1], p[i, 2], p[i, 3], p[i, 4], h, substeps,
+            )  # fmt: skip
             q_out[b, i, 0] = q1
             q_out[b, i, 1] = q2
             qd_out[b, i, 0] = qd1
@@ -354,9 +299,6 @@ class Kernels:
     def __init__(self, compile_fn: Callable[[Callable[..., Any]], Any], status: dict[str, str]) -> None:
         self._compile = compile_fn
         self._status = status
-        self.integrate_two_link = compile_fn(integrate_two_link)
-        self.clip_torque = compile_fn(clip_torque)
-        self.diverged = compile_fn(diverged)
         self.advance_two_link = compile_fn(advance_two_link)
         self._specialised: dict[tuple[Any, ...], Any] = {}
 
@@ -454,30 +396,6 @@ def compiler(
     return compile_fn, status
 
 
-def warm_up() -> float:
-    """Compile (or load from the disk cache) the kernels on exactly the argument types
-    the core passes, by stepping small cores: the paper preset for each observation
-    dtype (the fused step), and once with an external torque (the staged kernels).
-    Returns the seconds it took (0.0 without the JIT)."""
-    if load() is None:
-        return 0.0
-    from sync_env.core import SyncCore
-    from sync_env.perturbations import StepDisturbance
-    from sync_env.scenario import make_scenario
-
-    start = time.perf_counter()
-    scenarios = [
-        (make_scenario("paper"), np.float32),
-        (make_scenario("paper"), np.float64),
-        (make_scenario("paper", disturbances=(StepDisturbance(),)), np.float32),
-    ]
-    for scenario, dtype in scenarios:
-        core = SyncCore(scenario, num_envs=1, obs_dtype=dtype)
-        core.reset()
-        core.step(np.zeros((1, core.m, core.n)))
-    return time.perf_counter() - start
-
-
 __all__ = [
     "DISABLE_ENV",
     "OBSERVATION_FIELDS",
@@ -486,5 +404,4 @@ __all__ = [
     "jit_unavailable_reason",
     "load",
     "sources_digest",
-    "warm_up",
 ]

@@ -228,7 +228,7 @@ def test_kernel_cache_is_keyed_on_every_inlined_source(
         compiled = kernels.load()
         assert compiled is not None
         if compiled.cache == "disk":
-            stamp = compiled.integrate_two_link._cache._impl.locator.get_source_stamp()
+            stamp = compiled.advance_two_link._cache._impl.locator.get_source_stamp()
             assert stamp == kernels.sources_digest()
 
 
