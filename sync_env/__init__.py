@@ -13,11 +13,11 @@ from typing import Any
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from sync_env import graph
-from sync_env.channel import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.core import StepResult, SyncCore
 from sync_env.fronts.parallel_env import ENV_NAME, SyncParallelEnv
 from sync_env.leader import PaperLeader, PointToPointLeader, SinusoidLeader
 from sync_env.observation import ObservationLayout
+from sync_env.options import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.perturbations import (
     ImpulseDisturbance,
     ModelMismatch,

@@ -19,143 +19,16 @@ loop over agents or links.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
-
 import numpy as np
 from numpy.typing import NDArray
 
-from sync_env.checks import finite_nonneg, nonneg_int, probability
-
-if TYPE_CHECKING:
-    from sync_env.leader import LeaderTrajectory
-    from sync_env.scenario import Scenario
+from sync_env.leader import LeaderTrajectory
+from sync_env.options import CommDelay, MeasurementNoise, PacketLoss
+from sync_env.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 Leader = tuple[FloatArray, FloatArray, FloatArray]
-
-
-MAX_DELAY_STEPS = 100_000
-"""Longest communication delay, control steps (the channel buffers this many states)."""
-MAX_NOISE_STD = 1e3
-"""Largest measurement-noise standard deviation, rad or rad/s."""
-
-
-@dataclass(frozen=True)
-class MeasurementNoise:
-    """Zero-mean Gaussian noise (standard deviations) on what each follower measures.
-
-    Args:
-        own_q: on the agent's own joint angles, rad.
-        own_qd: on the agent's own joint velocities, rad/s.
-        nbr_q: on each received neighbour joint angle, rad; drawn independently per
-            link (receiver, neighbour) and per packet.
-        nbr_qd: on each received neighbour joint velocity, rad/s.
-
-    Fresh noise is drawn every control step from the env's generator. The leader's
-    broadcast is a reference signal and carries no noise. All zero (the default) is
-    off: nothing is drawn and the observations are bit-identical to a noise-free run.
-    """
-
-    own_q: float = 0.0
-    own_qd: float = 0.0
-    nbr_q: float = 0.0
-    nbr_qd: float = 0.0
-
-    def __post_init__(self) -> None:
-        units = {"own_q": "rad", "own_qd": "rad/s", "nbr_q": "rad", "nbr_qd": "rad/s"}
-        for name, unit in units.items():
-            object.__setattr__(self, name, finite_nonneg("MeasurementNoise", name, getattr(self, name), unit))
-            if getattr(self, name) > MAX_NOISE_STD:  # beyond it observations overflow float32
-                raise ValueError(
-                    f"MeasurementNoise.{name} must be at most {MAX_NOISE_STD:g} {unit}, "
-                    f"got {getattr(self, name)}"
-                )
-
-    @property
-    def enabled(self) -> bool:
-        return any(v > 0 for v in (self.own_q, self.own_qd, self.nbr_q, self.nbr_qd))
-
-
-@dataclass(frozen=True)
-class CommDelay:
-    """Communication delay on every link, in control steps (one step is ``Scenario.dt``).
-
-    Args:
-        steps: the delay of every link, or the smallest delay when ``max_steps`` is set.
-        max_steps: ``None`` for a constant delay; otherwise each link's delay is drawn
-            uniformly from the integers ``steps … max_steps`` at every reset (per env,
-            from the env's generator) and kept for the episode.
-        leader: the leader's broadcast is delayed too (q0(t − d·dt) and its
-            derivatives); if False only neighbour data is late.
-
-    Before d steps have passed the receiver sees the initial state (the buffer starts
-    full of it) and the leader at t = 0. ``steps = 0`` without ``max_steps`` is off.
-    """
-
-    steps: int = 0
-    max_steps: int | None = None
-    leader: bool = True
-
-    def __post_init__(self) -> None:
-        nonneg_int("CommDelay", "steps", self.steps, "control steps")
-        if self.max_steps is not None:
-            nonneg_int("CommDelay", "max_steps", self.max_steps, "control steps")
-        for name in ("steps", "max_steps"):
-            value = getattr(self, name)
-            if value is not None and value > MAX_DELAY_STEPS:  # the channel keeps a buffer this long
-                raise ValueError(
-                    f"CommDelay.{name} must be at most {MAX_DELAY_STEPS} control steps, got {value}"
-                )
-        if self.max_steps is not None:
-            if self.max_steps < self.steps:
-                raise ValueError(
-                    f"CommDelay.max_steps ({self.max_steps}) must be >= steps ({self.steps}): "
-                    "delays are drawn from steps … max_steps"
-                )
-        if not isinstance(self.leader, bool):
-            raise TypeError("CommDelay.leader must be True or False")
-
-    @property
-    def longest(self) -> int:
-        return self.steps if self.max_steps is None else self.max_steps
-
-    @property
-    def random(self) -> bool:
-        return self.max_steps is not None and self.max_steps > self.steps
-
-    @property
-    def enabled(self) -> bool:
-        return self.longest > 0
-
-
-@dataclass(frozen=True)
-class PacketLoss:
-    """Independent packet loss on every link, every control step.
-
-    Args:
-        probability: chance that a link's packet is lost in a step, in [0, 1].
-        leader: the leader's broadcast is lossy too (one packet per follower carrying
-            q0, q̇0, q̈0).
-
-    A lost packet leaves the receiver holding the last value it got, with the
-    observation's ``nbr_stale`` (per slot) or ``leader_stale`` flag set to 1. Every
-    link delivers at reset. ``probability = 0`` is off (the layout then has no stale
-    fields).
-    """
-
-    probability: float = 0.0
-    leader: bool = True
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "probability", probability("PacketLoss", "probability", self.probability))
-        if not isinstance(self.leader, bool):
-            raise TypeError("PacketLoss.leader must be True or False")
-
-    @property
-    def enabled(self) -> bool:
-        return self.probability > 0
 
 
 class Channel:

@@ -12,22 +12,20 @@ import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
-from sync_env.channel import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.graph import Graph, paper_graph
 from sync_env.leader import LeaderTrajectory, PaperLeader
+from sync_env.options import Broadcast, CommDelay, InitialState, MeasurementNoise, PacketLoss
 from sync_env.perturbations import Disturbance, ModelMismatch, ViscousFriction, check_disturbances
 from sync_env.reward import Reward
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkParams
 from sync_env.topology import TopologySchedule
 
 FloatArray = NDArray[np.float64]
-
-PositionBroadcast = Literal["pinned", "all", "none"]
 
 MAX_EPISODE_STEPS = 10_000_000
 """Longest episode in control steps (the observation bounds scan the leader over it)."""
@@ -38,105 +36,20 @@ def _is_real(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def _finite_nonneg(owner: str, name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-        raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
-    if value < 0:
-        raise ValueError(f"{owner}.{name} must be >= 0, got {value}")
+def _positive(value: object) -> bool:
+    return _is_real(value) and math.isfinite(value) and value > 0  # type: ignore[arg-type,operator]
 
 
-@dataclass(frozen=True)
-class Broadcast:
-    """What the leader sends, and to whom.
-
-    Args:
-        position: who receives q0: "pinned" (b_i > 0, the paper's graph), "all", "none".
-        velocity: q̇0 to every follower (the paper's Remark 1).
-        acceleration: q̈0 to every follower (the paper's Remark 1).
-    """
-
-    position: PositionBroadcast = "pinned"
-    velocity: bool = True
-    acceleration: bool = True
-
-    def __post_init__(self) -> None:
-        if self.position not in ("pinned", "all", "none"):
-            raise ValueError(f"Broadcast.position must be 'pinned', 'all' or 'none', got {self.position!r}")
-        for name in ("velocity", "acceleration"):
-            if not isinstance(getattr(self, name), bool):
-                raise TypeError(f"Broadcast.{name} must be True or False")
-
-
-def _as_readonly(a: ArrayLike, name: str) -> FloatArray:
-    try:
-        arr = np.array(a, dtype=float)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be real numbers (an array), got {a!r}") from None
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr}")
-    arr.setflags(write=False)
-    return arr
-
-
-@dataclass(frozen=True, eq=False)
-class InitialState:
-    """Initial joint state: a centre plus an optional seeded uniform spread.
-
-    q_i(0) = q[i] + U(−q_spread, q_spread) and q̇_i(0) = qd[i] + U(−qd_spread, qd_spread),
-    drawn per env and joint from the env's generator. ``q`` and ``qd`` have shape
-    (m, n), or (n,) to use the same centre for every follower.
-
-    Args:
-        q: centre joint angles, rad.
-        qd: centre joint velocities, rad/s.
-        q_spread: half-width of the uniform spread on q, rad (0: fixed).
-        qd_spread: half-width of the uniform spread on q̇, rad/s (0: fixed).
-    """
-
-    q: FloatArray = field(default_factory=lambda: np.zeros(2))
-    qd: FloatArray = field(default_factory=lambda: np.zeros(2))
-    q_spread: float = 0.0
-    qd_spread: float = 0.0
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "q", _as_readonly(self.q, "InitialState.q"))
-        object.__setattr__(self, "qd", _as_readonly(self.qd, "InitialState.qd"))
-        _finite_nonneg("InitialState", "q_spread", self.q_spread)
-        _finite_nonneg("InitialState", "qd_spread", self.qd_spread)
-        for name in ("q", "qd"):
-            if getattr(self, name).ndim not in (1, 2):
-                raise ValueError(
-                    f"InitialState.{name} must have shape (n,) or (m, n), got {getattr(self, name).shape}"
-                )
-
-    @property
-    def is_random(self) -> bool:
-        return self.q_spread > 0 or self.qd_spread > 0
-
-    def centres(self, m: int, n: int) -> tuple[FloatArray, FloatArray]:
-        """(q, q̇) centres broadcast to shape (m, n); raises if the shapes do not fit."""
-        out = []
-        for name in ("q", "qd"):
-            arr = getattr(self, name)
-            if arr.shape not in ((n,), (m, n)):
-                raise ValueError(
-                    f"InitialState.{name} has shape {arr.shape} but the scenario has m = {m} "
-                    f"followers with n = {n} joints: give shape ({n},) or ({m}, {n})"
-                )
-            out.append(np.broadcast_to(arr, (m, n)))
-        return out[0], out[1]
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, InitialState):
-            return NotImplemented
-        return (
-            np.array_equal(self.q, other.q)
-            and np.array_equal(self.qd, other.qd)
-            and self.q_spread == other.q_spread
-            and self.qd_spread == other.qd_spread
-        )
-
-    __hash__ = None  # type: ignore[assignment]
+_OPTION_TYPES: tuple[tuple[str, type], ...] = (
+    ("reward", Reward),
+    ("broadcast", Broadcast),
+    ("initial", InitialState),
+    ("noise", MeasurementNoise),
+    ("delay", CommDelay),
+    ("loss", PacketLoss),
+    ("friction", ViscousFriction),
+    ("mismatch", ModelMismatch),
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,16 +116,15 @@ class Scenario:
     topology: TopologySchedule | None = None
 
     def __post_init__(self) -> None:
-        for name, cls in (
-            ("reward", Reward),
-            ("broadcast", Broadcast),
-            ("initial", InitialState),
-            ("noise", MeasurementNoise),
-            ("delay", CommDelay),
-            ("loss", PacketLoss),
-            ("friction", ViscousFriction),
-            ("mismatch", ModelMismatch),
-        ):
+        self._check_types()
+        self._normalise_robots()
+        self._check_robots()
+        self._check_timing()
+        self._check_limits()
+        self._check_imperfections()
+
+    def _check_types(self) -> None:
+        for name, cls in _OPTION_TYPES:
             if not isinstance(getattr(self, name), cls):
                 raise TypeError(f"Scenario.{name} must be a {cls.__name__}, got {getattr(self, name)!r}")
         if not (hasattr(self.leader, "n_dof") and callable(getattr(self.leader, "evaluate", None))):
@@ -226,14 +138,22 @@ class Scenario:
                 object.__setattr__(self, name, float(value))
         if not isinstance(self.graph, Graph):
             raise TypeError(f"Scenario.graph must be a sync_env.graph.Graph, got {type(self.graph).__name__}")
-        if isinstance(self.robots, TwoLinkParams) or not isinstance(self.robots, (tuple, list)):
-            object.__setattr__(self, "robots", (self.robots,))
-        object.__setattr__(self, "robots", tuple(self.robots))
-        if self.nominal_robots is not None:
-            nominal = self.nominal_robots
-            if not isinstance(nominal, (tuple, list)):
-                nominal = (nominal,)
-            object.__setattr__(self, "nominal_robots", tuple(nominal))
+        if not isinstance(self.learning_features, bool):
+            raise TypeError(
+                f"Scenario.learning_features must be True or False, got {self.learning_features!r}"
+            )
+
+    def _normalise_robots(self) -> None:
+        """``robots`` and ``nominal_robots`` as tuples (a single entry is shared by all)."""
+        for label in ("robots", "nominal_robots"):
+            robots = getattr(self, label)
+            if robots is None and label == "nominal_robots":  # None: the plant itself
+                continue
+            if isinstance(robots, TwoLinkParams) or not isinstance(robots, (tuple, list)):
+                robots = (robots,)
+            object.__setattr__(self, label, tuple(robots))
+
+    def _check_robots(self) -> None:
         for label, robots in (("robots", self.robots), ("nominal_robots", self.nominal_robots)):
             if robots is None:
                 continue
@@ -252,13 +172,11 @@ class Scenario:
                 f"{self.model.n_dof}"
             )
         self.initial.centres(self.num_followers, self.model.n_dof)
-        if not (_is_real(self.dt) and math.isfinite(self.dt) and self.dt > 0):
+
+    def _check_timing(self) -> None:
+        if not _positive(self.dt):
             raise ValueError(f"Scenario.dt must be a positive number of seconds, got {self.dt!r}")
-        if (
-            not isinstance(self.substeps, int)
-            or isinstance(self.substeps, bool)
-            or not 1 <= self.substeps <= 10**6
-        ):
+        if not (_is_real(self.substeps) and isinstance(self.substeps, int) and 1 <= self.substeps <= 10**6):
             raise ValueError(f"Scenario.substeps must be an integer in [1, 1e6], got {self.substeps!r}")
         if not (
             isinstance(self.horizon, (int, float)) and math.isfinite(self.horizon) and self.horizon >= self.dt
@@ -267,9 +185,15 @@ class Scenario:
                 f"Scenario.horizon must be a finite number of seconds, at least one control period "
                 f"dt = {self.dt} s, got {self.horizon!r}"
             )
-        if self.torque_limit is not None and not (
-            _is_real(self.torque_limit) and math.isfinite(self.torque_limit) and self.torque_limit > 0
-        ):
+        if self.max_steps > MAX_EPISODE_STEPS:
+            raise ValueError(
+                f"Scenario.horizon / dt gives {self.max_steps:.3g} control steps per episode; at most "
+                f"{MAX_EPISODE_STEPS:,} are supported: shorten the horizon or lengthen dt"
+            )
+
+    def _check_limits(self) -> None:
+        """The torque limit, the speed bound against the initial state, the position bound."""
+        if self.torque_limit is not None and not _positive(self.torque_limit):
             raise ValueError(
                 f"Scenario.torque_limit must be a finite number > 0 N·m or None (unlimited), "
                 f"got {self.torque_limit!r}"
@@ -277,12 +201,12 @@ class Scenario:
         if self.torque_limit is not None and not 1e-9 <= self.torque_limit <= 1e30:
             # the action box is float32, and n τ² scales the reward's effort term
             raise ValueError(f"Scenario.torque_limit must be in [1e-9, 1e30] N·m, got {self.torque_limit!r}")
-        if self.max_steps > MAX_EPISODE_STEPS:
+        if self.reward.effort_scale is None and self.torque_limit is None:
             raise ValueError(
-                f"Scenario.horizon / dt gives {self.max_steps:.3g} control steps per episode; at most "
-                f"{MAX_EPISODE_STEPS:,} are supported: shorten the horizon or lengthen dt"
+                "Scenario.reward.effort_scale must be given (N·m) when torque_limit is None: "
+                "the effort term is scaled by the torque limit by default"
             )
-        if not (_is_real(self.speed_bound) and math.isfinite(self.speed_bound) and self.speed_bound > 0):
+        if not _positive(self.speed_bound):
             raise ValueError(
                 f"Scenario.speed_bound must be a finite number > 0 rad/s, got {self.speed_bound!r}"
             )
@@ -298,16 +222,6 @@ class Scenario:
                 f"initial.q_spread, Scenario.speed_bound and Scenario.horizon give a position bound "
                 f"of {farthest + self.speed_bound * self.horizon:.3g} rad; it must stay below 1e30"
             )
-        if not isinstance(self.learning_features, bool):
-            raise TypeError(
-                f"Scenario.learning_features must be True or False, got {self.learning_features!r}"
-            )
-        if self.reward.effort_scale is None and self.torque_limit is None:
-            raise ValueError(
-                "Scenario.reward.effort_scale must be given (N·m) when torque_limit is None: "
-                "the effort term is scaled by the torque limit by default"
-            )
-        self._check_imperfections()
 
     def _check_imperfections(self) -> None:
         m, n = self.num_followers, self.n_dof

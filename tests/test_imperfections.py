@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from sync_env import graph
-from sync_env.channel import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.core import SyncCore
 from sync_env.fronts.parallel_env import SyncParallelEnv
 from sync_env.leader import PointToPointLeader, SinusoidLeader
+from sync_env.options import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.perturbations import (
     ImpulseDisturbance,
     ModelMismatch,
