@@ -201,6 +201,40 @@ class SyncCore:
                 self.channel.reset(idx, self.q, self.qd, self.rng)
         return self.observe()
 
+    def reset_from_options(
+        self, seed: int | None = None, options: dict[str, Any] | None = None, masked: bool = True
+    ) -> tuple[FloatArray, list[str]]:
+        """:meth:`reset` driven by a front's ``options`` dict: "q" (rad) and "qd" (rad/s),
+        (m, n), and, when ``masked``, "mask" (B,) bool to reset only some envs. Returns
+        (observations (B, m, dim), the sorted keys it ignored). Every front resets through
+        this, so they accept and flag the same options (PettingZoo's API test passes unknown ones)."""
+        options = dict(options or {})
+        mask = self._check_mask(options.pop("mask")) if masked and "mask" in options else None
+        obs = self.reset(mask=mask, seed=seed, q=options.pop("q", None), qd=options.pop("qd", None))
+        return obs, sorted(options)
+
+    def _check_mask(self, mask: Any) -> BoolArray:
+        mask = np.asarray(mask)
+        if mask.dtype != np.bool_:  # [0, 2] would silently mean "env 1 only"
+            raise TypeError(
+                f"reset mask must be booleans of shape ({self.num_envs},), got dtype {mask.dtype}; "
+                "to reset envs by index, pass a boolean mask with True at those indices"
+            )
+        if mask.shape != (self.num_envs,):
+            raise ValueError(f"reset mask must have shape ({self.num_envs},), got {mask.shape}")
+        return mask
+
+    def restart_done(self, res: StepResult) -> tuple[FloatArray, FloatArray | None]:
+        """Autoreset after the step ``res``: (the observations to act on next, in which the
+        envs whose episode ended start a new one, and the batch's state (B, state_dim)
+        before that reset, or None when no episode ended). ``res.obs`` keeps the final
+        observations."""
+        done = res.terminated | res.truncated
+        if not done.any():
+            return res.obs, None
+        final_state = self.state()
+        return self.reset(mask=done), final_state
+
     def _check_state(self, name: str, value: FloatArray) -> FloatArray:
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != (self.m, self.n) or not np.all(np.isfinite(arr)):

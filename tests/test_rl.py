@@ -177,7 +177,7 @@ def test_adapter_attributes_and_methods() -> None:
     assert adapter.has_attr("scenario") and not adapter.has_attr("no_such_attribute")
     adapter.reset()
     states = adapter.env_method("state")
-    assert len(states) == 4 and states[0].shape == (2, adapter.vec.core.state_dim)
+    assert len(states) == 4 and states[0].shape == (2, adapter.core.state_dim)
     with pytest.raises(ValueError, match="all of them"):
         adapter.env_method("state", indices=[0])
     with pytest.raises(ValueError, match="all of them"):
@@ -251,7 +251,7 @@ def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_short_training_improves_the_return_on_the_evaluation_seeds(trained_run: Path) -> None:
     cfg = TrainConfig.from_dict(json.loads((trained_run / "config.json").read_text())["train_config"])
-    scenario = train_mod.build_scenario(cfg)
+    scenario = train_mod.training_scenario(cfg)
     specs = describe_agents(scenario)
     env = train_mod.build_env(cfg, scenario)
     untrained = LearnedPolicy(
@@ -279,7 +279,7 @@ def test_run_folder_holds_config_checkpoints_logs_and_budget(trained_run: Path) 
 
 def test_model_save_load_round_trip(tmp_path: Path) -> None:
     cfg = TrainConfig(mode="residual", num_envs=1, n_steps=8, batch_size=24, total_timesteps=24)
-    scenario = train_mod.build_scenario(cfg)
+    scenario = train_mod.training_scenario(cfg)
     env = train_mod.build_env(cfg, scenario)
     model = train_mod.build_model(cfg, env, tmp_path / "tb")
     model.learn(24)
@@ -302,7 +302,7 @@ def test_mappo_actor_reads_only_the_local_observation(tmp_path: Path) -> None:
     import torch
 
     cfg = TrainConfig(critic="central", num_envs=2, n_steps=8, batch_size=48, total_timesteps=48)
-    scenario = train_mod.build_scenario(cfg)
+    scenario = train_mod.training_scenario(cfg)
     env = train_mod.build_env(cfg, scenario)
     local = env.get_attr("layout", [0])[0].dim
     assert env.observation_space.shape == (local + 2 * 3 * 2 + 3 * 2 + 1,)
@@ -341,7 +341,7 @@ def test_a_corrupt_model_file_is_named_in_a_clear_error(
     tmp_path: Path, name: str, damage: bytes, match: str
 ) -> None:
     cfg = TrainConfig(num_envs=1, n_steps=8, batch_size=24, total_timesteps=24)
-    scenario = train_mod.build_scenario(cfg)
+    scenario = train_mod.training_scenario(cfg)
     env = train_mod.build_env(cfg, scenario)
     model = train_mod.build_model(cfg, env, tmp_path / "tb")
     train_mod.save_model_folder(tmp_path / "run", model, {"train_config": cfg.to_dict()})
@@ -523,12 +523,30 @@ def test_resume_falls_back_past_a_corrupt_newest_checkpoint(tmp_path: Path, caps
     assert (run_dir / "checkpoints" / "step_stray").is_dir()  # pruning keeps what it did not write
 
 
+def _field_docs() -> dict[str, str]:
+    """The one-line docstring under each TrainConfig field (read from the source)."""
+    import ast
+    import inspect
+    import itertools
+
+    body = ast.parse(inspect.getsource(TrainConfig)).body[0].body  # type: ignore[attr-defined]
+    return {
+        node.target.id: str(nxt.value.value)
+        for node, nxt in itertools.pairwise(body)
+        if isinstance(node, ast.AnnAssign)
+        and isinstance(nxt, ast.Expr)
+        and isinstance(nxt.value, ast.Constant)
+    }
+
+
 def test_train_config_fields_are_documented_and_on_the_command_line() -> None:
-    docs = train_mod._field_docs()
-    parser_flags = {a.dest for a in train_mod.build_parser()._actions}
+    """Every TrainConfig field has a docstring and a --flag whose help is that docstring."""
+    docs = _field_docs()
+    actions = {a.dest: a for a in train_mod.build_parser()._actions}
     for name in TrainConfig.__dataclass_fields__:
         assert docs.get(name, "").strip(), f"TrainConfig.{name} has no one-line docstring"
-        assert name in parser_flags
+        assert name in actions and actions[name].default is None
+        assert actions[name].help.replace("%%", "%").startswith(docs[name]), name
     with pytest.raises(ValueError, match="scenario must be a preset"):
         TrainConfig(scenario="nope")
     with pytest.raises(ValueError, match="unknown TrainConfig"):
@@ -640,5 +658,5 @@ def test_every_front_flags_an_unknown_reset_option_the_same_way() -> None:
     adapter = SyncSB3VecEnv("rl", num_envs=1)
     adapter.set_options({"q": q, "colour": "red"})
     adapter.reset()
-    assert np.allclose(adapter.vec.core.q, 0.1)
+    assert np.allclose(adapter.core.q, 0.1)
     assert all(info["ignored_options"] == ["colour"] for info in adapter.reset_infos)

@@ -177,10 +177,8 @@ class SyncParallelEnv(ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray], dict[str, dict[str, Any]]]:
-        options = dict(options or {})
-        obs = self.core.reset(seed=seed, q=options.pop("q", None), qd=options.pop("qd", None))
-        # flagged, not refused: PettingZoo's own API test resets with options={"options": 1}
-        ignored = sorted(options)
+        # unknown options are flagged, not refused: PettingZoo's API test passes {"options": 1}
+        obs, ignored = self.core.reset_from_options(seed, options, masked=False)
         self.agents = list(self.possible_agents)
         infos = self._reset_infos()
         if ignored:

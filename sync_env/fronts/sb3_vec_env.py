@@ -3,8 +3,8 @@
 Every (network, learned follower) pair is one SB3 sub-env, so SB3 sees
 ``num_envs × k`` sub-envs (k learned followers, all m by default) that share one policy.
 Sub-env ``b · k + j`` is follower ``learned[j]`` of network ``b``. The adapter is a thin
-front over :class:`sync_env.fronts.vector_env.SyncVectorEnv`: stepping, autoreset and the
-observations are the vector env's; the learned actions are mapped to torques by
+front over :class:`sync_env.core.SyncCore` (the core steps, resets and autoresets);
+the learned actions are mapped to torques by
 :class:`sync_env.team_actions.TeamActions` (plain, or residual on a scripted law), and
 the followers that are not learned run the scripted law.
 
@@ -27,9 +27,11 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from sync_env.fronts.vector_env import SyncVectorEnv
+from sync_env.core import SyncCore
+from sync_env.fronts.spaces import observation_space, state_space
 from sync_env.observation import ObservationLayout
-from sync_env.scenario import Scenario
+from sync_env.scenario import Scenario, make_scenario
+from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
 
 FloatArray = NDArray[np.floating]
@@ -91,26 +93,23 @@ class SyncSB3VecEnv(VecEnv):
         critic_state: bool = False,
         **overrides: Any,
     ) -> None:
-        self.vec = SyncVectorEnv(
-            scenario, num_envs=num_envs, obs_dtype=obs_dtype, autoreset=True, **overrides
-        )
-        self.scenario = self.vec.scenario
-        m, n = self.vec.num_agents, self.vec.core.n
+        self.scenario = make_scenario(scenario, **overrides)
+        self.core = SyncCore(self.scenario, num_envs=num_envs, obs_dtype=np.dtype(obs_dtype).type)
+        m, n = self.core.m, self.core.n
         learned = tuple(range(m)) if learned is None else tuple(sorted(int(i) for i in learned))
-        self.team = TeamActions(m, n, self.vec.core.torque_limit, learned, scripted, residual_scale)
+        self.team = TeamActions(m, n, self.core.torque_limit, learned, scripted, residual_scale)
         self.learned = self.team.learned
-        self.num_networks = B = self.vec.num_envs
+        self.num_networks = B = self.core.num_envs
         k = len(self.learned)
-        self.slots = tuple(
-            FollowerSlot(b, i, self.vec.possible_agents[i]) for b in range(B) for i in self.learned
-        )
+        names = agent_names(m)
+        self.slots = tuple(FollowerSlot(b, i, names[i]) for b in range(B) for i in self.learned)
         self.render_mode: str | None = None
-        self._obs: FloatArray = np.zeros((B, m, self.vec.layout.dim), dtype=self.vec.core.obs_dtype)
+        self._obs: FloatArray = np.zeros((B, m, self.core.layout.dim), dtype=self.core.obs_dtype)
         self._actions: FloatArray | None = None
         self.critic_state = bool(critic_state)
-        space = self.vec.single_observation_space
+        space = observation_space(self.core)
         if self.critic_state:
-            state = self.vec.state_space
+            state = state_space(self.core)
             space = gym.spaces.Box(
                 np.concatenate([space.low, state.low]),
                 np.concatenate([space.high, state.high]),
@@ -121,16 +120,20 @@ class SyncSB3VecEnv(VecEnv):
     @property
     def layout(self) -> ObservationLayout:
         """The agents' observation layout (named fields of the flat vector)."""
-        return self.vec.layout
+        return self.core.layout
+
+    def state(self) -> NDArray[np.float64]:
+        """Global state of every network, (B, state_dim) (see :meth:`SyncCore.state`)."""
+        return self.core.state()
 
     # ------------------------------------------------------------------ reset / step
 
     def reset(self) -> VecEnvObs:
         seed = next((s for s in self._seeds if s is not None), None)
         per_network = self._network_options()
-        obs, _ = self.vec.reset(seed=seed)
+        obs, _ = self.core.reset_from_options(seed)
         for options, mask in per_network:
-            obs, _ = self.vec.reset(options={**options, "mask": mask})
+            obs, _ = self.core.reset_from_options(options={**options, "mask": mask})
         self.team.reset(self.num_networks)
         self._obs = obs
         self.reset_infos = [{"t": 0.0} for _ in range(self.num_envs)]
@@ -179,17 +182,18 @@ class SyncSB3VecEnv(VecEnv):
         actions = self._actions.reshape(B, k, -1)
         self._actions = None
         tau = self.team(self._obs, actions)
-        obs, reward, terminated, truncated, infos = self.vec.step(tau)
-        done = infos["done"]
+        res = self.core.step(tau)
+        t_end = self.core.t.copy()  # time at the end of this step (before any autoreset), s
+        obs, final_state = self.core.restart_done(res)
+        done = res.terminated | res.truncated
         if done.any():
             self.team.reset(self.num_networks, done)  # the scripted law starts afresh with the new episodes
         self._obs = obs
         idx = list(self.learned)
-        rewards = reward[:, idx].reshape(-1).astype(np.float32)
+        rewards = res.reward[:, idx].reshape(-1).astype(np.float32)
         dones = np.repeat(done, k)
-        diverged = infos["diverged"]
-        truncated_b = truncated[:, 0] & ~terminated[:, 0]
-        t_end = infos["t"]  # time at the end of this step (before any autoreset), s
+        diverged = res.terminated
+        truncated_b = res.truncated & ~res.terminated
         out_infos: list[dict[str, Any]] = []
         for b in range(B):
             for j, i in enumerate(idx):
@@ -199,9 +203,9 @@ class SyncSB3VecEnv(VecEnv):
                     "t": float(t_end[b]),
                 }
                 if done[b]:
-                    final = infos["final_obs"][b, i]
+                    final = res.obs[b, i]
                     if self.critic_state:
-                        final = np.concatenate([final, infos["final_state"][b]])
+                        final = np.concatenate([final, final_state[b]])
                     info["terminal_observation"] = final.copy()
                     self.reset_infos[b * k + j] = {"t": 0.0}
                 out_infos.append(info)
@@ -212,14 +216,14 @@ class SyncSB3VecEnv(VecEnv):
         followed by its network's state (B, state_dim)."""
         learned = obs[:, list(self.learned)]
         if self.critic_state:
-            state = self.vec.state()
+            state = self.core.state()
             k = len(self.learned)
             shared = np.broadcast_to(state[:, None, :], (self.num_networks, k, state.shape[-1]))
             learned = np.concatenate([learned, shared], axis=-1)
         return learned.reshape(self.num_envs, -1).copy()
 
     def close(self) -> None:
-        self.vec.close()
+        pass
 
     # ------------------------------------------------------------------ attributes
 
@@ -250,7 +254,7 @@ class SyncSB3VecEnv(VecEnv):
             elif attr_name == "render_mode":
                 out.append(None)
             else:
-                out.append(getattr(self.vec, attr_name))  # AttributeError if absent, as SB3 expects
+                out.append(getattr(self, attr_name))  # AttributeError if absent, as SB3 expects
         return out
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
@@ -258,7 +262,7 @@ class SyncSB3VecEnv(VecEnv):
         self._require_all(indices, "set_attr")
         if attr_name in FollowerSlot.__dataclass_fields__:
             raise AttributeError(f"{attr_name!r} is fixed by the sub-env's position and cannot be set")
-        setattr(self.vec, attr_name, value)
+        setattr(self, attr_name, value)
 
     def env_method(
         self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
@@ -266,7 +270,7 @@ class SyncSB3VecEnv(VecEnv):
         """Call a method of the shared vector env once (every sub-env must be addressed);
         each sub-env gets the result."""
         idx = self._require_all(indices, "env_method")
-        result = getattr(self.vec, method_name)(*method_args, **method_kwargs)
+        result = getattr(self, method_name)(*method_args, **method_kwargs)
         return [result for _ in idx]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None) -> list[bool]:

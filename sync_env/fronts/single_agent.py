@@ -11,10 +11,12 @@ import gymnasium as gym
 import numpy as np
 from numpy.typing import NDArray
 
-from sync_env.fronts.vector_env import SyncVectorEnv
+from sync_env.core import SyncCore
+from sync_env.fronts.spaces import observation_space
 from sync_env.observation import ObservationLayout
 from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
-from sync_env.scenario import Scenario
+from sync_env.scenario import Scenario, make_scenario
+from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
 
 FloatArray = NDArray[np.floating]
@@ -24,7 +26,7 @@ BoolArray = NDArray[np.bool_]
 class SingleAgentEnv(gym.Env):
     """One follower learned, every other follower running a scripted law (Gymnasium API).
 
-    A thin front over :class:`sync_env.fronts.vector_env.SyncVectorEnv` with one network. The
+    A thin front over :class:`sync_env.core.SyncCore` with one network. The
     observation is the learned follower's own observation (the same layout as in the
     multi-agent env); the action is in [−1, 1]^n and :class:`TeamActions` maps it to a
     torque (plain: scaled to the torque limit; residual: added to the law's torque).
@@ -60,56 +62,56 @@ class SingleAgentEnv(gym.Env):
         if render_mode is not None:
             raise ValueError("SingleAgentEnv does not render; use sync_env.parallel_env(render_mode=...)")
         self.render_mode = render_mode
-        self.vec = SyncVectorEnv(scenario, num_envs=1, obs_dtype=obs_dtype, autoreset=False, **overrides)
-        self.scenario = self.vec.scenario
-        m = self.vec.num_agents
+        self.scenario = make_scenario(scenario, **overrides)
+        self.core = SyncCore(self.scenario, num_envs=1, obs_dtype=np.dtype(obs_dtype).type)
+        m = self.core.m
         if not isinstance(follower, (int, np.integer)) or not 0 <= follower < m:
             raise ValueError(f"follower must be an index in [0, {m}), got {follower!r}")
         self.follower = int(follower)
-        self.agent = self.vec.possible_agents[self.follower]
+        self.agent = agent_names(m)[self.follower]
         self.team = TeamActions(
-            m, self.vec.core.n, self.vec.core.torque_limit, (self.follower,), scripted, residual_scale
+            m, self.core.n, self.core.torque_limit, (self.follower,), scripted, residual_scale
         )
-        self.observation_space = self.vec.single_observation_space
-        self.action_space = learned_action_space(self.vec.core.n)
+        self.observation_space = observation_space(self.core)
+        self.action_space = learned_action_space(self.core.n)
         self._obs: FloatArray | None = None
 
     @property
     def layout(self) -> ObservationLayout:
         """The agents' observation layout (named fields of the flat vector)."""
-        return self.vec.layout
+        return self.core.layout
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[FloatArray, dict[str, Any]]:
         super().reset(seed=seed)
-        obs, _ = self.vec.reset(seed=seed, options=options)
+        obs, ignored = self.core.reset_from_options(seed, options, masked=False)
         self.team.reset(1)
         self._obs = obs
-        return obs[0, self.follower].copy(), {"t": 0.0}
+        info: dict[str, Any] = {"t": 0.0}
+        if ignored:  # flagged the same way by every front
+            info["ignored_options"] = ignored
+        return obs[0, self.follower].copy(), info
 
     def step(self, action: FloatArray) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         if self._obs is None:
-            raise RuntimeError("call reset() before step()")
+            raise RuntimeError("call reset() before step() (and again after an episode ends)")
         a = np.asarray(action, dtype=np.float64).reshape(1, 1, -1)
-        tau = self.team(self._obs, a)
-        obs, reward, terminated, truncated, infos = self.vec.step(tau)
+        res = self.core.step(self.team(self._obs, a))
         i = self.follower
-        self._obs = obs
         info = {
-            "t": float(infos["t"][0]),
-            "torque": infos["torque"][0, i].copy(),
-            "torque_clipped": bool(infos["torque_clipped"][0, i]),
+            "t": float(self.core.t[0]),
+            "torque": res.torque[0, i].copy(),
+            "torque_clipped": bool(res.clipped[0, i]),
             **{
-                key: float(infos["reward_terms"][k][0, i])
+                key: float(res.reward_terms[k][0, i])
                 for k, key in zip(REWARD_TERMS, REWARD_INFO_KEYS, strict=True)
             },
-            "diverged": bool(infos["diverged"][0]),
+            "diverged": bool(res.terminated[0]),
         }
-        done = bool(terminated[0, i] or truncated[0, i])
-        if done:
-            self._obs = None  # Gymnasium semantics: the caller resets
-        return obs[0, i].copy(), float(reward[0, i]), bool(terminated[0, i]), bool(truncated[0, i]), info
+        terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
+        self._obs = None if terminated or truncated else res.obs  # Gymnasium semantics: the caller resets
+        return res.obs[0, i].copy(), float(res.reward[0, i]), terminated, truncated, info
 
     def close(self) -> None:
-        self.vec.close()
+        pass

@@ -76,23 +76,12 @@ class SyncVectorEnv:
         """Reset every env. ``options`` may hold "mask" (B,) bool to reset only some, and
         "q" (rad) / "qd" (rad/s), shape (m, n), to start the reset envs from that state;
         any other key is ignored and listed in ``info["ignored_options"]``."""
-        options = dict(options or {})
-        mask = options.pop("mask", None)
-        q, qd = options.pop("q", None), options.pop("qd", None)
-        if mask is not None:
-            mask = np.asarray(mask)
-            if mask.dtype != np.bool_:  # [0, 2] would silently mean "env 1 only"
-                raise TypeError(
-                    f"reset mask must be booleans of shape ({self.num_envs},), got dtype {mask.dtype}; "
-                    "to reset envs by index, pass a boolean mask with True at those indices"
-                )
-            if mask.shape != (self.num_envs,):
-                raise ValueError(f"reset mask must have shape ({self.num_envs},), got {mask.shape}")
-        obs = self.core.reset(mask=mask, seed=seed, q=q, qd=qd)
-        self._ended[slice(None) if mask is None else mask] = False
+        obs, ignored = self.core.reset_from_options(seed, options)
+        mask = (options or {}).get("mask")
+        self._ended[slice(None) if mask is None else np.asarray(mask)] = False
         infos: dict[str, Any] = {"t": self.core.t.copy()}
-        if options:  # flagged, as the ParallelEnv must (PettingZoo's API test passes options)
-            infos["ignored_options"] = sorted(options)
+        if ignored:  # flagged, as the ParallelEnv must (PettingZoo's API test passes options)
+            infos["ignored_options"] = ignored
         return obs, infos
 
     def step(
@@ -121,9 +110,8 @@ class SyncVectorEnv:
         }
         obs = res.obs
         if self.autoreset and done.any():
-            infos["final_obs"] = obs  # the reset below returns a new array
-            infos["final_state"] = self.core.state()
-            obs = self.core.reset(mask=done)
+            obs, infos["final_state"] = self.core.restart_done(res)
+            infos["final_obs"] = res.obs
         terminated = np.repeat(res.terminated[:, None], m, axis=1)
         truncated = np.repeat(res.truncated[:, None], m, axis=1)
         return obs, res.reward, terminated, truncated, infos
