@@ -22,12 +22,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from sync_env.arrays import FloatArray, IntArray
 from sync_env.leader import LeaderTrajectory
 from sync_env.options import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.scenario import Scenario
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 Leader = tuple[FloatArray, FloatArray, FloatArray]
 
 

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from sync_env import kernels
+from sync_env.arrays import BoolArray, FloatArray
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_two_link_arrays, rk4_zoh
 from sync_env.observation import FEATURE_FIELDS, build_observations, write_features
@@ -33,9 +33,6 @@ from sync_env.reward import reward_terms, total_reward
 from sync_env.robot import TwoLinkArm
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.tables import NetworkTables, check_memory
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 
 @dataclass

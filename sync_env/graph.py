@@ -19,8 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
+from sync_env.arrays import FloatArray, IntArray
 
 # an error message lists at most this many followers of a group
 _MAX_NAMES = 20

@@ -18,11 +18,9 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from sync_env.arrays import FloatArray
 from sync_env.robot import LagrangianModel, TwoLinkArm, two_link_accel
-
-FloatArray = NDArray[np.float64]
 
 
 def rk4_zoh(

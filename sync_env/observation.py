@@ -60,9 +60,8 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.floating]
+from sync_env.arrays import ObsArray
 
 LEADER_MASK_FIELDS = ("leader_q", "leader_qd", "leader_qdd")
 
@@ -148,7 +147,7 @@ class ObservationLayout:
     def shape(self, name: str) -> tuple[int, ...]:
         return self._field(name)[1]
 
-    def get(self, obs: FloatArray, name: str) -> FloatArray:
+    def get(self, obs: ObsArray, name: str) -> ObsArray:
         """Field ``name`` of observations of shape (..., dim), as shape (..., *field_shape)."""
         sl, shape = self._field(name)
         return obs[..., sl].reshape(obs.shape[:-1] + shape)
@@ -165,7 +164,7 @@ class ObservationLayout:
         position_bound: float,
         leader_bound: tuple[float, float, float],
         weight_bound: float,
-    ) -> tuple[FloatArray, FloatArray]:
+    ) -> tuple[ObsArray, ObsArray]:
         """(low, high) of the observation Box, float64 of shape (dim,).
 
         Own and neighbour angles lie within ``position_bound`` rad and velocities within
@@ -215,18 +214,18 @@ class ObservationLayout:
 
 def build_observations(
     layout: ObservationLayout,
-    q: FloatArray,
-    qd: FloatArray,
-    nbr_q: FloatArray,
-    nbr_qd: FloatArray,
-    leader: tuple[FloatArray, FloatArray, FloatArray],
-    leader_mask: FloatArray,
-    leader_gain: FloatArray,
-    nbr_weight: FloatArray,
-    nbr_mask: FloatArray,
-    out: FloatArray,
-    stale: tuple[FloatArray, FloatArray] | None = None,
-) -> FloatArray:
+    q: ObsArray,
+    qd: ObsArray,
+    nbr_q: ObsArray,
+    nbr_qd: ObsArray,
+    leader: tuple[ObsArray, ObsArray, ObsArray],
+    leader_mask: ObsArray,
+    leader_gain: ObsArray,
+    nbr_weight: ObsArray,
+    nbr_mask: ObsArray,
+    out: ObsArray,
+    stale: tuple[ObsArray, ObsArray] | None = None,
+) -> ObsArray:
     """Write every agent's observation into ``out``, shape (B, m, dim).
 
     Args:
@@ -260,14 +259,14 @@ def build_observations(
     return out
 
 
-def write_features(layout: ObservationLayout, obs: FloatArray) -> FloatArray:
+def write_features(layout: ObservationLayout, obs: ObsArray) -> ObsArray:
     """Fill the learning-feature fields of ``obs`` (B, m, dim) in place from its other
     fields, so from what each agent observes; returns ``obs``.
 
     Computed in float64 with sums in slot order, as the compiled kernel
     (:func:`sync_env.kernels.feature_loop`) does, so that both give the same bits."""
 
-    def get(name: str) -> FloatArray:
+    def get(name: str) -> ObsArray:
         return layout.get(obs, name).astype(np.float64)
 
     q, qd = get("own_q"), get("own_qd")  # (B, m, n)

@@ -14,11 +14,10 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from sync_env.arrays import FloatArray
 from sync_env.checks import finite_nonneg, nonneg_int, probability
-
-FloatArray = NDArray[np.float64]
 
 PositionBroadcast = Literal["pinned", "all", "none"]
 

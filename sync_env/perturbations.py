@@ -23,10 +23,9 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from sync_env.arrays import FloatArray
 from sync_env.checks import finite_nonneg, finite_tuple, follower_indices, is_number
 from sync_env.robot import LagrangianModel
-
-FloatArray = NDArray[np.float64]
 
 # ----------------------------------------------------------------------------- disturbances
 

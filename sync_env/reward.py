@@ -40,7 +40,7 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from sync_env.arrays import FloatArray
 
 RewardShape = Literal["log", "quadratic"]
 

@@ -17,9 +17,8 @@ from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from sync_env.arrays import FloatArray
 
 
 @runtime_checkable

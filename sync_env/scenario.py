@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from sync_env.arrays import FloatArray
 from sync_env.graph import Graph, paper_graph
 from sync_env.leader import LeaderTrajectory, PaperLeader
 from sync_env.options import Broadcast, CommDelay, InitialState, MeasurementNoise, PacketLoss
@@ -24,8 +24,6 @@ from sync_env.perturbations import Disturbance, ModelMismatch, ViscousFriction, 
 from sync_env.reward import Reward
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkParams
 from sync_env.topology import TopologySchedule
-
-FloatArray = NDArray[np.float64]
 
 MAX_EPISODE_STEPS = 10_000_000
 """Longest episode in control steps (the observation bounds scan the leader over it)."""

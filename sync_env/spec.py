@@ -9,15 +9,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-from numpy.typing import NDArray
-
+from sync_env.arrays import FloatArray
 from sync_env.observation import LEADER_MASK_FIELDS, ObservationLayout
 from sync_env.robot import LagrangianModel
 from sync_env.scenario import Scenario
 from sync_env.tables import NetworkTables
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True, eq=False)

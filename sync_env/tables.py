@@ -16,11 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from sync_env.arrays import FloatArray
 from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario
 from sync_env.topology import Topology, all_graphs
-
-FloatArray = NDArray[np.float64]
 
 
 def observation_bounds(scenario: Scenario) -> tuple[float, tuple[float, float, float]]:

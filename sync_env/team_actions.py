@@ -20,10 +20,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from gymnasium import spaces
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.floating]
-BoolArray = NDArray[np.bool_]
+from sync_env.arrays import BoolArray, ObsArray
 
 
 @runtime_checkable
@@ -32,7 +30,7 @@ class TeamPolicy(Protocol):
 
     A stateful one also has ``reset(mask=None, num_envs=None)`` (see ``agents.base``)."""
 
-    def __call__(self, obs: FloatArray) -> FloatArray: ...
+    def __call__(self, obs: ObsArray) -> ObsArray: ...
 
 
 def reset_policy(policy: Any, mask: BoolArray | None, num_envs: int) -> None:
@@ -120,7 +118,7 @@ class TeamActions:
         if self.scripted is not None:
             reset_policy(self.scripted, mask, num_envs)
 
-    def __call__(self, obs: FloatArray, action: FloatArray) -> FloatArray:
+    def __call__(self, obs: ObsArray, action: ObsArray) -> ObsArray:
         """Torques (B, m, n), N·m, from observations (B, m, dim) and the learned
         followers' actions (B, k, n) in [−1, 1] (clipped to it)."""
         B = obs.shape[0]

@@ -27,14 +27,13 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
+from sync_env.arrays import ObsArray
 from sync_env.core import SyncCore
 from sync_env.fronts.spaces import observation_space, state_space
 from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
-
-FloatArray = NDArray[np.floating]
 
 
 @dataclass(frozen=True)
@@ -104,8 +103,8 @@ class SyncSB3VecEnv(VecEnv):
         names = agent_names(m)
         self.slots = tuple(FollowerSlot(b, i, names[i]) for b in range(B) for i in self.learned)
         self.render_mode: str | None = None
-        self._obs: FloatArray = np.zeros((B, m, self.core.layout.dim), dtype=self.core.obs_dtype)
-        self._actions: FloatArray | None = None
+        self._obs: ObsArray = np.zeros((B, m, self.core.layout.dim), dtype=self.core.obs_dtype)
+        self._actions: ObsArray | None = None
         self.critic_state = bool(critic_state)
         space = observation_space(self.core)
         if self.critic_state:
@@ -211,7 +210,7 @@ class SyncSB3VecEnv(VecEnv):
                 out_infos.append(info)
         return self._learned_obs(obs), rewards, dones, out_infos
 
-    def _learned_obs(self, obs: FloatArray) -> FloatArray:
+    def _learned_obs(self, obs: ObsArray) -> ObsArray:
         """(B, m, dim) -> (B · k, dim), in sub-env order; with ``critic_state`` each row is
         followed by its network's state (B, state_dim)."""
         learned = obs[:, list(self.learned)]

@@ -9,8 +9,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from numpy.typing import NDArray
 
+from sync_env.arrays import ObsArray
 from sync_env.core import SyncCore
 from sync_env.fronts.spaces import observation_space
 from sync_env.observation import ObservationLayout
@@ -18,9 +18,6 @@ from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
-
-FloatArray = NDArray[np.floating]
-BoolArray = NDArray[np.bool_]
 
 
 class SingleAgentEnv(gym.Env):
@@ -74,7 +71,7 @@ class SingleAgentEnv(gym.Env):
         )
         self.observation_space = observation_space(self.core)
         self.action_space = learned_action_space(self.core.n)
-        self._obs: FloatArray | None = None
+        self._obs: ObsArray | None = None
 
     @property
     def layout(self) -> ObservationLayout:
@@ -83,7 +80,7 @@ class SingleAgentEnv(gym.Env):
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[FloatArray, dict[str, Any]]:
+    ) -> tuple[ObsArray, dict[str, Any]]:
         super().reset(seed=seed)
         obs, ignored = self.core.reset_from_options(seed, options, masked=False)
         self.team.reset(1)
@@ -93,7 +90,7 @@ class SingleAgentEnv(gym.Env):
             info["ignored_options"] = ignored
         return obs[0, self.follower].copy(), info
 
-    def step(self, action: FloatArray) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: ObsArray) -> tuple[ObsArray, float, bool, bool, dict[str, Any]]:
         if self._obs is None:
             raise RuntimeError("call reset() before step() (and again after an episode ends)")
         a = np.asarray(action, dtype=np.float64).reshape(1, 1, -1)

@@ -15,13 +15,12 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from sync_env.arrays import ObsArray
 from sync_env.core import SyncCore
 from sync_env.fronts.spaces import action_space, observation_space, state_space
 from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
-
-FloatArray = NDArray[np.floating]
 
 
 class SyncVectorEnv:
@@ -72,7 +71,7 @@ class SyncVectorEnv:
 
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[FloatArray, dict[str, Any]]:
+    ) -> tuple[ObsArray, dict[str, Any]]:
         """Reset every env. ``options`` may hold "mask" (B,) bool to reset only some, and
         "q" (rad) / "qd" (rad/s), shape (m, n), to start the reset envs from that state;
         any other key is ignored and listed in ``info["ignored_options"]``."""
@@ -85,8 +84,8 @@ class SyncVectorEnv:
         return obs, infos
 
     def step(
-        self, actions: FloatArray
-    ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
+        self, actions: ObsArray
+    ) -> tuple[ObsArray, ObsArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         """Step with torques (B, m, n) in N·m. Without autoreset, an env whose episode
         has ended must be reset (``options={"mask": ...}``) before the next step."""
         if not self.autoreset and self._ended.any():
