@@ -1,27 +1,23 @@
 """Figures of recorded rollouts (matplotlib, imported lazily, no pyplot global state).
 
-Every function takes :class:`baselines.runner.Rollout` objects (env 0 is plotted) and
-returns a ``matplotlib.figure.Figure``; :func:`save_figure` writes it as PNG
-atomically. One colour per follower throughout, the leader in dashed black; error
+Every function takes :class:`baselines.rollout.Rollout` objects (env 0 is plotted) and
+returns a ``matplotlib.figure.Figure``; :func:`baselines.output.save_figure` writes it as
+PNG atomically. One colour per follower throughout, the leader in dashed black; error
 plots are on a log scale because the errors span many decades.
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from baselines import metrics
-from sync_env.files import write_atomic
+from baselines.rollout import Rollout
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn
     from matplotlib.figure import Figure
-
-    from baselines.runner import Rollout
 
 LEADER_STYLE = {"color": "black", "linestyle": "--", "linewidth": 1.2}
 FLOOR = 1e-16  # rad: errors below this are drawn at the floor of the log axis
@@ -222,12 +218,3 @@ def torque_share(rollout: Rollout, title: str, signal: str = "estimate") -> Figu
     fig.legend(handles, names, loc="outside lower center", ncol=tau.shape[1], fontsize=8)
     fig.suptitle(title)
     return fig
-
-
-def save_figure(fig: Figure, path: str | os.PathLike[str]) -> Path:
-    """Write ``fig`` as PNG to ``path`` atomically (:func:`sync_env.files.write_atomic`)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(fig)
-    path = write_atomic(path, lambda f: fig.savefig(f, format="png"))
-    return path
