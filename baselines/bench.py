@@ -57,7 +57,7 @@ from sync_env import kernels
 from sync_env.core import SyncCore, warm_up_kernels
 from sync_env.fronts.parallel_env import SyncParallelEnv
 from sync_env.fronts.vector_env import SyncVectorEnv
-from sync_env.integrator import rk4_two_link_arrays, rk4_zoh
+from sync_env.integrator import rk4_zoh
 from sync_env.scenario import Scenario, make_scenario
 
 TORQUE = 10.0  # [N·m] half-width of the random torques
@@ -257,7 +257,7 @@ def _bare_kernels(core: SyncCore, torques: list[np.ndarray]) -> dict[str, Callab
     }
     k = kernels.load() if core.backend == "numba" else None
     if k is None:
-        out["bare"] = lambda: rk4_two_link_arrays(q, qd, next(bare), params, sc.dt, sc.substeps)
+        out["bare"] = lambda: rk4_zoh(core.model, q, qd, next(bare), params, sc.dt, sc.substeps)
     else:
         p3 = np.ascontiguousarray(params[None] if params.ndim == 2 else params)
         q_out, qd_out, applied = np.empty_like(q), np.empty_like(qd), np.empty_like(q)

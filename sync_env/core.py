@@ -26,7 +26,7 @@ import numpy as np
 from sync_env import kernels
 from sync_env.arrays import BoolArray, FloatArray
 from sync_env.channel import make_channel
-from sync_env.integrator import elementwise_rk4, rk4_two_link_arrays, rk4_zoh
+from sync_env.integrator import elementwise_rk4, rk4_zoh
 from sync_env.observation import FEATURE_FIELDS, build_observations, write_features
 from sync_env.perturbations import FrictionModel, StepDisturbance, disturbance_torque
 from sync_env.reward import reward_terms, total_reward
@@ -322,14 +322,9 @@ class SyncCore:
         applied, clipped = self._clip(tau)
         plant_tau = applied if external is None else applied + external
         with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
-            if self._fused_rk4:
-                self.q, self.qd = rk4_two_link_arrays(
-                    self.q, self.qd, plant_tau, self.plant_params, sc.dt, sc.substeps
-                )
-            else:
-                self.q, self.qd = rk4_zoh(
-                    self.plant_model, self.q, self.qd, plant_tau, self.plant_params, sc.dt, sc.substeps
-                )
+            self.q, self.qd = rk4_zoh(
+                self.plant_model, self.q, self.qd, plant_tau, self.plant_params, sc.dt, sc.substeps
+            )
         return applied, clipped, self._diverged()
 
     def _clip(self, tau: FloatArray) -> tuple[FloatArray, BoolArray]:

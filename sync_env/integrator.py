@@ -1,23 +1,22 @@
 """Fixed-step RK4 under a zero-order hold on the torque (pure functions).
 
-Two forms of the same classical RK4 step:
+One RK4 per backend, the same stages in the same order:
 
-- :func:`rk4_zoh` works for any :class:`~sync_env.robot.LagrangianModel` on joint arrays
-  (B, m, n), through ``model.forward_dynamics``.
-- :func:`rk4_two_link` is the two-link arm's step written elementwise (one joint
-  component per argument) on top of :func:`sync_env.robot.two_link_accel`. The same
-  Python function runs on numpy arrays (every arm at once) and, compiled by numba,
-  on scalars inside the per-arm loop of :mod:`sync_env.kernels`. It performs the
-  same floating-point operations in the same order as :func:`rk4_zoh`, so the two
-  agree bit for bit (tests/test_vector_env.py checks it).
+- :func:`rk4_zoh`, the numpy backend, works for any :class:`~sync_env.robot.LagrangianModel`
+  on joint arrays (B, m, n), through ``model.forward_dynamics`` (for the two-link arm,
+  :func:`sync_env.robot.two_link_accel`).
+- :func:`rk4_two_link`, the compiled backend, is the two-link arm's step written on
+  scalars (one joint component per argument, no arrays: numba keeps every stage in
+  registers, where small arrays would cost a heap allocation each) on top of the same
+  :func:`sync_env.robot.two_link_accel`. It runs inside the per-arm loop of
+  :mod:`sync_env.kernels`, and agrees with :func:`rk4_zoh` bit for bit
+  (tests/test_vector_env.py checks it).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from typing import Any
-
-import numpy as np
 
 from sync_env.arrays import FloatArray
 from sync_env.robot import LagrangianModel, TwoLinkArm, two_link_accel
@@ -84,23 +83,6 @@ def rk4_two_link(q1, q2, qd1, qd2, tau1, tau2, m1, m2, l1, l2, g0, h, substeps):
         qd1 = qd1 + (h / 6.0) * (k1v1 + 2.0 * k2v1 + 2.0 * k3v1 + k4v1)
         qd2 = qd2 + (h / 6.0) * (k1v2 + 2.0 * k2v2 + 2.0 * k3v2 + k4v2)
     return q1, q2, qd1, qd2
-
-
-def rk4_two_link_arrays(
-    q: FloatArray, qd: FloatArray, tau: FloatArray, params: FloatArray, dt: float, substeps: int
-) -> tuple[FloatArray, FloatArray]:
-    """:func:`rk4_two_link` on whole batches: q, q̇, τ (B, m, 2); params (m, 5) or (B, m, 5).
-
-    The numpy form of the fused kernel; same result as ``rk4_zoh(TWO_LINK_ARM, …)``.
-    """
-    p = [params[..., k] for k in range(5)]
-    q1, q2, qd1, qd2 = rk4_two_link(
-        q[..., 0], q[..., 1], qd[..., 0], qd[..., 1], tau[..., 0], tau[..., 1], *p, dt / substeps, substeps
-    )
-    q_new = np.empty(np.broadcast_shapes(q.shape, qd.shape, tau.shape))
-    qd_new = np.empty_like(q_new)
-    q_new[..., 0], q_new[..., 1], qd_new[..., 0], qd_new[..., 1] = q1, q2, qd1, qd2
-    return q_new, qd_new
 
 
 def elementwise_rk4(model: LagrangianModel) -> Callable[..., Any] | None:

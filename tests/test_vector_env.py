@@ -20,7 +20,7 @@ import pytest
 
 from sync_env import SyncCore, SyncParallelEnv, TwoLinkParams, graph, kernels, make_scenario
 from sync_env.fronts.vector_env import SyncVectorEnv
-from sync_env.integrator import rk4_two_link_arrays, rk4_zoh
+from sync_env.integrator import rk4_two_link, rk4_zoh
 from sync_env.perturbations import StepDisturbance
 from sync_env.reward import REWARD_TERMS
 from sync_env.robot import TWO_LINK_ARM
@@ -49,9 +49,21 @@ def test_elementwise_rk4_equals_rk4_zoh_bit_for_bit(rng: np.random.Generator) ->
     for params in (TWO_LINK_ARM.stack_params(robots), per_env):
         for substeps in (1, 10):
             ref = rk4_zoh(TWO_LINK_ARM, q, qd, tau, params, 0.01, substeps)
-            got = rk4_two_link_arrays(q, qd, tau, params, 0.01, substeps)
-            np.testing.assert_array_equal(got[0], ref[0])
-            np.testing.assert_array_equal(got[1], ref[1])
+            # the compiled backend's scalar RK4, run un-compiled on component arrays
+            p = [params[..., k] for k in range(5)]
+            got = rk4_two_link(
+                q[..., 0],
+                q[..., 1],
+                qd[..., 0],
+                qd[..., 1],
+                tau[..., 0],
+                tau[..., 1],
+                *p,
+                0.01 / substeps,
+                substeps,
+            )
+            np.testing.assert_array_equal(np.stack(got[:2], -1), ref[0])
+            np.testing.assert_array_equal(np.stack(got[2:], -1), ref[1])
 
 
 def _scenarios() -> dict[str, Any]:
