@@ -1,6 +1,12 @@
-"""Shared fixtures for the core's tests: envs that are closed afterwards, and a
-seeded generator. Hypothesis tests build their envs inside the test instead (a
-function-scoped fixture is not reset between Hypothesis examples)."""
+"""Shared fixtures and markers for the tests (plain helpers, e.g. ``rollout``, are in
+helpers.py). Hypothesis tests build their envs inside the test instead (a
+function-scoped fixture is not reset between Hypothesis examples).
+
+Markers:
+    slow: longer runs, deselected by the fast tier ``pytest -m "not slow"``.
+    needs_jit: skipped when the numba kernels are unavailable or disabled
+        (``@pytest.mark.needs_jit``, or ``pytest.param(..., marks=pytest.mark.needs_jit)``).
+"""
 
 from __future__ import annotations
 
@@ -9,9 +15,24 @@ from typing import Any
 
 import numpy as np
 import pytest
+from helpers import random_actions
 
 import sync_env
-from sync_env import SyncParallelEnv
+from sync_env import SyncParallelEnv, kernels
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "needs_jit: needs the numba kernels (skipped without them)")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    reason = kernels.jit_unavailable_reason()
+    if reason is None:
+        return
+    skip = pytest.mark.skip(reason=f"numba kernels unavailable: {reason}")
+    for item in items:
+        if item.get_closest_marker("needs_jit") is not None:
+            item.add_marker(skip)
 
 
 @pytest.fixture
@@ -33,15 +54,6 @@ def make_env() -> Iterator[Callable[..., SyncParallelEnv]]:
     yield factory
     for env in made:
         env.close()
-
-
-def random_actions(env: SyncParallelEnv, rng: np.random.Generator, fraction: float = 1.0) -> dict:
-    """Uniform torques in ``fraction`` of each agent's action box, as the space's dtype."""
-    out = {}
-    for agent in env.possible_agents:
-        space = env.action_space(agent)
-        out[agent] = (fraction * rng.uniform(space.low, space.high)).astype(space.dtype)
-    return out
 
 
 @pytest.fixture

@@ -11,6 +11,7 @@ from typing import Any
 import cloudpickle
 import numpy as np
 import pytest
+from helpers import run_steps
 
 import sync_env
 from sync_env import (
@@ -91,8 +92,7 @@ def test_a_copied_env_continues_bit_for_bit(scenario: str, how: str) -> None:
     env = sync_env.parallel_env(sc)
     env.reset(seed=3)
     rng = np.random.default_rng(0)
-    for _ in range(7):
-        env.step({a: rng.uniform(-20, 20, 2).astype(np.float32) for a in env.agents})
+    run_steps(env, 7, lambda _: {a: rng.uniform(-20, 20, 2).astype(np.float32) for a in env.agents})
     twin = COPIERS[how](env)
     for _ in range(12):
         actions = {a: rng.uniform(-20, 20, 2).astype(np.float32) for a in env.agents}
@@ -115,8 +115,7 @@ def test_a_copied_vector_env_continues_bit_for_bit(how: str) -> None:
     vec = SyncVectorEnv(_everything_on(), num_envs=3)
     vec.reset(seed=1)
     rng = np.random.default_rng(1)
-    for _ in range(5):
-        vec.step(rng.uniform(-20, 20, (3, 3, 2)))
+    run_steps(vec, 5, lambda _: rng.uniform(-20, 20, (3, 3, 2)))
     twin = COPIERS[how](vec)
     for _ in range(40):  # past the 0.05 s switch and through autoresets
         tau = rng.uniform(-20, 20, (3, 3, 2))

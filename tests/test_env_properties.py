@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import rollout
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -151,8 +152,7 @@ def test_observations_in_space_even_at_full_paper_torque(fraction: float, sign: 
     env = sync_env.parallel_env("paper")
     env.reset()
     tau = (sign * fraction * 5000.0).astype(np.float32)
-    for _ in range(200):
-        obs, rewards, term, _, infos = env.step(as_actions(tau))
+    for obs, rewards, term, _, infos in rollout(env, 200, tau):
         for agent in AGENTS:
             assert env.observation_space(agent).contains(obs[agent])
             assert np.isfinite(rewards[agent])

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import rollout, run_steps
 
 from sync_env import graph
 from sync_env.core import SyncCore
@@ -35,13 +36,15 @@ def torques(B: int, m: int, steps: int = STEPS, seed: int = 1) -> np.ndarray:
     return np.random.default_rng(seed).uniform(-20.0, 20.0, (steps, B, m, 2))
 
 
-def rollout(scenario, B: int = 2, seed: int = 0, steps: int = STEPS):  # type: ignore[no-untyped-def]
-    """Observations (steps + 1, B, m, dim) and true states (steps + 1, B, m, 2) x 2."""
+def record(scenario, B: int = 2, seed: int = 0, steps: int = STEPS):  # type: ignore[no-untyped-def]
+    """Under the open-loop :func:`torques`: the core, observations (steps + 1, B, m,
+    dim) and true states (steps + 1, B, m, 2) x 2."""
     core = SyncCore(scenario, num_envs=B, obs_dtype=np.float64)
     obs = [core.reset(seed=seed).copy()]
     qs, qds = [core.q.copy()], [core.qd.copy()]
-    for tau in torques(B, core.m, steps):
-        obs.append(core.step(tau).obs.copy())
+    sequence = iter(torques(B, core.m, steps))
+    for res in rollout(core, steps, lambda _: next(sequence)):
+        obs.append(res.obs.copy())
         qs.append(core.q.copy())
         qds.append(core.qd.copy())
     return core, np.array(obs), np.array(qs), np.array(qds)
@@ -65,8 +68,8 @@ def test_explicit_off_options_are_bit_identical_to_defaults() -> None:
         friction=ViscousFriction(0.0),
         mismatch=ModelMismatch(mass=0.0, length=0.0),
     )
-    core, obs_a, q_a, _ = rollout(base)
-    core_off, obs_b, q_b, _ = rollout(off)
+    core, obs_a, q_a, _ = record(base)
+    core_off, obs_b, q_b, _ = record(off)
     assert core_off.channel is None and core_off.plant_model is core_off.model
     np.testing.assert_array_equal(obs_a, obs_b)
     np.testing.assert_array_equal(q_a, q_b)
@@ -77,8 +80,8 @@ def test_explicit_off_options_are_bit_identical_to_defaults() -> None:
 
 
 def test_zero_noise_on_a_field_leaves_it_bit_identical_and_noise_has_its_std() -> None:
-    _, obs_true, _, _ = rollout(paper())
-    core, obs, _, _ = rollout(paper(noise=MeasurementNoise(nbr_q=0.01, nbr_qd=0.0, own_qd=0.2)))
+    _, obs_true, _, _ = record(paper())
+    core, obs, _, _ = record(paper(noise=MeasurementNoise(nbr_q=0.01, nbr_qd=0.0, own_qd=0.2)))
     get = core.layout.get
     for name in ("own_q", "leader_q", "leader_qd", "leader_qdd", "nbr_weight", "nbr_mask"):
         np.testing.assert_array_equal(get(obs, name), get(obs_true, name), err_msg=name)
@@ -94,10 +97,10 @@ def test_zero_noise_on_a_field_leaves_it_bit_identical_and_noise_has_its_std() -
 
 def test_noise_is_reproducible_with_the_seed_and_does_not_touch_the_plant() -> None:
     noisy = paper(noise=MeasurementNoise(own_q=0.05, nbr_q=0.05))
-    _, obs_a, q_a, _ = rollout(noisy, seed=3)
-    _, obs_b, q_b, _ = rollout(noisy, seed=3)
-    _, obs_c, _, _ = rollout(noisy, seed=4)
-    _, _, q_true, _ = rollout(paper(), seed=3)
+    _, obs_a, q_a, _ = record(noisy, seed=3)
+    _, obs_b, q_b, _ = record(noisy, seed=3)
+    _, obs_c, _, _ = record(noisy, seed=4)
+    _, _, q_true, _ = record(paper(), seed=3)
     np.testing.assert_array_equal(obs_a, obs_b)
     assert not np.array_equal(obs_a[1:], obs_c[1:])
     # open loop: the noise only reaches the observations, never the plant
@@ -110,8 +113,8 @@ def test_noise_is_reproducible_with_the_seed_and_does_not_touch_the_plant() -> N
 
 @pytest.mark.parametrize("d", [1, 3, 7])
 def test_delay_of_d_steps_shifts_received_data_by_exactly_d_steps(d: int) -> None:
-    _, obs_true, _, _ = rollout(paper())
-    core, obs, _, _ = rollout(paper(delay=CommDelay(steps=d)))
+    _, obs_true, _, _ = record(paper())
+    core, obs, _, _ = record(paper(delay=CommDelay(steps=d)))
     get = core.layout.get
     for name in ("nbr_q", "nbr_qd", "leader_q", "leader_qd", "leader_qdd"):
         late, true = get(obs, name), get(obs_true, name)
@@ -123,8 +126,8 @@ def test_delay_of_d_steps_shifts_received_data_by_exactly_d_steps(d: int) -> Non
 
 
 def test_delay_can_spare_the_leader() -> None:
-    _, obs_true, _, _ = rollout(paper())
-    core, obs, _, _ = rollout(paper(delay=CommDelay(steps=2, leader=False)))
+    _, obs_true, _, _ = record(paper())
+    core, obs, _, _ = record(paper(delay=CommDelay(steps=2, leader=False)))
     get = core.layout.get
     np.testing.assert_array_equal(get(obs, "leader_q"), get(obs_true, "leader_q"))
     np.testing.assert_array_equal(get(obs, "nbr_q")[2:], get(obs_true, "nbr_q")[:-2])
@@ -134,8 +137,8 @@ def test_random_delay_is_per_link_and_each_link_is_shifted_by_its_own_delay() ->
     sc = paper(
         graph=graph.random_connected(8, seed=2, average_degree=3.0), delay=CommDelay(steps=1, max_steps=6)
     )
-    _, obs_true, _, _ = rollout(sc.replace(delay=CommDelay()), B=3)
-    core, obs, _, _ = rollout(sc, B=3)
+    _, obs_true, _, _ = record(sc.replace(delay=CommDelay()), B=3)
+    core, obs, _, _ = record(sc, B=3)
     delays = core.channel.nbr_delay  # (B, m, K), drawn at reset
     real = np.broadcast_to(core.nbr_mask.astype(bool), delays.shape)
     assert delays.min() >= 1 and delays.max() <= 6 and len(np.unique(delays[real])) > 3
@@ -167,7 +170,7 @@ def test_random_delays_are_seeded_and_redrawn_per_reset() -> None:
 
 
 def test_loss_probability_one_holds_the_last_value_forever_and_flags_it_stale() -> None:
-    core, obs, _, _ = rollout(paper(loss=PacketLoss(probability=1.0)))
+    core, obs, _, _ = record(paper(loss=PacketLoss(probability=1.0)))
     get = core.layout.get
     for name in ("nbr_q", "nbr_qd", "leader_q", "leader_qd", "leader_qdd"):
         held = get(obs, name)
@@ -185,11 +188,11 @@ def test_loss_probability_one_holds_the_last_value_forever_and_flags_it_stale() 
 
 
 def test_partial_loss_delivers_fresh_data_or_holds_the_previous_value() -> None:
-    core, obs, _, _ = rollout(paper(loss=PacketLoss(probability=0.4)), steps=200)
+    core, obs, _, _ = record(paper(loss=PacketLoss(probability=0.4)), steps=200)
     get = core.layout.get
     stale = get(obs, "nbr_stale")[..., None].astype(bool)  # (T, B, m, K, 1)
     late = get(obs, "nbr_q")
-    _, obs_true, _, _ = rollout(paper(), steps=200)
+    _, obs_true, _, _ = record(paper(), steps=200)
     true = get(obs_true, "nbr_q")
     np.testing.assert_array_equal(np.where(stale, 0.0, late), np.where(stale, 0.0, true))
     np.testing.assert_array_equal(late[1:][stale[1:, ..., 0]], late[:-1][stale[1:, ..., 0]])
@@ -205,9 +208,13 @@ def test_loss_layout_has_stale_fields_everywhere_and_observations_stay_in_the_sp
     assert all(spec.layout == layout for spec in describe_agents(sc))
     obs, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
-    for _ in range(30):
+    assert all(env.observation_space(a).contains(o) for a, o in obs.items())
+
+    def act(_obs: dict) -> dict:
+        return {a: rng.uniform(-5, 5, 2).astype(np.float32) for a in env.agents}
+
+    for obs, *_ in rollout(env, 30, act):
         assert all(env.observation_space(a).contains(o) for a, o in obs.items())
-        obs, *_ = env.step({a: rng.uniform(-5, 5, 2).astype(np.float32) for a in env.agents})
     assert "nbr_stale" not in observation_layout(paper()).fields
 
 
@@ -303,8 +310,8 @@ def test_fixed_mismatch_controllers_see_the_nominal_model_the_plant_the_true_one
     core = SyncCore(sc, 1)
     np.testing.assert_allclose(core.plant_params, np.tile(sc.model.stack_params((true,)), (3, 1)))
     # the plant really moves as the true robot does
-    _, _, q_mis, _ = rollout(sc)
-    _, _, q_true, _ = rollout(paper(robots=(true,)))
+    _, _, q_mis, _ = record(sc)
+    _, _, q_true, _ = record(paper(robots=(true,)))
     np.testing.assert_array_equal(q_mis, q_true)
 
 
@@ -371,8 +378,7 @@ def test_switching_topology_observations_stay_in_the_space() -> None:
     sc = make_scenario("rl", topology=TopologySchedule(((0.05, graph.line(3, weight=3.0)),)))
     env = SyncParallelEnv(sc)
     obs, _ = env.reset(seed=0)
-    for _ in range(10):
-        obs, *_ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    obs, *_ = run_steps(env, 10)
     assert all(env.observation_space(a).contains(o) for a, o in obs.items())
 
 
@@ -384,7 +390,7 @@ def test_switching_topology_observations_stay_in_the_space() -> None:
     [SinusoidLeader(amplitude=(0.5, 0.2), frequency=(0.5, 1.0)), PointToPointLeader((0.0, 0.0), (1.0, -0.5))],
 )
 def test_other_leaders_run_in_the_core(leader) -> None:  # type: ignore[no-untyped-def]
-    core, obs, _, _ = rollout(paper(leader=leader))
+    core, obs, _, _ = record(paper(leader=leader))
     q0 = core.layout.get(obs, "leader_q")[:, :, 0]  # follower 1 is pinned
     t = np.arange(STEPS + 1) * 1e-3
     np.testing.assert_array_equal(q0[:, 0], leader.evaluate(t)[0])

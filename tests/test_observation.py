@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import run_steps
 
 from sync_env import ObservationLayout, graph
 from sync_env.observation import FEATURE_FIELDS, LEADER_MASK_FIELDS, log_norm, symlog, write_features
@@ -62,8 +63,7 @@ def test_layout_get_round_trips_named_fields(rng: np.random.Generator) -> None:
 def test_env_observation_fields_hold_the_state(make_env, actions_for, rng) -> None:
     env = make_env("rl", obs_dtype="float64")
     env.reset(seed=4)
-    for _ in range(5):
-        obs, *_ = env.step(actions_for(env, rng, fraction=0.5))
+    obs, *_ = run_steps(env, 5, lambda _: actions_for(env, rng, fraction=0.5))
     core, layout, g = env.core, env.layout, env.scenario.graph
     q0, qd0, qdd0 = core.leader()
     _, weight, mask = g.padded_neighbours
@@ -162,8 +162,7 @@ def test_non_neighbour_does_not_reach_an_agent_through_a_step(make_env, actions_
 def test_unpinned_follower_gets_no_leader_position(make_env) -> None:
     env = make_env("paper", obs_dtype="float64")
     obs, _ = env.reset(seed=0)
-    for _ in range(700):  # t = 0.7 s, where q0(t) = sin t sin(2 cos t) is far from 0
-        obs, *_ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    obs, *_ = run_steps(env, 700)  # t = 0.7 s, where q0(t) = sin t sin(2 cos t) is far from 0
     layout = env.layout
     q0 = env.core.leader()[0][0]
     assert np.abs(q0).min() > 0.5
@@ -187,8 +186,7 @@ def test_unpinned_follower_gets_no_leader_position(make_env) -> None:
 def test_broadcast_switches(make_env, broadcast: dict, expected: dict) -> None:
     env = make_env("paper", broadcast=broadcast, obs_dtype="float64")
     env.reset()
-    for _ in range(700):
-        obs, *_ = env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    obs, *_ = run_steps(env, 700)
     leader = dict(zip(LEADER_MASK_FIELDS, (x[0] for x in env.core.leader()), strict=True))
     for i, agent in enumerate(env.possible_agents):
         mask = env.layout.get(obs[agent], "leader_mask")
@@ -211,8 +209,7 @@ def test_learning_features_are_the_consensus_errors_of_the_true_state(make_env, 
     env = make_env("rl", graph=g, obs_dtype="float64")
     assert env.layout.features
     env.reset(seed=2)
-    for _ in range(5):
-        obs, *_ = env.step({a: rng.uniform(-20, 20, 2) for a in env.agents})
+    obs, *_ = run_steps(env, 5, lambda _: {a: rng.uniform(-20, 20, 2) for a in env.agents})
     core = env.core
     q, qd = core.q[0], core.qd[0]
     q0, qd0, qdd0 = (x[0] for x in core.leader())
@@ -237,8 +234,7 @@ def test_learning_features_are_computed_from_the_agents_own_observation(make_env
     values, so no feature carries anything the agent does not observe."""
     env = make_env("rl", obs_dtype="float64", noise={"own_q": 1e-3, "nbr_q": 1e-3, "nbr_qd": 1e-2})
     env.reset(seed=0)
-    for _ in range(3):
-        obs, *_ = env.step({a: rng.uniform(-20, 20, 2) for a in env.agents})
+    obs, *_ = run_steps(env, 3, lambda _: {a: rng.uniform(-20, 20, 2) for a in env.agents})
     batch = np.stack([obs[a] for a in env.possible_agents])[None]
     stripped = batch.copy()
     for name in FEATURE_FIELDS:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pettingzoo
 import pytest
+from helpers import run_steps
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 from pettingzoo.utils import parallel_to_aec
 
@@ -71,8 +72,7 @@ def test_metadata_agents_and_cached_spaces(make_env, preset: str) -> None:
 def test_state_is_the_global_state(make_env, actions_for, rng, preset: str) -> None:
     env = make_env(preset)
     env.reset(seed=1)
-    for _ in range(3):
-        env.step(actions_for(env, rng, fraction=0.01))
+    run_steps(env, 3, lambda _: actions_for(env, rng, fraction=0.01))
     s = env.state()
     assert s.shape == env.state_space.shape and s.dtype == env.observation_space("follower_1").dtype
     assert np.all(np.isfinite(env.state_space.low)) and np.all(np.isfinite(env.state_space.high))

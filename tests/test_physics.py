@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import rollout, run_steps
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -190,8 +191,7 @@ def test_core_with_b_envs_equals_b_cores_of_one(rng: np.random.Generator) -> Non
 def test_masked_reset_touches_only_the_masked_envs(rng: np.random.Generator) -> None:
     core = SyncCore(make_scenario("rl"), num_envs=4)
     core.reset(seed=0)
-    for _ in range(20):
-        core.step(rng.uniform(-20, 20, (4, 3, 2)))
+    run_steps(core, 20, lambda _: rng.uniform(-20, 20, (4, 3, 2)))
     q, qd, t = core.q.copy(), core.qd.copy(), core.t.copy()
     mask = np.array([False, True, False, True])
     obs = core.reset(mask=mask)
@@ -223,10 +223,8 @@ def test_energy_conserved_without_torque_over_20_s() -> None:
     core = SyncCore(scenario, num_envs=1)
     core.reset()
     e0 = core.energy()
-    zero = np.zeros((1, 3, 2))
     worst = 0.0
-    for _ in range(scenario.max_steps):
-        res = core.step(zero)
+    for res in rollout(core, scenario.max_steps):
         assert not res.terminated[0]
         worst = max(worst, float(np.abs(core.energy() - e0).max()))
     assert core.t[0] == pytest.approx(20.0)
@@ -242,8 +240,8 @@ def test_work_of_a_held_torque_equals_the_energy_change(rng: np.random.Generator
     core.reset(seed=5)
     tau = rng.uniform(-20, 20, (2, 3, 2))
     e0, q0 = core.energy(), core.q.copy()
-    for _ in range(50):  # 0.5 s, slow enough to stay far under the speed bound
-        assert not core.step(tau).terminated.any()
+    for res in rollout(core, 50, tau):  # 0.5 s, slow enough to stay far under the speed bound
+        assert not res.terminated.any()
     work = np.sum(tau * (core.q - q0), axis=-1)
     # RK4 at 1 ms leaves a relative error of ~1e-8 on this fast (hundreds of J) motion
     np.testing.assert_allclose(core.energy() - e0, work, rtol=1e-7, atol=1e-9)  # J
@@ -270,8 +268,7 @@ def test_substeps_split_the_control_period(rng: np.random.Generator) -> None:
     for _ in range(20):
         tau = rng.uniform(-30, 30, (1, 3, 2))
         coarse.step(tau)
-        for _ in range(10):
-            fine.step(tau)
+        run_steps(fine, 10, tau)
     np.testing.assert_allclose(coarse.q, fine.q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(coarse.qd, fine.qd, rtol=0, atol=1e-11)
     assert coarse.t[0] == pytest.approx(fine.t[0])

@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import run_steps
 
 import sync_env
 from sync_env.reward import REWARD_INFO_KEYS
@@ -25,8 +26,7 @@ def test_rgb_array_render_is_an_image() -> None:
     assert len(np.unique(img.reshape(-1, 3), axis=0)) > 3  # arms drawn, not a blank canvas
     # RLlib's wrapper passes one positional argument; it is accepted and ignored
     np.testing.assert_array_equal(env.render(None), img)
-    for _ in range(300):  # the arms move, so the picture changes
-        env.step({a: np.zeros(2, np.float32) for a in env.agents})
+    run_steps(env, 300)  # the arms move, so the picture changes
     moved = env.render()
     assert moved.shape == img.shape and not np.array_equal(moved, img)
     env.close()
@@ -44,8 +44,7 @@ def test_pickled_env_steps_identically() -> None:
     env = sync_env.parallel_env("rl", render_mode="rgb_array")
     env.reset(seed=9)
     rng = np.random.default_rng(0)
-    for _ in range(10):
-        env.step({a: rng.uniform(-50, 50, 2).astype(np.float32) for a in env.agents})
+    run_steps(env, 10, lambda _: {a: rng.uniform(-50, 50, 2).astype(np.float32) for a in env.agents})
     env.render()  # a live figure must not stop pickling
     copy = pickle.loads(pickle.dumps(env))
     assert copy is not env and copy.core is not env.core

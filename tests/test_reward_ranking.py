@@ -13,6 +13,7 @@ import itertools
 
 import numpy as np
 import pytest
+from helpers import rollout
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -75,9 +76,11 @@ def test_default_reward_is_bounded_per_step() -> None:
     vec.reset(seed=0)
     push = rng.choice([-50.0, 50.0], (16, 1, 1))  # a steady push per env spins its arms up
     diverged_steps = 0
-    for _ in range(400):
-        tau = np.where(rng.random((16, 1, 1)) < 0.8, push, rng.uniform(-50.0, 50.0, (16, 3, 2)))
-        _, reward, terminated, _, info = vec.step(tau)
+
+    def torques(_obs: np.ndarray) -> np.ndarray:
+        return np.where(rng.random((16, 1, 1)) < 0.8, push, rng.uniform(-50.0, 50.0, (16, 3, 2)))
+
+    for _, reward, terminated, _, info in rollout(vec, 400, torques):
         terms = info["reward_terms"]
         bounded = reward - terms["divergence"]
         assert np.all(bounded >= -1.0 - 1e-12) and np.all(bounded <= 0.0)

@@ -11,6 +11,7 @@ import tracemalloc
 from typing import Any
 
 import numpy as np
+from helpers import run_steps
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -61,10 +62,7 @@ def test_hostile_scenario_values_build_a_working_env_or_raise_naming_the_field(
         tracemalloc.stop()
     assert peak < 1 << 30, (overrides, peak)  # building the env took less than 1 GiB
     obs, _ = env.reset(seed=0)
-    for _ in range(3):
-        obs, *_ = env.step({a: np.zeros(sc.n_dof, np.float32) for a in env.agents})
-        if not env.agents:
-            break
+    obs, *_ = run_steps(env, 3)  # ends early if the episode does
     for agent, o in obs.items():
         assert np.all(np.isfinite(o)) and env.observation_space(agent).contains(o), (overrides, agent)
     assert time.perf_counter() - start < 2.0, overrides

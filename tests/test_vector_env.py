@@ -26,11 +26,6 @@ from sync_env.reward import REWARD_TERMS
 from sync_env.robot import TWO_LINK_ARM
 from sync_env.topology import TopologySchedule
 
-HAVE_JIT = kernels.jit_unavailable_reason() is None
-needs_jit = pytest.mark.skipif(
-    not HAVE_JIT, reason=f"numba kernels unavailable: {kernels.jit_unavailable_reason()}"
-)
-
 
 def _short_rl(**overrides: Any) -> Any:
     """The "rl" preset (random starts, 50 N·m limit) with 30-step episodes."""
@@ -82,7 +77,7 @@ def _scenarios() -> dict[str, Any]:
     }
 
 
-@needs_jit
+@pytest.mark.needs_jit
 @pytest.mark.parametrize("name", list(_scenarios()))
 def test_numba_kernels_equal_the_numpy_path(name: str, rng: np.random.Generator) -> None:
     """Every output of a step, over 25 steps with torques beyond the limit, bit for bit."""
@@ -133,7 +128,7 @@ def assert_same_rewards(a: Any, b: Any) -> None:
     np.testing.assert_array_equal(a.reward_terms["divergence"], b.reward_terms["divergence"])
 
 
-@needs_jit
+@pytest.mark.needs_jit
 def test_numba_kernels_write_float64_observations_too(rng: np.random.Generator) -> None:
     scenario = make_scenario("rl")
     fast = SyncCore(scenario, num_envs=2, obs_dtype=np.float64, backend="numba")
@@ -146,7 +141,7 @@ def test_numba_kernels_write_float64_observations_too(rng: np.random.Generator) 
         assert_same_observations(fast.layout, a.obs, b.obs)
 
 
-@needs_jit
+@pytest.mark.needs_jit
 def test_a_diverging_env_is_reported_alike_by_both_backends() -> None:
     scenario = make_scenario("rl", torque_limit=None, reward={"effort_scale": 50.0})
     fast = SyncCore(scenario, num_envs=3, backend="numba")
@@ -168,7 +163,7 @@ def test_a_diverging_env_is_reported_alike_by_both_backends() -> None:
     assert a.obs_clipped[1] and np.all(np.isfinite(a.obs))
 
 
-@needs_jit
+@pytest.mark.needs_jit
 def test_numba_divergence_check_equals_numpy() -> None:
     """NaN, inf and values just over either bound count as diverged in both paths."""
     fast = SyncCore(make_scenario("rl"), num_envs=6, backend="numba")
@@ -235,7 +230,7 @@ def test_kernel_cache_is_keyed_on_every_inlined_source(
     before = kernels.sources_digest()
     source.write_text("A = 2\n")
     assert kernels.sources_digest() != before
-    if HAVE_JIT:
+    if kernels.jit_unavailable_reason() is None:
         monkeypatch.undo()
         compiled = kernels.load()
         assert compiled is not None

@@ -1,0 +1,67 @@
+"""Plain helpers shared by the tests (fixtures live in conftest.py).
+
+``rollout`` is the one stepping loop: every test that drives an env, a vector env or
+a core for a number of steps goes through it, whatever it checks on the way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+
+from sync_env import SyncParallelEnv
+
+Action = None | np.ndarray | dict | Callable[[Any], Any]
+
+
+def random_actions(env: SyncParallelEnv, rng: np.random.Generator, fraction: float = 1.0) -> dict:
+    """Uniform torques in ``fraction`` of each agent's action box, as the space's dtype."""
+    out = {}
+    for agent in env.possible_agents:
+        space = env.action_space(agent)
+        out[agent] = (fraction * rng.uniform(space.low, space.high)).astype(space.dtype)
+    return out
+
+
+def _torques(env: Any, tau: Any) -> Any:
+    """``tau`` as ``env.step`` takes it: a ParallelEnv gets a dict (from an (m, n)
+    array, row i for agent i); a vector env or a core gets the array itself."""
+    if isinstance(env, SyncParallelEnv) and not isinstance(tau, dict):
+        tau = np.asarray(tau, dtype=env.action_space(env.possible_agents[0]).dtype)
+        return {a: tau[i] for i, a in enumerate(env.possible_agents)}
+    return tau
+
+
+def _zeros(env: Any) -> Any:
+    if isinstance(env, SyncParallelEnv):
+        spaces = {a: env.action_space(a) for a in env.possible_agents}
+        return {a: np.zeros(space.shape, space.dtype) for a, space in spaces.items()}
+    return np.zeros((env.num_envs, env.scenario.num_followers, env.scenario.n_dof))
+
+
+def rollout(env: Any, steps: int, action: Action = None, obs: Any = None) -> Iterator[Any]:
+    """Step ``env`` up to ``steps`` times, yielding what each ``env.step`` returns.
+
+    ``env`` is a :class:`SyncParallelEnv`, a ``SyncVectorEnv`` or a ``SyncCore``, already
+    reset. ``action`` is ``None`` (zero torques), a torque array (or a ParallelEnv's
+    action dict) held every step, or a callable ``policy(obs) -> torques`` called on
+    the latest observation (``obs`` to start from, then each step's). A ParallelEnv's
+    rollout ends early once its episode is over (no agents left).
+    """
+    held = _zeros(env) if action is None else None if callable(action) else _torques(env, action)
+    for _ in range(steps):
+        result = env.step(held if held is not None else _torques(env, action(obs)))  # type: ignore[operator]
+        yield result
+        obs = result.obs if hasattr(result, "obs") else result[0]
+        if isinstance(env, SyncParallelEnv) and not env.agents:
+            return
+
+
+def run_steps(env: Any, steps: int, action: Action = None, obs: Any = None) -> Any:
+    """:func:`rollout` for its end only: the last step's return value."""
+    last = None
+    for result in rollout(env, steps, action, obs):
+        last = result
+    return last
