@@ -28,9 +28,7 @@ follower, all policies overlaid).
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -39,13 +37,15 @@ from typing import Any
 
 import numpy as np
 
-from agents.base import Controller
+from agents import Controller
 from agents.learned import LearnedPolicy, MixedTeam
 from agents.residual import law_names, make_law
 from baselines import metrics
-from baselines.runner import Rollout, run
-from sync_env import describe_agents, make_scenario
-from sync_env.files import write_atomic
+from baselines.output import require_new_folder, save_figure, write_atomic, write_json
+from baselines.rollout import Rollout
+from baselines.runner import control_steps, run
+from baselines.scenarios import build_scenario
+from sync_env import describe_agents
 from sync_env.scenario import PRESETS, Scenario
 
 
@@ -60,13 +60,6 @@ class Entry:
 
 
 # ----------------------------------------------------------------------------- policies
-
-
-def build_scenario(preset: str, mass_mismatch: float) -> Scenario:
-    """The evaluation scenario: the preset, with the plant's masses off nominal if asked."""
-    if mass_mismatch == 0:
-        return make_scenario(preset)
-    return make_scenario(preset, mismatch={"mass": mass_mismatch})
 
 
 def parse_policy(text: str, scenario: Scenario, preset: str) -> Entry:
@@ -130,7 +123,7 @@ def evaluate(
 
     values: dict[str, dict[str, list[float]]] = {}
     rollouts: dict[str, list[Rollout]] = {}
-    steps = scenario.max_steps if horizon is None else round(horizon / scenario.dt)
+    steps = control_steps(scenario, horizon)
     bar = tqdm(total=len(entries) * len(seeds) * steps, unit="step", disable=not progress)
     try:
         for entry in entries:
@@ -258,10 +251,8 @@ def plot(rollouts: dict[str, list[Rollout]], path: Path, tol: float) -> None:
     n_seeds = len(next(iter(rollouts.values())))
     fig.suptitle(f"scenario {first.scenario.name!r}: median over {n_seeds} seeds, band best to worst seed")
     fig.tight_layout()
-    tmp = path.with_name(".tmp_" + path.name)
-    fig.savefig(tmp, dpi=120, format="png")
+    save_figure(fig, path, dpi=120)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -301,15 +292,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.out.exists():
-            raise FileExistsError(
-                f"{args.out} already exists; choose a new --out (results are never overwritten)"
-            )
+        require_new_folder(args.out, "choose a new --out (results are never overwritten)")
         if not (math.isfinite(args.mass_mismatch) and args.mass_mismatch > -1):
             raise ValueError(f"--mass-mismatch must be a relative error > -1, got {args.mass_mismatch}")
         if not args.tol > 0:
             raise ValueError(f"--tol must be > 0 rad, got {args.tol}")
-        scenario = build_scenario(args.scenario, args.mass_mismatch)
+        scenario = build_scenario(args.scenario, mass_mismatch=args.mass_mismatch)
         entries = [parse_policy(text, scenario, args.scenario) for text in args.policy]
         specs_by_label: dict[str, list[str]] = {}
         for e in entries:
@@ -349,19 +337,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         },
         "command": ["sync-env", "evaluate", *(argv if argv is not None else sys.argv[1:])],
     }
-    write_atomic(args.out / "results.json", json.dumps(results, indent=2, default=_json_default) + "\n")
+    write_json(args.out / "results.json", results)
     if not args.no_plot:
         plot(rollouts, args.out / "errors.png", args.tol)
     print(f"\nwritten to {args.out}", file=sys.stderr)
     return 0
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return str(x)
 
 
 if __name__ == "__main__":

@@ -23,9 +23,6 @@ import csv
 import io
 import json
 import math
-import os
-import shutil
-import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -34,12 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from agents import BacksteppingController, PDController, RBFAdaptiveController
-from agents.base import Controller
-from baselines import metrics
-from baselines.runner import Rollout, run
-from sync_env.files import umask_mode
-from sync_env.scenario import make_scenario
+from agents import BacksteppingController, Controller, PDController, RBFAdaptiveController
+from baselines import metrics, plots
+from baselines.output import json_text, png_bytes, stamped_sibling, write_folder
+from baselines.rollout import Rollout
+from baselines.runner import control_steps, run
+from baselines.scenarios import build_scenario
 from sync_env.spec import AgentSpec, describe_agents
 
 DEFAULT_OUT = Path("results/reproduce")
@@ -138,9 +135,9 @@ QUICK_SKIP = ("case1-10khz",)  # the dt → 0 check is the slow one
 
 def run_cases(cases: Sequence[Case], horizon: float, progress: bool = True) -> dict[str, Rollout]:
     """Run every case (one env each, the paper's fixed start) with one progress bar."""
-    scenarios = {c.key: make_scenario("paper", **c.overrides) for c in cases}
+    scenarios = {c.key: build_scenario("paper", c.overrides) for c in cases}
     horizons = {c.key: min(horizon, c.horizon) if c.horizon else horizon for c in cases}
-    total = sum(round(horizons[c.key] / scenarios[c.key].dt) for c in cases)
+    total = sum(control_steps(scenarios[c.key], horizons[c.key]) for c in cases)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -256,39 +253,83 @@ def csv_table(rows: Sequence[dict[str, Any]]) -> str:
 # ----------------------------------------------------------------------------- figures
 
 
+PAPER_LABEL = "paper's law as printed (corrected signs)"
+DEFAULT_LABEL = "neighbour-only law (default)"
+PAPER_FIGURES = (
+    ("case1", "Case 1 (backstepping, Table 1)", 5),
+    ("case2", "Case 2 (RBF adaptive, Table 2)", 9),
+)
+# file name, title, {case: legend}: the network error of several runs on one axis
+COMPARISONS: tuple[tuple[str, str, dict[str, str]], ...] = (
+    (
+        "zoh_effect_case1.png",
+        "Case 1 default law: effect of the zero-order hold",
+        {
+            "case1-plain-hold": "1 kHz, plain zero-order hold",
+            "case1-default": "1 kHz, hold-compensated (default)",
+            "case1-10khz": "10 kHz, hold-compensated (≈ continuous)",
+        },
+    ),
+    (
+        "controllers_compared.png",
+        "Paper case: what each law buys",
+        {
+            "case1-default": "backstepping (model known)",
+            "case2-default": "RBF adaptive (model unknown, learning)",
+            "case2-no-learning": "RBF adaptive, Γ = 0 (network off)",
+            "pd": "model-free PD",
+        },
+    ),
+)
+
+
 def make_figures(rollouts: dict[str, Rollout]) -> dict[str, Any]:
     """File name -> Figure, for the runs present (a subset of cases is fine)."""
-    from baselines import plots
-
     figs: dict[str, Any] = {}
-    paper_label, default_label = "paper's law as printed (corrected signs)", "neighbour-only law (default)"
-    groups = [
-        ("case1", "Case 1 (backstepping, Table 1)", 5),
-        ("case2", "Case 2 (RBF adaptive, Table 2)", 9),
-    ]
-    for prefix, title, first in groups:
-        keys = [k for k in (f"{prefix}-paper", f"{prefix}-default") if k in rollouts]
-        if not keys:
-            continue
-        runs = [rollouts[k] for k in keys]
-        labels = [paper_label if k.endswith("paper") else default_label for k in keys]
-        figs[f"fig{first:02d}_{prefix}_joint_angles.png"] = plots.joint_panels(
+    for prefix, title, first in PAPER_FIGURES:
+        figs.update(_paper_figures(rollouts, prefix, title, first))
+    figs.update(_signal_figures(rollouts))
+    for name, title, legends in COMPARISONS:
+        present = [k for k in legends if k in rollouts]
+        if len(present) > 1:
+            figs[name] = plots.network_error(
+                [rollouts[k] for k in present], [legends[k] for k in present], title, tol=TOL
+            )
+    return figs
+
+
+def _paper_figures(rollouts: dict[str, Rollout], prefix: str, title: str, first: int) -> dict[str, Any]:
+    """The paper's four figures of one case (from Fig. ``first``): the printed law and
+    the default side by side."""
+    keys = [k for k in (f"{prefix}-paper", f"{prefix}-default") if k in rollouts]
+    if not keys:
+        return {}
+    runs = [rollouts[k] for k in keys]
+    labels = [PAPER_LABEL if k.endswith("paper") else DEFAULT_LABEL for k in keys]
+    return {
+        f"fig{first:02d}_{prefix}_joint_angles.png": plots.joint_panels(
             runs, labels, "q", f"{title}: joint angles vs leader (paper Fig. {first})"
-        )
-        figs[f"fig{first + 1:02d}_{prefix}_joint_velocities.png"] = plots.joint_panels(
+        ),
+        f"fig{first + 1:02d}_{prefix}_joint_velocities.png": plots.joint_panels(
             runs, labels, "qd", f"{title}: joint velocities vs leader (paper Fig. {first + 1})"
-        )
-        figs[f"fig{first + 2:02d}_{prefix}_tracking_error.png"] = plots.error_panels(
+        ),
+        f"fig{first + 2:02d}_{prefix}_tracking_error.png": plots.error_panels(
             runs, labels, "tracking", f"{title}: tracking error (paper Fig. {first + 2})"
-        )
-        figs[f"fig{first + 3:02d}_{prefix}_sync_error.png"] = plots.error_panels(
+        ),
+        f"fig{first + 3:02d}_{prefix}_sync_error.png": plots.error_panels(
             runs, labels, "sync", f"{title}: synchronisation error with neighbours (paper Fig. {first + 3})"
-        )
+        ),
+    }
+
+
+def _signal_figures(rollouts: dict[str, Rollout]) -> dict[str, Any]:
+    """V(t) of Case 1, ‖Ŵ(t)‖ of Case 2 and the network's torque share."""
+    figs: dict[str, Any] = {}
     lyap = [k for k in ("case1-paper", "case1-default") if k in rollouts]
     if lyap:
         figs["lyapunov_case1.png"] = plots.signal_panels(
             [rollouts[k] for k in lyap],
-            [paper_label if k.endswith("paper") else default_label for k in lyap],
+            [PAPER_LABEL if k.endswith("paper") else DEFAULT_LABEL for k in lyap],
             "V",
             "V(t) [rad²]",
             "Case 1: V = ½ eᵀ(H⊗I)e + Σ z_iᵀM_i z_i/(2p_i) (DESIGN.md §3)",
@@ -307,33 +348,6 @@ def make_figures(rollouts: dict[str, Rollout]) -> dict[str, Any]:
         figs["torque_share_case2.png"] = plots.torque_share(
             rollouts["case2-default"],
             "Case 2, working network: torque τ (solid) and the network's part Ŵᵀφ (dashed)",
-        )
-    zoh = [k for k in ("case1-plain-hold", "case1-default", "case1-10khz") if k in rollouts]
-    if len(zoh) > 1:
-        names = {
-            "case1-plain-hold": "1 kHz, plain zero-order hold",
-            "case1-default": "1 kHz, hold-compensated (default)",
-            "case1-10khz": "10 kHz, hold-compensated (≈ continuous)",
-        }
-        figs["zoh_effect_case1.png"] = plots.network_error(
-            [rollouts[k] for k in zoh],
-            [names[k] for k in zoh],
-            "Case 1 default law: effect of the zero-order hold",
-            tol=TOL,
-        )
-    compare = [k for k in ("case1-default", "case2-default", "case2-no-learning", "pd") if k in rollouts]
-    if len(compare) > 1:
-        names = {
-            "case1-default": "backstepping (model known)",
-            "case2-default": "RBF adaptive (model unknown, learning)",
-            "case2-no-learning": "RBF adaptive, Γ = 0 (network off)",
-            "pd": "model-free PD",
-        }
-        figs["controllers_compared.png"] = plots.network_error(
-            [rollouts[k] for k in compare],
-            [names[k] for k in compare],
-            "Paper case: what each law buys",
-            tol=TOL,
         )
     return figs
 
@@ -381,56 +395,7 @@ def choose_output(out: Path, overwrite: bool) -> Path:
                 "nothing was changed: choose another --out"
             )
         return out
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    candidate = out.with_name(f"{out.name}-{stamp}")
-    n = 2
-    while candidate.exists():
-        candidate = out.with_name(f"{out.name}-{stamp}-{n}")
-        n += 1
-    return candidate
-
-
-def write_results(out: Path, files: dict[str, bytes], overwrite: bool) -> None:
-    """Write all files into a temporary folder, then move it into place in one rename
-    (the old folder, with --overwrite, is removed only after the new one is complete)."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
-    try:
-        tmp.chmod(umask_mode(directory=True))  # mkdtemp's folder is private (0700)
-        for name, data in files.items():
-            (tmp / name).write_bytes(data)
-        if out.exists():
-            if not overwrite and any(out.iterdir()):
-                raise FileExistsError(f"{out} appeared while running; not overwriting it")
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def _jsonable(x: Any) -> Any:
-    """Strict JSON: NaN (undefined) becomes null and ±inf (e.g. never settled) "inf"/"-inf"."""
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    return x
-
-
-def _png_bytes(fig: Any) -> bytes:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png")
-    return buf.getvalue()
+    return stamped_sibling(out)
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -497,12 +462,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     files: dict[str, bytes] = {
         "table.md": table.encode(),
         "table.csv": csv_table(rows).encode(),
-        "table.json": json.dumps(_jsonable(meta), indent=2, allow_nan=False).encode(),
+        "table.json": json_text(meta).encode(),
     }
     if not args.no_figures:
         for name, fig in make_figures(rollouts).items():
-            files[name] = _png_bytes(fig)
-    write_results(out, files, args.overwrite)
+            files[name] = png_bytes(fig)
+    write_folder(out, files, args.overwrite)
     print(table)
     if out != args.out:
         print(f"{args.out} already holds results; this run went to a new folder instead")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -90,57 +91,11 @@ class TrainConfig:
     """torch CPU threads (the machine is shared; the simulator itself is single-threaded)."""
 
     def __post_init__(self) -> None:
-        if self.algorithm not in ("PPO", "SAC"):
-            raise ValueError(f"algorithm must be 'PPO' or 'SAC', got {self.algorithm!r}")
-        if self.scenario not in PRESETS:
-            raise ValueError(f"scenario must be a preset, one of {sorted(PRESETS)}; got {self.scenario!r}")
-        if self.mode not in ("plain", "residual"):
-            raise ValueError(f"mode must be 'plain' or 'residual', got {self.mode!r}")
-        if self.lr_schedule not in ("constant", "linear"):
-            raise ValueError(f"lr_schedule must be 'constant' or 'linear', got {self.lr_schedule!r}")
-        if self.critic not in ("local", "central"):
-            raise ValueError(f"critic must be 'local' or 'central', got {self.critic!r}")
-        if self.critic == "central" and self.algorithm != "PPO":
-            raise ValueError("critic='central' (MAPPO) needs algorithm='PPO'")
-        if self.law not in law_names():
-            raise ValueError(f"law must be one of {law_names()}, got {self.law!r}")
         object.__setattr__(self, "learned", tuple(int(i) for i in self.learned))
         object.__setattr__(self, "net_arch", tuple(int(i) for i in self.net_arch))
-        if any(i < 0 for i in self.learned) or len(set(self.learned)) != len(self.learned):
-            raise ValueError(f"learned must be distinct follower indices >= 0, got {self.learned}")
-        if not self.net_arch or any(h < 1 for h in self.net_arch):
-            raise ValueError(f"net_arch needs at least one layer of size >= 1, got {self.net_arch}")
-        positive_ints = (
-            "total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs", "buffer_size",
-            "train_freq", "gradient_steps", "checkpoint_every", "torch_threads",
-        )  # fmt: skip
-        for name in positive_ints:
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
-            raise ValueError(f"learning_starts must be an integer >= 0, got {self.learning_starts!r}")
-        positive = ("residual_scale", "learning_rate", "clip_range", "max_grad_norm")
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-        for name in ("gae_lambda", "tau"):
-            value = getattr(self, name)
-            if not 0 < value <= 1:
-                raise ValueError(f"{name} must be in (0, 1], got {value!r}")
-        if not 0 < self.gamma < 1:
-            raise ValueError(
-                f"gamma must be in (0, 1) (the env's divergence charge is 1/(1 - gamma)), got {self.gamma!r}"
-            )
-        if self.horizon is not None and not (math.isfinite(self.horizon) and self.horizon > 0):
-            raise ValueError(f"horizon must be a positive number of seconds or None, got {self.horizon!r}")
-        if not (math.isfinite(self.mass_mismatch) and self.mass_mismatch > -1):
-            raise ValueError(f"mass_mismatch must be a relative error > -1, got {self.mass_mismatch!r}")
-        if not math.isfinite(self.log_std_init) or self.ent_coef < 0:
-            raise ValueError("log_std_init must be finite and ent_coef >= 0")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        for ok, message in _CHECKS:  # in order: the first failing check is reported
+            if not ok(self):
+                raise ValueError(message(self))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready values (tuples as lists)."""
@@ -155,3 +110,100 @@ class TrainConfig:
             raise ValueError(f"unknown TrainConfig field(s) {unknown}; valid fields are {sorted(names)}")
         tuples = {f.name for f in dataclasses.fields(cls) if str(f.type).startswith("tuple")}
         return cls(**{k: tuple(v) if k in tuples else v for k, v in data.items()})
+
+
+# ----------------------------------------------------------------------------- checks
+
+
+def _positive_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
+def _positive_finite(value: Any) -> bool:
+    return isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+
+
+POSITIVE_INTS = (
+    "total_timesteps", "num_envs", "n_steps", "batch_size", "n_epochs", "buffer_size",
+    "train_freq", "gradient_steps", "checkpoint_every", "torch_threads",
+)  # fmt: skip
+POSITIVE = ("residual_scale", "learning_rate", "clip_range", "max_grad_norm")
+UNIT_INTERVAL = ("gae_lambda", "tau")  # (0, 1]
+
+Check = tuple[Callable[[TrainConfig], bool], Callable[[TrainConfig], str]]
+
+
+def _field_checks(names: tuple[str, ...], ok: Callable[[Any], bool], what: str) -> list[Check]:
+    """One check per field: ``ok(value)``, else "NAME must be WHAT, got VALUE"."""
+    return [
+        (
+            lambda c, name=name: ok(getattr(c, name)),
+            lambda c, name=name: f"{name} must be {what}, got {getattr(c, name)!r}",
+        )
+        for name in names
+    ]
+
+
+# (passes(config), error message(config)), checked in this order
+_CHECKS: list[Check] = [
+    (
+        lambda c: c.algorithm in ("PPO", "SAC"),
+        lambda c: f"algorithm must be 'PPO' or 'SAC', got {c.algorithm!r}",
+    ),
+    (
+        lambda c: c.scenario in PRESETS,
+        lambda c: f"scenario must be a preset, one of {sorted(PRESETS)}; got {c.scenario!r}",
+    ),
+    (
+        lambda c: c.mode in ("plain", "residual"),
+        lambda c: f"mode must be 'plain' or 'residual', got {c.mode!r}",
+    ),
+    (
+        lambda c: c.lr_schedule in ("constant", "linear"),
+        lambda c: f"lr_schedule must be 'constant' or 'linear', got {c.lr_schedule!r}",
+    ),
+    (
+        lambda c: c.critic in ("local", "central"),
+        lambda c: f"critic must be 'local' or 'central', got {c.critic!r}",
+    ),
+    (
+        lambda c: not (c.critic == "central" and c.algorithm != "PPO"),
+        lambda c: "critic='central' (MAPPO) needs algorithm='PPO'",
+    ),
+    (lambda c: c.law in law_names(), lambda c: f"law must be one of {law_names()}, got {c.law!r}"),
+    (
+        lambda c: all(i >= 0 for i in c.learned) and len(set(c.learned)) == len(c.learned),
+        lambda c: f"learned must be distinct follower indices >= 0, got {c.learned}",
+    ),
+    (
+        lambda c: bool(c.net_arch) and all(h >= 1 for h in c.net_arch),
+        lambda c: f"net_arch needs at least one layer of size >= 1, got {c.net_arch}",
+    ),
+    *_field_checks(POSITIVE_INTS, _positive_int, "a positive integer"),
+    (
+        lambda c: isinstance(c.learning_starts, int) and c.learning_starts >= 0,
+        lambda c: f"learning_starts must be an integer >= 0, got {c.learning_starts!r}",
+    ),
+    *_field_checks(POSITIVE, _positive_finite, "a positive finite number"),
+    *_field_checks(UNIT_INTERVAL, lambda v: 0 < v <= 1, "in (0, 1]"),
+    (
+        lambda c: 0 < c.gamma < 1,
+        lambda c: f"gamma must be in (0, 1) (the env's divergence charge is 1/(1 - gamma)), got {c.gamma!r}",
+    ),
+    (
+        lambda c: c.horizon is None or (math.isfinite(c.horizon) and c.horizon > 0),
+        lambda c: f"horizon must be a positive number of seconds or None, got {c.horizon!r}",
+    ),
+    (
+        lambda c: math.isfinite(c.mass_mismatch) and c.mass_mismatch > -1,
+        lambda c: f"mass_mismatch must be a relative error > -1, got {c.mass_mismatch!r}",
+    ),
+    (
+        lambda c: math.isfinite(c.log_std_init) and c.ent_coef >= 0,
+        lambda c: "log_std_init must be finite and ent_coef >= 0",
+    ),
+    (
+        lambda c: isinstance(c.seed, int) and c.seed >= 0,
+        lambda c: f"seed must be an integer >= 0, got {c.seed!r}",
+    ),
+]

@@ -7,7 +7,8 @@
     sync-env simulate --controller pd --option kp=300 --option kd=30 --json
 
 Rollouts go through the shared runner and the numbers through the shared metrics
-module. With several envs the table shows the mean and the worst env.
+module. With several envs the table shows the mean and the worst env. ``--json``
+writes NaN and infinities as the strings "nan", "inf", "-inf" (:mod:`baselines.output`).
 """
 
 from __future__ import annotations
@@ -24,8 +25,10 @@ import numpy as np
 from agents import CONTROLLERS, make_controller
 from agents.residual import preset_options
 from baselines import metrics
+from baselines.output import json_text
 from baselines.runner import run
-from sync_env.scenario import PRESETS, make_scenario
+from baselines.scenarios import build_scenario
+from sync_env.scenario import PRESETS
 from sync_env.spec import describe_agents
 
 
@@ -81,7 +84,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.broadcast_position is not None:
         overrides["broadcast"] = {"position": args.broadcast_position}
     try:
-        sc = make_scenario(args.scenario, **overrides)
+        sc = build_scenario(args.scenario, overrides)
         # the scenario's gain preset, as evaluate and train pick it; --option overrides it
         options = {**preset_options(args.controller, args.scenario), **dict(args.option)}
         controller = make_controller(args.controller, describe_agents(sc), **options)
@@ -99,9 +102,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             "controller": controller.config(),
             "num_envs": r.num_envs,
             "horizon_s": float(r.t[-1]),
-            "metrics": {k: [_finite(x) for x in v.tolist()] for k, v in summary.items()},
+            "metrics": summary,
         }
-        print(json.dumps(out, indent=2))
+        print(json_text(out))
         return 0
     print(
         f"{args.controller} on {sc.name!r}: {r.num_envs} env(s), {r.t[-1]:g} s at dt = {sc.dt:g} s"
@@ -122,12 +125,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _fmt(v: float) -> str:
     return "never" if math.isinf(v) else f"{v:.3g}"
-
-
-def _finite(v: float) -> float | str | None:
-    if math.isnan(v):
-        return None
-    return ("inf" if v > 0 else "-inf") if math.isinf(v) else v
 
 
 if __name__ == "__main__":

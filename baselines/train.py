@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import itertools
 import json
 import os
 import platform
@@ -37,11 +36,9 @@ import shutil
 import signal
 import sys
 import time
-import types
-import typing
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 import stable_baselines3 as sb3
@@ -50,9 +47,10 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from agents.learned import read_train_json
 from agents.residual import make_law
-from baselines.rl_config import TrainConfig
-from sync_env import Scenario, describe_agents, make_scenario
-from sync_env.files import write_atomic
+from baselines.output import write_json
+from baselines.rl_config import Algorithm, Critic, Mode, Schedule, TrainConfig
+from baselines.scenarios import build_scenario
+from sync_env import Scenario, describe_agents
 from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
 
 CHECKPOINTS = "checkpoints"
@@ -62,15 +60,13 @@ KEEP_CHECKPOINTS = 2
 # ----------------------------------------------------------------------------- set-up
 
 
-def build_scenario(cfg: TrainConfig) -> Scenario:
+def training_scenario(cfg: TrainConfig) -> Scenario:
     """The training scenario: the preset, with the episode length, the plant's masses
     (off the controllers' nominal model) and the reward's discount as configured."""
     overrides: dict[str, Any] = {"reward": {"discount": cfg.gamma}}
     if cfg.horizon is not None:
         overrides["horizon"] = cfg.horizon
-    if cfg.mass_mismatch != 0:
-        overrides["mismatch"] = {"mass": cfg.mass_mismatch}
-    return make_scenario(cfg.scenario, **overrides)
+    return build_scenario(cfg.scenario, overrides, mass_mismatch=cfg.mass_mismatch)
 
 
 def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
@@ -104,39 +100,26 @@ def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
         "tensorboard_log": str(tb_dir),
         "verbose": 0,
     }
+    policy: Any = "MlpPolicy"
     if cfg.algorithm == "PPO":
-        policy: Any = "MlpPolicy"
         if cfg.critic == "central":
-            from agents.central_critic import CentralCriticPolicy
+            from agents.central_critic import CentralCriticPolicy  # only a central critic needs it
 
             policy = CentralCriticPolicy
             policy_kwargs["local_dim"] = env.get_attr("layout", [0])[0].dim
-        return sb3.PPO(
-            policy,
-            env,
-            n_steps=cfg.n_steps,
-            batch_size=cfg.batch_size,
-            n_epochs=cfg.n_epochs,
-            gae_lambda=cfg.gae_lambda,
-            clip_range=cfg.clip_range,
-            ent_coef=cfg.ent_coef,
-            normalize_advantage=cfg.normalize_advantage,
-            max_grad_norm=cfg.max_grad_norm,
-            policy_kwargs=policy_kwargs,
-            **common,
-        )
-    return sb3.SAC(
-        "MlpPolicy",
-        env,
-        buffer_size=cfg.buffer_size,
-        batch_size=cfg.batch_size,
-        learning_starts=cfg.learning_starts,
-        tau=cfg.tau,
-        train_freq=cfg.train_freq,
-        gradient_steps=cfg.gradient_steps,
-        policy_kwargs=policy_kwargs,
-        **common,
-    )
+        fields = PPO_FIELDS
+    else:
+        fields = SAC_FIELDS
+    own = {name: getattr(cfg, name) for name in fields}
+    return getattr(sb3, cfg.algorithm)(policy, env, policy_kwargs=policy_kwargs, **own, **common)
+
+
+# the TrainConfig fields each algorithm takes as keyword arguments of the same name
+PPO_FIELDS = (
+    "n_steps", "batch_size", "n_epochs", "gae_lambda", "clip_range", "ent_coef",
+    "normalize_advantage", "max_grad_norm",
+)  # fmt: skip
+SAC_FIELDS = ("buffer_size", "batch_size", "learning_starts", "tau", "train_freq", "gradient_steps")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,11 +133,6 @@ class LinearDecay:
 
 
 # ----------------------------------------------------------------------------- saving
-
-
-def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write JSON atomically (temporary file, then rename)."""
-    write_atomic(path, json.dumps(data, indent=2) + "\n")
 
 
 def save_model_folder(folder: Path, model: Any, info: dict[str, Any]) -> None:
@@ -283,41 +261,133 @@ class Clock:
 # ----------------------------------------------------------------------------- CLI
 
 
-def _field_type(f: dataclasses.Field) -> Any:
-    hints = typing.get_type_hints(TrainConfig)
-    return hints[f.name]
-
-
 def build_parser() -> argparse.ArgumentParser:
+    """``--out``/``--resume`` and one option per TrainConfig field, its docstring as the
+    help. Every default is None, so that the options given can be told apart."""
     p = argparse.ArgumentParser(
         prog="sync-env train",
         description="Train a shared policy (plain or residual on a scripted law) with stable-baselines3.",
     )
     p.add_argument("--out", type=Path, help="run folder to create (must not exist)")
     p.add_argument("--resume", type=Path, help="continue the run in this folder from its newest checkpoint")
-    doc = _field_docs()
-    for f in dataclasses.fields(TrainConfig):
-        hint = _field_type(f)
-        if typing.get_origin(hint) in (types.UnionType, typing.Union):  # "X | None": parse X
-            hint = next(a for a in typing.get_args(hint) if a is not type(None))
-        flag = "--" + f.name.replace("_", "-")
-        origin = typing.get_origin(hint)
-        if origin is tuple:
-            p.add_argument(
-                flag, type=int, nargs="*", default=None, help=f"{doc[f.name]} (default: {f.default})"
-            )
-        elif hint is bool:
-            p.add_argument(
-                flag,
-                type=_parse_bool,
-                default=None,
-                metavar="{true,false}",
-                help=f"{doc[f.name]} (default: {f.default})",
-            )
-        elif origin is typing.Literal:
-            p.add_argument(flag, choices=typing.get_args(hint), default=None, help=doc[f.name])
-        else:
-            p.add_argument(flag, type=hint, default=None, help=f"{doc[f.name]} (default: {f.default})")
+    defaults = TrainConfig()
+
+    def option(flag: str, help: str, **kwargs: Any) -> None:
+        """An option whose help names the TrainConfig default."""
+        default = getattr(defaults, flag[2:].replace("-", "_"))
+        p.add_argument(flag, help=f"{help} (default: {default})", **kwargs)
+
+    p.add_argument(
+        "--algorithm",
+        choices=get_args(Algorithm),
+        help='RL algorithm from stable-baselines3: "PPO" or "SAC".',
+    )
+    option("--scenario", "Scenario preset the policy is trained on.", type=str)
+    p.add_argument(
+        "--mode",
+        choices=get_args(Mode),
+        help='"plain": τ = τ_max · a; "residual": τ = τ_law + residual_scale · a on ``law``.',
+    )
+    option(
+        "--law",
+        "Scripted law (by name) that is the residual's base and drives the followers not learned.",
+        type=str,
+    )
+    option(
+        "--residual-scale",
+        "Bound of the residual correction per joint, N·m (used in residual mode only).",
+        type=float,
+    )
+    p.add_argument(
+        "--critic",
+        choices=get_args(Critic),
+        help='PPO value function input: "local" (the agent\'s observation) or "central" '
+        "(MAPPO: plus state()).",
+    )
+    option(
+        "--learned",
+        "0-based indices of the followers the policy drives; () means every follower.",
+        type=int,
+        nargs="*",
+    )
+    option("--horizon", "Episode length, s; None: the preset's (rl: 10 s).", type=float)
+    option(
+        "--mass-mismatch",
+        "Plant masses = nominal × (1 + this); 0.3: the scripted law's model is 30%% too light.",
+        type=float,
+    )
+    option(
+        "--total-timesteps",
+        "Training budget in agent-steps (one follower for one 10 ms control period is one step).",
+        type=int,
+    )
+    option(
+        "--seed",
+        "Seed of the policy, of SB3's generators and of the training envs' initial states.",
+        type=int,
+    )
+    option(
+        "--num-envs",
+        "Networks simulated in parallel; SB3 sees num_envs × (learned followers) sub-envs.",
+        type=int,
+    )
+    option(
+        "--learning-rate",
+        'Adam learning rate (PPO and SAC); the initial one under a "linear" schedule.',
+        type=float,
+    )
+    p.add_argument(
+        "--lr-schedule",
+        choices=get_args(Schedule),
+        help='Learning rate over training: "constant", or "linear" decay to 0 at total_timesteps.',
+    )
+    option(
+        "--gamma",
+        "Discount per 10 ms step (about 1 s); also the env's reward.discount (divergence charge).",
+        type=float,
+    )
+    option("--net-arch", "Hidden layer sizes of the actor and of the critic.", type=int, nargs="*")
+    option(
+        "--log-std-init",
+        "Initial log std of the Gaussian policy in the [-1, 1] action box (-1: σ ≈ 0.37).",
+        type=float,
+    )
+    option("--n-steps", "PPO: steps per sub-env per rollout (rollout size n_steps × sub-envs).", type=int)
+    option("--batch-size", "PPO minibatch size; SAC batch size.", type=int)
+    option("--n-epochs", "PPO: optimisation epochs per rollout.", type=int)
+    option(
+        "--gae-lambda",
+        "PPO: GAE λ (residual runs use 1.0, Monte-Carlo advantages; see docs/RL.md).",
+        type=float,
+    )
+    option("--clip-range", "PPO: clipping range of the probability ratio.", type=float)
+    option(
+        "--normalize-advantage",
+        "PPO: rescale advantages to zero mean and unit std per minibatch.",
+        type=_parse_bool,
+        metavar="{true,false}",
+    )
+    option("--ent-coef", "PPO: entropy bonus coefficient.", type=float)
+    option("--max-grad-norm", "PPO: gradient-norm clip.", type=float)
+    option("--buffer-size", "SAC: replay buffer size, transitions.", type=int)
+    option(
+        "--learning-starts",
+        "SAC: transitions collected with the initial policy before learning starts.",
+        type=int,
+    )
+    option("--tau", "SAC: Polyak coefficient of the target networks.", type=float)
+    option("--train-freq", "SAC: vectorised env steps between gradient updates.", type=int)
+    option("--gradient-steps", "SAC: gradient steps per update.", type=int)
+    option(
+        "--checkpoint-every",
+        "Agent-steps between checkpoints (written atomically; the last one is kept).",
+        type=int,
+    )
+    option(
+        "--torch-threads",
+        "torch CPU threads (the machine is shared; the simulator itself is single-threaded).",
+        type=int,
+    )
     return p
 
 
@@ -327,21 +397,6 @@ def _parse_bool(text: str) -> bool:
     if text.lower() in ("false", "0", "no"):
         return False
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
-
-
-def _field_docs() -> dict[str, str]:
-    """The one-line docstring under each TrainConfig field (read from the source)."""
-    import ast
-    import inspect
-
-    tree = ast.parse(inspect.getsource(TrainConfig))
-    body = tree.body[0].body  # type: ignore[attr-defined]
-    out: dict[str, str] = {}
-    for node, nxt in itertools.pairwise(body):
-        documented = isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
-        if isinstance(node, ast.AnnAssign) and documented:
-            out[node.target.id] = str(nxt.value.value).replace("%", "%%")  # type: ignore[attr-defined]
-    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -391,10 +446,11 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
 
     run = Path(run).resolve()  # whatever the current folder is later, a run writes only here
     torch.set_num_threads(cfg.torch_threads)
-    env = build_env(cfg, build_scenario(cfg))
+    scenario = training_scenario(cfg)
+    env = build_env(cfg, scenario)
     info = {
         "train_config": cfg.to_dict(),
-        "reward": dataclasses.asdict(build_scenario(cfg).reward),
+        "reward": dataclasses.asdict(scenario.reward),
         "versions": versions(),
         "command": ["sync-env", "train", *(argv or [])],
     }

@@ -47,3 +47,35 @@ def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+def test_json_has_one_convention_for_nan_and_infinities() -> None:
+    """Every command writes strict JSON: non-finite floats as strings float() reads back."""
+    import json
+    import math
+
+    import numpy as np
+
+    from baselines.output import json_text
+
+    text = json_text({"a": math.nan, "b": np.float64(math.inf), "c": [-math.inf, 1.5], "d": np.arange(2)})
+    data = json.loads(text)
+    assert data == {"a": "nan", "b": "inf", "c": ["-inf", 1.5], "d": [0, 1]}
+    assert math.isnan(float(data["a"])) and float(data["c"][0]) == -math.inf
+
+
+def test_a_results_folder_is_replaced_whole_and_a_figure_written_atomically(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    from matplotlib.figure import Figure
+
+    from baselines.output import save_figure, write_folder
+
+    out = tmp_path / "results"
+    write_folder(out, {"a.txt": b"old"}, overwrite=False)
+    write_folder(out, {"b.txt": b"new"}, overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
+    assert sorted(p.name for p in out.iterdir()) == ["b.txt"] and _mode(out / "b.txt") == umask_mode()
+    with pytest.raises(FileExistsError, match="appeared while running"):
+        write_folder(out, {"c.txt": b"x"}, overwrite=False)
+    path = save_figure(Figure(), out / "fig.png")
+    assert path.read_bytes()[:4] == b"\x89PNG" and _mode(path) == umask_mode()
