@@ -20,9 +20,10 @@ that it ranks the policies as their errors do.
 Every policy runs from the same initial states: seed s resets the env with
 ``reset(seed=s)``. Rollouts go through the shared runner (:mod:`baselines.runner`) and
 the numbers through the shared metrics module (:mod:`baselines.metrics`). The output
-folder (never overwritten) gets ``table.md``, ``results.json`` (every seed's values)
-and ``errors.png`` (tracking and synchronisation errors over time, one panel per
-follower, all policies overlaid).
+folder (never overwritten) gets ``table.md``, ``results.json`` (every seed's values;
+NaN and infinities as "nan", "inf", "-inf", see :mod:`baselines.output`) and
+``errors.png`` (tracking and synchronisation errors over time, one panel per follower,
+all policies overlaid).
 """
 
 from __future__ import annotations
