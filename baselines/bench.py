@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.output import write_json
 from sync_env import graph as graphs
 from sync_env import kernels
 from sync_env.core import SyncCore, warm_up_kernels
@@ -648,8 +649,6 @@ def run(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from sync_env.files import write_atomic
-
     parser = argparse.ArgumentParser(prog="sync-env bench", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small sizes and short repeats (seconds)")
     parser.add_argument("--out", type=Path, default=None, help="JSON file to write (default results/bench/…)")
@@ -694,7 +693,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if out.exists():
         print(f"sync-env bench: {out} appeared while running; not overwriting it", file=sys.stderr)
         return 2
-    write_atomic(out, json.dumps(record, indent=2, default=float) + "\n")
+    write_json(out, record)  # an unavailable figure's NaN is written "nan" (baselines.output)
     print(f"\nsaved {out}")
     return 0
 
