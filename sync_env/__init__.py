@@ -10,11 +10,14 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from sync_env import graph
 from sync_env.core import StepResult, SyncCore
 from sync_env.fronts.parallel_env import ENV_NAME, SyncParallelEnv
+from sync_env.fronts.single_agent import SingleAgentEnv
+from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.leader import PaperLeader, PointToPointLeader, SinusoidLeader
 from sync_env.observation import ObservationLayout
 from sync_env.options import CommDelay, MeasurementNoise, PacketLoss
@@ -57,20 +60,36 @@ def env(scenario: str | Scenario = "paper", **overrides: Any) -> Any:
     return wrappers.OrderEnforcingWrapper(raw_env(scenario, **overrides))
 
 
+PETTINGZOO_ID = "sync-env/Sync-v0"
+"""The id in PettingZoo's parallel and AEC registries: ``pettingzoo.make(PETTINGZOO_ID, ...)``."""
+GYMNASIUM_ID = "sync-env/SingleAgent-v0"
+"""The single-agent view in Gymnasium's registry: ``gym.make(GYMNASIUM_ID, law="backstepping")``."""
+
+
 def _register() -> None:
-    """Register with PettingZoo's registry where the installed version has one (≥ 1.27)."""
+    """Register the envs with Gymnasium and (≥ 1.27, which has registries) PettingZoo.
+
+    The Gymnasium entry point names a factory in ``agents`` (it builds the scripted team
+    law by name); it is a string, imported by ``gym.make`` only, so this package never
+    imports ``agents``."""
+    if GYMNASIUM_ID not in gym.registry:
+        gym.register(GYMNASIUM_ID, entry_point="agents.single_agent_env:single_agent_env")
     try:
-        from pettingzoo import parallel_registry, register
+        from pettingzoo import aec_registry, parallel_registry, register
     except ImportError:  # older PettingZoo: no registry
         return
-    if "sync-env/Sync-v0" not in parallel_registry:
-        register("parallel", "sync-env/Sync-v0", entry_point="sync_env:parallel_env")
+    if PETTINGZOO_ID not in parallel_registry:
+        register("parallel", PETTINGZOO_ID, entry_point="sync_env:parallel_env")
+    if PETTINGZOO_ID not in aec_registry:
+        register("aec", PETTINGZOO_ID, entry_point="sync_env:env")
 
 
 _register()
 
 __all__ = [
     "ENV_NAME",
+    "GYMNASIUM_ID",
+    "PETTINGZOO_ID",
     "PRESETS",
     "TWO_LINK_ARM",
     "AgentSpec",
@@ -88,12 +107,14 @@ __all__ = [
     "PointToPointLeader",
     "Reward",
     "Scenario",
+    "SingleAgentEnv",
     "SinusoidDisturbance",
     "SinusoidLeader",
     "StepDisturbance",
     "StepResult",
     "SyncCore",
     "SyncParallelEnv",
+    "SyncVectorEnv",
     "TopologySchedule",
     "TwoLinkArm",
     "TwoLinkParams",

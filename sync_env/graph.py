@@ -128,6 +128,55 @@ class Graph:
         graph._set(m, np.stack([lo[order], hi[order]], axis=1), w[order], b)
         return graph
 
+    @classmethod
+    def from_networkx(
+        cls,
+        nx_graph: Any,
+        pinning: ArrayLike | str = "pinning",
+        weight: str = "weight",
+    ) -> Graph:
+        """A graph from an undirected ``networkx.Graph`` (networkx itself is not imported).
+
+        Follower i is the i-th node in ``nx_graph.nodes`` order (insertion order; relabel
+        first for another order). Args:
+            pinning: b as one gain per node in that order, or the name of a node attribute
+                holding each node's gain (missing means 0). Default: attribute "pinning".
+            weight: the edge attribute holding a_ij (missing means 1).
+        """
+        if not (hasattr(nx_graph, "nodes") and hasattr(nx_graph, "edges")):
+            raise TypeError(f"expected a networkx graph, got {type(nx_graph).__name__}")
+        if nx_graph.is_directed() or nx_graph.is_multigraph():
+            raise ValueError(
+                "the follower graph is undirected and simple: pass a networkx.Graph "
+                f"(got a {type(nx_graph).__name__}; use nx.Graph(g) to convert)"
+            )
+        nodes = list(nx_graph.nodes)
+        index = {node: i for i, node in enumerate(nodes)}
+        links = [(index[u], index[v], d.get(weight, 1.0)) for u, v, d in nx_graph.edges(data=True)]
+        loops = [nodes[i] for i, j, _ in links if i == j]
+        if loops:
+            raise ValueError(f"the networkx graph has self-loops at nodes {loops[:_MAX_NAMES]}: remove them")
+        if isinstance(pinning, str):
+            gains = [nx_graph.nodes[node].get(pinning, 0.0) for node in nodes]
+        else:
+            gains = pinning  # type: ignore[assignment]
+        edges = np.array([(i, j) for i, j, _ in links], dtype=np.int64).reshape(-1, 2)
+        return cls.from_edges(len(nodes), edges, [w for _, _, w in links], gains)
+
+    def to_networkx(self) -> Any:
+        """This graph as a ``networkx.Graph``: nodes 0..m−1 with attribute "pinning" (b_i),
+        edges with attribute "weight" (a_ij). Needs networkx (pip install networkx)."""
+        try:
+            import networkx as nx
+        except ImportError:
+            raise ImportError("to_networkx needs networkx: pip install 'sync-env[networkx]'") from None
+        g = nx.Graph()
+        g.add_nodes_from((i, {"pinning": float(b)}) for i, b in enumerate(self.pinning))
+        g.add_weighted_edges_from(
+            (int(i), int(j), float(w)) for (i, j), w in zip(self.edges, self.weights, strict=True)
+        )
+        return g
+
     def _set(self, m: int, edges: IntArray, weights: FloatArray, pinning: FloatArray) -> None:
         """Store the canonical form (links sorted by (i, j), i < j) and check pinning."""
         fields = {

@@ -1,14 +1,15 @@
-"""Matplotlib rendering of the arms (imported lazily: only when rendering)."""
+"""Matplotlib rendering of the arms (matplotlib is imported only when a frame is drawn)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from sync_env.core import SyncCore
+from sync_env.core import SyncCore
+
+RENDER_MODES = ("rgb_array", "human")
 
 
 def _pyplot(human: bool) -> Any:
@@ -87,3 +88,30 @@ class ArmRenderer:
     def close(self) -> None:
         if self.human:
             self._plt.close(self.fig)
+
+
+class LazyRenderer:
+    """What a front holds to render: checks the mode up front, builds the figure on the
+    first frame, and drops it when pickled (figures do not pickle)."""
+
+    def __init__(self, core: SyncCore, render_mode: str | None) -> None:
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be None or one of {list(RENDER_MODES)}, got {render_mode!r}")
+        self.core, self.render_mode = core, render_mode
+        self._arms: ArmRenderer | None = None
+
+    def draw(self) -> NDArray[np.uint8] | None:
+        """An RGB frame (H, W, 3) in "rgb_array" mode; None in "human" mode or without a mode."""
+        if self.render_mode is None:
+            return None
+        if self._arms is None:
+            self._arms = ArmRenderer(self.core, human=self.render_mode == "human")
+        return self._arms.draw()
+
+    def close(self) -> None:
+        if self._arms is not None:
+            self._arms.close()
+            self._arms = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_arms": None}

@@ -56,7 +56,9 @@ class Scenario:
 
     Args:
         name: a label, used in results and plots.
-        graph: adjacency A and pinning gains b (:mod:`sync_env.graph`).
+        graph: adjacency A and pinning gains b (:mod:`sync_env.graph`), or a
+            ``networkx.Graph`` (followers in node order, b from the node attribute
+            "pinning", a_ij from the edge attribute "weight": :meth:`Graph.from_networkx`).
         robots: the plant's parameters, one per follower or a single one shared by all.
         nominal_robots: what the controllers are told the robots are (their nominal
             model); ``None`` means the plant itself (no model mismatch).
@@ -134,8 +136,13 @@ class Scenario:
             value = getattr(self, name)
             if _is_real(value) and not isinstance(value, float):
                 object.__setattr__(self, name, float(value))
+        if not isinstance(self.graph, Graph) and hasattr(self.graph, "adj"):  # a networkx graph
+            object.__setattr__(self, "graph", Graph.from_networkx(self.graph))
         if not isinstance(self.graph, Graph):
-            raise TypeError(f"Scenario.graph must be a sync_env.graph.Graph, got {type(self.graph).__name__}")
+            raise TypeError(
+                f"Scenario.graph must be a sync_env.graph.Graph or a networkx.Graph, got "
+                f"{type(self.graph).__module__}.{type(self.graph).__name__}"
+            )
         if not isinstance(self.learning_features, bool):
             raise TypeError(
                 f"Scenario.learning_features must be True or False, got {self.learning_features!r}"
@@ -333,11 +340,18 @@ def rl() -> Scenario:
 PRESETS: dict[str, Callable[[], Scenario]] = {"paper": paper, "rl": rl}
 
 
-def make_scenario(scenario: str | Scenario = "paper", **overrides: Any) -> Scenario:
+def make_scenario(
+    scenario: str | Scenario = "paper", max_cycles: int | None = None, **overrides: Any
+) -> Scenario:
     """A preset (by name) or a given scenario, with keyword overrides of its fields.
+
+    ``max_cycles`` (PettingZoo's name for the episode length in steps) sets
+    ``horizon = max_cycles · dt``; give it or ``horizon``, not both.
 
     >>> make_scenario("paper", torque_limit=100.0).torque_limit
     100.0
+    >>> make_scenario("rl", max_cycles=100).horizon
+    1.0
     """
     if isinstance(scenario, Scenario):
         base = scenario
@@ -347,4 +361,11 @@ def make_scenario(scenario: str | Scenario = "paper", **overrides: Any) -> Scena
         base = PRESETS[scenario]()
     else:
         raise TypeError(f"scenario must be a preset name or a Scenario, got {type(scenario).__name__}")
-    return base.replace(**overrides) if overrides else base
+    scenario = base.replace(**overrides) if overrides else base
+    if max_cycles is None:
+        return scenario
+    if isinstance(max_cycles, bool) or not isinstance(max_cycles, int) or max_cycles < 1:
+        raise ValueError(f"max_cycles must be a positive integer number of steps, got {max_cycles!r}")
+    if "horizon" in overrides:
+        raise ValueError("give max_cycles (steps) or horizon (s), not both")
+    return scenario.replace(horizon=max_cycles * scenario.dt)

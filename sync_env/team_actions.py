@@ -96,7 +96,8 @@ class TeamActions:
         if scripted is None and (residual_scale is not None or not all_learned):
             need = "a residual policy" if residual_scale is not None else "followers that are not learned"
             raise ValueError(
-                f"{need} need a scripted law: pass scripted=<policy obs (B, m, dim) -> (B, m, n)>"
+                f"{need} need a scripted law: pass scripted=<policy obs (B, m, dim) -> (B, m, n)>, "
+                "e.g. agents.make_controller('backstepping', sync_env.describe_agents(scenario))"
             )
         if residual_scale is None and torque_limit is None:
             raise ValueError(

@@ -12,6 +12,7 @@ from pettingzoo import ParallelEnv
 from sync_env.core import StepResult, SyncCore
 from sync_env.fronts.spaces import action_space, observation_space, state_space
 from sync_env.observation import ObservationLayout
+from sync_env.render import RENDER_MODES, LazyRenderer
 from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
@@ -132,7 +133,7 @@ class SyncParallelEnv(ParallelEnv):
 
     metadata = {  # noqa: RUF012 (PettingZoo convention)
         "name": ENV_NAME,
-        "render_modes": ["rgb_array", "human"],
+        "render_modes": list(RENDER_MODES),
         "is_parallelizable": True,
         "render_fps": 30,
     }
@@ -144,13 +145,10 @@ class SyncParallelEnv(ParallelEnv):
         obs_dtype: str | type = "float32",
         **overrides: Any,
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(
-                f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}"
-            )
         self.scenario = make_scenario(scenario, **overrides)
         self.core = SyncCore(self.scenario, num_envs=1, obs_dtype=np.dtype(obs_dtype).type)
         self.render_mode = render_mode
+        self._renderer = LazyRenderer(self.core, render_mode)
         self.possible_agents = agent_names(self.scenario.num_followers)
         self.agents: list[str] = []
         self.agent_specs: dict[str, AgentSpec] = {s.name: s for s in describe_agents(self.scenario)}
@@ -159,7 +157,6 @@ class SyncParallelEnv(ParallelEnv):
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = state_space(self.core)
-        self._renderer: Any = None
 
     @property
     def layout(self) -> ObservationLayout:
@@ -209,23 +206,10 @@ class SyncParallelEnv(ParallelEnv):
     def render(self, *_ignored: Any) -> NDArray[np.uint8] | None:
         """Draw the arms (leader pose dashed). The extra positional argument that Ray
         RLlib's wrapper passes is accepted and ignored."""
-        if self.render_mode is None:
-            return None
-        if self._renderer is None:
-            from sync_env.render import ArmRenderer
-
-            self._renderer = ArmRenderer(self.core, human=self.render_mode == "human")
         return self._renderer.draw()
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = self.__dict__.copy()
-        state["_renderer"] = None  # figures do not pickle; a new one is made on demand
-        return state
+        self._renderer.close()
 
     # ------------------------------------------------------------------ glue
 

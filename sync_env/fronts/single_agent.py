@@ -14,6 +14,7 @@ from sync_env.arrays import ObsArray
 from sync_env.core import SyncCore
 from sync_env.fronts.spaces import observation_space
 from sync_env.observation import ObservationLayout
+from sync_env.render import RENDER_MODES, LazyRenderer
 from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
@@ -36,15 +37,19 @@ class SingleAgentEnv(gym.Env):
             the residual's base. Required unless m = 1 in the plain mode.
         residual_scale: N·m, or ``None`` for a plain policy (see :class:`TeamActions`).
         obs_dtype: "float32" (default) or "float64".
-        render_mode: only ``None`` (use the ParallelEnv to render).
+        render_mode: None, "rgb_array" (frames for Gymnasium's ``RecordVideo``) or "human".
         **overrides: any ``Scenario`` field.
+
+    To get the scripted law by name, make it through Gymnasium's registry:
+    ``gym.make("sync-env/SingleAgent-v0", law="backstepping")`` (or
+    ``agents.single_agent_env(...)``, which that id points to).
 
     Reset options: ``{"q": (m, n) rad, "qd": (m, n) rad/s}`` set the initial state.
     Info: ``t`` (s), ``torque`` (applied, N·m, this follower), ``torque_clipped``,
     the four ``reward_*`` terms (flat floats), ``diverged``.
     """
 
-    metadata = {"render_modes": [], "render_fps": 30}  # noqa: RUF012 (Gymnasium convention)
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 30}  # noqa: RUF012 (Gymnasium convention)
 
     def __init__(
         self,
@@ -56,11 +61,15 @@ class SingleAgentEnv(gym.Env):
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
-        if render_mode is not None:
-            raise ValueError("SingleAgentEnv does not render; use sync_env.parallel_env(render_mode=...)")
+        if isinstance(scripted, str):
+            raise TypeError(
+                f"scripted must be a batched policy, not the name {scripted!r}: build the env with "
+                f"gym.make('sync-env/SingleAgent-v0', law={scripted!r}) or agents.single_agent_env(law=...)"
+            )
         self.render_mode = render_mode
         self.scenario = make_scenario(scenario, **overrides)
         self.core = SyncCore(self.scenario, num_envs=1, obs_dtype=np.dtype(obs_dtype).type)
+        self._renderer = LazyRenderer(self.core, render_mode)
         m = self.core.m
         if not isinstance(follower, (int, np.integer)) or not 0 <= follower < m:
             raise ValueError(f"follower must be an index in [0, {m}), got {follower!r}")
@@ -108,7 +117,13 @@ class SingleAgentEnv(gym.Env):
         }
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
         self._obs = None if terminated or truncated else res.obs  # Gymnasium semantics: the caller resets
+        if self.render_mode == "human":
+            self.render()
         return res.obs[0, i].copy(), float(res.reward[0, i]), terminated, truncated, info
 
+    def render(self) -> Any:
+        """An RGB frame (H, W, 3) of the arms in "rgb_array" mode (leader pose dashed)."""
+        return self._renderer.draw()
+
     def close(self) -> None:
-        pass
+        self._renderer.close()

@@ -1,0 +1,171 @@
+"""Each client library's own entry points, used as a new user would (warnings are errors)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pettingzoo
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import max_cycles_test, parallel_api_test
+from pettingzoo.test.state_test import state_test
+
+import sync_env
+from sync_env.graph import Graph, paper_graph, ring
+
+# ----------------------------------------------------------------------------- PettingZoo
+
+
+def test_pettingzoo_registry_makes_parallel_and_aec_envs_with_max_cycles() -> None:
+    par = pettingzoo.make("parallel", sync_env.PETTINGZOO_ID, max_cycles=10, scenario="rl")
+    assert isinstance(par, sync_env.SyncParallelEnv)
+    assert par.scenario.max_steps == 10 and par.scenario.horizon == pytest.approx(0.1)
+    aec = pettingzoo.make("aec", sync_env.PETTINGZOO_ID, max_cycles=10)
+    aec.reset(seed=0)
+    assert aec.agent_selection == "follower_1"
+
+
+def test_max_cycles_sets_the_episode_length_in_steps() -> None:
+    max_cycles_test(sync_env)
+    env = sync_env.parallel_env("paper", max_cycles=7)
+    env.reset(seed=0)
+    steps = 0
+    while env.agents:
+        env.step({a: np.zeros(2) for a in env.agents})
+        steps += 1
+    assert steps == 7
+
+
+def test_max_cycles_is_checked() -> None:
+    with pytest.raises(ValueError, match="max_cycles must be a positive integer"):
+        sync_env.parallel_env("rl", max_cycles=0)
+    with pytest.raises(ValueError, match="not both"):
+        sync_env.parallel_env("rl", max_cycles=5, horizon=1.0)
+
+
+def test_state_test_passes() -> None:
+    state_test(sync_env.env(scenario="rl", max_cycles=50), sync_env.parallel_env("rl", max_cycles=50))
+
+
+def test_parallel_api_test_with_max_cycles() -> None:
+    parallel_api_test(sync_env.parallel_env("rl", max_cycles=30), num_cycles=40)
+
+
+def test_record_video_parallel_writes_a_video(tmp_path: Path) -> None:
+    pytest.importorskip("moviepy")
+    from pettingzoo.utils.wrappers.record_video_parallel import RecordVideoParallel
+
+    env = RecordVideoParallel(
+        sync_env.parallel_env("rl", max_cycles=12, render_mode="rgb_array"), str(tmp_path / "videos")
+    )
+    env.reset(seed=0)
+    while env.agents:
+        env.step({a: np.zeros(2) for a in env.agents})
+    env.close()
+    videos = list((tmp_path / "videos").glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
+
+
+# ----------------------------------------------------------------------------- Gymnasium
+
+
+def test_gym_make_single_agent_view_passes_the_env_checker() -> None:
+    env = gym.make(sync_env.GYMNASIUM_ID, max_cycles=40)
+    check_env(env.unwrapped)
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.contains(obs) and info["t"] == 0.0
+    steps, done = 0, False
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(np.zeros(2, dtype=np.float32))
+        assert -1.0 <= reward <= 0.0
+        done = terminated or truncated
+        steps += 1
+    assert steps == 40 and truncated and not terminated
+
+
+def test_gym_make_takes_the_law_by_name_and_its_options() -> None:
+    bs = gym.make(sync_env.GYMNASIUM_ID, law="backstepping", max_cycles=100).unwrapped
+    pd = gym.make(sync_env.GYMNASIUM_ID, law="pd", max_cycles=100).unwrapped
+    assert type(bs.team.scripted).__name__ == "BacksteppingController"
+    assert type(pd.team.scripted).__name__ == "PDController"
+    # the residual on the law with a zero correction is the law itself: it tracks
+    env = gym.make(sync_env.GYMNASIUM_ID, law="backstepping", residual_scale=1.0, max_cycles=500).unwrapped
+    env.reset(seed=0)
+    for _ in range(500):
+        env.step(np.zeros(2, dtype=np.float32))
+    q0 = env.core.leader()[0][0]
+    assert np.abs(env.core.q[0] - q0).max() < 0.05  # rad, after 5 s
+
+
+def test_single_agent_view_refuses_a_law_name_with_the_way_to_give_it() -> None:
+    with pytest.raises(TypeError, match=r"gym\.make"):
+        sync_env.SingleAgentEnv("rl", scripted="backstepping")  # type: ignore[arg-type]
+
+
+def test_gym_record_video_writes_a_video(tmp_path: Path) -> None:
+    pytest.importorskip("moviepy")
+    from gymnasium.wrappers import RecordVideo
+
+    env = RecordVideo(
+        gym.make(sync_env.GYMNASIUM_ID, max_cycles=12, render_mode="rgb_array"),
+        str(tmp_path / "videos"),
+        disable_logger=True,
+    )
+    env.reset(seed=0)
+    done = False
+    while not done:
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        done = terminated or truncated
+    env.close()
+    videos = list((tmp_path / "videos").glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
+
+
+def test_single_agent_frames_show_the_arms() -> None:
+    pytest.importorskip("matplotlib")
+    env = gym.make(sync_env.GYMNASIUM_ID, max_cycles=5, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 10  # arms drawn, not a blank canvas
+
+
+# ----------------------------------------------------------------------------- networkx
+
+
+def test_networkx_round_trip() -> None:
+    pytest.importorskip("networkx")
+    for g in (paper_graph(), ring(6, weight=0.3, pinned=(0, 3), gain=0.7)):
+        nx_graph = g.to_networkx()
+        assert sorted(nx_graph.nodes) == list(range(g.num_followers))
+        assert Graph.from_networkx(nx_graph) == g
+
+
+def test_networkx_graph_is_accepted_as_the_scenario_graph() -> None:
+    nx = pytest.importorskip("networkx")
+    G = nx.Graph()
+    G.add_node("a", pinning=0.5)
+    G.add_node("b")
+    G.add_node("c", pinning=0.2)
+    G.add_edge("a", "b", weight=0.8)
+    G.add_edge("b", "c")  # weight 1 by default
+    env = sync_env.parallel_env("paper", graph=G)
+    g = env.scenario.graph
+    assert g.num_followers == 3
+    np.testing.assert_array_equal(g.pinning, [0.5, 0.0, 0.2])  # node order a, b, c
+    np.testing.assert_array_equal(g.adjacency, [[0, 0.8, 0], [0.8, 0, 1.0], [0, 1.0, 0]])
+    # pinning as a list instead of a node attribute
+    assert Graph.from_networkx(G, pinning=[0.0, 1.0, 0.0]).pinned == (1,)
+
+
+def test_networkx_graph_errors_say_what_to_fix() -> None:
+    nx = pytest.importorskip("networkx")
+    with pytest.raises(ValueError, match="undirected"):
+        Graph.from_networkx(nx.DiGraph([(0, 1)]))
+    loop = nx.Graph([(0, 1), (1, 1)])
+    with pytest.raises(ValueError, match="self-loops"):
+        Graph.from_networkx(loop, pinning=[1.0, 0.0])
+    with pytest.raises(TypeError, match=r"sync_env.graph.Graph or a networkx.Graph, got builtins.dict"):
+        sync_env.parallel_env("paper", graph={"nodes": 3})
