@@ -202,6 +202,7 @@ def test_an_unpinned_half_of_a_large_graph_is_named_briefly() -> None:
 # ----------------------------------------------------------------------------- large m
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "make", [graph.ring, lambda m: graph.random_connected(m, seed=0)], ids=["ring", "random"]
 )

@@ -272,6 +272,7 @@ def test_impulse_changes_the_generalised_momentum_by_the_impulse() -> None:
 # ----------------------------------------------------------------------------- friction
 
 
+@pytest.mark.slow
 def test_friction_makes_the_energy_decrease_with_zero_torque() -> None:
     c = np.array([0.4, 0.2])  # [N·m·s/rad]
     sc = make_scenario(

@@ -211,6 +211,7 @@ def test_masked_reset_touches_only_the_masked_envs(rng: np.random.Generator) -> 
 # ----------------------------------------------------------------------------- energy
 
 
+@pytest.mark.slow
 def test_energy_conserved_without_torque_over_20_s() -> None:
     """Paper preset, τ = 0, 20 000 RK4 steps of 1 ms.
 

@@ -90,6 +90,7 @@ def test_import_does_not_pull_torch_or_matplotlib() -> None:
     assert out.stdout.strip() == "", f"import sync_env pulled in: {out.stdout.strip()}"
 
 
+@pytest.mark.slow
 def test_human_render_mode_draws_without_a_display() -> None:
     # "human" opens a pyplot window; with the non-interactive Agg backend (no display
     # here) it must still draw every step, return None and close cleanly.

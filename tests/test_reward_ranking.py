@@ -47,6 +47,7 @@ def ranked() -> dict[str, np.ndarray]:
     return {name: returns(p, sc) for name, p in policies.items()}
 
 
+@pytest.mark.slow
 def test_default_return_strictly_ranks_the_control_objective(ranked: dict[str, np.ndarray]) -> None:
     order = list(ranked)
     means = [ranked[name].mean() for name in order]
@@ -57,6 +58,7 @@ def test_default_return_strictly_ranks_the_control_objective(ranked: dict[str, n
         assert all(a > b for a, b in itertools.pairwise(per_seed)), (seed, per_seed)
 
 
+@pytest.mark.slow
 def test_quadratic_reward_ranks_wrongly_which_is_why_it_is_not_the_default() -> None:
     """The comparison the new default fixes: under round one's quadratic reward the
     law scaled by 0.99 (100x the tracking error) scores a better return."""

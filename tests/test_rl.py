@@ -86,6 +86,7 @@ def test_team_actions_validate_their_configuration() -> None:
 # ----------------------------------------------------------------------------- residual = law at zero
 
 
+@pytest.mark.slow
 def test_residual_with_zero_correction_reproduces_the_scripted_law_exactly() -> None:
     """Adapter and single-agent view, over several autoresets: bit-identical to the law."""
     sc = make_scenario("rl", **SHORT)

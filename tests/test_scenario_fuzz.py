@@ -11,6 +11,7 @@ import tracemalloc
 from typing import Any
 
 import numpy as np
+import pytest
 from helpers import run_steps
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -43,6 +44,7 @@ def override(draw: st.DrawFn) -> tuple[str, dict[str, Any]]:
     return field, {field: value}
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(case=override())
 def test_hostile_scenario_values_build_a_working_env_or_raise_naming_the_field(
