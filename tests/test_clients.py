@@ -169,3 +169,26 @@ def test_networkx_graph_errors_say_what_to_fix() -> None:
         Graph.from_networkx(loop, pinning=[1.0, 0.0])
     with pytest.raises(TypeError, match=r"sync_env.graph.Graph or a networkx.Graph, got builtins.dict"):
         sync_env.parallel_env("paper", graph={"nodes": 3})
+
+
+# ----------------------------------------------------------------------------- TorchRL
+
+
+@pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested:UserWarning")
+def test_torchrl_pettingzoo_wrapper_on_the_raw_env() -> None:
+    pytest.importorskip("torchrl")
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+    from torchrl.envs.utils import check_env_specs
+
+    env = PettingZooWrapper(
+        env=sync_env.parallel_env("rl", max_cycles=100), return_state=True, use_mask=False
+    )
+    check_env_specs(env)
+    rollout = env.rollout(250, break_when_any_done=False)  # across two resets
+    assert rollout.batch_size == (250,)
+    reward = rollout["next", "follower", "reward"]
+    assert reward.shape == (250, 3, 1) and bool((reward <= 0).all())
+    done = rollout["next", "done"].reshape(250)
+    assert done.nonzero().flatten().tolist() == [99, 199]
+    state_dim = sync_env.parallel_env("rl").state_space.shape[0]
+    assert rollout["state"].shape == (250, state_dim)
