@@ -3,10 +3,15 @@ its own state, its neighbours' and what the leader sends it, and nothing else.""
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 from helpers import run_steps
 
+import sync_env
+import sync_env.observation
 from sync_env import ObservationLayout, graph
 from sync_env.observation import FEATURE_FIELDS, LEADER_MASK_FIELDS, log_norm, symlog, write_features
 
@@ -247,3 +252,74 @@ def test_symlog_resolves_every_decade(value: float) -> None:
     """Each decade of error below the ceiling moves the feature by a visible step."""
     lo, hi = symlog(np.array([value, 10 * value]), 1e-4, log_norm((1e-4, np.pi)))
     assert 0 < lo < hi <= 1 and hi - lo > 0.009
+
+
+# ----------------------------------------------------------------------------- documented tables
+# The observation table is written once, in sync_env.observation's docstring; the
+# ParallelEnv docstring repeats the base fields with their bounds, and the README only
+# links to both. Each written table must match ObservationLayout: names, shapes, order.
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+N, K_SLOTS = 3, 5  # distinct sizes, so a swapped (K, n) shows
+
+
+def _shape(text: str) -> tuple[int, ...]:
+    """A documented shape such as "(K, n)" or "(3,)" at n = N, K = K_SLOTS."""
+    sizes = {"n": N, "K": K_SLOTS}
+    parts = [p.strip() for p in text.strip().strip("()").split(",") if p.strip()]
+    return tuple(sizes[p] if p in sizes else int(p) for p in parts)
+
+
+def _rst_rows(doc: str) -> list[tuple[str, tuple[int, ...]]]:
+    """(name, shape) of every row of the reST tables, in order; "a, b  (n,)" is two rows."""
+    rows = []
+    for line in doc.splitlines():
+        match = re.match(r"^((?:[a-z_]+)(?:, [a-z_]+)*)\s{2,}(\([^)]*\))\s", line)
+        if match and match.group(1) != "name":
+            rows += [(name, _shape(match.group(2))) for name in match.group(1).split(", ")]
+    return rows
+
+
+def _markdown_rows(doc: str) -> list[tuple[str, tuple[int, ...]]]:
+    """(name, shape) of every markdown table row whose first cell is a field name."""
+    rows = []
+    for line in doc.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if line.strip().startswith("|") and len(cells) >= 2 and re.fullmatch(r"\(.*\)", cells[1]):
+            rows.append((cells[0], _shape(cells[1])))
+    return rows
+
+
+def _layout_rows(**flags: bool) -> list[tuple[str, tuple[int, ...]]]:
+    layout = ObservationLayout(n_dof=N, max_degree=K_SLOTS, **flags)
+    return [(name, layout.shape(name)) for name in layout.names]
+
+
+def test_the_observation_module_table_is_the_layout() -> None:
+    """Every field, stale flags and learning features included, in layout order."""
+    assert _rst_rows(sync_env.observation.__doc__ or "") == _layout_rows(stale_flags=True, features=True)
+
+
+def test_the_parallel_env_docstring_table_is_the_base_layout() -> None:
+    doc = sync_env.SyncParallelEnv.__doc__ or ""
+    section = doc.split("## Observation space")[1].split("## Rewards")[0]
+    assert _markdown_rows(section) == _layout_rows()
+    # its size formula and its count of learning features
+    assert "(5n + 4 + K(2n + 2),)" in section
+    assert ObservationLayout(n_dof=N, max_degree=K_SLOTS).dim == 5 * N + 4 + K_SLOTS * (2 * N + 2)
+    assert "eleven fixed-scale fields" in section and len(FEATURE_FIELDS) == 11
+    assert "sync_env.observation" in section  # where the full table is
+
+
+@pytest.mark.xfail(
+    strict=True, reason="drift: the ParallelEnv docstring omits the packet-loss flags leader_stale, nbr_stale"
+)
+def test_the_parallel_env_docstring_mentions_every_optional_field_group() -> None:
+    section = (sync_env.SyncParallelEnv.__doc__ or "").split("## Observation space")[1]
+    assert "leader_stale" in section and "nbr_stale" in section
+
+
+def test_the_readme_links_to_the_table_instead_of_copying_it() -> None:
+    text = README.read_text(encoding="utf-8")
+    assert _markdown_rows(text) == []  # no observation table of its own
+    assert "sync_env/observation.py" in text and "sync_env/fronts/parallel_env.py" in text

@@ -4,6 +4,8 @@ episode end)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pettingzoo
 import pytest
@@ -99,3 +101,15 @@ def test_truncation_at_the_horizon(make_env) -> None:
         env.step(zero)
     env.reset()
     assert env.agents == env.possible_agents
+
+
+@pytest.mark.slow
+def test_the_readme_agent_loop_runs() -> None:
+    """The README's code example, as written (a random-action episode on "rl", then the
+    backstepping law over the 20 s paper case)."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    example = text.split("## A minimal agent loop")[1].split("```python\n")[1].split("```")[0]
+    namespace: dict = {}
+    exec(compile(example, "README.md", "exec"), namespace)
+    env = namespace["env"]
+    assert not env.agents and env.core.t[0] == pytest.approx(20.0)
