@@ -401,11 +401,10 @@ def test_divergence_terminates_cleanly(preset: str, poke) -> None:
 def test_speed_bound_is_the_termination_threshold() -> None:
     env = sync_env.parallel_env("rl", speed_bound=5.0)
     env.reset(options={"q": np.zeros((3, 2)), "qd": np.zeros((3, 2))})
-    steps = 0
-    while env.agents:
-        _, _, term, _, infos = env.step(as_actions(np.full((3, 2), RL_LIMIT, np.float32)))
-        steps += 1
-    assert all(term.values()) and infos["follower_1"]["diverged"]
+    results = list(rollout(env, 100, np.full((3, 2), RL_LIMIT, np.float32)))
+    _, _, term, _, infos = results[-1]
+    steps = len(results)
+    assert not env.agents and all(term.values()) and infos["follower_1"]["diverged"]
     assert np.abs(env.core.qd).max() <= 5.0  # sanitised to the bound
     assert 1 < steps < 100
 
