@@ -9,51 +9,37 @@ observations only (see :mod:`agents.base`):
 >>> obs, _ = env.reset(seed=0)
 >>> actions = policy.act(obs)  # {agent: torque (2,)}, N·m
 
-``make_controller(name, specs, **kwargs)`` builds one by name (:data:`CONTROLLERS`).
+``make_controller(name, specs, **kwargs)`` builds one by name from the one registry
+(:data:`agents.registry.LAWS`; :data:`CONTROLLERS` lists it as (factory, description)).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 from agents.backstepping import GAIN_PRESETS, BacksteppingController, BacksteppingGains, sampling_ratio
-from agents.base import Controller, SpecsLike
+from agents.base import Controller, State
 from agents.pd import PDController, quasi_static_bound
 from agents.rbf import RBFAdaptiveController, RBFNetwork, grid_network, paper_network, working_network
+from agents.registry import LAWS, make_controller
 
-# name -> (factory(specs, **kwargs), one-line description)
+# name -> (factory(specs, **kwargs), one-line description): a view of agents.registry.LAWS
 CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
-    "backstepping": (BacksteppingController, "neighbour-only backstepping law (DESIGN.md §3), Table 1 gains"),
-    "backstepping-paper": (
-        lambda specs, **kw: BacksteppingController(specs, variant="paper", **kw),
-        "the paper's eq. 9 (g sign corrected); needs broadcast={'position': 'all'}",
-    ),
-    "rbf": (RBFAdaptiveController, "RBF adaptive law, working network (learns H online)"),
-    "rbf-paper": (
-        lambda specs, **kw: RBFAdaptiveController(specs, preset="paper", variant="paper", **kw),
-        "the paper's Case 2: Table 2, two Gaussians at 100 (network off); needs q0 everywhere",
-    ),
-    "pd": (PDController, "model-free distributed PD on the consensus errors"),
+    name: (law.build, law.description) for name, law in LAWS.items()
 }
-
-
-def make_controller(name: str, specs: SpecsLike, **kwargs: Any) -> Controller:
-    """Build controller ``name`` (a key of :data:`CONTROLLERS`) from agent specs."""
-    if name not in CONTROLLERS:
-        raise ValueError(f"unknown controller {name!r}; choose one of {sorted(CONTROLLERS)}")
-    return CONTROLLERS[name][0](specs, **kwargs)
 
 
 __all__ = [
     "CONTROLLERS",
     "GAIN_PRESETS",
+    "LAWS",
     "BacksteppingController",
     "BacksteppingGains",
     "Controller",
     "PDController",
     "RBFAdaptiveController",
     "RBFNetwork",
+    "State",
     "grid_network",
     "make_controller",
     "paper_network",

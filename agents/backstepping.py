@@ -19,7 +19,6 @@ M_i, C_i, g_i come from the follower's own nominal model (``spec.model`` with
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -27,18 +26,28 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents import kernels
-from agents.base import Controller, SpecsLike, as_specs, per_follower, require_leader_signals
+from agents.base import (
+    Controller,
+    SpecsLike,
+    as_specs,
+    damping_gain,
+    for_followers,
+    per_follower,
+    preset_gain,
+    require_leader_signals,
+)
 from agents.errors import (
-    Offsets,
-    column,
-    consensus_error,
-    field_major,
-    local_errors,
+    LocalErrorsLaw,
+    feedback,
+    law_jit,
     matvec,
-    offsets,
+    position_error,
+    rate_error,
     virtual_control,
     virtual_control_terms,
 )
+from agents.layout import Offsets, offsets, views
+from sync_env import robot
 from sync_env.robot import TwoLinkArm, two_link_coriolis, two_link_terms
 from sync_env.spec import AgentSpec
 
@@ -77,17 +86,12 @@ GAIN_PRESETS: dict[str, BacksteppingGains] = {
 
 
 def resolve_gains(preset: str, m: int) -> BacksteppingGains:
-    """The named preset for m followers. The presets are written for the paper's three
-    followers; for another m every follower gets the preset's middle follower's gains."""
+    """The named preset for m followers (:func:`agents.base.for_followers`)."""
     if preset not in GAIN_PRESETS:
         raise ValueError(f"unknown gain preset {preset!r}; presets are {sorted(GAIN_PRESETS)}")
     g = GAIN_PRESETS[preset]
-    if len(g.k) == m:
-        return g
-    mid = len(g.k) // 2
-    return BacksteppingGains(
-        k=(g.k[mid],) * m, p=(g.p[mid],) * m, k_z=None if g.k_z is None else (g.k_z[mid],) * m
-    )
+    k_z = None if g.k_z is None else for_followers(g.k_z, m)
+    return BacksteppingGains(k=for_followers(g.k, m), p=for_followers(g.p, m), k_z=k_z)
 
 
 def min_inertia(spec: AgentSpec, samples: int = 2048, seed: int = 0) -> float:
@@ -116,29 +120,30 @@ def sampling_ratio(specs: SpecsLike, k: ArrayLike, k_z: ArrayLike) -> FloatArray
     return specs[0].dt * (k_z / lam + k * d)
 
 
-def two_link_backstepping(
-    fields: Any, at: Offsets, K: int, k: Any, p: Any, k_z: Any, params: tuple[Any, ...], paper: bool
-) -> tuple[Any, Any]:
-    """(τ1, τ2) of the law on the two-link arm, N·m, written out elementwise with one
-    evaluation of the model's terms (:func:`sync_env.robot.two_link_terms`).
+# per-follower parameters of the elementwise law, in the order of its ``gains`` row
+LAW_GAINS = ("k", "p", "k_z", "m1", "m2", "l1", "l2", "g0")
 
-    Same convention as :func:`agents.errors.consensus_error`: on one agent's
-    observation (obs_dim,) with its gains and params (m1, m2, l1, l2, g0) as scalars,
-    or on field-major observations (obs_dim, m, B) with (m, 1) columns. The terms are
-    those of the matrix form (:meth:`BacksteppingController._torque_generic`), added
-    in the same order; the two agree to rounding (≈1e-14 relative: ``np.matmul``
-    fuses its multiply-adds).
+
+def two_link_backstepping(fields: Any, gains: Any, out: Any, config: tuple[Offsets, bool]) -> None:
+    """The law on the two-link arm written out elementwise (an
+    :class:`agents.kernels.ArmLaw`), with one evaluation of the model's terms
+    (:func:`sync_env.robot.two_link_terms`): writes (τ1, τ2), N·m, to ``out``.
+
+    ``gains`` holds :data:`LAW_GAINS` (the nominal params m1, m2, l1, l2, g0 after
+    k, p, k_z); ``config`` is (offsets, paper variant). The terms are those of the
+    matrix form (:meth:`BacksteppingController._matrix_form`), added in the same
+    order; the two agree to rounding (≈1e-14 relative: ``np.matmul`` fuses its
+    multiply-adds).
     """
-    n = 2
+    at, paper = config
+    k, p, k_z = gains[0], gains[1], gains[2]
     q1, q2 = fields[at.own_q], fields[at.own_q + 1]
     qd1, qd2 = fields[at.own_qd], fields[at.own_qd + 1]
-    xi1 = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, 0)
-    xi2 = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, 1)
-    xd1 = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, 0)
-    xd2 = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, 1)
+    xi1, xi2 = position_error(fields, at, 0), position_error(fields, at, 1)
+    xd1, xd2 = rate_error(fields, at, 0), rate_error(fields, at, 1)
     a1, ad1, z1 = virtual_control_terms(xi1, xd1, qd1, fields[at.leader_qd], fields[at.leader_qdd], k)
     a2, ad2, z2 = virtual_control_terms(xi2, xd2, qd2, fields[at.leader_qd + 1], fields[at.leader_qdd + 1], k)
-    m1, m2, l1, l2, g0 = params
+    m1, m2, l1, l2, g0 = gains[3], gains[4], gains[5], gains[6], gains[7]
     M11, M12, M22, Cqd1, Cqd2, g1, g2 = two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0)
     # M α̇ + C(q, q̇) v + g, with v = q̇ (paper variant: C q̇ as the model gives it) or α
     if paper:
@@ -148,32 +153,15 @@ def two_link_backstepping(
         c1, c2 = C11 * a1 + C12 * a2, C21 * a1  # C22 = 0
     model1 = ((M11 * ad1 + M12 * ad2) + c1) + g1
     model2 = ((M12 * ad1 + M22 * ad2) + c2) + g2
-    if paper:
-        e1 = q1 - fields[at.leader_q]
-        e2 = q2 - fields[at.leader_q + 1]
-        return (model1 - k_z * z1) - p * e1, (model2 - k_z * z2) - p * e2
-    return (model1 - p * xi1) - k_z * z1, (model2 - p * xi2) - k_z * z2
+    if paper:  # couples e_i = q_i − q0
+        out[0] = feedback(model1, q1 - fields[at.leader_q], z1, p, k_z, True)
+        out[1] = feedback(model2, q2 - fields[at.leader_q + 1], z2, p, k_z, True)
+    else:
+        out[0] = feedback(model1, xi1, z1, p, k_z, False)
+        out[1] = feedback(model2, xi2, z2, p, k_z, False)
 
 
-def backstepping_loop(at: Offsets, K: int, paper: bool) -> Callable[..., None]:
-    """The compiled form of :func:`two_link_backstepping` (see :mod:`agents.kernels`):
-
-    ``backstepping(obs, k, p, k_z, params, out)`` writes τ (B, m, 2), N·m, for
-    observations (B, m, obs_dim) in float32 or float64, gains (m,) and params (m, 5).
-    """
-
-    def backstepping(obs, k, p, k_z, params, out):  # type: ignore[no-untyped-def]
-        row = np.empty(obs.shape[2])  # one arm's observation, in float64
-        for b in range(obs.shape[0]):
-            for i in range(obs.shape[1]):
-                for j in range(obs.shape[2]):
-                    row[j] = obs[b, i, j]
-                robot = (params[i, 0], params[i, 1], params[i, 2], params[i, 3], params[i, 4])
-                tau1, tau2 = two_link_backstepping(row, at, K, k[i], p[i], k_z[i], robot, paper)
-                out[b, i, 0] = tau1
-                out[b, i, 1] = tau2
-
-    return backstepping
+JIT = law_jit(robot.two_link_coriolis, modules=(robot.__name__, __name__))
 
 
 class BacksteppingController(Controller):
@@ -198,7 +186,7 @@ class BacksteppingController(Controller):
             matrix form M α̇ + C α + g on numpy.
     """
 
-    _reads_float32 = True  # the compiled loop and field_major read float32 as float64
+    _reads_float32 = True  # both ArmLaw backends read float32 as float64
 
     def __init__(
         self,
@@ -216,18 +204,22 @@ class BacksteppingController(Controller):
         self.variant: Variant = variant
         self.gains = gains
         preset = resolve_gains(gains, self.m)
-        self.k = per_follower(preset.k if k is None else k, self.m, "k")
-        self.p = per_follower(preset.p if p is None else p, self.m, "p")
-        default_kz = self.k / 2 if preset.k_z is None or k is not None else preset.k_z
-        self.k_z = per_follower(default_kz if k_z is None else k_z, self.m, "k_z")
+        self.k = preset_gain(preset.k, k, self.m, "k")
+        self.p = preset_gain(preset.p, p, self.m, "p")
+        self.k_z = damping_gain(self.k, preset.k_z, k is not None, k_z)
         self.model = self.specs[0].model
         self.params = np.stack([s.nominal_params for s in self.specs])  # (m, P), broadcasts over B
         # the plain two-link arm has the law written out elementwise (one trig evaluation);
         # any other model (a subclass may change the dynamics) takes the matrix form
         self._two_link = type(self.model) is TwoLinkArm
-        self._at = offsets(self.layout)
-        self.backend = "numba" if self._two_link and kernels.available() else "numpy"
-        self._fields: FloatArray | None = None  # the numpy path's field-major buffer
+        compiled = kernels.available()
+        self.backend = "numba" if self._two_link and compiled else "numpy"
+        if self._two_link:
+            config = (offsets(self.layout), variant == "paper")
+            self._written_out = kernels.ArmLaw(two_link_backstepping, 2, config, JIT, compiled)
+            self._gains = np.ascontiguousarray(np.column_stack([self.k, self.p, self.k_z, self.params]))
+        else:
+            self._errors = LocalErrorsLaw(self.layout, compiled)
         everyone = range(self.m)
         pinned = [s.index for s in self.specs if s.pinning_gain > 0]
         law = f"BacksteppingController(variant={variant!r})"
@@ -251,43 +243,23 @@ class BacksteppingController(Controller):
                 stacklevel=2,
             )
 
-    def _torque(self, obs: NDArray[np.floating]) -> FloatArray:
-        if not self._two_link:
-            return self._torque_generic(np.asarray(obs, dtype=np.float64))
-        K, paper = self.layout.max_degree, self.variant == "paper"
-        tau = np.empty((obs.shape[0], self.m, 2))
-        if self.backend == "numba":
-            obs = np.ascontiguousarray(obs)  # one compiled layout
-            loop = kernels.kernel(backstepping_loop, self._at, K, paper)
-            loop(obs, self.k, self.p, self.k_z, self.params, tau)
-            return tau
-        self._fields = field_major(obs, self._fields)
-        tau1, tau2 = two_link_backstepping(
-            self._fields,
-            self._at,
-            K,
-            column(self.k),
-            column(self.p),
-            column(self.k_z),
-            tuple(column(c) for c in self.params.T),
-            paper,
-        )
-        tau[..., 0], tau[..., 1] = tau1.T, tau2.T
-        return tau
+    def _law(self, law_state: None, obs: NDArray[np.floating], reuse: bool) -> tuple[None, FloatArray]:
+        if self._two_link:
+            return None, self._written_out(obs, self._gains)
+        return None, self._matrix_form(np.asarray(obs, dtype=np.float64))
 
-    def _torque_generic(self, obs: FloatArray) -> FloatArray:
-        """The law in matrix form, for any LagrangianModel."""
-        err = local_errors(self.layout, obs)
+    def _matrix_form(self, obs: FloatArray) -> FloatArray:
+        """The law as M α̇ + C v + g − p·coupling − k_z z, for any LagrangianModel."""
+        err = self._errors(obs)
         alpha, alpha_dot, z = virtual_control(err, self.k)
         q, qd, params = err.q, err.qd, self.params
         M = self.model.mass_matrix(q, params)
         C = self.model.coriolis_matrix(q, qd, params)
         g = self.model.gravity(q, params)
-        damping = self.k_z[:, None] * z
-        if self.variant == "neighbour":
-            return matvec(M, alpha_dot) + matvec(C, alpha) + g - self.p[:, None] * err.xi - damping
-        e = q - self.layout.get(obs, "leader_q")
-        return matvec(M, alpha_dot) + matvec(C, qd) + g - damping - self.p[:, None] * e
+        paper = self.variant == "paper"
+        model = matvec(M, alpha_dot) + matvec(C, qd if paper else alpha) + g
+        coupling = q - views(self.layout, obs, "leader_q")[0] if paper else err.xi
+        return feedback(model, coupling, z, self.p[:, None], self.k_z[:, None], paper)
 
     def lyapunov_gains(self) -> tuple[FloatArray, FloatArray]:
         return self.k, self.p

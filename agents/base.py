@@ -15,8 +15,17 @@ Observations may be float32 (the envs' default) or float64; they are used in flo
 float32 rounds angles to ≈ 3e-8 rad, so pass ``obs_dtype="float64"`` to the env when
 errors below ~1e-7 rad matter (the experiment runner always does).
 
-Each call is one control step: stateful parts (the adaptive law's weights, the hold
-compensation's memory) advance on every call, so call ``reset`` when the env resets.
+A controller is a small system with explicit state (:class:`State`: the hold
+compensation's memory and the law's own, e.g. the adaptive law's weights):
+
+- ``state = policy.init_state(num_envs)``;
+- ``state, tau = policy.step(state, obs)``: one control step, a pure function of its
+  arguments (the given state is left as it was);
+- ``state = policy.reset_state(state, mask)``: the envs in ``mask`` back to their start.
+
+The calls above are a thin stateful wrapper over these: the controller keeps one
+:class:`State` in ``policy.state`` and advances it on every call, so call ``reset``
+when the env resets.
 
 Sample-and-hold compensation (``hold_compensation=True``, the default). The laws are
 continuous-time; the env holds each torque for a whole control period (zero-order
@@ -37,6 +46,7 @@ torque limit and reports the clip.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -96,6 +106,32 @@ def per_follower(value: ArrayLike, m: int, name: str, allow_zero: bool = False) 
     return arr
 
 
+def for_followers(values: tuple[float, ...], m: int) -> tuple[float, ...]:
+    """A preset's per-follower values for m followers. Presets are written for the
+    paper's three followers; for another m every follower gets the middle one's."""
+    return values if len(values) == m else (values[len(values) // 2],) * m
+
+
+def preset_gain(
+    preset: tuple[float, ...], override: ArrayLike | None, m: int, name: str, allow_zero: bool = False
+) -> FloatArray:
+    """Gain ``name`` (m,): ``override`` if given, else the preset's (:func:`for_followers`)."""
+    value = for_followers(preset, m) if override is None else override
+    return per_follower(value, m, name, allow_zero)
+
+
+def damping_gain(
+    k: FloatArray, preset: tuple[float, ...] | None, k_given: bool, override: ArrayLike | None
+) -> FloatArray:
+    """k_z (m,), N·m·s/rad: ``override`` if given; else the preset's k_z when it has one
+    and k is the preset's too; else k / 2 (the paper's choice)."""
+    if override is not None:
+        return per_follower(override, len(k), "k_z")
+    if preset is None or k_given:
+        return per_follower(k / 2, len(k), "k_z")
+    return preset_gain(preset, None, len(k), "k_z")
+
+
 def require_leader_signals(
     specs: tuple[AgentSpec, ...], needs: Mapping[str, Sequence[int]], law: str
 ) -> None:
@@ -121,22 +157,44 @@ def require_leader_signals(
             )
 
 
-class Controller:
-    """Base class: spec handling, the batched call, the dict call and state reset.
+@dataclass(frozen=True)
+class State:
+    """A controller's state for B envs; the controller's step maps one to the next.
 
-    Subclasses implement :meth:`_torque`, the continuous-time law evaluated at the
-    sample (a stateful law also advances its own state there), and, if stateful,
-    :meth:`_reset_state`.
+    Attributes:
+        prev_tau: (B, m, n), the law's value at the last step, N·m (hold compensation).
+        has_prev: (B,), True where the env has a previous sample (fresh envs hold).
+        law: the law's own state (e.g. :class:`agents.rbf.RBFState`); None for a static law.
+    """
+
+    prev_tau: FloatArray
+    has_prev: BoolArray
+    law: Any = None
+
+    @property
+    def num_envs(self) -> int:
+        return int(self.has_prev.shape[0])
+
+
+class Controller:
+    """Base class: spec handling, explicit state, the pure step and its stateful wrapper.
+
+    Subclasses implement :meth:`_law`, the continuous-time law evaluated at the sample
+    (returning the law's next state with the torque), and, if the law has state of
+    its own, :meth:`_init_law_state` and :meth:`_reset_law_state`.
 
     Args:
         specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).
         hold_compensation: extrapolate the torque to the middle of the hold period
             (see the module docstring); False sends the law's sampled value as is.
+
+    Attributes:
+        state: the wrapper's :class:`State` (None until ``reset`` or the first call).
     """
 
-    # True when the subclass's _torque takes float32 observations as they are (and
-    # reads them in float64 itself), sparing a converted copy of the batch; otherwise
-    # _torque always receives float64
+    # True when the subclass's _law takes float32 observations as they are (and reads
+    # them in float64 itself), sparing a converted copy of the batch; otherwise _law
+    # always receives float64
     _reads_float32: ClassVar[bool] = False
 
     def __init__(self, specs: SpecsLike, hold_compensation: bool = True) -> None:
@@ -149,33 +207,66 @@ class Controller:
         self.n = self.specs[0].n_dof
         self.dt = self.specs[0].dt  # [s] control period
         self.agents = tuple(s.name for s in self.specs)
-        self.num_envs: int | None = None  # set by reset() or the first call
+        self.state: State | None = None
 
-    # ------------------------------------------------------------------ public API
+    # ------------------------------------------------------------------ the system
+
+    def init_state(self, num_envs: int) -> State:
+        """The state of ``num_envs`` envs at their start."""
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        B = int(num_envs)
+        return State(np.zeros((B, self.m, self.n)), np.zeros(B, dtype=bool), self._init_law_state(B))
+
+    def reset_state(self, state: State, mask: ArrayLike | None = None, *, reuse: bool = False) -> State:
+        """``state`` with the envs where ``mask`` (B,) is True (every env if None) back
+        at their start. ``reuse``: write into ``state``'s arrays instead of copies (the
+        given state is then gone; the wrapper does this, sparing a copy of large state)."""
+        full = np.ones(state.num_envs, dtype=bool)
+        sel = full if mask is None else np.asarray(mask, dtype=bool)
+        if sel.shape != (state.num_envs,):
+            raise ValueError(f"reset mask must have shape ({state.num_envs},), got {sel.shape}")
+        has_prev = state.has_prev if reuse else state.has_prev.copy()
+        has_prev[sel] = False
+        return State(state.prev_tau, has_prev, self._reset_law_state(state.law, sel, reuse))
+
+    def step(self, state: State, obs: ArrayLike, *, reuse: bool = False) -> tuple[State, FloatArray]:
+        """One control step: (next state, torques (B, m, n) in N·m) for observations
+        (B, m, obs_dim). ``reuse``: as in :meth:`reset_state`."""
+        arr = self._check_obs(obs)
+        if arr.shape[0] != state.num_envs:
+            raise ValueError(
+                f"the controller holds state for {state.num_envs} envs but got a batch of "
+                f"{arr.shape[0]}: call reset(num_envs={arr.shape[0]}) first"
+            )
+        return self._step(state, arr, reuse)
+
+    def _step(self, state: State, obs: NDArray[np.floating], reuse: bool) -> tuple[State, FloatArray]:
+        law_state, tau = self._law(state.law, obs, reuse)
+        if not self.hold_compensation:
+            return State(state.prev_tau, state.has_prev, law_state), tau
+        if state.has_prev.all():  # the usual case: no temporaries beyond the result
+            out = 1.5 * tau
+            out -= 0.5 * state.prev_tau
+        else:  # envs that have a previous sample extrapolate, fresh ones hold
+            has = state.has_prev[:, None, None]
+            out = np.where(has, 1.5 * tau - 0.5 * state.prev_tau, tau)
+        return State(tau, np.ones(state.num_envs, dtype=bool), law_state), out
+
+    # ------------------------------------------------------------------ stateful wrapper
+
+    @property
+    def num_envs(self) -> int | None:
+        """B of the wrapper's state (None before ``reset`` or the first call)."""
+        return None if self.state is None else self.state.num_envs
 
     def __call__(self, obs: ArrayLike) -> FloatArray:
         """Torques (B, m, n) in N·m for observations (B, m, obs_dim)."""
-        obs = self._check_obs(obs)
-        if self.num_envs != obs.shape[0]:
-            if self.num_envs is None:
-                self.reset(num_envs=obs.shape[0])
-            else:
-                raise ValueError(
-                    f"the controller holds state for {self.num_envs} envs but got a batch of "
-                    f"{obs.shape[0]}: call reset(num_envs={obs.shape[0]}) first"
-                )
-        tau = self._torque(obs)
-        if not self.hold_compensation:
-            return tau
-        if self._has_prev.all():  # the usual case: no temporaries beyond the result
-            out = 1.5 * tau
-            out -= 0.5 * self._prev_tau
-        else:  # envs that have a previous sample extrapolate, fresh ones hold
-            has = self._has_prev[:, None, None]
-            out = np.where(has, 1.5 * tau - 0.5 * self._prev_tau, tau)
-        self._prev_tau = tau
-        self._has_prev[:] = True
-        return out
+        arr = self._check_obs(obs)
+        if self.state is None:
+            self.state = self.init_state(arr.shape[0])
+        self.state, tau = self.step(self.state, arr, reuse=True)
+        return tau
 
     def act(self, observations: Mapping[str, ArrayLike]) -> dict[str, FloatArray]:
         """PettingZoo-style call: {agent: obs (obs_dim,)} -> {agent: torque (n,)}, B = 1."""
@@ -193,29 +284,23 @@ class Controller:
         return {a: tau[i] for i, a in enumerate(self.agents)}
 
     def reset(self, mask: ArrayLike | None = None, num_envs: int | None = None) -> None:
-        """Reset internal state: every env (``mask`` None), or the envs where ``mask`` (B,)
-        is True. ``num_envs`` (re)sizes the state to B envs, all reset."""
+        """Reset the wrapper's state: every env (``mask`` None), or the envs where
+        ``mask`` (B,) is True. ``num_envs`` (re)sizes the state to B envs, all reset."""
         if num_envs is not None:
-            if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-                raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-            self.num_envs = int(num_envs)
-            self._prev_tau = np.zeros((self.num_envs, self.m, self.n))  # law's last value, N·m
-            self._has_prev = np.zeros(self.num_envs, dtype=bool)
-            self._reset_state(np.ones(self.num_envs, dtype=bool), resize=True)
-            return
-        if self.num_envs is None:
+            self.state = self.init_state(num_envs)
+        elif self.state is None:
             if mask is not None:
                 raise ValueError("reset(mask=...) needs the batch size: call reset(num_envs=B) first")
-            return  # state is created at the first call
-        full = np.ones(self.num_envs, dtype=bool)
-        sel = full if mask is None else np.asarray(mask, dtype=bool)
-        if sel.shape != (self.num_envs,):
-            raise ValueError(f"reset mask must have shape ({self.num_envs},), got {sel.shape}")
-        self._has_prev[sel] = False
-        self._reset_state(sel, resize=False)
+        else:
+            self.state = self.reset_state(self.state, mask, reuse=True)
 
     def signals(self) -> dict[str, FloatArray]:
-        """Internal signals for the experiment runner, each (B, m). Stateless laws: none."""
+        """Internal signals of the wrapper's state, for the experiment runner, each
+        (B, m) or (B, m, n) (:meth:`signals_of`)."""
+        return self.signals_of(self.state)
+
+    def signals_of(self, state: State | None) -> dict[str, FloatArray]:
+        """Internal signals of ``state`` worth recording. Static laws: none."""
         return {}
 
     def lyapunov_gains(self) -> tuple[FloatArray, FloatArray] | None:
@@ -230,11 +315,17 @@ class Controller:
 
     # ------------------------------------------------------------------ subclass hooks
 
-    def _torque(self, obs: FloatArray) -> FloatArray:
+    def _law(self, law_state: Any, obs: FloatArray, reuse: bool) -> tuple[Any, FloatArray]:
+        """(the law's next state, its torques (B, m, n)); ``reuse`` as in :meth:`step`."""
         raise NotImplementedError
 
-    def _reset_state(self, mask: BoolArray, resize: bool) -> None:
-        """Reset the state of the envs in ``mask`` (stateless laws have none)."""
+    def _init_law_state(self, num_envs: int) -> Any:
+        """The law's own state for ``num_envs`` envs at their start (static laws: None)."""
+        return None
+
+    def _reset_law_state(self, law_state: Any, mask: BoolArray, reuse: bool) -> Any:
+        """``law_state`` with the envs in ``mask`` at their start (static laws: None)."""
+        return law_state
 
     # ------------------------------------------------------------------ helpers
 

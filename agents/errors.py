@@ -1,4 +1,4 @@
-"""Local error signals of DESIGN.md §2, computed from observations only (pure, batched).
+"""Local error signals of DESIGN.md §2 and the laws' shared terms, from observations only.
 
 For follower i, with neighbours j (weights a_ij) and pinning gain b_i:
 
@@ -11,12 +11,13 @@ Weights a_ij and b_i are read from the observation (``nbr_weight`` masked by
 leader terms of an unpinned follower are multiplied by b_i = 0, so it never uses q0.
 
 The formulas are written once, elementwise (:func:`consensus_error`,
-:func:`virtual_control_terms`), on ``fields[j]``, the observation's entry j:
+:func:`virtual_control_terms`, :func:`feedback`), on ``fields[j]``, the observation's
+entry j (offsets from :mod:`agents.layout`):
 
 - on one agent's observation vector (obs_dim,), they give its scalars (the compiled
-  per-arm loops of :mod:`agents.kernels`);
-- on :func:`field_major` observations (obs_dim, m, B), they give every agent at once,
-  one contiguous (m, B) array per entry, with per-follower gains as (m, 1) columns.
+  per-arm loops, :func:`agents.kernels.arm_loop`);
+- on field-major observations (obs_dim, m, B), they give every agent at once, one
+  contiguous (m, B) array per entry, with per-follower gains as (m, 1) columns.
 
 Numpy operations over the short axes of (B, m, obs_dim) (a sum over the K slots,
 length-2 or length-m inner loops, strided field views) cost several times more per
@@ -26,60 +27,20 @@ through the cache.
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from agents import kernels
+from agents.kernels import ArmLaw, Jit
+from agents.layout import Offsets, offsets, views
 from sync_env.observation import ObservationLayout
 
 FloatArray = NDArray[np.float64]
 
 
-class Offsets(NamedTuple):
-    """Where the fields the laws read start in the flat observation vector."""
-
-    own_q: int
-    own_qd: int
-    leader_q: int
-    leader_qd: int
-    leader_qdd: int
-    leader_gain: int
-    nbr_q: int
-    nbr_qd: int
-    nbr_weight: int
-    nbr_mask: int
-
-
-@functools.cache
-def offsets(layout: ObservationLayout) -> Offsets:
-    """The field offsets of ``layout`` (cached: layouts are frozen)."""
-    return Offsets(*(layout.slice(name).start for name in Offsets._fields))
-
-
-def field_major(obs: NDArray[np.floating], out: FloatArray | None = None) -> FloatArray:
-    """Observations (B, m, obs_dim), float32 or float64, as a float64 copy with the
-    axes reversed, (obs_dim, m, B): each entry is one contiguous (m, B) block.
-
-    ``out``: a buffer to reuse when it has that shape (a controller keeps one: at large
-    B a fresh multi-megabyte array per call costs more in page faults than the copy).
-    """
-    if out is None or out.shape != obs.shape[::-1]:
-        out = np.empty(obs.shape[::-1])
-    out[...] = obs.T
-    return out
-
-
-def column(values: FloatArray) -> FloatArray:
-    """Per-follower values (m,) as an (m, 1) column, to broadcast against (m, B)."""
-    return values[:, None]
-
-
-def consensus_error(fields: Any, own: int, nbr: int, leader: int, at: Offsets, K: int, n: int, c: int) -> Any:
+def consensus_error(fields: Any, own: int, nbr: int, leader: int, at: Offsets, c: int) -> Any:
     """Σ_k a_ik (x_c − x_kc) + b_i (x_c − x0_c) for joint c of the signal x whose own
     value starts at entry ``own``, its neighbours' at ``nbr`` (K slots of n joints) and
     the leader's at ``leader``: ξ_i (x = q) or ξ̇_i (x = q̇). Slot weights are
@@ -87,10 +48,20 @@ def consensus_error(fields: Any, own: int, nbr: int, leader: int, at: Offsets, K
     order, which gives the same bits as a numpy sum over the slot axis."""
     x = fields[own + c]
     s = 0.0  # adding the first slot to 0.0 is exact
-    for k in range(K):
+    for k in range(at.K):
         w = fields[at.nbr_weight + k] * fields[at.nbr_mask + k]
-        s = s + w * (x - fields[nbr + k * n + c])
+        s = s + w * (x - fields[nbr + k * at.n + c])
     return s + fields[at.leader_gain] * (x - fields[leader + c])
+
+
+def position_error(fields: Any, at: Offsets, c: int) -> Any:
+    """ξ_i of joint c, rad (:func:`consensus_error` of q)."""
+    return consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, c)
+
+
+def rate_error(fields: Any, at: Offsets, c: int) -> Any:
+    """ξ̇_i of joint c, rad/s (:func:`consensus_error` of q̇)."""
+    return consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, c)
 
 
 def virtual_control_terms(
@@ -100,6 +71,37 @@ def virtual_control_terms(
     (rad/s); the gain k (1/s) broadcasts against the other arguments."""
     alpha = leader_qd - k * xi
     return alpha, leader_qdd - k * xi_dot, qd - alpha
+
+
+def feedback(model: Any, coupling: Any, z: Any, p: Any, k_z: Any, damp_first: bool) -> Any:
+    """τ = model − p·coupling − k_z·z, N·m: the tail every model-based law shares, with
+    ``model`` its estimate of H = M α̇ + C α + g and ``coupling`` ξ_i (or e_i).
+    ``damp_first`` subtracts k_z·z before p·coupling (the paper variant's order of
+    eq. 9); the order is kept because it changes the last bit."""
+    if damp_first:
+        return (model - k_z * z) - p * coupling
+    return (model - p * coupling) - k_z * z
+
+
+def local_error_terms(fields: Any, gains: Any, out: Any, at: Offsets) -> None:
+    """The elementwise law (:class:`agents.kernels.ArmLaw`) of the local errors: writes
+    ξ_i to ``out[0:n]`` and ξ̇_i to ``out[n:2n]``; it has no gains."""
+    for c in range(at.n):
+        out[c] = position_error(fields, at, c)
+        out[at.n + c] = rate_error(fields, at, c)
+
+
+# consensus_error stays a call (called several times per law; see kernels.Jit)
+JIT = Jit(
+    inline=(position_error, rate_error, virtual_control_terms, feedback),
+    calls=(consensus_error,),
+    modules=(__name__,),
+)
+
+
+def law_jit(*inline: Any, modules: tuple[str, ...] = ()) -> Jit:
+    """This module's :data:`JIT` extended by a law module's own functions and sources."""
+    return Jit((*JIT.inline, *inline), JIT.calls, (*JIT.modules, *modules))
 
 
 @dataclass(frozen=True)
@@ -114,50 +116,22 @@ class LocalErrors:
     leader_qdd: FloatArray  # q̈0 as observed (0 where not received), rad/s²
 
 
-def errors_loop(at: Offsets, K: int, n: int) -> Callable[..., None]:
-    """The compiled form of :func:`consensus_error` over every arm and joint (see
-    :mod:`agents.kernels`): ``errors(obs, xi, xi_dot)`` writes ξ and ξ̇ (B, m, n) for
-    observations (B, m, obs_dim)."""
+class LocalErrorsLaw:
+    """``errors(obs) -> LocalErrors`` for observations (B, m, obs_dim) of ``layout``, on
+    the compiled loop (``compiled``) or numpy: the same bits."""
 
-    def errors(obs, xi, xi_dot):  # type: ignore[no-untyped-def]
-        row = np.empty(obs.shape[2])  # one arm's observation, in float64
-        for b in range(obs.shape[0]):
-            for i in range(obs.shape[1]):
-                for j in range(obs.shape[2]):
-                    row[j] = obs[b, i, j]
-                for c in range(n):
-                    xi[b, i, c] = consensus_error(row, at.own_q, at.nbr_q, at.leader_q, at, K, n, c)
-                    xi_dot[b, i, c] = consensus_error(row, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, c)
+    def __init__(self, layout: ObservationLayout, compiled: bool) -> None:
+        self.layout = layout
+        self._law = ArmLaw(local_error_terms, 2 * layout.n_dof, offsets(layout), JIT, compiled)
+        self._no_gains = np.empty((0, 0))
 
-    return errors
-
-
-def local_errors(layout: ObservationLayout, obs: FloatArray) -> LocalErrors:
-    """ξ and ξ̇ of every follower from observations (B, m, obs_dim)."""
-    return _local_errors(layout, obs, kernels.available())
-
-
-def _local_errors(layout: ObservationLayout, obs: FloatArray, compiled: bool) -> LocalErrors:
-    """:func:`local_errors` with the compiled loop (numba) or on numpy: the same bits."""
-    at, K, n = offsets(layout), layout.max_degree, layout.n_dof
-    xi = np.empty((*obs.shape[:2], n))
-    xi_dot = np.empty_like(xi)
-    if compiled:
-        kernels.kernel(errors_loop, at, K, n)(np.ascontiguousarray(obs), xi, xi_dot)
-    else:
-        fields = field_major(obs)
-        for c in range(n):
-            xi[..., c] = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, c).T
-            xi_dot[..., c] = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, c).T
-    get = layout.get
-    return LocalErrors(
-        q=get(obs, "own_q"),
-        qd=get(obs, "own_qd"),
-        xi=xi,
-        xi_dot=xi_dot,
-        leader_qd=get(obs, "leader_qd"),
-        leader_qdd=get(obs, "leader_qdd"),
-    )
+    def __call__(self, obs: NDArray[np.floating]) -> LocalErrors:
+        n = self.layout.n_dof
+        if self._no_gains.shape[0] != obs.shape[1]:
+            self._no_gains = np.empty((obs.shape[1], 0))
+        both = self._law(obs, self._no_gains)  # (B, m, 2n): ξ then ξ̇
+        q, qd, leader_qd, leader_qdd = views(self.layout, obs, "own_q", "own_qd", "leader_qd", "leader_qdd")
+        return LocalErrors(q, qd, both[..., :n], both[..., n:], leader_qd, leader_qdd)
 
 
 def virtual_control(err: LocalErrors, k: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:

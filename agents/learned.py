@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.base import Controller, SpecsLike
-from sync_env.team_actions import TeamActions
+from sync_env.team_actions import TeamActions, reset_policy
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -155,15 +155,17 @@ class LearnedPolicy(Controller):
         action, _ = self.model.predict(flat, deterministic=True)
         return np.asarray(action, dtype=np.float64).reshape(B, self.m, self.n)
 
-    def _torque(self, obs: FloatArray) -> FloatArray:
-        return self.team(obs, self.predict(obs))
+    # The network is stateless; the residual's law keeps its own state in its stateful
+    # wrapper (as TeamActions calls it), reset here with this policy's envs.
 
-    def _reset_state(self, mask: BoolArray, resize: bool) -> None:
-        if self.law is not None:
-            if resize:
-                self.law.reset(num_envs=int(mask.shape[0]))
-            else:
-                self.law.reset(mask=mask)
+    def _law(self, law_state: None, obs: FloatArray, reuse: bool) -> tuple[None, FloatArray]:
+        return None, self.team(obs, self.predict(obs))
+
+    def _init_law_state(self, num_envs: int) -> None:
+        self.team.reset(num_envs)
+
+    def _reset_law_state(self, law_state: None, mask: BoolArray, reuse: bool) -> None:
+        self.team.reset(len(mask), mask)
 
     def signals(self) -> dict[str, FloatArray]:
         return {} if self.law is None else self.law.signals()
@@ -244,20 +246,21 @@ class MixedTeam(Controller):
             else:
                 self.groups.append((policy, [i]))
 
-    def _torque(self, obs: FloatArray) -> FloatArray:
+    # Each member keeps its own state (its stateful wrapper); the team resets them.
+
+    def _law(self, law_state: None, obs: FloatArray, reuse: bool) -> tuple[None, FloatArray]:
         tau = np.empty((obs.shape[0], self.m, self.n))
         for policy, rows in self.groups:
             tau[:, rows] = np.asarray(policy(obs), dtype=np.float64)[:, rows]
-        return tau
+        return None, tau
 
-    def _reset_state(self, mask: BoolArray, resize: bool) -> None:
+    def _init_law_state(self, num_envs: int) -> None:
         for policy, _ in self.groups:
-            reset = getattr(policy, "reset", None)
-            if callable(reset):
-                if resize:
-                    reset(num_envs=int(mask.shape[0]))
-                else:
-                    reset(mask=mask)
+            reset_policy(policy, None, num_envs)
+
+    def _reset_law_state(self, law_state: None, mask: BoolArray, reuse: bool) -> None:
+        for policy, _ in self.groups:
+            reset_policy(policy, mask, len(mask))
 
     def signals(self) -> dict[str, FloatArray]:
         """Each member's (B, m) signals on the followers it drives (NaN elsewhere)."""

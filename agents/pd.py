@@ -16,7 +16,6 @@ buy: see :func:`quasi_static_bound`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,7 +24,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from agents import kernels
 from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
-from agents.errors import Offsets, column, consensus_error, field_major, offsets
+from agents.errors import law_jit, position_error, rate_error
+from agents.layout import Offsets, offsets
 
 FloatArray = NDArray[np.float64]
 
@@ -63,30 +63,16 @@ PRESETS: dict[str, PDGains] = {
 }
 
 
-def pd_torque(fields: Any, at: Offsets, K: int, n: int, c: int, kp: Any, kd: Any, inertia: Any) -> Any:
-    """τ of joint c, N·m, elementwise (the convention of :func:`agents.errors.consensus_error`:
-    one agent's observation with scalar gains, or field-major (obs_dim, m, B) with (m, 1)
-    columns): −K_p ξ − K_d ξ̇ + J q̈0."""
-    xi = consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, K, n, c)
-    xi_dot = consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, K, n, c)
-    return (-kp * xi - kd * xi_dot) + inertia * fields[at.leader_qdd + c]
+def pd_torque(fields: Any, gains: Any, out: Any, at: Offsets) -> None:
+    """τ = −K_p ξ − K_d ξ̇ + J q̈0 of every joint, N·m, written out elementwise (an
+    :class:`agents.kernels.ArmLaw`; ``gains`` holds K_p, K_d, J)."""
+    kp, kd, inertia = gains[0], gains[1], gains[2]
+    for c in range(at.n):
+        xi, xi_dot = position_error(fields, at, c), rate_error(fields, at, c)
+        out[c] = (-kp * xi - kd * xi_dot) + inertia * fields[at.leader_qdd + c]
 
 
-def pd_loop(at: Offsets, K: int, n: int) -> Callable[..., None]:
-    """The compiled form of :func:`pd_torque` (see :mod:`agents.kernels`):
-    ``pd(obs, kp, kd, inertia, out)`` writes τ (B, m, n), N·m, for observations
-    (B, m, obs_dim) in float32 or float64 and gains (m,)."""
-
-    def pd(obs, kp, kd, inertia, out):  # type: ignore[no-untyped-def]
-        row = np.empty(obs.shape[2])  # one arm's observation, in float64
-        for b in range(obs.shape[0]):
-            for i in range(obs.shape[1]):
-                for j in range(obs.shape[2]):
-                    row[j] = obs[b, i, j]
-                for c in range(n):
-                    out[b, i, c] = pd_torque(row, at, K, n, c, kp[i], kd[i], inertia[i])
-
-    return pd
+JIT = law_jit(modules=(__name__,))
 
 
 class PDController(Controller):
@@ -108,7 +94,7 @@ class PDController(Controller):
             both give the same bits.
     """
 
-    _reads_float32 = True  # the compiled loop and field_major read float32 as float64
+    _reads_float32 = True  # both ArmLaw backends read float32 as float64
 
     def __init__(
         self,
@@ -132,22 +118,13 @@ class PDController(Controller):
         if np.any(self.inertia > 0):
             needs["leader_qdd"] = [i for i in range(self.m) if self.inertia[i] > 0]
         require_leader_signals(self.specs, needs, "PDController")
-        self._at = offsets(self.layout)
-        self.backend = "numba" if kernels.available() else "numpy"
-        self._fields: FloatArray | None = None  # the numpy path's field-major buffer
+        compiled = kernels.available()
+        self.backend = "numba" if compiled else "numpy"
+        self._written_out = kernels.ArmLaw(pd_torque, self.n, offsets(self.layout), JIT, compiled)
+        self._gains = np.ascontiguousarray(np.column_stack([self.kp, self.kd, self.inertia]))
 
-    def _torque(self, obs: NDArray[np.floating]) -> FloatArray:
-        K, n = self.layout.max_degree, self.n
-        tau = np.empty((obs.shape[0], self.m, n))
-        if self.backend == "numba":
-            obs = np.ascontiguousarray(obs)  # one compiled layout
-            kernels.kernel(pd_loop, self._at, K, n)(obs, self.kp, self.kd, self.inertia, tau)
-            return tau
-        self._fields = field_major(obs, self._fields)
-        gains = column(self.kp), column(self.kd), column(self.inertia)
-        for c in range(n):
-            tau[..., c] = pd_torque(self._fields, self._at, K, n, c, *gains).T
-        return tau
+    def _law(self, law_state: None, obs: NDArray[np.floating], reuse: bool) -> tuple[None, FloatArray]:
+        return None, self._written_out(obs, self._gains)
 
     def config(self) -> dict[str, Any]:
         return {

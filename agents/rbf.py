@@ -25,6 +25,7 @@ joints); ``reset(mask)`` returns the selected envs to Ŵ_init. ``save_weights`` 
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import os
@@ -38,8 +39,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents import kernels
-from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
-from agents.errors import _local_errors, virtual_control
+from agents.base import (
+    Controller,
+    SpecsLike,
+    damping_gain,
+    preset_gain,
+    require_leader_signals,
+)
+from agents.errors import LocalErrors, LocalErrorsLaw, feedback, virtual_control
+from agents.layout import views
 from sync_env.files import write_atomic
 
 FloatArray = NDArray[np.float64]
@@ -122,7 +130,7 @@ class RBFNetwork:
         if compiled:  # the steps below in one pass, then numpy's exp
             flat = arg.reshape(-1, arg.shape[-1])
             below = np.empty(flat.shape, dtype=bool)
-            kernels.kernel(exponent_loop)(flat, half_xx.reshape(-1), self._half_sq, low, below)
+            kernels.kernel(JIT, exponent_loop)(flat, half_xx.reshape(-1), self._half_sq, low, below)
             np.exp(arg, out=arg)
             np.copyto(flat, 0.0, where=below)
             return arg
@@ -204,6 +212,10 @@ def working_network(n: int = 2) -> RBFNetwork:
     )
 
 
+# the network presets by name (RBFPreset.network, RBFAdaptiveController(network=...))
+NETWORKS: dict[str, Callable[[int], RBFNetwork]] = {"paper": paper_network, "working": working_network}
+
+
 def exponent_loop() -> Callable[..., None]:
     """Compiled (see :mod:`agents.kernels`): ``exponent(arg, half_xx, half_cc, low, below)``
     takes arg = x̃·c̃ (R, N) to min(arg − ½‖x̃‖² − ½‖c̃‖², 0) clamped at ``low`` = ln(floor),
@@ -228,8 +240,8 @@ def euler_loop(leaks: bool, learns: bool) -> Callable[..., None]:
     """Compiled (see :mod:`agents.kernels`): ``euler(W, leak, sz, phi)`` does the weight
     step Ŵ ← leak·Ŵ − sz φᵀ in one pass over W (B, m, n, N), in place, with leak (m,)
     = 1 − dtΓσ, sz (B, m, n) = dtΓ z and φ (B, m, N); ``leaks``/``learns`` False skip
-    a factor. The same operations as the numpy path in
-    :meth:`RBFAdaptiveController._torque`, so the same bits."""
+    a factor. The same operations as the numpy path of :func:`weight_step`, so the
+    same bits."""
 
     def euler(W, leak, sz, phi):  # type: ignore[no-untyped-def]
         for b in range(W.shape[0]):
@@ -247,18 +259,50 @@ def euler_loop(leaks: bool, learns: bool) -> Callable[..., None]:
     return euler
 
 
+JIT = kernels.Jit(modules=(__name__,))
+
+
+def weight_step(
+    W: FloatArray,
+    leak: FloatArray,
+    sz: FloatArray,
+    phi: FloatArray,
+    factors: tuple[bool, bool],
+    compiled: bool,
+    scratch: FloatArray | None = None,
+) -> FloatArray | None:
+    """Ŵ ← leak·Ŵ − sz φᵀ in place on W (B, m, n, N), with leak (m,) = 1 − dtΓσ, sz
+    (B, m, n) = dtΓ z and φ (B, m, N): one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ),
+    compiled (:func:`euler_loop`, one pass over W) or on numpy. ``factors`` = (leaks,
+    learns): False skips the leak (σ = 0 everywhere) or the learning term (Γ = 0).
+    Returns the numpy path's buffer for the φ zᵀ term, to pass back as ``scratch``."""
+    leaks, learns = factors
+    if compiled:
+        if leaks or learns:
+            kernels.kernel(JIT, euler_loop, leaks, learns)(W, leak, sz, phi)
+        return scratch
+    if leaks:
+        W *= leak[:, None, None]
+    if learns:
+        if scratch is None or scratch.shape != W.shape:
+            scratch = np.empty_like(W)
+        np.multiply(sz[..., None], phi[:, :, None, :], out=scratch)
+        W -= scratch
+    return scratch
+
+
 @dataclass(frozen=True)
 class RBFPreset:
     """Gains and network of a preset; tuples are per follower.
 
     Attributes:
-        network: builds the RBFNetwork for n joints.
+        network: the name of its network in :data:`NETWORKS` (built for n joints).
         k: 1/s. p: N·m/rad. k_z: N·m·s/rad (None: k/2).
         gamma: Γ, learning rate (N·m per unit feature per (rad/s), per s).
         sigma: σ-modification leakage, 1/s per unit Γ.
     """
 
-    network: Any
+    network: str
     k: tuple[float, ...]
     p: tuple[float, ...]
     gamma: tuple[float, ...]
@@ -266,29 +310,22 @@ class RBFPreset:
     k_z: tuple[float, ...] | None = None
 
 
+# The paper's Table 2 (Case 2), for its 3 followers, with its switched-off network.
+_TABLE2 = RBFPreset(
+    network="paper", k=(50.0, 40.0, 40.0), p=(200.0, 200.0, 250.0), gamma=(0.002,) * 3, sigma=(0.0,) * 3
+)
+
 PRESETS: dict[str, RBFPreset] = {
     # Table 2, with the paper's network: faithful, and effectively τ = −pξ − (k/2)z.
     # The paper's eq. 37 "k θ̃" leakage is not given a value; σ = 0 (Ŵ stays 0 anyway).
-    "paper": RBFPreset(
-        network=paper_network,
-        k=(50.0, 40.0, 40.0),
-        p=(200.0, 200.0, 250.0),
-        gamma=(0.002, 0.002, 0.002),
-        sigma=(0.0, 0.0, 0.0),
-    ),
+    "paper": _TABLE2,
     # Table 2's k and p with a network that works. Γ = 500 adapts within the first
     # pass of the leader's period (2π s); measured in the paper case it brings the RMS
     # tracking error over 10–20 s to 2e-4 rad against 5e-2 with the network off.
     # Γ = 1000 starts to chatter (mean |Δτ| per step 4x larger) and 3000 breaks the
     # sampled loop at dt = 1 ms. σ = 1e-4 (leak rate Γσ = 0.05 1/s) bounds Ŵ; σ = 1e-3
     # made the torque chatter and tripled the error.
-    "working": RBFPreset(
-        network=working_network,
-        k=(50.0, 40.0, 40.0),
-        p=(200.0, 200.0, 250.0),
-        gamma=(500.0, 500.0, 500.0),
-        sigma=(1e-4, 1e-4, 1e-4),
-    ),
+    "working": dataclasses.replace(_TABLE2, network="working", gamma=(500.0,) * 3, sigma=(1e-4,) * 3),
     # The "rl" scenario (10 ms hold, |τ| ≤ 50 N·m), working network. The working gains
     # break there: the own-velocity feedback k_z/λmin(M)·dt is 25/0.129·0.01 = 1.9
     # (λmin(M) = 0.129 kg·m²), past the limit of 1 the hold compensation leaves, and
@@ -305,14 +342,29 @@ PRESETS: dict[str, RBFPreset] = {
     # saturated first seconds; σ = 0.01 is equivalent (0.036; 0.15 against 0.17 rad
     # with the masses 30% off).
     "rl": RBFPreset(
-        network=working_network,
-        k=(20.0, 20.0, 20.0),
-        p=(60.0, 60.0, 60.0),
-        gamma=(7.0, 7.0, 7.0),
-        sigma=(0.02, 0.02, 0.02),
-        k_z=(6.0, 6.0, 6.0),
+        network="working", k=(20.0,) * 3, p=(60.0,) * 3, gamma=(7.0,) * 3, sigma=(0.02,) * 3, k_z=(6.0,) * 3
     ),
 }
+
+
+@dataclass(frozen=True)
+class RBFState:
+    """The adaptive law's own state for B envs.
+
+    Attributes:
+        W: Ŵ stored as (B, m, n, N), N·m per unit feature, so the long feature axis is
+            the contiguous inner loop (numpy loops over a length-2 inner axis are ~10x
+            slower); :attr:`weights` is the (B, m, N, n) view.
+        estimate: Ŵᵀφ at the last control step, (B, m, n), N·m (zero at the start).
+    """
+
+    W: FloatArray
+    estimate: FloatArray
+
+    @property
+    def weights(self) -> FloatArray:
+        """Ŵ, (B, m, N, n): a view of :attr:`W`."""
+        return self.W.transpose(0, 1, 3, 2)
 
 
 class RBFAdaptiveController(Controller):
@@ -324,11 +376,15 @@ class RBFAdaptiveController(Controller):
             (the working network with gains stable under the rl scenario's 100 Hz hold).
         variant: "neighbour" (default; ξ_i, neighbour-only) or "paper" (e_i = q_i − q0;
             needs q0 at every follower).
-        network: replaces the preset's RBFNetwork.
+        network: replaces the preset's RBFNetwork (an RBFNetwork or a :data:`NETWORKS` name).
         k, p, k_z, gamma, sigma: override the preset's per-follower gains (scalar or
             one per follower); gamma = 0 switches learning off.
         hold_compensation: extrapolate the torque over the zero-order hold
             (:mod:`agents.base`).
+
+    Attributes:
+        initial_weights: Ŵ(0), (1, m, N, n) broadcast over envs, or (B, m, N, n) once
+            loaded (:meth:`load_weights`); zeros unless loaded.
     """
 
     def __init__(
@@ -336,7 +392,7 @@ class RBFAdaptiveController(Controller):
         specs: SpecsLike,
         preset: str = "working",
         variant: Variant = "neighbour",
-        network: RBFNetwork | None = None,
+        network: RBFNetwork | str | None = None,
         k: ArrayLike | None = None,
         p: ArrayLike | None = None,
         k_z: ArrayLike | None = None,
@@ -352,20 +408,12 @@ class RBFAdaptiveController(Controller):
         pre = PRESETS[preset]
         m = self.m
         self.preset, self.variant = preset, variant
-        self.network = pre.network(self.n) if network is None else network
-        if not isinstance(self.network, RBFNetwork):
-            raise TypeError(f"network must be an RBFNetwork, got {type(self.network).__name__}")
-        if self.network.input_dim != self.n * len(self.network.inputs):
-            raise ValueError(
-                f"the network has {self.network.input_dim} input dimensions but its inputs "
-                f"{self.network.inputs} give {self.n * len(self.network.inputs)} for n = {self.n} joints"
-            )
-        self.k = per_follower(_pick(pre.k, k, m), m, "k")
-        self.p = per_follower(_pick(pre.p, p, m), m, "p")
-        kz_default = self.k / 2 if pre.k_z is None or k is not None else _pick(pre.k_z, None, m)
-        self.k_z = per_follower(kz_default if k_z is None else k_z, m, "k_z")
-        self.gamma = per_follower(_pick(pre.gamma, gamma, m), m, "gamma", allow_zero=True)
-        self.sigma = per_follower(_pick(pre.sigma, sigma, m), m, "sigma", allow_zero=True)
+        self.network = _network(pre.network if network is None else network, self.n)
+        self.k = preset_gain(pre.k, k, m, "k")
+        self.p = preset_gain(pre.p, p, m, "p")
+        self.k_z = damping_gain(self.k, pre.k_z, k is not None, k_z)
+        self.gamma = preset_gain(pre.gamma, gamma, m, "gamma", allow_zero=True)
+        self.sigma = preset_gain(pre.sigma, sigma, m, "sigma", allow_zero=True)
         everyone = range(m)
         pinned = [s.index for s in self.specs if s.pinning_gain > 0]
         needs_q0 = variant == "paper" or "leader_q" in self.network.inputs
@@ -374,93 +422,95 @@ class RBFAdaptiveController(Controller):
             {"leader_q": everyone if needs_q0 else pinned, "leader_qd": everyone, "leader_qdd": everyone},
             f"RBFAdaptiveController(preset={preset!r}, variant={variant!r})",
         )
-        N = self.network.num_features
-        self.initial_weights = np.zeros((1, m, N, self.n))  # Ŵ(0), broadcast over envs
-        # stored as (B, m, n, N) so the long feature axis is the contiguous inner loop
-        # (numpy loops over a length-2 inner axis are ~10x slower); see ``weights``
-        self._w = np.zeros((0, m, self.n, N))
-        self.estimate = np.zeros((0, m, self.n))  # Ŵᵀφ at the last control step, N·m
-        self._scratch = np.empty((0, m, self.n, N))  # reused buffer for the z φᵀ term
-        self.backend = "numba" if kernels.available() else "numpy"
+        self.initial_weights = np.zeros((1, m, self.network.num_features, self.n))
+        # one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ) per control period
+        step = self.dt * self.gamma  # (m,)
+        self._step_size, self._leak = step, 1.0 - step * self.sigma
+        self._factors = (bool(np.any(self.sigma > 0)), bool(np.any(step > 0)))
+        compiled = kernels.available()
+        self.backend = "numba" if compiled else "numpy"
+        self._errors = LocalErrorsLaw(self.layout, compiled)
+        self._scratch: FloatArray | None = None  # the numpy weight step's φ zᵀ buffer
 
     # ------------------------------------------------------------------ law
 
-    def inputs(self, obs: FloatArray) -> tuple[FloatArray, Any, FloatArray]:
+    def inputs(self, obs: FloatArray) -> tuple[FloatArray, LocalErrors, FloatArray]:
         """(x (B, m, d), local errors, z (B, m, n)) for observations (B, m, obs_dim)."""
-        err = _local_errors(self.layout, obs, self.backend == "numba")
+        err = self._errors(obs)
         alpha, alpha_dot, z = virtual_control(err, self.k)
         signal = {
             "q": err.q,
             "qd": err.qd,
             "alpha": alpha,
             "alpha_dot": alpha_dot,
-            "leader_q": self.layout.get(obs, "leader_q"),
+            "leader_q": views(self.layout, obs, "leader_q")[0],
             "leader_qd": err.leader_qd,
         }
         x = np.concatenate([signal[name] for name in self.network.inputs], axis=-1)
         return x, err, z
 
-    def _torque(self, obs: FloatArray) -> FloatArray:
+    def _law(self, law_state: RBFState, obs: FloatArray, reuse: bool) -> tuple[RBFState, FloatArray]:
         x, err, z = self.inputs(obs)
-        phi = self.network._features(x, self.backend == "numba")  # (B, m, N)
-        W = self._w  # (B, m, n, N)
+        compiled = self.backend == "numba"
+        phi = self.network._features(x, compiled)  # (B, m, N)
+        W = law_state.W if reuse else law_state.W.copy()  # (B, m, n, N), the largest array here
         estimate = np.matmul(W, phi[..., None])[..., 0]  # Ŵᵀφ, (B, m, n), N·m
         if self.variant == "neighbour":
-            coupling = self.p[:, None] * err.xi
+            coupling = err.xi
         else:
-            coupling = self.p[:, None] * (err.q - self.layout.get(obs, "leader_q"))
-        tau = estimate - coupling - self.k_z[:, None] * z
-        self.estimate = estimate
-        # one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ) over the control period,
-        # Ŵ ← (1 − dtΓσ) Ŵ − dtΓ φ zᵀ, in place: Ŵ is (B, m, N, n), the largest array here
-        step = self.dt * self.gamma  # (m,)
-        leaks, learns = bool(np.any(self.sigma > 0)), bool(np.any(step > 0))
-        if self.backend == "numba":
-            if leaks or learns:
-                kernels.kernel(euler_loop, leaks, learns)(W, 1.0 - step * self.sigma, step[:, None] * z, phi)
-            return tau
-        if leaks:
-            W *= (1.0 - step * self.sigma)[:, None, None]
-        if learns:
-            if self._scratch.shape != W.shape:
-                self._scratch = np.empty_like(W)
-            np.multiply((step[:, None] * z)[..., None], phi[:, :, None, :], out=self._scratch)
-            W -= self._scratch
-        return tau
+            coupling = err.q - views(self.layout, obs, "leader_q")[0]
+        tau = feedback(estimate, coupling, z, self.p[:, None], self.k_z[:, None], False)
+        # the weights step after the torque used Ŵ_k, with φ and z sampled at t_k
+        sz = self._step_size[:, None] * z
+        self._scratch = weight_step(W, self._leak, sz, phi, self._factors, compiled, self._scratch)
+        return RBFState(W, estimate), tau
 
     # ------------------------------------------------------------------ state
 
+    def _init_law_state(self, num_envs: int) -> RBFState:
+        init = self.initial_weights  # (1, m, N, n) or (B, m, N, n)
+        if len(init) not in (1, num_envs):
+            raise ValueError(
+                f"the loaded weights are for {len(init)} envs, not {num_envs}: load them again with num_envs"
+            )
+        W = np.ascontiguousarray(np.broadcast_to(init, (num_envs, *init.shape[1:])).transpose(0, 1, 3, 2))
+        return RBFState(W, np.zeros((num_envs, self.m, self.n)))
+
+    def _reset_law_state(self, law_state: RBFState, mask: NDArray[np.bool_], reuse: bool) -> RBFState:
+        if not reuse:
+            law_state = RBFState(law_state.W.copy(), law_state.estimate.copy())
+        init = self.initial_weights
+        law_state.weights[mask] = init[0] if len(init) == 1 else init[mask]  # writes through
+        law_state.estimate[mask] = 0.0
+        return law_state
+
     @property
     def weights(self) -> FloatArray:
-        """Ŵ, shape (B, m, N, n), N·m per unit feature: a writable view of the state."""
-        return self._w.transpose(0, 1, 3, 2)
+        """Ŵ of the wrapper's state, (B, m, N, n), N·m per unit feature: a writable view."""
+        return self._law_state().weights
 
-    def _reset_state(self, mask: NDArray[np.bool_], resize: bool) -> None:
-        init = self.initial_weights  # (1, m, N, n) or (B, m, N, n)
-        if resize:
-            if len(init) not in (1, self.num_envs):
-                raise ValueError(
-                    f"the loaded weights are for {len(init)} envs, not {self.num_envs}: "
-                    "load them again with num_envs"
-                )
-            self._w = np.ascontiguousarray(
-                np.broadcast_to(init, (self.num_envs, *init.shape[1:])).transpose(0, 1, 3, 2)
-            )
-            self.estimate = np.zeros((self.num_envs, self.m, self.n))
-        else:
-            self.weights[mask] = init[0] if len(init) == 1 else init[mask]  # writes through
-            self.estimate[mask] = 0.0
+    @property
+    def estimate(self) -> FloatArray:
+        """Ŵᵀφ of the wrapper's last step, (B, m, n), N·m (zero before the first)."""
+        return self._law_state().estimate
 
-    def signals(self) -> dict[str, FloatArray]:
+    def _law_state(self) -> RBFState:
+        if self.state is None:  # no envs yet: empty arrays, as a state of B = 0
+            N = self.network.num_features
+            return RBFState(np.zeros((0, self.m, self.n, N)), np.zeros((0, self.m, self.n)))
+        return self.state.law
+
+    def signals_of(self, state: Any) -> dict[str, FloatArray]:
         """Recorded by the runner before each step.
 
         "weight_norm": the Frobenius norm ‖Ŵ_i‖ of the weights the next step uses,
         (B, m), N·m; "estimate": the network's torque Ŵᵀφ(x_i) of the last step,
         (B, m, n), N·m (zero before the first step).
         """
+        law = self._law_state() if state is None else state.law
         return {
-            "weight_norm": np.sqrt(np.einsum("bmnk,bmnk->bm", self._w, self._w)),
-            "estimate": self.estimate.copy(),
+            "weight_norm": np.sqrt(np.einsum("bmnk,bmnk->bm", law.W, law.W)),
+            "estimate": law.estimate.copy(),
         }
 
     def lyapunov_gains(self) -> tuple[FloatArray, FloatArray]:
@@ -543,8 +593,18 @@ class RBFAdaptiveController(Controller):
         self.reset(num_envs=B)
 
 
-def _pick(preset: tuple[float, ...], override: ArrayLike | None, m: int) -> ArrayLike:
-    """The override if given, else the preset's values (its middle follower's for m ≠ 3)."""
-    if override is not None:
-        return override
-    return preset if len(preset) == m else preset[len(preset) // 2]
+def _network(network: RBFNetwork | str, n: int) -> RBFNetwork:
+    """``network``, or the :data:`NETWORKS` preset of that name built for n joints,
+    checked against n."""
+    if isinstance(network, str):
+        if network not in NETWORKS:
+            raise ValueError(f"unknown RBF network {network!r}; networks are {sorted(NETWORKS)}")
+        network = NETWORKS[network](n)
+    if not isinstance(network, RBFNetwork):
+        raise TypeError(f"network must be an RBFNetwork, got {type(network).__name__}")
+    if network.input_dim != n * len(network.inputs):
+        raise ValueError(
+            f"the network has {network.input_dim} input dimensions but its inputs "
+            f"{network.inputs} give {n * len(network.inputs)} for n = {n} joints"
+        )
+    return network

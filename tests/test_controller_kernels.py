@@ -1,7 +1,8 @@
 """The controllers' fast paths compute what the plain formulas compute.
 
 The laws are written once elementwise and run either as a compiled per-arm loop
-(numba) or on whole field-major arrays (numpy); the two must agree bit for bit, and
+(numba) or on whole field-major arrays (numpy), the two backends of
+:class:`agents.kernels.ArmLaw`; the two must agree bit for bit, and
 the two-link backstepping law written out must agree with its matrix form
 M α̇ + C α + g (which any other LagrangianModel runs) to rounding.
 """
@@ -15,7 +16,7 @@ import pytest
 
 import sync_env
 from agents import BacksteppingController, PDController, RBFAdaptiveController, kernels
-from agents.errors import _local_errors
+from agents.errors import LocalErrorsLaw
 from agents.rbf import working_network
 from sync_env import graph
 from sync_env.fronts.vector_env import SyncVectorEnv
@@ -129,7 +130,7 @@ def test_local_errors_match_the_slot_sum(graph_name, compiled):
     q, qd = get(obs, "own_q"), get(obs, "own_qd")
     xi = np.sum(w * (q[:, :, None] - get(obs, "nbr_q")), axis=2) + b * (q - get(obs, "leader_q"))
     xi_dot = np.sum(w * (qd[:, :, None] - get(obs, "nbr_qd")), axis=2) + b * (qd - get(obs, "leader_qd"))
-    err = _local_errors(layout, obs, compiled)
+    err = LocalErrorsLaw(layout, compiled)(obs)
     np.testing.assert_array_equal(err.xi, xi)
     np.testing.assert_array_equal(err.xi_dot, xi_dot)
 
@@ -141,7 +142,7 @@ def test_local_errors_without_neighbour_slots(compiled):
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(4, 3, layout.dim))
     get = layout.get
-    err = _local_errors(layout, obs, compiled)
+    err = LocalErrorsLaw(layout, compiled)(obs)
     b = get(obs, "leader_gain")
     np.testing.assert_array_equal(err.xi, b * (get(obs, "own_q") - get(obs, "leader_q")))
     np.testing.assert_array_equal(err.xi_dot, b * (get(obs, "own_qd") - get(obs, "leader_qd")))

@@ -1,0 +1,131 @@
+"""The one registry of scripted laws: names, what each fixes, and its presets.
+
+Every command reads the laws from here: ``sync-env simulate --controller``, training
+and evaluation under a residual (:mod:`agents.residual`), the benchmark suite's
+``class = "<name>"``. A :class:`Law` names its controller class, the options the name
+fixes (a variant, a preset) and the keyword that picks a gain preset with that
+keyword's table, so a scenario preset's name can select the law's gains for it.
+
+>>> from agents.registry import LAWS
+>>> LAWS["pd"].scenario_options("rl")
+{'preset': 'rl'}
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+from agents import backstepping, pd, rbf
+from agents.base import Controller, SpecsLike
+
+
+@dataclass(frozen=True)
+class Law:
+    """A scripted law under a name.
+
+    Attributes:
+        cls: the controller class, built as ``cls(specs, **options, **kwargs)``.
+        description: one line for listings.
+        options: keyword arguments the name fixes (e.g. ``variant="paper"``).
+        preset_keyword: the keyword that selects a gain preset, or None when the name
+            fixes its own preset.
+        presets: that keyword's choices, name -> preset (the law module's table).
+        keep_default_for: scenario preset names that do not select the gain preset of
+            the same name (they keep the law's default).
+    """
+
+    cls: type[Controller]
+    description: str
+    options: Mapping[str, Any] = field(default_factory=dict)
+    preset_keyword: str | None = None
+    presets: Mapping[str, Any] = field(default_factory=dict)
+    keep_default_for: frozenset[str] = frozenset()
+
+    @property
+    def target(self) -> str:
+        """The class as "module:Class" (for configuration files)."""
+        return f"{self.cls.__module__}:{self.cls.__qualname__}"
+
+    def build(self, specs: SpecsLike, **kwargs: Any) -> Controller:
+        """The controller for these agents (``kwargs`` on top of the fixed options)."""
+        return self.cls(specs, **self.options, **kwargs)
+
+    def scenario_options(self, scenario: str | None) -> dict[str, Any]:
+        """The keyword arguments that select this law's gain preset for scenario preset
+        ``scenario`` (empty when it has none of that name)."""
+        if self.preset_keyword is None or scenario not in self.presets or scenario in self.keep_default_for:
+            return {}
+        return {self.preset_keyword: scenario}
+
+
+_BACKSTEPPING_GAINS = {"preset_keyword": "gains", "presets": backstepping.GAIN_PRESETS}
+
+LAWS: Mapping[str, Law] = MappingProxyType(
+    {
+        "backstepping": Law(
+            backstepping.BacksteppingController,
+            "neighbour-only backstepping law (DESIGN.md §3), Table 1 gains",
+            **_BACKSTEPPING_GAINS,
+        ),
+        "backstepping-paper": Law(
+            backstepping.BacksteppingController,
+            "the paper's eq. 9 (g sign corrected); needs broadcast={'position': 'all'}",
+            options={"variant": "paper"},
+            **_BACKSTEPPING_GAINS,
+        ),
+        "rbf": Law(
+            rbf.RBFAdaptiveController,
+            "RBF adaptive law, working network (learns H online)",
+            preset_keyword="preset",
+            presets=rbf.PRESETS,
+            # RBF's "paper" preset is the paper's switched-off network (it needs q0
+            # everywhere), a reproduction case rather than gains for the paper scenario
+            keep_default_for=frozenset({"paper"}),
+        ),
+        "rbf-paper": Law(
+            rbf.RBFAdaptiveController,
+            "the paper's Case 2: Table 2, two Gaussians at 100 (network off); needs q0 everywhere",
+            options={"preset": "paper", "variant": "paper"},
+        ),
+        "pd": Law(
+            pd.PDController,
+            "model-free distributed PD on the consensus errors",
+            preset_keyword="preset",
+            presets=pd.PRESETS,
+        ),
+    }
+)
+
+# Every table of named presets a command may list, by law module.
+PRESET_TABLES: Mapping[str, Mapping[str, Any]] = MappingProxyType(
+    {
+        "backstepping.gains": backstepping.GAIN_PRESETS,
+        "rbf.preset": rbf.PRESETS,
+        "rbf.network": rbf.NETWORKS,
+        "pd.preset": pd.PRESETS,
+    }
+)
+
+
+def law(name: str) -> Law:
+    """The law registered as ``name``."""
+    if name not in LAWS:
+        raise ValueError(f"unknown controller {name!r}; choose one of {sorted(LAWS)}")
+    return LAWS[name]
+
+
+def make_controller(name: str, specs: SpecsLike, **kwargs: Any) -> Controller:
+    """Build controller ``name`` (a key of :data:`LAWS`) from agent specs."""
+    return law(name).build(specs, **kwargs)
+
+
+def class_paths() -> dict[str, str]:
+    """name -> "module:Class" of the laws whose name fixes no option (the benchmark
+    suite's ``class`` aliases)."""
+    return {name: entry.target for name, entry in LAWS.items() if not entry.options}
+
+
+__all__ = ["LAWS", "PRESET_TABLES", "Law", "class_paths", "law", "make_controller"]
