@@ -7,11 +7,12 @@ a core for a number of steps goes through it, whatever it checks on the way.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from sync_env import SyncParallelEnv
+from sync_env import Scenario, SyncCore, SyncParallelEnv
 
 Action = None | np.ndarray | dict | Callable[[Any], Any]
 
@@ -65,3 +66,49 @@ def run_steps(env: Any, steps: int, action: Action = None, obs: Any = None) -> A
     for result in rollout(env, steps, action, obs):
         last = result
     return last
+
+
+@dataclass
+class Episode:
+    """One episode of a team policy on B envs: sample times t (K+1,) s, joint angles
+    q (K+1, B, m, n) rad (NaN once an env diverged), leader q0 (K+1, n) rad, each
+    follower's return (B, m) and whether each env diverged (B,)."""
+
+    t: np.ndarray
+    q: np.ndarray
+    q0: np.ndarray
+    returns: np.ndarray
+    diverged: np.ndarray
+
+    def rms_tracking(self, start: float, end: float) -> np.ndarray:
+        """RMS of q_i − q0 over the samples in [start, end] s and the joints, (B, m), rad."""
+        inside = (self.t >= start - 1e-12) & (self.t <= end + 1e-12)
+        d = (self.q - self.q0[:, None, None, :])[inside]
+        return np.sqrt(np.mean(d * d, axis=(0, -1)))
+
+
+def run_episode(
+    policy: Callable[[np.ndarray], Any], scenario: Scenario, num_envs: int = 1, seed: int = 0
+) -> Episode:
+    """:func:`rollout` of a team policy (float64 obs (B, m, dim) -> torques (B, m, n))
+    over one episode on a core, as the experiment runner does it: a diverged env gets
+    zero torque afterwards and earns no more reward."""
+    core = SyncCore(scenario, num_envs=num_envs, obs_dtype=np.float64)
+    obs = core.reset(seed=seed)
+    if hasattr(policy, "reset"):
+        policy.reset(num_envs=num_envs)
+    alive = np.ones(num_envs, dtype=bool)
+    returns = np.zeros((num_envs, scenario.num_followers))
+    qs = [core.q.copy()]
+
+    def act(o: np.ndarray) -> np.ndarray:
+        return np.where(alive[:, None, None], np.asarray(policy(o), dtype=np.float64), 0.0)
+
+    for res in rollout(core, scenario.max_steps, act, obs):
+        returns[alive] += res.reward[alive]
+        alive &= ~res.terminated
+        q = core.q.copy()
+        q[~alive] = np.nan
+        qs.append(q)
+    t = np.arange(scenario.max_steps + 1) * scenario.dt
+    return Episode(t, np.array(qs), scenario.leader.evaluate(t)[0], returns, ~alive)

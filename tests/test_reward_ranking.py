@@ -13,13 +13,12 @@ import itertools
 
 import numpy as np
 import pytest
-from helpers import rollout
+from helpers import rollout, run_episode
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.residual import make_law
 from agents.scaled import ScaledPolicy
-from baselines.runner import run
 from sync_env import describe_agents, make_scenario
 from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.reward import Reward
@@ -29,7 +28,7 @@ SEEDS = (0, 1, 2, 3, 4)
 
 def returns(policy, scenario) -> np.ndarray:  # type: ignore[no-untyped-def]
     """Per seed, the episode return per follower (mean over followers)."""
-    return np.array([run(policy, scenario, seed=s).returns.mean() for s in SEEDS])
+    return np.array([run_episode(policy, scenario, seed=s).returns.mean() for s in SEEDS])
 
 
 @pytest.fixture(scope="module")
@@ -112,8 +111,8 @@ def test_diverging_never_beats_continuing(switch_at: int) -> None:
     the worst sensible continuation, zero torque, from the same state."""
     sc = make_scenario("rl", torque_limit=None, reward={"effort_scale": 50.0})
     law = make_law("backstepping", describe_agents(sc), scenario="rl")
-    diverged = run(SwitchAt(law, switch_at, 1e6), sc, seed=0)
-    continued = run(SwitchAt(law, switch_at, 0.0), sc, seed=0)
+    diverged = run_episode(SwitchAt(law, switch_at, 1e6), sc, seed=0)
+    continued = run_episode(SwitchAt(law, switch_at, 0.0), sc, seed=0)
     assert diverged.diverged[0] and not continued.diverged[0]
     assert diverged.returns.mean() < continued.returns.mean() - 1.0
 

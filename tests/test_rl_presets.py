@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import run_episode
 
 import sync_env
 from agents import make_controller
 from agents.residual import make_law
-from baselines import metrics
-from baselines.runner import run
 
 # law -> (bound on every follower's RMS tracking error over 5–10 s, rad; the paper-case
 # preset it must beat by 25%). Seeds 11 (3 starts) give at most 6.4e-5, 0.038, 0.47 rad.
@@ -46,12 +45,12 @@ def test_the_scenario_name_selects_each_laws_gain_preset(rl_specs):
 def test_rl_preset_converges_on_the_rl_scenario(name, rl_specs):
     sc, specs = rl_specs
     bound, paper_preset = RL_BOUNDS[name]
-    r = run(make_law(name, specs, "rl"), sc, num_envs=3, seed=11)
+    r = run_episode(make_law(name, specs, "rl"), sc, num_envs=3, seed=11)
     assert not r.diverged.any()
-    rms = metrics.rms_tracking(r, (5.0, 10.0))
+    rms = r.rms_tracking(5.0, 10.0)
     assert np.all(rms < bound), rms
     if name == "backstepping":
         return  # its paper gains are tested to chatter in test_controllers
     paper_case = make_controller(name, specs, preset=paper_preset)
-    before = metrics.rms_tracking(run(paper_case, sc, num_envs=3, seed=11), (5.0, 10.0))
+    before = run_episode(paper_case, sc, num_envs=3, seed=11).rms_tracking(5.0, 10.0)
     assert np.all(rms < 0.75 * before), (rms, before)
