@@ -311,9 +311,6 @@ def test_the_parallel_env_docstring_table_is_the_base_layout() -> None:
     assert "sync_env.observation" in section  # where the full table is
 
 
-@pytest.mark.xfail(
-    strict=True, reason="drift: the ParallelEnv docstring omits the packet-loss flags leader_stale, nbr_stale"
-)
 def test_the_parallel_env_docstring_mentions_every_optional_field_group() -> None:
     section = (sync_env.SyncParallelEnv.__doc__ or "").split("## Observation space")[1]
     assert "leader_stale" in section and "nbr_stale" in section

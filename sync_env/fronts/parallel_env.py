@@ -73,6 +73,9 @@ class SyncParallelEnv(ParallelEnv):
     leave it); l̄0, l̄1, l̄2 are the leader's extremes over the episode (+1%);
     w̄ = max(a_ij, b_i). Missing data (padding, a leader signal not received) is 0.
 
+    With packet loss on (``loss=PacketLoss(...)``) two flags follow: ``leader_stale``
+    (1,) and ``nbr_stale`` (K,), 1 where the field holds a held, stale packet.
+
     With ``learning_features=True`` (the ``rl`` preset) eleven fixed-scale fields of n
     entries follow, computed from the fields above (sin/cos q_i, q̇_i/10, the consensus
     error ξ_i and its rate, linear and log-scaled, e_i = q_i − q0 where q0 is received,
