@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from baselines import benchmark
-from baselines.benchmark import ResultStore, SuiteError, build_scenario, load_suite, parse_suite
+from baselines.benchmark import ResultStore, SuiteError, load_suite, parse_suite, report, runner
+from baselines.benchmark import cli as benchmark_cli
 from baselines.cli import main as cli_main
 from sync_env.leader import SinusoidLeader
 from sync_env.perturbations import ImpulseDisturbance, StepDisturbance
@@ -71,7 +72,7 @@ def test_suite_expands_sweeps_and_shares_identical_runs(tmp_path: Path) -> None:
     assert keys[("ideal", "bs", 0)] == keys[("delay = 0", "bs", 0)]
     assert keys[("ideal", "bs", 0)] != keys[("delay = 3", "bs", 0)]
     assert keys[("ideal", "bs", 0)] != keys[("ideal", "bs", 1)] != keys[("ideal", "pd", 1)]
-    assert build_scenario(suite, suite.conditions[2]).delay.steps == 3
+    assert suite.scenario_for(suite.conditions[2]).delay.steps == 3
 
 
 def test_scenario_tables_build_graphs_leaders_disturbances_topology_and_robots(tmp_path: Path) -> None:
@@ -85,7 +86,7 @@ def test_scenario_tables_build_graphs_leaders_disturbances_topology_and_robots(t
     )
     text = TINY + f'\n[[conditions]]\nname = "everything"\noverrides = {overrides}\n'
     suite = load_suite(write(tmp_path, text))
-    sc = build_scenario(suite, next(c for c in suite.conditions if c.name == "everything"))
+    sc = suite.scenario_for(next(c for c in suite.conditions if c.name == "everything"))
     assert sc.num_followers == 6 and sc.horizon == 0.05
     assert isinstance(sc.leader, SinusoidLeader) and sc.leader.amplitude == (0.2, 0.1)
     assert isinstance(sc.disturbances[0], StepDisturbance) and isinstance(
@@ -102,7 +103,7 @@ def test_a_sweep_can_vary_a_leader_field_given_as_one_number(tmp_path: Path) -> 
         'base = { leader = { kind = "sinusoid", amplitude = [0.5, 0.2] } }\n'
     )
     suite = load_suite(write(tmp_path, text))
-    leaders = [build_scenario(suite, c).leader for c in suite.conditions if c.sweep == "leader frequency"]
+    leaders = [suite.scenario_for(c).leader for c in suite.conditions if c.sweep == "leader frequency"]
     assert [lead.frequency for lead in leaders] == [(0.5, 0.5), (2.0, 2.0)]
 
 
@@ -217,12 +218,12 @@ def test_an_interrupted_benchmark_keeps_finished_runs_and_resumes(tmp_path: Path
         calls.append(spec.key)
         return real(spec)
 
-    monkeypatch.setattr(benchmark, "execute", flaky)
+    monkeypatch.setattr(runner, "execute", flaky)
     assert run_cli("--suite", str(suite_file), "--out", str(out)) == 130
     assert sorted(p.stem for p in (out / "runs").glob("*.json")) == sorted(calls)
-    monkeypatch.setattr(benchmark, "execute", real)
+    monkeypatch.setattr(runner, "execute", real)
     done: list[str] = []
-    monkeypatch.setattr(benchmark, "execute", lambda spec: done.append(spec.key) or real(spec))
+    monkeypatch.setattr(runner, "execute", lambda spec: done.append(spec.key) or real(spec))
     assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
     assert len(done) == 5 and not set(done) & set(calls)
 
@@ -235,7 +236,7 @@ def test_ctrl_c_while_writing_the_report_exits_130_and_keeps_the_runs(
     def interrupted(*args, **kwargs):  # type: ignore[no-untyped-def]
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(benchmark, "aggregate", interrupted)
+    monkeypatch.setattr(benchmark_cli, "aggregate", interrupted)
     assert run_cli("--suite", str(suite_file), "--out", str(out)) == 130
     assert "interrupted while writing the report" in capsys.readouterr().err
     assert len(list((out / "runs").glob("*.json"))) == 8
@@ -288,7 +289,7 @@ def test_records_hold_metrics_graph_facts_and_captured_warnings(tmp_path: Path) 
     record = benchmark.execute(spec)
     store.save(record)
     assert record["scenario"]["m"] == 40 and record["scenario"]["max_degree"] == 39
-    lam = float(np.linalg.eigvalsh(build_scenario(suite, spec.condition).graph.h_matrix)[0])
+    lam = float(np.linalg.eigvalsh(suite.scenario_for(spec.condition).graph.h_matrix)[0])
     assert record["scenario"]["lambda_min_H"] == pytest.approx(lam)
     assert record["slow_time_constant"] == pytest.approx(1 / (40.0 * lam))
     assert record["sampling_ratio"] > 1  # the hub's degree is too high for 1 kHz
@@ -302,16 +303,16 @@ def test_loss_point_reads_the_sweep_in_order() -> None:
     def pt(x: float, synced: int) -> dict:
         return {"x": x, "synchronised": synced, "runs": 3, "condition": f"d = {x}"}
 
-    assert benchmark._loss_point([pt(1, 3), pt(2, 2), pt(5, 1), pt(10, 0)]) == "lost at 5 (kept at 2)"
-    assert benchmark._loss_point([pt(1, 3), pt(2, 3)]) == "kept up to 2"
-    assert benchmark._loss_point([pt(1, 0)]) == "lost at 1 (already at the first value)"
+    assert report._loss_point([pt(1, 3), pt(2, 2), pt(5, 1), pt(10, 0)]) == "lost at 5 (kept at 2)"
+    assert report._loss_point([pt(1, 3), pt(2, 3)]) == "kept up to 2"
+    assert report._loss_point([pt(1, 0)]) == "lost at 1 (already at the first value)"
 
 
 def test_stats_and_formatting() -> None:
-    assert benchmark._stats([1.0, 3.0, "nan"]) == (2.0, 1.0, 2)
-    assert benchmark._fmt(2.0, 1.0, 2, 3) == "2 ± 1 (2/3)"
-    assert benchmark._fmt(*benchmark._stats(["inf", "inf"]), 2) == "never"
-    assert benchmark._fmt(*benchmark._stats(["nan"]), 1) == "—"
+    assert report._stats([1.0, 3.0, "nan"]) == (2.0, 1.0, 2)
+    assert report._fmt(2.0, 1.0, 2, 3) == "2 ± 1 (2/3)"
+    assert report._fmt(*report._stats(["inf", "inf"]), 2) == "never"
+    assert report._fmt(*report._stats(["nan"]), 1) == "—"
 
 
 # ----------------------------------------------------------------------------- default suite
@@ -322,7 +323,7 @@ def test_default_suite_is_packaged_and_valid() -> None:
     names = {c.name for c in suite.conditions}
     assert {"ideal", "delay = 10", "mass mismatch = 30", "ring = 1000", "line = 1000", "star = 100"} <= names
     assert {"backstepping", "rbf", "pd"} == set(suite.controllers)
-    sizes = {build_scenario(suite, c).num_followers for c in suite.conditions if c.group == "graph size"}
+    sizes = {suite.scenario_for(c).num_followers for c in suite.conditions if c.group == "graph size"}
     assert sizes == {3, 10, 100, 1000}
 
 
@@ -341,7 +342,7 @@ def test_quick_default_suite_end_to_end_through_the_cli(tmp_path: Path) -> None:
     assert "λmin(H)" in summary
     plots = sorted(p.name for p in (out / "plots").glob("*.png"))
     assert plots == sorted(
-        f"{benchmark._slug(s.group)}.png" for s in {s.group: s for s in suite.sweeps}.values()
+        f"{report._slug(s.group)}.png" for s in {s.group: s for s in suite.sweeps}.values()
     )
     assert all((out / "plots" / p).stat().st_size > 1000 for p in plots)
 
@@ -353,3 +354,21 @@ def test_parallel_workers_write_the_same_records_as_one_process(tmp_path: Path) 
     one = {p.name: json.loads(p.read_text())["metrics"] for p in (tmp_path / "one" / "runs").glob("*.json")}
     two = {p.name: json.loads(p.read_text())["metrics"] for p in (tmp_path / "two" / "runs").glob("*.json")}
     assert one == two and len(one) == 8
+
+
+def test_one_scenario_builder_serves_every_command() -> None:
+    """baselines.scenarios.build_scenario: the suite's tables, a mass mismatch (evaluate,
+    train) and plain field values (simulate, reproduce) give the same Scenario as
+    make_scenario with the built objects (compared field by field, arrays by bytes)."""
+    from baselines.benchmark import scenario_digest as same
+    from baselines.scenarios import build_scenario
+    from sync_env import graph as graphs
+    from sync_env.scenario import make_scenario
+
+    assert same(build_scenario("rl")) == same(make_scenario("rl"))
+    assert same(build_scenario("rl", mass_mismatch=0.3)) == same(make_scenario("rl", mismatch={"mass": 0.3}))
+    tables = {"torque_limit": 100.0, "graph": {"kind": "ring", "m": 3}}
+    built = make_scenario("paper", torque_limit=100.0, graph=graphs.ring(3), horizon=2.0)
+    assert same(build_scenario("paper", tables, horizon=2.0)) == same(built)
+    with pytest.raises(TypeError, match="multiple values"):  # a field given twice is an error
+        build_scenario("paper", {"horizon": 1.0}, horizon=2.0)

@@ -1,0 +1,133 @@
+"""Running the suite: one record per (condition, controller, seed), in one process or
+several, each saved as it finishes."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from typing import Any
+
+import numpy as np
+
+from agents import sampling_ratio
+from baselines.benchmark.store import ResultStore
+from baselines.benchmark.suite import RunSpec, Suite, resolve_class
+from baselines.metrics import max_after, network, summarize, tracking_error
+from baselines.output import jsonable
+from baselines.rollout import Rollout
+from baselines.runner import run as run_rollout
+from sync_env.scenario import Scenario
+from sync_env.spec import describe_agents
+from sync_env.topology import all_graphs
+
+
+def graph_facts(scenario: Scenario) -> dict[str, Any]:
+    """λmin(H) (the smallest over a switching schedule), size and degree of the graph."""
+    lam = min(float(np.linalg.eigvalsh(g.h_matrix)[0]) for g in all_graphs(scenario))
+    g = scenario.graph
+    return {
+        "m": g.num_followers,
+        "max_degree": max(x.max_degree for x in all_graphs(scenario)),
+        "pinned": len(g.pinned),
+        "lambda_min_H": lam,
+    }
+
+
+def execute(spec: RunSpec) -> dict[str, Any]:
+    """Run one (condition, controller, seed) and return its record (JSON-ready)."""
+    suite, cond = spec.suite, spec.condition
+    start = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")  # recorded into the result, never raised
+        scenario = suite.scenario_for(cond)
+        cls = resolve_class(f"[controllers.{spec.controller.name}]", spec.controller.target)
+        controller = cls(describe_agents(scenario), **spec.controller.options)
+        rollout = run_rollout(controller, scenario, num_envs=1, seed=spec.seed, stride=suite.stride)
+        metrics = {
+            k: float(v[0]) for k, v in summarize(rollout, suite.times, suite.window, suite.tol).items()
+        }
+    facts = graph_facts(scenario)
+    k = getattr(controller, "k", None)
+    slow = 1.0 / (float(np.min(k)) * facts["lambda_min_H"]) if k is not None else None
+    ratio = _sampling_ratio(controller)
+    worst = metrics.get(f"tracking_max_after_{suite.sync_after:g}s")
+    if worst is None:
+        worst = _worst_after(rollout, suite.sync_after)
+    diverged_at = float(rollout.diverged_at[0])
+    synchronised = bool(np.isnan(diverged_at) and worst is not None and worst <= suite.sync_tol)
+    return jsonable(
+        {
+            "key": spec.key,
+            "content": spec.content(),
+            "condition": cond.name,
+            "controller": spec.controller.name,
+            "seed": spec.seed,
+            "controller_config": rollout.config,
+            "scenario": {**facts, "dt": scenario.dt, "horizon": scenario.horizon},
+            "metrics": metrics,
+            "worst_tracking_after_sync_s": worst,
+            "synchronised": synchronised,
+            "diverged_at": diverged_at,
+            "slow_time_constant": slow,
+            "sampling_ratio": ratio,
+            "warnings": sorted({_short(str(w.message)) for w in caught}),
+            "wall_time_s": time.perf_counter() - start,
+        }
+    )
+
+
+def _worst_after(rollout: Rollout, t: float) -> float:
+    return float(max_after(rollout.t, network(tracking_error(rollout)), t)[0])
+
+
+def _sampling_ratio(controller: Any) -> float | None:
+    """max_i dt·(k_z,i/λmin(M_i) + k_i·d_i) for laws with k and k_z (agents.backstepping)."""
+    if not (hasattr(controller, "k") and hasattr(controller, "k_z")):
+        return None
+    return float(np.max(sampling_ratio(controller.specs, controller.k, controller.k_z)))
+
+
+def _short(message: str, limit: int = 240) -> str:
+    return message if len(message) <= limit else message[: limit - 1] + "…"
+
+
+def run_suite(
+    suite: Suite, store: ResultStore, jobs: int = 1, progress: bool = True
+) -> tuple[dict[str, dict[str, Any]], int]:
+    """Run every run of ``suite`` not yet in ``store``; return ({key: record}, runs done now).
+
+    Runs that share their content (e.g. "delay = 0" and "ideal") are run once.
+    """
+    unique: dict[str, RunSpec] = {}
+    for spec in suite.runs():
+        unique.setdefault(spec.key, spec)
+    todo = [s for k, s in unique.items() if not store.has(k)]
+    bar = _bar(len(unique), len(unique) - len(todo), progress)
+    try:
+        if jobs <= 1 or len(todo) <= 1:
+            for spec in todo:
+                bar.set_postfix_str(
+                    f"{spec.controller.name} · {spec.condition.name} · seed {spec.seed}", refresh=False
+                )
+                store.save(execute(spec))
+                bar.update(1)
+        else:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+                futures = [pool.submit(execute, spec) for spec in todo]
+                for fut in as_completed(futures):
+                    store.save(fut.result())
+                    bar.update(1)
+    finally:
+        bar.close()
+    return {k: store.load(k) for k in unique}, len(todo)
+
+
+def _bar(total: int, done: int, enabled: bool) -> Any:
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        total=total, initial=done, unit="run", desc="benchmark", disable=not enabled, dynamic_ncols=True
+    )
