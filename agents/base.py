@@ -234,24 +234,32 @@ class Controller:
         """One control step: (next state, torques (B, m, n) in N·m) for observations
         (B, m, obs_dim). ``reuse``: as in :meth:`reset_state`."""
         arr = self._check_obs(obs)
-        if arr.shape[0] != state.num_envs:
+        self._check_batch(state, arr)
+        return self._step(state, arr, reuse)
+
+    @staticmethod
+    def _check_batch(state: State, obs: NDArray[np.floating]) -> None:
+        if obs.shape[0] != state.num_envs:
             raise ValueError(
                 f"the controller holds state for {state.num_envs} envs but got a batch of "
-                f"{arr.shape[0]}: call reset(num_envs={arr.shape[0]}) first"
+                f"{obs.shape[0]}: call reset(num_envs={obs.shape[0]}) first"
             )
-        return self._step(state, arr, reuse)
 
     def _step(self, state: State, obs: NDArray[np.floating], reuse: bool) -> tuple[State, FloatArray]:
         law_state, tau = self._law(state.law, obs, reuse)
         if not self.hold_compensation:
             return State(state.prev_tau, state.has_prev, law_state), tau
-        if state.has_prev.all():  # the usual case: no temporaries beyond the result
+        all_prev = bool(state.has_prev.all())
+        if all_prev:  # the usual case: no temporaries beyond the result
             out = 1.5 * tau
             out -= 0.5 * state.prev_tau
         else:  # envs that have a previous sample extrapolate, fresh ones hold
             has = state.has_prev[:, None, None]
             out = np.where(has, 1.5 * tau - 0.5 * state.prev_tau, tau)
-        return State(tau, np.ones(state.num_envs, dtype=bool), law_state), out
+        # every env now has a sample; a state's arrays are only written under reuse, so
+        # an all-True has_prev can be shared with the next state
+        has_prev = state.has_prev if all_prev else np.ones(state.num_envs, dtype=bool)
+        return State(tau, has_prev, law_state), out
 
     # ------------------------------------------------------------------ stateful wrapper
 
@@ -265,7 +273,8 @@ class Controller:
         arr = self._check_obs(obs)
         if self.state is None:
             self.state = self.init_state(arr.shape[0])
-        self.state, tau = self.step(self.state, arr, reuse=True)
+        self._check_batch(self.state, arr)
+        self.state, tau = self._step(self.state, arr, True)
         return tau
 
     def act(self, observations: Mapping[str, ArrayLike]) -> dict[str, FloatArray]:

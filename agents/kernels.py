@@ -149,6 +149,7 @@ class ArmLaw:
         self.law, self.n_out, self.config = law, n_out, config
         self.jit = Jit((*jit.inline, law), jit.calls, jit.modules)
         self.backend = "numba" if compiled else "numpy"
+        self._loop: Any = None  # the compiled loop, looked up on the first call
         self._fields: FloatArray | None = None  # the numpy path's field-major buffer
 
     def __call__(self, obs: NDArray[np.floating], gains: FloatArray) -> FloatArray:
@@ -156,9 +157,10 @@ class ArmLaw:
         followers' parameters ``gains`` (m, P), float64 and C-contiguous."""
         B, m = obs.shape[:2]
         if self.backend == "numba":
+            if self._loop is None:  # (kernel's cache key hashes the Jit: ~1 µs a call)
+                self._loop = kernel(self.jit, arm_loop, self.law, self.config)
             out = np.empty((B, m, self.n_out))
-            loop = kernel(self.jit, arm_loop, self.law, self.config)
-            loop(np.ascontiguousarray(obs), gains, out)  # one compiled layout
+            self._loop(np.ascontiguousarray(obs), gains, out)  # one compiled layout
             return out
         self._fields = field_major(obs, self._fields)
         blocks = np.empty((self.n_out, m, B))
