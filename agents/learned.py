@@ -22,11 +22,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.base import Controller, SpecsLike
+from agents.base import Controller, SpecsLike, State
+from agents.residual import make_law
 from sync_env.team_actions import TeamActions, reset_policy
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+Members = tuple[Any, ...]  # a MixedTeam's law state: one entry per distinct member
 
 # File names inside a run folder, written by ``sync-env train`` (baselines/train.py).
 MODEL_FILE = "model.zip"
@@ -123,8 +125,6 @@ class LearnedPolicy(Controller):
             ) from None
         residual_scale = float(train["residual_scale"]) if train.get("mode") == "residual" else None
         if residual_scale is not None and law is None:
-            from agents.residual import make_law
-
             law = make_law(train["law"], specs, scenario=train.get("scenario"))
         normalizer = None
         norm_path = folder / NORMALIZE_FILE
@@ -221,7 +221,9 @@ class MixedTeam(Controller):
     Follower i's torque is row i of ``members[i]``'s output. Each distinct member is
     called once per step on the whole observation batch (every policy reads only each
     agent's own observation row, so the rows it does not drive change nothing for the
-    rows it does), and reset with the team.
+    rows it does), and reset with the team. A member that is a :class:`Controller`
+    has its state in the team's (its pure step is used; its own ``state`` is left
+    alone); any other policy keeps its own and is called as it is.
 
     Args:
         specs: one AgentSpec per follower.
@@ -246,28 +248,55 @@ class MixedTeam(Controller):
             else:
                 self.groups.append((policy, [i]))
 
-    # Each member keeps its own state (its stateful wrapper); the team resets them.
+    # The team's law state holds one state per distinct member: a Controller's State,
+    # stepped by its pure step; None for any other policy, which keeps its own state
+    # and is called and reset through its stateful API.
 
-    def _law(self, law_state: None, obs: FloatArray, reuse: bool) -> tuple[None, FloatArray]:
+    def _law(
+        self, law_state: tuple[Any, ...], obs: FloatArray, reuse: bool
+    ) -> tuple[tuple[Any, ...], FloatArray]:
         tau = np.empty((obs.shape[0], self.m, self.n))
-        for policy, rows in self.groups:
-            tau[:, rows] = np.asarray(policy(obs), dtype=np.float64)[:, rows]
-        return None, tau
+        states = []
+        for (policy, rows), state in zip(self.groups, law_state, strict=True):
+            if isinstance(policy, Controller):
+                state, out = policy.step(state, obs, reuse=reuse)
+            else:
+                out = policy(obs)
+            tau[:, rows] = np.asarray(out, dtype=np.float64)[:, rows]
+            states.append(state)
+        return tuple(states), tau
 
-    def _init_law_state(self, num_envs: int) -> None:
+    def _init_law_state(self, num_envs: int) -> Members:
+        states = []
         for policy, _ in self.groups:
-            reset_policy(policy, None, num_envs)
+            if isinstance(policy, Controller):
+                states.append(policy.init_state(num_envs))
+            else:
+                reset_policy(policy, None, num_envs)
+                states.append(None)
+        return tuple(states)
 
-    def _reset_law_state(self, law_state: None, mask: BoolArray, reuse: bool) -> None:
-        for policy, _ in self.groups:
-            reset_policy(policy, mask, len(mask))
+    def _reset_law_state(self, law_state: Members, mask: BoolArray, reuse: bool) -> Members:
+        states = []
+        for (policy, _), state in zip(self.groups, law_state, strict=True):
+            if isinstance(policy, Controller):
+                states.append(policy.reset_state(state, mask, reuse=reuse))
+            else:
+                reset_policy(policy, mask, len(mask))
+                states.append(None)
+        return tuple(states)
 
-    def signals(self) -> dict[str, FloatArray]:
+    def signals_of(self, state: State | None) -> dict[str, FloatArray]:
         """Each member's (B, m) signals on the followers it drives (NaN elsewhere)."""
         out: dict[str, FloatArray] = {}
-        for policy, rows in self.groups:
-            get = getattr(policy, "signals", None)
-            for name, value in (get() if callable(get) else {}).items():
+        members = [None] * len(self.groups) if state is None else state.law
+        for (policy, rows), member in zip(self.groups, members, strict=True):
+            if isinstance(policy, Controller):
+                signals = policy.signals_of(member)
+            else:
+                get = getattr(policy, "signals", None)
+                signals = get() if callable(get) else {}
+            for name, value in signals.items():
                 arr = np.asarray(value, dtype=float)
                 if arr.ndim != 2:
                     continue  # per-env signals of one member do not describe the team

@@ -11,6 +11,7 @@ import agents
 import sync_env
 from agents import registry
 from agents.base import for_followers
+from agents.learned import MixedTeam
 from agents.residual import law_names, make_law, preset_options
 from sync_env.fronts.vector_env import SyncVectorEnv
 
@@ -99,3 +100,24 @@ def test_presets_for_other_team_sizes_use_the_middle_follower():
     rbf = agents.RBFAdaptiveController(specs, preset="rl")
     assert bs.k.tolist() == [40.0] * 5 and bs.p.tolist() == [100.0] * 5
     assert rbf.k_z.tolist() == [6.0] * 5 and rbf.gamma.tolist() == [7.0] * 5
+
+
+def test_a_mixed_team_steps_its_members_states():
+    """The team's state holds each distinct member's; its torques are the members' own."""
+    rbf, obs = batches("rbf")
+    pd = agents.make_controller("pd", rbf.specs)
+    team = MixedTeam(rbf.specs, [rbf, pd, rbf])
+    solo = [agents.make_controller(name, rbf.specs) for name in ("rbf", "pd")]
+    state = team.init_state(obs.shape[1])
+    for batch in obs:
+        kept = copy.deepcopy(state)
+        state, tau = team.step(state, batch)
+        assert same_state(kept.law[0], copy.deepcopy(kept).law[0])
+        expected = [policy(batch) for policy in solo]
+        np.testing.assert_array_equal(tau[:, [0, 2]], expected[0][:, [0, 2]])
+        np.testing.assert_array_equal(tau[:, 1], expected[1][:, 1])
+    assert rbf.state is None  # the member's own wrapper state is left alone
+    np.testing.assert_array_equal(state.law[0].law.W, solo[0].state.law.W)
+    signals = team.signals_of(state)["weight_norm"]
+    assert np.isnan(signals[:, 1]).all()
+    np.testing.assert_array_equal(signals[:, [0, 2]], solo[0].signals()["weight_norm"][:, [0, 2]])
