@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import ast
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import agents
 import sync_env
-from agents import registry
+from agents import kernels, layout, registry
 from agents.base import for_followers
 from agents.learned import MixedTeam
 from agents.residual import law_names, make_law, preset_options
@@ -121,3 +123,14 @@ def test_a_mixed_team_steps_its_members_states():
     signals = team.signals_of(state)["weight_norm"]
     assert np.isnan(signals[:, 1]).all()
     np.testing.assert_array_equal(signals[:, [0, 2]], solo[0].signals()["weight_norm"][:, [0, 2]])
+
+
+def test_the_compile_machinery_imports_no_law():
+    """agents.kernels and agents.layout sit under the laws: they import none of them
+    (each law hands kernels its Jit), so agents has no import circle."""
+    laws = {"agents.backstepping", "agents.errors", "agents.pd", "agents.rbf", "agents.registry"}
+    for module in (kernels, layout):
+        tree = ast.parse(Path(module.__file__).read_text())
+        imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        imported |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        assert not imported & laws, module.__name__
