@@ -23,9 +23,10 @@ compensation's memory and the law's own, e.g. the adaptive law's weights):
   arguments (the given state is left as it was);
 - ``state = policy.reset_state(state, mask)``: the envs in ``mask`` back to their start.
 
-The calls above are a thin stateful wrapper over these: the controller keeps one
-:class:`State` in ``policy.state`` and advances it on every call, so call ``reset``
-when the env resets.
+The first list's calls are a thin stateful wrapper over these: the controller keeps
+one :class:`State` in ``policy.state`` and advances it on every call (writing into its
+arrays, ``reuse=True``, to spare a copy of large state), so call ``reset`` when the
+env resets.
 
 Sample-and-hold compensation (``hold_compensation=True``, the default). The laws are
 continuous-time; the env holds each torque for a whole control period (zero-order

@@ -19,8 +19,10 @@ dt = 1 ms it is smooth at Γ = 500, chatters at 1000 and breaks at 3000 (measure
 see PRESETS).
 
 Ŵ is explicit per-env, per-follower state of shape (B, m, N, n) (N features, n
-joints); ``reset(mask)`` returns the selected envs to Ŵ_init. ``save_weights`` /
-``load_weights`` store and restore it (npz, written atomically).
+joints), the law's part of the controller's state (:class:`RBFState`, see
+:mod:`agents.base`); ``reset(mask)`` / ``reset_state`` return the selected envs to
+Ŵ_init. ``save_weights`` / ``load_weights`` store and restore the wrapper's (npz,
+written atomically).
 """
 
 from __future__ import annotations
