@@ -32,7 +32,6 @@ the timing would be of resets. Done envs reset as they would in training.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import os
@@ -52,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.arguments import CommandParser, positive_int
 from baselines.output import write_json
 from sync_env import graph as graphs
 from sync_env import kernels
@@ -649,10 +649,12 @@ def run(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="sync-env bench", description=__doc__.split("\n\n")[0])
+    parser = CommandParser(prog="sync-env bench", description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small sizes and short repeats (seconds)")
     parser.add_argument("--out", type=Path, default=None, help="JSON file to write (default results/bench/…)")
-    parser.add_argument("--repeats", type=int, default=None, help="timed repeats per figure (median)")
+    parser.add_argument(
+        "--repeats", type=positive_int, default=None, help="timed repeats per figure (median)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
         "--only",

@@ -10,6 +10,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from baselines.arguments import UsageError
+
 # name -> (module exposing main(argv) -> int, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("baselines.simulate", "run one scenario with a controller and print error metrics"),
@@ -24,13 +26,35 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 def _usage() -> str:
     lines = ["usage: sync-env <command> [options]", "", "commands:"]
     lines += [f"  {name:<10} {help_}" for name, (_, help_) in SUBCOMMANDS.items()]
-    lines += ["", "Run 'sync-env <command> --help' for a command's options."]
+    lines += ["", "Run 'sync-env <command> --help' for a command's options; --debug shows tracebacks."]
     return "\n".join(lines)
 
 
+# a missing module -> the extra that installs it
+EXTRAS = {
+    "torch": "rl",
+    "stable_baselines3": "rl",
+    "tensorboard": "rl",
+    "rich": "rl",
+    "matplotlib": "plot",
+    "tqdm": "plot",
+    "numba": "fast",
+    "moviepy": "video",
+    "networkx": "networkx",
+}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run a subcommand. Exit codes: 0 done, 2 bad usage or an error the command reports
+    (one line ``sync-env CMD: message``; ``--debug`` shows the traceback instead), 130
+    interrupted."""
     args = list(sys.argv[1:] if argv is None else argv)
-    if not args or args[0] in ("-h", "--help"):
+    debug = "--debug" in args
+    args = [a for a in args if a != "--debug"]
+    if not args:
+        print(_usage(), file=sys.stderr)
+        return 2
+    if args[0] in ("-h", "--help"):
         print(_usage())
         return 0
     if args[0] == "--version":
@@ -48,6 +72,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:  # a Ctrl-C that no command handles itself: one line, exit 130
         print(f"\nsync-env {name}: interrupted", file=sys.stderr)
         return 130
+    except UsageError as exc:
+        if debug:
+            raise
+        print(f"sync-env {name}: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        if debug:
+            raise
+        top = (exc.name or "").split(".")[0]
+        extra = EXTRAS.get(top)
+        hint = f": pip install 'sync-env[{extra}]'" if extra else ""
+        print(f"sync-env {name}: needs the package {top!r}{hint}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # one line, not a traceback, for any error a command raises
+        if debug:
+            raise
+        print(f"sync-env {name}: {type(exc).__name__}: {exc} (--debug for the traceback)", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

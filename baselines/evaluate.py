@@ -42,6 +42,7 @@ from agents import Controller
 from agents.learned import LearnedPolicy, MixedTeam
 from agents.residual import law_names, make_law
 from baselines import metrics
+from baselines.arguments import CommandParser, nonneg_float, nonneg_int, positive_float
 from baselines.output import require_new_folder, save_figure, write_atomic, write_json
 from baselines.rollout import Rollout
 from baselines.runner import control_steps, run
@@ -260,7 +261,7 @@ def plot(rollouts: dict[str, list[Rollout]], path: Path, tol: float) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog="sync-env evaluate",
         description="Evaluate scripted laws, trained models and mixed teams on the same seeds.",
     )
@@ -279,14 +280,21 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="plant masses = nominal × (1 + this); 0.3: the laws' model is 30%% too light",
     )
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="reset seeds (default 0..4)")
-    p.add_argument("--horizon", type=float, help="seconds to run (default: the scenario's episode)")
-    p.add_argument("--tol", type=float, default=1e-2, help="settling tolerance, rad (default 0.01)")
     p.add_argument(
-        "--window", type=float, nargs=2, metavar=("START", "END"), help="RMS window, s (default: second half)"
+        "--seeds", type=nonneg_int, nargs="+", default=[0, 1, 2, 3, 4], help="reset seeds (default 0..4)"
+    )
+    p.add_argument("--horizon", type=positive_float, help="seconds to run (default: the scenario's episode)")
+    p.add_argument("--tol", type=positive_float, default=1e-2, help="settling tolerance, rad (default 0.01)")
+    p.add_argument(
+        "--window",
+        type=nonneg_float,
+        nargs=2,
+        metavar=("START", "END"),
+        help="RMS window, s (default: second half)",
     )
     p.add_argument("--out", type=Path, required=True, help="results folder to create (must not exist)")
     p.add_argument("--no-plot", action="store_true", help="skip errors.png")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -296,8 +304,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         require_new_folder(args.out, "choose a new --out (results are never overwritten)")
         if not (math.isfinite(args.mass_mismatch) and args.mass_mismatch > -1):
             raise ValueError(f"--mass-mismatch must be a relative error > -1, got {args.mass_mismatch}")
-        if not args.tol > 0:
-            raise ValueError(f"--tol must be > 0 rad, got {args.tol}")
+        if args.window is not None and not args.window[0] < args.window[1]:
+            raise ValueError(
+                f"--window START END needs START < END, got {args.window[0]:g} {args.window[1]:g}"
+            )
         scenario = build_scenario(args.scenario, mass_mismatch=args.mass_mismatch)
         entries = [parse_policy(text, scenario, args.scenario) for text in args.policy]
         specs_by_label: dict[str, list[str]] = {}
@@ -310,7 +320,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sync-env evaluate: {exc}", file=sys.stderr)
         return 2
     window = None if args.window is None else (float(args.window[0]), float(args.window[1]))
-    values, rollouts = evaluate(entries, scenario, args.seeds, args.tol, window, args.horizon)
+    values, rollouts = evaluate(
+        entries, scenario, args.seeds, args.tol, window, args.horizon, progress=not args.no_progress
+    )
     text = table(entries, values, args.tol, len(args.seeds))
     span = "the second half of the run" if window is None else f"{window[0]:g}–{window[1]:g} s"
     caption = (

@@ -33,6 +33,7 @@ import numpy as np
 
 from agents import BacksteppingController, Controller, PDController, RBFAdaptiveController
 from baselines import metrics, plots
+from baselines.arguments import CommandParser, UsageError, positive_float
 from baselines.output import json_text, png_bytes, stamped_sibling, write_folder
 from baselines.rollout import Rollout
 from baselines.runner import control_steps, run
@@ -386,11 +387,11 @@ def choose_output(out: Path, overwrite: bool) -> Path:
         return out
     if overwrite:
         if not out.is_dir():
-            raise SystemExit(f"sync-env reproduce: --out {out} is a file, not a results folder")
+            raise UsageError(f"--out {out} is a file, not a results folder")
         foreign = foreign_entries(out)
         if foreign:
-            raise SystemExit(
-                f"sync-env reproduce: --overwrite only replaces an earlier output of sync-env reproduce, "
+            raise UsageError(
+                f"--overwrite only replaces an earlier output of sync-env reproduce, "
                 f"and {out} holds {', '.join(foreign[:5])}{' ...' if len(foreign) > 5 else ''}; "
                 "nothing was changed: choose another --out"
             )
@@ -402,7 +403,7 @@ def choose_output(out: Path, overwrite: bool) -> Path:
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(
+    ap = CommandParser(
         prog="sync-env reproduce",
         description="Reproduce the paper's Section 4 simulation (Cases 1 and 2) with the corrected laws.",
     )
@@ -410,7 +411,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument(
         "--overwrite", action="store_true", help="replace an earlier output of sync-env reproduce in --out"
     )
-    ap.add_argument("--horizon", type=float, default=None, help="simulated seconds per run (default 20)")
+    ap.add_argument(
+        "--horizon", type=positive_float, default=None, help="simulated seconds per run (default 20)"
+    )
     ap.add_argument(
         "--quick", action="store_true", help="test mode: 2 s runs, no 10 kHz check (about 10 s in all)"
     )
@@ -431,7 +434,7 @@ def select_cases(spec: str | None, quick: bool) -> list[Case]:
     known = {c.key: c for c in CASES}
     unknown = [w for w in wanted if w not in known]
     if unknown or not wanted:
-        raise SystemExit(f"sync-env reproduce: unknown case(s) {unknown}; choose from {sorted(known)}")
+        raise UsageError(f"unknown case(s) {unknown}; choose from {sorted(known)}")
     return [known[w] for w in wanted]
 
 
@@ -439,7 +442,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     horizon = args.horizon if args.horizon is not None else (2.0 if args.quick else 20.0)
     if not (math.isfinite(horizon) and horizon >= 0.01):
-        raise SystemExit(f"sync-env reproduce: --horizon must be at least 0.01 s, got {horizon}")
+        raise UsageError(f"--horizon must be at least 0.01 s, got {horizon}")
     cases = select_cases(args.cases, args.quick)
     out = choose_output(args.out, args.overwrite)
     started = time.perf_counter()

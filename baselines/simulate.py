@@ -25,6 +25,7 @@ import numpy as np
 from agents import CONTROLLERS, make_controller
 from agents.residual import preset_options
 from baselines import metrics
+from baselines.arguments import CommandParser, nonneg_int, positive_float, positive_int
 from baselines.output import json_text
 from baselines.runner import run
 from baselines.scenarios import build_scenario
@@ -44,7 +45,7 @@ def _option(text: str) -> tuple[str, Any]:
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    ap = argparse.ArgumentParser(
+    ap = CommandParser(
         prog="sync-env simulate", description="Run one scenario with a controller and print error metrics."
     )
     ap.add_argument("--scenario", default="paper", choices=sorted(PRESETS), help="scenario preset")
@@ -57,20 +58,26 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         metavar="NAME=VALUE",
         help="controller keyword argument (JSON value or bare word), e.g. gains=rl, k=[10,10,10]",
     )
-    ap.add_argument("--horizon", type=float, default=None, help="seconds to simulate (default: scenario's)")
-    ap.add_argument("--num-envs", type=int, default=1, help="envs run together (seeded random starts differ)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--dt", type=float, default=None, help="override the control period, s")
-    ap.add_argument("--torque-limit", type=float, default=None, help="override the torque limit, N·m")
+    ap.add_argument(
+        "--horizon", type=positive_float, default=None, help="seconds to simulate (default: scenario's)"
+    )
+    ap.add_argument(
+        "--num-envs", type=positive_int, default=1, help="envs run together (seeded random starts differ)"
+    )
+    ap.add_argument("--seed", type=nonneg_int, default=0)
+    ap.add_argument("--dt", type=positive_float, default=None, help="override the control period, s")
+    ap.add_argument(
+        "--torque-limit", type=positive_float, default=None, help="override the torque limit, N·m"
+    )
     ap.add_argument(
         "--broadcast-position",
         choices=("pinned", "all", "none"),
         default=None,
         help="who receives q0 (the paper variants need 'all')",
     )
-    ap.add_argument("--tol", type=float, default=1e-3, help="settling tolerance, rad")
+    ap.add_argument("--tol", type=positive_float, default=1e-3, help="settling tolerance, rad")
     ap.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    ap.add_argument("--progress", action="store_true", help="show a progress bar")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap.parse_args(argv)
 
 
@@ -87,13 +94,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         sc = build_scenario(args.scenario, overrides)
         # the scenario's gain preset, as evaluate and train pick it; --option overrides it
         options = {**preset_options(args.controller, args.scenario), **dict(args.option)}
+    except (TypeError, ValueError) as exc:
+        print(f"sync-env simulate: {exc}", file=sys.stderr)
+        return 2
+    try:
         controller = make_controller(args.controller, describe_agents(sc), **options)
     except (TypeError, ValueError) as exc:
         hint = " (here: --broadcast-position all)" if "'position': 'all'" in str(exc) else ""
-        print(f"sync-env simulate: {exc}{hint}", file=sys.stderr)
+        given = " ".join(f"--option {k}={v}" for k, v in args.option)
+        where = f" (with {given})" if given else ""
+        print(f"sync-env simulate: {args.controller}{where}: {exc}{hint}", file=sys.stderr)
         return 2
     horizon = sc.horizon if args.horizon is None else args.horizon
-    r = run(controller, sc, num_envs=args.num_envs, horizon=horizon, seed=args.seed, progress=args.progress)
+    r = run(
+        controller, sc, num_envs=args.num_envs, horizon=horizon, seed=args.seed, progress=not args.no_progress
+    )
     times = tuple(t for t in (1.0, 2.0, 5.0) if t <= r.t[-1] + 1e-9)
     summary = metrics.summarize(r, times=times, tol=args.tol)
     if args.json:

@@ -47,6 +47,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from agents.learned import read_train_json
 from agents.residual import make_law
+from baselines.arguments import CommandParser, nonneg_int, positive_float, positive_int
 from baselines.output import write_json
 from baselines.rl_config import Algorithm, Critic, Mode, Schedule, TrainConfig
 from baselines.scenarios import build_scenario
@@ -207,8 +208,21 @@ def versions() -> dict[str, str]:
 # ----------------------------------------------------------------------------- callbacks
 
 
+def planned_steps(model: Any, total_timesteps: int) -> int:
+    """The agent-steps ``model.learn`` will really take to reach ``total_timesteps``: SB3
+    stops only at the end of a whole rollout (PPO: n_steps × sub-envs) or env step (SAC)."""
+    chunk = getattr(model, "n_steps", 1) * model.n_envs
+    done = model.num_timesteps
+    return done + -(-(total_timesteps - done) // chunk) * chunk
+
+
 def make_callback(
-    cfg: TrainConfig, run: Path, info: dict[str, Any], clock: Clock, stop: StopRequest | None = None
+    cfg: TrainConfig,
+    run: Path,
+    info: dict[str, Any],
+    clock: Clock,
+    stop: StopRequest | None = None,
+    progress: bool = True,
 ) -> Any:
     from tqdm.auto import tqdm
 
@@ -217,11 +231,12 @@ def make_callback(
 
         def _on_training_start(self) -> None:
             self.bar = tqdm(
-                total=cfg.total_timesteps,
+                total=planned_steps(self.model, cfg.total_timesteps),
                 initial=self.model.num_timesteps,
                 unit="step",
                 mininterval=2.0,
                 desc=run.name,
+                disable=not progress,
             )
             self.last = self.model.num_timesteps
 
@@ -264,12 +279,13 @@ class Clock:
 def build_parser() -> argparse.ArgumentParser:
     """``--out``/``--resume`` and one option per TrainConfig field, its docstring as the
     help. Every default is None, so that the options given can be told apart."""
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog="sync-env train",
         description="Train a shared policy (plain or residual on a scripted law) with stable-baselines3.",
     )
     p.add_argument("--out", type=Path, help="run folder to create (must not exist)")
     p.add_argument("--resume", type=Path, help="continue the run in this folder from its newest checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     defaults = TrainConfig()
 
     def option(flag: str, help: str, **kwargs: Any) -> None:
@@ -296,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     option(
         "--residual-scale",
         "Bound of the residual correction per joint, N·m (used in residual mode only).",
-        type=float,
+        type=positive_float,
     )
     p.add_argument(
         "--critic",
@@ -307,10 +323,10 @@ def build_parser() -> argparse.ArgumentParser:
     option(
         "--learned",
         "0-based indices of the followers the policy drives; () means every follower.",
-        type=int,
+        type=nonneg_int,
         nargs="*",
     )
-    option("--horizon", "Episode length, s; None: the preset's (rl: 10 s).", type=float)
+    option("--horizon", "Episode length, s; None: the preset's (rl: 10 s).", type=positive_float)
     option(
         "--mass-mismatch",
         "Plant masses = nominal × (1 + this); 0.3: the scripted law's model is 30%% too light.",
@@ -319,17 +335,17 @@ def build_parser() -> argparse.ArgumentParser:
     option(
         "--total-timesteps",
         "Training budget in agent-steps (one follower for one 10 ms control period is one step).",
-        type=int,
+        type=positive_int,
     )
     option(
         "--seed",
         "Seed of the policy, of SB3's generators and of the training envs' initial states.",
-        type=int,
+        type=nonneg_int,
     )
     option(
         "--num-envs",
         "Networks simulated in parallel; SB3 sees num_envs × (learned followers) sub-envs.",
-        type=int,
+        type=positive_int,
     )
     option(
         "--learning-rate",
@@ -437,10 +453,18 @@ def _main(argv: Sequence[str] | None) -> int:
     except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
         print(f"sync-env train: {exc}", file=sys.stderr)
         return 2
-    return train(cfg, run, resume=args.resume is not None, argv=list(argv or sys.argv[1:]))
+    return train(
+        cfg,
+        run,
+        resume=args.resume is not None,
+        argv=list(argv or sys.argv[1:]),
+        progress=not args.no_progress,
+    )
 
 
-def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | None = None) -> int:
+def train(
+    cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | None = None, progress: bool = True
+) -> int:
     """Train (or resume) the run in folder ``run``; returns an exit code (130: interrupted)."""
     import torch
 
@@ -480,6 +504,14 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
         write_json(run / "config.json", info)
         model = build_model(cfg, env, run / "tb")
     remaining = cfg.total_timesteps - model.num_timesteps
+    planned = planned_steps(model, cfg.total_timesteps)
+    if remaining > 0 and planned > cfg.total_timesteps:  # say so rather than run past the bar
+        chunk = getattr(model, "n_steps", 1) * model.n_envs
+        print(
+            f"sync-env train: training to {planned} steps (--total-timesteps {cfg.total_timesteps} "
+            f"rounded up to whole rollouts of {chunk} steps)",
+            file=sys.stderr,
+        )
     clock = Clock(before=earlier_s)
     stop = StopRequest()
     # the handlers stay until every file is written: a signal never interrupts a write
@@ -489,7 +521,7 @@ def train(cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | N
             if remaining > 0:
                 model.learn(
                     remaining,
-                    callback=make_callback(cfg, run, info, clock, stop),
+                    callback=make_callback(cfg, run, info, clock, stop, progress=progress),
                     reset_num_timesteps=False,
                     tb_log_name="run",
                 )

@@ -94,7 +94,7 @@ def test_only_runs_the_chosen_sections(tmp_path: Path, capsys: pytest.CaptureFix
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--repeats", "0"], "--repeats must be >= 1"),
+        (["--repeats", "0"], "argument --repeats: must be an integer >= 1"),
         (["--only", "vector,gpu"], "unknown section(s) ['gpu']"),
     ],
 )

@@ -7,6 +7,7 @@ import json
 import pytest
 
 from baselines import cli, reproduce
+from baselines.arguments import UsageError
 
 
 @pytest.mark.slow
@@ -64,7 +65,7 @@ def test_reproduce_never_overwrites_silently(tmp_path, capsys):
     assert reproduce.main([*args, "--overwrite", "--cases", "pd"]) == 0
     assert json.loads((out / "table.json").read_text())["rows"][0]["key"] == "pd"
     assert sorted(p.name for p in tmp_path.iterdir()) == siblings  # no leftover temp folders
-    with pytest.raises(SystemExit, match="unknown case"):
+    with pytest.raises(UsageError, match="unknown case"):
         reproduce.main([*args, "--cases", "case9"])
 
 
@@ -74,7 +75,7 @@ def test_overwrite_replaces_only_an_earlier_reproduce_output(tmp_path):
     thesis = tmp_path / "thesis"
     thesis.mkdir()
     (thesis / "chapter1.tex").write_text("years of work")
-    with pytest.raises(SystemExit, match=r"only replaces an earlier output.*chapter1.tex"):
+    with pytest.raises(UsageError, match=r"only replaces an earlier output.*chapter1.tex"):
         reproduce.main([*args, "--out", str(thesis)])
     assert (thesis / "chapter1.tex").read_text() == "years of work"
     assert sorted(p.name for p in thesis.iterdir()) == ["chapter1.tex"]
@@ -82,7 +83,7 @@ def test_overwrite_replaces_only_an_earlier_reproduce_output(tmp_path):
     out = tmp_path / "rep"
     assert reproduce.main([*args, "--out", str(out)]) == 0
     (out / "notes.txt").write_text("mine")
-    with pytest.raises(SystemExit, match=r"notes.txt"):
+    with pytest.raises(UsageError, match=r"notes.txt"):
         reproduce.main([*args, "--out", str(out)])
     assert (out / "notes.txt").read_text() == "mine"
 

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from baselines.arguments import CommandParser, positive_int
 from baselines.benchmark.report import aggregate, plot_sweeps, rows, summary_markdown, write_tables
 from baselines.benchmark.runner import run_suite
 from baselines.benchmark.store import ResultStore
@@ -40,7 +41,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="sync-env benchmark",
         description="Benchmark controllers across imperfect conditions (see baselines/benchmark/).",
     )
@@ -50,7 +51,7 @@ def _main(argv: Sequence[str] | None) -> int:
     parser.add_argument("--out", type=Path, help="output folder (default results/benchmark/<suite>[-quick])")
     parser.add_argument("--quick", action="store_true", help="the suite's seconds-long [quick] version")
     parser.add_argument("--fresh", action="store_true", help="move another suite's results in --out aside")
-    parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--jobs", type=positive_int, default=1, help="worker processes (default 1)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-plots", action="store_true", help="skip the degradation-curve plots")
     parser.add_argument("--list", action="store_true", help="list the suite's conditions and exit")
