@@ -192,3 +192,55 @@ def test_torchrl_pettingzoo_wrapper_on_the_raw_env() -> None:
     assert done.nonzero().flatten().tolist() == [99, 199]
     state_dim = sync_env.parallel_env("rl").state_space.shape[0]
     assert rollout["state"].shape == (250, state_dim)
+
+
+# ----------------------------------------------------------------------------- BenchMARL
+
+# third-party only: torchrl's own classes subclass a base it deprecates; its PettingZoo wrapper
+# names the one PettingZoo it was tested with; benchmarl builds a deprecated collector
+BENCHMARL_WARNINGS: tuple[tuple[str, type[Warning]], ...] = (
+    (r"Creating \w+ which inherits from WeightUpdaterBase is deprecated", DeprecationWarning),
+    ("PettingZoo in TorchRL is tested", UserWarning),
+    ("SyncDataCollector has been deprecated", DeprecationWarning),
+)
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings(*(f"ignore:{m}:{c.__name__}" for m, c in BENCHMARL_WARNINGS))
+@pytest.mark.parametrize("algorithm", ["IppoConfig", "MappoConfig"])
+def test_benchmarl_ippo_and_mappo_run_on_the_shipped_task(algorithm: str, tmp_path: Path) -> None:
+    pytest.importorskip("benchmarl")
+    import warnings
+
+    from benchmarl import algorithms
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models.mlp import MlpConfig
+
+    from sync_env.fronts.benchmarl_task import SyncEnvTask
+
+    # importing torchrl puts a "once" filter for its deprecations in front of pytest's "error"
+    warnings.simplefilter("error")
+    for message, category in BENCHMARL_WARNINGS:
+        warnings.filterwarnings("ignore", message=message, category=category)
+
+    cfg = ExperimentConfig.get_from_yaml()
+    cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
+    cfg.max_n_iters, cfg.max_n_frames = 2, None
+    cfg.on_policy_collected_frames_per_batch = 200
+    cfg.on_policy_n_envs_per_worker = 2
+    cfg.on_policy_minibatch_size, cfg.on_policy_n_minibatch_iters = 100, 2
+    cfg.loggers, cfg.create_json, cfg.render, cfg.evaluation = [], False, False, False
+    cfg.checkpoint_interval, cfg.checkpoint_at_end = 0, False
+    cfg.save_folder = str(tmp_path)
+    task = SyncEnvTask.RL.get_task({"preset": "rl", "overrides": {"horizon": 0.5}})
+    experiment = Experiment(
+        task=task,
+        algorithm_config=getattr(algorithms, algorithm).get_from_yaml(),
+        model_config=MlpConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=0,
+        config=cfg,
+    )
+    experiment.run()
+    assert experiment.n_iters_performed == 2 and experiment.total_frames == 400
+    assert -50.0 <= experiment.mean_return <= 0.0  # 50 steps of rewards in [-1, 0]

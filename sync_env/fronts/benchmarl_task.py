@@ -1,0 +1,97 @@
+"""A BenchMARL task for sync-env (needs benchmarl, torchrl and tensordict; see the README).
+
+BenchMARL tasks are an Enum (``Task``) whose members name tasks, and a ``TaskClass`` that
+builds the TorchRL env. BenchMARL's own PettingZoo class builds its envs from PettingZoo
+module names; :class:`SyncEnvClass` keeps its spec helpers (observation, info and state
+split by agent group) and builds the env from ``sync_env.parallel_env`` through TorchRL's
+plain ``PettingZooWrapper`` (with the global state, for MAPPO's critic).
+
+>>> from sync_env.fronts.benchmarl_task import SyncEnvTask
+>>> task = SyncEnvTask.RL.get_task()  # the "rl" preset
+>>> task = SyncEnvTask.RL.get_task({"preset": "rl", "overrides": {"torque_limit": 30.0}})
+
+This module imports benchmarl; ``import sync_env`` does not.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from benchmarl.environments.common import Task
+from benchmarl.environments.pettingzoo.common import PettingZooClass
+from torchrl.envs import EnvBase
+from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+from sync_env.fronts.parallel_env import SyncParallelEnv
+from sync_env.scenario import make_scenario
+
+
+@dataclass
+class TaskConfig:
+    """The task's options (the keys a BenchMARL task yaml would hold)."""
+
+    preset: str = "rl"  # a sync_env.PRESETS name
+    overrides: dict[str, Any] = field(default_factory=dict)  # any Scenario field
+    obs_dtype: str = "float32"  # MAPPO's critic needs the state in the observations' dtype
+
+
+class SyncEnvClass(PettingZooClass):
+    """sync-env as a BenchMARL task: one group ``follower``, continuous torques, a global state."""
+
+    def _options(self) -> dict[str, Any]:
+        return {**asdict(TaskConfig()), **copy.deepcopy(self.config)}
+
+    def get_env_fun(
+        self, num_envs: int, continuous_actions: bool, seed: int | None, device: Any
+    ) -> Callable[[], EnvBase]:
+        options = self._options()  # num_envs: BenchMARL batches these envs itself (SerialEnv)
+
+        def make() -> EnvBase:
+            env = SyncParallelEnv(options["preset"], obs_dtype=options["obs_dtype"], **options["overrides"])
+            return PettingZooWrapper(
+                env=env, return_state=True, use_mask=False, categorical_actions=True, seed=seed, device=device
+            )
+
+        return make
+
+    def supports_continuous_actions(self) -> bool:
+        return True
+
+    def supports_discrete_actions(self) -> bool:
+        return False
+
+    def has_state(self) -> bool:
+        return True
+
+    def has_render(self, env: EnvBase) -> bool:
+        return False
+
+    def max_steps(self, env: EnvBase) -> int:
+        options = self._options()
+        return make_scenario(options["preset"], **options["overrides"]).max_steps
+
+    def group_map(self, env: EnvBase) -> dict[str, list[str]]:
+        return env.group_map
+
+    @staticmethod
+    def env_name() -> str:
+        return "sync_env"
+
+
+class SyncEnvTask(Task):
+    """The presets as BenchMARL tasks."""
+
+    RL = None
+    PAPER = None
+
+    @staticmethod
+    def associated_class() -> type[SyncEnvClass]:
+        return SyncEnvClass
+
+    def get_task(self, config: dict[str, Any] | None = None) -> SyncEnvClass:
+        """The task with ``config`` (keys of :class:`TaskConfig`; default: this preset)."""
+        options = asdict(TaskConfig(preset=self.name.lower())) if config is None else config
+        return self.associated_class()(name=self.name, config=TaskConfig(**options).__dict__)
