@@ -25,7 +25,14 @@ def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "needs_jit: needs the numba kernels (skipped without them)")
 
 
+# module fixtures that run whole trainings or long rollouts: every test using one is slow
+SLOW_FIXTURES = frozenset({"trained_run", "adaptive_runs", "paper_case"})
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
     reason = kernels.jit_unavailable_reason()
     if reason is None:
         return

@@ -14,6 +14,7 @@ import pytest
 from baselines import bench, cli
 
 
+@pytest.mark.slow
 def test_quick_bench_prints_the_table_and_saves_it(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -158,6 +158,7 @@ def test_bad_toml_and_missing_suites(tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------- running
 
 
+@pytest.mark.slow
 def test_runs_write_records_and_resume_without_redoing_them(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     suite_file, out = write(tmp_path, TINY), tmp_path / "out"
     assert run_cli("--suite", str(suite_file), "--out", str(out)) == 0
@@ -179,6 +180,7 @@ def test_runs_write_records_and_resume_without_redoing_them(tmp_path: Path, caps
     assert "1 runs done now, 7 read back" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_corrupt_records_are_redone_and_a_corrupt_suite_file_is_named(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     """A truncated, empty, garbled, foreign or incomplete record is reported by path and
     its run done again; an unreadable suite.json stops with an error naming it."""
@@ -278,6 +280,7 @@ def test_another_suite_never_overwrites_results_and_fresh_moves_them_aside(tmp_p
     assert sorted(p.name for p in unrelated.iterdir()) == ["todo.txt"]
 
 
+@pytest.mark.slow
 def test_records_hold_metrics_graph_facts_and_captured_warnings(tmp_path: Path) -> None:
     text = TINY.replace(
         '[[conditions]]\nname = "ideal"',
@@ -327,6 +330,7 @@ def test_default_suite_is_packaged_and_valid() -> None:
     assert sizes == {3, 10, 100, 1000}
 
 
+@pytest.mark.slow
 def test_quick_default_suite_end_to_end_through_the_cli(tmp_path: Path) -> None:
     out = tmp_path / "quick"
     assert cli_main(["benchmark", "--quick", "--out", str(out), "--no-progress"]) == 0
@@ -347,6 +351,7 @@ def test_quick_default_suite_end_to_end_through_the_cli(tmp_path: Path) -> None:
     assert all((out / "plots" / p).stat().st_size > 1000 for p in plots)
 
 
+@pytest.mark.slow
 def test_parallel_workers_write_the_same_records_as_one_process(tmp_path: Path) -> None:
     suite_file = write(tmp_path, TINY)
     assert run_cli("--suite", str(suite_file), "--out", str(tmp_path / "one")) == 0

@@ -64,6 +64,7 @@ def test_debug_shows_the_traceback_instead(tmp_path: Path) -> None:
         cli.main(["--debug", "train", "--out", str(tmp_path / "t"), "--learned", "7"])
 
 
+@pytest.mark.slow
 def test_every_command_takes_no_progress() -> None:
     for name in cli.SUBCOMMANDS:
         out = subprocess.run(

@@ -53,6 +53,7 @@ def test_parallel_api_test_with_max_cycles() -> None:
     parallel_api_test(sync_env.parallel_env("rl", max_cycles=30), num_cycles=40)
 
 
+@pytest.mark.slow
 def test_record_video_parallel_writes_a_video(tmp_path: Path) -> None:
     pytest.importorskip("moviepy")
     from pettingzoo.utils.wrappers.record_video_parallel import RecordVideoParallel
@@ -104,6 +105,7 @@ def test_single_agent_view_refuses_a_law_name_with_the_way_to_give_it() -> None:
         sync_env.SingleAgentEnv("rl", scripted="backstepping")  # type: ignore[arg-type]
 
 
+@pytest.mark.slow
 def test_gym_record_video_writes_a_video(tmp_path: Path) -> None:
     pytest.importorskip("moviepy")
     from gymnasium.wrappers import RecordVideo
@@ -174,6 +176,7 @@ def test_networkx_graph_errors_say_what_to_fix() -> None:
 # ----------------------------------------------------------------------------- TorchRL
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested:UserWarning")
 def test_torchrl_pettingzoo_wrapper_on_the_raw_env() -> None:
     pytest.importorskip("torchrl")

@@ -93,6 +93,7 @@ def test_compiled_rbf_features_give_the_same_bits(floor, rng):
     assert np.isnan(phi[0, 0]).all() and 0 < np.mean(phi == 0) < 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["neighbour", "paper"])
 @pytest.mark.parametrize("graph_name", list(GRAPHS))
 def test_two_link_law_written_out_matches_the_matrix_form(variant, graph_name):
@@ -107,6 +108,7 @@ def test_two_link_law_written_out_matches_the_matrix_form(variant, graph_name):
     assert np.all(np.abs(tau - ref) <= 1e-12 * scale)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("law", list(LAWS))
 def test_float32_observations_are_read_exactly(law):
     """A float32 batch gives the bits of the same values passed as float64."""

@@ -205,6 +205,7 @@ def test_lyapunov_function_never_increases(paper_case):
     assert V[-1] < 1e-12
 
 
+@pytest.mark.slow
 def test_plain_zero_order_hold_leaves_a_floor_proportional_to_dt():
     """Without hold compensation the half-period lag of the hold leaves ≈ 1e-4 rad at
     1 kHz (linear in dt); the compensation removes 99% of it."""

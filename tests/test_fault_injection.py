@@ -65,6 +65,7 @@ def _tries(seed: int, earliest_s: float, latest_s: float) -> Iterator[tuple[int,
         yield k, float(rng.uniform(earliest_s, latest_s)), SIGNALS[k % 2]
 
 
+@pytest.mark.slow
 def test_training_survives_signals_at_random_instants(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     small = ["--total-timesteps", "1000", "--checkpoint-every", "50", "--num-envs", "1", "--n-steps", "25",
              "--batch-size", "25", "--n-epochs", "1", "--net-arch", "8"]  # fmt: skip
@@ -117,6 +118,7 @@ values = [0, 2, 4]
 
 
 # an interrupt that lands in a __del__ is ignored by Python by design ("Exception ignored")
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
 def test_benchmark_survives_signals_at_random_instants(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     suite_file = tmp_path / "suite.toml"
