@@ -41,6 +41,9 @@ EXTRAS = {
     "numba": "fast",
     "moviepy": "video",
     "networkx": "networkx",
+    "ray": "ray",
+    "torchrl": "torchrl",
+    "benchmarl": "torchrl",
 }
 
 

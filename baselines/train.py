@@ -47,7 +47,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 
 from agents.learned import read_train_json
 from agents.residual import make_law
-from baselines.arguments import CommandParser, nonneg_int, positive_float, positive_int
+from baselines.arguments import CommandParser, UsageError, nonneg_int, positive_float, positive_int
 from baselines.output import write_json
 from baselines.rl_config import Algorithm, Critic, Mode, Schedule, TrainConfig
 from baselines.scenarios import build_scenario
@@ -286,6 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, help="run folder to create (must not exist)")
     p.add_argument("--resume", type=Path, help="continue the run in this folder from its newest checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="sb3",
+        help="sb3 (default) or rllib: Ray RLlib PPO over env runners (see sync-env train --engine rllib -h)",
+    )
     defaults = TrainConfig()
 
     def option(flag: str, help: str, **kwargs: Any) -> None:
@@ -417,12 +423,33 @@ def _parse_bool(text: str) -> bool:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``sync-env train``; an interrupt outside training (while parsing or building the
-    env) exits with 130 and one line, like one during training."""
+    env) exits with 130 and one line, like one during training. ``--engine rllib`` hands
+    the other arguments to :mod:`baselines.rllib_train`."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    engine, rest = _engine(argv)
+    if engine == "rllib":
+        from baselines import rllib_train
+
+        return rllib_train.main(rest)
     try:
-        return _main(argv)
+        return _main(rest)
     except KeyboardInterrupt:  # nothing is half-written outside train()'s own handling
         print("\nsync-env train: interrupted", file=sys.stderr)
         return 130
+
+
+ENGINES = ("sb3", "rllib")
+
+
+def _engine(argv: list[str]) -> tuple[str, list[str]]:
+    """(the ``--engine`` given, default "sb3"; the other arguments)."""
+    for i, arg in enumerate(argv):
+        if arg == "--engine" or arg.startswith("--engine="):
+            value = arg.split("=", 1)[1] if "=" in arg else (argv[i + 1] if i + 1 < len(argv) else "")
+            if value not in ENGINES:
+                raise UsageError(f"--engine must be one of {list(ENGINES)}, got {value!r}")
+            return value, argv[:i] + argv[i + (1 if "=" in arg else 2) :]
+    return "sb3", argv
 
 
 def _main(argv: Sequence[str] | None) -> int:

@@ -52,12 +52,21 @@ def _main(argv: Sequence[str] | None) -> int:
     parser.add_argument("--quick", action="store_true", help="the suite's seconds-long [quick] version")
     parser.add_argument("--fresh", action="store_true", help="move another suite's results in --out aside")
     parser.add_argument("--jobs", type=positive_int, default=1, help="worker processes (default 1)")
+    parser.add_argument(
+        "--executor",
+        choices=("process", "ray"),
+        default="process",
+        help="run records in local processes (--jobs) or as Ray tasks (extra 'ray')",
+    )
+    parser.add_argument(
+        "--address", default=None, help="with --executor ray: an existing Ray cluster (default: start one)"
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--no-plots", action="store_true", help="skip the degradation-curve plots")
     parser.add_argument("--list", action="store_true", help="list the suite's conditions and exit")
     args = parser.parse_args(argv)
-    if args.jobs < 1:
-        parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.address is not None and args.executor != "ray":
+        parser.error("--address is the Ray cluster of --executor ray; add --executor ray")
     missing = _missing_optional(progress=not args.no_progress, plots=not args.no_plots and not args.list)
     if missing:
         print(f"sync-env benchmark: {missing}", file=sys.stderr)
@@ -98,7 +107,14 @@ def _run_and_report(
     """Run what ``store`` lacks, then write the tables, plots and summary (exit code)."""
     start = time.perf_counter()
     try:
-        records, done = run_suite(suite, store, jobs=args.jobs, progress=not args.no_progress)
+        records, done = run_suite(
+            suite,
+            store,
+            jobs=args.jobs,
+            progress=not args.no_progress,
+            executor=args.executor,
+            address=args.address,
+        )
     except KeyboardInterrupt:
         print(
             f"\ninterrupted: finished runs are kept in {out}/runs; run the same command to resume",

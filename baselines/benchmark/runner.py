@@ -92,11 +92,19 @@ def _short(message: str, limit: int = 240) -> str:
 
 
 def run_suite(
-    suite: Suite, store: ResultStore, jobs: int = 1, progress: bool = True
+    suite: Suite,
+    store: ResultStore,
+    jobs: int = 1,
+    progress: bool = True,
+    executor: str = "process",
+    address: str | None = None,
 ) -> tuple[dict[str, dict[str, Any]], int]:
     """Run every run of ``suite`` not yet in ``store``; return ({key: record}, runs done now).
 
-    Runs that share their content (e.g. "delay = 0" and "ideal") are run once.
+    Runs that share their content (e.g. "delay = 0" and "ideal") are run once. With
+    ``executor="ray"`` each run is a Ray task, on a local Ray instance (``jobs`` CPUs) or
+    on the cluster at ``address``; records are saved by this process as tasks finish,
+    so resume and records are the same as with processes.
     """
     unique: dict[str, RunSpec] = {}
     for spec in suite.runs():
@@ -104,7 +112,9 @@ def run_suite(
     todo = [s for k, s in unique.items() if not store.has(k)]
     bar = _bar(len(unique), len(unique) - len(todo), progress)
     try:
-        if jobs <= 1 or len(todo) <= 1:
+        if executor == "ray" and todo:
+            _run_on_ray(todo, store, bar, jobs, address)
+        elif jobs <= 1 or len(todo) <= 1:
             for spec in todo:
                 bar.set_postfix_str(
                     f"{spec.controller.name} · {spec.condition.name} · seed {spec.seed}", refresh=False
@@ -123,6 +133,29 @@ def run_suite(
     finally:
         bar.close()
     return {k: store.load(k) for k in unique}, len(todo)
+
+
+def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, address: str | None) -> None:
+    """Each run as a Ray task; each record saved here as its task finishes (in any order)."""
+    import ray
+
+    started = not ray.is_initialized()
+    if started:  # a local instance of ``jobs`` CPUs, or the cluster at ``address``
+        local = {"num_cpus": jobs} if address is None else {}
+        ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, **local)
+    task = ray.remote(num_cpus=1)(execute)
+    pending = {task.remote(spec): spec for spec in todo}
+    try:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            pending.pop(done[0])
+            store.save(ray.get(done[0]))
+            bar.update(1)
+    finally:
+        for ref in pending:  # an interrupt: what is saved stays; the rest is redone on resume
+            ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()
 
 
 def _bar(total: int, done: int, enabled: bool) -> Any:
