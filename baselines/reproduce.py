@@ -423,6 +423,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help=f"comma-separated subset of: {', '.join(c.key for c in CASES)}",
     )
     ap.add_argument("--no-figures", action="store_true", help="write the table only")
+    ap.add_argument(
+        "--animation",
+        action="store_true",
+        help="write animation_case1.mp4, the first 5 s of the paper case under backstepping (extra video)",
+    )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap.parse_args(argv)
 
@@ -470,6 +475,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.no_figures:
         for name, fig in make_figures(rollouts).items():
             files[name] = png_bytes(fig)
+    if args.animation:
+        from baselines.animation import animation_mp4
+
+        files["animation_case1.mp4"] = animation_mp4("paper", "backstepping", seconds=min(horizon, 5.0))
     write_folder(out, files, args.overwrite)
     print(table)
     if out != args.out:

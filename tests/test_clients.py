@@ -247,3 +247,15 @@ def test_benchmarl_ippo_and_mappo_run_on_the_shipped_task(algorithm: str, tmp_pa
     experiment.run()
     assert experiment.n_iters_performed == 2 and experiment.total_frames == 400
     assert -50.0 <= experiment.mean_return <= 0.0  # 50 steps of rewards in [-1, 0]
+
+
+@pytest.mark.slow
+def test_reproduce_writes_an_animation_of_the_paper_case(tmp_path: Path) -> None:
+    pytest.importorskip("moviepy")
+    from baselines import cli
+
+    out = tmp_path / "rep"
+    argv = ["reproduce", "--quick", "--cases", "case1-default", "--no-figures", "--animation"]
+    assert cli.main([*argv, "--out", str(out), "--no-progress"]) == 0
+    video = (out / "animation_case1.mp4").read_bytes()
+    assert video[4:8] == b"ftyp" and len(video) > 5000  # an mp4 with frames in it
