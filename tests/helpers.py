@@ -112,3 +112,35 @@ def run_episode(
         qs.append(q)
     t = np.arange(scenario.max_steps + 1) * scenario.dt
     return Episode(t, np.array(qs), scenario.leader.evaluate(t)[0], returns, ~alive)
+
+
+# a benchmark suite of 8 runs that takes seconds (2 laws × ideal, delay 0 and 3 × 2 seeds)
+TINY_SUITE = """
+[suite]
+name = "tiny"
+seeds = [0, 1]
+horizon = 0.05
+times = [0.02]
+window = [0.02, 0.05]
+sync_after = 0.02
+sync_tol = 0.5
+
+[suite.overrides]
+initial = { q = [0.0, 0.0], q_spread = 0.1 }
+
+[controllers.bs]
+class = "backstepping"
+
+[controllers.pd]
+class = "pd"
+kp = 300.0
+
+[[conditions]]
+name = "ideal"
+
+[[sweeps]]
+name = "delay"
+label = "delay (ms)"
+paths = ["delay.steps"]
+values = [0, 3]
+"""

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TINY_SUITE as TINY
 
 from baselines import benchmark
 from baselines.benchmark import ResultStore, SuiteError, load_suite, parse_suite, report, runner
@@ -16,36 +17,6 @@ from baselines.benchmark import cli as benchmark_cli
 from baselines.cli import main as cli_main
 from sync_env.leader import SinusoidLeader
 from sync_env.perturbations import ImpulseDisturbance, StepDisturbance
-
-TINY = """
-[suite]
-name = "tiny"
-seeds = [0, 1]
-horizon = 0.05
-times = [0.02]
-window = [0.02, 0.05]
-sync_after = 0.02
-sync_tol = 0.5
-
-[suite.overrides]
-initial = { q = [0.0, 0.0], q_spread = 0.1 }
-
-[controllers.bs]
-class = "backstepping"
-
-[controllers.pd]
-class = "pd"
-kp = 300.0
-
-[[conditions]]
-name = "ideal"
-
-[[sweeps]]
-name = "delay"
-label = "delay (ms)"
-paths = ["delay.steps"]
-values = [0, 3]
-"""
 
 
 def write(tmp_path: Path, text: str, name: str = "suite.toml") -> Path:

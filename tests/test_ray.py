@@ -10,30 +10,9 @@ import pytest
 
 pytest.importorskip("ray")
 
+from helpers import TINY_SUITE
+
 from baselines import benchmark, cli
-
-TINY = """
-[suite]
-name = "tiny"
-seeds = [0, 1]
-horizon = 0.05
-times = [0.02]
-window = [0.02, 0.05]
-sync_after = 0.02
-sync_tol = 0.5
-
-[controllers.bs]
-class = "backstepping"
-
-[controllers.pd]
-class = "pd"
-
-[[sweeps]]
-name = "delay"
-label = "delay (ms)"
-paths = ["delay.steps"]
-values = [0, 3]
-"""
 
 
 def _records(folder: Path) -> dict[str, dict]:
@@ -48,7 +27,7 @@ def _records(folder: Path) -> dict[str, dict]:
 @pytest.mark.slow
 def test_benchmark_records_as_ray_tasks_equal_the_process_records_and_resume(tmp_path: Path) -> None:
     suite = tmp_path / "suite.toml"
-    suite.write_text(TINY, encoding="utf-8")
+    suite.write_text(TINY_SUITE, encoding="utf-8")
     common = ["--suite", str(suite), "--no-progress", "--no-plots"]
     assert benchmark.main([*common, "--out", str(tmp_path / "proc")]) == 0
     assert benchmark.main([*common, "--out", str(tmp_path / "ray"), "--executor", "ray", "--jobs", "2"]) == 0
@@ -59,6 +38,7 @@ def test_benchmark_records_as_ray_tasks_equal_the_process_records_and_resume(tmp
     victim.unlink()
     assert benchmark.main([*common, "--out", str(tmp_path / "ray"), "--executor", "ray", "--jobs", "2"]) == 0
     assert _records(tmp_path / "ray") == proc
+
     def table(folder: Path) -> list[str]:  # the summary without its command and timing line
         return [ln for ln in (folder / "summary.md").read_text().splitlines() if "wall-clock" not in ln]
 
