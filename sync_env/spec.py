@@ -53,9 +53,10 @@ def agent_names(m: int) -> list[str]:
     return [f"follower_{i + 1}" for i in range(m)]
 
 
-def describe_agents(scenario: Scenario) -> tuple[AgentSpec, ...]:
-    """One :class:`AgentSpec` per follower, in agent order."""
-    tables = NetworkTables.build(scenario)
+def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> tuple[AgentSpec, ...]:
+    """One :class:`AgentSpec` per follower, in agent order (``tables``: the scenario's,
+    when already built, e.g. ``core.tables``)."""
+    tables = NetworkTables.build(scenario) if tables is None else tables
     weight, layout, masks = tables.nbr_weight, tables.layout, tables.leader_mask
     nominal = scenario.nominal_params
     out = []

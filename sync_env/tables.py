@@ -22,22 +22,28 @@ from sync_env.scenario import Scenario
 from sync_env.topology import Topology, all_graphs
 
 
-def observation_bounds(scenario: Scenario) -> tuple[float, tuple[float, float, float]]:
+def observation_bounds(
+    scenario: Scenario, table: FloatArray | None = None
+) -> tuple[float, tuple[float, float, float]]:
     """(position bound in rad, leader bounds (rad, rad/s, rad/s²)) for the observation box.
 
     A follower that stays under ``speed_bound`` cannot leave
     max|q(0)| + speed_bound·horizon, so that is the position bound (crossing it counts
     as divergence too). The leader's bounds are its largest values over the control
-    instants of one episode, plus a margin for round-off.
+    instants of one episode (read from its :func:`leader_table` when given), plus a
+    margin for round-off.
     """
     init = scenario.initial
     start = max(float(np.abs(init.q).max()), 0.0) + init.q_spread
     position = start + scenario.speed_bound * scenario.horizon + 1.0
-    if scenario.max_steps + 1 <= LEADER_TABLE_MAX_ROWS:
-        t = np.arange(scenario.max_steps + 1) * scenario.dt
-    else:  # a long episode: a dense grid over it (the 1% margin covers what lies between)
-        t = np.linspace(0.0, scenario.max_steps * scenario.dt, LEADER_TABLE_MAX_ROWS)
-    leader = [float(np.abs(x).max()) for x in scenario.leader.evaluate(t)]
+    if table is not None:
+        leader = [float(x) for x in np.abs(table).max(axis=(0, 2))]
+    else:
+        if scenario.max_steps + 1 <= LEADER_TABLE_MAX_ROWS:
+            t = np.arange(scenario.max_steps + 1) * scenario.dt
+        else:  # a long episode: a dense grid over it (the 1% margin covers what lies between)
+            t = np.linspace(0.0, scenario.max_steps * scenario.dt, LEADER_TABLE_MAX_ROWS)
+        leader = [float(np.abs(x).max()) for x in scenario.leader.evaluate(t)]
     return position, (1.01 * leader[0] + 1e-6, 1.01 * leader[1] + 1e-6, 1.01 * leader[2] + 1e-6)
 
 
@@ -151,7 +157,8 @@ class NetworkTables:
         else:
             index, weight, mask = topo.nbr_index, topo.weight[0], topo.mask[0]
             masks = np.stack([leader_mask(scenario, b) for b in topo.pinning])
-        position, leader = observation_bounds(scenario)
+        table = leader_table(scenario)
+        position, leader = observation_bounds(scenario, table)  # the leader evaluated once
         return cls(
             layout=_layout(scenario, index.shape[1]),
             nbr_index=index,
@@ -166,5 +173,5 @@ class NetworkTables:
             weight_bound=max(
                 float(max(g.weights.max(initial=0.0), g.pinning.max())) for g in all_graphs(scenario)
             ),
-            leader_table=leader_table(scenario),
+            leader_table=table,
         )

@@ -154,7 +154,9 @@ class SyncParallelEnv(ParallelEnv):
         self._renderer = LazyRenderer(self.core, render_mode)
         self.possible_agents = agent_names(self.scenario.num_followers)
         self.agents: list[str] = []
-        self.agent_specs: dict[str, AgentSpec] = {s.name: s for s in describe_agents(self.scenario)}
+        self.agent_specs: dict[str, AgentSpec] = {
+            s.name: s for s in describe_agents(self.scenario, self.core.tables)
+        }
         obs_space, act_space = observation_space(self.core), action_space(self.core)
         # one cached object per agent (PettingZoo requires the same object each call)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}

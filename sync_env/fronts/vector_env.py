@@ -58,7 +58,7 @@ class SyncVectorEnv:
         self.autoreset = autoreset
         self.possible_agents = agent_names(self.scenario.num_followers)
         self.num_agents = len(self.possible_agents)
-        self.agent_specs: tuple[AgentSpec, ...] = describe_agents(self.scenario)
+        self.agent_specs: tuple[AgentSpec, ...] = describe_agents(self.scenario, self.core.tables)
         self.single_observation_space: spaces.Box = observation_space(self.core)
         self.single_action_space: spaces.Box = action_space(self.core)
         self.state_space: spaces.Box = state_space(self.core)
