@@ -131,6 +131,9 @@ class SyncCore:
         self._kernels = select_kernels(self._requested_backend)
         self._feature_kernel = self._reward_kernel = None
         self.backend = "numpy" if self._kernels is None else "numba"
+        # a model with its own compiled step (sync_env.planar_arm) offers it as compiled_advance()
+        hook = getattr(self.plant_model, "compiled_advance", None)
+        self._model_advance = hook() if self._kernels is not None and hook is not None else None
         if self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
             K = self.nbr_index.shape[1]
             starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
@@ -145,7 +148,7 @@ class SyncCore:
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        for key in ("_kernels", "_observation_kernel", "_feature_kernel", "_reward_kernel"):
+        for key in ("_kernels", "_observation_kernel", "_feature_kernel", "_reward_kernel", "_model_advance"):
             state.pop(key, None)
         return state
 
@@ -306,13 +309,16 @@ class SyncCore:
         external = None
         if sc.disturbances:  # external torques add to the (clipped) actuator torque
             external = disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
-        if self._kernels is not None and self._fused_rk4:
+        advance = self._model_advance  # set only with the JIT on
+        if advance is None and self._kernels is not None and self._fused_rk4:
+            advance = self._kernels.advance_two_link
+        if advance is not None:
             # the plain arm: clip, RK4 and the divergence check in one pass over the arms
             limit = np.inf if self.torque_limit is None else float(self.torque_limit)
             applied, q, qd = np.empty(tau.shape), np.empty(self.q.shape), np.empty(self.qd.shape)
             clipped, diverged = np.empty(tau.shape[:2], dtype=bool), np.empty(self.num_envs, dtype=bool)
             params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
-            self._kernels.advance_two_link(
+            advance(
                 self.q, self.qd, _plain(tau), external, limit, _plain(params), sc.dt / sc.substeps,
                 sc.substeps, float(sc.speed_bound), float(self.position_bound), q, qd, applied, clipped,
                 diverged,
