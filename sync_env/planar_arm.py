@@ -55,13 +55,16 @@ class PlanarArmParams:
 
     ``com`` (distance of each link's centre of mass from its joint, m) defaults to the
     link length and ``inertia`` (about the centre of mass, kg·m²) to 0: point masses at
-    the link ends, the two-link arm's convention.
+    the link ends, the two-link arm's convention. ``armature`` (kg·m², default 0) is
+    each joint's reflected rotor inertia, added to M's diagonal: it bounds λmin(M)
+    from below, which a long chain otherwise drives towards 0 (a stiff, fast tip mode).
     """
 
     masses: tuple[float, ...] = (1.0, 0.8)  # [kg]
     lengths: tuple[float, ...] = (1.0, 0.8)  # [m]
     com: tuple[float, ...] | None = None  # [m]; None: the link ends
     inertia: tuple[float, ...] | None = None  # [kg·m²]; None: point masses
+    armature: tuple[float, ...] | None = None  # [kg·m²]; None: no rotor inertia
     g0: float = 9.81  # [m/s²]
 
     def __post_init__(self) -> None:
@@ -75,6 +78,10 @@ class PlanarArmParams:
         object.__setattr__(self, "com", com)
         inertia = (0.0,) * n if self.inertia is None else _floats("inertia", self.inertia, n, positive=False)
         object.__setattr__(self, "inertia", inertia)
+        armature = (
+            (0.0,) * n if self.armature is None else _floats("armature", self.armature, n, positive=False)
+        )
+        object.__setattr__(self, "armature", armature)
         if isinstance(self.g0, bool) or not isinstance(self.g0, (int, float)) or not math.isfinite(self.g0):
             raise ValueError(f"PlanarArmParams.g0 must be a finite number of m/s², got {self.g0!r}")
         if self.g0 < 0:
@@ -86,9 +93,11 @@ class PlanarArmParams:
         return len(self.masses)
 
     @classmethod
-    def uniform(cls, n: int, mass: float = 1.0, length: float = 1.0, g0: float = 9.81) -> PlanarArmParams:
+    def uniform(
+        cls, n: int, mass: float = 1.0, length: float = 1.0, armature: float = 0.0, g0: float = 9.81
+    ) -> PlanarArmParams:
         """n equal slender rods (centre of mass mid-link, inertia m l²/12): ``mass`` kg and
-        ``length`` m per link."""
+        ``length`` m per link, ``armature`` kg·m² per joint."""
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive integer number of links, got {n!r}")
         return cls(
@@ -96,17 +105,19 @@ class PlanarArmParams:
             lengths=(length,) * n,
             com=(0.5 * length,) * n,
             inertia=(mass * length * length / 12.0,) * n,
+            armature=(armature,) * n,
             g0=g0,
         )
 
     def scaled(self, mass_factor: float = 1.0, length_factor: float = 1.0) -> PlanarArmParams:
         """A copy with masses × mass_factor and lengths (and centres of mass) ×
-        length_factor; inertias scale as mass · length²."""
+        length_factor; inertias scale as mass · length² (the armature is the motors': kept)."""
         return PlanarArmParams(
             masses=tuple(m * mass_factor for m in self.masses),
             lengths=tuple(v * length_factor for v in self.lengths),
             com=tuple(v * length_factor for v in self.com),  # type: ignore[union-attr]
             inertia=tuple(v * mass_factor * length_factor**2 for v in self.inertia),  # type: ignore[union-attr]
+            armature=self.armature,
             g0=self.g0,
         )
 
@@ -115,7 +126,7 @@ class PlanarArmParams:
 
 
 def _coefficients(params: FloatArray, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(β (..., n, n) kg·m², γ (..., n) kg·m, g0 (...)) from params (..., 4n + 1)."""
+    """(β (..., n, n) kg·m², γ (..., n) kg·m, g0 (...)) from params (..., 5n + 1)."""
     m, l, c, inertia = (params[..., k * n : (k + 1) * n] for k in range(4))
     outboard = np.cumsum(m[..., ::-1], axis=-1)[..., ::-1]  # μ_k = m_k + … + m_n
     beyond = np.concatenate([outboard[..., 1:], np.zeros_like(outboard[..., :1])], axis=-1)  # μ_{k+1}
@@ -126,7 +137,7 @@ def _coefficients(params: FloatArray, n: int) -> tuple[FloatArray, FloatArray, F
     lo, hi = np.minimum.outer(idx, idx), np.maximum.outer(idx, idx)
     beta = l[..., lo] * gamma[..., hi]
     beta[..., idx, idx] = diag
-    return beta, gamma, params[..., 4 * n]
+    return beta, gamma, params[..., 5 * n]
 
 
 def _suffix(a: FloatArray, axis: int) -> FloatArray:
@@ -138,8 +149,8 @@ class PlanarArm:
     """The n-link planar arm as a batched :class:`~sync_env.robot.LagrangianModel`.
 
     ``params[..., :]`` holds (masses (n) kg, lengths (n) m, com (n) m, inertia (n) kg·m²,
-    g0 m/s²): 4n + 1 numbers per arm, built by :meth:`stack_params` from
-    :class:`PlanarArmParams`.
+    armature (n) kg·m², g0 m/s²): 5n + 1 numbers per arm, built by :meth:`stack_params`
+    from :class:`PlanarArmParams`.
     """
 
     params_type: ClassVar[type] = PlanarArmParams
@@ -166,17 +177,23 @@ class PlanarArm:
                 raise TypeError(f"robot {i} is {type(r).__name__}; PlanarArm needs PlanarArmParams")
             if r.n_links != self.n_dof:
                 raise ValueError(f"robot {i} has {r.n_links} links but the model is PlanarArm({self.n_dof})")
-            rows.append([*r.masses, *r.lengths, *r.com, *r.inertia, r.g0])  # type: ignore[misc]
+            rows.append([*r.masses, *r.lengths, *r.com, *r.inertia, *r.armature, r.g0])  # type: ignore[misc]
         return np.array(rows, dtype=float)
 
     def _angles(self, q: FloatArray) -> FloatArray:
         return np.cumsum(q, axis=-1)
 
+    def _joint_inertia(self, beta: FloatArray, phi: FloatArray, params: FloatArray) -> FloatArray:
+        """M = Tᵀ M_φ T + diag(armature), (..., n, n)."""
+        n = self.n_dof
+        M = _suffix(_suffix(beta * np.cos(phi[..., :, None] - phi[..., None, :]), -1), -2)
+        idx = np.arange(n)
+        M[..., idx, idx] += params[..., 4 * n : 5 * n]
+        return M
+
     def mass_matrix(self, q: FloatArray, params: FloatArray) -> FloatArray:
         beta, _, _ = _coefficients(params, self.n_dof)
-        phi = self._angles(q)
-        m_abs = beta * np.cos(phi[..., :, None] - phi[..., None, :])
-        return _suffix(_suffix(m_abs, -1), -2)
+        return self._joint_inertia(beta, self._angles(q), params)
 
     def coriolis_matrix(self, q: FloatArray, qd: FloatArray, params: FloatArray) -> FloatArray:
         beta, _, _ = _coefficients(params, self.n_dof)
@@ -194,7 +211,7 @@ class PlanarArm:
         beta, gamma, g0 = _coefficients(params, self.n_dof)
         phi, w = self._angles(q), self._angles(qd)
         diff = phi[..., :, None] - phi[..., None, :]
-        M = _suffix(_suffix(beta * np.cos(diff), -1), -2)
+        M = self._joint_inertia(beta, phi, params)
         # C q̇ = Tᵀ C_φ φ̇ and g = Tᵀ g_φ: one suffix sum of their sum
         bias = np.einsum("...kj,...j->...k", beta * np.sin(diff), w * w) + g0[..., None] * gamma * np.cos(phi)
         rhs = tau - _suffix(bias, -1)
@@ -233,7 +250,7 @@ class PlanarArm:
 
 
 def planar_accel(q, qd, tau, p, n, phi, w, gamma, M, r, out):  # type: ignore[no-untyped-def]
-    """q̈ of one arm into ``out`` (n,), from q, q̇, τ (n,) and params p (4n + 1,); phi, w,
+    """q̈ of one arm into ``out`` (n,), from q, q̇, τ (n,) and params p (5n + 1,); phi, w,
     gamma, r (n,) and M (n, n) are scratch. The formulas of :class:`PlanarArm`, on scalars."""
     a = 0.0
     v = 0.0
@@ -242,7 +259,7 @@ def planar_accel(q, qd, tau, p, n, phi, w, gamma, M, r, out):  # type: ignore[no
         v += qd[k]
         phi[k] = a
         w[k] = v
-    g0 = p[4 * n]
+    g0 = p[5 * n]
     outboard = 0.0  # μ_{k+1}, built from the tip inwards
     for k in range(n - 1, -1, -1):
         mk, lk, ck = p[k], p[n + k], p[2 * n + k]
@@ -271,6 +288,7 @@ def planar_accel(q, qd, tau, p, n, phi, w, gamma, M, r, out):  # type: ignore[no
     for k in range(n - 2, -1, -1):
         r[k] += r[k + 1]
     for k in range(n):
+        M[k, k] += p[4 * n + k]  # the armature
         r[k] = tau[k] - r[k]
     # Cholesky M = L Lᵀ in place (lower triangle), then the two triangular solves
     for j in range(n):
@@ -338,7 +356,7 @@ def advance_planar(  # type: ignore[no-untyped-def]
 ):  # fmt: skip
     """One control period of every n-link arm: the contract of
     :func:`sync_env.kernels.advance_two_link` (clip, external torques, RK4, divergence
-    flags) for joint arrays (B, m, n) and params (1 or B, m, 4n + 1)."""
+    flags) for joint arrays (B, m, n) and params (1 or B, m, 5n + 1)."""
     n = q.shape[2]
     shared = params.shape[0] == 1
     scratch = np.empty((12 + n, n))

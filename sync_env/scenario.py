@@ -337,7 +337,81 @@ def rl() -> Scenario:
     )
 
 
-PRESETS: dict[str, Callable[[], Scenario]] = {"paper": paper, "rl": rl}
+UR5_POSE = (0.0, -1.2, 1.4, -1.8, -1.57, 0.0)
+"""The ur5 preset's centre pose, rad: elbow up, wrist level, well inside the joint limits."""
+
+
+def ur5() -> Scenario:
+    """4 UR5s (example-robot-data's URDF through Pinocchio: the ``urdf`` extra) on a ring
+    with followers 1 and 3 pinned, tracking a smooth joint-space leader that stays inside
+    the URDF's joint limits (each joint swings ±0.4 rad around :data:`UR5_POSE` at
+    0.1–0.2 Hz, at most 0.5 rad/s, far below the 3.15 rad/s velocity limits). The torque
+    limit is the URDF's largest effort limit (150 N·m; the scenario's limit is one number
+    for every joint, so the wrists' 28 N·m is not enforced). Followers start 0.1–0.2 rad
+    off the leader, at rest. 1 kHz control, 10 s."""
+    from sync_env.graph import ring
+    from sync_env.leader import SinusoidLeader
+    from sync_env.urdf_model import URDFModel, URDFParams, urdf_bounds
+
+    model = URDFModel("ur5")
+    bounds = urdf_bounds(model)
+    amplitude = (0.4,) * 6
+    low, high = bounds["position_limits"]
+    pose = np.asarray(UR5_POSE)
+    assert np.all(pose - amplitude > low) and np.all(pose + amplitude < high)  # inside the limits
+    offsets = np.array([[0.1, -0.1, 0.1, -0.1, 0.1, -0.1], [-0.2, 0.1, -0.1, 0.2, -0.1, 0.1]])
+    q0 = np.concatenate([offsets, -offsets]) + pose
+    return Scenario(
+        name="ur5",
+        graph=ring(4, pinned=[0, 2]),
+        robots=(URDFParams(),),
+        model=model,
+        leader=SinusoidLeader(
+            amplitude=amplitude,
+            frequency=(0.1, 0.15, 0.2, 0.1, 0.15, 0.2),
+            phase=(0.0,) * 6,
+            offset=UR5_POSE,
+        ),
+        initial=InitialState(q=q0, qd=np.zeros(6)),
+        dt=1e-3,
+        horizon=10.0,
+        torque_limit=bounds["torque_limit"],
+        speed_bound=50.0,
+    )
+
+
+def planar10() -> Scenario:
+    """4 ten-link planar arms (uniform rods, 1 kg and 0.25 m each, 0.05 kg·m² of
+    armature per joint: without it λmin(M) is 1.4e-3 kg·m² against λmax ≈ 6, too stiff
+    for a 1 kHz velocity loop) on a ring with
+    followers 1 and 3 pinned; the leader swings every joint ±0.3 rad at 0.2 Hz around
+    a shallow curl (0.1 rad per joint), with phases spread over the chain. Followers start
+    within ±0.1 rad of it (seeded), at rest. 1 kHz control, 10 s."""
+    from sync_env.graph import ring
+    from sync_env.leader import SinusoidLeader
+    from sync_env.planar_arm import PlanarArm, PlanarArmParams
+
+    n = 10
+    return Scenario(
+        name="planar10",
+        graph=ring(4, pinned=[0, 2]),
+        robots=(PlanarArmParams.uniform(n, mass=1.0, length=0.25, armature=0.05),),
+        model=PlanarArm(n),
+        leader=SinusoidLeader(
+            amplitude=(0.3,) * n,
+            frequency=(0.2,) * n,
+            phase=tuple(0.3 * k for k in range(n)),
+            offset=(0.1,) * n,
+        ),
+        initial=InitialState(q=np.full(n, 0.1), qd=np.zeros(n), q_spread=0.1),
+        dt=1e-3,
+        horizon=10.0,
+        torque_limit=500.0,
+        speed_bound=50.0,
+    )
+
+
+PRESETS: dict[str, Callable[[], Scenario]] = {"paper": paper, "rl": rl, "ur5": ur5, "planar10": planar10}
 
 
 def make_scenario(

@@ -1,0 +1,297 @@
+"""Any fixed-base robot from a URDF, through Pinocchio, as a batched Lagrangian model.
+
+M(q) comes from the CRBA (``pinocchio.crba``), C(q, q̇) from
+``pinocchio.computeCoriolisMatrix`` (the Christoffel form, so Ṁ − 2C is skew-symmetric),
+g(q) from ``pinocchio.computeGeneralizedGravity`` and q̈ from the articulated-body
+algorithm (``pinocchio.aba``). Pinocchio works on one configuration at a time, so the
+batched methods loop over the arms in Python (a few µs of C++ per call for a UR5).
+
+Pinocchio is an optional dependency (the ``urdf`` extra: ``pip install 'sync-env[urdf]'``,
+which brings ``pin`` and ``example-robot-data``); it is imported when a model is built,
+never by ``import sync_env``.
+
+Per-arm parameters are (mass_scale, g0): every link's mass and inertia times
+``mass_scale`` (M, C and g scale with it), gravity g0 m/s² along the URDF's −z. The
+geometry is the URDF's. :attr:`URDFModel.effort_limit` and
+:attr:`URDFModel.position_limits` are the URDF's joint limits (see :func:`urdf_bounds`).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from sync_env.arrays import FloatArray
+
+EXTRA_HINT = "pip install 'sync-env[urdf]' (the pin and example-robot-data packages)"
+
+# short names for URDFs shipped by example-robot-data (paths inside its robots/ folder)
+KNOWN_ROBOTS: dict[str, str] = {
+    "ur5": "ur_description/urdf/ur5_robot.urdf",
+    "ur5_limited": "ur_description/urdf/ur5_joint_limited_robot.urdf",
+    "double_pendulum": "double_pendulum_description/urdf/double_pendulum_simple.urdf",
+}
+
+
+def pinocchio() -> Any:
+    """The ``pinocchio`` module, or an ImportError that names the extra to install."""
+    try:
+        import pinocchio as pin
+    except ImportError as exc:
+        raise ImportError(f"URDF robot models need Pinocchio: {EXTRA_HINT}") from exc
+    return pin
+
+
+def example_robots_dir() -> Path:
+    """The ``robots`` folder of the installed example-robot-data (its wheel puts it under
+    cmeel.prefix/share), found through the package's file list."""
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError as exc:
+        raise FileNotFoundError(f"example-robot-data is not installed: {EXTRA_HINT}") from exc
+    for f in dist.files or ():
+        parts = Path(str(f)).parts
+        if "example-robot-data" in parts and "robots" in parts:
+            cut = parts.index("robots", parts.index("example-robot-data"))
+            return Path(str(dist.locate_file(Path(*parts[: cut + 1]))))
+    raise FileNotFoundError("example-robot-data is installed but ships no robots/ folder")
+
+
+def resolve_urdf(robot: str | os.PathLike[str]) -> Path:
+    """A URDF path from a file path, a path inside example-robot-data's robots/ folder,
+    or a short name in :data:`KNOWN_ROBOTS`."""
+    path = Path(robot)
+    if path.is_file():
+        return path.resolve()
+    relative = KNOWN_ROBOTS.get(str(robot), str(robot))
+    candidate = example_robots_dir() / relative
+    if candidate.is_file():
+        return candidate
+    raise FileNotFoundError(
+        f"no URDF {robot!r}: give a file path, a path under {example_robots_dir()}, or one of "
+        f"{sorted(KNOWN_ROBOTS)}"
+    )
+
+
+@dataclass(frozen=True)
+class URDFParams:
+    """Per-arm parameters of a URDF robot: a mass scale on every link and gravity."""
+
+    mass_scale: float = 1.0  # [-] links' masses and inertias × this
+    g0: float = 9.81  # [m/s²] along the URDF's −z
+
+    def __post_init__(self) -> None:
+        for name in ("mass_scale", "g0"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"URDFParams.{name} must be a finite number, got {value!r}")
+        if self.mass_scale <= 0:
+            raise ValueError(f"URDFParams.mass_scale must be > 0, got {self.mass_scale}")
+        if self.g0 < 0:
+            raise ValueError(f"URDFParams.g0 must be >= 0 m/s², got {self.g0}")
+
+
+class URDFModel:
+    """A URDF robot as a :class:`~sync_env.robot.LagrangianModel`.
+
+    Args:
+        robot: a URDF file, a path inside example-robot-data's robots/ folder or a
+            short name ("ur5"; :data:`KNOWN_ROBOTS`).
+        plane: the two world axes (0 = x, 1 = y, 2 = z) that :meth:`forward_kinematics`
+            projects the joints onto for 2-D drawing; default (0, 2), the vertical x–z plane.
+
+    Only revolute/prismatic chains with nq = nv (no free-flyer, no continuous joints
+    in cos/sin form) are supported: the simulator's joint arrays are q ∈ Rⁿ.
+    """
+
+    params_type: ClassVar[type] = URDFParams
+    param_names: ClassVar[tuple[str, ...]] = ("mass_scale", "g0")
+
+    def __init__(self, robot: str | os.PathLike[str], plane: tuple[int, int] = (0, 2)) -> None:
+        self.path = resolve_urdf(robot)
+        self.robot = str(robot)
+        if len(plane) != 2 or any(a not in (0, 1, 2) for a in plane) or plane[0] == plane[1]:
+            raise ValueError(f"plane must be two different world axes out of 0, 1, 2, got {plane!r}")
+        self.plane = (int(plane[0]), int(plane[1]))
+        self._build()
+
+    def _build(self) -> None:
+        pin = pinocchio()
+        model = pin.buildModelFromUrdf(str(self.path))
+        if model.nq != model.nv:
+            raise ValueError(
+                f"{self.path.name} has nq = {model.nq} != nv = {model.nv} (a free-flyer or continuous "
+                "joint): only chains with one angle per joint are supported"
+            )
+        self._pin, self._model, self._data = pin, model, model.createData()
+        self._g_ref = float(np.linalg.norm(model.gravity.linear))
+        self.n_dof = int(model.nv)
+        self.name = f"urdf_{model.name or self.path.stem}"
+        self._tip_frame = len(model.frames) - 1
+
+    def __getstate__(self) -> dict[str, Any]:  # Pinocchio's objects are rebuilt, not pickled
+        return {"path": self.path, "robot": self.robot, "plane": self.plane}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._build()
+
+    def __eq__(self, other: object) -> bool:
+        return type(other) is type(self) and (other.path, other.plane) == (self.path, self.plane)  # type: ignore[attr-defined]
+
+    def __hash__(self) -> int:
+        return hash((type(self), self.path, self.plane))
+
+    def __repr__(self) -> str:
+        return f"URDFModel({self.robot!r})"
+
+    # ------------------------------------------------------------------ limits
+
+    @property
+    def effort_limit(self) -> FloatArray:
+        """|τ| limit per joint from the URDF, N·m (inf where the URDF gives none)."""
+        limit = np.array(self._model.effortLimit, dtype=float)
+        return np.where(limit > 0, limit, np.inf)
+
+    @property
+    def position_limits(self) -> FloatArray:
+        """(lower, upper) joint limits from the URDF, shape (2, n), rad."""
+        return np.stack([np.array(self._model.lowerPositionLimit), np.array(self._model.upperPositionLimit)])
+
+    # ------------------------------------------------------------------ model
+
+    def stack_params(self, robots: tuple[Any, ...]) -> FloatArray:
+        for i, robot in enumerate(robots):
+            if not isinstance(robot, URDFParams):
+                raise TypeError(f"robot {i} is {type(robot).__name__}; URDFModel needs URDFParams")
+        return np.array([[r.mass_scale, r.g0] for r in robots], dtype=float)
+
+    def _each(
+        self, arrays: tuple[FloatArray, ...], params: FloatArray, fn: Any, out_tail: tuple[int, ...]
+    ) -> FloatArray:
+        """``fn(*rows, scale, g0)`` for every arm of the broadcast batch, stacked to
+        (..., *out_tail)."""
+        lead = np.broadcast_shapes(*(a.shape[:-1] for a in arrays), params.shape[:-1])
+        rows = [np.broadcast_to(a, (*lead, a.shape[-1])).reshape(-1, a.shape[-1]) for a in arrays]
+        p = np.broadcast_to(params, (*lead, params.shape[-1])).reshape(-1, params.shape[-1])
+        out = np.empty((p.shape[0], *out_tail))
+        for k in range(p.shape[0]):
+            out[k] = fn(*(np.ascontiguousarray(r[k]) for r in rows), p[k, 0], p[k, 1])
+        return out.reshape(*lead, *out_tail)
+
+    def _set_gravity(self, g0: float) -> None:
+        linear = self._model.gravity.linear
+        if linear[2] != -g0:
+            self._model.gravity.linear = np.array([0.0, 0.0, -g0])
+
+    def mass_matrix(self, q: FloatArray, params: FloatArray) -> FloatArray:
+        pin, model, data = self._pin, self._model, self._data
+
+        def one(qk: FloatArray, s: float, _g0: float) -> FloatArray:
+            M = pin.crba(model, data, qk)
+            return s * np.triu(M) + s * np.triu(M, 1).T  # CRBA fills the upper triangle
+
+        return self._each((q,), params, one, (self.n_dof, self.n_dof))
+
+    def coriolis_matrix(self, q: FloatArray, qd: FloatArray, params: FloatArray) -> FloatArray:
+        pin, model, data = self._pin, self._model, self._data
+        return self._each(
+            (q, qd), params, lambda qk, vk, s, _g0: s * pin.computeCoriolisMatrix(model, data, qk, vk),
+            (self.n_dof, self.n_dof),
+        )  # fmt: skip
+
+    def gravity(self, q: FloatArray, params: FloatArray) -> FloatArray:
+        pin, model, data = self._pin, self._model, self._data
+
+        def one(qk: FloatArray, s: float, g0: float) -> FloatArray:
+            self._set_gravity(g0)
+            return s * pin.computeGeneralizedGravity(model, data, qk)
+
+        return self._each((q,), params, one, (self.n_dof,))
+
+    def forward_dynamics(
+        self, q: FloatArray, qd: FloatArray, tau: FloatArray, params: FloatArray
+    ) -> FloatArray:
+        pin, model, data = self._pin, self._model, self._data
+
+        def one(qk: FloatArray, vk: FloatArray, tk: FloatArray, s: float, g0: float) -> FloatArray:
+            self._set_gravity(g0)  # q̈ = (s M)⁻¹ (τ − s (C q̇ + g)) = M⁻¹ (τ/s − C q̇ − g)
+            return pin.aba(model, data, qk, vk, tk / s)
+
+        return self._each((q, qd, tau), params, one, (self.n_dof,))
+
+    def potential_energy(self, q: FloatArray, params: FloatArray) -> FloatArray:
+        """Gravitational potential energy, world origin at height 0, J."""
+        pin, model, data = self._pin, self._model, self._data
+
+        def one(qk: FloatArray, s: float, g0: float) -> FloatArray:
+            self._set_gravity(g0)
+            return np.array([s * pin.computePotentialEnergy(model, data, qk)])
+
+        return self._each((q,), params, one, (1,))[..., 0]
+
+    def energy(self, q: FloatArray, qd: FloatArray, params: FloatArray) -> FloatArray:
+        pin, model, data = self._pin, self._model, self._data
+
+        def one(qk: FloatArray, vk: FloatArray, s: float, g0: float) -> FloatArray:
+            self._set_gravity(g0)
+            kinetic = pin.computeKineticEnergy(model, data, qk, vk)
+            return np.array([s * (kinetic + pin.computePotentialEnergy(model, data, qk))])
+
+        return self._each((q, qd), params, one, (1,))[..., 0]
+
+    def joint_positions(self, q: FloatArray) -> FloatArray:
+        """World positions of the n joints and the last frame (the tip), (..., n + 1, 3), m."""
+        pin, model, data = self._pin, self._model, self._data
+
+        def one(qk: FloatArray, _s: float, _g0: float) -> FloatArray:
+            pin.forwardKinematics(model, data, qk)
+            pin.updateFramePlacements(model, data)
+            joints = [np.array(data.oMi[j].translation) for j in range(1, model.njoints)]
+            return np.stack([*joints, np.array(data.oMf[self._tip_frame].translation)])
+
+        return self._each((q,), np.ones((1, 2)), one, (self.n_dof + 1, 3))
+
+    def forward_kinematics(self, q: FloatArray, params: FloatArray) -> FloatArray:
+        """:meth:`joint_positions` projected on :attr:`plane`, (..., n + 1, 2), m (the
+        geometry does not depend on ``params``; the shape broadcasts with it)."""
+        lead = np.broadcast_shapes(q.shape[:-1], params.shape[:-1])
+        points = self.joint_positions(np.broadcast_to(q, (*lead, q.shape[-1])))
+        return points[..., list(self.plane)]
+
+    def reach(self, params: FloatArray) -> FloatArray:
+        """The chain's length from the world origin through every joint to the tip (a
+        bound on the tip's distance from the origin), m; shape (...) of params."""
+        points = self.joint_positions(np.zeros((1, self.n_dof)))[0]
+        length = np.linalg.norm(points[0]) + np.sum(np.linalg.norm(np.diff(points, axis=0), axis=-1))
+        return np.full(params.shape[:-1], float(length))
+
+
+def urdf_bounds(model: URDFModel) -> dict[str, Any]:
+    """What a URDF's limits give a scenario: ``torque_limit`` (the largest joint effort
+    limit, N·m, or None when the URDF gives none: the scenario's torque limit is one
+    number for all joints) and ``position_limits`` (2, n) rad, for choosing a leader
+    inside them."""
+    effort = model.effort_limit
+    finite = effort[np.isfinite(effort)]
+    return {
+        "torque_limit": float(finite.max()) if finite.size else None,
+        "position_limits": model.position_limits,
+    }
+
+
+__all__ = [
+    "KNOWN_ROBOTS",
+    "URDFModel",
+    "URDFParams",
+    "example_robots_dir",
+    "pinocchio",
+    "resolve_urdf",
+    "urdf_bounds",
+]
