@@ -11,6 +11,12 @@ reference). Writes PNG figures equivalent to the paper's Figs. 5–12 plus V(t) 
 
     sync-env reproduce                      # full run, results/reproduce/
     sync-env reproduce --quick --out /tmp/r # 2 s smoke run
+    sync-env reproduce --scenario ur5       # 4 UR5s (urdf extra), results/reproduce-ur5/
+
+``--scenario ur5`` / ``planar10`` run the same laws (backstepping, PD, the RBF adaptive
+law) on a network of URDF or ten-link planar arms (:data:`ROBOT_CASES`) and write their
+figures and table; an RBF network too large to build for that many joints is reported
+as not run, with the reason, instead of exhausting memory.
 
 An existing non-empty output folder is never overwritten silently: the run goes to a
 new timestamped folder beside it unless ``--overwrite`` is given.
@@ -19,12 +25,13 @@ new timestamped folder beside it unless ``--overwrite`` is given.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import io
 import json
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,8 +74,9 @@ class Case:
         group: "Case 1", "Case 2" or "baseline".
         label: what is run, for the table and legends.
         build: controller factory from the agent specs.
-        overrides: Scenario overrides on the "paper" preset.
+        overrides: Scenario overrides on the ``scenario`` preset.
         horizon: run length in s (None: the command's horizon).
+        scenario: the preset the case runs on.
     """
 
     key: str
@@ -77,6 +85,11 @@ class Case:
     build: Build
     overrides: dict[str, Any] = field(default_factory=dict)
     horizon: float | None = None
+    scenario: str = "paper"
+
+
+class CaseUnavailableError(Exception):
+    """A case that cannot run here; the table reports the reason instead of numbers."""
 
 
 CASES: tuple[Case, ...] = (
@@ -130,13 +143,114 @@ CASES: tuple[Case, ...] = (
 )
 QUICK_SKIP = ("case1-10khz",)  # the dt → 0 check is the slow one
 
+MAX_RBF_FEATURES = 20_000  # beyond this a 1-env step costs milliseconds per follower
+RBF_BUILD_MEMORY = 2 * 2**30  # bytes the RBF network may allocate while it is built
+
+
+@contextlib.contextmanager
+def memory_cap(extra: int) -> Iterator[None]:
+    """Limit this process's address space to its current size plus ``extra`` bytes, so
+    that an oversized allocation raises MemoryError instead of exhausting the machine
+    (Linux; elsewhere no limit is set)."""
+    try:
+        import resource
+
+        with open("/proc/self/statm") as f:
+            used = int(f.read().split()[0]) * resource.getpagesize()
+        soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    except (ImportError, OSError, ValueError):
+        yield
+        return
+    cap = used + extra if hard == resource.RLIM_INFINITY else min(used + extra, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+    try:
+        yield
+    finally:
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+
+
+def tractable_rbf(specs: tuple[AgentSpec, ...], **kwargs: Any) -> RBFAdaptiveController:
+    """``RBFAdaptiveController(specs, **kwargs)``, or :class:`CaseUnavailableError` when its
+    network is too large for the robot's joint count: it is built under a
+    :data:`RBF_BUILD_MEMORY` cap and refused above :data:`MAX_RBF_FEATURES` features."""
+    n = specs[0].n_dof
+    try:
+        with memory_cap(RBF_BUILD_MEMORY):
+            controller = RBFAdaptiveController(specs, **kwargs)
+    except MemoryError:
+        raise CaseUnavailableError(
+            f"the RBF network for n = {n} joints needs more than {RBF_BUILD_MEMORY / 2**30:g} GB"
+        ) from None
+    features = controller.network.num_features
+    if features > MAX_RBF_FEATURES:
+        raise CaseUnavailableError(f"the RBF network for n = {n} joints has {features:,} features")
+    return controller
+
+
+# Other robots: the same laws on the ur5 and planar10 presets (sync_env.scenario). Gains
+# are set by the sampled-data limit dt·(k_z/λmin(M) + k·d_i) < 1 (agents.backstepping):
+# λmin(M) is 0.0158 kg·m² for the UR5 (its last wrist link), 0.051 for the ten-link arm
+# (its armature), d_i = 3 on the pinned ring.
+ROBOT_CASES: dict[str, tuple[Case, ...]] = {
+    "ur5": (
+        Case(
+            "ur5-backstepping",
+            "ur5",
+            "neighbour-only backstepping, k = 10, p = 40, k_z = 5",
+            lambda s: BacksteppingController(s, gains="rl"),
+            scenario="ur5",
+        ),
+        Case(
+            "ur5-pd",
+            "ur5",
+            "model-free distributed PD, K_p = 100, K_d = 3",
+            lambda s: PDController(s, kp=100.0, kd=3.0),
+            scenario="ur5",
+        ),
+        Case(
+            "ur5-rbf",
+            "ur5",
+            "neighbour-only adaptive, working RBF network, k = 10, p = 40, k_z = 5",
+            lambda s: tractable_rbf(s, k=10.0, p=40.0, k_z=5.0),
+            scenario="ur5",
+        ),
+    ),
+    "planar10": (
+        Case(
+            "planar10-backstepping",
+            "planar10",
+            "neighbour-only backstepping, k = 10, p = 200, k_z = 40",
+            lambda s: BacksteppingController(s, k=10.0, p=200.0, k_z=40.0),
+            scenario="planar10",
+        ),
+        Case(
+            "planar10-pd",
+            "planar10",
+            "model-free distributed PD, K_p = 200, K_d = 10",
+            lambda s: PDController(s, kp=200.0, kd=10.0),
+            scenario="planar10",
+        ),
+        Case(
+            "planar10-rbf",
+            "planar10",
+            "neighbour-only adaptive, working RBF network, k = 10, p = 200, k_z = 40",
+            lambda s: tractable_rbf(s, k=10.0, p=200.0, k_z=40.0),
+            scenario="planar10",
+        ),
+    ),
+}
+
 
 # ----------------------------------------------------------------------------- running
 
 
-def run_cases(cases: Sequence[Case], horizon: float, progress: bool = True) -> dict[str, Rollout]:
-    """Run every case (one env each, the paper's fixed start) with one progress bar."""
-    scenarios = {c.key: build_scenario("paper", c.overrides) for c in cases}
+def run_cases(
+    cases: Sequence[Case], horizon: float, progress: bool = True, skipped: dict[str, str] | None = None
+) -> dict[str, Rollout]:
+    """Run every case (one env each, the scenario's fixed start) with one progress bar;
+    a case whose controller raises :class:`CaseUnavailableError` is left out, its reason put
+    in ``skipped`` (key -> reason) when given."""
+    scenarios = {c.key: build_scenario(c.scenario, c.overrides) for c in cases}
     horizons = {c.key: min(horizon, c.horizon) if c.horizon else horizon for c in cases}
     total = sum(control_steps(scenarios[c.key], horizons[c.key]) for c in cases)
     bar = None
@@ -150,7 +264,15 @@ def run_cases(cases: Sequence[Case], horizon: float, progress: bool = True) -> d
             sc = scenarios[c.key]
             if bar is not None:
                 bar.set_description(c.key)
-            out[c.key] = run(c.build(describe_agents(sc)), sc, horizon=horizons[c.key], progress=bar)
+            try:
+                controller = c.build(describe_agents(sc))
+            except CaseUnavailableError as exc:
+                if skipped is not None:
+                    skipped[c.key] = str(exc)
+                if bar is not None:
+                    bar.update(control_steps(sc, horizons[c.key]))
+                continue
+            out[c.key] = run(controller, sc, horizon=horizons[c.key], progress=bar)
     finally:
         if bar is not None:
             bar.close()
@@ -199,9 +321,15 @@ def network_share(r: Rollout) -> float:
     return float(1.0 - np.sqrt(np.mean(rest**2)) / np.sqrt(np.mean(tau**2)))
 
 
-def build_rows(cases: Sequence[Case], rollouts: dict[str, Rollout]) -> list[dict[str, Any]]:
+def build_rows(
+    cases: Sequence[Case], rollouts: dict[str, Rollout], skipped: dict[str, str] | None = None
+) -> list[dict[str, Any]]:
     rows = []
     for c in cases:
+        if c.key not in rollouts:  # not run: a row that says why
+            reason = (skipped or {}).get(c.key, "not run")
+            rows.append({"key": c.key, "group": c.group, "label": c.label, "metrics": {}, "not_run": reason})
+            continue
         r = rollouts[c.key]
         overall, per = case_metrics(r)
         if "estimate" in r.signals:
@@ -226,7 +354,8 @@ def markdown_table(rows: Sequence[dict[str, Any]], reference: bool = True) -> st
     head = ["run", "law", *(name for _, name in COLUMNS)]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
-        cells = [row["key"], row["label"], *(_fmt(row["metrics"].get(k)) for k, _ in COLUMNS)]
+        label = row["label"] + (f" (not run: {row['not_run']})" if "not_run" in row else "")
+        cells = [row["key"], label, *(_fmt(row["metrics"].get(k)) for k, _ in COLUMNS)]
         lines.append("| " + " | ".join(cells) + " |")
     if reference:
         cells = ["DESIGN.md reference", "Case 1, continuous evaluation (quoted)"]
@@ -240,12 +369,13 @@ def markdown_table(rows: Sequence[dict[str, Any]], reference: bool = True) -> st
 
 def csv_table(rows: Sequence[dict[str, Any]]) -> str:
     buf = io.StringIO()
-    keys = [k for k, _ in COLUMNS] + [k for k in rows[0]["metrics"] if k not in dict(COLUMNS)]
+    extra = dict.fromkeys(k for row in rows for k in row["metrics"] if k not in dict(COLUMNS))
+    keys = [k for k, _ in COLUMNS] + list(extra)
     writer = csv.writer(buf)
     writer.writerow(["key", "group", "label", "dt_s", "horizon_s", *keys])
     for row in rows:
         writer.writerow(
-            [row["key"], row["group"], row["label"], row["dt"], row["horizon"]]
+            [row["key"], row["group"], row["label"], row.get("dt", ""), row.get("horizon", "")]
             + [row["metrics"].get(k, "") for k in keys]
         )
     return buf.getvalue()
@@ -282,6 +412,28 @@ COMPARISONS: tuple[tuple[str, str, dict[str, str]], ...] = (
         },
     ),
 )
+
+
+def robot_figures(name: str, cases: Sequence[Case], rollouts: dict[str, Rollout]) -> dict[str, Any]:
+    """The figures of a ``--scenario`` other than paper: every law's network error on one
+    axis, each law's per-follower tracking and synchronisation errors, and the joint
+    angles under the first law (backstepping) against the leader."""
+    present = [c for c in cases if c.key in rollouts]
+    if not present:
+        return {}
+    runs, labels = [rollouts[c.key] for c in present], [c.label for c in present]
+    return {
+        f"{name}_controllers_compared.png": plots.network_error(
+            runs, labels, f"{name}: network tracking error of each law", tol=TOL
+        ),
+        f"{name}_tracking_error.png": plots.error_panels(runs, labels, "tracking", f"{name}: tracking error"),
+        f"{name}_sync_error.png": plots.error_panels(
+            runs, labels, "sync", f"{name}: synchronisation error with neighbours"
+        ),
+        f"{name}_joint_angles.png": plots.joint_panels(
+            runs[:1], labels[:1], "q", f"{name}: joint angles vs leader, {labels[0]}"
+        ),
+    }
 
 
 def make_figures(rollouts: dict[str, Rollout]) -> dict[str, Any]:
@@ -407,12 +559,26 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         prog="sync-env reproduce",
         description="Reproduce the paper's Section 4 simulation (Cases 1 and 2) with the corrected laws.",
     )
-    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})")
+    ap.add_argument(
+        "--scenario",
+        default="paper",
+        choices=["paper", *ROBOT_CASES],
+        help="paper (default: Section 4) or another robot network: ur5 (4 UR5s; the urdf extra), planar10",
+    )
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help=f"output folder (default {DEFAULT_OUT}, or {DEFAULT_OUT}-SCENARIO)",
+    )
     ap.add_argument(
         "--overwrite", action="store_true", help="replace an earlier output of sync-env reproduce in --out"
     )
     ap.add_argument(
-        "--horizon", type=positive_float, default=None, help="simulated seconds per run (default 20)"
+        "--horizon",
+        type=positive_float,
+        default=None,
+        help="simulated seconds per run (default 20; the scenario's horizon for --scenario)",
     )
     ap.add_argument(
         "--quick", action="store_true", help="test mode: 2 s runs, no 10 kHz check (about 10 s in all)"
@@ -420,7 +586,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument(
         "--cases",
         default=None,
-        help=f"comma-separated subset of: {', '.join(c.key for c in CASES)}",
+        help=f"comma-separated subset of: {', '.join(c.key for c in CASES)} (or of the --scenario's cases)",
     )
     ap.add_argument("--no-figures", action="store_true", help="write the table only")
     ap.add_argument(
@@ -432,11 +598,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
-def select_cases(spec: str | None, quick: bool) -> list[Case]:
+def select_cases(spec: str | None, quick: bool, scenario: str = "paper") -> list[Case]:
+    available = CASES if scenario == "paper" else ROBOT_CASES[scenario]
     if spec is None:
-        return [c for c in CASES if not (quick and c.key in QUICK_SKIP)]
+        return [c for c in available if not (quick and c.key in QUICK_SKIP)]
     wanted = [s.strip() for s in spec.split(",") if s.strip()]
-    known = {c.key: c for c in CASES}
+    known = {c.key: c for c in available}
     unknown = [w for w in wanted if w not in known]
     if unknown or not wanted:
         raise UsageError(f"unknown case(s) {unknown}; choose from {sorted(known)}")
@@ -445,18 +612,28 @@ def select_cases(spec: str | None, quick: bool) -> list[Case]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
-    horizon = args.horizon if args.horizon is not None else (2.0 if args.quick else 20.0)
+    paper = args.scenario == "paper"
+    default_horizon = 20.0 if paper else build_scenario(args.scenario, {}).horizon
+    horizon = args.horizon if args.horizon is not None else (2.0 if args.quick else default_horizon)
     if not (math.isfinite(horizon) and horizon >= 0.01):
         raise UsageError(f"--horizon must be at least 0.01 s, got {horizon}")
-    cases = select_cases(args.cases, args.quick)
-    out = choose_output(args.out, args.overwrite)
+    if args.animation and not paper:
+        raise UsageError("--animation is the paper case's video: leave out --scenario or --animation")
+    cases = select_cases(args.cases, args.quick, args.scenario)
+    requested = (
+        args.out
+        if args.out is not None
+        else (DEFAULT_OUT if paper else Path(f"{DEFAULT_OUT}-{args.scenario}"))
+    )
+    out = choose_output(requested, args.overwrite)
     started = time.perf_counter()
-    rollouts = run_cases(cases, horizon, progress=not args.no_progress)
-    rows = build_rows(cases, rollouts)
-    table = markdown_table(rows)
+    skipped: dict[str, str] = {}
+    rollouts = run_cases(cases, horizon, progress=not args.no_progress, skipped=skipped)
+    rows = build_rows(cases, rollouts, skipped)
+    table = markdown_table(rows, reference=paper)
     elapsed = time.perf_counter() - started
     meta = {
-        "command": "sync-env reproduce",
+        "command": "sync-env reproduce" + ("" if paper else f" --scenario {args.scenario}"),
         "horizon_s": horizon,
         "settling_tolerance_rad": TOL,
         "reference_design_md": REFERENCE,
@@ -473,7 +650,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "table.json": json_text(meta).encode(),
     }
     if not args.no_figures:
-        for name, fig in make_figures(rollouts).items():
+        figures = make_figures(rollouts) if paper else robot_figures(args.scenario, cases, rollouts)
+        for name, fig in figures.items():
             files[name] = png_bytes(fig)
     if args.animation:
         from baselines.animation import animation_mp4
@@ -481,8 +659,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         files["animation_case1.mp4"] = animation_mp4("paper", "backstepping", seconds=min(horizon, 5.0))
     write_folder(out, files, args.overwrite)
     print(table)
-    if out != args.out:
-        print(f"{args.out} already holds results; this run went to a new folder instead")
+    if out != requested:
+        print(f"{requested} already holds results; this run went to a new folder instead")
     print(f"wrote {len(files)} files to {out} in {time.perf_counter() - started:.1f} s")
     return 0
 
