@@ -203,8 +203,8 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
         Case(
             "ur5-pd",
             "ur5",
-            "model-free distributed PD, K_p = 100, K_d = 3",
-            lambda s: PDController(s, kp=100.0, kd=3.0),
+            "model-free distributed PD, K_p = 400, K_d = 3",
+            lambda s: PDController(s, kp=400.0, kd=3.0),
             scenario="ur5",
         ),
         Case(

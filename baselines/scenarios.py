@@ -13,7 +13,8 @@ writes them:
   given as one number applies to every joint);
 - ``disturbances = [{kind = "step" | "impulse" | "sinusoid" | "noise", …}]``;
 - ``topology = [{t, graph}]`` (a switching schedule);
-- ``robots`` / ``nominal_robots`` = a table or a list of tables of TwoLinkParams fields.
+- ``robots`` / ``nominal_robots`` = a table or a list of tables of the preset model's
+  parameter fields (``model.params_type``: TwoLinkParams, PlanarArmParams, URDFParams).
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def build_scenario(
         built["disturbances"] = build_disturbances(tables.pop("disturbances"))
     for key in ("robots", "nominal_robots"):
         if key in tables:
-            built[key] = build_robots(key, tables.pop(key))
+            built[key] = build_robots(key, tables.pop(key), base.model.params_type)
     return make_scenario(base, **tables, **built)
 
 
@@ -130,8 +131,13 @@ def build_disturbances(spec: Any) -> tuple[Any, ...]:
     return tuple(out)
 
 
-def build_robots(key: str, spec: Any) -> tuple[TwoLinkParams, ...]:
+def build_robots(key: str, spec: Any, params_type: type = TwoLinkParams) -> tuple[Any, ...]:
+    """Robot parameters of type ``params_type`` (the model's) from a table or a list of
+    tables of its fields (lists, per-link values, become tuples)."""
     items = [spec] if isinstance(spec, Mapping) else spec
+    name = params_type.__name__
     if not isinstance(items, list) or not all(isinstance(r, Mapping) for r in items):
-        raise ValueError(f"{key} must be a table or a list of tables of TwoLinkParams fields, got {spec!r}")
-    return tuple(TwoLinkParams(**r) for r in items)
+        raise ValueError(f"{key} must be a table or a list of tables of {name} fields, got {spec!r}")
+    return tuple(
+        params_type(**{k: tuple(v) if isinstance(v, list) else v for k, v in r.items()}) for r in items
+    )
