@@ -130,7 +130,7 @@ class URDFModel:
                 "joint): only chains with one angle per joint are supported"
             )
         self._pin, self._model, self._data = pin, model, model.createData()
-        self._g_ref = float(np.linalg.norm(model.gravity.linear))
+        self._g0 = float(-model.gravity.linear[2])
         self.n_dof = int(model.nv)
         self.name = f"urdf_{model.name or self.path.stem}"
         self._tip_frame = len(model.frames) - 1
@@ -176,19 +176,36 @@ class URDFModel:
         self, arrays: tuple[FloatArray, ...], params: FloatArray, fn: Any, out_tail: tuple[int, ...]
     ) -> FloatArray:
         """``fn(*rows, scale, g0)`` for every arm of the broadcast batch, stacked to
-        (..., *out_tail)."""
+        (..., *out_tail). The per-arm loop is the cost of a step: everything that can
+        be is done once per call, before it."""
         lead = np.broadcast_shapes(*(a.shape[:-1] for a in arrays), params.shape[:-1])
-        rows = [np.broadcast_to(a, (*lead, a.shape[-1])).reshape(-1, a.shape[-1]) for a in arrays]
-        p = np.broadcast_to(params, (*lead, params.shape[-1])).reshape(-1, params.shape[-1])
-        out = np.empty((p.shape[0], *out_tail))
-        for k in range(p.shape[0]):
-            out[k] = fn(*(np.ascontiguousarray(r[k]) for r in rows), p[k, 0], p[k, 1])
+
+        def flat(a: FloatArray) -> FloatArray:
+            if a.shape[:-1] != lead:
+                a = np.broadcast_to(a, (*lead, a.shape[-1]))
+            return np.ascontiguousarray(a, dtype=np.float64).reshape(-1, a.shape[-1])
+
+        rows = [flat(a) for a in arrays]
+        scales = flat(params).tolist()
+        out = np.empty((len(scales), *out_tail))
+        if len(rows) == 1:
+            (x,) = rows
+            for k, (s, g0) in enumerate(scales):
+                out[k] = fn(x[k], s, g0)
+        elif len(rows) == 2:
+            x, v = rows
+            for k, (s, g0) in enumerate(scales):
+                out[k] = fn(x[k], v[k], s, g0)
+        else:
+            x, v, t = rows
+            for k, (s, g0) in enumerate(scales):
+                out[k] = fn(x[k], v[k], t[k], s, g0)
         return out.reshape(*lead, *out_tail)
 
     def _set_gravity(self, g0: float) -> None:
-        linear = self._model.gravity.linear
-        if linear[2] != -g0:
+        if g0 != self._g0:  # Pinocchio's gravity is a model field; reset it only on a change
             self._model.gravity.linear = np.array([0.0, 0.0, -g0])
+            self._g0 = g0
 
     def mass_matrix(self, q: FloatArray, params: FloatArray) -> FloatArray:
         pin, model, data = self._pin, self._model, self._data
