@@ -29,6 +29,7 @@ from sync_env.perturbations import (
     StepDisturbance,
     ViscousFriction,
 )
+from sync_env.planar_arm import PlanarArm, PlanarArmParams
 from sync_env.reward import Reward
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkArm, TwoLinkParams
 from sync_env.scenario import (
@@ -104,6 +105,8 @@ __all__ = [
     "ObservationLayout",
     "PacketLoss",
     "PaperLeader",
+    "PlanarArm",
+    "PlanarArmParams",
     "PointToPointLeader",
     "Reward",
     "Scenario",

@@ -313,7 +313,7 @@ class SyncCore:
         if advance is None and self._kernels is not None and self._fused_rk4:
             advance = self._kernels.advance_two_link
         if advance is not None:
-            # the plain arm: clip, RK4 and the divergence check in one pass over the arms
+            # the plain arm or a model's own kernel: clip, RK4 and the divergence check in one pass
             limit = np.inf if self.torque_limit is None else float(self.torque_limit)
             applied, q, qd = np.empty(tau.shape), np.empty(self.q.shape), np.empty(self.qd.shape)
             clipped, diverged = np.empty(tau.shape[:2], dtype=bool), np.empty(self.num_envs, dtype=bool)
