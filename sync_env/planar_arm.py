@@ -20,8 +20,9 @@ the link ends (c_k = l_k, I_k = 0) and n = 2 this is :class:`sync_env.robot.TwoL
 Two backends, one set of formulas: the numpy methods below work on batched arrays
 (..., n); :func:`advance_planar`, compiled by numba (:meth:`PlanarArm.compiled_advance`),
 builds each arm's M (O(n²)) and solves it by Cholesky (O(n³)) in a loop over the arms.
-The two agree to round-off (the summation order differs): tests/test_planar_arm.py
-bounds the difference at 1e-12 rad after 200 control steps.
+The two agree to round-off (the summation order differs, and Cholesky against numpy's
+LU): tests/test_planar_arm.py bounds the difference after 200 forced, clipped control
+steps at 1e-12 rad in q and 1e-10 rad/s in q̇, for n = 1, 2, 5, 10.
 """
 
 from __future__ import annotations
