@@ -347,8 +347,11 @@ def ur5() -> Scenario:
     the URDF's joint limits (each joint swings ±0.4 rad around :data:`UR5_POSE` at
     0.1–0.2 Hz, at most 0.5 rad/s, far below the 3.15 rad/s velocity limits). The torque
     limit is the URDF's largest effort limit (150 N·m; the scenario's limit is one number
-    for every joint, so the wrists' 28 N·m is not enforced). Followers start 0.1–0.2 rad
-    off the leader, at rest. 1 kHz control, 10 s."""
+    for every joint, so the wrists' 28 N·m is not enforced by the simulator). Followers
+    start 0.05–0.1 rad off the leader, at rest: backstepping's start transient then stays
+    within every joint's URDF effort limit (peaks measured at 19, 42, 22, 19, 16, 16 N·m
+    under ``gains="rl"``; starts twice as far off drive the wrists to 37 N·m). 1 kHz
+    control, 10 s."""
     from sync_env.graph import ring
     from sync_env.leader import SinusoidLeader
     from sync_env.urdf_model import URDFModel, URDFParams, urdf_bounds
@@ -359,7 +362,7 @@ def ur5() -> Scenario:
     low, high = bounds["position_limits"]
     pose = np.asarray(UR5_POSE)
     assert np.all(pose - amplitude > low) and np.all(pose + amplitude < high)  # inside the limits
-    offsets = np.array([[0.1, -0.1, 0.1, -0.1, 0.1, -0.1], [-0.2, 0.1, -0.1, 0.2, -0.1, 0.1]])
+    offsets = np.array([[0.05, -0.05, 0.05, -0.05, 0.05, -0.05], [-0.1, 0.05, -0.05, 0.1, -0.05, 0.05]])
     q0 = np.concatenate([offsets, -offsets]) + pose
     return Scenario(
         name="ur5",

@@ -151,6 +151,21 @@ def test_ur5_preset_steps_renders_and_pickles() -> None:
     env.close()
 
 
+def test_ur5_backstepping_transient_stays_within_the_urdf_effort_limits(ur5: URDFModel) -> None:
+    from agents import BacksteppingController
+    from baselines.runner import run
+    from sync_env.scenario import make_scenario
+    from sync_env.spec import describe_agents
+
+    sc = make_scenario("ur5")
+    r = run(
+        BacksteppingController(describe_agents(sc), gains="rl"), sc, horizon=0.5
+    )  # the peaks are at the start
+    peak = np.abs(r.tau).max(axis=(0, 1, 2))
+    assert np.all(peak <= ur5.effort_limit), peak
+    assert peak[3:].max() > 10.0  # the wrists do work: the bound is not vacuous
+
+
 def test_resolve_urdf_explains_what_to_give() -> None:
     assert resolve_urdf("ur5").name == "ur5_robot.urdf"
     with pytest.raises(FileNotFoundError, match="give a file path"):
