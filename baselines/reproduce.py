@@ -514,19 +514,21 @@ REPRODUCE_SUFFIXES = {".png", ".md", ".json", ".csv"}
 def foreign_entries(out: Path) -> list[str]:
     """What in ``out`` is not an earlier output of ``sync-env reproduce`` (empty: it is one).
 
-    An earlier output has a table.json whose "command" is "sync-env reproduce" and holds
-    only files it writes (figures and tables); --overwrite replaces nothing else."""
+    An earlier output has a table.json whose "command" is "sync-env reproduce" (with or
+    without ``--scenario``) and holds only files it writes (figures and tables);
+    --overwrite replaces nothing else."""
     table = out / "table.json"
     try:
         command = json.loads(table.read_text()).get("command")
     except (OSError, ValueError, AttributeError):
         command = None
+    ours = isinstance(command, str) and command.split(" --scenario ")[0] == "sync-env reproduce"
     foreign = sorted(
         entry.name + ("/" if entry.is_dir() else "")
         for entry in out.iterdir()
-        if entry.is_dir() or entry.suffix not in REPRODUCE_SUFFIXES or command != "sync-env reproduce"
+        if entry.is_dir() or entry.suffix not in REPRODUCE_SUFFIXES or not ours
     )
-    if command != "sync-env reproduce":
+    if not ours:
         foreign.append("no table.json written by sync-env reproduce")
     return foreign
 

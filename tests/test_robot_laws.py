@@ -99,6 +99,9 @@ def test_reproduce_ur5_writes_the_table_and_figures(tmp_path: Path) -> None:
     rows = json.loads((out / "table.json").read_text())["rows"]
     assert [r["key"] for r in rows] == ["ur5-backstepping", "ur5-pd"]
     assert rows[0]["metrics"]["peak_torque"] <= 150.0  # the URDF's effort limit
+    again = ["--scenario", "ur5", "--horizon", "0.05", "--cases", "ur5-pd", "--out", str(out), "--overwrite"]
+    assert reproduce.main([*again, "--no-progress"]) == 0  # its own earlier output is replaced
+    assert [r["key"] for r in json.loads((out / "table.json").read_text())["rows"]] == ["ur5-pd"]
 
 
 def test_a_case_that_cannot_be_built_is_reported_not_run(tmp_path: Path) -> None:
