@@ -250,9 +250,11 @@ class PlanarArm:
 # Plain loops on one arm's arrays, registered with numba by ``_compiled_advance``.
 
 
-def planar_accel(q, qd, tau, p, n, phi, w, gamma, M, r, out):  # type: ignore[no-untyped-def]
-    """q̈ of one arm into ``out`` (n,), from q, q̇, τ (n,) and params p (5n + 1,); phi, w,
-    gamma, r (n,) and M (n, n) are scratch. The formulas of :class:`PlanarArm`, on scalars."""
+def planar_accel(q, qd, tau, p, n, friction, phi, w, gamma, M, r, out):  # type: ignore[no-untyped-def]
+    """q̈ of one arm into ``out`` (n,), from q, q̇, τ (n,) and params p (5n + 1,), with
+    viscous joint friction ``friction`` (n,) N·m·s/rad or None (τ − c q̇, as
+    :class:`sync_env.perturbations.FrictionModel`); phi, w, gamma, r (n,) and M (n, n)
+    are scratch. The formulas of :class:`PlanarArm`, on scalars."""
     a = 0.0
     v = 0.0
     for k in range(n):
@@ -290,7 +292,10 @@ def planar_accel(q, qd, tau, p, n, phi, w, gamma, M, r, out):  # type: ignore[no
         r[k] += r[k + 1]
     for k in range(n):
         M[k, k] += p[4 * n + k]  # the armature
-        r[k] = tau[k] - r[k]
+        if friction is None:
+            r[k] = tau[k] - r[k]
+        else:
+            r[k] = (tau[k] - friction[k] * qd[k]) - r[k]
     # Cholesky M = L Lᵀ in place (lower triangle), then the two triangular solves
     for j in range(n):
         d = M[j, j]
@@ -315,7 +320,7 @@ def planar_accel(q, qd, tau, p, n, phi, w, gamma, M, r, out):  # type: ignore[no
         out[i] = s / M[i, i]
 
 
-def rk4_planar(q, qd, tau, p, h, substeps, scratch, q_out, qd_out):  # type: ignore[no-untyped-def]
+def rk4_planar(q, qd, tau, p, h, substeps, friction, scratch, q_out, qd_out):  # type: ignore[no-untyped-def]
     """``substeps`` RK4 steps of h s of one arm (the stages of
     :func:`sync_env.integrator.rk4_zoh`), into q_out, qd_out (n,); ``scratch`` (12 + n,
     n) is work space (12 vectors, then the n × n matrix)."""
@@ -328,21 +333,21 @@ def rk4_planar(q, qd, tau, p, h, substeps, scratch, q_out, qd_out):  # type: ign
         yq[i] = q[i]
         yv[i] = qd[i]
     for _ in range(substeps):
-        planar_accel(yq, yv, tau, p, n, phi, w, gamma, M, r, k1)
+        planar_accel(yq, yv, tau, p, n, friction, phi, w, gamma, M, r, k1)
         for i in range(n):
             xq[i] = yq[i] + 0.5 * h * yv[i]
             xv[i] = yv[i] + 0.5 * h * k1[i]
-        planar_accel(xq, xv, tau, p, n, phi, w, gamma, M, r, k2)
+        planar_accel(xq, xv, tau, p, n, friction, phi, w, gamma, M, r, k2)
         for i in range(n):  # k2q = xv, held in q_out until the update
             q_out[i] = xv[i]
             xq[i] = yq[i] + 0.5 * h * xv[i]
             xv[i] = yv[i] + 0.5 * h * k2[i]
-        planar_accel(xq, xv, tau, p, n, phi, w, gamma, M, r, k3)
+        planar_accel(xq, xv, tau, p, n, friction, phi, w, gamma, M, r, k3)
         for i in range(n):  # k3q = xv, held in qd_out
             qd_out[i] = xv[i]
             xq[i] = yq[i] + h * xv[i]
             xv[i] = yv[i] + h * k3[i]
-        planar_accel(xq, xv, tau, p, n, phi, w, gamma, M, r, k4)
+        planar_accel(xq, xv, tau, p, n, friction, phi, w, gamma, M, r, k4)
         for i in range(n):  # k4q = xv
             yq[i] = yq[i] + (h / 6.0) * (yv[i] + 2.0 * q_out[i] + 2.0 * qd_out[i] + xv[i])
             yv[i] = yv[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
@@ -353,11 +358,12 @@ def rk4_planar(q, qd, tau, p, h, substeps, scratch, q_out, qd_out):  # type: ign
 
 def advance_planar(  # type: ignore[no-untyped-def]
     q, qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q_out, qd_out, applied,
-    clipped, out,
+    clipped, out, friction=None,
 ):  # fmt: skip
     """One control period of every n-link arm: the contract of
     :func:`sync_env.kernels.advance_two_link` (clip, external torques, RK4, divergence
-    flags) for joint arrays (B, m, n) and params (1 or B, m, 5n + 1)."""
+    flags) for joint arrays (B, m, n) and params (1 or B, m, 5n + 1); ``friction`` (n,)
+    N·m·s/rad or None adds viscous joint friction inside the RK4 stages."""
     n = q.shape[2]
     shared = params.shape[0] == 1
     scratch = np.empty((12 + n, n))
@@ -373,7 +379,7 @@ def advance_planar(  # type: ignore[no-untyped-def]
                 hit = hit or tk != tau[b, i, k]
                 t[k] = tk if external is None else tk + external[b, i, k]
             clipped[b, i] = hit
-            rk4_planar(q[b, i], qd[b, i], t, p[i], h, substeps, scratch, q_out[b, i], qd_out[b, i])
+            rk4_planar(q[b, i], qd[b, i], t, p[i], h, substeps, friction, scratch, q_out[b, i], qd_out[b, i])
             for k in range(n):
                 ok = abs(q_out[b, i, k]) <= position_bound and abs(qd_out[b, i, k]) <= speed_bound
                 bad = bad or not ok

@@ -199,6 +199,44 @@ def test_compiled_step_matches_numpy(n: int) -> None:
     assert np.abs(results[0][2]).max() == 5.0  # the limit was reached
 
 
+@needs_jit
+def test_compiled_step_with_friction_matches_the_friction_model() -> None:
+    from sync_env.perturbations import FrictionModel
+
+    arm, params, q, qd = arm_and_state(4, 4, batch=3)
+    q, qd, tau = q[None], qd[None], np.full((1, 3, 4), 0.5)
+    c = np.array([0.1, 0.4, 0.2, 0.3])
+    want_q, want_qd = rk4_zoh(FrictionModel(arm, c), q, qd, tau, params, 2e-3, 2)
+    got_q, got_qd, applied = np.empty_like(q), np.empty_like(q), np.empty_like(q)
+    clipped, diverged = np.empty((1, 3), dtype=bool), np.empty(1, dtype=bool)
+    arm.compiled_advance()(
+        q,
+        qd,
+        tau,
+        None,
+        np.inf,
+        params[None],
+        1e-3,
+        2,
+        1e9,
+        1e9,
+        got_q,
+        got_qd,
+        applied,
+        clipped,
+        diverged,
+        c,
+    )
+    np.testing.assert_allclose(got_q, want_q, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(got_qd, want_qd, rtol=0, atol=1e-11)
+    assert not clipped.any() and not diverged.any()
+    plain_q = np.empty_like(q)
+    arm.compiled_advance()(
+        q, qd, tau, None, np.inf, params[None], 1e-3, 2, 1e9, 1e9, plain_q, got_qd, applied, clipped, diverged
+    )
+    assert np.abs(plain_q - got_q).max() > 1e-8  # friction changed the step
+
+
 def test_planar10_preset_renders_frames() -> None:
     from sync_env.fronts.parallel_env import SyncParallelEnv
 
