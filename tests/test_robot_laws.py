@@ -137,6 +137,9 @@ def test_robots_suite_loads_with_the_preset_models_parameters() -> None:
 
     suite = load_suite("robots", quick=True)
     assert suite.scenario == "ur5"
-    payload = next(c for c in suite.conditions if c.name.startswith("payload"))
-    sc = suite.scenario_for(payload)
+    conditions = {c.name.split(":")[0]: c for c in suite.conditions}
+    sc = suite.scenario_for(conditions["heterogeneous arms"])
     np.testing.assert_array_equal(sc.plant_params[:, 0], [1.0, 1.2, 0.8, 1.5])
+    sc = suite.scenario_for(conditions["masses +30%, the laws' model nominal"])
+    np.testing.assert_array_equal(sc.plant_params[:, 0], 1.3)
+    np.testing.assert_array_equal(sc.nominal_params[:, 0], 1.0)
