@@ -270,14 +270,22 @@ class SyncCore:
 
     def step(self, tau: FloatArray) -> StepResult:
         """Apply torques (B, m, n) in N·m for one control period and return the result."""
-        tau = self.check_action(tau)
+        return self.step_checked(self.check_action(tau))
+
+    def step_checked(self, tau: FloatArray) -> StepResult:
+        """:meth:`step` for torques the caller has validated as :meth:`check_action` does
+        (float64, (B, m, n), finite): a front that checks its actions itself calls this,
+        so nothing is checked twice. Unchecked torques here corrupt the state."""
         q_applied = self.q  # the state τ is applied in (the step replaces the arrays)
         applied, clipped, diverged = self._advance(tau)
         self.steps += 1
         self.t = self.steps * self.scenario.dt  # no accumulated round-off in t
         obs_clipped = diverged.copy()
-        if diverged.any():
+        any_diverged = np.count_nonzero(diverged) > 0  # 5x cheaper than .any() on a few envs
+        truncated = self.steps >= self._max_steps
+        if any_diverged:
             self._sanitise(diverged)
+            truncated &= ~diverged
         if self.channel is not None:
             self.channel.update(self.q, self.qd, self.steps, self.rng)
             obs_clipped |= self.channel.velocity_clipped
@@ -289,7 +297,7 @@ class SyncCore:
             reward=reward,
             reward_terms=terms,
             terminated=diverged,
-            truncated=(self.steps >= self._max_steps) & ~diverged,
+            truncated=truncated,
             torque=applied,
             clipped=clipped,
             obs_clipped=obs_clipped,
@@ -356,13 +364,13 @@ class SyncCore:
             terms = {"tracking": out[0], "sync": out[1], "effort": out[2]}
         else:
             static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
-            if diverged.any():  # a poked, non-finite start state: charge the whole torque
+            if np.count_nonzero(diverged):  # a poked, non-finite start state: charge the whole torque
                 static_load = np.where(np.isfinite(static_load), static_load, 0.0)
             terms = reward_terms(
                 spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale
             )
         divergence = np.zeros((self.num_envs, self.m))
-        if diverged.any():
+        if np.count_nonzero(diverged):
             steps_left = self._max_steps - self.steps[diverged] + 1  # counting this step
             divergence[diverged] = spec.divergence_charge(steps_left)[:, None]
         terms["divergence"] = divergence
@@ -388,9 +396,13 @@ class SyncCore:
     def leader(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(q0, q̇0, q̈0) at each env's current time, each (B, n)."""
         table = self.tables.leader_table
-        if table is not None and self.steps.max() < table.shape[0]:
-            rows = table.take(self.steps, axis=0)  # (B, 3, n)
-        else:
+        rows = None
+        if table is not None:
+            try:  # cheaper than checking steps.max() first; past the table's end, evaluate
+                rows = table.take(self.steps, axis=0)  # (B, 3, n)
+            except IndexError:
+                pass
+        if rows is None:
             rows = np.stack(self.scenario.leader.evaluate(self.t), axis=1)
         return rows[:, 0], rows[:, 1], rows[:, 2]
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -9,7 +10,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
-from sync_env.core import StepResult, SyncCore
+from sync_env.core import SyncCore
 from sync_env.fronts.spaces import action_space, observation_space, state_space
 from sync_env.observation import ObservationLayout
 from sync_env.render import RENDER_MODES, LazyRenderer
@@ -18,6 +19,8 @@ from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
 
 ENV_NAME = "sync_env_v0"
+# every agent's info keys, in order, at reset and at every step (SyncParallelEnv._agent_infos)
+INFO_KEYS = ("t", "torque", "torque_clipped", *REWARD_INFO_KEYS, "diverged", "obs_clipped")
 
 
 def _holds_a_bool(action: Any) -> bool:
@@ -162,6 +165,8 @@ class SyncParallelEnv(ParallelEnv):
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = state_space(self.core)
+        self._agent_set = frozenset(self.possible_agents)  # the fast action check's key set
+        self._action_shape = (self.core.n,)
 
     @property
     def layout(self) -> ObservationLayout:
@@ -191,14 +196,22 @@ class SyncParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
             raise RuntimeError("the episode is over (no live agents): call reset() before step()")
-        res = self.core.step(self._stack(actions))
+        res = self.core.step_checked(self._stack(actions))  # the one call into the core
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
         agents = self.agents  # every follower is live until they all end together
-        obs = dict(zip(agents, res.obs[0], strict=True))  # rows of a fresh array: nothing to copy
+        # rows of arrays the core allocates afresh each step: later steps never write them
+        obs = dict(zip(agents, res.obs[0], strict=True))
         rewards = dict(zip(agents, res.reward[0].tolist(), strict=True))
         term = dict.fromkeys(agents, terminated)
         trunc = dict.fromkeys(agents, truncated)
-        infos = self._infos(res)
+        terms = res.reward_terms
+        infos = self._agent_infos(
+            res.torque[0],
+            res.clipped[0].tolist(),
+            [terms[k][0].tolist() for k in REWARD_TERMS],
+            terminated,
+            bool(res.obs_clipped[0]),
+        )
         if terminated or truncated:
             self.agents = []
         if self.render_mode == "human":
@@ -222,20 +235,24 @@ class SyncParallelEnv(ParallelEnv):
         return {a: obs[i].copy() for i, a in enumerate(self.possible_agents)}
 
     def _stack(self, actions: dict[str, Any]) -> NDArray[np.float64]:
-        """Torques (1, m, n) from the actions dict: one array build when the actions are
+        """Torques (1, m, n) from the actions dict, checked as
+        :meth:`SyncCore.check_action` checks them: one array build when the actions are
         well formed, else the agent-by-agent check that names what is wrong."""
         if not isinstance(actions, dict):
             raise TypeError(f"actions must be a dict agent -> torque array, got {type(actions).__name__}")
-        if actions.keys() == set(self.agents):
+        if actions.keys() == self._agent_set:  # step() has checked that all agents are live
             values = [actions[a] for a in self.possible_agents]
-            # the fast path takes real-number arrays only: numpy would read True as 1 N·m
-            # and "1.5" as 1.5 N·m, so anything else goes through the checks below
-            if all(isinstance(v, np.ndarray) and v.dtype.kind in "fiu" for v in values):
-                try:
-                    tau = np.array(values, dtype=np.float64)
-                except ValueError:  # ragged shapes
-                    tau = None
-                if tau is not None and tau.shape == (len(values), self.core.n) and np.isfinite(tau).all():
+            # the fast path takes real-number arrays of the right shape only: numpy would
+            # read True as 1 N·m and "1.5" as 1.5 N·m, so anything else goes through the checks
+            shape = self._action_shape
+            for v in values:
+                if type(v) is not np.ndarray or v.dtype.kind not in "fiu" or v.shape != shape:
+                    break
+            else:
+                tau = np.array(values, dtype=np.float64)
+                # the sum is finite when every torque is (an overflowing sum of finite
+                # torques only sends them to the checks below)
+                if math.isfinite(tau.sum()):
                     return tau[None]
         return self._stack_checked(actions)
 
@@ -272,17 +289,6 @@ class SyncParallelEnv(ParallelEnv):
             tau[0, i] = act
         return tau
 
-    def _infos(self, res: StepResult) -> dict[str, dict[str, Any]]:
-        """Every agent's info after a step (the keys of :meth:`_agent_infos`)."""
-        terms = [res.reward_terms[k][0].tolist() for k in REWARD_TERMS]
-        return self._agent_infos(
-            res.torque[0].copy(),
-            res.clipped[0].tolist(),
-            terms,
-            bool(res.terminated[0]),
-            bool(res.obs_clipped[0]),
-        )
-
     def _reset_infos(self) -> dict[str, dict[str, Any]]:
         """The infos after reset: the step's keys with neutral values (no torque yet)."""
         m = len(self.possible_agents)
@@ -299,16 +305,23 @@ class SyncParallelEnv(ParallelEnv):
         obs_clipped: bool,
     ) -> dict[str, dict[str, Any]]:
         """Per agent: the same flat keys and types at reset and at every step (clients that
-        tensorise infos need that). torque (m, n) N·m; terms: per term, per agent."""
+        tensorise infos need that). torque (m, n) N·m; terms: per term of REWARD_TERMS, per
+        agent. The keys are written out (a constant-key dict builds in one instruction);
+        INFO_KEYS lists them and a test holds the two together."""
         t = float(self.core.t[0])
         return {
             a: {
                 "t": t,
-                "torque": torque[i],
-                "torque_clipped": clipped[i],
-                **{key: v[i] for key, v in zip(REWARD_INFO_KEYS, terms, strict=True)},
+                "torque": tq,
+                "torque_clipped": c,
+                "reward_tracking": tracking,
+                "reward_sync": sync,
+                "reward_effort": effort,
+                "reward_divergence": divergence,
                 "diverged": diverged,
                 "obs_clipped": obs_clipped,
             }
-            for i, a in enumerate(self.possible_agents)
+            for a, tq, c, tracking, sync, effort, divergence in zip(
+                self.possible_agents, torque, clipped, *terms, strict=True
+            )
         }
