@@ -43,7 +43,7 @@ import time
 import tracemalloc
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
@@ -62,18 +62,37 @@ from sync_env.integrator import rk4_zoh
 from sync_env.scenario import Scenario, make_scenario
 
 TORQUE = 10.0  # [N·m] half-width of the random torques
+TARGET_BATCH = 4096  # the vector-env and controller targets are for this many envs
+TARGET_M = 10_000  # the scale targets are for this many followers
+# judged in their own sections (the issue-13 table's targets are ISSUE13_TARGETS)
 TARGETS = {
-    "parallel_steps_per_s": 20_000.0,  # ≥, ParallelEnv on paper
-    "vector_env_steps_per_s": 1_000_000.0,  # ≥, paper network, 4096 envs
-    "overhead_ratio": 1.5,  # ≤, same run, 4096 envs
-    "ring_agent_steps_per_s": 1_000_000.0,  # ≥, m = 10 000 ring, one env
+    "overhead_ratio": 1.5,  # ≤, vector env step / bare kernel, paper, 4096 envs
     "per_agent_growth": 1.5,  # ≤, cost per agent-step at the largest m over 1/10 of it
     "controller_over_step": 1.0,  # ≤, backstepping time / step time at the largest batch
 }
+# issue 13's table: (target, at least?) per row of section "targets"
+ISSUE13_TARGETS: dict[str, tuple[float, bool]] = {
+    "bare_kernel_arm_steps_per_s": (50e6, True),  # one thread, 12,288 arms (paper, 4096 envs)
+    "vector_paper_env_steps_per_s": (6e6, True),  # 4096 envs
+    "vector_rl_env_steps_per_s": (1.2e6, True),  # 4096 envs, 10 substeps
+    "parallel_paper_steps_per_s": (60e3, True),
+    "ring_agent_steps_per_s": (20e6, True),  # one env, m = 10 000
+    "star_aggregated_step_ms": (0.5, False),  # m = 1000, one step
+    "friction_on_over_off": (1.3, False),  # rl, time per step
+    "rbf_over_step": (10.0, False),  # 1024 envs, time per call
+    "threads_2_over_1": (1.6, True),  # rl, 4096 envs, speed-up
+    "threads_2_over_1_small": (1.0, True),  # rl, ≤ 64 envs: no slowdown (the issue's "≥ ~1.0")
+}
 
-
-TARGET_BATCH = 4096  # the vector-env and controller targets are for this many envs
-TARGET_M = 10_000  # the scale targets are for this many followers
+# Arithmetic of one RK4 substep of one two-link arm, counted from
+# sync_env.integrator.rk4_two_link and sync_env.robot.two_link_accel (parameter-only
+# products such as m2·l1·l2 hoisted, as a compiler does): each of the 4 dynamics calls
+# is 34 flops (M: 4, C q̇: 10, g: 4, τ − C q̇ − g: 4, det and 1/det: 4, M⁻¹r: 8) and 4
+# sin/cos (sin q2, cos q2, cos q1, cos(q1 + q2)); the stages and the update add 52.
+FLOPS_ARITHMETIC = 4 * 34 + 52  # 188: +, −, ×, and one ÷ per dynamics call
+SINCOS_PER_ARM_STEP = 16
+FLOPS_PER_SINCOS = 17.5  # a range-reduced polynomial; the issue's 280 flops for the 16
+FLOPS_PER_ARM_STEP = FLOPS_ARITHMETIC + SINCOS_PER_ARM_STEP * FLOPS_PER_SINCOS  # 468
 
 
 @dataclass(frozen=True)
@@ -85,12 +104,29 @@ class Plan:
     scale_sizes: tuple[int, ...]
     budget: float  # [s] target length of one timed repeat
     compile_time: bool
+    # the sizes of the issue-13 target rows (section "targets"); a quick run measures the
+    # rows at small sizes and judges none of them
+    target_batch: int = TARGET_BATCH  # envs: vector env, bare kernel (3 arms each), threads
+    target_m: int = TARGET_M  # followers on one ring
+    star_m: int = 1000  # followers on the star (one hub)
+    rbf_batch: int = 1024  # envs for the RBF law against the env step
+    small_batch: int = 64  # envs where two threads must not slow the step down
+
+    @property
+    def judged(self) -> bool:
+        """The target rows are judged only at the issue's sizes."""
+        return (self.target_batch, self.target_m, self.star_m, self.rbf_batch) == (
+            TARGET_BATCH, TARGET_M, 1000, 1024,
+        )  # fmt: skip
 
 
 FULL = Plan(
     repeats=7, batches=(1, 64, 1024, 4096), scale_sizes=(10, 100, 1000, 10_000), budget=0.1, compile_time=True
 )
-QUICK = Plan(repeats=3, batches=(1, 64), scale_sizes=(10, 100), budget=0.005, compile_time=False)
+QUICK = Plan(
+    repeats=3, batches=(1, 64), scale_sizes=(10, 100), budget=0.005, compile_time=False,
+    target_batch=64, target_m=100, star_m=50, rbf_batch=8, small_batch=8,
+)  # fmt: skip
 
 
 @dataclass
@@ -109,6 +145,7 @@ class Row:
     target: str = ""
     met: bool | None = None  # judged on the wall-clock median
     met_cpu: bool | None = None  # judged on the CPU-time median
+    note: str = ""  # printed after the verdict: peak fractions, why a row is not judged
 
 
 # ----------------------------------------------------------------------------- timing
@@ -221,27 +258,32 @@ def _backends() -> tuple[str, ...]:
 # ----------------------------------------------------------------------------- sections
 
 
+def _parallel_stepper(env: SyncParallelEnv, seed: int = 0) -> Callable[[], None]:
+    """One ParallelEnv step per call from pre-sampled action dicts; ended episodes reset."""
+    rng = np.random.default_rng(seed)
+    n = env.core.n
+    actions = [
+        {a: rng.uniform(-TORQUE, TORQUE, n).astype(np.float32) for a in env.possible_agents}
+        for _ in range(256)
+    ]
+    pool = itertools.cycle(actions)
+
+    def step() -> None:
+        if not env.agents:  # the episode ended: start the next, as a training loop would
+            env.reset()
+        env.step(next(pool))
+
+    return step
+
+
 def bench_parallel(plan: Plan) -> list[Row]:
     rows = []
     for backend in _backends():
         with _backend_env(backend):
             env = SyncParallelEnv("paper")
         env.reset(seed=0)
-        rng = np.random.default_rng(0)
-        actions = [
-            {a: rng.uniform(-TORQUE, TORQUE, 2).astype(np.float32) for a in env.possible_agents}
-            for _ in range(256)
-        ]
-        pool = itertools.cycle(actions)
-
-        def step(env: SyncParallelEnv = env, pool: Iterator[dict] = pool) -> None:
-            if not env.agents:  # the episode ended: start the next, as a training loop would
-                env.reset()
-            env.step(next(pool))
-
-        t = time_alternating({"step": step}, plan.repeats, plan.budget)["step"]
-        row = _rate("parallel", f"ParallelEnv paper, {backend}", t, 1.0, "steps/s", backend=backend)
-        rows.append(_check(row, TARGETS["parallel_steps_per_s"], True) if backend == _backends()[0] else row)
+        t = time_alternating({"step": _parallel_stepper(env)}, plan.repeats, plan.budget)["step"]
+        rows.append(_rate("parallel", f"ParallelEnv paper, {backend}", t, 1.0, "steps/s", backend=backend))
     return rows
 
 
@@ -301,7 +343,6 @@ def bench_vector(plan: Plan) -> list[Row]:
         env_rate = _rate("vector", f"{tag}: env-steps/s", t["step"], B, "env-steps/s", **cfg)
         ratio = _ratio("vector", f"{tag}: step / bare kernel", t["step"], t["bare"], **cfg)
         if preset == "paper" and B == TARGET_BATCH and backend == _backends()[0]:
-            _check(env_rate, TARGETS["vector_env_steps_per_s"], True)
             _check(ratio, TARGETS["overhead_ratio"], False)
         rows += [
             env_rate,
@@ -428,8 +469,6 @@ def bench_scale(plan: Plan) -> list[Row]:
         rate = _rate("scale", f"{kind} m={m}: agent-steps/s", t["step"], m, "agent-steps/s", **cfg)
         per_agent = Timing(t["step"].wall / m * 1e9, t["step"].cpu / m * 1e9)
         cost[kind, m] = _median(per_agent.wall)
-        if kind == "ring" and m == TARGET_M:
-            _check(rate, TARGETS["ring_agent_steps_per_s"], True)
         rows += [
             rate,
             Row(
@@ -472,6 +511,357 @@ def bench_scale(plan: Plan) -> list[Row]:
             rows.append(_check(row, TARGETS["per_agent_growth"], False) if sizes[-1] == TARGET_M else row)
     peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
     rows.append(Row("scale", "process peak RSS (whole run)", peak_rss, "MiB"))
+    return rows
+
+
+# ----------------------------------------------------------------------------- issue-13 targets
+
+
+def _cpu_flags() -> set[str]:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            line = next((x for x in f if x.startswith("flags")), "")
+    except OSError:
+        return set()
+    return set(line.split(":", 1)[-1].split())
+
+
+def _cpu_mhz() -> float | None:
+    """The clock from /proc/cpuinfo ("cpu MHz"; a VM reports its TSC rate), else None."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            return next((float(x.split(":", 1)[1]) for x in f if x.startswith("cpu MHz")), None)
+    except (OSError, ValueError):
+        return None
+
+
+@dataclass(frozen=True)
+class Peak:
+    """The machine's double-precision peak, derived (not measured) from its CPU flags and
+    clock: vector lanes × 2 flops per FMA × ``fma_ports`` per cycle, per core."""
+
+    mhz: float
+    lanes: int  # doubles per vector register: 8 (AVX-512), 4 (AVX2/AVX), 2 (SSE2)
+    fma: bool
+    fma_ports: int  # vector FMA (or add + mul) issue ports per core: assumed 2
+    cores: int
+
+    @property
+    def flops_per_core(self) -> float:
+        return self.mhz * 1e6 * self.lanes * (2 if self.fma else 1) * self.fma_ports
+
+    def arm_steps_per_s(self, cores: int) -> float:
+        return cores * self.flops_per_core / FLOPS_PER_ARM_STEP
+
+    def describe(self) -> str:
+        return (
+            f"derived from /proc/cpuinfo, not measured: {self.mhz:.0f} MHz × {self.lanes} doubles"
+            f" × {'2 (FMA)' if self.fma else '1'} × {self.fma_ports} ports = "
+            f"{self.flops_per_core / 1e9:.1f} GFLOP/s per core; at {FLOPS_PER_ARM_STEP:g} flops per"
+            f" arm-step ({FLOPS_ARITHMETIC} arithmetic + {SINCOS_PER_ARM_STEP} sin/cos × "
+            f"{FLOPS_PER_SINCOS:g}) {self.arm_steps_per_s(1) / 1e6:.0f}M arm-steps/s per core, "
+            f"{self.arm_steps_per_s(2) / 1e6:.0f}M for 2"
+        )
+
+
+def machine_peak() -> Peak | None:
+    """The derived peak (:class:`Peak`), or None where /proc/cpuinfo gives no clock."""
+    mhz = _cpu_mhz()
+    if mhz is None:
+        return None
+    flags = _cpu_flags()
+    lanes = 8 if "avx512f" in flags else 4 if "avx" in flags else 2
+    return Peak(mhz, lanes, "fma" in flags, 2, os.cpu_count() or 1)
+
+
+def _peak_note(row: Row, arm_steps_per_call: float, peak: Peak | None) -> Row:
+    """Append to ``row`` (a rate per call) the fractions of the 1- and 2-core peak it reaches."""
+    arm_rate = row.value * arm_steps_per_call
+    row.config["arm_steps_per_s"] = arm_rate
+    if peak is not None:
+        one, two = arm_rate / peak.arm_steps_per_s(1), arm_rate / peak.arm_steps_per_s(2)
+        row.config["peak_fraction"] = {"1_core": one, "2_cores": two}
+        row.note = f"{arm_rate / 1e6:.3g}M arm-steps/s: {one:.1%} of 1-core peak, {two:.1%} of 2-core"
+    return row
+
+
+def _judge(row: Row, key: str, plan: Plan, note: str = "") -> Row:
+    """Judge ``row`` against issue 13's target ``key`` (only at the issue's sizes)."""
+    target, at_least = ISSUE13_TARGETS[key]
+    if plan.judged:
+        _check(row, target, at_least)
+    else:
+        row.target = f"{'≥' if at_least else '≤'} {target:g}"
+        note = "; ".join(x for x in ("not judged: quick sizes", note) if x)
+    row.config["target_key"] = key
+    if note:
+        row.note = "; ".join(x for x in (row.note, note) if x)
+    return row
+
+
+@contextmanager
+def _numba_threads(count: int) -> Iterator[None]:
+    """numba's thread count set to ``count`` inside the block (restored after)."""
+    import numba
+
+    old = numba.get_num_threads()
+    numba.set_num_threads(count)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(old)
+
+
+def _max_threads() -> int:
+    if kernels.jit_unavailable_reason() is not None:
+        return 1
+    import numba
+
+    return int(numba.config.NUMBA_NUM_THREADS)
+
+
+def _vector_step(env: SyncVectorEnv, seed: int) -> Callable[[], Any]:
+    pool = _torque_pool((env.num_envs, env.num_agents, env.core.n), seed=seed)
+    return lambda: env.step(next(pool))
+
+
+def _target_bare_kernel(plan: Plan, peak: Peak | None) -> Row:
+    B = plan.target_batch
+    env = SyncVectorEnv("paper", num_envs=B)
+    env.reset(seed=0)
+    arms = B * env.num_agents
+    bare = _bare_kernels(env.core, _torques((B, env.num_agents, 2), seed=B))["bare"]
+    threads = 1 if _max_threads() >= 1 and env.core.backend == "numba" else None
+    if threads is None:
+        t = time_alternating({"bare": bare}, plan.repeats, plan.budget)["bare"]
+    else:
+        with _numba_threads(1):
+            t = time_alternating({"bare": bare}, plan.repeats, plan.budget)["bare"]
+    row = _rate(
+        "targets", f"bare RK4 kernel, 1 thread, {arms:,} arms", t, arms, "arm-steps/s",
+        arms=arms, backend=env.core.backend,
+    )  # fmt: skip
+    return _judge(_peak_note(row, 1.0, peak), "bare_kernel_arm_steps_per_s", plan)
+
+
+def _target_vector(plan: Plan, preset: str, peak: Peak | None) -> Row:
+    B = plan.target_batch
+    env = SyncVectorEnv(preset, num_envs=B)
+    env.reset(seed=0)
+    t = time_alternating({"step": _vector_step(env, B)}, plan.repeats, plan.budget)["step"]
+    sub = env.scenario.substeps
+    row = _rate(
+        "targets", f"vector env, {preset}, {B} envs", t, B, "env-steps/s",
+        preset=preset, num_envs=B, substeps=sub, backend=env.core.backend, threads=_max_threads(),
+    )  # fmt: skip
+    return _judge(_peak_note(row, env.num_agents * sub, peak), f"vector_{preset}_env_steps_per_s", plan)
+
+
+def _target_parallel(plan: Plan, peak: Peak | None) -> Row:
+    env = SyncParallelEnv("paper")
+    env.reset(seed=0)
+    t = time_alternating({"step": _parallel_stepper(env)}, plan.repeats, plan.budget)["step"]
+    row = _rate("targets", "ParallelEnv, paper", t, 1.0, "steps/s", backend=env.core.backend)
+    return _judge(_peak_note(row, env.core.m, peak), "parallel_paper_steps_per_s", plan)
+
+
+def _target_ring(plan: Plan, peak: Peak | None) -> Row:
+    m = plan.target_m
+    env = SyncVectorEnv(_scale_scenario(graphs.ring(m)), num_envs=1)
+    env.reset(seed=0)
+    t = time_alternating({"step": _vector_step(env, m)}, plan.repeats, plan.budget)["step"]
+    row = _rate("targets", f"one env, ring, m = {m:,}", t, m, "agent-steps/s", m=m, backend=env.core.backend)
+    return _judge(_peak_note(row, 1.0, peak), "ring_agent_steps_per_s", plan)
+
+
+def _has_scenario_field(name: str) -> bool:
+    return name in {f.name for f in fields(Scenario)}
+
+
+def _target_star(plan: Plan) -> list[Row]:
+    """One step of a star (hub linked to all) in the padded and the aggregated
+    neighbour mode, ms; the aggregated row says so when this build has no such mode."""
+    m = plan.star_m
+    g = graphs.star(m)
+    modes = {"padded": _scale_scenario(g)}
+    if _has_scenario_field("neighbour_obs"):
+        modes["aggregated"] = make_scenario(
+            "paper", graph=g, initial={"q": np.zeros(2)}, neighbour_obs="aggregated"
+        )
+    steps = {}
+    for mode, scenario in modes.items():
+        env = SyncVectorEnv(scenario, num_envs=1)
+        env.reset(seed=0)
+        steps[mode] = _vector_step(env, m)
+    t = time_alternating(steps, plan.repeats, plan.budget)
+    rows = []
+    for mode in ("padded", "aggregated"):
+        name = f"star, m = {m:,}, one step, {mode} neighbours"
+        if mode not in t:
+            rows.append(
+                _judge(
+                    Row("targets", name, float("nan"), "ms", {"m": m, "neighbour_obs": mode}),
+                    "star_aggregated_step_ms",
+                    plan,
+                    "not available: this build's Scenario has no neighbour_obs option",
+                )
+            )
+            continue
+        ms = Timing(t[mode].wall * 1e3, t[mode].cpu * 1e3)
+        row = Row(
+            "targets", name, _median(ms.wall), "ms", {"m": m, "neighbour_obs": mode},
+            _spread(ms.wall), cpu=_median(ms.cpu),
+        )  # fmt: skip
+        rows.append(_judge(row, "star_aggregated_step_ms", plan) if mode == "aggregated" else row)
+    return rows
+
+
+def _target_friction(plan: Plan) -> Row:
+    """ParallelEnv steps on ``rl`` with joint friction on (0.5 N·m·s/rad) over off, paired."""
+    envs = {
+        "on": SyncParallelEnv("rl", friction={"coefficient": (0.5,)}),
+        "off": SyncParallelEnv("rl"),
+    }
+    for env in envs.values():
+        env.reset(seed=0)
+    t = time_alternating({k: _parallel_stepper(e) for k, e in envs.items()}, plan.repeats, plan.budget)
+    row = _ratio("targets", "friction on / off, rl, ParallelEnv (time per step)", t["on"], t["off"],
+                 friction_Nms_per_rad=0.5, backend=envs["on"].core.backend)  # fmt: skip
+    return _judge(row, "friction_on_over_off", plan)
+
+
+def _target_rbf(plan: Plan) -> Row:
+    try:
+        from agents.rbf import RBFAdaptiveController
+    except ImportError as exc:  # agents/ ships with this repo; say so if it is missing
+        return Row("targets", f"RBF act / env step: unavailable ({exc})", float("nan"), "x")
+    B = plan.rbf_batch
+    env = SyncVectorEnv("paper", num_envs=B)
+    obs, _ = env.reset(seed=0)
+    policy = RBFAdaptiveController(env.agent_specs, preset="working")
+    policy.reset(num_envs=B)
+    t = time_alternating(
+        {"policy": lambda: policy(obs), "step": _vector_step(env, B)}, plan.repeats, plan.budget
+    )
+    row = _ratio("targets", f"RBF act / env step, paper, {B} envs", t["policy"], t["step"],
+                 num_envs=B, preset="working")  # fmt: skip
+    row.note = f"act {_median(t['policy'].wall) * 1e3:.3g} ms, step {_median(t['step'].wall) * 1e3:.3g} ms"
+    return _judge(row, "rbf_over_step", plan)
+
+
+def _target_threads(plan: Plan) -> list[Row]:
+    """Speed-up of two numba threads over one on ``rl``, in one process, alternating
+    ``numba.set_num_threads`` call by call; at the target batch and at a small one."""
+    load = os.getloadavg()
+    idle = f"needs an idle machine: load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
+    rows = []
+    for B, key in ((plan.target_batch, "threads_2_over_1"), (plan.small_batch, "threads_2_over_1_small")):
+        name = f"2 threads / 1 thread, rl, {B} envs (speed-up)"
+        if _max_threads() < 2:
+            why = "numba unavailable" if kernels.jit_unavailable_reason() else "numba has 1 thread"
+            rows.append(_judge(Row("targets", name, float("nan"), "x", {"num_envs": B}), key, plan, why))
+            continue
+        import numba
+
+        env = SyncVectorEnv("rl", num_envs=B)
+        env.reset(seed=0)
+        step = _vector_step(env, B)
+        old = numba.get_num_threads()
+        fns = {
+            k: lambda k=k, step=step: (
+                numba.set_num_threads(k),
+                step(),
+            )  # the setting is per call: alternation
+            for k in (1, 2)
+        }
+        try:
+            t = time_alternating({str(k): f for k, f in fns.items()}, plan.repeats, plan.budget)
+        finally:
+            numba.set_num_threads(old)
+        row = _ratio("targets", name, t["1"], t["2"], num_envs=B, load_average=load)
+        rows.append(_judge(row, key, plan, idle))
+    return rows
+
+
+def bench_targets(plan: Plan) -> list[Row]:
+    """Each row of issue 13's target table, measured here at the issue's sizes (a quick
+    run: small sizes, not judged), with the fraction of the machine's peak each
+    throughput reaches (:class:`Peak`; the flop count is FLOPS_PER_ARM_STEP)."""
+    peak = machine_peak()
+    rows: list[Row] = []
+    if kernels.jit_unavailable_reason() is None:
+        rows.append(_target_bare_kernel(plan, peak))
+    else:
+        rows.append(_judge(Row("targets", "bare RK4 kernel, 1 thread", float("nan"), "arm-steps/s"),
+                           "bare_kernel_arm_steps_per_s", plan, "numba unavailable"))  # fmt: skip
+    rows += [_target_vector(plan, "paper", peak), _target_vector(plan, "rl", peak)]
+    rows += [_target_parallel(plan, peak), _target_ring(plan, peak)]
+    rows += _target_star(plan)
+    rows += [_target_friction(plan), _target_rbf(plan)]
+    rows += _target_threads(plan)
+    rows.append(
+        Row("targets", "peak assumed", float("nan"), "", {"peak": None if peak is None else asdict(peak)},
+            note="no clock in /proc/cpuinfo" if peak is None else peak.describe())
+    )  # fmt: skip
+    return rows
+
+
+def bench_glue(plan: Plan) -> list[Row]:
+    """Where one ParallelEnv step on ``paper`` (B = 1) spends its time: each stage timed
+    alone, µs, in alternation. "front" is the whole step minus the action check and the
+    core's step (the PettingZoo dicts and infos); "core bookkeeping" is the core's step
+    minus its stages (counters, flags, StepResult); "RK4 kernel alone" is the bare
+    compiled integration on the same arms (part of "advance")."""
+    env = SyncParallelEnv("paper")
+    env.reset(seed=0)
+    core = env.core
+    actions = {a: np.zeros(core.n, dtype=np.float32) for a in env.possible_agents}
+    tau = env._stack(actions)
+    leader, graph = core.leader(), core._graph_now()
+    alive = np.zeros(1, dtype=bool)
+
+    def whole() -> None:
+        core.steps.fill(0)  # the leader stays in its table; τ = 0 keeps the arms bounded
+        env.agents = env.possible_agents
+        env.step(actions)
+
+    fns: dict[str, Callable[[], Any]] = {
+        "whole step": whole,
+        "action dict -> torques": lambda: env._stack(actions),
+        "core step": lambda: (core.steps.fill(0), core.step_checked(tau)),
+        "core advance": lambda: core._advance(tau),
+        "core leader": core.leader,
+        "core rewards": lambda: core._rewards(core.q, leader[0], tau, core.nbr_weight, alive),
+        "core observations": lambda: core._observe(leader, graph),
+    }
+    if core.backend == "numba":
+        fns["RK4 kernel alone"] = _bare_kernels(core, [np.zeros((1, core.m, core.n))])["bare"]
+    t = time_alternating(fns, plan.repeats, plan.budget)
+    env.agents = list(env.possible_agents)
+    cfg = {"num_envs": 1, "backend": core.backend}
+    rows = [_micros("glue", f"ParallelEnv paper B=1: {k}", v, **cfg) for k, v in t.items()]
+
+    def minus(a: Timing, *parts: Timing) -> Timing:
+        return Timing(a.wall - sum(p.wall for p in parts), a.cpu - sum(p.cpu for p in parts))
+
+    stages = [t[k] for k in ("core advance", "core leader", "core rewards", "core observations")]
+    derived = {
+        "core bookkeeping (core step minus its stages)": minus(t["core step"], *stages),
+        "front dicts and infos (whole minus torques, core step)": minus(
+            t["whole step"], t["action dict -> torques"], t["core step"]
+        ),
+    }
+    rows += [_micros("glue", f"ParallelEnv paper B=1: {k}", v, **cfg) for k, v in derived.items()]
+    if "RK4 kernel alone" in t:
+        rows.append(
+            _ratio(
+                "glue",
+                "ParallelEnv paper B=1: whole step / RK4 kernel",
+                t["whole step"],
+                t["RK4 kernel alone"],
+                **cfg,
+            )
+        )
     return rows
 
 
@@ -576,10 +966,11 @@ def format_table(rows: Sequence[Row]) -> str:
         return f"{v:.3g}" if abs(v) < 10 else f"{v:,.1f}"
 
     def verdict(r: Row) -> str:
-        if r.met is None:
-            return ""
         word = {True: "met", False: "MISSED"}
-        return f"{r.target}  wall {word[r.met]}" + ("" if r.met_cpu is None else f", cpu {word[r.met_cpu]}")
+        text = r.target if r.met is None else f"{r.target}  wall {word[r.met]}"
+        if r.met is not None and r.met_cpu is not None:
+            text += f", cpu {word[r.met_cpu]}"
+        return "  ".join(x for x in (text, r.note) if x)
 
     width = max(len(r.name) for r in rows)
     head = (
@@ -607,6 +998,8 @@ SECTIONS: dict[str, Callable[[Plan], list[Row]]] = {
     "stages": bench_stages,
     "controller": bench_controller,
     "scale": bench_scale,
+    "targets": bench_targets,
+    "glue": bench_glue,
 }
 
 
