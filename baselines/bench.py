@@ -20,12 +20,24 @@ fresh subprocess with an empty cache). Sections:
 - ``scale``: m = 10 … 10 000 followers on a ring and on a seeded random graph
   (average degree 4), one env: agent-steps/s and the cost per agent-step; graph and
   env construction time; peak traced memory at the largest size.
+- ``targets``: every row of issue 13's target table, met or MISSED (wall clock and CPU
+  time judged apart), each throughput also as arm-steps/s and the fraction of the
+  1-core and 2-core peak it reaches. The peak is derived, not measured: the clock in
+  /proc/cpuinfo × the vector width of the CPU's flags × 2 for FMA × 2 FMA ports per
+  core (assumed), over FLOPS_PER_ARM_STEP = 468 flops per RK4 step of one arm,
+  counted from the code below (188 arithmetic, 16 sin/cos at 17.5 each). The thread
+  rows alternate ``numba.set_num_threads(1)`` and ``(2)`` call by call in this process
+  and print the load average: they are meaningful on an idle machine only. A quick run
+  measures every row at small sizes and judges none.
+- ``glue``: where one ParallelEnv step (B = 1, ``paper``) spends its time, per stage, µs:
+  the action check, the core's stages, its bookkeeping, the front's dicts and infos,
+  and the bare RK4 kernel on the same arms.
 
 Torques are uniform in ±10 N·m: the ``paper`` action box is ±5000 N·m, and torques
 drawn from all of it drive the arms past the divergence bound within three steps, so
 the timing would be of resets. Done envs reset as they would in training.
 
-    sync-env bench                 # full run (about a minute on 2 cores)
+    sync-env bench                 # full run (a few minutes on 2 cores)
     sync-env bench --quick         # seconds; small sizes only (used by the tests)
     sync-env bench --out my.json   # where to save (never overwrites)
 """
@@ -215,8 +227,12 @@ def _ratio(section: str, name: str, a: Timing, b: Timing, **config: Any) -> Row:
     return Row(section, name, _median(r), "x", config, _spread(r), cpu=_median(a.cpu / b.cpu))
 
 
+def _target_text(target: float, at_least: bool) -> str:
+    return f"{'≥' if at_least else '≤'} " + (f"{target:,.0f}" if abs(target) >= 1e4 else f"{target:g}")
+
+
 def _check(row: Row, target: float, at_least: bool) -> Row:
-    row.target = f"{'≥' if at_least else '≤'} {target:g}"
+    row.target = _target_text(target, at_least)
 
     def ok(v: float | None) -> bool | None:
         return None if v is None else (v >= target if at_least else v <= target)
@@ -581,7 +597,7 @@ def _peak_note(row: Row, arm_steps_per_call: float, peak: Peak | None) -> Row:
     if peak is not None:
         one, two = arm_rate / peak.arm_steps_per_s(1), arm_rate / peak.arm_steps_per_s(2)
         row.config["peak_fraction"] = {"1_core": one, "2_cores": two}
-        row.note = f"{arm_rate / 1e6:.3g}M arm-steps/s: {one:.1%} of 1-core peak, {two:.1%} of 2-core"
+        row.note = f"{arm_rate / 1e6:.3g}M arm-steps/s: {one:.2%} of 1-core peak, {two:.2%} of 2-core"
     return row
 
 
@@ -591,7 +607,7 @@ def _judge(row: Row, key: str, plan: Plan, note: str = "") -> Row:
     if plan.judged:
         _check(row, target, at_least)
     else:
-        row.target = f"{'≥' if at_least else '≤'} {target:g}"
+        row.target = _target_text(target, at_least)
         note = "; ".join(x for x in ("not judged: quick sizes", note) if x)
     row.config["target_key"] = key
     if note:
@@ -631,12 +647,8 @@ def _target_bare_kernel(plan: Plan, peak: Peak | None) -> Row:
     env.reset(seed=0)
     arms = B * env.num_agents
     bare = _bare_kernels(env.core, _torques((B, env.num_agents, 2), seed=B))["bare"]
-    threads = 1 if _max_threads() >= 1 and env.core.backend == "numba" else None
-    if threads is None:
+    with _numba_threads(1):
         t = time_alternating({"bare": bare}, plan.repeats, plan.budget)["bare"]
-    else:
-        with _numba_threads(1):
-            t = time_alternating({"bare": bare}, plan.repeats, plan.budget)["bare"]
     row = _rate(
         "targets", f"bare RK4 kernel, 1 thread, {arms:,} arms", t, arms, "arm-steps/s",
         arms=arms, backend=env.core.backend,
@@ -1081,6 +1093,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "plan": asdict(plan),
         "torque_half_width_Nm": TORQUE,
         "targets": TARGETS,
+        "issue13_targets": ISSUE13_TARGETS,
+        "flops_per_arm_step": {
+            "total": FLOPS_PER_ARM_STEP,
+            "arithmetic": FLOPS_ARITHMETIC,
+            "sincos": SINCOS_PER_ARM_STEP,
+            "flops_per_sincos": FLOPS_PER_SINCOS,
+        },
         "machine": machine(),
         **info,
         "rows": [asdict(r) for r in rows],

@@ -21,7 +21,7 @@ def test_quick_bench_prints_the_table_and_saves_it(
     out = tmp_path / "bench.json"
     assert cli.main(["bench", "--quick", "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    for section in ("[parallel]", "[vector]", "[stages]", "[controller]", "[scale]"):
+    for section in ("[parallel]", "[vector]", "[stages]", "[controller]", "[scale]", "[targets]", "[glue]"):
         assert section in printed
     assert f"saved {out}" in printed
     record = json.loads(out.read_text(encoding="utf-8"))
@@ -49,12 +49,17 @@ def test_quick_bench_prints_the_table_and_saves_it(
         assert rows[f"{kind} m={max(bench.QUICK.scale_sizes)}: peak memory while stepping"]["unit"] == "MiB"
     assert "backstepping B=1: agent-actions/s" in rows
     for r in record["rows"]:
+        if r["section"] in ("targets", "glue"):  # unavailable rows are NaN; glue differences may be < 0
+            continue
         assert math.isfinite(r["value"]), r["name"]
         if r["unit"] in ("steps/s", "env-steps/s", "agent-steps/s", "agent-actions/s", "µs", "s", "MiB", "x"):
             assert r["value"] > 0 or "remainder" in r["name"], r["name"]
-    # the ParallelEnv target is judged in a quick run too; the 4096-env ones only in a full run
-    assert rows[f"ParallelEnv paper, {backends[0]}"]["target"] == "≥ 20000"
-    assert all(r["met"] is None for r in record["rows"] if r["section"] in ("vector", "scale"))
+    # a quick run judges no target: they are for the full sizes
+    assert all(r["met"] is None for r in record["rows"] if r["section"] in ("vector", "scale", "targets"))
+    keys = {r["config"].get("target_key") for r in record["rows"] if r["section"] == "targets"}
+    assert keys >= set(bench.ISSUE13_TARGETS) - (
+        {"bare_kernel_arm_steps_per_s"} if len(backends) == 1 else set()
+    )
 
 
 def test_bench_never_overwrites_a_result(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
