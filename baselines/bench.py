@@ -820,10 +820,12 @@ def bench_targets(plan: Plan) -> list[Row]:
 
 def bench_glue(plan: Plan) -> list[Row]:
     """Where one ParallelEnv step on ``paper`` (B = 1) spends its time: each stage timed
-    alone, µs, in alternation. "front" is the whole step minus the action check and the
-    core's step (the PettingZoo dicts and infos); "core bookkeeping" is the core's step
-    minus its stages (counters, flags, StepResult); "RK4 kernel alone" is the bare
-    compiled integration on the same arms (part of "advance")."""
+    alone, µs, in alternation. The step is three parts: the action dict to torques, the
+    core's step, and the PettingZoo dicts and infos; "core bookkeeping" is the core's
+    step minus its stages (counters, flags, StepResult); "in sequence" is the whole step
+    minus its three parts: what running them one after another costs over running each
+    alone on warm caches. "RK4 kernel alone" is the bare compiled integration on the same
+    arms (part of "advance"; at B = 1 mostly numba's call overhead)."""
     env = SyncParallelEnv("paper")
     env.reset(seed=0)
     core = env.core
@@ -837,10 +839,12 @@ def bench_glue(plan: Plan) -> list[Row]:
         env.agents = env.possible_agents
         env.step(actions)
 
+    res = core.step_checked(tau)
     fns: dict[str, Callable[[], Any]] = {
         "whole step": whole,
         "action dict -> torques": lambda: env._stack(actions),
         "core step": lambda: (core.steps.fill(0), core.step_checked(tau)),
+        "front dicts and infos": lambda: env._outputs(res),
         "core advance": lambda: core._advance(tau),
         "core leader": core.leader,
         "core rewards": lambda: core._rewards(core.q, leader[0], tau, core.nbr_weight, alive),
@@ -857,11 +861,10 @@ def bench_glue(plan: Plan) -> list[Row]:
         return Timing(a.wall - sum(p.wall for p in parts), a.cpu - sum(p.cpu for p in parts))
 
     stages = [t[k] for k in ("core advance", "core leader", "core rewards", "core observations")]
+    front = [t[k] for k in ("action dict -> torques", "core step", "front dicts and infos")]
     derived = {
         "core bookkeeping (core step minus its stages)": minus(t["core step"], *stages),
-        "front dicts and infos (whole minus torques, core step)": minus(
-            t["whole step"], t["action dict -> torques"], t["core step"]
-        ),
+        "in sequence (whole minus its three parts)": minus(t["whole step"], *front),
     }
     rows += [_micros("glue", f"ParallelEnv paper B=1: {k}", v, **cfg) for k, v in derived.items()]
     if "RK4 kernel alone" in t:

@@ -89,8 +89,8 @@ def test_every_target_row_is_printed() -> None:
 def test_glue_profile_covers_the_step() -> None:
     rows = {r.name.split(": ", 1)[1]: r for r in bench.bench_glue(TINY)}
     stages = ["whole step", "action dict -> torques", "core step", "core advance", "core rewards"]
-    stages += ["core observations", "core leader", "front dicts and infos (whole minus torques, core step)"]
-    stages += ["core bookkeeping (core step minus its stages)"]
+    stages += ["core observations", "core leader", "front dicts and infos"]
+    stages += ["core bookkeeping (core step minus its stages)", "in sequence (whole minus its three parts)"]
     for stage in stages:
         assert rows[stage].unit == "µs"
     assert all(np.isfinite(r.value) for r in rows.values())

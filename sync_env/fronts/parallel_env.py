@@ -9,7 +9,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 from pettingzoo import ParallelEnv
 
-from sync_env.core import SyncCore
+from sync_env.core import StepResult, SyncCore
 from sync_env.fronts.spaces import action_space, observation_space, state_space
 from sync_env.observation import ObservationLayout
 from sync_env.render import RENDER_MODES, LazyRenderer
@@ -196,13 +196,21 @@ class SyncParallelEnv(ParallelEnv):
         if not self.agents:
             raise RuntimeError("the episode is over (no live agents): call reset() before step()")
         res = self.core.step_checked(self._stack(actions))  # the one call into the core
+        out = self._outputs(res)
+        if res.terminated[0] or res.truncated[0]:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return out
+
+    def _outputs(self, res: StepResult) -> tuple[dict, dict, dict, dict, dict]:
+        """The PettingZoo dicts (obs, rewards, terminations, truncations, infos) of a
+        step's result; every follower is live until they all end together."""
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
-        agents = self.agents  # every follower is live until they all end together
+        agents = self.possible_agents
         # rows of arrays the core allocates afresh each step: later steps never write them
         obs = dict(zip(agents, res.obs[0], strict=True))
         rewards = dict(zip(agents, res.reward[0].tolist(), strict=True))
-        term = dict.fromkeys(agents, terminated)
-        trunc = dict.fromkeys(agents, truncated)
         terms = res.reward_terms
         infos = self._agent_infos(
             res.torque[0],
@@ -211,11 +219,7 @@ class SyncParallelEnv(ParallelEnv):
             terminated,
             bool(res.obs_clipped[0]),
         )
-        if terminated or truncated:
-            self.agents = []
-        if self.render_mode == "human":
-            self.render()
-        return obs, rewards, term, trunc, infos
+        return obs, rewards, dict.fromkeys(agents, terminated), dict.fromkeys(agents, truncated), infos
 
     def state(self) -> NDArray[np.float64]:
         return self.core.state()[0]
