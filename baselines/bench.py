@@ -943,6 +943,7 @@ def machine() -> dict[str, Any]:
         import numba
 
         threads["numba.config.NUMBA_NUM_THREADS"] = numba.config.NUMBA_NUM_THREADS
+        threads["numba.get_num_threads()"] = numba.get_num_threads()
     try:
         commit = (
             subprocess.run(
@@ -966,7 +967,6 @@ def machine() -> dict[str, Any]:
             p: version(p) for p in ("numpy", "numba", "llvmlite", "gymnasium", "pettingzoo", "sync-env")
         },
         "threads": threads,
-        "kernels_single_threaded": True,
         "jit": kernels.jit_unavailable_reason() or "numba kernels",
         "git_commit": commit,
     }
