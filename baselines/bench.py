@@ -597,7 +597,9 @@ def _peak_note(row: Row, arm_steps_per_call: float, peak: Peak | None) -> Row:
     if peak is not None:
         one, two = arm_rate / peak.arm_steps_per_s(1), arm_rate / peak.arm_steps_per_s(2)
         row.config["peak_fraction"] = {"1_core": one, "2_cores": two}
-        row.note = f"{arm_rate / 1e6:.3g}M arm-steps/s: {one:.2%} of 1-core peak, {two:.2%} of 2-core"
+        row.note = (
+            f"{arm_rate / 1e6:.3g}M arm-steps/s: {100 * one:.2g}% of 1-core peak, {100 * two:.2g}% of 2-core"
+        )
     return row
 
 
