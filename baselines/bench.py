@@ -93,7 +93,8 @@ ISSUE13_TARGETS: dict[str, tuple[float, bool]] = {
     "friction_on_over_off": (1.3, False),  # rl, time per step
     "rbf_over_step": (10.0, False),  # 1024 envs, time per call
     "threads_2_over_1": (1.6, True),  # rl, 4096 envs, speed-up
-    "threads_2_over_1_small": (1.0, True),  # rl, ≤ 64 envs: no slowdown (the issue's "≥ ~1.0")
+    # rl, at 1 and 64 envs: no slowdown; the issue's "≥ ~1.0", with 5% for timing noise
+    "threads_2_over_1_small": (0.95, True),
 }
 
 # Arithmetic of one RK4 substep of one two-link arm, counted from
@@ -122,7 +123,7 @@ class Plan:
     target_m: int = TARGET_M  # followers on one ring
     star_m: int = 1000  # followers on the star (one hub)
     rbf_batch: int = 1024  # envs for the RBF law against the env step
-    small_batch: int = 64  # envs where two threads must not slow the step down
+    small_batch: int = 64  # envs where two threads must not slow the step down (and at 1 env)
 
     @property
     def judged(self) -> bool:
@@ -765,11 +766,14 @@ def _target_rbf(plan: Plan) -> Row:
 
 def _target_threads(plan: Plan) -> list[Row]:
     """Speed-up of two numba threads over one on ``rl``, in one process, alternating
-    ``numba.set_num_threads`` call by call; at the target batch and at a small one."""
+    ``numba.set_num_threads`` call by call; at the target batch, at 1 env and at a small
+    batch (no slowdown is the target there)."""
     load = os.getloadavg()
     idle = f"needs an idle machine: load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
     rows = []
-    for B, key in ((plan.target_batch, "threads_2_over_1"), (plan.small_batch, "threads_2_over_1_small")):
+    sizes = [(plan.target_batch, "threads_2_over_1")]
+    sizes += [(B, "threads_2_over_1_small") for B in sorted({1, plan.small_batch})]
+    for B, key in sizes:
         name = f"2 threads / 1 thread, rl, {B} envs (speed-up)"
         if _max_threads() < 2:
             why = "numba unavailable" if kernels.jit_unavailable_reason() else "numba has 1 thread"
