@@ -28,7 +28,7 @@ from sync_env.arrays import BoolArray, FloatArray
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_zoh
 from sync_env.observation import FEATURE_FIELDS, build_observations, write_features
-from sync_env.perturbations import FrictionModel, StepDisturbance, disturbance_torque
+from sync_env.perturbations import FrictionModel, StepDisturbance, ViscousFriction, disturbance_torque
 from sync_env.reward import reward_terms, total_reward
 from sync_env.robot import TwoLinkArm
 from sync_env.scenario import Scenario, make_scenario
@@ -109,8 +109,11 @@ class SyncCore:
         self.steps = np.zeros(B, dtype=np.int64)
         self.rng = np.random.default_rng()
         self._obs_shape = (B, m, self.layout.dim)
-        # the plain arm has a fused elementwise RK4 step; a wrapped plant (friction) does not
+        # the two-link arm (with or without friction) has a fused elementwise RK4 step
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
+        self._friction = self.plant_model.coefficient if friction.enabled else None  # (n,) N·m·s/rad
+        # from this many arm-substeps per step the threaded kernel pays for its start-up
+        self._threaded = B * m * scenario.substeps >= kernels.PARALLEL_MIN_ARM_STEPS
         self._max_steps = scenario.max_steps
         self._effort_scale = scenario.effort_scale if scenario.reward.shape == "log" else 1.0
         rw = scenario.reward  # the reward kernel's scalars: weights over their sum, ε, its log norm, n τ_s²
@@ -312,10 +315,14 @@ class SyncCore:
             applied, q, qd = np.empty(tau.shape), np.empty(self.q.shape), np.empty(self.qd.shape)
             clipped, diverged = np.empty(tau.shape[:2], dtype=bool), np.empty(self.num_envs, dtype=bool)
             params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
-            self._kernels.advance_two_link(
+            k = self._kernels
+            advance = (
+                k.advance_two_link_threaded if self._threaded and k.threads() > 1 else k.advance_two_link
+            )
+            advance(
                 self.q, self.qd, _plain(tau), external, limit, _plain(params), sc.dt / sc.substeps,
                 sc.substeps, float(sc.speed_bound), float(self.position_bound), q, qd, applied, clipped,
-                diverged,
+                diverged, self._friction,
             )  # fmt: skip
             self.q, self.qd = q, qd
             return applied, clipped, diverged
@@ -492,7 +499,8 @@ class SyncCore:
 def warm_up_kernels() -> float:
     """Compile (or load from the disk cache) the kernels on exactly the argument types
     the core passes, by stepping small cores: the paper preset for each observation
-    dtype (the fused step), and once with an external torque (the kernel's variant with external torques).
+    dtype (the fused step), once with an external torque and once with friction (the
+    advance kernel's variants), and the threaded advance kernel on the same arguments.
     Returns the seconds it took (0.0 without the JIT)."""
     if kernels.load() is None:
         return 0.0
@@ -501,10 +509,13 @@ def warm_up_kernels() -> float:
         (make_scenario("paper"), np.float32),
         (make_scenario("paper"), np.float64),
         (make_scenario("paper", disturbances=(StepDisturbance(),)), np.float32),
+        (make_scenario("paper", friction=ViscousFriction((0.1,))), np.float32),
     ]
     for scenario, dtype in scenarios:
         core = SyncCore(scenario, num_envs=1, obs_dtype=dtype)
         core.reset()
+        core.step(np.zeros((1, core.m, core.n)))
+        core._threaded = True  # the same step through the threaded kernel
         core.step(np.zeros((1, core.m, core.n)))
     return time.perf_counter() - start
 

@@ -42,20 +42,27 @@ from typing import Any
 import numpy as np
 
 from sync_env import integrator, observation, reward, robot
+
+try:  # numba's prange is range in plain Python and in the serial build
+    from numba import prange
+except ImportError:  # pragma: no cover - the kernels are only compiled with numba
+    prange = range
 from sync_env.observation import ObservationLayout
 
 DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
 
 # Modules whose functions are compiled into the kernels: their sources key the cache.
 _INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot, reward, observation)
+# Inlined by numba before LLVM sees them (``inline="always"``): LLVM's own inliner
+# leaves the dynamics as calls (too large), and a call in the loop over arms stops it
+# vectorising. sincos is small enough for LLVM to inline.
 _INLINED_FUNCTIONS = (
     robot.two_link_gravity,
     robot.two_link_terms,
     robot.two_link_accel,
-    integrator.rk4_two_link,
-    reward.log_cost,
-    observation.symlog,
+    integrator.rk4_two_link_step,
 )
+_CALLED_FUNCTIONS = (robot.sincos, reward.log_cost, observation.symlog)
 
 
 def _flag(name: str) -> bool:
@@ -92,20 +99,54 @@ def within(x, bound):  # type: ignore[no-untyped-def]
     return abs(x) <= bound
 
 
+ARM_BLOCK = 256
+"""Arms per block of the advance kernel: a block's state, torques and parameters
+(11 float64 per arm, 22 KB) stay in the L1 cache over all substeps."""
+
+PARALLEL_MIN_ARM_STEPS = 4096
+"""Arm-substeps per control step (B·m·substeps) from which the core runs the threaded
+advance kernel (when numba has more than one thread); below it the serial one, whose
+call costs no thread start-up. Chosen by measurement (see
+scripts/bench_kernel.py and the kernel section of docs/usage.md)."""
+
+
 def advance_two_link(  # type: ignore[no-untyped-def]
     q, qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q_out, qd_out, applied,
-    clipped, out,
+    clipped, out, friction=None,
 ):  # fmt: skip
-    """One control period of every two-link arm, each arm's numbers staying in registers:
-    clip τ (B, m, 2) to ±limit (``applied``, ``clipped`` (B, m)), add the ``external``
-    torques (B, m, 2) or None (compiled out), integrate ``substeps`` RK4 steps of h s
-    with params (1 or B, m, 5) into q_out, q̇_out, and flag in out (B,) every env with
-    some |q| > position_bound, |q̇| > speed_bound or a non-finite value."""
+    """One control period of every two-link arm: clip τ (B, m, 2) to ±limit
+    (``applied``, ``clipped`` (B, m)), add the ``external`` torques (B, m, 2) or None
+    (compiled out), integrate ``substeps`` RK4 steps of h s with params (1 or B, m, 5)
+    and viscous ``friction`` (2,) N·m·s/rad or None into q_out, q̇_out, and flag in out
+    (B,) every env with some |q| > position_bound, |q̇| > speed_bound or a non-finite
+    value.
+
+    Structure of arrays: the arms are taken in blocks of ARM_BLOCK; each block is
+    copied into a (11, ARM_BLOCK) scratch (q1, q2, q̇1, q̇2, τ1, τ2, m1, m2, l1, l2, g0),
+    stepped with the substeps outside and the arms inside (the innermost loop, which
+    LLVM vectorises: no branch, no libm call, no division check with
+    ``error_model="numpy"``), and copied back. Blocks are independent (``prange``: the
+    threaded build runs them on numba's threads), and every arm's arithmetic is the
+    same whatever the thread count, so results are bit-identical across thread counts.
+    """
+    B, m = q.shape[0], q.shape[1]
+    N = B * m
     shared = params.shape[0] == 1
-    for b in range(q.shape[0]):
-        p = params[0] if shared else params[b]
-        bad = False
-        for i in range(q.shape[1]):
+    viscous = friction is not None
+    c1 = 0.0
+    c2 = 0.0
+    if friction is not None:
+        c1 = friction[0]
+        c2 = friction[1]
+    n_blocks = (N + ARM_BLOCK - 1) // ARM_BLOCK
+    x = np.empty((n_blocks, 11, ARM_BLOCK))
+    for blk in prange(n_blocks):
+        lo = blk * ARM_BLOCK
+        size = min(ARM_BLOCK, N - lo)
+        b = lo // m
+        i = lo - b * m
+        for k in range(size):  # gather: (B, m, 2) rows into the block's columns
+            pb = 0 if shared else b
             t1 = clip_value(tau[b, i, 0], limit)
             t2 = clip_value(tau[b, i, 1], limit)
             applied[b, i, 0] = t1
@@ -114,16 +155,45 @@ def advance_two_link(  # type: ignore[no-untyped-def]
             if external is not None:  # external torques add to the clipped actuator torque
                 t1 = t1 + external[b, i, 0]
                 t2 = t2 + external[b, i, 1]
-            q1, q2, qd1, qd2 = integrator.rk4_two_link(
-                q[b, i, 0], q[b, i, 1], qd[b, i, 0], qd[b, i, 1], t1, t2,
-                p[i, 0], p[i, 1], p[i, 2], p[i, 3], p[i, 4], h, substeps,
-            )  # fmt: skip
-            q_out[b, i, 0] = q1
-            q_out[b, i, 1] = q2
-            qd_out[b, i, 0] = qd1
-            qd_out[b, i, 1] = qd2
-            ok = within(q1, position_bound) and within(q2, position_bound)
-            bad = bad or not (ok and within(qd1, speed_bound) and within(qd2, speed_bound))
+            x[blk, 0, k] = q[b, i, 0]
+            x[blk, 1, k] = q[b, i, 1]
+            x[blk, 2, k] = qd[b, i, 0]
+            x[blk, 3, k] = qd[b, i, 1]
+            x[blk, 4, k] = t1
+            x[blk, 5, k] = t2
+            for c in range(5):
+                x[blk, 6 + c, k] = params[pb, i, c]
+            i += 1
+            if i == m:
+                i = 0
+                b += 1
+        for _ in range(substeps):
+            for k in range(size):  # the vectorised loop
+                q1, q2, qd1, qd2 = integrator.rk4_two_link_step(
+                    x[blk, 0, k], x[blk, 1, k], x[blk, 2, k], x[blk, 3, k], x[blk, 4, k], x[blk, 5, k],
+                    c1, c2, viscous, x[blk, 6, k], x[blk, 7, k], x[blk, 8, k], x[blk, 9, k], x[blk, 10, k], h,
+                )  # fmt: skip
+                x[blk, 0, k] = q1
+                x[blk, 1, k] = q2
+                x[blk, 2, k] = qd1
+                x[blk, 3, k] = qd2
+        b = lo // m
+        i = lo - b * m
+        for k in range(size):  # scatter back
+            q_out[b, i, 0] = x[blk, 0, k]
+            q_out[b, i, 1] = x[blk, 1, k]
+            qd_out[b, i, 0] = x[blk, 2, k]
+            qd_out[b, i, 1] = x[blk, 3, k]
+            i += 1
+            if i == m:
+                i = 0
+                b += 1
+    for b in prange(B):
+        bad = False
+        for i in range(m):
+            ok = within(q_out[b, i, 0], position_bound) and within(q_out[b, i, 1], position_bound)
+            ok = ok and within(qd_out[b, i, 0], speed_bound) and within(qd_out[b, i, 1], speed_bound)
+            bad = bad or not ok
         out[b] = bad
 
 
@@ -296,11 +366,19 @@ class Kernels:
     """The compiled kernels (numba dispatchers with the signatures above); the
     observation kernels are built per (n, K) on first request."""
 
-    def __init__(self, compile_fn: Callable[[Callable[..., Any]], Any], status: dict[str, str]) -> None:
+    def __init__(self, compile_fn: Callable[..., Any], status: dict[str, str]) -> None:
         self._compile = compile_fn
         self._status = status
         self.advance_two_link = compile_fn(advance_two_link)
+        self.advance_two_link_threaded = compile_fn(advance_two_link, parallel=True)
         self._specialised: dict[tuple[Any, ...], Any] = {}
+
+    @staticmethod
+    def threads() -> int:
+        """numba's current thread count (``numba.set_num_threads``, ``NUMBA_NUM_THREADS``)."""
+        import numba
+
+        return int(numba.get_num_threads())
 
     @property
     def cache(self) -> str:
@@ -363,16 +441,21 @@ def load() -> Kernels | None:
         return None
     from numba.extending import register_jitable
 
-    for fn in (*_INLINED_FUNCTIONS, clip_value, within):
-        register_jitable(fn)
+    for fn in _INLINED_FUNCTIONS:
+        register_jitable(error_model="numpy", inline="always")(fn)
+    for fn in (*_CALLED_FUNCTIONS, clip_value, within):
+        register_jitable(error_model="numpy")(fn)
     compile_fn, status = compiler()
     return Kernels(compile_fn, status)
 
 
 def compiler(
     modules: Sequence[ModuleType] = (),
-) -> tuple[Callable[[Callable[..., Any]], Any], dict[str, str]]:
-    """(compile, status): ``compile(fn)`` is ``numba.njit(nogil=True)(fn)`` with the
+) -> tuple[Callable[..., Any], dict[str, str]]:
+    """(compile, status): ``compile(fn, parallel=False)`` is
+    ``numba.njit(nogil=True, error_model="numpy", parallel=parallel)(fn)`` (numpy's
+    error model: a float division by zero gives inf or NaN, with no check in the loop
+    that would stop LLVM vectorising it) with the
     disk cache keyed on :func:`sources_digest` of ``modules`` (every file, beyond this
     one's, whose functions the compiled code inlines); ``status["cache"]`` is "disk"
     or why not. Needs numba: check :func:`jit_unavailable_reason` first."""
@@ -384,8 +467,8 @@ def compiler(
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
         cache_cls, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
 
-    def compile_fn(fn: Callable[..., Any]) -> Any:
-        dispatcher = numba.njit(cache=False, nogil=True)(fn)
+    def compile_fn(fn: Callable[..., Any], parallel: bool = False) -> Any:
+        dispatcher = numba.njit(cache=False, nogil=True, error_model="numpy", parallel=parallel)(fn)
         if cache_cls is not None:
             try:
                 dispatcher._cache = cache_cls(dispatcher.py_func)
@@ -397,8 +480,10 @@ def compiler(
 
 
 __all__ = [
+    "ARM_BLOCK",
     "DISABLE_ENV",
     "OBSERVATION_FIELDS",
+    "PARALLEL_MIN_ARM_STEPS",
     "Kernels",
     "compiler",
     "jit_unavailable_reason",

@@ -101,14 +101,60 @@ class TwoLinkParams:
         )
 
 
+# Cody-Waite pieces of π/2: P1 and P2 have 33 significant bits, so n·P1 and n·P2 are
+# exact for |n| < 2^20; P3 is the rest (fdlibm's pio2_1, pio2_2, pio2_2t).
+_PIO2_1 = 1.57079632673412561417e00
+_PIO2_2 = 6.07710050630396597660e-11
+_PIO2_3 = 2.02226624879595063154e-21
+_TWO_OVER_PI = 6.36619772367581382433e-01
+# fdlibm's minimax polynomials for sin and cos on [−π/4, π/4] (__kernel_sin/__kernel_cos)
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+
+SINCOS_EXACT_RANGE = 2.0**19 * 1.5707963267948966
+"""|x| up to which :func:`sincos`'s range reduction is exact enough for its stated
+accuracy, rad (8.2e5 rad; the position bound of every preset is far inside it)."""
+
+
+def sincos(x):  # type: ignore[no-untyped-def]
+    """(sin x, cos x), elementwise, without branches or libm calls (x in rad, scalar
+    or array).
+
+    Written with + − × only (and rint/floor), so the compiled loops vectorise it, and
+    numpy and numba evaluate the same operations and agree bit for bit. Cody-Waite
+    reduction to r = x − n·π/2 in [−π/4, π/4], fdlibm's minimax polynomials on r, and
+    the quadrant n mod 4 selected by arithmetic (exact multiplications by 0 and 1).
+    Accuracy against libm (measured on 2·10⁵ uniform samples per range up to
+    :data:`SINCOS_EXACT_RANGE`; tests/test_kernel.py checks it with hypothesis):
+    absolute error ≤ 2⁻⁵³ ≈ 1.1e-16, at most 1 ulp of the result for |x| ≤ 2002 rad
+    and 2 ulp beyond (near a zero of sin or cos). Beyond SINCOS_EXACT_RANGE the result
+    is not accurate (and NaN once r overflows, |x| ≳ 1e154); NaN or ±inf gives NaN,
+    so a diverged state stays non-finite.
+    """
+    n = np.rint(x * _TWO_OVER_PI)
+    r = ((x - n * _PIO2_1) - n * _PIO2_2) - n * _PIO2_3
+    z = r * r
+    s = r + z * r * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    hz = 0.5 * z
+    w = 1.0 - hz
+    c = w + (((1.0 - w) - hz) + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6))))))
+    j = n - 4.0 * np.floor(n * 0.25)  # quadrant 0..3
+    hi = np.floor(j * 0.5)  # quadrants 2, 3: both signs flip
+    odd = j - 2.0 * hi  # quadrants 1, 3: sin and cos swap
+    even = 1.0 - odd
+    d = odd - hi
+    return (1.0 - 2.0 * hi) * (even * s + odd * c), (1.0 - 2.0 * d * d) * (even * c + odd * s)
+
+
 def two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0):  # type: ignore[no-untyped-def]
     """Elementwise M, C q̇ and g of the two-link arm (DESIGN.md §1).
 
     Written on scalars-or-arrays so that one formula serves numpy broadcasting and a
     JIT loop alike. Returns (M11, M12, M22, Cqd1, Cqd2, g1, g2).
     """
-    c2 = np.cos(q2)
-    s2 = np.sin(q2)
+    s2, c2 = sincos(q2)
     m2l2 = m2 * l2 * l2
     m2l1l2 = m2 * l1 * l2
     M11 = (m1 + m2) * l1 * l1 + m2l2 + 2.0 * m2l1l2 * c2
@@ -124,8 +170,8 @@ def two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0):  # type: ignore[no-unt
 
 def two_link_gravity(q1, q2, m1, m2, l1, l2, g0):  # type: ignore[no-untyped-def]
     """Elementwise g(q) = (g1, g2) of the two-link arm, N·m (scalars or arrays)."""
-    g2 = m2 * g0 * l2 * np.cos(q1 + q2)
-    g1 = (m1 + m2) * g0 * l1 * np.cos(q1) + g2
+    g2 = m2 * g0 * l2 * sincos(q1 + q2)[1]
+    g1 = (m1 + m2) * g0 * l1 * sincos(q1)[1] + g2
     return g1, g2
 
 
@@ -135,7 +181,7 @@ def two_link_coriolis(q2, qd1, qd2, m2, l1, l2):  # type: ignore[no-untyped-def]
     For laws that need C times a vector other than q̇ (a controller's C α); same
     scalars-or-arrays convention as :func:`two_link_terms`.
     """
-    h = -m2 * l1 * l2 * np.sin(q2)
+    h = -m2 * l1 * l2 * sincos(q2)[0]
     return h * qd2, h * (qd1 + qd2), -h * qd1
 
 
