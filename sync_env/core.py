@@ -136,15 +136,16 @@ class SyncCore:
         self.backend = "numpy" if self._kernels is None else "numba"
         if self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
             K = self.nbr_index.shape[1]
+            threaded = self.num_envs * self.m >= kernels.PARALLEL_MIN_AGENTS  # env loop on numba's threads
             starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
-            self._observation_kernel = self._kernels.observations(self.n, K, starts)
+            self._observation_kernel = self._kernels.observations(self.n, K, starts, threaded)
             if self.layout.features:
                 names = (*kernels.FEATURE_INPUTS, *FEATURE_FIELDS)
                 self._feature_kernel = self._kernels.features(
-                    self.n, K, tuple(self.layout.slice(name).start for name in names)
+                    self.n, K, tuple(self.layout.slice(name).start for name in names), threaded
                 )
             if isinstance(self.model, TwoLinkArm) and self.scenario.reward.shape == "log":
-                self._reward_kernel = self._kernels.rewards(K)
+                self._reward_kernel = self._kernels.rewards(K, threaded)
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()

@@ -109,6 +109,10 @@ advance kernel (when numba has more than one thread); below it the serial one, w
 call costs no thread start-up. Chosen by measurement (see
 scripts/bench_kernel.py and the kernel section of docs/usage.md)."""
 
+PARALLEL_MIN_AGENTS = 4096
+"""Agents per step (B·m) from which the core uses the threaded builds of the
+observation, feature and reward kernels (their loop over envs a ``prange``)."""
+
 
 def advance_two_link(  # type: ignore[no-untyped-def]
     q, qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q_out, qd_out, applied,
@@ -224,7 +228,7 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
     def observations(q, qd, nbr_index, nbr_mask, q0, qd0, qdd0, leader_mask, leader_gain, nbr_weight, out):  # type: ignore[no-untyped-def]
         shared = nbr_mask.shape[0] == 1
         # plain indexing, no row views: a view costs two atomic reference-count updates
-        for b in range(q.shape[0]):
+        for b in prange(q.shape[0]):
             g = 0 if shared else b
             for i in range(q.shape[1]):
                 for c in range(n):
@@ -264,7 +268,7 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
     ):  # fmt: skip
         shared_w = nbr_weight.shape[0] == 1
         shared_p = params.shape[0] == 1
-        for b in range(q.shape[0]):
+        for b in prange(q.shape[0]):
             g = 0 if shared_w else b
             pb = 0 if shared_p else b
             for i in range(q.shape[1]):
@@ -324,7 +328,7 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
     angle, speed, accel = observation.ANGLE_SCALE, observation.SPEED_SCALE, observation.ACCEL_SCALE
 
     def features(out):  # type: ignore[no-untyped-def]
-        for b in range(out.shape[0]):
+        for b in prange(out.shape[0]):
             for i in range(out.shape[1]):
                 gain = np.float64(out[b, i, s_lg])
                 gain_q = gain * np.float64(out[b, i, s_lm])
@@ -344,8 +348,9 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
                     xi = xi + gain_q * (q - q0)
                     xi_rate = xi_rate + gain_qd * (qd - qd0)
                     e = has_q0 * (q - q0)
-                    out[b, i, f_sin + c] = np.sin(q)
-                    out[b, i, f_cos + c] = np.cos(q)
+                    sin_q, cos_q = robot.sincos(q)
+                    out[b, i, f_sin + c] = sin_q
+                    out[b, i, f_cos + c] = cos_q
                     out[b, i, f_qd + c] = qd / speed
                     out[b, i, f_xi + c] = xi / angle
                     out[b, i, f_xil + c] = observation.symlog(xi, a_floor, a_norm)
@@ -385,26 +390,28 @@ class Kernels:
         """ "disk", or why compiled code is not cached on disk."""
         return self._status["cache"]
 
-    def rewards(self, K: int) -> Any:
+    # ``threaded``: the build whose loop over envs is a prange on numba's threads (for
+    # large batches; every env's arithmetic is the same, so are the bits)
+
+    def rewards(self, K: int, threaded: bool = False) -> Any:
         """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`)."""
-        key = ("rewards", K)
-        if key not in self._specialised:
-            self._specialised[key] = self._compile(reward_loop(K))
-        return self._specialised[key]
+        return self._specialise(("rewards", K), reward_loop, threaded)
 
-    def features(self, n: int, K: int, starts: tuple[int, ...]) -> Any:
+    def features(self, n: int, K: int, starts: tuple[int, ...], threaded: bool = False) -> Any:
         """The learning-feature kernel for this layout (see :func:`feature_loop`)."""
-        key = ("features", n, K, tuple(int(s) for s in starts))
-        if key not in self._specialised:
-            self._specialised[key] = self._compile(feature_loop(*key[1:]))
-        return self._specialised[key]
+        return self._specialise(("features", n, K, tuple(int(s) for s in starts)), feature_loop, threaded)
 
-    def observations(self, n: int, K: int, starts: tuple[int, ...]) -> Any:
+    def observations(self, n: int, K: int, starts: tuple[int, ...], threaded: bool = False) -> Any:
         """The observation kernel for this layout (see :func:`observation_loop`)."""
-        key = ("observations", n, K, tuple(int(s) for s in starts))
-        if key not in self._specialised:
-            self._specialised[key] = self._compile(observation_loop(*key[1:]))
-        return self._specialised[key]
+        return self._specialise(
+            ("observations", n, K, tuple(int(s) for s in starts)), observation_loop, threaded
+        )
+
+    def _specialise(self, key: tuple[Any, ...], build: Callable[..., Any], threaded: bool) -> Any:
+        full = (*key, bool(threaded))
+        if full not in self._specialised:
+            self._specialised[full] = self._compile(build(*key[1:]), parallel=bool(threaded))
+        return self._specialised[full]
 
 
 def sources_digest(modules: Sequence[ModuleType] = ()) -> str:
@@ -483,6 +490,7 @@ __all__ = [
     "ARM_BLOCK",
     "DISABLE_ENV",
     "OBSERVATION_FIELDS",
+    "PARALLEL_MIN_AGENTS",
     "PARALLEL_MIN_ARM_STEPS",
     "Kernels",
     "compiler",

@@ -62,6 +62,7 @@ from functools import cached_property
 import numpy as np
 
 from sync_env.arrays import ObsArray
+from sync_env.robot import sincos
 
 LEADER_MASK_FIELDS = ("leader_q", "leader_qd", "leader_qdd")
 
@@ -284,9 +285,10 @@ def write_features(layout: ObservationLayout, obs: ObsArray) -> ObsArray:
     xi_rate = xi_rate + (gain * has_qd0) * (qd - qd0)
     e = has_q0 * (q - q0)
     angle_norm, speed_norm = log_norm(ANGLE_LOG), log_norm(SPEED_LOG)
+    sin_q, cos_q = sincos(q)  # the dynamics' polynomial sincos: the feature kernel's bits
     values = {
-        "feat_sin_q": np.sin(q),
-        "feat_cos_q": np.cos(q),
+        "feat_sin_q": sin_q,
+        "feat_cos_q": cos_q,
         "feat_qd": qd / SPEED_SCALE,
         "feat_xi": xi / ANGLE_SCALE,
         "feat_xi_log": symlog(xi, ANGLE_LOG[0], angle_norm),

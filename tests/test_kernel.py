@@ -204,3 +204,19 @@ def test_core_steps_are_bit_identical_with_one_and_two_threads() -> None:
     for a, b in zip(runs[0], runs[-1], strict=True):
         for x, y in zip(a, b, strict=True):
             assert np.array_equal(x, y)
+
+
+@pytest.mark.needs_jit
+@pytest.mark.parametrize("preset", ["paper", "rl"])
+def test_threaded_observation_feature_reward_kernels_equal_numpy(preset: str) -> None:
+    scenario = make_scenario(preset, horizon=0.05)
+    B = -(-kernels.PARALLEL_MIN_AGENTS // scenario.num_followers)  # the threaded builds
+    cores = [SyncCore(scenario, B, backend=backend) for backend in ("numba", "numpy")]
+    rng = np.random.default_rng(1)
+    obs = [core.reset(seed=5) for core in cores]
+    assert np.array_equal(*obs)
+    for _ in range(3):
+        tau = rng.uniform(-30, 30, (B, scenario.num_followers, 2))
+        fast, slow = (core.step(tau) for core in cores)
+        assert np.array_equal(fast.obs, slow.obs)
+        assert np.array_equal(fast.reward, slow.reward)
