@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 from sync_env import SyncCore, kernels, make_scenario
 from sync_env.integrator import rk4_two_link, rk4_zoh
+from sync_env.observation import FEATURE_FIELDS
 from sync_env.perturbations import FrictionModel, NoiseDisturbance, StepDisturbance, ViscousFriction
 from sync_env.robot import SINCOS_EXACT_RANGE, TWO_LINK_ARM, sincos
 
@@ -208,15 +209,31 @@ def test_core_steps_are_bit_identical_with_one_and_two_threads() -> None:
 
 @pytest.mark.needs_jit
 @pytest.mark.parametrize("preset", ["paper", "rl"])
-def test_threaded_observation_feature_reward_kernels_equal_numpy(preset: str) -> None:
+def test_threaded_observation_feature_reward_kernels(preset: str) -> None:
+    """The threaded builds give the serial builds' bits; against numpy the observations
+    are equal and the rewards within an ulp (the reward kernel and reward_terms differ
+    by up to 2.2e-16 on main already: np.log/np.sqrt against libm)."""
     scenario = make_scenario(preset, horizon=0.05)
     B = -(-kernels.PARALLEL_MIN_AGENTS // scenario.num_followers)  # the threaded builds
-    cores = [SyncCore(scenario, B, backend=backend) for backend in ("numba", "numpy")]
+    threaded, serial, numpy_core = (SyncCore(scenario, B, backend=b) for b in ("numba", "numba", "numpy"))
+    k, K = kernels.load(), serial.nbr_index.shape[1]
+    assert k is not None
+    assert threaded._reward_kernel is k.rewards(K, True)
+    serial._reward_kernel = k.rewards(K, False)
+    starts = tuple(serial.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
+    serial._observation_kernel = k.observations(serial.n, K, starts, False)
+    if serial.layout.features:
+        names = (*kernels.FEATURE_INPUTS, *FEATURE_FIELDS)
+        serial._feature_kernel = k.features(
+            serial.n, K, tuple(serial.layout.slice(x).start for x in names), False
+        )
+    cores = (threaded, serial, numpy_core)
     rng = np.random.default_rng(1)
     obs = [core.reset(seed=5) for core in cores]
-    assert np.array_equal(*obs)
+    assert np.array_equal(obs[0], obs[1]) and np.array_equal(obs[0], obs[2])
     for _ in range(3):
         tau = rng.uniform(-30, 30, (B, scenario.num_followers, 2))
-        fast, slow = (core.step(tau) for core in cores)
-        assert np.array_equal(fast.obs, slow.obs)
-        assert np.array_equal(fast.reward, slow.reward)
+        a, b, c = (core.step(tau) for core in cores)
+        assert np.array_equal(a.obs, b.obs) and np.array_equal(a.reward, b.reward)
+        assert np.array_equal(a.obs, c.obs)
+        np.testing.assert_allclose(a.reward, c.reward, rtol=0, atol=1e-15)
