@@ -10,6 +10,7 @@ time_alternating``) and printing medians:
   arm-steps/s of the old and the new serial kernel;
 - the vector core's step (``SyncCore.step``) on ``paper`` and ``rl`` at B = 1, 64,
   1024, 4096, old and new, env-steps/s;
+- one env on a ring of m = 10⁴ followers (``paper`` rates), old and new, agent-steps/s;
 - ``rl`` with friction on and off (new), and the threaded kernel against the serial
   one at each B (new), the figures behind ``kernels.PARALLEL_MIN_ARM_STEPS``.
 
@@ -31,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from baselines.bench import time_alternating
+from sync_env import graph as graphs
 from sync_env import kernels
 from sync_env.core import SyncCore
 from sync_env.perturbations import ViscousFriction
@@ -126,6 +128,12 @@ def main(argv: list[str] | None = None) -> int:
             t = time_alternating(fns, args.repeats, args.budget)
             r = _report(f"{preset} B={B} ({threads} threads)", t, {"old": B, "new": B}, "env-steps/s")
             print(f"  new / old {r['new'] / r['old']:.2f}x")
+    ring_old = old.scenario.make_scenario("paper", graph=old.graph.ring(10_000), initial={"q": np.zeros(2)})
+    ring_new = make_scenario("paper", graph=graphs.ring(10_000), initial={"q": np.zeros(2)})
+    fns = {"old": _stepper(old_core.SyncCore, ring_old, 1), "new": _stepper(SyncCore, ring_new, 1)}
+    t = time_alternating(fns, args.repeats, args.budget)
+    r = _report("one env, ring, m = 10^4", t, {"old": 10_000, "new": 10_000}, "agent-steps/s")
+    print(f"  new / old {r['new'] / r['old']:.2f}x")
     for B in args.batches:
         sc = make_scenario("rl")
         fr = make_scenario("rl", friction=ViscousFriction((0.5,)))
