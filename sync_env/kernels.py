@@ -103,15 +103,20 @@ ARM_BLOCK = 256
 """Arms per block of the advance kernel: a block's state, torques and parameters
 (11 float64 per arm, 22 KB) stay in the L1 cache over all substeps."""
 
-PARALLEL_MIN_ARM_STEPS = 4096
+PARALLEL_MIN_ARM_STEPS = 1_000_000
 """Arm-substeps per control step (B·m·substeps) from which the core runs the threaded
-advance kernel (when numba has more than one thread); below it the serial one, whose
-call costs no thread start-up. Chosen by measurement (see
-scripts/bench_kernel.py and the kernel section of docs/usage.md)."""
+advance kernel (when numba has more than one thread); below it the serial one. A
+parallel region costs a wake-up of numba's worker threads: microseconds on an idle
+machine, but 5-15 ms measured on this project's shared 2-core machine under load
+(the 2-thread kernel took 15 ms where the serial one took 0.6-5 ms, at 12,288 arms),
+so the default keeps every preset serial up to B = 33,000 envs at 10 substeps. On a
+machine of your own, measure with ``python -m baselines.kernel_bench`` and lower it
+(the core reads it when it is built)."""
 
-PARALLEL_MIN_AGENTS = 4096
+PARALLEL_MIN_AGENTS = 1_000_000
 """Agents per step (B·m) from which the core uses the threaded builds of the
-observation, feature and reward kernels (their loop over envs a ``prange``)."""
+observation, feature and reward kernels (their loop over envs a ``prange``); the
+same trade-off as :data:`PARALLEL_MIN_ARM_STEPS`."""
 
 
 def advance_two_link(  # type: ignore[no-untyped-def]
@@ -229,7 +234,7 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
         shared = nbr_mask.shape[0] == 1
         # plain indexing, no row views: a view costs two atomic reference-count updates
         for b in prange(q.shape[0]):
-            g = 0 if shared else b
+            g = b - b if shared else b  # not a literal 0: with prange's unsigned index that unifies to float
             for i in range(q.shape[1]):
                 for c in range(n):
                     out[b, i, s_q + c] = q[b, i, c]
@@ -269,8 +274,8 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
         shared_w = nbr_weight.shape[0] == 1
         shared_p = params.shape[0] == 1
         for b in prange(q.shape[0]):
-            g = 0 if shared_w else b
-            pb = 0 if shared_p else b
+            g = b - b if shared_w else b  # b - b, not 0: see observation_loop
+            pb = b - b if shared_p else b
             for i in range(q.shape[1]):
                 d0 = q[b, i, 0] - q0[b, 0]
                 d1 = q[b, i, 1] - q0[b, 1]
@@ -424,11 +429,19 @@ def sources_digest(modules: Sequence[ModuleType] = ()) -> str:
     return digest.hexdigest()
 
 
-def _cache_class(numba: Any, stamp: str) -> Any:
+def _cache_class(numba: Any, stamp: str, suffix: str = "") -> Any:
     """numba's per-function disk cache, with the source stamp replaced by ``stamp``, a
     :func:`sources_digest` (numba's own stamp covers only this file, so an edit of
-    robot.py would otherwise keep serving the old compiled dynamics)."""
+    robot.py would otherwise keep serving the old compiled dynamics), in files named
+    with ``suffix`` after the function (numba's cache key leaves out the compile
+    flags: without it the threaded and the serial build of one function would serve
+    each other's code)."""
     from numba.core import caching
+
+    base_impl = caching.CompileResultCacheImpl
+
+    def filename_base(self: Any, fullname: str, abiflags: str) -> str:
+        return base_impl.get_filename_base(self, fullname + suffix, abiflags)
 
     def stamped(base: type) -> type:
         return type(f"SyncEnv{base.__name__}", (base,), {"get_source_stamp": lambda self: stamp})
@@ -437,7 +450,9 @@ def _cache_class(numba: Any, stamp: str) -> Any:
         stamped(c)
         for c in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator, caching.UserWideCacheLocator)
     ]
-    impl = type("SyncEnvCacheImpl", (caching.CompileResultCacheImpl,), {"_locator_classes": locators})
+    impl = type(
+        "SyncEnvCacheImpl", (base_impl,), {"_locator_classes": locators, "get_filename_base": filename_base}
+    )
     return type("SyncEnvFunctionCache", (caching.FunctionCache,), {"_impl_class": impl})
 
 
@@ -470,15 +485,16 @@ def compiler(
 
     status = {"cache": "disk"}
     try:
-        cache_cls = _cache_class(numba, sources_digest(modules))
+        stamp = sources_digest(modules)
+        cache_classes = {False: _cache_class(numba, stamp), True: _cache_class(numba, stamp, "-threaded")}
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
-        cache_cls, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
+        cache_classes, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
 
     def compile_fn(fn: Callable[..., Any], parallel: bool = False) -> Any:
         dispatcher = numba.njit(cache=False, nogil=True, error_model="numpy", parallel=parallel)(fn)
-        if cache_cls is not None:
+        if cache_classes is not None:
             try:
-                dispatcher._cache = cache_cls(dispatcher.py_func)
+                dispatcher._cache = cache_classes[bool(parallel)](dispatcher.py_func)
             except (OSError, RuntimeError) as exc:  # no writable cache directory
                 status["cache"] = f"no disk cache ({exc})"
         return dispatcher

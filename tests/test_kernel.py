@@ -188,9 +188,11 @@ def test_threaded_kernel_is_bit_identical_at_any_thread_count(
 
 
 @pytest.mark.needs_jit
-def test_core_steps_are_bit_identical_with_one_and_two_threads() -> None:
+def test_core_steps_are_bit_identical_with_one_and_two_threads(monkeypatch: pytest.MonkeyPatch) -> None:
     import numba
 
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_ARM_STEPS", 4096)
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_AGENTS", 300)
     scenario = make_scenario("rl", horizon=0.1)
     B = -(-kernels.PARALLEL_MIN_ARM_STEPS // (3 * scenario.substeps)) + 5  # over the threshold
     before = numba.get_num_threads()
@@ -209,10 +211,11 @@ def test_core_steps_are_bit_identical_with_one_and_two_threads() -> None:
 
 @pytest.mark.needs_jit
 @pytest.mark.parametrize("preset", ["paper", "rl"])
-def test_threaded_observation_feature_reward_kernels(preset: str) -> None:
+def test_threaded_observation_feature_reward_kernels(preset: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """The threaded builds give the serial builds' bits; against numpy the observations
     are equal and the rewards within an ulp (the reward kernel and reward_terms differ
     by up to 2.2e-16 on main already: np.log/np.sqrt against libm)."""
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_AGENTS", 4096)
     scenario = make_scenario(preset, horizon=0.05)
     B = -(-kernels.PARALLEL_MIN_AGENTS // scenario.num_followers)  # the threaded builds
     threaded, serial, numpy_core = (SyncCore(scenario, B, backend=b) for b in ("numba", "numba", "numpy"))
@@ -237,3 +240,15 @@ def test_threaded_observation_feature_reward_kernels(preset: str) -> None:
         assert np.array_equal(a.obs, b.obs) and np.array_equal(a.reward, b.reward)
         assert np.array_equal(a.obs, c.obs)
         np.testing.assert_allclose(a.reward, c.reward, rtol=0, atol=1e-15)
+
+
+@pytest.mark.needs_jit
+def test_threaded_and_serial_builds_have_separate_disk_caches() -> None:
+    """numba's cache key leaves out ``parallel``: shared files would serve one build as the other."""
+    k = kernels.load()
+    assert k is not None
+    if k.cache != "disk":
+        pytest.skip(f"no disk cache here: {k.cache}")
+    serial, threaded = k.advance_two_link._cache._impl, k.advance_two_link_threaded._cache._impl
+    assert serial.filename_base != threaded.filename_base
+    assert serial.locator.get_source_stamp() == threaded.locator.get_source_stamp()
