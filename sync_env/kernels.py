@@ -3,11 +3,15 @@
 At the batch sizes of a PettingZoo env (3 arms) numpy spends its time in per-call
 overhead, about a microsecond for each of the ~150 small array operations of a step;
 at 4096 envs it spends it in memory traffic, one temporary array per operation.
-Each kernel below is a plain loop over (env, follower) that does a stage's arithmetic
-in registers and writes its result once.
+Each kernel below is a loop that does a stage's arithmetic in registers and writes its
+result once: the advance kernel over all B·m arms as a structure of arrays (blocks of
+ARM_BLOCK arms, substeps outside, arms inside, which LLVM vectorises), the
+observation, feature and reward kernels over (env, follower). Each has a threaded
+build (``prange``) for large batches; see PARALLEL_MIN_ARM_STEPS for when the core
+uses it.
 
 One implementation of the physics: the integration kernel calls
-:func:`sync_env.integrator.rk4_two_link`, which calls
+:func:`sync_env.integrator.rk4_two_link_step`, which calls
 :func:`sync_env.robot.two_link_accel`; numba compiles those same Python functions
 (``register_jitable``), and the numpy path of the core runs them un-compiled on whole
 arrays. The observation, feature and reward kernels are loops over the same formulas as
