@@ -23,11 +23,16 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import kernels
+from sync_env import kernels, neighbour_sums
 from sync_env.arrays import BoolArray, FloatArray
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_zoh
-from sync_env.observation import FEATURE_FIELDS, build_observations, write_features
+from sync_env.observation import (
+    FEATURE_FIELDS,
+    build_aggregated_observations,
+    build_observations,
+    write_features,
+)
 from sync_env.perturbations import FrictionModel, StepDisturbance, disturbance_torque
 from sync_env.reward import reward_terms, total_reward
 from sync_env.robot import TwoLinkArm
@@ -99,6 +104,8 @@ class SyncCore:
         self.layout = tables.layout
         self.nbr_index, self.nbr_weight, self.nbr_mask = tables.nbr_index, tables.nbr_weight, tables.nbr_mask
         self.pinning, self.leader_mask, self.topology = tables.pinning, tables.leader_mask, tables.topology
+        self.arcs = tables.arcs  # the graph as CSR arcs: the aggregated mode's sums and its reward
+        self._aggregated = self.layout.aggregated
         self.position_bound, self.leader_bound = tables.position_bound, tables.leader_bound
         self.channel = make_channel(scenario, B, self.nbr_index)  # None: perfect communication
         self.q_centre, self.qd_centre = scenario.initial.centres(m, n)
@@ -120,7 +127,13 @@ class SyncCore:
             self.n * self._effort_scale * self._effort_scale,
         )  # fmt: skip
         # the fixed graph with a leading env axis of 1, as the kernels take it
-        self._graph = (self.nbr_weight[None], self.nbr_mask[None], self.pinning[None], self.leader_mask[None])
+        padded = self.nbr_weight is not None  # no slots in the aggregated mode without a channel
+        self._graph = (
+            self.nbr_weight[None] if padded else None,
+            self.nbr_mask[None] if padded else None,
+            self.pinning[None],
+            self.leader_mask[None],
+        )
         self._requested_backend = backend
         self._feature_kernel: Any = None
         self._reward_kernel: Any = None
@@ -131,7 +144,20 @@ class SyncCore:
         self._kernels = select_kernels(self._requested_backend)
         self._feature_kernel = self._reward_kernel = None
         self.backend = "numpy" if self._kernels is None else "numba"
-        if self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
+        reward_kernel = isinstance(self.model, TwoLinkArm) and self.scenario.reward.shape == "log"
+        if self._kernels is not None and self._aggregated:  # loops over the arcs
+            agg = neighbour_sums.load()
+            names = neighbour_sums.AGGREGATED_OBSERVATION_FIELDS
+            self._observation_kernel = agg.observations(
+                self.n, tuple(self.layout.slice(f).start for f in names)
+            )
+            if self.layout.features:
+                names = (*neighbour_sums.AGGREGATED_FEATURE_INPUTS, *FEATURE_FIELDS)
+                starts = tuple(self.layout.slice(f).start for f in names)
+                self._feature_kernel = agg.features(self.n, starts)
+            if reward_kernel:
+                self._reward_kernel = agg.rewards
+        elif self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
             K = self.nbr_index.shape[1]
             starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
             self._observation_kernel = self._kernels.observations(self.n, K, starts)
@@ -140,7 +166,7 @@ class SyncCore:
                 self._feature_kernel = self._kernels.features(
                     self.n, K, tuple(self.layout.slice(name).start for name in names)
                 )
-            if isinstance(self.model, TwoLinkArm) and self.scenario.reward.shape == "log":
+            if reward_kernel:
                 self._reward_kernel = self._kernels.rewards(K)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -345,7 +371,9 @@ class SyncCore:
         """(reward terms, each (B, m), and their total (B, m)) at the current state, for the
         torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad."""
         spec = self.scenario.reward
-        if self._reward_kernel is not None:
+        if self._aggregated:
+            terms = self._arc_rewards(q_applied, q0, applied, diverged)
+        elif self._reward_kernel is not None:
             out = np.empty((3, self.num_envs, self.m))
             w = weight if weight.ndim == 3 else self._graph[0]
             params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
@@ -367,6 +395,36 @@ class SyncCore:
             divergence[diverged] = spec.divergence_charge(steps_left)[:, None]
         terms["divergence"] = divergence
         return terms, total_reward(terms)
+
+    def _arc_rewards(
+        self, q_applied: FloatArray, q0: FloatArray, applied: FloatArray, diverged: BoolArray
+    ) -> dict[str, FloatArray]:
+        """The reward terms but divergence, each (B, m), with the sync term summed over the
+        graph's arcs (the aggregated mode: O(m + E), the same bits as over padded slots)."""
+        spec, arcs = self.scenario.reward, self.arcs
+        weight, degree, _count = self._arcs_now()
+        if self._reward_kernel is not None:
+            out = np.empty((3, self.num_envs, self.m))
+            params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
+            self._reward_kernel(
+                self.q, _plain(q_applied), q0, _plain(applied), _plain(params), arcs.indptr, arcs.indices,
+                weight, degree, *self._reward_constants, out,
+            )  # fmt: skip
+            return {"tracking": out[0], "sync": out[1], "effort": out[2]}
+        static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
+        if diverged.any():  # a poked, non-finite start state: charge the whole torque
+            static_load = np.where(np.isfinite(static_load), static_load, 0.0)
+        sums = (neighbour_sums.sync_sums(self.q, arcs, weight), degree)
+        return reward_terms(spec, self.q, q0, applied, static_load, None, None, self._effort_scale, sums)
+
+    def _arcs_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(arc weights (·, A), degree (·, m), neighbour count (·, m)) of the graph in
+        force, with a leading axis of 1 for a fixed graph, else B."""
+        arcs = self.arcs
+        if self.topology is None:
+            return arcs.weights, arcs.degree, arcs.count
+        g = self.topology.active(self.steps)
+        return arcs.weights[g], arcs.degree[g], arcs.count[g]
 
     def _diverged(self) -> BoolArray:
         """(B,): some |q| over the position bound, |q̇| over speed_bound, or a non-finite state."""
@@ -403,6 +461,8 @@ class SyncCore:
         leader: tuple[FloatArray, FloatArray, FloatArray],
         graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
     ) -> FloatArray:
+        if self._aggregated:
+            return self._observe_aggregated(leader, graph)
         weight, mask, gain, lmask = graph
         ch = self.channel
         if ch is None and self._kernels is not None:
@@ -434,6 +494,49 @@ class SyncCore:
             mask,
             out=out,
             stale=stale,
+        )
+        return self._features(out)
+
+    def _observe_aggregated(
+        self,
+        leader: tuple[FloatArray, FloatArray, FloatArray],
+        graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+    ) -> FloatArray:
+        """Observations (B, m, dim) of the aggregated layout: sums over the arcs of the
+        true state, or over what each follower received when there is a channel."""
+        weight, mask, gain, lmask = graph
+        ch, arcs = self.channel, self.arcs
+        arc_weight, degree, count = self._arcs_now()
+        out = np.empty(self._obs_shape, dtype=self.obs_dtype)
+        if ch is None and self._kernels is not None:
+            if self.topology is None:
+                gain, lmask = self._graph[2], self._graph[3]
+            self._observation_kernel(
+                self.q,
+                self.qd,
+                arcs.indptr,
+                arcs.indices,
+                arc_weight,
+                degree,
+                count,
+                *leader,
+                lmask,
+                gain,
+                out,
+            )
+            return self._features(out)
+        stale = None
+        if ch is None:
+            own_q, own_qd = self.q, self.qd
+            sums = neighbour_sums.neighbour_sums(self.q, self.qd, arcs, arc_weight)
+        else:  # what the followers measure and receive (noisy, late, held), slot by slot
+            own_q, own_qd = ch.own_q, ch.own_qd
+            leader = leader if ch.leader is None else ch.leader
+            sums = neighbour_sums.received_sums(ch.nbr_q, ch.nbr_qd, weight, mask)
+            if ch.nbr_stale is not None:  # a stale packet counts where the link is in force
+                stale = (ch.leader_stale * lmask.max(-1), (ch.nbr_stale * mask).sum(-1))
+        build_aggregated_observations(
+            self.layout, own_q, own_qd, (*sums, degree, count), leader, lmask, gain, out=out, stale=stale
         )
         return self._features(out)
 

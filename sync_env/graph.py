@@ -280,6 +280,16 @@ class Graph:
         return tuple(tuple(dst[end - d : end]) for end, d in zip(ends, self.degrees.tolist(), strict=True))
 
     @cached_property
+    def csr(self) -> tuple[IntArray, IntArray, FloatArray]:
+        """Both directions of every link as compressed sparse rows: (indptr (m + 1,),
+        indices (2E,), weights a_ij (2E,)); follower i's neighbours, in increasing
+        order (the order of its padded slots), are ``indices[indptr[i]:indptr[i + 1]]``."""
+        indptr = np.zeros(self._m + 1, dtype=np.int64)
+        np.cumsum(self.degrees, out=indptr[1:])
+        _src, dst, a = self._arcs
+        return _read_only(indptr), _read_only(dst.astype(np.int64)), _read_only(a.astype(np.float64))
+
+    @cached_property
     def padded_neighbours(self) -> tuple[IntArray, FloatArray, FloatArray]:
         """(index (m, K), weight a_ij (m, K), mask (m, K)) with K = max degree (at least 1).
 

@@ -1,10 +1,13 @@
 """The one observation layout, and the pure function that fills it.
 
 Follower i observes only itself, its graph neighbours and what the leader broadcasts
-to it. Every agent's vector has the same layout (so one policy can be shared); the
-neighbour block is padded to the graph's maximum degree K and carries a mask.
+to it. Every agent's vector has the same layout (so one policy can be shared). Its
+neighbour block has one of two forms (``Scenario.neighbour_obs``): ``"padded"`` (the
+default), one slot per neighbour, padded to the graph's maximum degree K and masked;
+or ``"aggregated"``, the weighted sums the distributed laws need, of a fixed size
+whatever the degree (see the second table below).
 
-Fields, in order (n joints, K neighbour slots):
+Fields, in order (n joints, K neighbour slots), padded mode:
 
 ========================  =========  ======================================================
 name                      shape      meaning
@@ -27,6 +30,25 @@ With packet loss on (``ObservationLayout(stale_flags=True)``) two fields follow:
 ========================  =========  ======================================================
 leader_stale              (1,)       1 when the leader fields are a held, stale packet
 nbr_stale                 (K,)       1 when slot k holds a held, stale packet
+========================  =========  ======================================================
+
+Aggregated mode (``ObservationLayout(aggregated=True)``, ``neighbour_obs="aggregated"``):
+the fields up to ``leader_gain`` as above, then four fields in place of the K slots,
+summed over follower i's neighbours j (the links a_ij > 0 of the graph in force):
+
+========================  =========  ======================================================
+nbr_q_sum                 (n,)       Σ_j a_ij q_j, rad
+nbr_qd_sum                (n,)       Σ_j a_ij q̇_j, rad/s
+nbr_degree                (1,)       weighted degree d_i = Σ_j a_ij
+nbr_count                 (1,)       number of neighbours |N_i|
+========================  =========  ======================================================
+
+so that ξ_i = d_i q_i − Σ_j a_ij q_j + b_i (q_i − q0). Each sum is over what follower
+i received (noisy, delayed or held data when those options are on). With packet loss
+on, ``leader_stale`` (1,) as above and ``nbr_stale_count`` follow:
+
+========================  =========  ======================================================
+nbr_stale_count           (1,)       how many of the summed neighbour packets are held, stale
 ========================  =========  ======================================================
 
 With learning features on (``Scenario(learning_features=True)``, on in the ``rl``
@@ -99,12 +121,15 @@ class ObservationLayout:
     26
     >>> layout.shape("nbr_q")
     (2, 2)
+    >>> ObservationLayout(n_dof=2, max_degree=999, aggregated=True).dim
+    17
     """
 
     n_dof: int
-    max_degree: int
-    stale_flags: bool = False  # packet loss on: add leader_stale and nbr_stale
+    max_degree: int  # K, the graph's maximum degree (the aggregated layout's bounds use it)
+    stale_flags: bool = False  # packet loss on: add leader_stale and nbr_stale (nbr_stale_count)
     features: bool = False  # add the learning features (FEATURE_FIELDS)
+    aggregated: bool = False  # neighbour sums (AGGREGATED_FIELDS) in place of the K slots
 
     @cached_property
     def fields(self) -> dict[str, tuple[slice, tuple[int, ...]]]:
@@ -117,13 +142,14 @@ class ObservationLayout:
             ("leader_qdd", (n,)),
             ("leader_mask", (3,)),
             ("leader_gain", (1,)),
-            ("nbr_q", (K, n)),
-            ("nbr_qd", (K, n)),
-            ("nbr_weight", (K,)),
-            ("nbr_mask", (K,)),
         ]
+        if self.aggregated:
+            shapes += [("nbr_q_sum", (n,)), ("nbr_qd_sum", (n,)), ("nbr_degree", (1,)), ("nbr_count", (1,))]
+        else:
+            shapes += [("nbr_q", (K, n)), ("nbr_qd", (K, n)), ("nbr_weight", (K,)), ("nbr_mask", (K,))]
         if self.stale_flags:
-            shapes += [("leader_stale", (1,)), ("nbr_stale", (K,))]
+            stale = ("nbr_stale_count", (1,)) if self.aggregated else ("nbr_stale", (K,))
+            shapes += [("leader_stale", (1,)), stale]
         if self.features:
             shapes += [(name, (n,)) for name in FEATURE_FIELDS]
         out, start = {}, 0
@@ -170,10 +196,12 @@ class ObservationLayout:
         Own and neighbour angles lie within ``position_bound`` rad and velocities within
         ``speed_bound`` rad/s (beyond either the episode terminates as diverged); the
         leader's fields lie within ``leader_bound`` = (rad, rad/s, rad/s²); weights are
-        in [0, ``weight_bound``]; masks lie in [0, 1].
+        in [0, ``weight_bound``]; masks lie in [0, 1]. Aggregated sums of at most K
+        neighbours: |Σ_j a_ij q_j| ≤ K w̄ p̄, the degree in [0, K w̄], counts in [0, K].
         """
         low = np.zeros(self.dim)
         high = np.full(self.dim, float(weight_bound))
+        most = self.max_degree * float(weight_bound)  # the largest weighted degree K w̄
         symmetric = {
             "own_q": position_bound,
             "nbr_q": position_bound,
@@ -182,12 +210,20 @@ class ObservationLayout:
             "leader_q": leader_bound[0],
             "leader_qd": leader_bound[1],
             "leader_qdd": leader_bound[2],
+            "nbr_q_sum": most * position_bound,
+            "nbr_qd_sum": most * speed_bound,
         }
         for name, bound in symmetric.items():
-            low[self.slice(name)], high[self.slice(name)] = -bound, bound
+            if name in self.fields:
+                low[self.slice(name)], high[self.slice(name)] = -bound, bound
         for name in ("leader_mask", "nbr_mask", "leader_stale", "nbr_stale"):
             if name in self.fields:
                 high[self.slice(name)] = 1.0
+        if self.aggregated:
+            high[self.slice("nbr_degree")] = most
+            for name in ("nbr_count", "nbr_stale_count"):
+                if name in self.fields:
+                    high[self.slice(name)] = float(self.max_degree)
         if self.features:
             # |ξ_i| ≤ (Σ_j a_ij + b_i)·(p̄ + p̄), with Σ_j a_ij + b_i ≤ (K + 1) w̄
             gain = (self.max_degree + 1) * weight_bound
@@ -239,16 +275,11 @@ def build_observations(
         nbr_weight, nbr_mask: (m, K) or (B, m, K).
         stale: (leader_stale (B, m), nbr_stale (B, m, K)) for a ``stale_flags`` layout.
     """
+    if layout.aggregated:
+        raise ValueError("build_observations fills a padded layout; use build_aggregated_observations")
     B, m, _n = q.shape
     get = layout.slice
-    out[..., get("own_q")] = q
-    out[..., get("own_qd")] = qd
-    for k, name in enumerate(LEADER_MASK_FIELDS):
-        # (B, 1, n) * (·, m, 1): zero where follower i does not receive this signal
-        lead = leader[k] if leader[k].ndim == 3 else leader[k][:, None, :]
-        out[..., get(name)] = lead * leader_mask[..., k : k + 1]
-    out[..., get("leader_mask")] = leader_mask
-    out[..., get("leader_gain")] = leader_gain[..., None]
+    _write_own_and_leader(layout, q, qd, leader, leader_mask, leader_gain, out)
     out[..., get("nbr_q")] = nbr_q.reshape(B, m, -1)
     out[..., get("nbr_qd")] = nbr_qd.reshape(B, m, -1)
     out[..., get("nbr_weight")] = nbr_weight
@@ -259,27 +290,89 @@ def build_observations(
     return out
 
 
+def build_aggregated_observations(
+    layout: ObservationLayout,
+    q: ObsArray,
+    qd: ObsArray,
+    sums: tuple[ObsArray, ObsArray, ObsArray, ObsArray],
+    leader: tuple[ObsArray, ObsArray, ObsArray],
+    leader_mask: ObsArray,
+    leader_gain: ObsArray,
+    out: ObsArray,
+    stale: tuple[ObsArray, ObsArray] | None = None,
+) -> ObsArray:
+    """Write every agent's observation of an ``aggregated`` layout into ``out`` (B, m, dim).
+
+    Args:
+        q, qd, leader, leader_mask, leader_gain: as :func:`build_observations`.
+        sums: (Σ_j a_ij q_j (B, m, n) rad, Σ_j a_ij q̇_j (B, m, n) rad/s, degree Σ_j a_ij
+            and neighbour count, each (m,) or (B, m)), from :mod:`sync_env.neighbour_sums`.
+        stale: (leader_stale (B, m), stale neighbour count (B, m)) for a ``stale_flags`` layout.
+    """
+    if not layout.aggregated:
+        raise ValueError("build_aggregated_observations fills an aggregated layout; use build_observations")
+    get = layout.slice
+    _write_own_and_leader(layout, q, qd, leader, leader_mask, leader_gain, out)
+    q_sum, qd_sum, degree, count = sums
+    out[..., get("nbr_q_sum")] = q_sum
+    out[..., get("nbr_qd_sum")] = qd_sum
+    out[..., get("nbr_degree")] = degree[..., None]
+    out[..., get("nbr_count")] = count[..., None]
+    if stale is not None:
+        out[..., get("leader_stale")] = stale[0][..., None]
+        out[..., get("nbr_stale_count")] = stale[1][..., None]
+    return out
+
+
+def _write_own_and_leader(
+    layout: ObservationLayout,
+    q: ObsArray,
+    qd: ObsArray,
+    leader: tuple[ObsArray, ObsArray, ObsArray],
+    leader_mask: ObsArray,
+    leader_gain: ObsArray,
+    out: ObsArray,
+) -> None:
+    """The fields both layouts share, own_q to leader_gain, into ``out`` (B, m, dim)."""
+    get = layout.slice
+    out[..., get("own_q")] = q
+    out[..., get("own_qd")] = qd
+    for k, name in enumerate(LEADER_MASK_FIELDS):
+        # (B, 1, n) * (·, m, 1): zero where follower i does not receive this signal
+        lead = leader[k] if leader[k].ndim == 3 else leader[k][:, None, :]
+        out[..., get(name)] = lead * leader_mask[..., k : k + 1]
+    out[..., get("leader_mask")] = leader_mask
+    out[..., get("leader_gain")] = leader_gain[..., None]
+
+
 def write_features(layout: ObservationLayout, obs: ObsArray) -> ObsArray:
     """Fill the learning-feature fields of ``obs`` (B, m, dim) in place from its other
     fields, so from what each agent observes; returns ``obs``.
 
     Computed in float64 with sums in slot order, as the compiled kernel
-    (:func:`sync_env.kernels.feature_loop`) does, so that both give the same bits."""
+    (:func:`sync_env.kernels.feature_loop`) does, so that both give the same bits. An
+    aggregated layout's ξ_i is d_i q_i − Σ_j a_ij q_j + b_i (q_i − q0), as
+    :func:`sync_env.neighbour_sums.aggregated_feature_loop` computes it."""
 
     def get(name: str) -> ObsArray:
         return layout.get(obs, name).astype(np.float64)
 
     q, qd = get("own_q"), get("own_qd")  # (B, m, n)
-    nbr_q, nbr_qd = get("nbr_q"), get("nbr_qd")  # (B, m, K, n)
-    weight = get("nbr_weight") * get("nbr_mask")  # (B, m, K)
     lmask, gain = get("leader_mask"), get("leader_gain")  # (B, m, 3), (B, m, 1)
     q0, qd0, qdd0 = get("leader_q"), get("leader_qd"), get("leader_qdd")
     has_q0, has_qd0 = lmask[..., 0:1], lmask[..., 1:2]
-    xi, xi_rate = np.zeros(q.shape), np.zeros(q.shape)
-    for k in range(layout.max_degree):
-        w = weight[..., k : k + 1]
-        xi = xi + w * (q - nbr_q[:, :, k])
-        xi_rate = xi_rate + w * (qd - nbr_qd[:, :, k])
+    if layout.aggregated:
+        degree = get("nbr_degree")  # (B, m, 1)
+        xi = degree * q - get("nbr_q_sum")
+        xi_rate = degree * qd - get("nbr_qd_sum")
+    else:
+        nbr_q, nbr_qd = get("nbr_q"), get("nbr_qd")  # (B, m, K, n)
+        weight = get("nbr_weight") * get("nbr_mask")  # (B, m, K)
+        xi, xi_rate = np.zeros(q.shape), np.zeros(q.shape)
+        for k in range(layout.max_degree):
+            w = weight[..., k : k + 1]
+            xi = xi + w * (q - nbr_q[:, :, k])
+            xi_rate = xi_rate + w * (qd - nbr_qd[:, :, k])
     xi = xi + (gain * has_q0) * (q - q0)
     xi_rate = xi_rate + (gain * has_qd0) * (qd - qd0)
     e = has_q0 * (q - q0)

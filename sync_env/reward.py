@@ -146,9 +146,10 @@ def reward_terms(
     q0: FloatArray,
     tau: FloatArray,
     static_load: FloatArray,
-    nbr_index: NDArray[np.int64],
-    nbr_weight: FloatArray,
+    nbr_index: NDArray[np.int64] | None,
+    nbr_weight: FloatArray | None,
     effort_scale: float,
+    sync_sums: tuple[FloatArray, FloatArray] | None = None,
 ) -> dict[str, FloatArray]:
     """The reward's terms except ``divergence``, each (B, m) and ≤ 0.
 
@@ -164,14 +165,20 @@ def reward_terms(
         nbr_index: padded neighbours (m, K); nbr_weight: their weights, (m, K) or
             (B, m, K) under a switching topology; padding has weight 0.
         effort_scale: τ_s, N·m (the resolved ``spec.effort_scale``).
+        sync_sums: (Σ_j a_ij ‖q_i − q_j‖² rad², Σ_j a_ij), each (B, m) or broadcasting,
+            already summed over the graph's arcs (:func:`sync_env.neighbour_sums.sync_sums`,
+            the aggregated mode): then ``nbr_index`` and ``nbr_weight`` are not read.
     """
     track = _sum_of_squares(q - q0[:, None, :])  # (B, m), rad²
-    dist = _sum_of_squares(q[:, :, None, :] - np.take(q, nbr_index, axis=1))  # (B, m, K), rad²
-    weighted = nbr_weight[..., 0] * dist[..., 0]  # Σ_j a_ij ‖q_i − q_j‖², rad²
-    degree = nbr_weight[..., 0]  # Σ_j a_ij
-    for k in range(1, nbr_index.shape[1]):
-        weighted = weighted + nbr_weight[..., k] * dist[..., k]
-        degree = degree + nbr_weight[..., k]
+    if sync_sums is not None:
+        weighted, degree = sync_sums
+    else:
+        dist = _sum_of_squares(q[:, :, None, :] - np.take(q, nbr_index, axis=1))  # (B, m, K), rad²
+        weighted = nbr_weight[..., 0] * dist[..., 0]  # Σ_j a_ij ‖q_i − q_j‖², rad²
+        degree = nbr_weight[..., 0]  # Σ_j a_ij
+        for k in range(1, nbr_index.shape[1]):
+            weighted = weighted + nbr_weight[..., k] * dist[..., k]
+            degree = degree + nbr_weight[..., k]
     if spec.shape == "quadratic":
         costs = (track, weighted, _sum_of_squares(tau))
         scale = 1.0

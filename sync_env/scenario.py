@@ -38,6 +38,9 @@ def _positive(value: object) -> bool:
     return _is_real(value) and math.isfinite(value) and value > 0  # type: ignore[arg-type,operator]
 
 
+NEIGHBOUR_OBS_MODES = ("padded", "aggregated")
+"""The values of ``Scenario.neighbour_obs``: per-neighbour slots, or their weighted sums."""
+
 _OPTION_TYPES: tuple[tuple[str, type], ...] = (
     ("reward", Reward),
     ("broadcast", Broadcast),
@@ -77,6 +80,11 @@ class Scenario:
         learning_features: append fixed-scale features to each observation, computed
             from the agent's own observation (sin/cos q_i, its consensus error ξ_i and
             rate, its leader error; :mod:`sync_env.observation`).
+        neighbour_obs: how an agent observes its neighbours: "padded" (default: one slot
+            per neighbour, padded to the graph's maximum degree K, for learned policies
+            that want per-neighbour slots) or "aggregated" (a fixed size whatever the
+            degree: Σ_j a_ij q_j, Σ_j a_ij q̇_j, Σ_j a_ij and the neighbour count, what
+            the distributed laws need; a step then costs O(m + E), not O(m K)).
 
     Imperfections, each off by default (with all of them off every run is
     bit-identical to a scenario without them):
@@ -107,6 +115,7 @@ class Scenario:
     broadcast: Broadcast = field(default_factory=Broadcast)
     speed_bound: float = 100.0
     learning_features: bool = False
+    neighbour_obs: str = "padded"
     noise: MeasurementNoise = field(default_factory=MeasurementNoise)
     delay: CommDelay = field(default_factory=CommDelay)
     loss: PacketLoss = field(default_factory=PacketLoss)
@@ -146,6 +155,10 @@ class Scenario:
         if not isinstance(self.learning_features, bool):
             raise TypeError(
                 f"Scenario.learning_features must be True or False, got {self.learning_features!r}"
+            )
+        if self.neighbour_obs not in NEIGHBOUR_OBS_MODES:
+            raise ValueError(
+                f"Scenario.neighbour_obs must be 'padded' or 'aggregated', got {self.neighbour_obs!r}"
             )
 
     def _normalise_robots(self) -> None:

@@ -25,7 +25,9 @@ class AgentSpec:
         index: 0-based follower index.
         model: the robot model family.
         nominal_params: its own nominal parameters, shape (n_params,).
-        neighbour_weights: a_ij per observation neighbour slot, shape (K,) (0 = padding).
+        neighbour_weights: a_ij per observation neighbour slot, shape (K,) (0 = padding);
+            in the aggregated neighbour mode without a channel (no slots), a_ij of its
+            neighbours in increasing order, shape (degree,).
         pinning_gain: b_i.
         receives: which of "leader_q", "leader_qd", "leader_qdd" it gets.
         layout: the observation layout.
@@ -58,10 +60,12 @@ def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> 
     when already built, e.g. ``core.tables``)."""
     tables = NetworkTables.build(scenario) if tables is None else tables
     weight, layout, masks = tables.nbr_weight, tables.layout, tables.leader_mask
+    arcs = tables.arcs
     nominal = scenario.nominal_params
     out = []
     for i, name in enumerate(agent_names(scenario.num_followers)):
-        p, w = nominal[i].copy(), weight[i].copy()
+        own = weight[i] if weight is not None else arcs.weights[0, arcs.indptr[i] : arcs.indptr[i + 1]]
+        p, w = nominal[i].copy(), own.copy()
         p.setflags(write=False)
         w.setflags(write=False)
         out.append(

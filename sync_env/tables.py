@@ -2,6 +2,10 @@
 agent descriptions read (one definition of each).
 
 - the observation's neighbour slots (index, weight, mask) and its layout,
+- the graph as CSR arcs (both directions of every link, grouped by receiver), one
+  weight row per graph of a switching topology: what the aggregated neighbour mode
+  (``Scenario.neighbour_obs = "aggregated"``) and the reward's sync term sum over in
+  O(m + E),
 - what each follower receives from the leader (the leader mask) and its pinning,
 - the switching topology in slot form, with a leader mask per graph,
 - the bounds of the observation box, the largest graph weight, and the leader table
@@ -19,7 +23,7 @@ from numpy.typing import NDArray
 from sync_env.arrays import FloatArray
 from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario
-from sync_env.topology import Topology, all_graphs
+from sync_env.topology import Topology, all_graphs, union_graph
 
 
 def observation_bounds(
@@ -89,8 +93,57 @@ def observation_layout(scenario: Scenario) -> ObservationLayout:
 
 def _layout(scenario: Scenario, K: int) -> ObservationLayout:
     return ObservationLayout(
-        scenario.n_dof, K, stale_flags=scenario.loss.enabled, features=scenario.learning_features
+        scenario.n_dof,
+        K,
+        stale_flags=scenario.loss.enabled,
+        features=scenario.learning_features,
+        aggregated=scenario.neighbour_obs == "aggregated",
     )
+
+
+def _has_channel(scenario: Scenario) -> bool:
+    return scenario.noise.enabled or scenario.delay.enabled or scenario.loss.enabled
+
+
+@dataclass(frozen=True, eq=False)
+class NeighbourArcs:
+    """The follower graph as compressed sparse rows of arcs j → i (2E arcs for E links),
+    grouped by receiver i, each receiver's senders in increasing order (the order of its
+    padded slots). Under a switching topology the arcs are the union graph's and each
+    graph has its own weight row (0 on the arcs it lacks). G graphs (1 for a fixed one).
+
+    Attributes:
+        indptr: (m + 1,) receiver i's arcs are ``indptr[i]:indptr[i + 1]``.
+        indices: (A,) the sender j of each arc.
+        rows: (A,) the receiver i of each arc.
+        weights: (G, A) a_ij of each arc under each graph.
+        degree: (G, m) Σ_j a_ij, summed in arc order (the bits a loop over the arcs gives).
+        count: (G, m) how many arcs of receiver i have a_ij > 0.
+    """
+
+    indptr: NDArray[np.int64]
+    indices: NDArray[np.int64]
+    rows: NDArray[np.int64]
+    weights: FloatArray
+    degree: FloatArray
+    count: FloatArray
+
+    @classmethod
+    def build(cls, scenario: Scenario) -> NeighbourArcs:
+        graphs = all_graphs(scenario)
+        base = scenario.graph if len(graphs) == 1 else union_graph(graphs)
+        indptr, indices, weight = base.csr
+        m = scenario.num_followers
+        rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(indptr))
+        if len(graphs) == 1:
+            weights = weight[None].copy()
+        else:
+            weights = np.stack([g.link_weights(rows, indices) for g in graphs])
+        degree = np.stack([np.bincount(rows, weights=w, minlength=m) for w in weights])  # in arc order
+        count = np.stack([np.bincount(rows, weights=(w > 0).astype(float), minlength=m) for w in weights])
+        for arr in (rows, weights, degree, count):
+            arr.setflags(write=False)
+        return cls(indptr, indices, rows, weights, degree, count)
 
 
 MEMORY_LIMIT_BYTES = 4 << 30
@@ -103,7 +156,10 @@ def check_memory(scenario: Scenario, num_envs: int, obs_itemsize: int) -> None:
     Call it before building the tables: the padded neighbour slots alone can be the problem."""
     m, n = scenario.num_followers, scenario.n_dof
     K = min(m, sum(max(g.max_degree, 1) for g in all_graphs(scenario)))  # ≥ K of the union
-    dim = 5 * n + 4 + K * (2 * n + 2) + K + 1 + 11 * n  # an upper bound of the layout's size
+    slots = K * (2 * n + 2) + K + 1  # the padded neighbour block and its stale flags
+    if scenario.neighbour_obs == "aggregated":
+        slots = 2 * n + 4  # the sums, degree, count and stale count: no K
+    dim = 5 * n + 4 + slots + 11 * n  # an upper bound of the layout's size
     need = num_envs * m * dim * (obs_itemsize + 8)  # the observations, and float64 work arrays
     if scenario.delay.enabled:  # the delay ring of past states
         need += 2 * num_envs * (scenario.delay.longest + 1) * m * n * 8
@@ -124,7 +180,10 @@ class NetworkTables:
     Attributes:
         layout: the observation layout.
         nbr_index, nbr_weight, nbr_mask: (m, K) neighbour slots, the initial graph's
-            weights and mask.
+            weights and mask; None in the aggregated mode without a channel (noise,
+            delay, loss), which never pads (a channel delivers per slot, so with one
+            they are built in both modes).
+        arcs: the graph (of every graph of a topology) as CSR arcs.
         pinning: (m,) the initial graph's pinning gains b_i.
         leader_mask: (m, 3) which of (q0, q̇0, q̈0) each follower receives.
         topology: the switching topology in slot form, or None for a fixed graph.
@@ -136,9 +195,10 @@ class NetworkTables:
     """
 
     layout: ObservationLayout
-    nbr_index: NDArray[np.int64]
-    nbr_weight: FloatArray
-    nbr_mask: FloatArray
+    nbr_index: NDArray[np.int64] | None
+    nbr_weight: FloatArray | None
+    nbr_mask: FloatArray | None
+    arcs: NeighbourArcs
     pinning: FloatArray
     leader_mask: FloatArray
     topology: Topology | None
@@ -151,19 +211,24 @@ class NetworkTables:
     @classmethod
     def build(cls, scenario: Scenario) -> NetworkTables:
         topo = topology(scenario)
+        padded = scenario.neighbour_obs == "padded" or _has_channel(scenario)
+        index = weight = mask = masks = None
         if topo is None:
-            index, weight, mask = scenario.graph.padded_neighbours
-            masks = None
+            if padded:
+                index, weight, mask = scenario.graph.padded_neighbours
+            K = max(scenario.graph.max_degree, 1)
         else:
             index, weight, mask = topo.nbr_index, topo.weight[0], topo.mask[0]
             masks = np.stack([leader_mask(scenario, b) for b in topo.pinning])
+            K = index.shape[1]
         table = leader_table(scenario)
         position, leader = observation_bounds(scenario, table)  # the leader evaluated once
         return cls(
-            layout=_layout(scenario, index.shape[1]),
+            layout=_layout(scenario, K),
             nbr_index=index,
             nbr_weight=weight,
             nbr_mask=mask,
+            arcs=NeighbourArcs.build(scenario),
             pinning=scenario.graph.pinning,
             leader_mask=leader_mask(scenario),
             topology=topo,
