@@ -9,6 +9,11 @@ For follower i, with neighbours j (weights a_ij) and pinning gain b_i:
 Weights a_ij and b_i are read from the observation (``nbr_weight`` masked by
 ``nbr_mask``, ``leader_gain``), so the law follows the graph the agent observes. The
 leader terms of an unpinned follower are multiplied by b_i = 0, so it never uses q0.
+On an aggregated observation (``Scenario.neighbour_obs = "aggregated"``) the same
+errors come from the sums: Σ_j a_ij (x_i − x_j) = d_i x_i − Σ_j a_ij x_j, with d_i =
+``nbr_degree`` and Σ_j a_ij x_j = ``nbr_q_sum`` / ``nbr_qd_sum``; they equal the padded
+ones to rounding (about 1e-16 of d_i |x|), so every law built on them (backstepping,
+PD, the RBF law) accepts either layout.
 
 The formulas are written once, elementwise (:func:`consensus_error`,
 :func:`virtual_control_terms`, :func:`feedback`), on ``fields[j]``, the observation's
@@ -40,28 +45,32 @@ from sync_env.observation import ObservationLayout
 FloatArray = NDArray[np.float64]
 
 
-def consensus_error(fields: Any, own: int, nbr: int, leader: int, at: Offsets, c: int) -> Any:
+def consensus_error(fields: Any, own: int, nbr: int, nbr_sum: int, leader: int, at: Offsets, c: int) -> Any:
     """Σ_k a_ik (x_c − x_kc) + b_i (x_c − x0_c) for joint c of the signal x whose own
-    value starts at entry ``own``, its neighbours' at ``nbr`` (K slots of n joints) and
+    value starts at entry ``own``, its neighbours' at ``nbr`` (K slots of n joints; in
+    an aggregated layout their weighted sum Σ_j a_ij x_j at ``nbr_sum``, n entries) and
     the leader's at ``leader``: ξ_i (x = q) or ξ̇_i (x = q̇). Slot weights are
     ``nbr_weight·nbr_mask`` (padding slots have weight 0). The slots are summed in
     order, which gives the same bits as a numpy sum over the slot axis."""
     x = fields[own + c]
-    s = 0.0  # adding the first slot to 0.0 is exact
-    for k in range(at.K):
-        w = fields[at.nbr_weight + k] * fields[at.nbr_mask + k]
-        s = s + w * (x - fields[nbr + k * at.n + c])
+    if at.aggregated:  # d_i x_i − Σ_j a_ij x_j
+        s = fields[at.nbr_degree] * x - fields[nbr_sum + c]
+    else:
+        s = 0.0  # adding the first slot to 0.0 is exact
+        for k in range(at.K):
+            w = fields[at.nbr_weight + k] * fields[at.nbr_mask + k]
+            s = s + w * (x - fields[nbr + k * at.n + c])
     return s + fields[at.leader_gain] * (x - fields[leader + c])
 
 
 def position_error(fields: Any, at: Offsets, c: int) -> Any:
     """ξ_i of joint c, rad (:func:`consensus_error` of q)."""
-    return consensus_error(fields, at.own_q, at.nbr_q, at.leader_q, at, c)
+    return consensus_error(fields, at.own_q, at.nbr_q, at.nbr_q_sum, at.leader_q, at, c)
 
 
 def rate_error(fields: Any, at: Offsets, c: int) -> Any:
     """ξ̇_i of joint c, rad/s (:func:`consensus_error` of q̇)."""
-    return consensus_error(fields, at.own_qd, at.nbr_qd, at.leader_qd, at, c)
+    return consensus_error(fields, at.own_qd, at.nbr_qd, at.nbr_qd_sum, at.leader_qd, at, c)
 
 
 def virtual_control_terms(

@@ -7,6 +7,9 @@ nowhere else in :mod:`agents`:
   layout's joints n and neighbour slots K. The elementwise formulas index
   ``fields[at.nbr_q + k * at.n + c]``: one expression that reads entry (k, c) of
   ``nbr_q`` on one arm's vector (the compiled loops) and on a field-major batch (numpy).
+  An aggregated layout (``Scenario.neighbour_obs = "aggregated"``) has no slots
+  (K = 0, ``aggregated`` True): the laws read ``nbr_q_sum``, ``nbr_qd_sum`` and
+  ``nbr_degree`` instead; the offsets of the fields a layout lacks are 0 (never read).
 - :func:`views`: the fields of observations (..., dim) as named arrays (..., *shape),
   e.g. ``nbr_q`` as (..., K, n), for the numpy-side code.
 """
@@ -23,7 +26,8 @@ from sync_env.observation import ObservationLayout
 
 FloatArray = NDArray[np.float64]
 
-# the fields the laws read, in the order of Offsets' first entries
+# the fields the laws read, in the order of Offsets' first entries (a padded layout
+# has the slot fields, an aggregated one the sums)
 READ_FIELDS = (
     "own_q",
     "own_qd",
@@ -35,6 +39,9 @@ READ_FIELDS = (
     "nbr_qd",
     "nbr_weight",
     "nbr_mask",
+    "nbr_q_sum",
+    "nbr_qd_sum",
+    "nbr_degree",
 )
 
 
@@ -52,15 +59,20 @@ class Offsets(NamedTuple):
     nbr_qd: int  # (K, n)
     nbr_weight: int  # (K,)
     nbr_mask: int  # (K,)
+    nbr_q_sum: int  # (n,) Σ_j a_ij q_j (aggregated layouts)
+    nbr_qd_sum: int  # (n,) Σ_j a_ij q̇_j
+    nbr_degree: int  # (1,) Σ_j a_ij
     n: int  # joints per arm
-    K: int  # neighbour slots
+    K: int  # neighbour slots (0 in an aggregated layout)
+    aggregated: bool  # the neighbour block is the sums, not slots
 
 
 @functools.cache
 def offsets(layout: ObservationLayout) -> Offsets:
     """The offsets of ``layout`` (cached: layouts are frozen)."""
-    starts = (layout.slice(name).start for name in READ_FIELDS)
-    return Offsets(*starts, n=layout.n_dof, K=layout.max_degree)
+    starts = (layout.slice(name).start if name in layout.fields else 0 for name in READ_FIELDS)
+    K = 0 if layout.aggregated else layout.max_degree
+    return Offsets(*starts, n=layout.n_dof, K=K, aggregated=layout.aggregated)
 
 
 def views(layout: ObservationLayout, obs: NDArray[np.floating], *names: str) -> tuple[FloatArray, ...]:
