@@ -32,25 +32,6 @@ leader_stale              (1,)       1 when the leader fields are a held, stale 
 nbr_stale                 (K,)       1 when slot k holds a held, stale packet
 ========================  =========  ======================================================
 
-Aggregated mode (``ObservationLayout(aggregated=True)``, ``neighbour_obs="aggregated"``):
-the fields up to ``leader_gain`` as above, then four fields in place of the K slots,
-summed over follower i's neighbours j (the links a_ij > 0 of the graph in force):
-
-========================  =========  ======================================================
-nbr_q_sum                 (n,)       Σ_j a_ij q_j, rad
-nbr_qd_sum                (n,)       Σ_j a_ij q̇_j, rad/s
-nbr_degree                (1,)       weighted degree d_i = Σ_j a_ij
-nbr_count                 (1,)       number of neighbours |N_i|
-========================  =========  ======================================================
-
-so that ξ_i = d_i q_i − Σ_j a_ij q_j + b_i (q_i − q0). Each sum is over what follower
-i received (noisy, delayed or held data when those options are on). With packet loss
-on, ``leader_stale`` (1,) as above and ``nbr_stale_count`` follow:
-
-========================  =========  ======================================================
-nbr_stale_count           (1,)       how many of the summed neighbour packets are held, stale
-========================  =========  ======================================================
-
 With learning features on (``Scenario(learning_features=True)``, on in the ``rl``
 preset) these follow, computed from the fields above, so from what the agent itself
 observes (they add no information, only a form a network learns from easily). Fixed
@@ -73,6 +54,26 @@ feat_leader_qdd           (n,)       q̈0 / 10 rad/s² (0 unless received)
 
 ξ_i and ξ̇_i use the leader terms only where the follower receives them (b_i q0 needs
 q0, b_i q̇0 needs q̇0), as the analytic laws do.
+
+Aggregated mode (``ObservationLayout(aggregated=True)``, ``neighbour_obs="aggregated"``):
+the fields up to ``leader_gain`` as above, then four fields in place of the K slots,
+summed over follower i's neighbours j (the links a_ij > 0 of the graph in force);
+stale flags and learning features follow as in the padded mode:
+
+========================  =========  ======================================================
+nbr_q_sum                 (n,)       Σ_j a_ij q_j, rad
+nbr_qd_sum                (n,)       Σ_j a_ij q̇_j, rad/s
+nbr_degree                (1,)       weighted degree d_i = Σ_j a_ij
+nbr_count                 (1,)       number of neighbours |N_i|
+========================  =========  ======================================================
+
+so that ξ_i = d_i q_i − Σ_j a_ij q_j + b_i (q_i − q0). Each sum is over what follower
+i received (noisy, delayed or held data when those options are on). With packet loss
+on, ``leader_stale`` (1,) as above and ``nbr_stale_count`` follow:
+
+========================  =========  ======================================================
+nbr_stale_count           (1,)       how many of the summed neighbour packets are held, stale
+========================  =========  ======================================================
 """
 
 from __future__ import annotations

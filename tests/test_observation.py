@@ -296,8 +296,13 @@ def _layout_rows(**flags: bool) -> list[tuple[str, tuple[int, ...]]]:
 
 
 def test_the_observation_module_table_is_the_layout() -> None:
-    """Every field, stale flags and learning features included, in layout order."""
-    assert _rst_rows(sync_env.observation.__doc__ or "") == _layout_rows(stale_flags=True, features=True)
+    """Every field, stale flags and learning features included, in layout order; then
+    the aggregated mode's own fields, in their order."""
+    padded, aggregated = (sync_env.observation.__doc__ or "").split("\nAggregated mode (")
+    assert _rst_rows(padded) == _layout_rows(stale_flags=True, features=True)
+    shared = set(_layout_rows(stale_flags=True, features=True))
+    own = [row for row in _layout_rows(stale_flags=True, features=True, aggregated=True) if row not in shared]
+    assert _rst_rows(aggregated) == own
 
 
 def test_the_parallel_env_docstring_table_is_the_base_layout() -> None:
