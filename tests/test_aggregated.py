@@ -8,6 +8,8 @@ torques must agree, on both core backends and both law backends.
 
 from __future__ import annotations
 
+import pickle
+
 import gymnasium.utils.env_checker as gym_checker
 import numpy as np
 import pytest
@@ -85,6 +87,7 @@ CASES = {
     "star": ("rl", {"graph": graph.star(40, pinned=[0, 3])}),
     "random": ("rl", {"graph": graph.random_connected(25, seed=3, average_degree=5.0, pinned=[1])}),
     "switching": ("rl", {"topology": _switching()}),
+    "quadratic": ("rl", {"graph": graph.star(6, pinned=[2]), "reward": {"shape": "quadratic"}}),
 }
 
 
@@ -246,7 +249,7 @@ LAWS = {
 @pytest.mark.filterwarnings("ignore:BacksteppingController.*gains are too high:UserWarning")
 @pytest.mark.parametrize("law_backend", BACKENDS)
 @pytest.mark.parametrize("law", list(LAWS))
-@pytest.mark.parametrize("case", ["paper", "star", "switching"])
+@pytest.mark.parametrize("case", ["paper", "star", "switching"])  # the laws' three graph kinds
 def test_the_laws_give_the_same_torques_on_both_layouts(
     law: str, case: str, law_backend: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -291,3 +294,13 @@ def test_observations_stay_in_the_box_on_a_star() -> None:
     while env.agents:
         assert all(space.contains(o) for o in obs.values())
         obs, *_ = env.step({a: rng.uniform(-50, 50, 2) for a in env.agents})
+
+
+def test_an_aggregated_core_pickles_and_steps_on_identically() -> None:
+    core = SyncCore(make_scenario("rl", graph=graph.star(8, pinned=[0]), neighbour_obs="aggregated"))
+    core.reset(seed=3)
+    core.step(np.ones((1, 8, 2)))
+    copy = pickle.loads(pickle.dumps(core))
+    a, b = core.step(np.ones((1, 8, 2))), copy.step(np.ones((1, 8, 2)))
+    np.testing.assert_array_equal(a.obs, b.obs)
+    np.testing.assert_array_equal(a.reward, b.reward)
