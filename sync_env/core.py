@@ -365,18 +365,25 @@ class SyncCore:
         q_applied: FloatArray,
         q0: FloatArray,
         applied: FloatArray,
-        weight: FloatArray,
+        weight: FloatArray | None,
         diverged: BoolArray,
     ) -> tuple[dict[str, FloatArray], FloatArray]:
         """(reward terms, each (B, m), and their total (B, m)) at the current state, for the
-        torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad."""
+        torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad;
+        ``weight``: the padded slots' weights in force (not read in the aggregated mode)."""
         spec = self.scenario.reward
-        if self._aggregated:
-            terms = self._arc_rewards(q_applied, q0, applied, diverged)
+        params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
+        if self._reward_kernel is not None and self._aggregated:  # the sync term over the arcs
+            out = np.empty((3, self.num_envs, self.m))
+            arc_weight, degree, _count = self._arcs_now()
+            self._reward_kernel(
+                self.q, _plain(q_applied), q0, _plain(applied), _plain(params), self.arcs.indptr,
+                self.arcs.indices, arc_weight, degree, *self._reward_constants, out,
+            )  # fmt: skip
+            terms = {"tracking": out[0], "sync": out[1], "effort": out[2]}
         elif self._reward_kernel is not None:
             out = np.empty((3, self.num_envs, self.m))
             w = weight if weight.ndim == 3 else self._graph[0]
-            params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
             self._reward_kernel(
                 self.q, _plain(q_applied), q0, _plain(applied), _plain(params), self.nbr_index, w,
                 *self._reward_constants, out,
@@ -386,8 +393,12 @@ class SyncCore:
             static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
             if diverged.any():  # a poked, non-finite start state: charge the whole torque
                 static_load = np.where(np.isfinite(static_load), static_load, 0.0)
+            sums = None  # the aggregated mode sums over the arcs (O(m + E), the slots' bits)
+            if self._aggregated:
+                arc_weight, degree, _count = self._arcs_now()
+                sums = (neighbour_sums.sync_sums(self.q, self.arcs, arc_weight), degree)
             terms = reward_terms(
-                spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale
+                spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale, sums
             )
         divergence = np.zeros((self.num_envs, self.m))
         if diverged.any():
@@ -395,27 +406,6 @@ class SyncCore:
             divergence[diverged] = spec.divergence_charge(steps_left)[:, None]
         terms["divergence"] = divergence
         return terms, total_reward(terms)
-
-    def _arc_rewards(
-        self, q_applied: FloatArray, q0: FloatArray, applied: FloatArray, diverged: BoolArray
-    ) -> dict[str, FloatArray]:
-        """The reward terms but divergence, each (B, m), with the sync term summed over the
-        graph's arcs (the aggregated mode: O(m + E), the same bits as over padded slots)."""
-        spec, arcs = self.scenario.reward, self.arcs
-        weight, degree, _count = self._arcs_now()
-        if self._reward_kernel is not None:
-            out = np.empty((3, self.num_envs, self.m))
-            params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
-            self._reward_kernel(
-                self.q, _plain(q_applied), q0, _plain(applied), _plain(params), arcs.indptr, arcs.indices,
-                weight, degree, *self._reward_constants, out,
-            )  # fmt: skip
-            return {"tracking": out[0], "sync": out[1], "effort": out[2]}
-        static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
-        if diverged.any():  # a poked, non-finite start state: charge the whole torque
-            static_load = np.where(np.isfinite(static_load), static_load, 0.0)
-        sums = (neighbour_sums.sync_sums(self.q, arcs, weight), degree)
-        return reward_terms(spec, self.q, q0, applied, static_load, None, None, self._effort_scale, sums)
 
     def _arcs_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(arc weights (·, A), degree (·, m), neighbour count (·, m)) of the graph in
