@@ -161,6 +161,9 @@ def check_memory(scenario: Scenario, num_envs: int, obs_itemsize: int) -> None:
         slots = 2 * n + 4  # the sums, degree, count and stale count: no K
     dim = 5 * n + 4 + slots + 11 * n  # an upper bound of the layout's size
     need = num_envs * m * dim * (obs_itemsize + 8)  # the observations, and float64 work arrays
+    if scenario.neighbour_obs == "aggregated" and scenario.topology is not None:
+        # a switching topology keeps the union's slot tables (index, and weight and mask per graph)
+        need += (2 * len(all_graphs(scenario)) + 1) * m * K * 8
     if scenario.delay.enabled:  # the delay ring of past states
         need += 2 * num_envs * (scenario.delay.longest + 1) * m * n * 8
     if scenario.noise.enabled or scenario.delay.enabled or scenario.loss.enabled:

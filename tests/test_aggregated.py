@@ -125,6 +125,13 @@ def test_a_star_too_big_to_pad_builds_and_steps_aggregated() -> None:
     assert core.layout.get(res.obs, "nbr_count")[0, 0, 0] == 19_999
 
 
+def test_the_memory_check_counts_a_topology_s_slot_tables_in_the_aggregated_mode() -> None:
+    star = graph.star(20_000, pinned=[0])
+    schedule = TopologySchedule(((0.01, graph.ring(20_000, pinned=[0])),))
+    with pytest.raises(ValueError, match="GiB"):  # the union's 20 000 × 19 999 slots per graph
+        SyncCore(make_scenario("rl", graph=star, topology=schedule, neighbour_obs="aggregated"))
+
+
 def test_agent_specs_carry_the_arc_weights() -> None:
     sc = make_scenario("paper", neighbour_obs="aggregated")
     specs = describe_agents(sc)
