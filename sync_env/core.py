@@ -539,14 +539,17 @@ class SyncCore:
         self._feature_kernel(out)
         return out
 
-    def _graph_now(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    def _graph_now(self) -> tuple[FloatArray | None, FloatArray | None, FloatArray, FloatArray]:
         """(weight, mask, pinning, leader mask) of the graph active at each env's time:
         (B, m, K), (B, m, K), (B, m), (B, m, 3) under a switching topology, else the
-        fixed graph's (m, K), (m, K), (m,), (m, 3)."""
+        fixed graph's (m, K), (m, K), (m,), (m, 3). Weight and mask are None when there
+        are no slots (the aggregated mode without a channel: see :meth:`_arcs_now`)."""
         topo = self.topology
         if topo is None:
             return self.nbr_weight, self.nbr_mask, self.pinning, self.leader_mask
         g = topo.active(self.steps)
+        if self.nbr_index is None:
+            return None, None, topo.pinning[g], self.tables.leader_masks[g]
         return topo.weight[g], topo.mask[g], topo.pinning[g], self.tables.leader_masks[g]
 
     @property

@@ -129,9 +129,13 @@ class NeighbourArcs:
     count: FloatArray
 
     @classmethod
-    def build(cls, scenario: Scenario) -> NeighbourArcs:
+    def build(cls, scenario: Scenario, topo: Topology | None = None) -> NeighbourArcs:
+        """The scenario's arcs (``topo``: its topology when already built, for its union graph)."""
         graphs = all_graphs(scenario)
-        base = scenario.graph if len(graphs) == 1 else union_graph(graphs)
+        if len(graphs) == 1:
+            base = scenario.graph
+        else:
+            base = union_graph(graphs) if topo is None else topo.union
         indptr, indices, weight = base.csr
         m = scenario.num_followers
         rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(indptr))
@@ -161,8 +165,8 @@ def check_memory(scenario: Scenario, num_envs: int, obs_itemsize: int) -> None:
         slots = 2 * n + 4  # the sums, degree, count and stale count: no K
     dim = 5 * n + 4 + slots + 11 * n  # an upper bound of the layout's size
     need = num_envs * m * dim * (obs_itemsize + 8)  # the observations, and float64 work arrays
-    if scenario.neighbour_obs == "aggregated" and scenario.topology is not None:
-        # a switching topology keeps the union's slot tables (index, and weight and mask per graph)
+    if scenario.neighbour_obs == "aggregated" and scenario.topology is not None and _has_channel(scenario):
+        # the channel needs the union's slot tables (index, and weight and mask per graph)
         need += (2 * len(all_graphs(scenario)) + 1) * m * K * 8
     if scenario.delay.enabled:  # the delay ring of past states
         need += 2 * num_envs * (scenario.delay.longest + 1) * m * n * 8
@@ -216,14 +220,15 @@ class NetworkTables:
         topo = topology(scenario)
         padded = scenario.neighbour_obs == "padded" or _has_channel(scenario)
         index = weight = mask = masks = None
+        arcs = NeighbourArcs.build(scenario, topo)
         if topo is None:
             if padded:
                 index, weight, mask = scenario.graph.padded_neighbours
-            K = max(scenario.graph.max_degree, 1)
         else:
-            index, weight, mask = topo.nbr_index, topo.weight[0], topo.mask[0]
+            if padded:
+                index, weight, mask = topo.nbr_index, topo.weight[0], topo.mask[0]
             masks = np.stack([leader_mask(scenario, b) for b in topo.pinning])
-            K = index.shape[1]
+        K = max(int(np.diff(arcs.indptr).max(initial=0)), 1)  # the (union) graph's max degree
         table = leader_table(scenario)
         position, leader = observation_bounds(scenario, table)  # the leader evaluated once
         return cls(
@@ -231,7 +236,7 @@ class NetworkTables:
             nbr_index=index,
             nbr_weight=weight,
             nbr_mask=mask,
-            arcs=NeighbourArcs.build(scenario),
+            arcs=arcs,
             pinning=scenario.graph.pinning,
             leader_mask=leader_mask(scenario),
             topology=topo,

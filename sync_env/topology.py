@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -99,6 +100,8 @@ class Topology:
 
     Attributes (G graphs, m followers, K union slots): ``nbr_index`` (m, K); per graph
     ``weight`` and ``mask`` (G, m, K), ``pinning`` (G, m), and ``switch_steps`` (G − 1,).
+    The slot tables are built on first use (the aggregated neighbour mode, which sums
+    over the union's arcs instead, never builds them: a star pads to m − 1 slots).
     """
 
     def __init__(self, base: Graph, schedule: TopologySchedule, dt: float) -> None:
@@ -106,11 +109,26 @@ class Topology:
         # the control step at which each switch takes effect (the first at or after t_k)
         self.switch_steps = np.ceil(schedule.times / dt - 1e-9).astype(np.int64)
         self.union = union_graph(self.graphs)
-        self.nbr_index, _, slot_mask = self.union.padded_neighbours
-        rows = np.arange(base.num_followers)[:, None]
-        self.weight = np.stack([g.link_weights(rows, self.nbr_index) * slot_mask for g in self.graphs])
-        self.mask = (self.weight > 0).astype(float)
         self.pinning = np.stack([g.pinning for g in self.graphs])
+
+    @cached_property
+    def _slots(self) -> tuple[IntArray, FloatArray, FloatArray]:
+        index, _, slot_mask = self.union.padded_neighbours
+        rows = np.arange(self.union.num_followers)[:, None]
+        weight = np.stack([g.link_weights(rows, index) * slot_mask for g in self.graphs])
+        return index, weight, (weight > 0).astype(float)
+
+    @property
+    def nbr_index(self) -> IntArray:
+        return self._slots[0]
+
+    @property
+    def weight(self) -> FloatArray:
+        return self._slots[1]
+
+    @property
+    def mask(self) -> FloatArray:
+        return self._slots[2]
 
     def active(self, steps: IntArray) -> IntArray:
         """Index of the graph active at each env's control step (B,), shape (B,)."""

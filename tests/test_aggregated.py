@@ -125,11 +125,17 @@ def test_a_star_too_big_to_pad_builds_and_steps_aggregated() -> None:
     assert core.layout.get(res.obs, "nbr_count")[0, 0, 0] == 19_999
 
 
-def test_the_memory_check_counts_a_topology_s_slot_tables_in_the_aggregated_mode() -> None:
+def test_a_switching_star_too_big_to_pad_builds_and_steps_aggregated() -> None:
     star = graph.star(20_000, pinned=[0])
     schedule = TopologySchedule(((0.01, graph.ring(20_000, pinned=[0])),))
-    with pytest.raises(ValueError, match="GiB"):  # the union's 20 000 × 19 999 slots per graph
-        SyncCore(make_scenario("rl", graph=star, topology=schedule, neighbour_obs="aggregated"))
+    sc = make_scenario("rl", graph=star, topology=schedule, neighbour_obs="aggregated", horizon=0.05)
+    core = SyncCore(sc)
+    count = [core.layout.get(core.reset(seed=0), "nbr_count")[0, :2, 0].tolist()]  # t = 0: the star
+    count.append(core.layout.get(core.step(np.zeros((1, core.m, 2))).obs, "nbr_count")[0, :2, 0].tolist())
+    assert count == [[19_999, 1], [2, 2]]  # then the ring, from 0.01 s
+    assert core.tables.nbr_index is None and "_slots" not in vars(core.topology)  # never padded
+    with pytest.raises(ValueError, match="GiB"):  # a channel delivers per slot: the union's are needed
+        SyncCore(sc.replace(noise=MeasurementNoise(nbr_q=1e-3)))
 
 
 def test_agent_specs_carry_the_arc_weights() -> None:
