@@ -122,23 +122,25 @@ def aggregated_observation_loop(n: int, starts: tuple[int, ...]):  # type: ignor
         q, qd, indptr, indices, weight, degree, count, q0, qd0, qdd0, leader_mask, leader_gain, out
     ):  # type: ignore[no-untyped-def]
         shared = weight.shape[0] == 1
+        acc = np.empty(2 * n)  # the sums in float64 (out may be float32), one pass over the arcs
         for b in range(q.shape[0]):
             g = 0 if shared else b
             for i in range(q.shape[1]):
+                for c in range(2 * n):
+                    acc[c] = 0.0
+                for e in range(indptr[i], indptr[i + 1]):
+                    j, w = indices[e], weight[g, e]
+                    for c in range(n):
+                        acc[c] += w * q[b, j, c]
+                        acc[n + c] += w * qd[b, j, c]
                 for c in range(n):
                     out[b, i, s_q + c] = q[b, i, c]
                     out[b, i, s_qd + c] = qd[b, i, c]
                     out[b, i, s_l0 + c] = q0[b, c] * leader_mask[g, i, 0]
                     out[b, i, s_l1 + c] = qd0[b, c] * leader_mask[g, i, 1]
                     out[b, i, s_l2 + c] = qdd0[b, c] * leader_mask[g, i, 2]
-                    sq = 0.0
-                    sqd = 0.0
-                    for e in range(indptr[i], indptr[i + 1]):
-                        j, w = indices[e], weight[g, e]
-                        sq += w * q[b, j, c]
-                        sqd += w * qd[b, j, c]
-                    out[b, i, s_sq + c] = sq
-                    out[b, i, s_sqd + c] = sqd
+                    out[b, i, s_sq + c] = acc[c]
+                    out[b, i, s_sqd + c] = acc[n + c]
                 for c in range(3):
                     out[b, i, s_lm + c] = leader_mask[g, i, c]
                 out[b, i, s_lg] = leader_gain[g, i]
