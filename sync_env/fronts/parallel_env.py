@@ -78,6 +78,12 @@ class SyncParallelEnv(ParallelEnv):
     With packet loss on (``loss=PacketLoss(...)``) two flags follow: ``leader_stale``
     (1,) and ``nbr_stale`` (K,), 1 where the field holds a held, stale packet.
 
+    With ``neighbour_obs="aggregated"`` the four slot fields are replaced by ``nbr_q_sum``
+    (n,), ``nbr_qd_sum`` (n,), ``nbr_degree`` (1,) and ``nbr_count`` (1,): Σ_j a_ij q_j,
+    Σ_j a_ij q̇_j, Σ_j a_ij and the neighbour count, bounded by ±K w̄ p̄, ±K w̄ v̄, [0, K w̄]
+    and [0, K]. The shape is then (7n + 6,) whatever the degree, and with packet loss
+    ``nbr_stale_count`` (1,) replaces ``nbr_stale``.
+
     With ``learning_features=True`` (the ``rl`` preset) eleven fixed-scale fields of n
     entries follow, computed from the fields above (sin/cos q_i, q̇_i/10, the consensus
     error ξ_i and its rate, linear and log-scaled, e_i = q_i − q0 where q0 is received,
