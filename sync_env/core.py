@@ -23,12 +23,17 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import kernels
+from sync_env import kernels, neighbour_sums
 from sync_env.arrays import BoolArray, FloatArray
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_zoh
-from sync_env.observation import FEATURE_FIELDS, build_observations, write_features
-from sync_env.perturbations import FrictionModel, StepDisturbance, disturbance_torque
+from sync_env.observation import (
+    FEATURE_FIELDS,
+    build_aggregated_observations,
+    build_observations,
+    write_features,
+)
+from sync_env.perturbations import FrictionModel, StepDisturbance, ViscousFriction, disturbance_torque
 from sync_env.reward import reward_terms, total_reward
 from sync_env.robot import TwoLinkArm
 from sync_env.scenario import Scenario, make_scenario
@@ -99,6 +104,8 @@ class SyncCore:
         self.layout = tables.layout
         self.nbr_index, self.nbr_weight, self.nbr_mask = tables.nbr_index, tables.nbr_weight, tables.nbr_mask
         self.pinning, self.leader_mask, self.topology = tables.pinning, tables.leader_mask, tables.topology
+        self.arcs = tables.arcs  # the graph as CSR arcs: the aggregated mode's sums and its reward
+        self._aggregated = self.layout.aggregated
         self.position_bound, self.leader_bound = tables.position_bound, tables.leader_bound
         self.channel = make_channel(scenario, B, self.nbr_index)  # None: perfect communication
         self.q_centre, self.qd_centre = scenario.initial.centres(m, n)
@@ -109,8 +116,11 @@ class SyncCore:
         self.steps = np.zeros(B, dtype=np.int64)
         self.rng = np.random.default_rng()
         self._obs_shape = (B, m, self.layout.dim)
-        # the plain arm has a fused elementwise RK4 step; a wrapped plant (friction) does not
+        # the two-link arm (with or without friction) has a fused elementwise RK4 step
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
+        self._friction = self.plant_model.coefficient if friction.enabled else None  # (n,) N·m·s/rad
+        # from this many arm-substeps per step the threaded kernel pays for its start-up
+        self._threaded = B * m * scenario.substeps >= kernels.PARALLEL_MIN_ARM_STEPS
         self._max_steps = scenario.max_steps
         self._effort_scale = scenario.effort_scale if scenario.reward.shape == "log" else 1.0
         rw = scenario.reward  # the reward kernel's scalars: weights over their sum, ε, its log norm, n τ_s²
@@ -120,7 +130,13 @@ class SyncCore:
             self.n * self._effort_scale * self._effort_scale,
         )  # fmt: skip
         # the fixed graph with a leading env axis of 1, as the kernels take it
-        self._graph = (self.nbr_weight[None], self.nbr_mask[None], self.pinning[None], self.leader_mask[None])
+        padded = self.nbr_weight is not None  # no slots in the aggregated mode without a channel
+        self._graph = (
+            self.nbr_weight[None] if padded else None,
+            self.nbr_mask[None] if padded else None,
+            self.pinning[None],
+            self.leader_mask[None],
+        )
         self._requested_backend = backend
         self._feature_kernel: Any = None
         self._reward_kernel: Any = None
@@ -131,20 +147,35 @@ class SyncCore:
         self._kernels = select_kernels(self._requested_backend)
         self._feature_kernel = self._reward_kernel = None
         self.backend = "numpy" if self._kernels is None else "numba"
-        # a model with its own compiled step (sync_env.planar_arm) offers it as compiled_advance()
-        hook = getattr(self.plant_model, "compiled_advance", None)
+        # a model with its own compiled step (sync_env.planar_arm) offers it as compiled_advance();
+        # it takes the joint friction as an argument, as the two-link kernel does
+        hook = getattr(self.model, "compiled_advance", None)
         self._model_advance = hook() if self._kernels is not None and hook is not None else None
-        if self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
+        reward_kernel = isinstance(self.model, TwoLinkArm) and self.scenario.reward.shape == "log"
+        if self._kernels is not None and self._aggregated:  # loops over the arcs
+            agg = neighbour_sums.load()
+            names = neighbour_sums.AGGREGATED_OBSERVATION_FIELDS
+            self._observation_kernel = agg.observations(
+                self.n, tuple(self.layout.slice(f).start for f in names)
+            )
+            if self.layout.features:
+                names = (*neighbour_sums.AGGREGATED_FEATURE_INPUTS, *FEATURE_FIELDS)
+                starts = tuple(self.layout.slice(f).start for f in names)
+                self._feature_kernel = agg.features(self.n, starts)
+            if reward_kernel:
+                self._reward_kernel = agg.rewards
+        elif self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
             K = self.nbr_index.shape[1]
+            threaded = self.num_envs * self.m >= kernels.PARALLEL_MIN_AGENTS  # env loop on numba's threads
             starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
-            self._observation_kernel = self._kernels.observations(self.n, K, starts)
+            self._observation_kernel = self._kernels.observations(self.n, K, starts, threaded)
             if self.layout.features:
                 names = (*kernels.FEATURE_INPUTS, *FEATURE_FIELDS)
                 self._feature_kernel = self._kernels.features(
-                    self.n, K, tuple(self.layout.slice(name).start for name in names)
+                    self.n, K, tuple(self.layout.slice(name).start for name in names), threaded
                 )
-            if isinstance(self.model, TwoLinkArm) and self.scenario.reward.shape == "log":
-                self._reward_kernel = self._kernels.rewards(K)
+            if reward_kernel:
+                self._reward_kernel = self._kernels.rewards(K, threaded)
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
@@ -317,9 +348,12 @@ class SyncCore:
         external = None
         if sc.disturbances:  # external torques add to the (clipped) actuator torque
             external = disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
-        advance = self._model_advance  # set only with the JIT on
+        advance = self._model_advance  # a model's own kernel, set only with the JIT on
         if advance is None and self._kernels is not None and self._fused_rk4:
-            advance = self._kernels.advance_two_link
+            k = self._kernels
+            advance = (
+                k.advance_two_link_threaded if self._threaded and k.threads() > 1 else k.advance_two_link
+            )
         if advance is not None:
             # the plain arm or a model's own kernel: clip, RK4 and the divergence check in one pass
             limit = np.inf if self.torque_limit is None else float(self.torque_limit)
@@ -329,7 +363,7 @@ class SyncCore:
             advance(
                 self.q, self.qd, _plain(tau), external, limit, _plain(params), sc.dt / sc.substeps,
                 sc.substeps, float(sc.speed_bound), float(self.position_bound), q, qd, applied, clipped,
-                diverged,
+                diverged, self._friction,
             )  # fmt: skip
             self.q, self.qd = q, qd
             return applied, clipped, diverged
@@ -353,16 +387,25 @@ class SyncCore:
         q_applied: FloatArray,
         q0: FloatArray,
         applied: FloatArray,
-        weight: FloatArray,
+        weight: FloatArray | None,
         diverged: BoolArray,
     ) -> tuple[dict[str, FloatArray], FloatArray]:
         """(reward terms, each (B, m), and their total (B, m)) at the current state, for the
-        torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad."""
+        torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad;
+        ``weight``: the padded slots' weights in force (not read in the aggregated mode)."""
         spec = self.scenario.reward
-        if self._reward_kernel is not None:
+        params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
+        if self._reward_kernel is not None and self._aggregated:  # the sync term over the arcs
+            out = np.empty((3, self.num_envs, self.m))
+            arc_weight, degree, _count = self._arcs_now()
+            self._reward_kernel(
+                self.q, _plain(q_applied), q0, _plain(applied), _plain(params), self.arcs.indptr,
+                self.arcs.indices, arc_weight, degree, *self._reward_constants, out,
+            )  # fmt: skip
+            terms = {"tracking": out[0], "sync": out[1], "effort": out[2]}
+        elif self._reward_kernel is not None:
             out = np.empty((3, self.num_envs, self.m))
             w = weight if weight.ndim == 3 else self._graph[0]
-            params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
             self._reward_kernel(
                 self.q, _plain(q_applied), q0, _plain(applied), _plain(params), self.nbr_index, w,
                 *self._reward_constants, out,
@@ -372,8 +415,12 @@ class SyncCore:
             static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
             if np.count_nonzero(diverged):  # a poked, non-finite start state: charge the whole torque
                 static_load = np.where(np.isfinite(static_load), static_load, 0.0)
+            sums = None  # the aggregated mode sums over the arcs (O(m + E), the slots' bits)
+            if self._aggregated:
+                arc_weight, degree, _count = self._arcs_now()
+                sums = (neighbour_sums.sync_sums(self.q, self.arcs, arc_weight), degree)
             terms = reward_terms(
-                spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale
+                spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale, sums
             )
         divergence = np.zeros((self.num_envs, self.m))
         if np.count_nonzero(diverged):
@@ -381,6 +428,15 @@ class SyncCore:
             divergence[diverged] = spec.divergence_charge(steps_left)[:, None]
         terms["divergence"] = divergence
         return terms, total_reward(terms)
+
+    def _arcs_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(arc weights (·, A), degree (·, m), neighbour count (·, m)) of the graph in
+        force, with a leading axis of 1 for a fixed graph, else B."""
+        arcs = self.arcs
+        if self.topology is None:
+            return arcs.weights, arcs.degree, arcs.count
+        g = self.topology.active(self.steps)
+        return arcs.weights[g], arcs.degree[g], arcs.count[g]
 
     def _diverged(self) -> BoolArray:
         """(B,): some |q| over the position bound, |q̇| over speed_bound, or a non-finite state."""
@@ -421,6 +477,8 @@ class SyncCore:
         leader: tuple[FloatArray, FloatArray, FloatArray],
         graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
     ) -> FloatArray:
+        if self._aggregated:
+            return self._observe_aggregated(leader, graph)
         weight, mask, gain, lmask = graph
         ch = self.channel
         if ch is None and self._kernels is not None:
@@ -455,6 +513,49 @@ class SyncCore:
         )
         return self._features(out)
 
+    def _observe_aggregated(
+        self,
+        leader: tuple[FloatArray, FloatArray, FloatArray],
+        graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+    ) -> FloatArray:
+        """Observations (B, m, dim) of the aggregated layout: sums over the arcs of the
+        true state, or over what each follower received when there is a channel."""
+        weight, mask, gain, lmask = graph
+        ch, arcs = self.channel, self.arcs
+        arc_weight, degree, count = self._arcs_now()
+        out = np.empty(self._obs_shape, dtype=self.obs_dtype)
+        if ch is None and self._kernels is not None:
+            if self.topology is None:
+                gain, lmask = self._graph[2], self._graph[3]
+            self._observation_kernel(
+                self.q,
+                self.qd,
+                arcs.indptr,
+                arcs.indices,
+                arc_weight,
+                degree,
+                count,
+                *leader,
+                lmask,
+                gain,
+                out,
+            )
+            return self._features(out)
+        stale = None
+        if ch is None:
+            own_q, own_qd = self.q, self.qd
+            sums = neighbour_sums.neighbour_sums(self.q, self.qd, arcs, arc_weight)
+        else:  # what the followers measure and receive (noisy, late, held), slot by slot
+            own_q, own_qd = ch.own_q, ch.own_qd
+            leader = leader if ch.leader is None else ch.leader
+            sums = neighbour_sums.received_sums(ch.nbr_q, ch.nbr_qd, weight, mask)
+            if ch.nbr_stale is not None:  # a stale packet counts where the link is in force
+                stale = (ch.leader_stale * lmask.max(-1), (ch.nbr_stale * mask).sum(-1))
+        build_aggregated_observations(
+            self.layout, own_q, own_qd, (*sums, degree, count), leader, lmask, gain, out=out, stale=stale
+        )
+        return self._features(out)
+
     def _features(self, out: FloatArray) -> FloatArray:
         """``out`` (B, m, dim) with its learning-feature fields filled (when the layout has them)."""
         if not self.layout.features:
@@ -464,14 +565,17 @@ class SyncCore:
         self._feature_kernel(out)
         return out
 
-    def _graph_now(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    def _graph_now(self) -> tuple[FloatArray | None, FloatArray | None, FloatArray, FloatArray]:
         """(weight, mask, pinning, leader mask) of the graph active at each env's time:
         (B, m, K), (B, m, K), (B, m), (B, m, 3) under a switching topology, else the
-        fixed graph's (m, K), (m, K), (m,), (m, 3)."""
+        fixed graph's (m, K), (m, K), (m,), (m, 3). Weight and mask are None when there
+        are no slots (the aggregated mode without a channel: see :meth:`_arcs_now`)."""
         topo = self.topology
         if topo is None:
             return self.nbr_weight, self.nbr_mask, self.pinning, self.leader_mask
         g = topo.active(self.steps)
+        if self.nbr_index is None:
+            return None, None, topo.pinning[g], self.tables.leader_masks[g]
         return topo.weight[g], topo.mask[g], topo.pinning[g], self.tables.leader_masks[g]
 
     @property
@@ -510,7 +614,8 @@ class SyncCore:
 def warm_up_kernels() -> float:
     """Compile (or load from the disk cache) the kernels on exactly the argument types
     the core passes, by stepping small cores: the paper preset for each observation
-    dtype (the fused step), and once with an external torque (the kernel's variant with external torques).
+    dtype (the fused step), once with an external torque and once with friction (the
+    advance kernel's variants), and the threaded advance kernel on the same arguments.
     Returns the seconds it took (0.0 without the JIT)."""
     if kernels.load() is None:
         return 0.0
@@ -519,10 +624,13 @@ def warm_up_kernels() -> float:
         (make_scenario("paper"), np.float32),
         (make_scenario("paper"), np.float64),
         (make_scenario("paper", disturbances=(StepDisturbance(),)), np.float32),
+        (make_scenario("paper", friction=ViscousFriction((0.1,))), np.float32),
     ]
     for scenario, dtype in scenarios:
         core = SyncCore(scenario, num_envs=1, obs_dtype=dtype)
         core.reset()
+        core.step(np.zeros((1, core.m, core.n)))
+        core._threaded = True  # the same step through the threaded kernel
         core.step(np.zeros((1, core.m, core.n)))
     return time.perf_counter() - start
 

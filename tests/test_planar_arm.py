@@ -169,8 +169,8 @@ def test_scaled_params_scale_mass_and_length() -> None:
 
 
 @needs_jit
-@pytest.mark.parametrize("n", [1, 2, 5, 10])
-def test_compiled_step_matches_numpy(n: int) -> None:
+@pytest.mark.parametrize(("n", "friction"), [(1, 0.0), (2, 0.0), (5, 0.0), (10, 0.0), (5, 0.3)])
+def test_compiled_step_matches_numpy(n: int, friction: float) -> None:
     """The numba kernel (per-arm Cholesky) and the numpy step (batched LU) differ only in
     round-off: below 1e-12 rad after 200 control steps of a forced chain."""
     arm = PlanarArm(n)
@@ -184,6 +184,7 @@ def test_compiled_step_matches_numpy(n: int) -> None:
         initial={"q": np.zeros(n), "qd": np.zeros(n), "q_spread": 0.3},
         torque_limit=5.0,
         substeps=2,
+        friction={"coefficient": (friction,)},
     )
     cores = [SyncCore(scenario, num_envs=2, backend=b) for b in ("numba", "numpy")]
     tau = np.random.default_rng(0).normal(size=(200, 2, scenario.num_followers, n)) * 4.0
