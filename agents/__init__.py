@@ -19,7 +19,9 @@ from collections.abc import Callable
 
 from agents.backstepping import GAIN_PRESETS, BacksteppingController, BacksteppingGains, sampling_ratio
 from agents.base import Controller, State
+from agents.computed_torque import ComputedTorqueController
 from agents.pd import PDController, quasi_static_bound
+from agents.pid import PIDController
 from agents.rbf import RBFAdaptiveController, RBFNetwork, grid_network, paper_network, working_network
 from agents.registry import LAWS, make_controller
 
@@ -35,8 +37,10 @@ __all__ = [
     "LAWS",
     "BacksteppingController",
     "BacksteppingGains",
+    "ComputedTorqueController",
     "Controller",
     "PDController",
+    "PIDController",
     "RBFAdaptiveController",
     "RBFNetwork",
     "State",

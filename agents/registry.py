@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from agents import backstepping, pd, rbf
+from agents import backstepping, computed_torque, pd, pid, rbf
 from agents.base import Controller, SpecsLike
 
 
@@ -96,6 +96,18 @@ LAWS: Mapping[str, Law] = MappingProxyType(
             preset_keyword="preset",
             presets=pd.PRESETS,
         ),
+        "pid": Law(
+            pid.PIDController,
+            "model-free distributed consensus PID, anti-windup (conditional integration + clamp)",
+            preset_keyword="preset",
+            presets=pid.PRESETS,
+        ),
+        "computed-torque": Law(
+            computed_torque.ComputedTorqueController,
+            "nominal-model computed-torque consensus law, q̈0 − K_d ξ̇ − K_p ξ through M̂, Ĉ, ĝ",
+            preset_keyword="preset",
+            presets=computed_torque.PRESETS,
+        ),
     }
 )
 
@@ -106,6 +118,8 @@ PRESET_TABLES: Mapping[str, Mapping[str, Any]] = MappingProxyType(
         "rbf.preset": rbf.PRESETS,
         "rbf.network": rbf.NETWORKS,
         "pd.preset": pd.PRESETS,
+        "pid.preset": pid.PRESETS,
+        "computed_torque.preset": computed_torque.PRESETS,
     }
 )
 
