@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import copy
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,8 @@ def batches(name: str, num_envs: int = 3, steps: int = 6) -> tuple[agents.Contro
 
 
 def arrays(state: agents.State) -> list[np.ndarray]:
-    law = [] if state.law is None else [state.law.W, state.law.estimate]
+    # every array of the law's own state (a dataclass: RBF's weights, PID's integral)
+    law = [] if state.law is None else [getattr(state.law, f.name) for f in dataclasses.fields(state.law)]
     return [state.prev_tau, state.has_prev, *law]
 
 
@@ -84,6 +86,8 @@ def test_one_registry_serves_every_command():
         "backstepping": "agents.backstepping:BacksteppingController",
         "rbf": "agents.rbf:RBFAdaptiveController",
         "pd": "agents.pd:PDController",
+        "pid": "agents.pid:PIDController",
+        "computed-torque": "agents.computed_torque:ComputedTorqueController",
     }
     specs = sync_env.describe_agents(sync_env.make_scenario("rl"))
     law = make_law("pd", specs, scenario="rl")
