@@ -163,7 +163,7 @@ class PIDController(Controller):
 
     def _law(self, law_state: PIDState, obs: FloatArray, reuse: bool) -> tuple[PIDState, FloatArray]:
         err = self._errors(obs)
-        I = law_state.integral  # noqa: E741 - the integral, as in the formulas
+        I = law_state.integral  # the integral, as in the formulas
         tau = -self.kp[:, None] * err.xi - self.kd[:, None] * err.xi_dot - self.ki[:, None] * I
         step = self.dt * err.xi
         if self.anti_windup:

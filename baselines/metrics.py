@@ -15,7 +15,9 @@ Definitions (follower i, leader 0, neighbours j of i in the graph):
   ≤ tol until the end of the run, s (inf if it ends above tol);
 - peak torque max |τ| over time and joints, N·m;
 - effort ∫‖τ_i‖² dt, N²·m²·s, exact under the zero-order hold (stride 1);
-- V(t), DESIGN.md §3's Lyapunov function, from the recorded global state.
+- V(t), DESIGN.md §3's Lyapunov function, from the recorded global state;
+- decay rate: −d ln(err)/dt fitted over the decaying part of the run, 1/s
+  (:func:`decay_rate`), to compare with a law's predicted slowest mode.
 """
 
 from __future__ import annotations
@@ -188,6 +190,45 @@ def effort(r: Rollout) -> FloatArray:
 def clip_fraction(r: Rollout) -> FloatArray:
     """Fraction of recorded control steps in which follower i's torque was clipped, (B, m)."""
     return np.mean(r.clipped, axis=0)
+
+
+# Below this the fit of decay_rate stops, rad: 14x the ≈ 7e-7 rad floor that the 1 kHz
+# zero-order hold leaves in the paper case, so sampling effects do not bend the fit.
+RATE_FLOOR = 1e-5
+
+
+def decay_rate(
+    t: FloatArray, err: FloatArray, floor: float = RATE_FLOOR, min_samples: int = 10
+) -> FloatArray:
+    """The measured convergence rate of ``err`` (K+1, ...), (...), 1/s: −slope of the
+    least-squares line through ln err against t over the decaying part's second half.
+
+    The decaying part runs from the error's peak to the first later sample at or below
+    ``floor`` (rad; the end of the run if it never gets there). Its first half is left
+    out so that the faster modes have died away and the slowest one dominates: for
+    err ∝ exp(−rate·t) the fit returns rate exactly. NaN where the part has fewer than
+    ``min_samples`` samples, or the run diverged (a non-finite error). A run that does
+    not decay gives a rate near 0 (or negative: growing).
+    """
+    if not floor > 0:
+        raise ValueError(f"floor must be > 0 rad, got {floor}")
+    if min_samples < 2:
+        raise ValueError(f"min_samples must be >= 2, got {min_samples}")
+    flat = np.asarray(err, dtype=float).reshape(len(t), -1)
+    out = np.full(flat.shape[1], np.nan)
+    for col in range(flat.shape[1]):
+        e = flat[:, col]
+        if not np.all(np.isfinite(e)):
+            continue
+        start = int(np.argmax(e))
+        below = np.flatnonzero(e[start:] <= floor)
+        end = start + (int(below[0]) if len(below) else len(e) - start - 1)
+        lo = start + (end - start) // 2
+        if end + 1 - lo < min_samples or np.any(e[lo : end + 1] <= 0):
+            continue
+        slope = np.polyfit(t[lo : end + 1], np.log(e[lo : end + 1]), 1)[0]
+        out[col] = -slope
+    return out.reshape(np.shape(err)[1:])
 
 
 # ----------------------------------------------------------------------------- summary

@@ -265,7 +265,9 @@ def test_records_hold_metrics_graph_facts_and_captured_warnings(tmp_path: Path) 
     assert record["scenario"]["m"] == 40 and record["scenario"]["max_degree"] == 39
     lam = float(np.linalg.eigvalsh(suite.scenario_for(spec.condition).graph.h_matrix)[0])
     assert record["scenario"]["lambda_min_H"] == pytest.approx(lam)
-    assert record["slow_time_constant"] == pytest.approx(1 / (40.0 * lam))
+    # the ξ–z loop's slow mode, λmin(H)·(k + p/k_z) at k = 40, p = 100, k_z = 20
+    assert record["predicted_rate"] == pytest.approx(45.0 * lam)
+    assert record["slow_time_constant"] == pytest.approx(1 / (45.0 * lam))
     assert record["sampling_ratio"] > 1  # the hub's degree is too high for 1 kHz
     assert any("too high for the control period" in w for w in record["warnings"])
     assert set(benchmark.summary_keys(suite.times, suite.tol)) <= set(record["metrics"])
@@ -296,7 +298,7 @@ def test_default_suite_is_packaged_and_valid() -> None:
     suite = load_suite("default")
     names = {c.name for c in suite.conditions}
     assert {"ideal", "delay = 10", "mass mismatch = 30", "ring = 1000", "line = 1000", "star = 100"} <= names
-    assert {"backstepping", "rbf", "pd"} == set(suite.controllers)
+    assert {"backstepping", "rbf", "pd", "pid", "computed_torque"} == set(suite.controllers)
     sizes = {suite.scenario_for(c).num_followers for c in suite.conditions if c.group == "graph size"}
     assert sizes == {3, 10, 100, 1000}
 
@@ -308,8 +310,10 @@ def test_quick_default_suite_end_to_end_through_the_cli(tmp_path: Path) -> None:
     suite = load_suite("default", quick=True)
     table = json.loads((out / "runs.json").read_text())["runs"]
     assert len(table) == len(suite.runs())
-    assert {r["controller"] for r in table} == {"backstepping", "rbf", "pd"}
+    assert {r["controller"] for r in table} == {"backstepping", "rbf", "pd", "pid", "computed_torque"}
     summary = (out / "summary.md").read_text()
+    assert "| ideal | pid |" in summary and "| ideal | computed_torque |" in summary
+    assert "## Convergence rate against the prediction" in summary
     assert (
         "## Where each law loses synchronisation" in summary
         and "| delay: communication delay (ms) |" in summary

@@ -31,9 +31,12 @@ Suite file reference (every key is checked; an unknown one is an error)::
 
     [suite]        name, description, scenario (preset), seeds, horizon (s), stride,
                    times (s), window ([s, s]), tol (rad), sync_after (s), sync_tol (rad),
-                   plot_metric (a key of baselines.metrics.summarize)
+                   plot_metric (a key of baselines.metrics.summarize), rate_groups
+                   (condition groups whose measured convergence rates the summary
+                   sets against the laws' predicted ones)
     [suite.overrides]  Scenario overrides applied to every condition
-    [controllers.NAME] class (a law of agents.CONTROLLERS: "backstepping", "rbf", "pd";
+    [controllers.NAME] class (a law of agents.CONTROLLERS: "backstepping", "rbf", "pd",
+                   "pid", "computed-torque";
                    or "module:Class") and the class's keyword arguments
     [[conditions]] name, group, overrides, controllers (names; default all)
     [[sweeps]]     name, group, label (x axis, with unit), paths (option paths such as

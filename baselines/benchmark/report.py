@@ -1,6 +1,8 @@
 """The report of a benchmark folder: every run as runs.csv and runs.json, the mean ±
 std over seeds per condition and controller (summary.md, with where each law loses
-synchronisation along each sweep), and the degradation curves (plots/*.png)."""
+synchronisation along each sweep and, for the suite's ``rate_groups``, the measured
+convergence rate against the law's predicted one), and the degradation curves
+(plots/*.png)."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ import numpy as np
 
 from baselines.benchmark.store import write_record
 from baselines.benchmark.suite import Suite, Sweep
-from baselines.metrics import METRICS, metric_unit
+from baselines.metrics import METRICS, RATE_FLOOR, metric_unit
 from baselines.output import save_figure, write_atomic
 
 BASELINE = "ideal"  # a condition of this name is the reference row of the loss table
@@ -38,6 +40,8 @@ def rows(suite: Suite, records: Mapping[str, dict[str, Any]]) -> list[dict[str, 
             "key": spec.key,
             **{k: rec["scenario"][k] for k in ("m", "max_degree", "pinned", "lambda_min_H", "dt")},
             "slow_time_constant_s": rec["slow_time_constant"],
+            "predicted_rate_per_s": rec["predicted_rate"],
+            "measured_rate_per_s": rec["measured_rate"],
             "sampling_ratio": rec["sampling_ratio"],
             "synchronised": rec["synchronised"],
             "diverged_at_s": rec["diverged_at"],
@@ -114,6 +118,8 @@ def aggregate(suite: Suite, table: list[dict[str, Any]]) -> list[dict[str, Any]]
             "m": first["m"],
             "lambda_min_H": first["lambda_min_H"],
             "slow_time_constant_s": first["slow_time_constant_s"],
+            "predicted_rate": first["predicted_rate_per_s"],
+            "measured_rate": _stats(r["measured_rate_per_s"] for r in runs),
             "sampling_ratio": first["sampling_ratio"],
             "runs": n,
             "synchronised": sum(bool(r["synchronised"]) for r in runs),
@@ -140,8 +146,70 @@ def _note(suite: Suite, e: dict[str, Any]) -> str:
         notes.append(f"dt·(k_z/λmin(M) + k·d_i) = {_g(ratio)} ≥ 1: too fast for the 1/dt sampled loop")
     slow = e["slow_time_constant_s"]
     if slow is not None and e["synchronised"] < e["runs"] and slow > 0.2 * suite.horizon:
-        notes.append(f"slowest mode 1/(k·λmin(H)) = {_g(slow)} s vs a {suite.horizon:g} s run")
+        measured = e["measured_rate"]
+        text = f" (measured rate {_g(measured[0])} 1/s)" if measured[2] else ""
+        notes.append(f"slowest predicted mode 1/rate = {_g(slow)} s vs a {suite.horizon:g} s run{text}")
     return "; ".join(notes)
+
+
+RATE_TEXT = (
+    "The measured rate is −d ln(max_i ‖q_i − q0‖∞)/dt, a least-squares fit over the second "
+    "half of the decaying part of each run (from the error's peak to where it first falls "
+    "to {floor:g} rad, or the run's end; `baselines.metrics.decay_rate`), mean ± std over "
+    "seeds. The predicted rate is the law's slowest mode on the graph "
+    "(`baselines.benchmark.runner.predicted_rate`): for backstepping and the RBF law "
+    "λmin(G^½ H G^½) with G = diag(k + p/k_z), i.e. k·λmin(H)·(1 + p/(k·k_z)) for common "
+    "gains (H = L + B), valid while it is well below the z-loop's k_z/M; for the "
+    "computed-torque law the exact-model closed loop's slowest eigenvalue. A rate, unlike a "
+    "4 s error, is measurable on graphs whose slowest mode outlasts the run; the horizon is "
+    "not scaled with the mode instead, because 3/rate is {longest} here (a 1 kHz run of "
+    "that length on the largest graph is out of reach of a benchmark)."
+)
+
+
+def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
+    """The rate section: measured against predicted convergence rate for the conditions
+    of the suite's ``rate_groups``, rows with a prediction only."""
+    picked = [e for e in agg if e["group"] in suite.rate_groups and e["predicted_rate"]]
+    if not picked:
+        return []
+    longest = max(picked, key=lambda e: 1.0 / e["predicted_rate"])
+    longest_text = f"up to {_g(3.0 / longest['predicted_rate'])} s ({longest['condition']})"
+    headers = [
+        "condition",
+        "controller",
+        "m",
+        "λmin(H)",
+        "predicted rate (1/s)",
+        "measured rate (1/s)",
+        "measured / predicted",
+        "3/predicted (s)",
+    ]
+    lines = [
+        "## Convergence rate against the prediction",
+        "",
+        RATE_TEXT.format(floor=RATE_FLOOR, longest=longest_text),
+        "",
+        "| " + " | ".join(headers) + " |",
+        "|---" * len(headers) + "|",
+    ]
+    for e in picked:
+        pred = float(e["predicted_rate"])
+        mean, std, count = e["measured_rate"]
+        ratio = _g(mean / pred) if count else "—"
+        cells = [
+            e["condition"],
+            e["controller"],
+            str(e["m"]),
+            _g(e["lambda_min_H"]),
+            _g(pred),
+            _fmt(mean, std, count, e["runs"]),
+            ratio,
+            _g(3.0 / pred),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    return lines
 
 
 def summary_markdown(
@@ -196,6 +264,7 @@ def summary_markdown(
                 cells.append(_loss_point(pts) if pts else "—")
             lines.append(f"| {sw.name}: {sw.label} | " + " | ".join(cells) + " |")
         lines.append("")
+    lines += rate_markdown(suite, agg)
     headers = [
         "condition",
         "controller",

@@ -12,7 +12,7 @@ import numpy as np
 from agents import sampling_ratio
 from baselines.benchmark.store import ResultStore
 from baselines.benchmark.suite import RunSpec, Suite, resolve_class
-from baselines.metrics import max_after, network, summarize, tracking_error
+from baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
 from baselines.output import jsonable
 from baselines.rollout import Rollout
 from baselines.runner import run as run_rollout
@@ -47,8 +47,8 @@ def execute(spec: RunSpec) -> dict[str, Any]:
             k: float(v[0]) for k, v in summarize(rollout, suite.times, suite.window, suite.tol).items()
         }
     facts = graph_facts(scenario)
-    k = getattr(controller, "k", None)
-    slow = 1.0 / (float(np.min(k)) * facts["lambda_min_H"]) if k is not None else None
+    predicted = predicted_rate(controller, scenario)
+    measured = float(decay_rate(rollout.t, network(tracking_error(rollout)))[0])
     ratio = _sampling_ratio(controller)
     worst = metrics.get(f"tracking_max_after_{suite.sync_after:g}s")
     if worst is None:
@@ -68,12 +68,42 @@ def execute(spec: RunSpec) -> dict[str, Any]:
             "worst_tracking_after_sync_s": worst,
             "synchronised": synchronised,
             "diverged_at": diverged_at,
-            "slow_time_constant": slow,
+            "slow_time_constant": None if predicted is None else 1.0 / predicted,
+            "predicted_rate": predicted,
+            "measured_rate": measured,
             "sampling_ratio": ratio,
             "warnings": sorted({_short(str(w.message)) for w in caught}),
             "wall_time_s": time.perf_counter() - start,
         }
     )
+
+
+def predicted_rate(controller: Any, scenario: Scenario) -> float | None:
+    """The law's predicted slowest convergence rate on the scenario's graph (the
+    slowest over a switching schedule), 1/s, or None when the law has no prediction.
+
+    - A law with ``convergence_rate(H)`` (the computed-torque law): its exact-model
+      closed loop's slowest rate.
+    - A law with gains k (and p, k_z: backstepping, the RBF law): the slow mode of
+      ė = −k H e + z, M ż = −p H e − k_z z with z in quasi-steady state
+      (z ≈ −(p/k_z) H e), ė = −diag(k + p/k_z) H e, so the rate λmin(G^½ H G^½) with
+      G = diag(k + p/k_z): k·λmin(H)·(1 + p/(k k_z)) for common gains (Table 1: 1.125×
+      k·λmin(H)). It holds while that rate is well below the z-loop's k_z/M (≈ 5.6 1/s
+      for the paper arm's heaviest inertia, 3.6 kg·m²): so on large graphs, not on the
+      paper's own (λmin(H) = 0.278), where the z-loop is the slower one.
+    """
+    graphs = all_graphs(scenario)
+    if hasattr(controller, "convergence_rate"):
+        return min(float(controller.convergence_rate(g.h_matrix)) for g in graphs)
+    k = getattr(controller, "k", None)
+    if k is None:
+        return None
+    gain = np.asarray(k, dtype=float)
+    p, k_z = getattr(controller, "p", None), getattr(controller, "k_z", None)
+    if p is not None and k_z is not None:
+        gain = gain + np.asarray(p, dtype=float) / np.asarray(k_z, dtype=float)
+    root = np.sqrt(gain)
+    return min(float(np.linalg.eigvalsh(root[:, None] * g.h_matrix * root[None, :])[0]) for g in graphs)
 
 
 def _worst_after(rollout: Rollout, t: float) -> float:

@@ -35,7 +35,7 @@ else:  # pragma: no cover - exercised on Python 3.10 only
     import tomli as tomllib
 
 SUITES = Path(__file__).resolve().parent.parent / "suites"  # the packaged suite files
-RECORD_VERSION = 1
+RECORD_VERSION = 2  # 2: records carry the predicted and measured convergence rates
 
 
 def controller_targets() -> dict[str, str]:
@@ -108,6 +108,7 @@ class Suite:
     sweeps: tuple[Sweep, ...]
     quick: bool = False
     digests: dict[str, str] = dataclasses.field(default_factory=dict)  # condition -> scenario digest
+    rate_groups: tuple[str, ...] = ()  # condition groups whose convergence rates the summary compares
 
     def normalised(self) -> dict[str, Any]:
         """Everything that defines the suite's runs, JSON-ready (hashes the folder)."""
@@ -144,6 +145,7 @@ SUITE_KEYS = {
     "sync_after": (int, float),
     "sync_tol": (int, float),
     "plot_metric": str,
+    "rate_groups": list,
     "overrides": dict,
 }
 QUICK_KEYS = {
@@ -218,6 +220,7 @@ def parse_suite(data: Mapping[str, Any], quick: bool = False) -> Suite:
         conditions=conditions,
         sweeps=sweeps,
         quick=quick,
+        rate_groups=_rate_groups(head.get("rate_groups", []), conditions),
     )
     for cond in suite.conditions:  # every scenario must build before anything runs
         try:
@@ -273,6 +276,19 @@ def _settings(head: Mapping[str, Any]) -> dict[str, Any]:
         "sync_after": sync_after,
         "plot_metric": plot_metric,
     }
+
+
+def _rate_groups(raw: list[Any], conditions: Sequence[Condition]) -> tuple[str, ...]:
+    """[suite] rate_groups: names of condition groups (each must exist)."""
+    groups = {c.group for c in conditions}
+    if not all(isinstance(g, str) for g in raw):
+        raise SuiteError(f"[suite] rate_groups must be a list of condition group names, got {raw!r}")
+    unknown = [g for g in raw if g not in groups]
+    if unknown:
+        raise SuiteError(
+            f"[suite] rate_groups names unknown group(s) {unknown}; the groups are {sorted(groups)}"
+        )
+    return tuple(raw)
 
 
 def _seeds(raw: list[Any]) -> tuple[int, ...]:
