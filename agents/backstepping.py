@@ -94,13 +94,19 @@ def resolve_gains(preset: str, m: int) -> BacksteppingGains:
     return BacksteppingGains(k=for_followers(g.k, m), p=for_followers(g.p, m), k_z=k_z)
 
 
-def min_inertia(spec: AgentSpec, samples: int = 2048, seed: int = 0) -> float:
-    """λmin of the nominal M(q) over configurations (q = 0 plus seeded samples in
-    [−π, π]ⁿ), kg·m². For the two-link arm the minimum is at q2 = 0 (0.129 kg·m²)."""
+def inertia_range(spec: AgentSpec, samples: int = 2048, seed: int = 0) -> tuple[float, float]:
+    """(λmin, λmax) of the nominal M(q) over configurations (q = 0 plus seeded samples
+    in [−π, π]ⁿ), kg·m². For the two-link arm both extremes are at q2 = 0 (0.129 and
+    3.59 kg·m² at the paper's parameters)."""
     rng = np.random.default_rng(seed)
     q = np.concatenate([np.zeros((1, spec.n_dof)), rng.uniform(-np.pi, np.pi, (samples, spec.n_dof))])
-    M = spec.model.mass_matrix(q, spec.nominal_params)
-    return float(np.linalg.eigvalsh(M)[:, 0].min())
+    eig = np.linalg.eigvalsh(spec.model.mass_matrix(q, spec.nominal_params))
+    return float(eig[:, 0].min()), float(eig[:, -1].max())
+
+
+def min_inertia(spec: AgentSpec, samples: int = 2048, seed: int = 0) -> float:
+    """λmin of the nominal M(q) over configurations, kg·m² (:func:`inertia_range`)."""
+    return inertia_range(spec, samples, seed)[0]
 
 
 def sampling_ratio(specs: SpecsLike, k: ArrayLike, k_z: ArrayLike) -> FloatArray:

@@ -156,14 +156,14 @@ RATE_TEXT = (
     "The measured rate is −d ln(max_i ‖q_i − q0‖∞)/dt, a least-squares fit over the second "
     "half of the decaying part of each run (from the error's peak to where it first falls "
     "to {floor:g} rad, or the run's end; `baselines.metrics.decay_rate`), mean ± std over "
-    "seeds. The predicted rate is the law's slowest mode on the graph "
-    "(`baselines.benchmark.runner.predicted_rate`): for backstepping and the RBF law "
-    "λmin(G^½ H G^½) with G = diag(k + p/k_z), i.e. k·λmin(H)·(1 + p/(k·k_z)) for common "
-    "gains (H = L + B), valid while it is well below the z-loop's k_z/M; for the "
-    "computed-torque law the exact-model closed loop's slowest eigenvalue. A rate, unlike a "
-    "4 s error, is measurable on graphs whose slowest mode outlasts the run; the horizon is "
-    "not scaled with the mode instead, because 3/rate is {longest} here (a 1 kHz run of "
-    "that length on the largest graph is out of reach of a benchmark)."
+    "seeds. The predicted rate is the law's slowest mode (`baselines.benchmark.runner."
+    "predicted_rate`): for backstepping and the RBF law the smaller of the graph's slow mode "
+    "λmin(G^½ H G^½), G = diag(k + p/k_z) (k·λmin(H)·(1 + p/(k·k_z)) for common gains, "
+    "H = L + B), and the z-loop's k_z/λmax(M); for the computed-torque law the exact-model "
+    "closed loop's slowest eigenvalue. A rate, unlike the error at the end of a "
+    "{horizon:g} s run, is measurable when the slowest mode outlasts the run, so the "
+    "horizon is not scaled with the mode: 3/rate (a fall by e³) reaches {longest}, and a "
+    "1 kHz run that long on the largest graphs is beyond a benchmark's budget."
 )
 
 
@@ -174,7 +174,7 @@ def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
     if not picked:
         return []
     longest = max(picked, key=lambda e: 1.0 / e["predicted_rate"])
-    longest_text = f"up to {_g(3.0 / longest['predicted_rate'])} s ({longest['condition']})"
+    longest_text = f"{_g(3.0 / longest['predicted_rate'])} s ({longest['condition']})"
     headers = [
         "condition",
         "controller",
@@ -188,7 +188,7 @@ def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
     lines = [
         "## Convergence rate against the prediction",
         "",
-        RATE_TEXT.format(floor=RATE_FLOOR, longest=longest_text),
+        RATE_TEXT.format(floor=RATE_FLOOR, horizon=suite.horizon, longest=longest_text),
         "",
         "| " + " | ".join(headers) + " |",
         "|---" * len(headers) + "|",

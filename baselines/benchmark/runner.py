@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from agents import sampling_ratio
+from agents.backstepping import inertia_range
 from baselines.benchmark.store import ResultStore
 from baselines.benchmark.suite import RunSpec, Suite, resolve_class
 from baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
@@ -84,13 +85,14 @@ def predicted_rate(controller: Any, scenario: Scenario) -> float | None:
 
     - A law with ``convergence_rate(H)`` (the computed-torque law): its exact-model
       closed loop's slowest rate.
-    - A law with gains k (and p, k_z: backstepping, the RBF law): the slow mode of
-      ė = −k H e + z, M ż = −p H e − k_z z with z in quasi-steady state
-      (z ≈ −(p/k_z) H e), ė = −diag(k + p/k_z) H e, so the rate λmin(G^½ H G^½) with
-      G = diag(k + p/k_z): k·λmin(H)·(1 + p/(k k_z)) for common gains (Table 1: 1.125×
-      k·λmin(H)). It holds while that rate is well below the z-loop's k_z/M (≈ 5.6 1/s
-      for the paper arm's heaviest inertia, 3.6 kg·m²): so on large graphs, not on the
-      paper's own (λmin(H) = 0.278), where the z-loop is the slower one.
+    - A law with gains k, p, k_z (backstepping, the RBF law), two time scales of
+      ė = −k H e + z, M ż ≈ −p H e − k_z z, the smaller of
+      - the graph's slow mode with z in quasi-steady state (z ≈ −(p/k_z) H e), so
+        ė = −diag(k + p/k_z) H e: λmin(G^½ H G^½) with G = diag(k + p/k_z), which is
+        k·λmin(H)·(1 + p/(k·k_z)) for common gains (Table 1: 1.125·k·λmin(H));
+      - the z-loop's own rate min_i k_z,i / λmax(M_i) (20 / 3.59 = 5.6 1/s for the
+        paper arm at Table 1's k_z), which is the slower one on the paper's graph.
+    - A law with gains k only: k·λmin(H) (λmin(K^½ H K^½)).
     """
     graphs = all_graphs(scenario)
     if hasattr(controller, "convergence_rate"):
@@ -100,10 +102,14 @@ def predicted_rate(controller: Any, scenario: Scenario) -> float | None:
         return None
     gain = np.asarray(k, dtype=float)
     p, k_z = getattr(controller, "p", None), getattr(controller, "k_z", None)
+    z_loop = np.inf
     if p is not None and k_z is not None:
         gain = gain + np.asarray(p, dtype=float) / np.asarray(k_z, dtype=float)
+        heaviest = np.array([inertia_range(s)[1] for s in controller.specs])
+        z_loop = float(np.min(np.asarray(k_z, dtype=float) / heaviest))
     root = np.sqrt(gain)
-    return min(float(np.linalg.eigvalsh(root[:, None] * g.h_matrix * root[None, :])[0]) for g in graphs)
+    slow = min(float(np.linalg.eigvalsh(root[:, None] * g.h_matrix * root[None, :])[0]) for g in graphs)
+    return min(slow, z_loop)
 
 
 def _worst_after(rollout: Rollout, t: float) -> float:
