@@ -97,7 +97,7 @@ def resolve_gains(preset: str, m: int) -> BacksteppingGains:
 def inertia_range(spec: AgentSpec, samples: int = 2048, seed: int = 0) -> tuple[float, float]:
     """(λmin, λmax) of the nominal M(q) over configurations (q = 0 plus seeded samples
     in [−π, π]ⁿ), kg·m². For the two-link arm both extremes are at q2 = 0 (0.129 and
-    3.59 kg·m² at the paper's parameters)."""
+    3.98 kg·m² at the paper's parameters)."""
     rng = np.random.default_rng(seed)
     q = np.concatenate([np.zeros((1, spec.n_dof)), rng.uniform(-np.pi, np.pi, (samples, spec.n_dof))])
     eig = np.linalg.eigvalsh(spec.model.mass_matrix(q, spec.nominal_params))

@@ -6,8 +6,9 @@
 in the PD baseline (:mod:`agents.pd`), so the law is neighbour-only and knows nothing of
 the robot. The integral is what PD lacks: it supplies the torque that holds the arm
 (H_i = M α̇ + C α + g, up to ≈ 37 N·m on the paper's trajectory), so ξ_i need not carry
-it, and the error falls from PD's ≈ 0.1–0.5 rad to what the integral's lag behind the
-time-varying load leaves.
+all of it. On the paper case the preset's high gains (K_p = 4000) bring the error to
+≈ 0.02 rad, and the integral halves the RMS error of the same gains without it; what
+remains is the integral's lag behind the time-varying load (:data:`PRESETS`).
 
 The integral is the law's state (:class:`PIDState`), carried in the controller's
 explicit :class:`agents.base.State` and advanced by forward Euler once per control
@@ -29,7 +30,7 @@ when it comes out of saturation.
 
 Linearised about a resting arm of inertia M, each mode λ of H = L + B behaves as
 M s³ + K_d λ s² + K_p λ s + K_i λ = 0, stable (Routh–Hurwitz) iff K_i < K_d K_p λ / M:
-the slowest mode λmin(H) and the heaviest inertia bound K_i (:func:`integral_bound`).
+the slowest mode λmin(H) and the heaviest inertia λmax(M) bound K_i (:func:`integral_bound`).
 This is a linear heuristic, not a proof for the nonlinear arm.
 """
 
@@ -74,17 +75,17 @@ PRESETS: dict[str, PIDGains] = {
     # K_i = 2 K_p, K_d = 40: 0.13 / 0.033, 0.058 / 0.015, 0.030 / 0.0075; K_d = 50 (the
     # sampled loop's dt·K_d·d_i/λmin(M) = 0.58, below the limit of 1; K_d = 60–80
     # chatters) with K_p = 4000 and K_i = 0, 4000, 8000, 12000: 0.038 / 0.017,
-    # 0.024 / 0.0078, 0.023 / 0.0066, 0.039 / 0.011 (the linear bound of
-    # integral_bound is 50·4000·0.278/3.6 ≈ 15 400; K_i = 2 K_p at K_p = 2000, K_d = 40
-    # past its bound of 6 200 diverges to ±1 rad swings). K_i = K_p settles to 0.05 rad
+    # 0.024 / 0.0078, 0.023 / 0.0066, 0.039 / 0.011 (integral_bound, with λmax(M) =
+    # 3.98 kg·m², is 50·4000·0.278/3.98 ≈ 14 000; past it, K_i = 10 000 at K_p = 2000,
+    # K_d = 40 (bound 5 600) swings by ±1 rad). K_i = K_p settles to 0.05 rad
     # fastest (1.1 s against 1.7 s for 2 K_p). The price is the torque at t = 0,
     # K_p·ξ(0): 3270 N·m peak on the paper start (backstepping: 737).
     "paper": PIDGains(kp=4000.0, kd=50.0, ki=4000.0, integral_limit=100.0),
     # The "rl" scenario (10 ms hold, |τ| ≤ 50 N·m): PD's rl gains, whose K_d is held down
     # by the sampled loop (agents.pd), so joint 1 is lightly damped and integral action
-    # barely helps: RMS over 5–10 s on 5 random starts 0.475 rad (K_i = 0), 0.461 (5),
-    # 0.474 (10), 0.588 (30), 0.821 (60); K_p = 60–80 is worse. The integral may hold up
-    # to the torque limit.
+    # barely helps (integral_bound: 6·120·0.278/3.98 ≈ 50): RMS over 5–10 s on 5 random
+    # starts 0.475 rad (K_i = 0), 0.461 (5), 0.474 (10), 0.588 (30), 0.821 (60); K_p =
+    # 60–80 is worse. The integral may hold up to the torque limit.
     "rl": PIDGains(kp=120.0, kd=6.0, ki=5.0, integral_limit=50.0),
 }
 

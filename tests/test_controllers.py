@@ -25,6 +25,8 @@ def build(name: str, scenario: sync_env.Scenario) -> agents.Controller:
         "rbf": lambda: RBFAdaptiveController(specs),
         "rbf-paper": lambda: RBFAdaptiveController(specs, preset="paper", variant="paper"),
         "pd": lambda: PDController(specs),
+        "pid": lambda: agents.make_controller("pid", specs),
+        "computed-torque": lambda: agents.make_controller("computed-torque", specs),
     }[name]()
 
 
@@ -61,6 +63,8 @@ LOCALITY_CASES = [
     ("rbf", {}),
     ("rbf-paper", {"broadcast": ALL_BROADCAST}),
     ("pd", {}),
+    ("pid", {}),
+    ("computed-torque", {}),
 ]
 
 

@@ -90,7 +90,7 @@ def predicted_rate(controller: Any, scenario: Scenario) -> float | None:
       - the graph's slow mode with z in quasi-steady state (z ≈ −(p/k_z) H e), so
         ė = −diag(k + p/k_z) H e: λmin(G^½ H G^½) with G = diag(k + p/k_z), which is
         k·λmin(H)·(1 + p/(k·k_z)) for common gains (Table 1: 1.125·k·λmin(H));
-      - the z-loop's own rate min_i k_z,i / λmax(M_i) (20 / 3.59 = 5.6 1/s for the
+      - the z-loop's own rate min_i k_z,i / λmax(M_i) (20 / 3.98 = 5.0 1/s for the
         paper arm at Table 1's k_z), which is the slower one on the paper's graph.
     - A law with gains k only: k·λmin(H) (λmin(K^½ H K^½)).
     """
