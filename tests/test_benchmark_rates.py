@@ -51,6 +51,7 @@ def test_the_fit_is_nan_for_a_diverged_or_too_short_run_and_checks_its_arguments
 # ----------------------------------------------------------------------------- prediction
 
 
+@pytest.mark.slow  # 10 s of a 10-follower network: ≈ 20 s
 def test_backstepping_on_a_ring_decays_at_the_predicted_rate():
     """A ring of 10 with one pinned follower, 10 s: the graph's slow mode
     λmin(H)·(k + p/k_z) = 0.0522·45 = 2.35 1/s is well below the z-loop's k_z/λmax(M) = 5.0,
