@@ -72,15 +72,17 @@ PRESETS: dict[str, PIDGains] = {
     # time-varying load only through its gains, and the slowest consensus mode λmin(H) =
     # 0.278 sees K_p·λmin: PD's K_p = 400 leaves 0.47 rad. Measured on the paper run over
     # 10 s (max error after 5 s / RMS over 5–10 s, rad): K_p = 1000, 2000, 4000 with
-    # K_i = 2 K_p, K_d = 40: 0.13 / 0.033, 0.058 / 0.015, 0.030 / 0.0075; K_d = 50 (the
-    # sampled loop's dt·K_d·d_i/λmin(M) = 0.58, below the limit of 1; K_d = 60–80
-    # chatters) with K_p = 4000 and K_i = 0, 4000, 8000, 12000: 0.038 / 0.017,
-    # 0.024 / 0.0078, 0.023 / 0.0066, 0.039 / 0.011 (integral_bound, with λmax(M) =
-    # 3.98 kg·m², is 50·4000·0.278/3.98 ≈ 14 000; past it, K_i = 10 000 at K_p = 2000,
-    # K_d = 40 (bound 5 600) swings by ±1 rad). K_i = K_p settles to 0.05 rad
-    # fastest (1.1 s against 1.7 s for 2 K_p). The price is the torque at t = 0,
-    # K_p·ξ(0): 3270 N·m peak on the paper start (backstepping: 737).
-    "paper": PIDGains(kp=4000.0, kd=50.0, ki=4000.0, integral_limit=100.0),
+    # K_i = 2 K_p, K_d = 40: 0.13 / 0.033, 0.058 / 0.015, 0.030 / 0.0075; at K_p = 4000,
+    # K_d = 40, K_i = 0, 4000, 8000: 0.038 / 0.017, 0.023 / 0.0078, 0.030 / 0.0075, within
+    # 0.05 rad from 0.74, 1.68, 2.56 s (integral_bound, with λmax(M) = 3.98 kg·m², is
+    # 40·4000·0.278/3.98 ≈ 11 000; past it, K_i = 20 000 swings by ±0.7 rad). K_d = 40
+    # keeps the sampled loop's dt·K_d·d_i/λmin(M) at 0.47, 0.67 on a plant 30% lighter
+    # than nominal; K_d = 50 (0.58, 0.83) is as accurate on the nominal plant but
+    # chatters between the torque limits on the lighter one (1.2 rad, measured); 60–80
+    # chatter on the nominal one. The price is the torque at t = 0, K_p·ξ(0): 3150 N·m
+    # peak on the paper start (backstepping: 737). Under a torque limit of 100 N·m or
+    # less the high gains saturate most steps and the error grows to 0.1–2 rad.
+    "paper": PIDGains(kp=4000.0, kd=40.0, ki=4000.0, integral_limit=100.0),
     # The "rl" scenario (10 ms hold, |τ| ≤ 50 N·m): PD's rl gains, whose K_d is held down
     # by the sampled loop (agents.pd), so joint 1 is lightly damped and integral action
     # barely helps (integral_bound: 6·120·0.278/3.98 ≈ 50): RMS over 5–10 s on 5 random

@@ -32,17 +32,17 @@ def paper_runs():
 
 
 def test_pid_synchronises_the_paper_network(paper_runs):
-    """Measured: within 0.05 rad from 1.11 s, at most 0.024 rad from 5 s on, RMS 0.0085
-    rad over 3–6 s (worst follower); PD stays at 0.47 rad. The price: 3270 N·m at t = 0."""
+    """Measured: within 0.05 rad from 1.68 s, at most 0.023 rad from 5 s on, RMS 0.0093
+    rad over 3–6 s (worst follower); PD stays at 0.47 rad. The price: 3150 N·m at t = 0."""
     r = paper_runs["pid"]
     track = tracking(r)
     assert not r.diverged.any()
-    assert metrics.settling_time(r.t, track, 0.05) < 1.3
+    assert metrics.settling_time(r.t, track, 0.05) < 2.0
     assert metrics.max_after(r.t, track, 5.0) < 0.03
     assert metrics.rms_tracking(r, (3.0, 6.0)).max() < 0.012
     pd_track = tracking(paper_runs["pd"])
     assert metrics.max_after(r.t, track, 5.0) < 0.1 * metrics.max_after(r.t, pd_track, 5.0)
-    assert metrics.peak_torque(r).max() == pytest.approx(3270, rel=0.02)
+    assert metrics.peak_torque(r).max() == pytest.approx(3150, rel=0.02)
 
 
 def test_the_integral_halves_the_error_of_the_same_gains_without_it(paper_runs):
@@ -68,8 +68,8 @@ def saturated_runs():
 
 
 def test_anti_windup_bounds_the_integral_under_saturation(saturated_runs):
-    """Measured: with anti-windup |K_i I| ≤ 21 N·m (the clamp is 100) and the error after
-    3 s is 1.7 rad; without, |K_i I| reaches ≈ 1.4e4 N·m and the error 7.4 rad."""
+    """Measured: with anti-windup |K_i I| ≤ 12 N·m (the clamp is 100) and the error after
+    3 s is 1.6 rad; without, |K_i I| reaches ≈ 7.4e3 N·m and the error 4.2 rad."""
     aw, wound = saturated_runs[True], saturated_runs[False]
     assert metrics.clip_fraction(aw).mean() > 0.3  # the limit does bind
     held_aw = np.abs(aw.signals["integral_torque"]).max()
