@@ -167,6 +167,18 @@ RATE_TEXT = (
 )
 
 
+def _rate_note(suite: Suite, e: dict[str, Any]) -> str:
+    """Why a measured rate may not be the predicted slowest mode, as far as the
+    records tell."""
+    notes = []
+    if 1.0 / float(e["predicted_rate"]) > suite.horizon:
+        notes.append("the slowest mode outlasts the run: the fit still sees faster modes")
+    ratio = e["sampling_ratio"]
+    if ratio is not None and ratio >= 1:
+        notes.append(f"sampled loop too fast (ratio {_g(ratio)} ≥ 1)")
+    return "; ".join(notes)
+
+
 def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
     """The rate section: measured against predicted convergence rate for the conditions
     of the suite's ``rate_groups``, rows with a prediction only."""
@@ -184,6 +196,7 @@ def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
         "measured rate (1/s)",
         "measured / predicted",
         "3/predicted (s)",
+        "why they differ",
     ]
     lines = [
         "## Convergence rate against the prediction",
@@ -206,6 +219,7 @@ def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
             _fmt(mean, std, count, e["runs"]),
             ratio,
             _g(3.0 / pred),
+            _rate_note(suite, e),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
