@@ -3,11 +3,15 @@
 At the batch sizes of a PettingZoo env (3 arms) numpy spends its time in per-call
 overhead, about a microsecond for each of the ~150 small array operations of a step;
 at 4096 envs it spends it in memory traffic, one temporary array per operation.
-Each kernel below is a plain loop over (env, follower) that does a stage's arithmetic
-in registers and writes its result once.
+Each kernel below is a loop that does a stage's arithmetic in registers and writes its
+result once: the advance kernel over all B·m arms as a structure of arrays (blocks of
+ARM_BLOCK arms, substeps outside, arms inside, which LLVM vectorises), the
+observation, feature and reward kernels over (env, follower). Each has a threaded
+build (``prange``) for large batches; see PARALLEL_MIN_ARM_STEPS for when the core
+uses it.
 
 One implementation of the physics: the integration kernel calls
-:func:`sync_env.integrator.rk4_two_link`, which calls
+:func:`sync_env.integrator.rk4_two_link_step`, which calls
 :func:`sync_env.robot.two_link_accel`; numba compiles those same Python functions
 (``register_jitable``), and the numpy path of the core runs them un-compiled on whole
 arrays. The observation, feature and reward kernels are loops over the same formulas as
@@ -42,20 +46,27 @@ from typing import Any
 import numpy as np
 
 from sync_env import integrator, observation, reward, robot
+
+try:  # numba's prange is range in plain Python and in the serial build
+    from numba import prange
+except ImportError:  # pragma: no cover - the kernels are only compiled with numba
+    prange = range
 from sync_env.observation import ObservationLayout
 
 DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
 
 # Modules whose functions are compiled into the kernels: their sources key the cache.
 _INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot, reward, observation)
+# Inlined by numba before LLVM sees them (``inline="always"``): LLVM's own inliner
+# leaves the dynamics as calls (too large), and a call in the loop over arms stops it
+# vectorising. sincos is small enough for LLVM to inline.
 _INLINED_FUNCTIONS = (
     robot.two_link_gravity,
     robot.two_link_terms,
     robot.two_link_accel,
-    integrator.rk4_two_link,
-    reward.log_cost,
-    observation.symlog,
+    integrator.rk4_two_link_step,
 )
+_CALLED_FUNCTIONS = (robot.sincos, reward.log_cost, observation.symlog)
 
 
 def _flag(name: str) -> bool:
@@ -92,20 +103,63 @@ def within(x, bound):  # type: ignore[no-untyped-def]
     return abs(x) <= bound
 
 
+ARM_BLOCK = 256
+"""Arms per block of the advance kernel: a block's state, torques and parameters
+(11 float64 per arm, 22 KB) stay in the L1 cache over all substeps."""
+
+PARALLEL_MIN_ARM_STEPS = 1_000_000
+"""Arm-substeps per control step (B·m·substeps) from which the core runs the threaded
+advance kernel (when numba has more than one thread); below it the serial one. A
+parallel region costs a wake-up of numba's worker threads: microseconds on an idle
+machine, but 5-15 ms measured on this project's shared 2-core machine under load
+(the 2-thread kernel took 15 ms where the serial one took 0.6-5 ms, at 12,288 arms),
+so the default keeps every preset serial up to B = 33,000 envs at 10 substeps. On a
+machine of your own, measure with ``python -m baselines.kernel_bench`` and lower it
+(the core reads it when it is built)."""
+
+PARALLEL_MIN_AGENTS = 1_000_000
+"""Agents per step (B·m) from which the core uses the threaded builds of the
+observation, feature and reward kernels (their loop over envs a ``prange``); the
+same trade-off as :data:`PARALLEL_MIN_ARM_STEPS`."""
+
+
 def advance_two_link(  # type: ignore[no-untyped-def]
     q, qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q_out, qd_out, applied,
-    clipped, out,
+    clipped, out, friction=None,
 ):  # fmt: skip
-    """One control period of every two-link arm, each arm's numbers staying in registers:
-    clip τ (B, m, 2) to ±limit (``applied``, ``clipped`` (B, m)), add the ``external``
-    torques (B, m, 2) or None (compiled out), integrate ``substeps`` RK4 steps of h s
-    with params (1 or B, m, 5) into q_out, q̇_out, and flag in out (B,) every env with
-    some |q| > position_bound, |q̇| > speed_bound or a non-finite value."""
+    """One control period of every two-link arm: clip τ (B, m, 2) to ±limit
+    (``applied``, ``clipped`` (B, m)), add the ``external`` torques (B, m, 2) or None
+    (compiled out), integrate ``substeps`` RK4 steps of h s with params (1 or B, m, 5)
+    and viscous ``friction`` (2,) N·m·s/rad or None into q_out, q̇_out, and flag in out
+    (B,) every env with some |q| > position_bound, |q̇| > speed_bound or a non-finite
+    value.
+
+    Structure of arrays: the arms are taken in blocks of ARM_BLOCK; each block is
+    copied into a (11, ARM_BLOCK) scratch (q1, q2, q̇1, q̇2, τ1, τ2, m1, m2, l1, l2, g0),
+    stepped with the substeps outside and the arms inside (the innermost loop, which
+    LLVM vectorises: no branch, no libm call, no division check with
+    ``error_model="numpy"``), and copied back. Blocks are independent (``prange``: the
+    threaded build runs them on numba's threads), and every arm's arithmetic is the
+    same whatever the thread count, so results are bit-identical across thread counts.
+    """
+    B, m = q.shape[0], q.shape[1]
+    N = B * m
     shared = params.shape[0] == 1
-    for b in range(q.shape[0]):
-        p = params[0] if shared else params[b]
-        bad = False
-        for i in range(q.shape[1]):
+    viscous = friction is not None
+    c1 = 0.0
+    c2 = 0.0
+    if friction is not None:
+        c1 = friction[0]
+        c2 = friction[1]
+    n_blocks = (N + ARM_BLOCK - 1) // ARM_BLOCK
+    x = np.empty((n_blocks, 11, ARM_BLOCK))
+    for blk in prange(n_blocks):
+        lo = blk * ARM_BLOCK
+        size = min(ARM_BLOCK, N - lo)
+        b = lo // m
+        i = lo - b * m
+        for k in range(size):  # gather: (B, m, 2) rows into the block's columns
+            pb = 0 if shared else b
             t1 = clip_value(tau[b, i, 0], limit)
             t2 = clip_value(tau[b, i, 1], limit)
             applied[b, i, 0] = t1
@@ -114,16 +168,45 @@ def advance_two_link(  # type: ignore[no-untyped-def]
             if external is not None:  # external torques add to the clipped actuator torque
                 t1 = t1 + external[b, i, 0]
                 t2 = t2 + external[b, i, 1]
-            q1, q2, qd1, qd2 = integrator.rk4_two_link(
-                q[b, i, 0], q[b, i, 1], qd[b, i, 0], qd[b, i, 1], t1, t2,
-                p[i, 0], p[i, 1], p[i, 2], p[i, 3], p[i, 4], h, substeps,
-            )  # fmt: skip
-            q_out[b, i, 0] = q1
-            q_out[b, i, 1] = q2
-            qd_out[b, i, 0] = qd1
-            qd_out[b, i, 1] = qd2
-            ok = within(q1, position_bound) and within(q2, position_bound)
-            bad = bad or not (ok and within(qd1, speed_bound) and within(qd2, speed_bound))
+            x[blk, 0, k] = q[b, i, 0]
+            x[blk, 1, k] = q[b, i, 1]
+            x[blk, 2, k] = qd[b, i, 0]
+            x[blk, 3, k] = qd[b, i, 1]
+            x[blk, 4, k] = t1
+            x[blk, 5, k] = t2
+            for c in range(5):
+                x[blk, 6 + c, k] = params[pb, i, c]
+            i += 1
+            if i == m:
+                i = 0
+                b += 1
+        for _ in range(substeps):
+            for k in range(size):  # the vectorised loop
+                q1, q2, qd1, qd2 = integrator.rk4_two_link_step(
+                    x[blk, 0, k], x[blk, 1, k], x[blk, 2, k], x[blk, 3, k], x[blk, 4, k], x[blk, 5, k],
+                    c1, c2, viscous, x[blk, 6, k], x[blk, 7, k], x[blk, 8, k], x[blk, 9, k], x[blk, 10, k], h,
+                )  # fmt: skip
+                x[blk, 0, k] = q1
+                x[blk, 1, k] = q2
+                x[blk, 2, k] = qd1
+                x[blk, 3, k] = qd2
+        b = lo // m
+        i = lo - b * m
+        for k in range(size):  # scatter back
+            q_out[b, i, 0] = x[blk, 0, k]
+            q_out[b, i, 1] = x[blk, 1, k]
+            qd_out[b, i, 0] = x[blk, 2, k]
+            qd_out[b, i, 1] = x[blk, 3, k]
+            i += 1
+            if i == m:
+                i = 0
+                b += 1
+    for b in prange(B):
+        bad = False
+        for i in range(m):
+            ok = within(q_out[b, i, 0], position_bound) and within(q_out[b, i, 1], position_bound)
+            ok = ok and within(qd_out[b, i, 0], speed_bound) and within(qd_out[b, i, 1], speed_bound)
+            bad = bad or not ok
         out[b] = bad
 
 
@@ -154,8 +237,8 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
     def observations(q, qd, nbr_index, nbr_mask, q0, qd0, qdd0, leader_mask, leader_gain, nbr_weight, out):  # type: ignore[no-untyped-def]
         shared = nbr_mask.shape[0] == 1
         # plain indexing, no row views: a view costs two atomic reference-count updates
-        for b in range(q.shape[0]):
-            g = 0 if shared else b
+        for b in prange(q.shape[0]):
+            g = b - b if shared else b  # not a literal 0: with prange's unsigned index that unifies to float
             for i in range(q.shape[1]):
                 for c in range(n):
                     out[b, i, s_q + c] = q[b, i, c]
@@ -194,9 +277,9 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
     ):  # fmt: skip
         shared_w = nbr_weight.shape[0] == 1
         shared_p = params.shape[0] == 1
-        for b in range(q.shape[0]):
-            g = 0 if shared_w else b
-            pb = 0 if shared_p else b
+        for b in prange(q.shape[0]):
+            g = b - b if shared_w else b  # b - b, not 0: see observation_loop
+            pb = b - b if shared_p else b
             for i in range(q.shape[1]):
                 d0 = q[b, i, 0] - q0[b, 0]
                 d1 = q[b, i, 1] - q0[b, 1]
@@ -254,7 +337,7 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
     angle, speed, accel = observation.ANGLE_SCALE, observation.SPEED_SCALE, observation.ACCEL_SCALE
 
     def features(out):  # type: ignore[no-untyped-def]
-        for b in range(out.shape[0]):
+        for b in prange(out.shape[0]):
             for i in range(out.shape[1]):
                 gain = np.float64(out[b, i, s_lg])
                 gain_q = gain * np.float64(out[b, i, s_lm])
@@ -274,8 +357,9 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
                     xi = xi + gain_q * (q - q0)
                     xi_rate = xi_rate + gain_qd * (qd - qd0)
                     e = has_q0 * (q - q0)
-                    out[b, i, f_sin + c] = np.sin(q)
-                    out[b, i, f_cos + c] = np.cos(q)
+                    sin_q, cos_q = robot.sincos(q)
+                    out[b, i, f_sin + c] = sin_q
+                    out[b, i, f_cos + c] = cos_q
                     out[b, i, f_qd + c] = qd / speed
                     out[b, i, f_xi + c] = xi / angle
                     out[b, i, f_xil + c] = observation.symlog(xi, a_floor, a_norm)
@@ -296,37 +380,47 @@ class Kernels:
     """The compiled kernels (numba dispatchers with the signatures above); the
     observation kernels are built per (n, K) on first request."""
 
-    def __init__(self, compile_fn: Callable[[Callable[..., Any]], Any], status: dict[str, str]) -> None:
+    def __init__(self, compile_fn: Callable[..., Any], status: dict[str, str]) -> None:
         self._compile = compile_fn
         self._status = status
         self.advance_two_link = compile_fn(advance_two_link)
+        self.advance_two_link_threaded = compile_fn(advance_two_link, parallel=True)
         self._specialised: dict[tuple[Any, ...], Any] = {}
+
+    @staticmethod
+    def threads() -> int:
+        """numba's current thread count (``numba.set_num_threads``, ``NUMBA_NUM_THREADS``)."""
+        import numba
+
+        return int(numba.get_num_threads())
 
     @property
     def cache(self) -> str:
         """ "disk", or why compiled code is not cached on disk."""
         return self._status["cache"]
 
-    def rewards(self, K: int) -> Any:
+    # ``threaded``: the build whose loop over envs is a prange on numba's threads (for
+    # large batches; every env's arithmetic is the same, so are the bits)
+
+    def rewards(self, K: int, threaded: bool = False) -> Any:
         """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`)."""
-        key = ("rewards", K)
-        if key not in self._specialised:
-            self._specialised[key] = self._compile(reward_loop(K))
-        return self._specialised[key]
+        return self._specialise(("rewards", K), reward_loop, threaded)
 
-    def features(self, n: int, K: int, starts: tuple[int, ...]) -> Any:
+    def features(self, n: int, K: int, starts: tuple[int, ...], threaded: bool = False) -> Any:
         """The learning-feature kernel for this layout (see :func:`feature_loop`)."""
-        key = ("features", n, K, tuple(int(s) for s in starts))
-        if key not in self._specialised:
-            self._specialised[key] = self._compile(feature_loop(*key[1:]))
-        return self._specialised[key]
+        return self._specialise(("features", n, K, tuple(int(s) for s in starts)), feature_loop, threaded)
 
-    def observations(self, n: int, K: int, starts: tuple[int, ...]) -> Any:
+    def observations(self, n: int, K: int, starts: tuple[int, ...], threaded: bool = False) -> Any:
         """The observation kernel for this layout (see :func:`observation_loop`)."""
-        key = ("observations", n, K, tuple(int(s) for s in starts))
-        if key not in self._specialised:
-            self._specialised[key] = self._compile(observation_loop(*key[1:]))
-        return self._specialised[key]
+        return self._specialise(
+            ("observations", n, K, tuple(int(s) for s in starts)), observation_loop, threaded
+        )
+
+    def _specialise(self, key: tuple[Any, ...], build: Callable[..., Any], threaded: bool) -> Any:
+        full = (*key, bool(threaded))
+        if full not in self._specialised:
+            self._specialised[full] = self._compile(build(*key[1:]), parallel=bool(threaded))
+        return self._specialised[full]
 
 
 def sources_digest(modules: Sequence[ModuleType] = ()) -> str:
@@ -339,11 +433,19 @@ def sources_digest(modules: Sequence[ModuleType] = ()) -> str:
     return digest.hexdigest()
 
 
-def _cache_class(numba: Any, stamp: str) -> Any:
+def _cache_class(numba: Any, stamp: str, suffix: str = "") -> Any:
     """numba's per-function disk cache, with the source stamp replaced by ``stamp``, a
     :func:`sources_digest` (numba's own stamp covers only this file, so an edit of
-    robot.py would otherwise keep serving the old compiled dynamics)."""
+    robot.py would otherwise keep serving the old compiled dynamics), in files named
+    with ``suffix`` after the function (numba's cache key leaves out the compile
+    flags: without it the threaded and the serial build of one function would serve
+    each other's code)."""
     from numba.core import caching
+
+    base_impl = caching.CompileResultCacheImpl
+
+    def filename_base(self: Any, fullname: str, abiflags: str) -> str:
+        return base_impl.get_filename_base(self, fullname + suffix, abiflags)
 
     def stamped(base: type) -> type:
         return type(f"SyncEnv{base.__name__}", (base,), {"get_source_stamp": lambda self: stamp})
@@ -352,7 +454,9 @@ def _cache_class(numba: Any, stamp: str) -> Any:
         stamped(c)
         for c in (caching.UserProvidedCacheLocator, caching.InTreeCacheLocator, caching.UserWideCacheLocator)
     ]
-    impl = type("SyncEnvCacheImpl", (caching.CompileResultCacheImpl,), {"_locator_classes": locators})
+    impl = type(
+        "SyncEnvCacheImpl", (base_impl,), {"_locator_classes": locators, "get_filename_base": filename_base}
+    )
     return type("SyncEnvFunctionCache", (caching.FunctionCache,), {"_impl_class": impl})
 
 
@@ -363,16 +467,21 @@ def load() -> Kernels | None:
         return None
     from numba.extending import register_jitable
 
-    for fn in (*_INLINED_FUNCTIONS, clip_value, within):
-        register_jitable(fn)
+    for fn in _INLINED_FUNCTIONS:
+        register_jitable(error_model="numpy", inline="always")(fn)
+    for fn in (*_CALLED_FUNCTIONS, clip_value, within):
+        register_jitable(error_model="numpy")(fn)
     compile_fn, status = compiler()
     return Kernels(compile_fn, status)
 
 
 def compiler(
     modules: Sequence[ModuleType] = (),
-) -> tuple[Callable[[Callable[..., Any]], Any], dict[str, str]]:
-    """(compile, status): ``compile(fn)`` is ``numba.njit(nogil=True)(fn)`` with the
+) -> tuple[Callable[..., Any], dict[str, str]]:
+    """(compile, status): ``compile(fn, parallel=False)`` is
+    ``numba.njit(nogil=True, error_model="numpy", parallel=parallel)(fn)`` (numpy's
+    error model: a float division by zero gives inf or NaN, with no check in the loop
+    that would stop LLVM vectorising it) with the
     disk cache keyed on :func:`sources_digest` of ``modules`` (every file, beyond this
     one's, whose functions the compiled code inlines); ``status["cache"]`` is "disk"
     or why not. Needs numba: check :func:`jit_unavailable_reason` first."""
@@ -380,15 +489,16 @@ def compiler(
 
     status = {"cache": "disk"}
     try:
-        cache_cls = _cache_class(numba, sources_digest(modules))
+        stamp = sources_digest(modules)
+        cache_classes = {False: _cache_class(numba, stamp), True: _cache_class(numba, stamp, "-threaded")}
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
-        cache_cls, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
+        cache_classes, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
 
-    def compile_fn(fn: Callable[..., Any]) -> Any:
-        dispatcher = numba.njit(cache=False, nogil=True)(fn)
-        if cache_cls is not None:
+    def compile_fn(fn: Callable[..., Any], parallel: bool = False) -> Any:
+        dispatcher = numba.njit(cache=False, nogil=True, error_model="numpy", parallel=parallel)(fn)
+        if cache_classes is not None:
             try:
-                dispatcher._cache = cache_cls(dispatcher.py_func)
+                dispatcher._cache = cache_classes[bool(parallel)](dispatcher.py_func)
             except (OSError, RuntimeError) as exc:  # no writable cache directory
                 status["cache"] = f"no disk cache ({exc})"
         return dispatcher
@@ -397,8 +507,11 @@ def compiler(
 
 
 __all__ = [
+    "ARM_BLOCK",
     "DISABLE_ENV",
     "OBSERVATION_FIELDS",
+    "PARALLEL_MIN_AGENTS",
+    "PARALLEL_MIN_ARM_STEPS",
     "Kernels",
     "compiler",
     "jit_unavailable_reason",
