@@ -10,9 +10,10 @@ from typing import Any
 import numpy as np
 
 from agents import sampling_ratio
+from agents.backstepping import inertia_range
 from baselines.benchmark.store import ResultStore
 from baselines.benchmark.suite import RunSpec, Suite, resolve_class
-from baselines.metrics import max_after, network, summarize, tracking_error
+from baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
 from baselines.output import jsonable
 from baselines.rollout import Rollout
 from baselines.runner import run as run_rollout
@@ -47,8 +48,8 @@ def execute(spec: RunSpec) -> dict[str, Any]:
             k: float(v[0]) for k, v in summarize(rollout, suite.times, suite.window, suite.tol).items()
         }
     facts = graph_facts(scenario)
-    k = getattr(controller, "k", None)
-    slow = 1.0 / (float(np.min(k)) * facts["lambda_min_H"]) if k is not None else None
+    predicted = predicted_rate(controller, scenario)
+    measured = float(decay_rate(rollout.t, network(tracking_error(rollout)))[0])
     ratio = _sampling_ratio(controller)
     worst = metrics.get(f"tracking_max_after_{suite.sync_after:g}s")
     if worst is None:
@@ -68,12 +69,47 @@ def execute(spec: RunSpec) -> dict[str, Any]:
             "worst_tracking_after_sync_s": worst,
             "synchronised": synchronised,
             "diverged_at": diverged_at,
-            "slow_time_constant": slow,
+            "slow_time_constant": None if predicted is None else 1.0 / predicted,
+            "predicted_rate": predicted,
+            "measured_rate": measured,
             "sampling_ratio": ratio,
             "warnings": sorted({_short(str(w.message)) for w in caught}),
             "wall_time_s": time.perf_counter() - start,
         }
     )
+
+
+def predicted_rate(controller: Any, scenario: Scenario) -> float | None:
+    """The law's predicted slowest convergence rate on the scenario's graph (the
+    slowest over a switching schedule), 1/s, or None when the law has no prediction.
+
+    - A law with ``convergence_rate(H)`` (the computed-torque law): its exact-model
+      closed loop's slowest rate.
+    - A law with gains k, p, k_z (backstepping, the RBF law), two time scales of
+      ė = −k H e + z, M ż ≈ −p H e − k_z z, the smaller of
+      - the graph's slow mode with z in quasi-steady state (z ≈ −(p/k_z) H e), so
+        ė = −diag(k + p/k_z) H e: λmin(G^½ H G^½) with G = diag(k + p/k_z), which is
+        k·λmin(H)·(1 + p/(k·k_z)) for common gains (Table 1: 1.125·k·λmin(H));
+      - the z-loop's own rate min_i k_z,i / λmax(M_i) (20 / 3.98 = 5.0 1/s for the
+        paper arm at Table 1's k_z), which is the slower one on the paper's graph.
+    - A law with gains k only: k·λmin(H) (λmin(K^½ H K^½)).
+    """
+    graphs = all_graphs(scenario)
+    if hasattr(controller, "convergence_rate"):
+        return min(float(controller.convergence_rate(g.h_matrix)) for g in graphs)
+    k = getattr(controller, "k", None)
+    if k is None:
+        return None
+    gain = np.asarray(k, dtype=float)
+    p, k_z = getattr(controller, "p", None), getattr(controller, "k_z", None)
+    z_loop = np.inf
+    if p is not None and k_z is not None:
+        gain = gain + np.asarray(p, dtype=float) / np.asarray(k_z, dtype=float)
+        heaviest = np.array([inertia_range(s)[1] for s in controller.specs])
+        z_loop = float(np.min(np.asarray(k_z, dtype=float) / heaviest))
+    root = np.sqrt(gain)
+    slow = min(float(np.linalg.eigvalsh(root[:, None] * g.h_matrix * root[None, :])[0]) for g in graphs)
+    return min(slow, z_loop)
 
 
 def _worst_after(rollout: Rollout, t: float) -> float:
