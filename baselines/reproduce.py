@@ -38,7 +38,13 @@ from typing import Any
 
 import numpy as np
 
-from agents import BacksteppingController, Controller, PDController, RBFAdaptiveController
+from agents import (
+    BacksteppingController,
+    ComputedTorqueController,
+    Controller,
+    PDController,
+    RBFAdaptiveController,
+)
 from baselines import metrics, plots
 from baselines.arguments import CommandParser, UsageError, positive_float
 from baselines.output import json_text, png_bytes, stamped_sibling, write_folder
@@ -205,6 +211,13 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
             "ur5",
             "model-free distributed PD, K_p = 400, K_d = 3",
             lambda s: PDController(s, kp=400.0, kd=3.0),
+            scenario="ur5",
+        ),
+        Case(
+            "ur5-computed-torque",
+            "ur5",
+            "nominal-model computed-torque consensus (default gains)",
+            lambda s: ComputedTorqueController(s),
             scenario="ur5",
         ),
         Case(
