@@ -55,6 +55,33 @@ class StepResult:
     # a noisy velocity was clipped to ±speed_bound to keep the observation in its space
 
 
+@dataclass(frozen=True, slots=True)
+class _LeanPlan:
+    """What :meth:`SyncCore._lean_advance` and :meth:`SyncCore._lean_finish` call and pass,
+    bound once per core: the kernels, the plant parameters (1, m, P), the integration
+    constants, the fixed graph (nbr_mask, leader_mask, pinning, nbr_weight), each with a
+    leading axis of 1, the reward kernel's scalars and the leader table (steps + 1, 3, n)."""
+
+    advance: Any
+    rewards: Any
+    observations: Any
+    features: Any
+    params: FloatArray
+    h: float
+    substeps: int
+    speed_bound: float
+    position_bound: float
+    friction: FloatArray | None
+    nbr_index: Any
+    graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
+    reward_constants: tuple[float, ...]
+    leader_table: FloatArray
+    max_steps: int
+
+
+_UNBUILT = object()  # SyncCore._lean before the first step (and after unpickling)
+
+
 def select_kernels(backend: str) -> kernels.Kernels | None:
     """The compiled kernels for ``backend`` "numba", None for "numpy"; "auto" takes
     numba when it is installed and not disabled (see :mod:`sync_env.kernels`)."""
@@ -138,6 +165,7 @@ class SyncCore:
             self.leader_mask[None],
         )
         self._requested_backend = backend
+        self._lean: Any = _UNBUILT  # the lean step's bound arguments, built at the first step
         self._feature_kernel: Any = None
         self._reward_kernel: Any = None
         self._bind_kernels()
@@ -177,6 +205,7 @@ class SyncCore:
         state = self.__dict__.copy()
         for key in ("_kernels", "_observation_kernel", "_feature_kernel", "_reward_kernel"):
             state.pop(key, None)
+        state["_lean"] = _UNBUILT  # it holds compiled kernels: rebuilt at the next step
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -307,12 +336,26 @@ class SyncCore:
         (float64, (B, m, n), finite): a front that checks its actions itself calls this,
         so nothing is checked twice. Unchecked torques here corrupt the state."""
         q_applied = self.q  # the state τ is applied in (the step replaces the arrays)
-        applied, clipped, diverged = self._advance(tau)
-        self.steps += 1
-        self.t = self.steps * self.scenario.dt  # no accumulated round-off in t
-        obs_clipped = diverged.copy()
+        lean = self._lean
+        if lean is _UNBUILT:
+            lean = self._lean = self._lean_plan()
+        if lean is not None and not self._threaded:
+            applied, clipped, diverged = self._lean_advance(lean, tau)
+        else:
+            applied, clipped, diverged = self._advance(tau)
+        steps = self.steps
+        steps += 1
+        self.t = steps * self.scenario.dt  # no accumulated round-off in t
         any_diverged = np.count_nonzero(diverged) > 0  # 5x cheaper than .any() on a few envs
-        truncated = self.steps >= self._max_steps
+        if lean is not None and not any_diverged:
+            try:  # past the leader table's end (a poked step count) the general path evaluates it
+                rows = lean.leader_table.take(steps, axis=0)  # (B, 3, n)
+            except IndexError:
+                pass
+            else:
+                return self._lean_finish(lean, q_applied, rows, applied, clipped, diverged)
+        obs_clipped = diverged.copy()
+        truncated = steps >= self._max_steps
         if any_diverged:
             self._sanitise(diverged)
             truncated &= ~diverged
@@ -331,6 +374,97 @@ class SyncCore:
             torque=applied,
             clipped=clipped,
             obs_clipped=obs_clipped,
+        )
+
+    # The lean step: the common case (compiled kernels, the plain two-link arm, a fixed
+    # graph with padded slots, perfect communication, no disturbance, the leader in its
+    # table) calls the advance, reward, observation and feature kernels directly on
+    # arguments bound once, instead of going through the stage methods' dispatch; the
+    # arithmetic is the kernels' own, so the bits are those of the general path. At
+    # B = 1 that dispatch (array allocations, flag tests) was about half the core step.
+
+    def _lean_plan(self) -> _LeanPlan | None:
+        """The kernels and constant arguments of the lean step, or None when this core's
+        configuration needs the general path."""
+        sc = self.scenario
+        if (
+            self._kernels is None
+            or not self._fused_rk4
+            or self._reward_kernel is None
+            or sc.disturbances
+            or self.channel is not None
+            or self.topology is not None
+            or self._aggregated
+            or self.tables.leader_table is None
+            or self.plant_params.ndim != 2
+        ):
+            return None
+        weight, mask, gain, lmask = self._graph
+        return _LeanPlan(
+            advance=self._kernels.advance_two_link,
+            rewards=self._reward_kernel,
+            observations=self._observation_kernel,
+            features=self._feature_kernel,
+            params=_plain(self.plant_params[None]),
+            h=sc.dt / sc.substeps,
+            substeps=sc.substeps,
+            speed_bound=float(sc.speed_bound),
+            position_bound=float(self.position_bound),
+            friction=self._friction,
+            nbr_index=self.nbr_index,
+            graph=(mask, lmask, gain, weight),
+            reward_constants=self._reward_constants,
+            leader_table=self.tables.leader_table,
+            max_steps=self._max_steps,
+        )
+
+    def _lean_advance(self, lean: _LeanPlan, tau: FloatArray) -> tuple[FloatArray, BoolArray, BoolArray]:
+        """:meth:`_advance` on the lean path: the same kernel on the bound arguments."""
+        q_applied = self.q
+        shape = q_applied.shape
+        q, qd, applied = np.empty(shape), np.empty(shape), np.empty(shape)
+        clipped, diverged = np.empty(shape[:2], dtype=bool), np.empty(shape[0], dtype=bool)
+        limit = np.inf if self.torque_limit is None else float(self.torque_limit)
+        lean.advance(
+            q_applied, self.qd, tau, None, limit, lean.params, lean.h, lean.substeps, lean.speed_bound,
+            lean.position_bound, q, qd, applied, clipped, diverged, lean.friction,
+        )  # fmt: skip
+        self.q, self.qd = q, qd
+        return applied, clipped, diverged
+
+    def _lean_finish(
+        self,
+        lean: _LeanPlan,
+        q_applied: FloatArray,
+        rows: FloatArray,
+        applied: FloatArray,
+        clipped: BoolArray,
+        diverged: BoolArray,
+    ) -> StepResult:
+        """The rest of a lean step with no env diverged: rewards, observations, flags.
+        ``rows`` (B, 3, n): the leader's (q0, q̇0, q̈0) at the new step counts."""
+        B, m = clipped.shape
+        q0, qd0, qdd0 = rows[:, 0], rows[:, 1], rows[:, 2]
+        out = np.empty((3, B, m))
+        lean.rewards(
+            self.q, q_applied, q0, applied, lean.params, lean.nbr_index, lean.graph[3],
+            *lean.reward_constants, out,
+        )  # fmt: skip
+        terms = {"tracking": out[0], "sync": out[1], "effort": out[2], "divergence": np.zeros((B, m))}
+        obs = np.empty(self._obs_shape, dtype=self.obs_dtype)
+        mask, lmask, gain, weight = lean.graph
+        lean.observations(self.q, self.qd, lean.nbr_index, mask, q0, qd0, qdd0, lmask, gain, weight, obs)
+        if lean.features is not None:
+            lean.features(obs)
+        return StepResult(
+            obs=obs,
+            reward=total_reward(terms),
+            reward_terms=terms,
+            terminated=diverged,
+            truncated=self.steps >= lean.max_steps,
+            torque=applied,
+            clipped=clipped,
+            obs_clipped=diverged.copy(),  # no channel: only a diverged state is sanitised
         )
 
     # Each stage below runs as one numba kernel when the backend is "numba" and as
