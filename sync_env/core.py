@@ -79,9 +79,6 @@ class _LeanPlan:
     max_steps: int
 
 
-_UNBUILT = object()  # SyncCore._lean before the first step (and after unpickling)
-
-
 def select_kernels(backend: str) -> kernels.Kernels | None:
     """The compiled kernels for ``backend`` "numba", None for "numpy"; "auto" takes
     numba when it is installed and not disabled (see :mod:`sync_env.kernels`)."""
@@ -165,7 +162,8 @@ class SyncCore:
             self.leader_mask[None],
         )
         self._requested_backend = backend
-        self._lean: Any = _UNBUILT  # the lean step's bound arguments, built at the first step
+        # the lean step's bound arguments, built at the first step (False until then)
+        self._lean: _LeanPlan | bool | None = False
         self._feature_kernel: Any = None
         self._reward_kernel: Any = None
         self._bind_kernels()
@@ -205,7 +203,7 @@ class SyncCore:
         state = self.__dict__.copy()
         for key in ("_kernels", "_observation_kernel", "_feature_kernel", "_reward_kernel"):
             state.pop(key, None)
-        state["_lean"] = _UNBUILT  # it holds compiled kernels: rebuilt at the next step
+        state["_lean"] = False  # it holds compiled kernels: rebuilt at the next step
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -337,7 +335,7 @@ class SyncCore:
         so nothing is checked twice. Unchecked torques here corrupt the state."""
         q_applied = self.q  # the state τ is applied in (the step replaces the arrays)
         lean = self._lean
-        if lean is _UNBUILT:
+        if lean is False:
             lean = self._lean = self._lean_plan()
         if lean is not None and not self._threaded:
             applied, clipped, diverged = self._lean_advance(lean, tau)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -13,7 +14,7 @@ from sync_env.core import StepResult, SyncCore
 from sync_env.fronts.spaces import action_space, observation_space, state_space
 from sync_env.observation import ObservationLayout
 from sync_env.render import RENDER_MODES, LazyRenderer
-from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
+from sync_env.reward import REWARD_INFO_KEYS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
 
@@ -214,18 +215,26 @@ class SyncParallelEnv(ParallelEnv):
         step's result; every follower is live until they all end together."""
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
         agents = self.possible_agents
-        # rows of arrays the core allocates afresh each step: later steps never write them
-        obs = dict(zip(agents, res.obs[0], strict=True))
-        rewards = dict(zip(agents, res.reward[0].tolist(), strict=True))
         terms = res.reward_terms
         infos = self._agent_infos(
             res.torque[0],
             res.clipped[0].tolist(),
-            [terms[k][0].tolist() for k in REWARD_TERMS],
+            terms["tracking"][0].tolist(),
+            terms["sync"][0].tolist(),
+            terms["effort"][0].tolist(),
+            terms["divergence"][0].tolist(),
             terminated,
             bool(res.obs_clipped[0]),
         )
-        return obs, rewards, dict.fromkeys(agents, terminated), dict.fromkeys(agents, truncated), infos
+        # obs and torque: rows of arrays the core allocates afresh each step, so later
+        # steps never write what a step returned (all zips: m long by construction)
+        return (
+            dict(zip(agents, res.obs[0], strict=False)),
+            dict(zip(agents, res.reward[0].tolist(), strict=False)),
+            dict.fromkeys(agents, terminated),
+            dict.fromkeys(agents, truncated),
+            infos,
+        )
 
     def state(self) -> NDArray[np.float64]:
         return self.core.state()[0]
@@ -258,9 +267,11 @@ class SyncParallelEnv(ParallelEnv):
                 if type(v) is not np.ndarray or v.dtype.kind not in "fiu" or v.shape != shape:
                     break
             else:
-                tau = np.array(values, dtype=np.float64)
-                if np.count_nonzero(np.isfinite(tau)) == tau.size:  # 3x cheaper than .all()
-                    return tau[None]
+                tau = np.array([values], dtype=np.float64)  # (1, m, n)
+                # a non-finite torque makes the sum non-finite (an overflowing sum of finite
+                # ones only sends them through the checks): half the cost of np.isfinite
+                if math.isfinite(sum(tau.ravel().tolist())):
+                    return tau
         return self._stack_checked(actions)
 
     def _stack_checked(self, actions: dict[str, Any]) -> NDArray[np.float64]:
@@ -299,36 +310,42 @@ class SyncParallelEnv(ParallelEnv):
     def _reset_infos(self) -> dict[str, dict[str, Any]]:
         """The infos after reset: the step's keys with neutral values (no torque yet)."""
         m = len(self.possible_agents)
+        zeros = [0.0] * m
         return self._agent_infos(
-            np.zeros((m, self.core.n)), [False] * m, [[0.0] * m] * len(REWARD_TERMS), False, False
+            np.zeros((m, self.core.n)), [False] * m, zeros, zeros, zeros, zeros, False, False
         )
 
     def _agent_infos(
         self,
         torque: NDArray,
         clipped: list[bool],
-        terms: list[list[float]],
+        tracking: list[float],
+        sync: list[float],
+        effort: list[float],
+        divergence: list[float],
         diverged: bool,
         obs_clipped: bool,
     ) -> dict[str, dict[str, Any]]:
         """Per agent: the same flat keys and types at reset and at every step (clients that
-        tensorise infos need that). torque (m, n) N·m; terms: per term of REWARD_TERMS, per
-        agent. The keys are written out (a constant-key dict builds in one instruction);
-        INFO_KEYS lists them and a test holds the two together."""
+        tensorise infos need that). torque (m, n) N·m; clipped and the four reward terms
+        (those of REWARD_TERMS): one entry per agent. The keys are written out (a
+        constant-key dict builds in one instruction); INFO_KEYS lists them and a test
+        holds the two together. A plain loop: 1.5x faster than a comprehension over a
+        strict zip at m = 3."""
         t = float(self.core.t[0])
-        return {
-            a: {
+        infos = {}
+        for a, tq, c, x_t, x_s, x_e, x_d in zip(
+            self.possible_agents, torque, clipped, tracking, sync, effort, divergence, strict=False
+        ):  # all m long by construction
+            infos[a] = {
                 "t": t,
                 "torque": tq,
                 "torque_clipped": c,
-                "reward_tracking": tracking,
-                "reward_sync": sync,
-                "reward_effort": effort,
-                "reward_divergence": divergence,
+                "reward_tracking": x_t,
+                "reward_sync": x_s,
+                "reward_effort": x_e,
+                "reward_divergence": x_d,
                 "diverged": diverged,
                 "obs_clipped": obs_clipped,
             }
-            for a, tq, c, tracking, sync, effort, divergence in zip(
-                self.possible_agents, torque, clipped, *terms, strict=True
-            )
-        }
+        return infos
