@@ -173,6 +173,9 @@ class SyncParallelEnv(ParallelEnv):
         self.state_space = state_space(self.core)
         self._agent_set = frozenset(self.possible_agents)  # the fast action check's key set
         self._action_shape = (self.core.n,)
+        self._no_charge = [0.0] * len(
+            self.possible_agents
+        )  # the divergence terms of a step that did not diverge
 
     @property
     def layout(self) -> ObservationLayout:
@@ -222,7 +225,7 @@ class SyncParallelEnv(ParallelEnv):
             terms["tracking"][0].tolist(),
             terms["sync"][0].tolist(),
             terms["effort"][0].tolist(),
-            terms["divergence"][0].tolist(),
+            terms["divergence"][0].tolist() if terminated else self._no_charge,  # charged on divergence only
             terminated,
             bool(res.obs_clipped[0]),
         )
