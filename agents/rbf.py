@@ -10,29 +10,45 @@ M, C or g); a Gaussian RBF network learns it online:
 with φ_j(x) = exp(−½ ‖(x − c_j) / s‖²). The paper's eq. 37 has the opposite sign for
 τ = +Ŵᵀφ; this is the sign that makes ½ tr(W̃ᵀΓ⁻¹W̃) cancel the z-cross term.
 
+Network structure (:class:`RBFNetwork`): the features are the concatenation of
+blocks, each a Cartesian grid of Gaussians over some of the input dimensions. A grid
+Gaussian is a product of one factor per dimension, exp(−½((x_d − a_d,p)/s_d)²), so a
+block of P_1·…·P_k centres costs P_1 + … + P_k exponentials and the outer product of
+the factor vectors, not an exp per centre. Factors below ``floor`` are set to 0, so
+only the patch of centres whose factors all pass (a box around x on the grid) is
+active: the compiled path reads and updates only those weights (and, with σ > 0,
+leaks every weight). How the size grows with the n joints: a full grid over the
+inputs' n·len(inputs) dimensions has Π P_d = (Π_input P)^n centres; ``structure=
+"joint"`` gives one block per joint c over (input_1,c, input_2,c, …), n·Π_input P
+centres; ``"additive"`` one block per dimension, n·Σ_input P. Ŵ has n outputs per
+centre, so a joint-structured network has n²·Π_input P weights per follower.
+
 Discretisation: once per control step k, after the torque τ_k has been computed
 with Ŵ_k, the weights take one explicit-Euler step over the control period dt,
 Ŵ_{k+1} = Ŵ_k − dt·Γ (φ(x_k) z_kᵀ + σ Ŵ_k), with φ and z sampled at t_k (held over the
 period like the torque). The leak alone needs dt·Γ·σ < 2; the learning loop closes
-through the arm (z responds to Ŵ over many steps), and for the working preset at
-dt = 1 ms it is smooth at Γ = 500, chatters at 1000 and breaks at 3000 (measured;
-see PRESETS).
+through the arm (z responds to Ŵ over many steps); see PRESETS for the measured limits.
 
 Ŵ is explicit per-env, per-follower state of shape (B, m, N, n) (N features, n
 joints), the law's part of the controller's state (:class:`RBFState`, see
 :mod:`agents.base`); ``reset(mask)`` / ``reset_state`` return the selected envs to
 Ŵ_init. ``save_weights`` / ``load_weights`` store and restore the wrapper's (npz,
 written atomically).
+
+Backends: the factors are computed on numpy on both (the same bits); the numpy path
+forms φ densely and takes Ŵᵀφ by a matmul, the compiled path (:func:`patch_loop`)
+walks each block's active patch. φ and the weight step give the same bits on both;
+Ŵᵀφ is summed in another order (the matmul's against the patch's), so torques agree
+to rounding (relative 1e-12 over a run, tests/test_rbf_network.py), not bit for bit.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import itertools
+import json
 import math
 import os
 import zipfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -54,6 +70,7 @@ from sync_env.files import write_atomic
 
 FloatArray = NDArray[np.float64]
 Variant = Literal["neighbour", "paper"]
+Structure = Literal["full", "joint", "additive", "joint+additive"]
 
 # input signals the network may read, each n-dimensional; "alpha"/"alpha_dot" are the
 # locally computed virtual control α_i and its rate α̇_i (DESIGN.md §2)
@@ -68,25 +85,75 @@ INPUTS: dict[str, str] = {
 
 
 @dataclass(frozen=True, eq=False)
-class RBFNetwork:
-    """Gaussian features φ_j(x) = exp(−½ ‖(x − c_j) / s‖²) on an input built from ``inputs``.
+class GridBlock:
+    """A Cartesian grid of Gaussians over some input dimensions.
+
+    φ_(p_1…p_k)(x) = Π_t exp(−½ ((x_dims[t] − axes[t][p_t]) / widths[t])²), flattened in
+    row-major order (the last dimension fastest), P_1·…·P_k features.
 
     Attributes:
-        inputs: names from :data:`INPUTS`, concatenated in order into x (d = n·len).
-        centres: c_j, shape (N, d), in the inputs' units.
-        widths: s per input dimension, shape (d,), same units (s² is the paper's γ²).
-        floor: features below this are set to exactly 0 (0: keep every value). Far
-            Gaussians otherwise underflow into subnormal numbers, whose arithmetic is
-            ~100x slower than normal floats; 1e-12 of a weight is far below any error
-            the law can see.
+        dims: indices into the input x of the block's dimensions (distinct).
+        axes: per dimension, the strictly increasing centre coordinates, in its units.
+        widths: per dimension, s > 0, same units.
+    """
+
+    dims: tuple[int, ...]
+    axes: tuple[FloatArray, ...]
+    widths: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        k = len(self.dims)
+        if k == 0 or len(self.axes) != k or len(self.widths) != k or len(set(self.dims)) != k:
+            raise ValueError(
+                f"a GridBlock needs one axis and one width per distinct dimension, got dims {self.dims}, "
+                f"{len(self.axes)} axes, {len(self.widths)} widths"
+            )
+        axes = []
+        for d, a, s in zip(self.dims, self.axes, self.widths, strict=True):
+            a = np.array(a, dtype=float).reshape(-1)
+            if not (isinstance(d, (int, np.integer)) and d >= 0):
+                raise ValueError(f"GridBlock dims must be non-negative integers, got {self.dims}")
+            if a.size == 0 or not np.all(np.isfinite(a)) or np.any(np.diff(a) <= 0):
+                raise ValueError(f"the axis of dimension {d} must be finite and strictly increasing, got {a}")
+            if not (math.isfinite(s) and s > 0):
+                raise ValueError(f"the width of dimension {d} must be finite and > 0, got {s}")
+            a.setflags(write=False)
+            axes.append(a)
+        object.__setattr__(self, "dims", tuple(int(d) for d in self.dims))
+        object.__setattr__(self, "axes", tuple(axes))
+        object.__setattr__(self, "widths", tuple(float(s) for s in self.widths))
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(a.size for a in self.axes)
+
+    @property
+    def num_features(self) -> int:
+        return math.prod(self.shape)
+
+
+@dataclass(frozen=True, eq=False)
+class RBFNetwork:
+    """Gaussian features on an input built from ``inputs``: the concatenation of the
+    features of its grid blocks (see the module docstring).
+
+    Attributes:
+        inputs: names from :data:`INPUTS`, concatenated in order into x; each is n-dimensional
+            (x has d = n·len(inputs) entries, joint-fastest: input k's joint c is x[k·n + c]).
+        n: joints.
+        blocks: the grid blocks, each over some of the d dimensions.
+        floor: factors below this are set to exactly 0 (0: keep every value). Every
+            feature dropped has a factor below ``floor`` (and the others ≤ 1), so the
+            truncation changes the torque Ŵᵀφ of joint c by less than floor·Σ_j |Ŵ_jc|
+            and leaves the weights outside the active patch unchanged by the learning
+            term. It also keeps far Gaussians out of subnormal numbers (~100x slower).
     """
 
     inputs: tuple[str, ...]
-    centres: FloatArray
-    widths: FloatArray
+    n: int
+    blocks: tuple[GridBlock, ...]
     floor: float = 0.0
-    _scaled: FloatArray = field(init=False, repr=False)
-    _half_sq: FloatArray = field(init=False, repr=False)
+    _meta: tuple[NDArray[Any], ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         unknown = [i for i in self.inputs if i not in INPUTS]
@@ -94,68 +161,112 @@ class RBFNetwork:
             raise ValueError(
                 f"RBFNetwork inputs must be a non-empty subset of {list(INPUTS)}, got {self.inputs}"
             )
-        c = np.array(self.centres, dtype=float)
-        s = np.array(self.widths, dtype=float)
-        if c.ndim != 2 or s.shape != (c.shape[1],):
-            raise ValueError(f"centres must be (N, d) and widths (d,), got {c.shape} and {s.shape}")
-        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(s)) and np.all(s > 0)):
-            raise ValueError("centres must be finite and widths finite and > 0")
+        if not (isinstance(self.n, (int, np.integer)) and self.n >= 1):
+            raise ValueError(f"RBFNetwork n (joints) must be a positive integer, got {self.n!r}")
+        if not self.blocks or not all(isinstance(b, GridBlock) for b in self.blocks):
+            raise ValueError("RBFNetwork blocks must be a non-empty sequence of GridBlock")
+        d = self.n * len(self.inputs)
+        bad = [b.dims for b in self.blocks if max(b.dims) >= d]
+        if bad:
+            raise ValueError(f"block dimensions {bad} are outside the input's {d} dimensions")
         if not (isinstance(self.floor, (int, float)) and 0.0 <= self.floor < 1.0):
             raise ValueError(f"floor must be in [0, 1), got {self.floor!r}")
-        for name, arr in (("centres", c), ("widths", s)):
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
-        scaled = c / s  # (N, d): distances are computed in width units
-        object.__setattr__(self, "_scaled", scaled.T.copy())
-        object.__setattr__(self, "_half_sq", 0.5 * np.sum(scaled * scaled, axis=1))  # ½‖c̃_j‖²
+        object.__setattr__(self, "inputs", tuple(self.inputs))
+        object.__setattr__(self, "blocks", tuple(self.blocks))
+        object.__setattr__(self, "_meta", _block_meta(self.blocks))
 
     @property
     def num_features(self) -> int:
-        return int(self.centres.shape[0])
+        return sum(b.num_features for b in self.blocks)
 
     @property
     def input_dim(self) -> int:
-        return int(self.centres.shape[1])
+        return self.n * len(self.inputs)
+
+    @property
+    def num_factors(self) -> int:
+        """Σ over blocks and their dimensions of the points on the axis: the exponentials per input."""
+        return sum(sum(b.shape) for b in self.blocks)
+
+    def factors(self, x: FloatArray) -> FloatArray:
+        """Every block's per-dimension factors for inputs (..., d), concatenated in block
+        then dimension order: (..., num_factors), in [0, 1], those below ``floor`` set to 0."""
+        dim, centre, width = self._meta[5:]
+        u = (x[..., dim] - centre) / width  # one gather and four passes over (..., F)
+        u *= u
+        u *= -0.5
+        f = np.exp(u, out=u)
+        if self.floor > 0.0:
+            f[f < self.floor] = 0.0
+        return f
 
     def features(self, x: FloatArray) -> FloatArray:
         """φ(x) for inputs (..., d): shape (..., N), in [0, 1]."""
-        return self._features(x, kernels.available())
+        return self._features_from(self.factors(np.asarray(x, dtype=float)))
 
-    def _features(self, x: FloatArray, compiled: bool) -> FloatArray:
-        """:meth:`features`, with the compiled pass (numba) or numpy: the same bits."""
-        xs = x / self.widths
-        # −½‖x̃ − c̃‖² = x̃·c̃ − ½‖x̃‖² − ½‖c̃‖²: one matmul instead of a (..., N, d)
-        # difference, then in-place updates of the one (..., N) array
-        arg = xs @ self._scaled
-        half_xx = 0.5 * np.sum(xs * xs, axis=-1, keepdims=True)
-        low = math.log(self.floor) if self.floor > 0.0 else -math.inf
-        if compiled:  # the steps below in one pass, then numpy's exp
-            flat = arg.reshape(-1, arg.shape[-1])
-            below = np.empty(flat.shape, dtype=bool)
-            kernels.kernel(JIT, exponent_loop)(flat, half_xx.reshape(-1), self._half_sq, low, below)
-            np.exp(arg, out=arg)
-            np.copyto(flat, 0.0, where=below)
-            return arg
-        arg -= half_xx
-        arg -= self._half_sq
-        np.minimum(arg, 0.0, out=arg)  # round-off can make a distance² slightly negative
-        if self.floor == 0.0:
-            return np.exp(arg, out=arg)
-        below = arg < low
-        np.maximum(arg, low, out=arg)
-        np.exp(arg, out=arg)
-        arg[below] = 0.0
-        return arg
+    def _features_from(self, f: FloatArray) -> FloatArray:
+        """φ from :meth:`factors`: each block's outer product, factors multiplied in
+        dimension order (as :func:`patch_loop` does, so the same bits)."""
+        out, start = [], 0
+        for b in self.blocks:
+            phi = None
+            for p in b.shape:
+                g = f[..., start : start + p]
+                start += p
+                phi = g if phi is None else (phi[..., :, None] * g[..., None, :]).reshape(*g.shape[:-1], -1)
+            out.append(phi)
+        return out[0] if len(out) == 1 else np.concatenate(out, axis=-1)
 
     def describe(self) -> dict[str, Any]:
         return {
             "inputs": list(self.inputs),
+            "n": self.n,
             "num_features": self.num_features,
-            "widths": self.widths.tolist(),
             "floor": self.floor,
-            "centre_min": self.centres.min(axis=0).tolist(),
-            "centre_max": self.centres.max(axis=0).tolist(),
+            "blocks": [
+                {
+                    "dims": list(b.dims),
+                    "points": list(b.shape),
+                    "low": [float(a[0]) for a in b.axes],
+                    "high": [float(a[-1]) for a in b.axes],
+                    "widths": list(b.widths),
+                }
+                for b in self.blocks
+            ],
         }
+
+    def signature(self) -> str:
+        """Every centre coordinate and width, as JSON: two networks with the same
+        signature have the same features (stored with saved weights)."""
+        blocks = [
+            {"dims": list(b.dims), "axes": [a.tolist() for a in b.axes], "widths": list(b.widths)}
+            for b in self.blocks
+        ]
+        return json.dumps({"inputs": list(self.inputs), "n": self.n, "blocks": blocks})
+
+
+def _block_meta(blocks: Sequence[GridBlock]) -> tuple[NDArray[Any], ...]:
+    """Index tables of :func:`patch_loop`: per block its first feature and its first
+    dimension row (nb + 1 entries each); per dimension row its first factor, its
+    points and its stride in the block's flat feature index; per factor its input
+    dimension, centre and width (:meth:`RBFNetwork.factors`)."""
+    feat, row, start, length, stride = [0], [0], [], [], []
+    dim, centre, width = [], [], []
+    f0 = 0
+    for b in blocks:
+        shape = b.shape
+        for t, p in enumerate(shape):
+            start.append(f0)
+            length.append(p)
+            stride.append(math.prod(shape[t + 1 :]))
+            f0 += p
+            dim += [b.dims[t]] * p
+            centre += b.axes[t].tolist()
+            width += [b.widths[t]] * p
+        feat.append(feat[-1] + b.num_features)
+        row.append(row[-1] + len(shape))
+    ints = tuple(np.array(v, dtype=np.int64) for v in (feat, row, start, length, stride, dim))
+    return (*ints, np.array(centre), np.array(width))
 
 
 def grid_network(
@@ -163,12 +274,16 @@ def grid_network(
     n: int,
     ranges: dict[str, tuple[float, float, int]],
     floor: float = 1e-12,
+    structure: Structure = "full",
 ) -> RBFNetwork:
-    """Centres on a Cartesian grid: ``ranges[name] = (low, high, points)`` per input
+    """Centres on Cartesian grids: ``ranges[name] = (low, high, points)`` per input
     (the same for each of its n joints); the width of each dimension is its grid
     spacing (the full range when it has one point), so neighbouring Gaussians overlap
-    at e^(−1/2). ``floor``: see :class:`RBFNetwork`."""
-    axes, widths = [], []
+    at e^(−1/2). ``structure``: "full", one grid over every dimension ((Π P)^n
+    centres); "joint", one grid per joint c over the inputs' c-th components
+    (n·Π P); "additive", one 1-D grid per dimension (n·Σ P); a sum such as
+    "joint+additive" concatenates the blocks of each. ``floor``: see :class:`RBFNetwork`."""
+    per_dim = []
     for name in inputs:
         if name not in ranges:
             raise ValueError(f"grid_network needs a (low, high, points) range for input {name!r}")
@@ -177,40 +292,61 @@ def grid_network(
             raise ValueError(f"range of {name!r} must be (low < high, points >= 1), got {ranges[name]}")
         ax = np.linspace(lo, hi, pts) if pts > 1 else np.array([(lo + hi) / 2])
         width = (hi - lo) / (pts - 1) if pts > 1 else hi - lo
-        axes += [ax] * n
-        widths += [width] * n
-    centres = np.array(list(itertools.product(*axes)), dtype=float)
-    return RBFNetwork(inputs=tuple(inputs), centres=centres, widths=np.array(widths), floor=floor)
+        per_dim += [(ax, width)] * n
+    dims = list(range(len(per_dim)))  # input k's joint c is dimension k·n + c
+    groups: list[list[int]] = []
+    for part in str(structure).split("+"):
+        if part == "full":
+            groups += [dims]
+        elif part == "joint":
+            groups += [[d for d in dims if d % n == c] for c in range(n)]
+        elif part == "additive":
+            groups += [[d] for d in dims]
+        else:
+            raise ValueError(
+                f"structure must be 'full', 'joint', 'additive' or a sum such as 'joint+additive', "
+                f"got {structure!r}"
+            )
+    blocks = tuple(
+        GridBlock(tuple(g), tuple(per_dim[d][0] for d in g), tuple(per_dim[d][1] for d in g)) for g in groups
+    )
+    return RBFNetwork(inputs=tuple(inputs), n=n, blocks=blocks, floor=floor)
 
 
 def paper_network(n: int = 2) -> RBFNetwork:
     """The paper's Case 2 network: two Gaussians, both centred at 100 in every
-    dimension, γ² = 50, on x = [q_i, q̇_i, q0]. Every reachable input is ≈100 away in
-    each of the 3n dimensions, so φ = exp(−‖x − c‖²/100) ≈ exp(−600) ≈ 3e-261 at
-    x = 0 and below 1e-254 wherever |q|, |q0| ≤ 0.75 rad and |q̇| ≤ 2 rad/s (n = 2):
-    the network is switched off in practice (DESIGN.md: φ ≈ 1e-259)."""
+    dimension, γ² = 50, on x = [q_i, q̇_i, q0] (two one-point grids). Every reachable
+    input is ≈100 away in each of the 3n dimensions, so φ = exp(−‖x − c‖²/100) ≈
+    exp(−600) ≈ 3e-261 at x = 0 and below 1e-254 wherever |q|, |q0| ≤ 0.75 rad and
+    |q̇| ≤ 2 rad/s (n = 2): the network is switched off in practice (DESIGN.md:
+    φ ≈ 1e-259). No floor, so the features keep those values."""
     d = 3 * n
-    return RBFNetwork(
-        inputs=("q", "qd", "leader_q"), centres=np.full((2, d), 100.0), widths=np.full(d, np.sqrt(50.0))
-    )
+    one = GridBlock(tuple(range(d)), (np.array([100.0]),) * d, (math.sqrt(50.0),) * d)
+    return RBFNetwork(inputs=("q", "qd", "leader_q"), n=n, blocks=(one, one), floor=0.0)
 
 
 def working_network(n: int = 2) -> RBFNetwork:
-    """A network that learns H_i in the paper case within seconds.
+    """A network that learns H_i in the paper case within seconds, of any n joints.
 
-    x_i = [q_i, q̇_i, α_i, α̇_i] (all local to follower i). Centres on a grid over the
-    region the laws reach in the paper case after the first second: |q| ≤ 0.8 rad,
-    |q̇| ≤ 2.2 rad/s, and α̇ = −k ξ̇ + q̈0 up to ≈ ±25 rad/s² (k = 50 amplifies small
-    velocity errors; |q̈0| itself is ≤ 4.4). Per joint: q on 3 points in ±1 rad, q̇ on
-    3 points in ±2.5 rad/s, α̇ on 5 points in ±40 rad/s², each Gaussian as wide as
-    its grid spacing; α, which equals q̇ up to z, on one wide Gaussian (5 rad/s).
-    N = 9·9·1·25 = 2025 features. A grid only over |α̇| ≤ 5 rad/s² left the
-    network blind (φ ≈ 0) exactly in the fast phases of the leader where it is needed.
+    x_i = [q_i, q̇_i, α_i, α̇_i] (all local to follower i). Per joint, q on 5 points in
+    ±1 rad, q̇ on 3 points in ±2.5 rad/s, α̇ on 5 points in ±20 rad/s², each Gaussian as
+    wide as its grid spacing; α, which equals q̇ up to z, on one wide Gaussian (5 rad/s).
+    ``structure="joint+additive"``: one grid per joint c over (q_c, q̇_c, α_c, α̇_c)
+    (75 centres), which holds the joint's own products such as M_cc(q) α̇_c, plus a
+    1-D grid per dimension (14 per joint), which holds the cross-joint terms that are
+    nearly additive, M_cl α̇_l and g's dependence on the other joints. N = 89·n (178
+    for the two-link arm, 623 for a 7-DOF arm) and n·N = 89·n² weights per follower:
+    linear in n features, where one grid over all 4n dimensions would have 75^n.
+    Measured on ``paper`` (working preset, RMS tracking over 5–20 s, largest error
+    after 5 s): this network 6.6e-5 rad, 5.6e-4 rad; with q̇ on 5 points 7.4e-5,
+    6.2e-4; the joint grids alone (q̇ on 5 points) 1.1e-4, 6.4e-4; the old full grid
+    of 2025 centres over 3, 3, 1, 5 points (Table 2 gains, Γ = 500) 2.2e-4, 1.2e-3.
     """
     return grid_network(
         ("q", "qd", "alpha", "alpha_dot"),
         n,
-        {"q": (-1.0, 1.0, 3), "qd": (-2.5, 2.5, 3), "alpha": (-2.5, 2.5, 1), "alpha_dot": (-40.0, 40.0, 5)},
+        {"q": (-1.0, 1.0, 5), "qd": (-2.5, 2.5, 3), "alpha": (-2.5, 2.5, 1), "alpha_dot": (-20.0, 20.0, 5)},
+        structure="joint+additive",
     )
 
 
@@ -218,79 +354,134 @@ def working_network(n: int = 2) -> RBFNetwork:
 NETWORKS: dict[str, Callable[[int], RBFNetwork]] = {"paper": paper_network, "working": working_network}
 
 
-def exponent_loop() -> Callable[..., None]:
-    """Compiled (see :mod:`agents.kernels`): ``exponent(arg, half_xx, half_cc, low, below)``
-    takes arg = x̃·c̃ (R, N) to min(arg − ½‖x̃‖² − ½‖c̃‖², 0) clamped at ``low`` = ln(floor),
-    in place, and sets ``below`` (R, N) where it was under ``low``: the steps of
-    :meth:`RBFNetwork.features` before the exp, with the same bits, in one pass."""
+def patch_loop(leaks: bool, learns: bool) -> Callable[..., None]:
+    """Compiled (see :mod:`agents.kernels`): ``step(W, leak, sz, fac, meta..., est)``
+    for W (B, m, n, N), leak (m,) = 1 − dtΓσ, sz (B, m, n) = dtΓ z, the factors fac
+    (B, m, F) of :meth:`RBFNetwork.factors` and the index tables of
+    :func:`_block_meta`: writes Ŵᵀφ (with Ŵ before the step) to est (B, m, n) and
+    does the weight step Ŵ ← leak·Ŵ − sz φᵀ in place, in one pass over each block's
+    active patch (the box of grid points whose factors are all non-zero); with
+    ``leaks`` the weights outside the patches are then scaled by the leak. φ and the
+    new weights have the same bits as the numpy path's (factors multiplied in
+    dimension order; the same two operations per weight); Ŵᵀφ is summed over the
+    patch in grid order."""
 
-    def exponent(arg, half_xx, half_cc, low, below):  # type: ignore[no-untyped-def]
-        for r in range(arg.shape[0]):
-            h = half_xx[r]
-            for j in range(arg.shape[1]):
-                a = (arg[r, j] - h) - half_cc[j]
-                if a > 0.0:  # as np.minimum(a, 0): NaN stays NaN
-                    a = 0.0
-                under = a < low
-                below[r, j] = under
-                arg[r, j] = low if under else a
-
-    return exponent
-
-
-def euler_loop(leaks: bool, learns: bool) -> Callable[..., None]:
-    """Compiled (see :mod:`agents.kernels`): ``euler(W, leak, sz, phi)`` does the weight
-    step Ŵ ← leak·Ŵ − sz φᵀ in one pass over W (B, m, n, N), in place, with leak (m,)
-    = 1 − dtΓσ, sz (B, m, n) = dtΓ z and φ (B, m, N); ``leaks``/``learns`` False skip
-    a factor. The same operations as the numpy path of :func:`weight_step`, so the
-    same bits."""
-
-    def euler(W, leak, sz, phi):  # type: ignore[no-untyped-def]
+    def step(W, leak, sz, fac, feat, row, start, length, stride, est):  # type: ignore[no-untyped-def]
+        n, nb = W.shape[2], feat.shape[0] - 1
+        kmax = 0
+        for bl in range(nb):
+            kmax = max(kmax, row[bl + 1] - row[bl])
+        lo = np.empty(kmax, dtype=np.int64)
+        hi = np.empty(kmax, dtype=np.int64)
+        cur = np.empty(kmax, dtype=np.int64)
+        prod = np.ones(kmax + 1)  # prod[t + 1]: the product of the factors of dimensions 0..t
+        index = np.zeros(kmax + 1, dtype=np.int64)  # index[t + 1]: their flat offset in the block
+        acc = np.empty(n)
+        visited = np.zeros(W.shape[3], dtype=np.bool_)
         for b in range(W.shape[0]):
             for i in range(W.shape[1]):
-                for c in range(W.shape[2]):
-                    s = sz[b, i, c]
-                    for j in range(W.shape[3]):
-                        w = W[b, i, c, j]
+                f = fac[b, i]
+                w = W[b, i]
+                acc[:] = 0.0
+                for bl in range(nb):
+                    k, r0, f0, f1 = row[bl + 1] - row[bl], row[bl], feat[bl], feat[bl + 1]
+                    empty, full = False, True
+                    for t in range(k):  # the non-zero factors of a sorted axis are contiguous
+                        r = r0 + t
+                        first, last = -1, -1
+                        for p in range(length[r]):
+                            if f[start[r] + p] != 0.0:
+                                if first < 0:
+                                    first = p
+                                last = p
+                        if first < 0:
+                            empty = True
+                            break
+                        lo[t], hi[t], cur[t] = first, last + 1, first
+                        full = full and first == 0 and last + 1 == length[r]
+                    if empty:  # every feature of the block is 0: only the leak
                         if leaks:
-                            w = w * leak[i]
-                        if learns:
-                            w = w - s * phi[b, i, j]
-                        W[b, i, c, j] = w
+                            for c in range(n):
+                                for j in range(f0, f1):
+                                    w[c, j] = w[c, j] * leak[i]
+                        continue
+                    track = leaks and not full
+                    rl = r0 + k - 1  # the last dimension: stride 1, the inner loop
+                    fl = start[rl]
+                    t = 0  # the first dimension whose prefix needs recomputing
+                    while True:
+                        for u in range(t, k - 1):
+                            g = f[start[r0 + u] + cur[u]]
+                            prod[u + 1] = prod[u] * g if u else g
+                            index[u + 1] = index[u] + cur[u] * stride[r0 + u]
+                        base = f0 + index[k - 1]
+                        for p in range(lo[k - 1], hi[k - 1]):
+                            g = f[fl + p]
+                            phi = prod[k - 1] * g if k > 1 else g
+                            j = base + p
+                            for c in range(n):
+                                v = w[c, j]
+                                acc[c] += v * phi
+                                if leaks:
+                                    v = v * leak[i]
+                                if learns:
+                                    v = v - sz[b, i, c] * phi
+                                w[c, j] = v
+                            if track:
+                                visited[j] = True
+                        t = k - 2
+                        while t >= 0:
+                            cur[t] += 1
+                            if cur[t] < hi[t]:
+                                break
+                            cur[t] = lo[t]
+                            t -= 1
+                        if t < 0:
+                            break
+                    if track:  # the leak of the weights outside the patch
+                        for j in range(f0, f1):
+                            if visited[j]:
+                                visited[j] = False
+                            else:
+                                for c in range(n):
+                                    w[c, j] = w[c, j] * leak[i]
+                for c in range(n):
+                    est[b, i, c] = acc[c]
 
-    return euler
+    return step
 
 
 JIT = kernels.Jit(modules=(__name__,))
 
 
-def weight_step(
+def law_step(
+    network: RBFNetwork,
     W: FloatArray,
     leak: FloatArray,
     sz: FloatArray,
-    phi: FloatArray,
+    x: FloatArray,
     factors: tuple[bool, bool],
     compiled: bool,
-    scratch: FloatArray | None = None,
-) -> FloatArray | None:
-    """Ŵ ← leak·Ŵ − sz φᵀ in place on W (B, m, n, N), with leak (m,) = 1 − dtΓσ, sz
-    (B, m, n) = dtΓ z and φ (B, m, N): one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ),
-    compiled (:func:`euler_loop`, one pass over W) or on numpy. ``factors`` = (leaks,
-    learns): False skips the leak (σ = 0 everywhere) or the learning term (Γ = 0).
-    Returns the numpy path's buffer for the φ zᵀ term, to pass back as ``scratch``."""
+) -> FloatArray:
+    """Ŵᵀφ(x) (B, m, n), N·m, with the weights before the step, then the weight step
+    Ŵ ← leak·Ŵ − sz φᵀ in place on W (B, m, n, N), with leak (m,) = 1 − dtΓσ, sz
+    (B, m, n) = dtΓ z and x (B, m, d): one explicit-Euler step of
+    dŴ/dt = −Γ(φ zᵀ + σŴ). Compiled (:func:`patch_loop`, the active patches only) or
+    on numpy (dense φ and a matmul). ``factors`` = (leaks, learns): False skips the
+    leak (σ = 0 everywhere) or the learning term (Γ = 0)."""
     leaks, learns = factors
+    fac = network.factors(x)  # numpy's exp on both backends: the same bits
     if compiled:
-        if leaks or learns:
-            kernels.kernel(JIT, euler_loop, leaks, learns)(W, leak, sz, phi)
-        return scratch
+        est = np.empty(sz.shape)
+        kernels.kernel(JIT, patch_loop, leaks, learns)(W, leak, sz, fac, *network._meta[:5], est)
+        return est
+    phi = network._features_from(fac)  # (B, m, N)
+    est = np.matmul(W, phi[..., None])[..., 0]
     if leaks:
         W *= leak[:, None, None]
     if learns:
-        if scratch is None or scratch.shape != W.shape:
-            scratch = np.empty_like(W)
-        np.multiply(sz[..., None], phi[:, :, None, :], out=scratch)
-        W -= scratch
-    return scratch
+        W -= sz[..., None] * phi[:, :, None, :]
+    return est
 
 
 @dataclass(frozen=True)
@@ -302,6 +493,8 @@ class RBFPreset:
         k: 1/s. p: N·m/rad. k_z: N·m·s/rad (None: k/2).
         gamma: Γ, learning rate (N·m per unit feature per (rad/s), per s).
         sigma: σ-modification leakage, 1/s per unit Γ.
+        learn_limit: rad/s, the z the weight step uses is clipped to ±learn_limit (None:
+            not clipped); see :class:`RBFAdaptiveController`.
     """
 
     network: str
@@ -310,6 +503,7 @@ class RBFPreset:
     gamma: tuple[float, ...]
     sigma: tuple[float, ...]
     k_z: tuple[float, ...] | None = None
+    learn_limit: float | None = None
 
 
 # The paper's Table 2 (Case 2), for its 3 followers, with its switched-off network.
@@ -321,13 +515,30 @@ PRESETS: dict[str, RBFPreset] = {
     # Table 2, with the paper's network: faithful, and effectively τ = −pξ − (k/2)z.
     # The paper's eq. 37 "k θ̃" leakage is not given a value; σ = 0 (Ŵ stays 0 anyway).
     "paper": _TABLE2,
-    # Table 2's k and p with a network that works. Γ = 500 adapts within the first
-    # pass of the leader's period (2π s); measured in the paper case it brings the RMS
-    # tracking error over 10–20 s to 2e-4 rad against 5e-2 with the network off.
-    # Γ = 1000 starts to chatter (mean |Δτ| per step 4x larger) and 3000 breaks the
-    # sampled loop at dt = 1 ms. σ = 1e-4 (leak rate Γσ = 0.05 1/s) bounds Ŵ; σ = 1e-3
-    # made the torque chatter and tripled the error.
-    "working": dataclasses.replace(_TABLE2, network="working", gamma=(500.0,) * 3, sigma=(1e-4,) * 3),
+    # The working network with gains chosen for settling (measured on paper, RMS
+    # tracking error over 5–20 s, largest error after 5 s, peak torque; backstepping:
+    # 1.9e-7 rad, 6.6e-7 rad, 737 N·m). Table 2's gains with Γ = 500 and the old full grid
+    # gave 2.2e-4 rad, 1.2e-3 rad and 928 N·m: the error is the network's residual
+    # W*ᵀφ − H, which the adaptation suppresses like an integral action on z of gain
+    # Γ‖φ‖², and that loop (M s² + k_z s + Γ‖φ‖²) is underdamped at k_z = 25 (Γ = 1000 chatters
+    # at the start, as measured), while a larger k_z with k = 50 raises the torque at
+    # t = 0, (p + k·k_z)|ξ(0)| (k_z = 50: 1715 N·m). So k = 10 and p = 100 with k_z = 80
+    # keep p + k·k_z = 900 (the first torque below backstepping's) and damp a learning
+    # loop 10x faster, Γ = 5000 (8000: 1.6e-4 rad; 12000 breaks the 1 ms loop). The
+    # weight step reads z clipped to ±0.1 rad/s (learn_limit): the first second's
+    # large z no longer winds Ŵ up (learn_limit 0.5: peak 975 N·m; none: 3153).
+    # σ = 5e-5 (leak Γσ = 0.25 1/s) forgets what the network learned on the transient
+    # (σ = 0: 1.8e-3 rad, 1e-5: 1.2e-3, 1e-4: 1.1e-4, 1e-3: 7.4e-4 on the joint grid).
+    # This preset: 6.6e-5 rad, 5.6e-4 rad, 774 N·m (1.05x backstepping's).
+    "working": RBFPreset(
+        network="working",
+        k=(10.0,) * 3,
+        p=(100.0,) * 3,
+        gamma=(5000.0,) * 3,
+        sigma=(5e-5,) * 3,
+        k_z=(80.0,) * 3,
+        learn_limit=0.1,
+    ),
     # The "rl" scenario (10 ms hold, |τ| ≤ 50 N·m), working network. The working gains
     # break there: the own-velocity feedback k_z/λmin(M)·dt is 25/0.129·0.01 = 1.9
     # (λmin(M) = 0.129 kg·m²), past the limit of 1 the hold compensation leaves, and
@@ -379,6 +590,9 @@ class RBFAdaptiveController(Controller):
         variant: "neighbour" (default; ξ_i, neighbour-only) or "paper" (e_i = q_i − q0;
             needs q0 at every follower).
         network: replaces the preset's RBFNetwork (an RBFNetwork or a :data:`NETWORKS` name).
+        learn_limit: rad/s, clips the z of the weight step (not of the feedback) to
+            ±learn_limit, so a large transient error cannot wind the weights up; None
+            keeps the preset's.
         k, p, k_z, gamma, sigma: override the preset's per-follower gains (scalar or
             one per follower); gamma = 0 switches learning off.
         hold_compensation: extrapolate the torque over the zero-order hold
@@ -400,6 +614,7 @@ class RBFAdaptiveController(Controller):
         k_z: ArrayLike | None = None,
         gamma: ArrayLike | None = None,
         sigma: ArrayLike | None = None,
+        learn_limit: float | None = None,
         hold_compensation: bool = True,
     ) -> None:
         super().__init__(specs, hold_compensation)
@@ -416,6 +631,10 @@ class RBFAdaptiveController(Controller):
         self.k_z = damping_gain(self.k, pre.k_z, k is not None, k_z)
         self.gamma = preset_gain(pre.gamma, gamma, m, "gamma", allow_zero=True)
         self.sigma = preset_gain(pre.sigma, sigma, m, "sigma", allow_zero=True)
+        limit = pre.learn_limit if learn_limit is None else learn_limit
+        if limit is not None and not (isinstance(limit, (int, float)) and limit > 0 and math.isfinite(limit)):
+            raise ValueError(f"learn_limit must be a finite number > 0 (rad/s) or None, got {limit!r}")
+        self.learn_limit = None if limit is None else float(limit)
         everyone = range(m)
         pinned = [s.index for s in self.specs if s.pinning_gain > 0]
         needs_q0 = variant == "paper" or "leader_q" in self.network.inputs
@@ -432,7 +651,6 @@ class RBFAdaptiveController(Controller):
         compiled = kernels.available()
         self.backend = "numba" if compiled else "numpy"
         self._errors = LocalErrorsLaw(self.layout, compiled)
-        self._scratch: FloatArray | None = None  # the numpy weight step's φ zᵀ buffer
 
     # ------------------------------------------------------------------ law
 
@@ -453,18 +671,18 @@ class RBFAdaptiveController(Controller):
 
     def _law(self, law_state: RBFState, obs: FloatArray, reuse: bool) -> tuple[RBFState, FloatArray]:
         x, err, z = self.inputs(obs)
-        compiled = self.backend == "numba"
-        phi = self.network._features(x, compiled)  # (B, m, N)
         W = law_state.W if reuse else law_state.W.copy()  # (B, m, n, N), the largest array here
-        estimate = np.matmul(W, phi[..., None])[..., 0]  # Ŵᵀφ, (B, m, n), N·m
+        # the weights step after the torque used Ŵ_k, with φ and z sampled at t_k
+        learn_z = z if self.learn_limit is None else np.clip(z, -self.learn_limit, self.learn_limit)
+        sz = self._step_size[:, None] * learn_z
+        compiled = self.backend == "numba"
+        # Ŵᵀφ (B, m, n), N·m
+        estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
         if self.variant == "neighbour":
             coupling = err.xi
         else:
             coupling = err.q - views(self.layout, obs, "leader_q")[0]
         tau = feedback(estimate, coupling, z, self.p[:, None], self.k_z[:, None], False)
-        # the weights step after the torque used Ŵ_k, with φ and z sampled at t_k
-        sz = self._step_size[:, None] * z
-        self._scratch = weight_step(W, self._leak, sz, phi, self._factors, compiled, self._scratch)
         return RBFState(W, estimate), tau
 
     # ------------------------------------------------------------------ state
@@ -528,6 +746,7 @@ class RBFAdaptiveController(Controller):
             "k_z": self.k_z.tolist(),
             "gamma": self.gamma.tolist(),
             "sigma": self.sigma.tolist(),
+            "learn_limit": self.learn_limit,
             "network": self.network.describe(),
         }
 
@@ -543,12 +762,7 @@ class RBFAdaptiveController(Controller):
             raise FileExistsError(f"{path} exists; choose a new file name (weights are never overwritten)")
         if self.num_envs is None:
             raise RuntimeError("no weights yet: run the controller (or reset(num_envs=B)) first")
-        arrays = {
-            "weights": self.weights,
-            "centres": self.network.centres,
-            "widths": self.network.widths,
-            "inputs": np.array(self.network.inputs),
-        }
+        arrays = {"weights": self.weights, "network": np.array(self.network.signature())}
         write_atomic(path, lambda f: np.savez(f, **arrays))
         return path
 
@@ -561,8 +775,7 @@ class RBFAdaptiveController(Controller):
         """
         try:
             with open(Path(path), "rb") as fh, np.load(fh, allow_pickle=False) as data:
-                W, centres, widths = data["weights"], data["centres"], data["widths"]
-                inputs = tuple(str(s) for s in data["inputs"])
+                W, signature = data["weights"], str(data["network"])
         except (
             OSError,
             ValueError,
@@ -574,14 +787,11 @@ class RBFAdaptiveController(Controller):
         if W.ndim != 4 or not np.all(np.isfinite(W)):
             raise ValueError(f"{path} holds weights that are not a finite (B, m, N, n) array; refusing them")
         net = self.network
-        if (
-            inputs != net.inputs
-            or centres.shape != net.centres.shape
-            or not (np.allclose(centres, net.centres) and np.allclose(widths, net.widths))
-        ):
+        if signature != net.signature():
+            saved = json.loads(signature) if signature.startswith("{") else {}
             raise ValueError(
-                f"{path} holds weights of a different network (inputs {inputs}, {centres.shape[0]} "
-                f"features); build the controller with the network they were learned with"
+                f"{path} holds weights of a different network (inputs {saved.get('inputs')}, "
+                f"{W.shape[2]} features); build the controller with the network they were learned with"
             )
         if W.shape[1:] != (self.m, net.num_features, self.n):
             raise ValueError(
@@ -604,9 +814,6 @@ def _network(network: RBFNetwork | str, n: int) -> RBFNetwork:
         network = NETWORKS[network](n)
     if not isinstance(network, RBFNetwork):
         raise TypeError(f"network must be an RBFNetwork, got {type(network).__name__}")
-    if network.input_dim != n * len(network.inputs):
-        raise ValueError(
-            f"the network has {network.input_dim} input dimensions but its inputs "
-            f"{network.inputs} give {n * len(network.inputs)} for n = {n} joints"
-        )
+    if network.n != n:
+        raise ValueError(f"the network is built for n = {network.n} joints, the robots have {n}")
     return network

@@ -153,7 +153,7 @@ def test_weights_save_restore_and_reset(adaptive_runs, tmp_path):
     for bad, match in (
         (poisoned, "not a finite"),
         (truncated, "not an RBF weight file"),
-        (missing, "centres"),
+        (missing, "network"),
     ):
         with pytest.raises(ValueError, match=match) as info:
             RBFAdaptiveController(specs).load_weights(bad)
