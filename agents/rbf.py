@@ -71,6 +71,7 @@ from sync_env.files import write_atomic
 FloatArray = NDArray[np.float64]
 Variant = Literal["neighbour", "paper"]
 Structure = Literal["full", "joint", "additive", "joint+additive"]
+MAX_FEATURES = 200_000  # per follower; Ŵ has n times as many weights per env
 
 # input signals the network may read, each n-dimensional; "alpha"/"alpha_dot" are the
 # locally computed virtual control α_i and its rate α̇_i (DESIGN.md §2)
@@ -307,6 +308,12 @@ def grid_network(
                 f"structure must be 'full', 'joint', 'additive' or a sum such as 'joint+additive', "
                 f"got {structure!r}"
             )
+    size = sum(math.prod(per_dim[d][0].size for d in g) for g in groups)
+    if size > MAX_FEATURES:
+        raise ValueError(
+            f"a {structure!r} grid over these ranges has {size} centres for n = {n} joints (limit "
+            f"{MAX_FEATURES}); use structure='joint' or 'joint+additive', which grow linearly in n"
+        )
     blocks = tuple(
         GridBlock(tuple(g), tuple(per_dim[d][0] for d in g), tuple(per_dim[d][1] for d in g)) for g in groups
     )
@@ -350,8 +357,27 @@ def working_network(n: int = 2) -> RBFNetwork:
     )
 
 
+def full_grid_network(n: int = 2) -> RBFNetwork:
+    """The first working network: one full grid over x_i = [q_i, q̇_i, α_i, α̇_i], per
+    joint q on 3 points in ±1 rad, q̇ on 3 in ±2.5 rad/s, α on one wide Gaussian
+    (5 rad/s), α̇ on 5 in ±40 rad/s², each as wide as its grid spacing: 45^n centres
+    (2025 for the two-link arm; refused past n = 3, see :func:`grid_network`). Its
+    broad, overlapping Gaussians give a large ‖φ‖² per unit Γ, which the ``rl``
+    preset's 10 ms hold needs (measured there: 0.033 rad RMS over 5–10 s against 0.32
+    with :func:`working_network` at the same gains)."""
+    return grid_network(
+        ("q", "qd", "alpha", "alpha_dot"),
+        n,
+        {"q": (-1.0, 1.0, 3), "qd": (-2.5, 2.5, 3), "alpha": (-2.5, 2.5, 1), "alpha_dot": (-40.0, 40.0, 5)},
+    )
+
+
 # the network presets by name (RBFPreset.network, RBFAdaptiveController(network=...))
-NETWORKS: dict[str, Callable[[int], RBFNetwork]] = {"paper": paper_network, "working": working_network}
+NETWORKS: dict[str, Callable[[int], RBFNetwork]] = {
+    "paper": paper_network,
+    "working": working_network,
+    "full": full_grid_network,
+}
 
 
 def patch_loop(leaks: bool, learns: bool) -> Callable[..., None]:
@@ -555,7 +581,7 @@ PRESETS: dict[str, RBFPreset] = {
     # saturated first seconds; σ = 0.01 is equivalent (0.036; 0.15 against 0.17 rad
     # with the masses 30% off).
     "rl": RBFPreset(
-        network="working", k=(20.0,) * 3, p=(60.0,) * 3, gamma=(7.0,) * 3, sigma=(0.02,) * 3, k_z=(6.0,) * 3
+        network="full", k=(20.0,) * 3, p=(60.0,) * 3, gamma=(7.0,) * 3, sigma=(0.02,) * 3, k_z=(6.0,) * 3
     ),
 }
 

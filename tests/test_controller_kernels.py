@@ -2,7 +2,8 @@
 
 The laws are written once elementwise and run either as a compiled per-arm loop
 (numba) or on whole field-major arrays (numpy), the two backends of
-:class:`agents.kernels.ArmLaw`; the two must agree bit for bit, and
+:class:`agents.kernels.ArmLaw`; the two must agree bit for bit (the RBF law's Ŵᵀφ to
+rounding, relative 1e-12: the patch walk sums in another order), and
 the two-link backstepping law written out must agree with its matrix form
 M α̇ + C α + g (which any other LagrangianModel runs) to rounding.
 """
@@ -17,7 +18,7 @@ import pytest
 import sync_env
 from agents import BacksteppingController, PDController, RBFAdaptiveController, kernels
 from agents.errors import LocalErrorsLaw
-from agents.rbf import working_network
+from agents.rbf import law_step, working_network
 from sync_env import graph
 from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.kernels import DISABLE_ENV
@@ -74,23 +75,33 @@ def test_compiled_and_numpy_paths_give_the_same_bits(law, graph_name, dtype, mon
     monkeypatch.setenv(DISABLE_ENV, "1")
     plain = LAWS[law](specs)
     assert (compiled.backend, plain.backend) == ("numba", "numpy")
+    if law.startswith("rbf"):  # Ŵᵀφ is summed in another order: rounding, not bits (agents/rbf.py)
+        np.testing.assert_allclose(run(compiled, batches), run(plain, batches), rtol=1e-12, atol=1e-9)
+        for name, value in plain.signals().items():
+            np.testing.assert_allclose(compiled.signals()[name], value, rtol=1e-12, atol=1e-9)
+        return
     np.testing.assert_array_equal(run(compiled, batches), run(plain, batches))
-    for name, value in plain.signals().items():  # the RBF weights, too
+    for name, value in plain.signals().items():
         np.testing.assert_array_equal(compiled.signals()[name], value)
 
 
 @needs_jit
 @pytest.mark.parametrize("floor", [0.0, 1e-12])
-def test_compiled_rbf_features_give_the_same_bits(floor, rng):
-    """Inputs from the centre of the grid to far outside it (features above, near and
-    below the floor), and a NaN input, which must stay NaN."""
-    base = working_network(2)
-    net = dataclasses.replace(base, floor=floor)
+def test_compiled_rbf_step_matches_numpy_far_out_and_on_nan(floor, rng):
+    """Inputs from the centre of the grid to far outside it (factors above, near and
+    below the floor), and a NaN input, whose torque estimate must stay NaN."""
+    net = dataclasses.replace(working_network(2), floor=floor)
     x = rng.normal(size=(64, 3, net.input_dim)) * rng.uniform(0.0, 30.0, size=(64, 3, 1))
     x[0, 0, 0] = np.nan
-    phi = net._features(x, compiled=True)
-    np.testing.assert_array_equal(phi, net._features(x, compiled=False))
-    assert np.isnan(phi[0, 0]).all() and 0 < np.mean(phi == 0) < 1
+    W = rng.normal(size=(64, 3, 2, net.num_features))
+    sz, leak = rng.normal(size=(64, 3, 2)), np.full(3, 0.99)
+    Wc, Wn = W.copy(), W.copy()
+    est = law_step(net, Wc, leak, sz, x, (True, True), compiled=True)
+    ref = law_step(net, Wn, leak, sz, x, (True, True), compiled=False)
+    np.testing.assert_allclose(est, ref, rtol=1e-12, atol=1e-12)
+    assert np.isnan(est[0, 0]).all() and np.isnan(Wc[0, 0]).any()
+    np.testing.assert_array_equal(Wc, Wn)  # NaN where NaN, the same bits elsewhere
+    assert 0 < np.mean(net.features(x[1:]) == 0) < 1
 
 
 @pytest.mark.slow

@@ -43,7 +43,8 @@ def explicit_features(net: RBFNetwork, x: np.ndarray) -> np.ndarray:
     out = []
     for b in net.blocks:
         for idx in itertools.product(*(range(p) for p in b.shape)):
-            r2 = sum(((x[..., d] - a[p]) / s) ** 2 for d, a, s, p in zip(b.dims, b.axes, b.widths, idx, strict=True))
+            terms = zip(b.dims, b.axes, b.widths, idx, strict=True)
+            r2 = sum(((x[..., d] - a[p]) / s) ** 2 for d, a, s, p in terms)
             out.append(np.exp(-0.5 * r2))
     return np.stack(out, axis=-1)
 
