@@ -403,12 +403,20 @@ def patch_loop(leaks: bool, learns: bool) -> Callable[..., None]:
         prod = np.ones(kmax + 1)  # prod[t + 1]: the product of the factors of dimensions 0..t
         index = np.zeros(kmax + 1, dtype=np.int64)  # index[t + 1]: their flat offset in the block
         acc = np.empty(n)
+        szl = np.empty(n)
+        pmax = 0
+        for r in range(length.shape[0]):
+            pmax = max(pmax, length[r])
+        phis = np.empty(pmax)
         visited = np.zeros(W.shape[3], dtype=np.bool_)
         for b in range(W.shape[0]):
             for i in range(W.shape[1]):
                 f = fac[b, i]
                 w = W[b, i]
-                acc[:] = 0.0
+                li = leak[i]
+                for c in range(n):
+                    acc[c] = 0.0
+                    szl[c] = sz[b, i, c]
                 for bl in range(nb):
                     k, r0, f0, f1 = row[bl + 1] - row[bl], row[bl], feat[bl], feat[bl + 1]
                     empty, full = False, True
@@ -429,7 +437,7 @@ def patch_loop(leaks: bool, learns: bool) -> Callable[..., None]:
                         if leaks:
                             for c in range(n):
                                 for j in range(f0, f1):
-                                    w[c, j] = w[c, j] * leak[i]
+                                    w[c, j] = w[c, j] * li
                         continue
                     track = leaks and not full
                     rl = r0 + k - 1  # the last dimension: stride 1, the inner loop
@@ -441,20 +449,25 @@ def patch_loop(leaks: bool, learns: bool) -> Callable[..., None]:
                             prod[u + 1] = prod[u] * g if u else g
                             index[u + 1] = index[u] + cur[u] * stride[r0 + u]
                         base = f0 + index[k - 1]
-                        for p in range(lo[k - 1], hi[k - 1]):
+                        p0, p1 = lo[k - 1], hi[k - 1]
+                        for p in range(p0, p1):  # φ of this row of the patch
                             g = f[fl + p]
-                            phi = prod[k - 1] * g if k > 1 else g
-                            j = base + p
-                            for c in range(n):
+                            phis[p] = prod[k - 1] * g if k > 1 else g
+                        for c in range(n):  # contiguous in j: the inner loop vectorises
+                            s_c, a_c = szl[c], 0.0
+                            for p in range(p0, p1):
+                                j = base + p
                                 v = w[c, j]
-                                acc[c] += v * phi
+                                a_c += v * phis[p]
                                 if leaks:
-                                    v = v * leak[i]
+                                    v = v * li
                                 if learns:
-                                    v = v - sz[b, i, c] * phi
+                                    v = v - s_c * phis[p]
                                 w[c, j] = v
-                            if track:
-                                visited[j] = True
+                            acc[c] += a_c
+                        if track:
+                            for p in range(p0, p1):
+                                visited[base + p] = True
                         t = k - 2
                         while t >= 0:
                             cur[t] += 1
@@ -470,7 +483,7 @@ def patch_loop(leaks: bool, learns: bool) -> Callable[..., None]:
                                 visited[j] = False
                             else:
                                 for c in range(n):
-                                    w[c, j] = w[c, j] * leak[i]
+                                    w[c, j] = w[c, j] * li
                 for c in range(n):
                     est[b, i, c] = acc[c]
 
