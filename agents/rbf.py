@@ -578,7 +578,8 @@ PRESETS: dict[str, RBFPreset] = {
         k_z=(80.0,) * 3,
         learn_limit=0.1,
     ),
-    # The "rl" scenario (10 ms hold, |τ| ≤ 50 N·m), working network. The working gains
+    # The "rl" scenario (10 ms hold, |τ| ≤ 50 N·m), on the full grid (full_grid_network;
+    # the Table 2 gains with Γ = 500 as the first working preset had them). Those gains
     # break there: the own-velocity feedback k_z/λmin(M)·dt is 25/0.129·0.01 = 1.9
     # (λmin(M) = 0.129 kg·m²), past the limit of 1 the hold compensation leaves, and
     # Γ = 500 integrates z so fast that Ŵ winds up against the torque limit (97% of
@@ -592,7 +593,13 @@ PRESETS: dict[str, RBFPreset] = {
     # Γ = 7 keeps a 4x margin and learns within the first 4 s. k = 10, 30: 0.045, 0.14;
     # k_z = 4, 8: 0.069, 0.030. σ = 0.02 (leak Γσ = 0.14 1/s) bounds Ŵ after the
     # saturated first seconds; σ = 0.01 is equivalent (0.036; 0.15 against 0.17 rad
-    # with the masses 30% off).
+    # with the masses 30% off). It plateaus at 0.03 rad (seeds 0–3, 5–10 s and 25–30 s
+    # alike: a residual, not slow learning), the same without the torque limit, while
+    # the working preset on this scenario at a 1 ms hold without the limit reaches
+    # 3–8e-5 rad: the 10 ms hold caps k_z (k_z·dt/λmin(M) < 1) and with it the learning
+    # loop's gain; with the 50 N·m limit the working gains saturate (99.6% of steps).
+    # The working network here: 0.32 rad at these gains (its smaller ‖φ‖² per unit Γ;
+    # Γ = 100: 0.77), and learn_limit = 0.1 drops this preset to 0.33.
     "rl": RBFPreset(
         network="full", k=(20.0,) * 3, p=(60.0,) * 3, gamma=(7.0,) * 3, sigma=(0.02,) * 3, k_z=(6.0,) * 3
     ),
@@ -624,8 +631,9 @@ class RBFAdaptiveController(Controller):
 
     Args:
         specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).
-        preset: "working" (default, learns), "paper" (Table 2, network off) or "rl"
-            (the working network with gains stable under the rl scenario's 100 Hz hold).
+        preset: "working" (default, learns; see PRESETS), "paper" (Table 2, network
+            off) or "rl" (the full grid with gains stable under the rl scenario's 100 Hz
+            hold).
         variant: "neighbour" (default; ξ_i, neighbour-only) or "paper" (e_i = q_i − q0;
             needs q0 at every follower).
         network: replaces the preset's RBFNetwork (an RBFNetwork or a :data:`NETWORKS` name).
