@@ -534,6 +534,7 @@ class RBFPreset:
         sigma: σ-modification leakage, 1/s per unit Γ.
         learn_limit: rad/s, the z the weight step uses is clipped to ±learn_limit (None:
             not clipped); see :class:`RBFAdaptiveController`.
+        anti_windup: skip the weight step of joints whose torque is past the torque limit.
     """
 
     network: str
@@ -543,11 +544,17 @@ class RBFPreset:
     sigma: tuple[float, ...]
     k_z: tuple[float, ...] | None = None
     learn_limit: float | None = None
+    anti_windup: bool = True
 
 
 # The paper's Table 2 (Case 2), for its 3 followers, with its switched-off network.
 _TABLE2 = RBFPreset(
-    network="paper", k=(50.0, 40.0, 40.0), p=(200.0, 200.0, 250.0), gamma=(0.002,) * 3, sigma=(0.0,) * 3
+    network="paper",
+    k=(50.0, 40.0, 40.0),
+    p=(200.0, 200.0, 250.0),
+    gamma=(0.002,) * 3,
+    sigma=(0.0,) * 3,
+    anti_windup=False,
 )
 
 PRESETS: dict[str, RBFPreset] = {
@@ -600,8 +607,15 @@ PRESETS: dict[str, RBFPreset] = {
     # loop's gain; with the 50 N·m limit the working gains saturate (99.6% of steps).
     # The working network here: 0.32 rad at these gains (its smaller ‖φ‖² per unit Γ;
     # Γ = 100: 0.77), and learn_limit = 0.1 drops this preset to 0.33.
+    # Anti-windup off: on here it costs seed 0 (0.10 against 0.03 rad).
     "rl": RBFPreset(
-        network="full", k=(20.0,) * 3, p=(60.0,) * 3, gamma=(7.0,) * 3, sigma=(0.02,) * 3, k_z=(6.0,) * 3
+        network="full",
+        k=(20.0,) * 3,
+        p=(60.0,) * 3,
+        gamma=(7.0,) * 3,
+        sigma=(0.02,) * 3,
+        k_z=(6.0,) * 3,
+        anti_windup=False,
     ),
 }
 
@@ -640,6 +654,9 @@ class RBFAdaptiveController(Controller):
         learn_limit: rad/s, clips the z of the weight step (not of the feedback) to
             ±learn_limit, so a large transient error cannot wind the weights up; None
             keeps the preset's.
+        anti_windup: with a torque limit in the specs, a joint whose torque (computed
+            with the last step's Ŵᵀφ) is past it takes no weight step (conditional
+            integration); None keeps the preset's.
         k, p, k_z, gamma, sigma: override the preset's per-follower gains (scalar or
             one per follower); gamma = 0 switches learning off.
         hold_compensation: extrapolate the torque over the zero-order hold
@@ -662,6 +679,7 @@ class RBFAdaptiveController(Controller):
         gamma: ArrayLike | None = None,
         sigma: ArrayLike | None = None,
         learn_limit: float | None = None,
+        anti_windup: bool | None = None,
         hold_compensation: bool = True,
     ) -> None:
         super().__init__(specs, hold_compensation)
@@ -698,6 +716,10 @@ class RBFAdaptiveController(Controller):
         compiled = kernels.available()
         self.backend = "numba" if compiled else "numpy"
         self._errors = LocalErrorsLaw(self.layout, compiled)
+        limits = [sp.torque_limit for sp in self.specs]
+        self.anti_windup = pre.anti_windup if anti_windup is None else bool(anti_windup)
+        off = not self.anti_windup or any(v is None for v in limits)
+        self._limit = None if off else np.array(limits, dtype=float)[:, None]  # (m, 1), N·m
 
     # ------------------------------------------------------------------ law
 
@@ -722,13 +744,18 @@ class RBFAdaptiveController(Controller):
         # the weights step after the torque used Ŵ_k, with φ and z sampled at t_k
         learn_z = z if self.learn_limit is None else np.clip(z, -self.learn_limit, self.learn_limit)
         sz = self._step_size[:, None] * learn_z
-        compiled = self.backend == "numba"
-        # Ŵᵀφ (B, m, n), N·m
-        estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
         if self.variant == "neighbour":
             coupling = err.xi
         else:
             coupling = err.q - views(self.layout, obs, "leader_q")[0]
+        if self._limit is not None:
+            # anti-windup: a joint whose torque, with the last step's Ŵᵀφ, is past the
+            # limit does not learn this step (the clipped torque is not what Ŵ acts through)
+            guess = feedback(law_state.estimate, coupling, z, self.p[:, None], self.k_z[:, None], False)
+            sz = np.where(np.abs(guess) > self._limit, 0.0, sz)
+        compiled = self.backend == "numba"
+        # Ŵᵀφ (B, m, n), N·m
+        estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
         tau = feedback(estimate, coupling, z, self.p[:, None], self.k_z[:, None], False)
         return RBFState(W, estimate), tau
 
@@ -794,6 +821,7 @@ class RBFAdaptiveController(Controller):
             "gamma": self.gamma.tolist(),
             "sigma": self.sigma.tolist(),
             "learn_limit": self.learn_limit,
+            "anti_windup": self.anti_windup,
             "network": self.network.describe(),
         }
 
