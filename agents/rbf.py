@@ -576,6 +576,10 @@ PRESETS: dict[str, RBFPreset] = {
     # σ = 5e-5 (leak Γσ = 0.25 1/s) forgets what the network learned on the transient
     # (σ = 0: 1.8e-3 rad, 1e-5: 1.2e-3, 1e-4: 1.1e-4, 1e-3: 7.4e-4 on the joint grid).
     # This preset: 6.6e-5 rad, 5.6e-4 rad, 774 N·m (1.05x backstepping's).
+    # The leak trades accuracy for robustness to white torque noise (5 N·m std, the
+    # benchmark's condition, max error after 2 s over seeds 0–2): σ = 5e-5 lets Ŵ learn
+    # the noise and bursts (0.11–0.46 rad); σ = 2e-4: 0.11 rad, 1.4e-4 rad RMS ideal;
+    # σ = 5e-4: 0.7–1.2e-3 rad with noise but 2.2e-4 rad RMS ideal.
     "working": RBFPreset(
         network="working",
         k=(10.0,) * 3,
