@@ -39,7 +39,8 @@ Backends: the factors are computed on numpy on both (the same bits); the numpy p
 forms φ densely and takes Ŵᵀφ by a matmul, the compiled path (:func:`patch_loop`)
 walks each block's active patch. φ and the weight step give the same bits on both;
 Ŵᵀφ is summed in another order (the matmul's against the patch's), so torques agree
-to rounding (relative 1e-12 over a run, tests/test_rbf_network.py), not bit for bit.
+to rounding, not bit for bit: per step within 1e-14·Σ_j |Ŵ_jc| (tests/test_rbf_network.py),
+torques over 40 steps within a relative 1e-12 (tests/test_controller_kernels.py).
 """
 
 from __future__ import annotations
