@@ -406,9 +406,9 @@ def patch_loop(leaks: bool, learns: bool) -> Callable[..., None]:
         acc = np.empty(n)
         szl = np.empty(n)
         pmax = 0
-        for r in range(length.shape[0]):
-            pmax = max(pmax, length[r])
-        phis = np.empty(pmax)
+        for bl in range(nb):
+            pmax = max(pmax, feat[bl + 1] - feat[bl])
+        phis = np.empty(pmax)  # φ of a patch row, or of a whole block
         visited = np.zeros(W.shape[3], dtype=np.bool_)
         for b in range(W.shape[0]):
             for i in range(W.shape[1]):
@@ -444,6 +444,37 @@ def patch_loop(leaks: bool, learns: bool) -> Callable[..., None]:
                     rl = r0 + k - 1  # the last dimension: stride 1, the inner loop
                     fl = start[rl]
                     t = 0  # the first dimension whose prefix needs recomputing
+                    if full:  # the whole block: φ into a buffer, then one contiguous run per joint
+                        count = 0
+                        while True:
+                            for u in range(t, k - 1):
+                                g = f[start[r0 + u] + cur[u]]
+                                prod[u + 1] = prod[u] * g if u else g
+                            for p in range(length[rl]):
+                                g = f[fl + p]
+                                phis[count] = prod[k - 1] * g if k > 1 else g
+                                count += 1
+                            t = k - 2
+                            while t >= 0:
+                                cur[t] += 1
+                                if cur[t] < hi[t]:
+                                    break
+                                cur[t] = lo[t]
+                                t -= 1
+                            if t < 0:
+                                break
+                        for c in range(n):
+                            s_c, a_c = szl[c], 0.0
+                            for jj in range(f1 - f0):
+                                v = w[c, f0 + jj]
+                                a_c += v * phis[jj]
+                                if leaks:
+                                    v = v * li
+                                if learns:
+                                    v = v - s_c * phis[jj]
+                                w[c, f0 + jj] = v
+                            acc[c] += a_c
+                        continue
                     while True:
                         for u in range(t, k - 1):
                             g = f[start[r0 + u] + cur[u]]
