@@ -368,6 +368,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], reference: bool = True) -> st
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in rows:
         label = row["label"] + (f" (not run: {row['not_run']})" if "not_run" in row else "")
+        label += " (diverged)" if row.get("diverged") else ""
         cells = [row["key"], label, *(_fmt(row["metrics"].get(k)) for k, _ in COLUMNS)]
         lines.append("| " + " | ".join(cells) + " |")
     if reference:
