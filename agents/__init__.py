@@ -22,7 +22,14 @@ from agents.base import Controller, State
 from agents.computed_torque import ComputedTorqueController
 from agents.pd import PDController, quasi_static_bound
 from agents.pid import PIDController
-from agents.rbf import RBFAdaptiveController, RBFNetwork, grid_network, paper_network, working_network
+from agents.rbf import (
+    RBFAdaptiveController,
+    RBFNetwork,
+    grid_network,
+    leader_network,
+    paper_network,
+    working_network,
+)
 from agents.registry import LAWS, make_controller
 
 # name -> (factory(specs, **kwargs), one-line description): a view of agents.registry.LAWS
@@ -45,6 +52,7 @@ __all__ = [
     "RBFNetwork",
     "State",
     "grid_network",
+    "leader_network",
     "make_controller",
     "paper_network",
     "quasi_static_bound",

@@ -274,12 +274,13 @@ def _block_meta(blocks: Sequence[GridBlock]) -> tuple[NDArray[Any], ...]:
 def grid_network(
     inputs: tuple[str, ...],
     n: int,
-    ranges: dict[str, tuple[float, float, int]],
+    ranges: dict[str, tuple[ArrayLike, ArrayLike, int]],
     floor: float = 1e-12,
     structure: Structure = "full",
 ) -> RBFNetwork:
-    """Centres on Cartesian grids: ``ranges[name] = (low, high, points)`` per input
-    (the same for each of its n joints); the width of each dimension is its grid
+    """Centres on Cartesian grids: ``ranges[name] = (low, high, points)`` per input,
+    low and high either numbers (the same for each of its n joints) or one per joint
+    (n entries, as :func:`leader_network` builds); the width of each dimension is its grid
     spacing (the full range when it has one point), so neighbouring Gaussians overlap
     at e^(−1/2). ``structure``: "full", one grid over every dimension ((Π P)^n
     centres); "joint", one grid per joint c over the inputs' c-th components
@@ -289,12 +290,18 @@ def grid_network(
     for name in inputs:
         if name not in ranges:
             raise ValueError(f"grid_network needs a (low, high, points) range for input {name!r}")
-        lo, hi, pts = ranges[name]
-        if not (isinstance(pts, int) and pts >= 1 and hi > lo):
-            raise ValueError(f"range of {name!r} must be (low < high, points >= 1), got {ranges[name]}")
-        ax = np.linspace(lo, hi, pts) if pts > 1 else np.array([(lo + hi) / 2])
-        width = (hi - lo) / (pts - 1) if pts > 1 else hi - lo
-        per_dim += [(ax, width)] * n
+        lo_in, hi_in, pts = ranges[name]
+        lo = np.broadcast_to(np.asarray(lo_in, dtype=float), (n,)) if np.size(lo_in) in (1, n) else None
+        hi = np.broadcast_to(np.asarray(hi_in, dtype=float), (n,)) if np.size(hi_in) in (1, n) else None
+        if lo is None or hi is None or not (isinstance(pts, int) and pts >= 1 and np.all(hi > lo)):
+            raise ValueError(
+                f"range of {name!r} must be (low < high, points >= 1), low and high numbers or "
+                f"one per joint ({n}), got {ranges[name]}"
+            )
+        for c in range(n):
+            a, b = float(lo[c]), float(hi[c])
+            ax = np.linspace(a, b, pts) if pts > 1 else np.array([(a + b) / 2])
+            per_dim.append((ax, (b - a) / (pts - 1) if pts > 1 else b - a))
     dims = list(range(len(per_dim)))  # input k's joint c is dimension k·n + c
     groups: list[list[int]] = []
     for part in str(structure).split("+"):
@@ -370,6 +377,47 @@ def full_grid_network(n: int = 2) -> RBFNetwork:
         ("q", "qd", "alpha", "alpha_dot"),
         n,
         {"q": (-1.0, 1.0, 3), "qd": (-2.5, 2.5, 3), "alpha": (-2.5, 2.5, 1), "alpha_dot": (-40.0, 40.0, 5)},
+    )
+
+
+def leader_network(
+    q_low: ArrayLike,
+    q_high: ArrayLike,
+    qd_max: ArrayLike,
+    qdd_max: ArrayLike,
+    q_margin: float = 0.2,
+    qd_scale: float = 2.0,
+    qdd_scale: float = 10.0,
+) -> RBFNetwork:
+    """The :func:`working_network` layout (``joint+additive``, q on 5, q̇ on 3, α on 1,
+    α̇ on 5 points per joint, N = 89·n) placed on a robot's own operating region
+    instead of the paper arm's ±1 rad: per joint, q spans the leader's range
+    [q_low, q_high] (rad, n entries; e.g. its extremes over the horizon) widened by
+    ``q_margin`` rad each side, q̇ and α span ±qd_scale·max(q̇0) (rad/s), α̇ spans
+    ±qdd_scale·max(q̈0) (rad/s²; α̇ = q̈0 − kξ̇ is larger than q̈0 while the followers
+    converge). qd_max, qdd_max: the leader's largest |q̇0|, |q̈0| per joint (n entries or
+    one number); a joint the leader holds still gets 0.1 rad/s and 0.1 rad/s² floors."""
+    lo = np.asarray(q_low, dtype=float).reshape(-1)
+    hi = np.asarray(q_high, dtype=float).reshape(-1)
+    n = lo.size
+    if hi.size != n or n == 0 or not np.all(np.isfinite(lo)) or not np.all(hi >= lo):
+        raise ValueError(f"q_low and q_high must be n finite angles with q_low <= q_high, got {lo}, {hi}")
+    if not (q_margin > 0 and qd_scale > 0 and qdd_scale > 0):
+        raise ValueError(
+            f"q_margin, qd_scale and qdd_scale must be > 0, got {q_margin}, {qd_scale}, {qdd_scale}"
+        )
+    qd = qd_scale * np.maximum(np.broadcast_to(np.abs(np.asarray(qd_max, dtype=float)), (n,)), 0.1)
+    qdd = qdd_scale * np.maximum(np.broadcast_to(np.abs(np.asarray(qdd_max, dtype=float)), (n,)), 0.1)
+    return grid_network(
+        ("q", "qd", "alpha", "alpha_dot"),
+        n,
+        {
+            "q": (lo - q_margin, hi + q_margin, 5),
+            "qd": (-qd, qd, 3),
+            "alpha": (-qd, qd, 1),
+            "alpha_dot": (-qdd, qdd, 5),
+        },
+        structure="joint+additive",
     )
 
 

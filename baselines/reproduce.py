@@ -44,6 +44,7 @@ from agents import (
     Controller,
     PDController,
     RBFAdaptiveController,
+    leader_network,
 )
 from baselines import metrics, plots
 from baselines.arguments import CommandParser, UsageError, positive_float
@@ -193,6 +194,32 @@ def tractable_rbf(specs: tuple[AgentSpec, ...], **kwargs: Any) -> RBFAdaptiveCon
     return controller
 
 
+def leader_rbf(scenario: str, **kwargs: Any) -> Build:
+    """A Build of :func:`tractable_rbf` on :func:`agents.rbf.leader_network` placed on the
+    named scenario's leader: its extremes of q0, |q̇0|, |q̈0| per joint over the horizon,
+    sampled every 10 ms. ``kwargs``: the controller's gains."""
+
+    def build(specs: tuple[AgentSpec, ...]) -> Controller:
+        sc = build_scenario(scenario, {})
+        q, qd, qdd = sc.leader.evaluate(np.arange(0.0, sc.horizon + 1e-9, 0.01))
+        net = leader_network(q.min(0), q.max(0), np.abs(qd).max(0), np.abs(qdd).max(0))
+        return tractable_rbf(specs, network=net, **kwargs)
+
+    return build
+
+
+# The RBF law on the robot scenarios (measured on ur5, RMS tracking over 4–8 s): the
+# working network (paper arm's ±1 rad grid) with Γ = 5000 diverges within 2 s; on the
+# leader's region Γ is bounded by the learning loop M s² + k_z s + Γ‖φ‖², sampled at dt:
+# Γ‖φ‖²·dt²/λmin(M) ≪ 1, with ‖φ‖² ≈ 68 for the UR5's 534 features (24 for the paper
+# arm's 178), so Γ = 20 (ratio 0.09); Γ = 40, 80: 0.020, 0.029 rad at k = 50, p = 40,
+# k_z = 10, Γ = 500+ drives the wrists past 1 rad. Without the model's gravity term the
+# arms sag while Ŵ is still 0 (Γ = 0: 1.4 rad at k = 10, p = 40, k_z = 5; 0.06 at k = 50,
+# k_z = 10), so k = 80 and p = 200 stiffen the position loop; k_z = 14 (dt·k_z/λmin = 0.89)
+# beat 10 (0.0070 against 0.0090 at Γ = 80). The working preset's learn_limit 0.1 rad/s
+# stays (1 rad/s: 0.21 against 0.020 rad at Γ = 40, k = 50); σ = 0 (no leak).
+UR5_RBF = {"k": 80.0, "p": 200.0, "k_z": 14.0, "gamma": 20.0, "sigma": 0.0, "learn_limit": 0.1}
+
 # Other robots: the same laws on the ur5 and planar10 presets (sync_env.scenario). Gains
 # are set by the sampled-data limit dt·(k_z/λmin(M) + k·d_i) < 1 (agents.backstepping):
 # λmin(M) is 0.0158 kg·m² for the UR5 (its last wrist link), 0.051 for the ten-link arm
@@ -223,8 +250,8 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
         Case(
             "ur5-rbf",
             "ur5",
-            "neighbour-only adaptive, working RBF network, k = 10, p = 40, k_z = 5",
-            lambda s: tractable_rbf(s, k=10.0, p=40.0, k_z=5.0),
+            "neighbour-only adaptive, RBF network on the leader's region, k = 80, p = 200, k_z = 14, Γ = 20",
+            leader_rbf("ur5", **UR5_RBF),
             scenario="ur5",
         ),
     ),
