@@ -743,6 +743,11 @@ class RBFAdaptiveController(Controller):
             integration); None keeps the preset's.
         k, p, k_z, gamma, sigma: override the preset's per-follower gains (scalar or
             one per follower); gamma = 0 switches learning off.
+        gamma_joint: per-joint multipliers of Γ in the weight step of each joint's
+            output column (n entries > 0; None: all 1): the learning loop of joint c,
+            M_cc s² + k_z s + Γ·gamma_joint[c]·‖φ‖², is sampled at dt, so a heavy joint
+            takes a larger Γ than the light wrist that bounds the common one. The leak
+            Γσ stays per follower.
         hold_compensation: extrapolate the torque over the zero-order hold
             (:mod:`agents.base`).
 
@@ -765,6 +770,7 @@ class RBFAdaptiveController(Controller):
         learn_limit: float | None = None,
         anti_windup: bool | None = None,
         hold_compensation: bool = True,
+        gamma_joint: ArrayLike | None = None,
     ) -> None:
         super().__init__(specs, hold_compensation)
         if preset not in PRESETS:
@@ -795,7 +801,13 @@ class RBFAdaptiveController(Controller):
         self.initial_weights = np.zeros((1, m, self.network.num_features, self.n))
         # one explicit-Euler step of dŴ/dt = −Γ(φ zᵀ + σŴ) per control period
         step = self.dt * self.gamma  # (m,)
-        self._step_size, self._leak = step, 1.0 - step * self.sigma
+        scale = np.ones(self.n) if gamma_joint is None else np.asarray(gamma_joint, dtype=float).reshape(-1)
+        if scale.shape != (self.n,) or not np.all(np.isfinite(scale) & (scale > 0)):
+            raise ValueError(
+                f"gamma_joint must be {self.n} finite multipliers > 0 (one per joint), got {gamma_joint!r}"
+            )
+        self.gamma_joint = scale
+        self._step_size, self._leak = step[:, None] * scale, 1.0 - step * self.sigma  # (m, n), (m,)
         self._factors = (bool(np.any(self.sigma > 0)), bool(np.any(step > 0)))
         compiled = kernels.available()
         self.backend = "numba" if compiled else "numpy"
@@ -827,7 +839,7 @@ class RBFAdaptiveController(Controller):
         W = law_state.W if reuse else law_state.W.copy()  # (B, m, n, N), the largest array here
         # the weights step after the torque used Ŵ_k, with φ and z sampled at t_k
         learn_z = z if self.learn_limit is None else np.clip(z, -self.learn_limit, self.learn_limit)
-        sz = self._step_size[:, None] * learn_z
+        sz = self._step_size * learn_z
         if self.variant == "neighbour":
             coupling = err.xi
         else:
@@ -903,6 +915,7 @@ class RBFAdaptiveController(Controller):
             "p": self.p.tolist(),
             "k_z": self.k_z.tolist(),
             "gamma": self.gamma.tolist(),
+            "gamma_joint": self.gamma_joint.tolist(),
             "sigma": self.sigma.tolist(),
             "learn_limit": self.learn_limit,
             "anti_windup": self.anti_windup,

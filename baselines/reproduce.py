@@ -217,8 +217,20 @@ def leader_rbf(scenario: str, **kwargs: Any) -> Build:
 # arms sag while Ŵ is still 0 (Γ = 0: 1.4 rad at k = 10, p = 40, k_z = 5; 0.06 at k = 50,
 # k_z = 10), so k = 80 and p = 200 stiffen the position loop; k_z = 14 (dt·k_z/λmin = 0.89)
 # beat 10 (0.0070 against 0.0090 at Γ = 80). The working preset's learn_limit 0.1 rad/s
-# stays (1 rad/s: 0.21 against 0.020 rad at Γ = 40, k = 50); σ = 0 (no leak).
-UR5_RBF = {"k": 80.0, "p": 200.0, "k_z": 14.0, "gamma": 20.0, "sigma": 0.0, "learn_limit": 0.1}
+# stays (1 rad/s: 0.21 against 0.020 rad at Γ = 40, k = 50); σ = 0 (no leak). The error
+# left (0.0044 rad) is the shoulder's (joint 2 carries the gravity, M_22 = 2.9 against the
+# last wrist's 0.017 kg·m²): its learning loop has ζ = k_z/(2√(Γ‖φ‖²M_cc)) ≈ 0.1 at the
+# k_z the wrist allows, so a larger Γ there rings (gamma_joint 8, 16, 4, 1, 1, 1: 0.022
+# rad) and a smaller one damps it: gamma_joint 0.25, 0.25, 0.5, 1, 1, 1: 0.0026 rad.
+UR5_RBF = {
+    "k": 80.0,
+    "p": 200.0,
+    "k_z": 14.0,
+    "gamma": 20.0,
+    "gamma_joint": (0.25, 0.25, 0.5, 1.0, 1.0, 1.0),
+    "sigma": 0.0,
+    "learn_limit": 0.1,
+}
 
 # Other robots: the same laws on the ur5 and planar10 presets (sync_env.scenario). Gains
 # are set by the sampled-data limit dt·(k_z/λmin(M) + k·d_i) < 1 (agents.backstepping):
@@ -250,7 +262,7 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
         Case(
             "ur5-rbf",
             "ur5",
-            "neighbour-only adaptive, RBF network on the leader's region, k = 80, p = 200, k_z = 14, Γ = 20",
+            "neighbour-only adaptive, leader-region RBF network, k = 80, p = 200, k_z = 14, Γ = 5–20",
             leader_rbf("ur5", **UR5_RBF),
             scenario="ur5",
         ),

@@ -90,3 +90,27 @@ def test_rbf_on_ur5_does_not_diverge_and_tracks() -> None:
     # measured: 0.0126 rad at 2 s (the working network's Γ = 5000 row: 1.1 rad, then NaN)
     s = metrics.summarize(r, times=(2.0,), window=(1.0, 2.0), tol=1e-3)
     assert float(np.asarray(s["tracking_at_2s"])[0]) < 0.05
+
+
+def test_gamma_joint_scales_each_joints_weight_step() -> None:
+    import sync_env
+    from agents import RBFAdaptiveController
+    from sync_env.core import SyncCore
+
+    sc = sync_env.make_scenario("paper")
+    specs = sync_env.describe_agents(sc)
+    core = SyncCore(sc, num_envs=1, obs_dtype=np.float64)
+    obs = core.reset(seed=0)
+    steps = {}
+    for scale in (None, (3.0, 0.5)):
+        law = RBFAdaptiveController(specs, gamma=100.0, sigma=0.0, gamma_joint=scale, anti_windup=False)
+        law.reset(num_envs=1)
+        law(obs)  # one weight step from Ŵ = 0: −dt·Γ·gamma_joint[c]·φ z_c
+        steps[scale] = law.weights.copy()
+    base, scaled = steps[None], steps[(3.0, 0.5)]
+    assert np.abs(base).max() > 0
+    np.testing.assert_allclose(scaled[..., 0], 3.0 * base[..., 0], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(scaled[..., 1], 0.5 * base[..., 1], rtol=1e-12, atol=0)
+    for bad in ((1.0,), (1.0, 0.0), (1.0, np.inf)):
+        with pytest.raises(ValueError, match="gamma_joint"):
+            RBFAdaptiveController(specs, gamma_joint=bad)
