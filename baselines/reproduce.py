@@ -232,6 +232,13 @@ UR5_RBF = {
     "learn_limit": 0.1,
 }
 
+# planar10 (RMS tracking over 4–8 s, k = 10, p = 200, k_z = 40): the working network
+# with Γ = 5000, 0.56 rad over 5–10 s; on the leader's region Γ = 20: 0.107 (Γ = 0: 0.16,
+# 5, 10, 60: 0.21, 0.19, 0.22); k = 20, p = 400: 0.099 with the 500 N·m limit reached;
+# Γ cut on the heavy base joints (gamma_joint ∝ 1/M_cc or 1/√M_cc): 0.21. A weak result:
+# the ten-link chain's learning is limited by more than the sampled loop.
+PLANAR10_RBF = {"k": 10.0, "p": 200.0, "k_z": 40.0, "gamma": 20.0, "sigma": 0.0, "learn_limit": 0.1}
+
 # Other robots: the same laws on the ur5 and planar10 presets (sync_env.scenario). Gains
 # are set by the sampled-data limit dt·(k_z/λmin(M) + k·d_i) < 1 (agents.backstepping):
 # λmin(M) is 0.0158 kg·m² for the UR5 (its last wrist link), 0.051 for the ten-link arm
@@ -285,8 +292,8 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
         Case(
             "planar10-rbf",
             "planar10",
-            "neighbour-only adaptive, working RBF network, k = 10, p = 200, k_z = 40",
-            lambda s: tractable_rbf(s, k=10.0, p=200.0, k_z=40.0),
+            "neighbour-only adaptive, leader-region RBF network, k = 10, p = 200, k_z = 40, Γ = 20",
+            leader_rbf("planar10", **PLANAR10_RBF),
             scenario="planar10",
         ),
     ),
