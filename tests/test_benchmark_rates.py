@@ -20,7 +20,7 @@ from baselines.benchmark.runner import predicted_rate
 from baselines.cli import main as cli_main
 from baselines.runner import run
 from sync_env import graph
-from tests.helpers import TINY_SUITE
+from helpers import TINY_SUITE
 
 # ----------------------------------------------------------------------------- the fit
 
