@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import integrator, observation, reward, robot
+from sync_env import fastmath, integrator, observation, reward, robot
 
 try:  # numba's prange is range in plain Python and in the serial build
     from numba import prange
@@ -56,7 +56,7 @@ from sync_env.observation import ObservationLayout
 DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
 
 # Modules whose functions are compiled into the kernels: their sources key the cache.
-_INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot, reward, observation)
+_INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot, reward, observation, fastmath)
 # Inlined by numba before LLVM sees them (``inline="always"``): LLVM's own inliner
 # leaves the dynamics as calls (too large), and a call in the loop over arms stops it
 # vectorising. sincos is small enough for LLVM to inline.
@@ -467,6 +467,7 @@ def load() -> Kernels | None:
         return None
     from numba.extending import register_jitable
 
+    fastmath.register()
     for fn in _INLINED_FUNCTIONS:
         register_jitable(error_model="numpy", inline="always")(fn)
     for fn in (*_CALLED_FUNCTIONS, clip_value, within):

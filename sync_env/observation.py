@@ -85,6 +85,7 @@ from functools import cached_property
 import numpy as np
 
 from sync_env.arrays import ObsArray
+from sync_env.fastmath import log1p
 from sync_env.robot import sincos
 
 LEADER_MASK_FIELDS = ("leader_q", "leader_qd", "leader_qdd")
@@ -105,8 +106,9 @@ SPEED_LOG = (1e-3, 10 * np.pi)  # (ε, X) of symlog for rate errors, rad/s
 def symlog(x, floor, log_norm):  # type: ignore[no-untyped-def]
     """sign(x)·log(1 + |x|/ε)/log(1 + X/ε), ``log_norm`` = log(1 + X/ε): ±1 at |x| = X,
     log-linear between ε and X. Elementwise on scalars or arrays (numpy and the
-    compiled feature kernel share it)."""
-    return np.sign(x) * (np.log1p(np.abs(x) / floor) / log_norm)
+    compiled feature kernel share it, and the branch-free
+    :func:`sync_env.fastmath.log1p`, so both give the same bits)."""
+    return np.sign(x) * (log1p(np.abs(x) / floor) / log_norm)
 
 
 def log_norm(scale: tuple[float, float]) -> float:

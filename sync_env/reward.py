@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sync_env.arrays import FloatArray
+from sync_env.fastmath import log1p
 
 RewardShape = Literal["log", "quadratic"]
 
@@ -135,9 +136,10 @@ def log_cost(x, floor, log_norm):  # type: ignore[no-untyped-def]
     with ε = ``floor`` and ``log_norm`` = log(1 + (E/ε)²) (:meth:`Reward.log_norm`).
 
     Elementwise on scalars or arrays, so that one formula serves numpy and the compiled
-    reward kernel of :mod:`sync_env.kernels` alike."""
+    reward kernel of :mod:`sync_env.kernels` alike (with the branch-free
+    :func:`sync_env.fastmath.log1p`, so both give the same bits)."""
     r = x / floor
-    return np.minimum(np.log1p(r * r) / log_norm, 1.0)
+    return np.minimum(log1p(r * r) / log_norm, 1.0)
 
 
 def reward_terms(

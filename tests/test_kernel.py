@@ -124,8 +124,7 @@ def test_friction_runs_compiled_and_equals_numpy_bit_for_bit(options: dict) -> N
     fast, slow = _run(scenario, "numba", 3, 12), _run(scenario, "numpy", 3, 12)
     for (q, qd, reward, done), (q_, qd_, reward_, done_) in zip(fast, slow, strict=True):
         assert np.array_equal(q, q_) and np.array_equal(qd, qd_) and np.array_equal(done, done_)
-        # the reward kernel and reward_terms differ by an ulp under disturbances (as on main)
-        np.testing.assert_allclose(reward, reward_, rtol=0, atol=1e-15)
+        np.testing.assert_array_equal(reward, reward_)  # both use fastmath.log1p
 
 
 @pytest.mark.needs_jit
@@ -213,8 +212,7 @@ def test_core_steps_are_bit_identical_with_one_and_two_threads(monkeypatch: pyte
 @pytest.mark.parametrize("preset", ["paper", "rl"])
 def test_threaded_observation_feature_reward_kernels(preset: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """The threaded builds give the serial builds' bits; against numpy the observations
-    are equal and the rewards within an ulp (the reward kernel and reward_terms differ
-    by up to 2.2e-16 on main already: np.log/np.sqrt against libm)."""
+    and the rewards are equal too (both backends use fastmath.log1p)."""
     monkeypatch.setattr(kernels, "PARALLEL_MIN_AGENTS", 4096)
     scenario = make_scenario(preset, horizon=0.05)
     B = -(-kernels.PARALLEL_MIN_AGENTS // scenario.num_followers)  # the threaded builds
@@ -238,8 +236,7 @@ def test_threaded_observation_feature_reward_kernels(preset: str, monkeypatch: p
         tau = rng.uniform(-30, 30, (B, scenario.num_followers, 2))
         a, b, c = (core.step(tau) for core in cores)
         assert np.array_equal(a.obs, b.obs) and np.array_equal(a.reward, b.reward)
-        assert np.array_equal(a.obs, c.obs)
-        np.testing.assert_allclose(a.reward, c.reward, rtol=0, atol=1e-15)
+        assert np.array_equal(a.obs, c.obs) and np.array_equal(a.reward, c.reward)
 
 
 @pytest.mark.needs_jit

@@ -101,31 +101,22 @@ def test_numba_kernels_equal_the_numpy_path(name: str, rng: np.random.Generator)
     assert np.abs(fast.q).max() > 0.1  # the arms moved
 
 
-# numpy's log1p and the C library's (which compiled code calls) differ in the last bit
-# for about 1% of arguments; the log-shaped reward terms and the symlog features use it.
-LOG1P_RTOL = 4e-16  # 2 ulp of float64
-LOG_FEATURES = ("feat_xi_log", "feat_xi_rate_log", "feat_e_log")
+# The symlog features and the log-shaped reward terms use sync_env.fastmath.log1p, the
+# same operations on both backends (numpy's log1p and libm's differ in the last bit for
+# about 1% of arguments), so both paths agree bit for bit.
 
 
 def assert_same_observations(layout: Any, a: np.ndarray, b: np.ndarray) -> None:
-    """Bit for bit, except the symlog features: within 2 ulp of their dtype."""
-    ulp = np.finfo(a.dtype).eps
+    """Bit for bit, field by field."""
     for name in layout.names:
-        x, y = layout.get(a, name), layout.get(b, name)
-        if name in LOG_FEATURES:
-            np.testing.assert_allclose(x, y, rtol=2 * ulp, atol=ulp, err_msg=name)
-        else:
-            np.testing.assert_array_equal(x, y, err_msg=name)
+        np.testing.assert_array_equal(layout.get(a, name), layout.get(b, name), err_msg=name)
 
 
 def assert_same_rewards(a: Any, b: Any) -> None:
-    """The quadratic reward and the divergence term bit for bit; the log shape within 2 ulp."""
+    """Every reward term and the reward, bit for bit."""
     for key in REWARD_TERMS:
-        np.testing.assert_allclose(
-            a.reward_terms[key], b.reward_terms[key], rtol=LOG1P_RTOL, atol=0, err_msg=key
-        )
-    np.testing.assert_allclose(a.reward, b.reward, rtol=LOG1P_RTOL, atol=0)
-    np.testing.assert_array_equal(a.reward_terms["divergence"], b.reward_terms["divergence"])
+        np.testing.assert_array_equal(a.reward_terms[key], b.reward_terms[key], err_msg=key)
+    np.testing.assert_array_equal(a.reward, b.reward)
 
 
 @pytest.mark.needs_jit
