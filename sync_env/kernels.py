@@ -65,7 +65,7 @@ _INLINED_FUNCTIONS = (
     robot.two_link_terms,
     robot.two_link_accel,
     integrator.rk4_two_link_step,
-)
+)  # and this module's arm_reward_terms (see load)
 _CALLED_FUNCTIONS = (robot.sincos, reward.log_cost, observation.symlog)
 
 
@@ -260,6 +260,32 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
     return observations
 
 
+def arm_reward_terms(  # type: ignore[no-untyped-def]
+    q1, q2, q01, q02, weighted, degree, qa1, qa2, tau1, tau2, m1, m2, l1, l2, g0, w_track, w_sync, w_effort,
+    floor, log_norm, effort_norm,
+):  # fmt: skip
+    """(tracking, sync, effort) log-shaped reward terms of one two-link arm: q (rad)
+    after the step, the leader's q0, the sync sums Σ_j a_ij ‖q_i − q_j‖² (rad²) and
+    Σ_j a_ij, the state q_applied where τ (N·m) was applied, the arm's parameters; w_*,
+    floor, log_norm, effort_norm as :func:`reward_loop`'s. The per-arm arithmetic of
+    :func:`reward_loop` and :func:`sync_env.neighbour_sums.arc_rewards`, in the order of
+    :func:`sync_env.reward.reward_terms`."""
+    d0 = q1 - q01
+    d1 = q2 - q02
+    track = d0 * d0 + d1 * d1
+    rms = np.sqrt(weighted / degree) if degree > 0 else 0.0
+    g1, g2 = robot.two_link_gravity(qa1, qa2, m1, m2, l1, l2, g0)
+    g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
+    g2 = g2 if np.isfinite(g2) else 0.0
+    x0 = tau1 - g1
+    x1 = tau2 - g2
+    excess = (x0 * x0 + x1 * x1) / effort_norm
+    t = -w_track * reward.log_cost(np.sqrt(track), floor, log_norm)
+    s = -w_sync * reward.log_cost(rms, floor, log_norm)
+    e = -w_effort * np.minimum(excess, 1.0)
+    return t, s, e
+
+
 def reward_loop(K: int):  # type: ignore[no-untyped-def]
     """The log-shaped reward kernel of the two-link arm, for K neighbour slots:
 
@@ -281,9 +307,6 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
             g = b - b if shared_w else b  # b - b, not 0: see observation_loop
             pb = b - b if shared_p else b
             for i in range(q.shape[1]):
-                d0 = q[b, i, 0] - q0[b, 0]
-                d1 = q[b, i, 1] - q0[b, 1]
-                track = d0 * d0 + d1 * d1
                 weighted = 0.0
                 degree = 0.0
                 for k in range(K):
@@ -293,27 +316,12 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
                     w = nbr_weight[g, i, k]
                     weighted += w * (e0 * e0 + e1 * e1)
                     degree += w
-                rms = np.sqrt(weighted / degree) if degree > 0 else 0.0
-                g1, g2 = robot.two_link_gravity(
-                    q_applied[b, i, 0],
-                    q_applied[b, i, 1],
-                    params[pb, i, 0],
-                    params[pb, i, 1],
-                    params[pb, i, 2],
-                    params[pb, i, 3],
-                    params[pb, i, 4],
-                )
-                g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
-                g2 = g2 if np.isfinite(g2) else 0.0
-                x0 = tau[b, i, 0] - g1
-                x1 = tau[b, i, 1] - g2
-                excess = (x0 * x0 + x1 * x1) / effort_norm
-                t = -w_track * reward.log_cost(np.sqrt(track), floor, log_norm)
-                s = -w_sync * reward.log_cost(rms, floor, log_norm)
-                e = -w_effort * np.minimum(excess, 1.0)
-                out[0, b, i] = t
-                out[1, b, i] = s
-                out[2, b, i] = e
+                out[0, b, i], out[1, b, i], out[2, b, i] = arm_reward_terms(
+                    q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree,
+                    q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
+                    params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
+                    w_track, w_sync, w_effort, floor, log_norm, effort_norm,
+                )  # fmt: skip
 
     return rewards
 
@@ -468,7 +476,7 @@ def load() -> Kernels | None:
     from numba.extending import register_jitable
 
     fastmath.register()
-    for fn in _INLINED_FUNCTIONS:
+    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms):
         register_jitable(error_model="numpy", inline="always")(fn)
     for fn in (*_CALLED_FUNCTIONS, clip_value, within):
         register_jitable(error_model="numpy")(fn)

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import kernels, observation, reward, robot
+from sync_env import kernels, observation, robot
 from sync_env.arrays import FloatArray, IntArray
 from sync_env.tables import NeighbourArcs
 
@@ -209,29 +209,18 @@ def arc_rewards(  # type: ignore[no-untyped-def]
         g = 0 if shared_w else b
         pb = 0 if shared_p else b
         for i in range(q.shape[1]):
-            d0 = q[b, i, 0] - q0[b, 0]
-            d1 = q[b, i, 1] - q0[b, 1]
-            track = d0 * d0 + d1 * d1
             weighted = 0.0
             for e in range(indptr[i], indptr[i + 1]):
                 j = indices[e]
                 e0 = q[b, i, 0] - q[b, j, 0]
                 e1 = q[b, i, 1] - q[b, j, 1]
                 weighted += weight[g, e] * (e0 * e0 + e1 * e1)
-            d = degree[g, i]
-            rms = np.sqrt(weighted / d) if d > 0 else 0.0
-            g1, g2 = robot.two_link_gravity(
-                q_applied[b, i, 0], q_applied[b, i, 1],
+            out[0, b, i], out[1, b, i], out[2, b, i] = kernels.arm_reward_terms(
+                q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree[g, i],
+                q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
                 params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
+                w_track, w_sync, w_effort, floor, log_norm, effort_norm,
             )  # fmt: skip
-            g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
-            g2 = g2 if np.isfinite(g2) else 0.0
-            x0 = tau[b, i, 0] - g1
-            x1 = tau[b, i, 1] - g2
-            excess = (x0 * x0 + x1 * x1) / effort_norm
-            out[0, b, i] = -w_track * reward.log_cost(np.sqrt(track), floor, log_norm)
-            out[1, b, i] = -w_sync * reward.log_cost(rms, floor, log_norm)
-            out[2, b, i] = -w_effort * np.minimum(excess, 1.0)
 
 
 class AggregatedKernels:
