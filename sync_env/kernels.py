@@ -109,13 +109,18 @@ ARM_BLOCK = 256
 
 PARALLEL_MIN_ARM_STEPS = 1_000_000
 """Arm-substeps per control step (B·m·substeps) from which the core runs the threaded
-advance kernel (when numba has more than one thread); below it the serial one. A
-parallel region costs a wake-up of numba's worker threads: microseconds on an idle
-machine, but 5-15 ms measured on this project's shared 2-core machine under load
-(the 2-thread kernel took 15 ms where the serial one took 0.6-5 ms, at 12,288 arms),
-so the default keeps every preset serial up to B = 33,000 envs at 10 substeps. On a
-machine of your own, measure with ``python -m baselines.kernel_bench`` and lower it
-(the core reads it when it is built)."""
+advance kernel (when numba has more than one thread); below it the serial one. The
+cost of a parallel region is GNU OpenMP's wait policy (numba's default "omp" threading
+layer): by default a waiting thread spins before it sleeps, and on an oversubscribed
+machine the spinning thread takes the core its partner needs. Measured side by side
+on this project's shared 2-core machine at load average 5-6.5 (``rl``, whole core
+step, 2 threads against the serial build): default policy 0.01x at B = 64 (64 ms a
+step) and 0.3-0.4x at B = 4096; ``OMP_WAIT_POLICY=PASSIVE`` or ``GOMP_SPINCOUNT=0``
+0.75x at both; ``NUMBA_THREADING_LAYER=workqueue`` 0.49x and 0.92x. With no idle
+core no setting gains, so the default keeps every preset serial up to B = 33,000 envs
+at 10 substeps. On a machine of your own, set ``OMP_WAIT_POLICY=PASSIVE`` in the
+environment before the process starts, measure with ``python -m
+baselines.kernel_bench`` and lower it (the core reads it when it is built)."""
 
 PARALLEL_MIN_AGENTS = 1_000_000
 """Agents per step (B·m) from which the core uses the threaded builds of the
