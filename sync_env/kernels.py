@@ -266,15 +266,15 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
 
 
 def arm_reward_terms(  # type: ignore[no-untyped-def]
-    q1, q2, q01, q02, weighted, degree, qa1, qa2, tau1, tau2, m1, m2, l1, l2, g0, w_track, w_sync, w_effort,
-    floor, log_norm, effort_norm,
+    q1, q2, q01, q02, weighted, degree, qa1, qa2, tau1, tau2, m1, m2, l1, l2, g0, w_effort, effort_norm,
 ):  # fmt: skip
-    """(tracking, sync, effort) log-shaped reward terms of one two-link arm: q (rad)
-    after the step, the leader's q0, the sync sums Σ_j a_ij ‖q_i − q_j‖² (rad²) and
-    Σ_j a_ij, the state q_applied where τ (N·m) was applied, the arm's parameters; w_*,
-    floor, log_norm, effort_norm as :func:`reward_loop`'s. The per-arm arithmetic of
-    :func:`reward_loop` and :func:`sync_env.neighbour_sums.arc_rewards`, in the order of
-    :func:`sync_env.reward.reward_terms`."""
+    """(‖q_i − q0‖ rad, the rms distance to the neighbours rad, the effort term) of one
+    two-link arm: q (rad) after the step, the leader's q0, the sync sums
+    Σ_j a_ij ‖q_i − q_j‖² (rad²) and Σ_j a_ij, the state q_applied where τ (N·m) was
+    applied, the arm's parameters; w_effort, effort_norm as :func:`reward_loop`'s.
+    The per-arm arithmetic of :func:`reward_loop` and
+    :func:`sync_env.neighbour_sums.arc_rewards`, in the order of
+    :func:`sync_env.reward.reward_terms`; :func:`log_reward_terms` finishes the terms."""
     d0 = q1 - q01
     d1 = q2 - q02
     track = d0 * d0 + d1 * d1
@@ -285,10 +285,17 @@ def arm_reward_terms(  # type: ignore[no-untyped-def]
     x0 = tau1 - g1
     x1 = tau2 - g2
     excess = (x0 * x0 + x1 * x1) / effort_norm
-    t = -w_track * reward.log_cost(np.sqrt(track), floor, log_norm)
-    s = -w_sync * reward.log_cost(rms, floor, log_norm)
-    e = -w_effort * np.minimum(excess, 1.0)
-    return t, s, e
+    return np.sqrt(track), rms, -w_effort * np.minimum(excess, 1.0)
+
+
+def log_reward_terms(out, w_track, w_sync, floor, log_norm):  # type: ignore[no-untyped-def]
+    """Replace out[0] (‖q_i − q0‖) and out[1] (the rms distance) of ``out`` (3, B, m,
+    C-contiguous) by the tracking and sync terms, in one flat loop over the B·m agents
+    that LLVM vectorises (log_cost's log1p is branch-free)."""
+    flat = out.reshape(3, out.shape[1] * out.shape[2])
+    for f in range(flat.shape[1]):
+        flat[0, f] = -w_track * reward.log_cost(flat[0, f], floor, log_norm)
+        flat[1, f] = -w_sync * reward.log_cost(flat[1, f], floor, log_norm)
 
 
 def reward_loop(K: int):  # type: ignore[no-untyped-def]
@@ -298,7 +305,8 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
     w_effort, floor, log_norm, effort_norm, out)`` writes out[0..3] = tracking, sync,
     effort terms and their sum, each (B, m). q (after the step) and q_applied (where τ
     was applied), τ: (B, m, 2); q0 (B, n); params (1 or B, m, 5); nbr_index (m, K);
-    nbr_weight (1 or B, m, K); w_*: the weights over their sum; effort_norm = n τ_s².
+    nbr_weight (1 or B, m, K); w_*: the weights over their sum; effort_norm = n τ_s²;
+    out C-contiguous.
     The formulas and order of :func:`sync_env.reward.reward_terms` (log shape).
     """
 
@@ -325,8 +333,9 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
                     q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree,
                     q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
                     params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
-                    w_track, w_sync, w_effort, floor, log_norm, effort_norm,
+                    w_effort, effort_norm,
                 )  # fmt: skip
+        log_reward_terms(out, w_track, w_sync, floor, log_norm)
 
     return rewards
 
@@ -481,7 +490,7 @@ def load() -> Kernels | None:
     from numba.extending import register_jitable
 
     fastmath.register()
-    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms):
+    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, log_reward_terms):
         register_jitable(error_model="numpy", inline="always")(fn)
     for fn in (*_CALLED_FUNCTIONS, clip_value, within):
         register_jitable(error_model="numpy")(fn)

@@ -219,8 +219,9 @@ def arc_rewards(  # type: ignore[no-untyped-def]
                 q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree[g, i],
                 q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
                 params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
-                w_track, w_sync, w_effort, floor, log_norm, effort_norm,
+                w_effort, effort_norm,
             )  # fmt: skip
+    kernels.log_reward_terms(out, w_track, w_sync, floor, log_norm)
 
 
 class AggregatedKernels:
