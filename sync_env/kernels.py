@@ -116,8 +116,10 @@ machine the spinning thread takes the core its partner needs. Measured side by s
 on this project's shared 2-core machine at load average 5-6.5 (``rl``, whole core
 step, 2 threads against the serial build): default policy 0.01x at B = 64 (64 ms a
 step) and 0.3-0.4x at B = 4096; ``OMP_WAIT_POLICY=PASSIVE`` or ``GOMP_SPINCOUNT=0``
-0.75x at both; ``NUMBA_THREADING_LAYER=workqueue`` 0.49x and 0.92x. With no idle
-core no setting gains, so the default keeps every preset serial up to B = 33,000 envs
+0.75x at both; ``NUMBA_THREADING_LAYER=workqueue`` 0.49x and 0.92x. At load 2.6:
+default 0.002x (B = 64) and 0.16x (B = 4096), PASSIVE 0.78x and 0.67x (the threaded
+build on one thread is itself 0.7-0.95x the serial one). With no idle core no setting
+gains, so the default keeps every preset serial up to B = 33,000 envs
 at 10 substeps. On a machine of your own, set ``OMP_WAIT_POLICY=PASSIVE`` in the
 environment before the process starts, measure with ``python -m
 baselines.kernel_bench`` and lower it (the core reads it when it is built)."""
