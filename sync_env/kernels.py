@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import integrator, observation, reward, robot
+from sync_env import fastmath, integrator, observation, reward, robot
 
 try:  # numba's prange is range in plain Python and in the serial build
     from numba import prange
@@ -56,7 +56,7 @@ from sync_env.observation import ObservationLayout
 DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
 
 # Modules whose functions are compiled into the kernels: their sources key the cache.
-_INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot, reward, observation)
+_INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot, reward, observation, fastmath)
 # Inlined by numba before LLVM sees them (``inline="always"``): LLVM's own inliner
 # leaves the dynamics as calls (too large), and a call in the loop over arms stops it
 # vectorising. sincos is small enough for LLVM to inline.
@@ -65,7 +65,7 @@ _INLINED_FUNCTIONS = (
     robot.two_link_terms,
     robot.two_link_accel,
     integrator.rk4_two_link_step,
-)
+)  # and this module's arm_reward_terms (see load)
 _CALLED_FUNCTIONS = (robot.sincos, reward.log_cost, observation.symlog)
 
 
@@ -109,13 +109,20 @@ ARM_BLOCK = 256
 
 PARALLEL_MIN_ARM_STEPS = 1_000_000
 """Arm-substeps per control step (B·m·substeps) from which the core runs the threaded
-advance kernel (when numba has more than one thread); below it the serial one. A
-parallel region costs a wake-up of numba's worker threads: microseconds on an idle
-machine, but 5-15 ms measured on this project's shared 2-core machine under load
-(the 2-thread kernel took 15 ms where the serial one took 0.6-5 ms, at 12,288 arms),
-so the default keeps every preset serial up to B = 33,000 envs at 10 substeps. On a
-machine of your own, measure with ``python -m baselines.kernel_bench`` and lower it
-(the core reads it when it is built)."""
+advance kernel (when numba has more than one thread); below it the serial one. The
+cost of a parallel region is GNU OpenMP's wait policy (numba's default "omp" threading
+layer): by default a waiting thread spins before it sleeps, and on an oversubscribed
+machine the spinning thread takes the core its partner needs. Measured side by side
+on this project's shared 2-core machine at load average 5-6.5 (``rl``, whole core
+step, 2 threads against the serial build): default policy 0.01x at B = 64 (64 ms a
+step) and 0.3-0.4x at B = 4096; ``OMP_WAIT_POLICY=PASSIVE`` or ``GOMP_SPINCOUNT=0``
+0.75x at both; ``NUMBA_THREADING_LAYER=workqueue`` 0.49x and 0.92x. At load 2.6:
+default 0.002x (B = 64) and 0.16x (B = 4096), PASSIVE 0.78x and 0.67x (the threaded
+build on one thread is itself 0.7-0.95x the serial one). With no idle core no setting
+gains, so the default keeps every preset serial up to B = 33,000 envs
+at 10 substeps. On a machine of your own, set ``OMP_WAIT_POLICY=PASSIVE`` in the
+environment before the process starts, measure with ``python -m
+baselines.kernel_bench`` and lower it (the core reads it when it is built)."""
 
 PARALLEL_MIN_AGENTS = 1_000_000
 """Agents per step (B·m) from which the core uses the threaded builds of the
@@ -260,6 +267,39 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
     return observations
 
 
+def arm_reward_terms(  # type: ignore[no-untyped-def]
+    q1, q2, q01, q02, weighted, degree, qa1, qa2, tau1, tau2, m1, m2, l1, l2, g0, w_effort, effort_norm,
+):  # fmt: skip
+    """(‖q_i − q0‖ rad, the rms distance to the neighbours rad, the effort term) of one
+    two-link arm: q (rad) after the step, the leader's q0, the sync sums
+    Σ_j a_ij ‖q_i − q_j‖² (rad²) and Σ_j a_ij, the state q_applied where τ (N·m) was
+    applied, the arm's parameters; w_effort, effort_norm as :func:`reward_loop`'s.
+    The per-arm arithmetic of :func:`reward_loop` and
+    :func:`sync_env.neighbour_sums.arc_rewards`, in the order of
+    :func:`sync_env.reward.reward_terms`; :func:`log_reward_terms` finishes the terms."""
+    d0 = q1 - q01
+    d1 = q2 - q02
+    track = d0 * d0 + d1 * d1
+    rms = np.sqrt(weighted / degree) if degree > 0 else 0.0
+    g1, g2 = robot.two_link_gravity(qa1, qa2, m1, m2, l1, l2, g0)
+    g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
+    g2 = g2 if np.isfinite(g2) else 0.0
+    x0 = tau1 - g1
+    x1 = tau2 - g2
+    excess = (x0 * x0 + x1 * x1) / effort_norm
+    return np.sqrt(track), rms, -w_effort * np.minimum(excess, 1.0)
+
+
+def log_reward_terms(out, w_track, w_sync, floor, log_norm):  # type: ignore[no-untyped-def]
+    """Replace out[0] (‖q_i − q0‖) and out[1] (the rms distance) of ``out`` (3, B, m,
+    C-contiguous) by the tracking and sync terms, in one flat loop over the B·m agents
+    that LLVM vectorises (log_cost's log1p is branch-free)."""
+    flat = out.reshape(3, out.shape[1] * out.shape[2])
+    for f in range(flat.shape[1]):
+        flat[0, f] = -w_track * reward.log_cost(flat[0, f], floor, log_norm)
+        flat[1, f] = -w_sync * reward.log_cost(flat[1, f], floor, log_norm)
+
+
 def reward_loop(K: int):  # type: ignore[no-untyped-def]
     """The log-shaped reward kernel of the two-link arm, for K neighbour slots:
 
@@ -267,7 +307,8 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
     w_effort, floor, log_norm, effort_norm, out)`` writes out[0..3] = tracking, sync,
     effort terms and their sum, each (B, m). q (after the step) and q_applied (where τ
     was applied), τ: (B, m, 2); q0 (B, n); params (1 or B, m, 5); nbr_index (m, K);
-    nbr_weight (1 or B, m, K); w_*: the weights over their sum; effort_norm = n τ_s².
+    nbr_weight (1 or B, m, K); w_*: the weights over their sum; effort_norm = n τ_s²;
+    out C-contiguous.
     The formulas and order of :func:`sync_env.reward.reward_terms` (log shape).
     """
 
@@ -281,9 +322,6 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
             g = b - b if shared_w else b  # b - b, not 0: see observation_loop
             pb = b - b if shared_p else b
             for i in range(q.shape[1]):
-                d0 = q[b, i, 0] - q0[b, 0]
-                d1 = q[b, i, 1] - q0[b, 1]
-                track = d0 * d0 + d1 * d1
                 weighted = 0.0
                 degree = 0.0
                 for k in range(K):
@@ -293,27 +331,13 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
                     w = nbr_weight[g, i, k]
                     weighted += w * (e0 * e0 + e1 * e1)
                     degree += w
-                rms = np.sqrt(weighted / degree) if degree > 0 else 0.0
-                g1, g2 = robot.two_link_gravity(
-                    q_applied[b, i, 0],
-                    q_applied[b, i, 1],
-                    params[pb, i, 0],
-                    params[pb, i, 1],
-                    params[pb, i, 2],
-                    params[pb, i, 3],
-                    params[pb, i, 4],
-                )
-                g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
-                g2 = g2 if np.isfinite(g2) else 0.0
-                x0 = tau[b, i, 0] - g1
-                x1 = tau[b, i, 1] - g2
-                excess = (x0 * x0 + x1 * x1) / effort_norm
-                t = -w_track * reward.log_cost(np.sqrt(track), floor, log_norm)
-                s = -w_sync * reward.log_cost(rms, floor, log_norm)
-                e = -w_effort * np.minimum(excess, 1.0)
-                out[0, b, i] = t
-                out[1, b, i] = s
-                out[2, b, i] = e
+                out[0, b, i], out[1, b, i], out[2, b, i] = arm_reward_terms(
+                    q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree,
+                    q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
+                    params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
+                    w_effort, effort_norm,
+                )  # fmt: skip
+        log_reward_terms(out, w_track, w_sync, floor, log_norm)
 
     return rewards
 
@@ -467,7 +491,8 @@ def load() -> Kernels | None:
         return None
     from numba.extending import register_jitable
 
-    for fn in _INLINED_FUNCTIONS:
+    fastmath.register()
+    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, log_reward_terms):
         register_jitable(error_model="numpy", inline="always")(fn)
     for fn in (*_CALLED_FUNCTIONS, clip_value, within):
         register_jitable(error_model="numpy")(fn)
