@@ -349,16 +349,44 @@ FEATURE_INPUTS = (
 """The fields the feature kernel reads, in the order of its ``starts`` (then FEATURE_FIELDS)."""
 
 
+# the log-scaled features' floors and norms, and the linear scales (compile-time constants)
+_ANGLE_FLOOR, _SPEED_FLOOR = observation.ANGLE_LOG[0], observation.SPEED_LOG[0]
+_ANGLE_NORM, _SPEED_NORM = (
+    observation.log_norm(observation.ANGLE_LOG),
+    observation.log_norm(observation.SPEED_LOG),
+)
+
+
+def feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e):  # type: ignore[no-untyped-def]
+    """Write joint c's learning features into row (b, i) of ``out`` from its own q (rad),
+    q̇ (rad/s), the leader's q̇0 (rad/s), the consensus error ξ (rad), its rate ξ̇ (rad/s)
+    and the leader error e (rad), with the formulas and order of
+    :func:`sync_env.observation.write_features`. ``fields``: the starts of
+    observation.FEATURE_FIELDS, then that of the leader's q̈0. Shared by the padded and
+    the aggregated feature kernels (they differ only in how ξ is summed)."""
+    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2, s_l2 = fields
+    speed = observation.SPEED_SCALE
+    sin_q, cos_q = robot.sincos(q)
+    out[b, i, f_sin + c] = sin_q
+    out[b, i, f_cos + c] = cos_q
+    out[b, i, f_qd + c] = qd / speed
+    out[b, i, f_xi + c] = xi / observation.ANGLE_SCALE
+    out[b, i, f_xil + c] = observation.symlog(xi, _ANGLE_FLOOR, _ANGLE_NORM)
+    out[b, i, f_xir + c] = xi_rate / speed
+    out[b, i, f_xirl + c] = observation.symlog(xi_rate, _SPEED_FLOOR, _SPEED_NORM)
+    out[b, i, f_e + c] = e / observation.ANGLE_SCALE
+    out[b, i, f_el + c] = observation.symlog(e, _ANGLE_FLOOR, _ANGLE_NORM)
+    out[b, i, f_l1 + c] = qd0 / speed
+    out[b, i, f_l2 + c] = np.float64(out[b, i, s_l2 + c]) / observation.ACCEL_SCALE
+
+
 def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-untyped-def]
     """The learning-feature kernel for n joints and K slots: ``features(out)`` fills the
     feature fields of every row of ``out`` (B, m, dim) from its other fields, with the
     formulas and order of :func:`sync_env.observation.write_features`. ``starts``: the
     starts of FEATURE_INPUTS, then of observation.FEATURE_FIELDS."""
     s_q, s_qd, s_l0, s_l1, s_l2, s_lm, s_lg, s_nq, s_nqd, s_nw, s_nm = starts[:11]
-    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2 = starts[11:]
-    a_floor, s_floor = observation.ANGLE_LOG[0], observation.SPEED_LOG[0]
-    a_norm, s_norm = observation.log_norm(observation.ANGLE_LOG), observation.log_norm(observation.SPEED_LOG)
-    angle, speed, accel = observation.ANGLE_SCALE, observation.SPEED_SCALE, observation.ACCEL_SCALE
+    fields = (*starts[11:], s_l2)  # FEATURE_FIELDS' starts, then the leader q̈0's
 
     def features(out):  # type: ignore[no-untyped-def]
         for b in prange(out.shape[0]):
@@ -381,18 +409,7 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
                     xi = xi + gain_q * (q - q0)
                     xi_rate = xi_rate + gain_qd * (qd - qd0)
                     e = has_q0 * (q - q0)
-                    sin_q, cos_q = robot.sincos(q)
-                    out[b, i, f_sin + c] = sin_q
-                    out[b, i, f_cos + c] = cos_q
-                    out[b, i, f_qd + c] = qd / speed
-                    out[b, i, f_xi + c] = xi / angle
-                    out[b, i, f_xil + c] = observation.symlog(xi, a_floor, a_norm)
-                    out[b, i, f_xir + c] = xi_rate / speed
-                    out[b, i, f_xirl + c] = observation.symlog(xi_rate, s_floor, s_norm)
-                    out[b, i, f_e + c] = e / angle
-                    out[b, i, f_el + c] = observation.symlog(e, a_floor, a_norm)
-                    out[b, i, f_l1 + c] = qd0 / speed
-                    out[b, i, f_l2 + c] = np.float64(out[b, i, s_l2 + c]) / accel
+                    feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e)
 
     return features
 
@@ -492,7 +509,7 @@ def load() -> Kernels | None:
     from numba.extending import register_jitable
 
     fastmath.register()
-    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, log_reward_terms):
+    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, log_reward_terms, feature_entries):
         register_jitable(error_model="numpy", inline="always")(fn)
     for fn in (*_CALLED_FUNCTIONS, clip_value, within):
         register_jitable(error_model="numpy")(fn)

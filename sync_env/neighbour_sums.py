@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import kernels, observation, robot
+from sync_env import kernels
 from sync_env.arrays import FloatArray, IntArray
 from sync_env.tables import NeighbourArcs
 
@@ -157,10 +157,7 @@ def aggregated_feature_loop(n: int, starts: tuple[int, ...]):  # type: ignore[no
     Σ_j a_ij q_j + b_i (q_i − q0)). ``starts``: those of AGGREGATED_FEATURE_INPUTS,
     then of observation.FEATURE_FIELDS."""
     s_q, s_qd, s_l0, s_l1, s_l2, s_lm, s_lg, s_sq, s_sqd, s_deg = starts[:10]
-    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2 = starts[10:]
-    a_floor, s_floor = observation.ANGLE_LOG[0], observation.SPEED_LOG[0]
-    a_norm, s_norm = observation.log_norm(observation.ANGLE_LOG), observation.log_norm(observation.SPEED_LOG)
-    angle, speed, accel = observation.ANGLE_SCALE, observation.SPEED_SCALE, observation.ACCEL_SCALE
+    fields = (*starts[10:], s_l2)  # FEATURE_FIELDS' starts, then the leader q̈0's
 
     def features(out):  # type: ignore[no-untyped-def]
         for b in range(out.shape[0]):
@@ -178,18 +175,7 @@ def aggregated_feature_loop(n: int, starts: tuple[int, ...]):  # type: ignore[no
                     xi = (degree * q - np.float64(out[b, i, s_sq + c])) + gain_q * (q - q0)
                     xi_rate = (degree * qd - np.float64(out[b, i, s_sqd + c])) + gain_qd * (qd - qd0)
                     e = has_q0 * (q - q0)
-                    sin_q, cos_q = robot.sincos(q)  # write_features' polynomial sincos
-                    out[b, i, f_sin + c] = sin_q
-                    out[b, i, f_cos + c] = cos_q
-                    out[b, i, f_qd + c] = qd / speed
-                    out[b, i, f_xi + c] = xi / angle
-                    out[b, i, f_xil + c] = observation.symlog(xi, a_floor, a_norm)
-                    out[b, i, f_xir + c] = xi_rate / speed
-                    out[b, i, f_xirl + c] = observation.symlog(xi_rate, s_floor, s_norm)
-                    out[b, i, f_e + c] = e / angle
-                    out[b, i, f_el + c] = observation.symlog(e, a_floor, a_norm)
-                    out[b, i, f_l1 + c] = qd0 / speed
-                    out[b, i, f_l2 + c] = np.float64(out[b, i, s_l2 + c]) / accel
+                    kernels.feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e)
 
     return features
 
