@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import kernels, observation, reward, robot
+from sync_env import kernels
 from sync_env.arrays import FloatArray, IntArray
 from sync_env.tables import NeighbourArcs
 
@@ -157,10 +157,7 @@ def aggregated_feature_loop(n: int, starts: tuple[int, ...]):  # type: ignore[no
     Σ_j a_ij q_j + b_i (q_i − q0)). ``starts``: those of AGGREGATED_FEATURE_INPUTS,
     then of observation.FEATURE_FIELDS."""
     s_q, s_qd, s_l0, s_l1, s_l2, s_lm, s_lg, s_sq, s_sqd, s_deg = starts[:10]
-    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2 = starts[10:]
-    a_floor, s_floor = observation.ANGLE_LOG[0], observation.SPEED_LOG[0]
-    a_norm, s_norm = observation.log_norm(observation.ANGLE_LOG), observation.log_norm(observation.SPEED_LOG)
-    angle, speed, accel = observation.ANGLE_SCALE, observation.SPEED_SCALE, observation.ACCEL_SCALE
+    fields = (*starts[10:], s_l2)  # FEATURE_FIELDS' starts, then the leader q̈0's
 
     def features(out):  # type: ignore[no-untyped-def]
         for b in range(out.shape[0]):
@@ -178,18 +175,7 @@ def aggregated_feature_loop(n: int, starts: tuple[int, ...]):  # type: ignore[no
                     xi = (degree * q - np.float64(out[b, i, s_sq + c])) + gain_q * (q - q0)
                     xi_rate = (degree * qd - np.float64(out[b, i, s_sqd + c])) + gain_qd * (qd - qd0)
                     e = has_q0 * (q - q0)
-                    sin_q, cos_q = robot.sincos(q)  # write_features' polynomial sincos
-                    out[b, i, f_sin + c] = sin_q
-                    out[b, i, f_cos + c] = cos_q
-                    out[b, i, f_qd + c] = qd / speed
-                    out[b, i, f_xi + c] = xi / angle
-                    out[b, i, f_xil + c] = observation.symlog(xi, a_floor, a_norm)
-                    out[b, i, f_xir + c] = xi_rate / speed
-                    out[b, i, f_xirl + c] = observation.symlog(xi_rate, s_floor, s_norm)
-                    out[b, i, f_e + c] = e / angle
-                    out[b, i, f_el + c] = observation.symlog(e, a_floor, a_norm)
-                    out[b, i, f_l1 + c] = qd0 / speed
-                    out[b, i, f_l2 + c] = np.float64(out[b, i, s_l2 + c]) / accel
+                    kernels.feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e)
 
     return features
 
@@ -209,29 +195,19 @@ def arc_rewards(  # type: ignore[no-untyped-def]
         g = 0 if shared_w else b
         pb = 0 if shared_p else b
         for i in range(q.shape[1]):
-            d0 = q[b, i, 0] - q0[b, 0]
-            d1 = q[b, i, 1] - q0[b, 1]
-            track = d0 * d0 + d1 * d1
             weighted = 0.0
             for e in range(indptr[i], indptr[i + 1]):
                 j = indices[e]
                 e0 = q[b, i, 0] - q[b, j, 0]
                 e1 = q[b, i, 1] - q[b, j, 1]
                 weighted += weight[g, e] * (e0 * e0 + e1 * e1)
-            d = degree[g, i]
-            rms = np.sqrt(weighted / d) if d > 0 else 0.0
-            g1, g2 = robot.two_link_gravity(
-                q_applied[b, i, 0], q_applied[b, i, 1],
+            out[0, b, i], out[1, b, i], out[2, b, i] = kernels.arm_reward_terms(
+                q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree[g, i],
+                q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
                 params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
+                w_effort, effort_norm,
             )  # fmt: skip
-            g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
-            g2 = g2 if np.isfinite(g2) else 0.0
-            x0 = tau[b, i, 0] - g1
-            x1 = tau[b, i, 1] - g2
-            excess = (x0 * x0 + x1 * x1) / effort_norm
-            out[0, b, i] = -w_track * reward.log_cost(np.sqrt(track), floor, log_norm)
-            out[1, b, i] = -w_sync * reward.log_cost(rms, floor, log_norm)
-            out[2, b, i] = -w_effort * np.minimum(excess, 1.0)
+    kernels.log_reward_terms(out, w_track, w_sync, floor, log_norm)
 
 
 class AggregatedKernels:
