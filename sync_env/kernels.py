@@ -107,27 +107,26 @@ ARM_BLOCK = 256
 """Arms per block of the advance kernel: a block's state, torques and parameters
 (11 float64 per arm, 22 KB) stay in the L1 cache over all substeps."""
 
-PARALLEL_MIN_ARM_STEPS = 1_000_000
+PARALLEL_MIN_ARM_STEPS = 8192
 """Arm-substeps per control step (B·m·substeps) from which the core runs the threaded
-advance kernel (when numba has more than one thread); below it the serial one. The
-cost of a parallel region is GNU OpenMP's wait policy (numba's default "omp" threading
-layer): by default a waiting thread spins before it sleeps, and on an oversubscribed
-machine the spinning thread takes the core its partner needs. Measured side by side
-on this project's shared 2-core machine at load average 5-6.5 (``rl``, whole core
-step, 2 threads against the serial build): default policy 0.01x at B = 64 (64 ms a
-step) and 0.3-0.4x at B = 4096; ``OMP_WAIT_POLICY=PASSIVE`` or ``GOMP_SPINCOUNT=0``
-0.75x at both; ``NUMBA_THREADING_LAYER=workqueue`` 0.49x and 0.92x. At load 2.6:
-default 0.002x (B = 64) and 0.16x (B = 4096), PASSIVE 0.78x and 0.67x (the threaded
-build on one thread is itself 0.7-0.95x the serial one). With no idle core no setting
-gains, so the default keeps every preset serial up to B = 33,000 envs
-at 10 substeps. On a machine of your own, set ``OMP_WAIT_POLICY=PASSIVE`` in the
-environment before the process starts, measure with ``python -m
-baselines.kernel_bench`` and lower it (the core reads it when it is built)."""
+advance kernel (when numba has more than one thread); below it the serial one. Chosen
+by measurement on this project's 2-core machine when idle (load average ≈ 1, the
+whole core step, threaded against serial build, each at numba threads 1 and 2,
+alternated in one process, medians of 7): ``rl`` at B = 64 (1920 arm-substeps) 0.98x
+(so serial there), B = 256 1.25x, 1024 1.19x, 2048 1.30x, 4096 1.78x; ``paper`` at
+B = 4096 and 16384 1.63x. The cost of a parallel region is GNU OpenMP's wait policy
+(numba's default "omp" layer): a waiting thread spins before it sleeps, and on an
+oversubscribed machine the spinning thread takes the core its partner needs. At load
+average 5-6.5 the threaded step measured 0.01x at B = 64 and 0.3-0.4x at B = 4096
+(``OMP_WAIT_POLICY=PASSIVE`` or ``GOMP_SPINCOUNT=0``: 0.75x). On a busy machine, set
+``numba.set_num_threads(1)`` (or ``NUMBA_NUM_THREADS=1``), or raise this threshold;
+the core reads it when it is built. Results are bit-identical either way."""
 
-PARALLEL_MIN_AGENTS = 1_000_000
+PARALLEL_MIN_AGENTS = 8192
 """Agents per step (B·m) from which the core uses the threaded builds of the
 observation, feature and reward kernels (their loop over envs a ``prange``); the
-same trade-off as :data:`PARALLEL_MIN_ARM_STEPS`."""
+same trade-off as :data:`PARALLEL_MIN_ARM_STEPS` (``paper`` at B = 4096, 12,288
+agents: 1.63x with both thresholds met)."""
 
 
 def advance_two_link(  # type: ignore[no-untyped-def]
