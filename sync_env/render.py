@@ -71,8 +71,10 @@ class ArmRenderer:
         ax.set_xlim(-1.1 * r, (core.m - 1) * self.spacing + 1.1 * r)
         ax.set_ylim(-1.1 * r, 1.1 * r)
         ax.set_aspect("equal")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
+        # a model drawn in a projection (a URDF robot's x–z plane) names its two world axes
+        horizontal, vertical = ("xyz"[a] for a in getattr(core.model, "plane", (0, 1)))
+        ax.set_xlabel(f"{horizontal} [m]")
+        ax.set_ylabel(f"{vertical} [m]")
         ax.set_title(f"t = {core.t[0]:.3f} s   (dashed: leader pose)")
         ax.legend(loc="upper right", fontsize="small", ncol=min(core.m, 4))
         if self.human:

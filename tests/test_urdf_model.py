@@ -145,6 +145,8 @@ def test_ur5_preset_steps_renders_and_pickles() -> None:
     env.step(actions)
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.min() < 128
+    axes = env._renderer._arms.ax  # the UR5 is drawn in its vertical x–z projection
+    assert (axes.get_xlabel(), axes.get_ylabel()) == ("x [m]", "z [m]")
     clone = pickle.loads(pickle.dumps(env.core))
     np.testing.assert_array_equal(clone.q, env.core.q)
     assert clone.model == env.core.model
