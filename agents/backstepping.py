@@ -32,6 +32,7 @@ from agents.base import (
     as_specs,
     damping_gain,
     for_followers,
+    named_preset,
     per_follower,
     preset_gain,
     require_leader_signals,
@@ -87,9 +88,7 @@ GAIN_PRESETS: dict[str, BacksteppingGains] = {
 
 def resolve_gains(preset: str, m: int) -> BacksteppingGains:
     """The named preset for m followers (:func:`agents.base.for_followers`)."""
-    if preset not in GAIN_PRESETS:
-        raise ValueError(f"unknown gain preset {preset!r}; presets are {sorted(GAIN_PRESETS)}")
-    g = GAIN_PRESETS[preset]
+    g = named_preset(GAIN_PRESETS, preset, "gain")
     k_z = None if g.k_z is None else for_followers(g.k_z, m)
     return BacksteppingGains(k=for_followers(g.k, m), p=for_followers(g.p, m), k_z=k_z)
 

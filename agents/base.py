@@ -48,7 +48,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -58,6 +58,8 @@ from sync_env.spec import AgentSpec
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 SpecsLike = Sequence[AgentSpec] | Mapping[str, AgentSpec]
+
+T = TypeVar("T")
 
 
 def as_specs(specs: SpecsLike) -> tuple[AgentSpec, ...]:
@@ -111,6 +113,13 @@ def for_followers(values: tuple[float, ...], m: int) -> tuple[float, ...]:
     """A preset's per-follower values for m followers. Presets are written for the
     paper's three followers; for another m every follower gets the middle one's."""
     return values if len(values) == m else (values[len(values) // 2],) * m
+
+
+def named_preset(presets: Mapping[str, T], name: str, law: str) -> T:
+    """``presets[name]``, or a ValueError naming the ``law`` and the presets there are."""
+    if name not in presets:
+        raise ValueError(f"unknown {law} preset {name!r}; presets are {sorted(presets)}")
+    return presets[name]
 
 
 def preset_gain(

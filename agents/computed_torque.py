@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents import kernels
-from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
+from agents.base import Controller, SpecsLike, named_preset, per_follower, require_leader_signals
 from agents.errors import LocalErrorsLaw, matvec
 
 FloatArray = NDArray[np.float64]
@@ -108,10 +108,8 @@ class ComputedTorqueController(Controller):
         hold_compensation: bool = True,
     ) -> None:
         super().__init__(specs, hold_compensation)
-        if preset not in PRESETS:
-            raise ValueError(f"unknown computed-torque preset {preset!r}; presets are {sorted(PRESETS)}")
+        gains = named_preset(PRESETS, preset, "computed-torque")
         self.preset = preset
-        gains = PRESETS[preset]
         self.kp = per_follower(gains.kp if kp is None else kp, self.m, "kp")
         self.kd = per_follower(gains.kd if kd is None else kd, self.m, "kd")
         self.model = self.specs[0].model

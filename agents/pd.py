@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents import kernels
-from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
+from agents.base import Controller, SpecsLike, named_preset, per_follower, require_leader_signals
 from agents.errors import law_jit, position_error, rate_error
 from agents.layout import Offsets, offsets
 
@@ -106,10 +106,8 @@ class PDController(Controller):
         hold_compensation: bool = True,
     ) -> None:
         super().__init__(specs, hold_compensation)
-        if preset not in PRESETS:
-            raise ValueError(f"unknown PD preset {preset!r}; presets are {sorted(PRESETS)}")
+        gains = named_preset(PRESETS, preset, "PD")
         self.preset = preset
-        gains = PRESETS[preset]
         self.kp = per_follower(gains.kp if kp is None else kp, self.m, "kp")
         self.kd = per_follower(gains.kd if kd is None else kd, self.m, "kd", allow_zero=True)
         self.inertia = per_follower(feedforward_inertia, self.m, "feedforward_inertia", allow_zero=True)

@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents import kernels
-from agents.base import Controller, SpecsLike, per_follower, require_leader_signals
+from agents.base import Controller, SpecsLike, named_preset, per_follower, require_leader_signals
 from agents.errors import LocalErrorsLaw
 
 FloatArray = NDArray[np.float64]
@@ -139,13 +139,11 @@ class PIDController(Controller):
         hold_compensation: bool = True,
     ) -> None:
         super().__init__(specs, hold_compensation)
-        if preset not in PRESETS:
-            raise ValueError(f"unknown PID preset {preset!r}; presets are {sorted(PRESETS)}")
+        gains = named_preset(PRESETS, preset, "PID")
         if not isinstance(anti_windup, bool):
             raise TypeError(f"anti_windup must be True or False, got {anti_windup!r}")
         self.preset = preset
         self.anti_windup = anti_windup
-        gains = PRESETS[preset]
         self.kp = per_follower(gains.kp if kp is None else kp, self.m, "kp")
         self.kd = per_follower(gains.kd if kd is None else kd, self.m, "kd", allow_zero=True)
         self.ki = per_follower(gains.ki if ki is None else ki, self.m, "ki", allow_zero=True)

@@ -62,6 +62,7 @@ from agents.base import (
     Controller,
     SpecsLike,
     damping_gain,
+    named_preset,
     preset_gain,
     require_leader_signals,
 )
@@ -773,11 +774,9 @@ class RBFAdaptiveController(Controller):
         gamma_joint: ArrayLike | None = None,
     ) -> None:
         super().__init__(specs, hold_compensation)
-        if preset not in PRESETS:
-            raise ValueError(f"unknown RBF preset {preset!r}; presets are {sorted(PRESETS)}")
+        pre = named_preset(PRESETS, preset, "RBF")
         if variant not in ("neighbour", "paper"):
             raise ValueError(f"variant must be 'neighbour' or 'paper', got {variant!r}")
-        pre = PRESETS[preset]
         m = self.m
         self.preset, self.variant = preset, variant
         self.network = _network(pre.network if network is None else network, self.n)
