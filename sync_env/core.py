@@ -57,21 +57,16 @@ class StepResult:
 
 @dataclass(frozen=True, slots=True)
 class _LeanPlan:
-    """What :meth:`SyncCore._lean_advance` and :meth:`SyncCore._lean_finish` call and pass,
-    bound once per core: the kernels, the plant parameters (1, m, P), the integration
-    constants, the fixed graph (nbr_mask, leader_mask, pinning, nbr_weight), each with a
-    leading axis of 1, the reward kernel's scalars and the leader table (steps + 1, 3, n)."""
+    """What the lean step calls and passes, bound once per core: the kernels, the plant
+    parameters (1, m, P), the fixed graph (nbr_mask, leader_mask, pinning, nbr_weight),
+    each with a leading axis of 1, the reward kernel's scalars and the leader table
+    (steps + 1, 3, n)."""
 
     advance: Any
     rewards: Any
     observations: Any
     features: Any
     params: FloatArray
-    h: float
-    substeps: int
-    speed_bound: float
-    position_bound: float
-    friction: FloatArray | None
     nbr_index: Any
     graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
     reward_constants: tuple[float, ...]
@@ -143,6 +138,14 @@ class SyncCore:
         # the two-link arm (with or without friction) has a fused elementwise RK4 step
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
         self._friction = self.plant_model.coefficient if friction.enabled else None  # (n,) N·m·s/rad
+        # the advance kernels' constant arguments: torque limit N·m, h s, substeps, bounds
+        self._advance_constants = (
+            np.inf if self.torque_limit is None else float(self.torque_limit),
+            scenario.dt / scenario.substeps,
+            scenario.substeps,
+            float(scenario.speed_bound),
+            float(self.position_bound),
+        )
         # from this many arm-substeps per step the threaded kernel pays for its start-up
         self._threaded = B * m * scenario.substeps >= kernels.PARALLEL_MIN_ARM_STEPS
         self._max_steps = scenario.max_steps
@@ -342,7 +345,7 @@ class SyncCore:
         if lean is False:
             lean = self._lean = self._lean_plan()
         if lean is not None and not self._threaded:
-            applied, clipped, diverged = self._lean_advance(lean, tau)
+            applied, clipped, diverged = self._kernel_advance(lean.advance, tau, None, lean.params)
         else:
             applied, clipped, diverged = self._advance(tau)
         steps = self.steps
@@ -408,31 +411,12 @@ class SyncCore:
             observations=self._observation_kernel,
             features=self._feature_kernel,
             params=_plain(self.plant_params[None]),
-            h=sc.dt / sc.substeps,
-            substeps=sc.substeps,
-            speed_bound=float(sc.speed_bound),
-            position_bound=float(self.position_bound),
-            friction=self._friction,
             nbr_index=self.nbr_index,
             graph=(mask, lmask, gain, weight),
             reward_constants=self._reward_constants,
             leader_table=self.tables.leader_table,
             max_steps=self._max_steps,
         )
-
-    def _lean_advance(self, lean: _LeanPlan, tau: FloatArray) -> tuple[FloatArray, BoolArray, BoolArray]:
-        """:meth:`_advance` on the lean path: the same kernel on the bound arguments."""
-        q_applied = self.q
-        shape = q_applied.shape
-        q, qd, applied = np.empty(shape), np.empty(shape), np.empty(shape)
-        clipped, diverged = np.empty(shape[:2], dtype=bool), np.empty(shape[0], dtype=bool)
-        limit = np.inf if self.torque_limit is None else float(self.torque_limit)
-        lean.advance(
-            q_applied, self.qd, tau, None, limit, lean.params, lean.h, lean.substeps, lean.speed_bound,
-            lean.position_bound, q, qd, applied, clipped, diverged, lean.friction,
-        )  # fmt: skip
-        self.q, self.qd = q, qd
-        return applied, clipped, diverged
 
     def _lean_finish(
         self,
@@ -488,17 +472,8 @@ class SyncCore:
             )
         if advance is not None:
             # the plain arm or a model's own kernel: clip, RK4 and the divergence check in one pass
-            limit = np.inf if self.torque_limit is None else float(self.torque_limit)
-            applied, q, qd = np.empty(tau.shape), np.empty(self.q.shape), np.empty(self.qd.shape)
-            clipped, diverged = np.empty(tau.shape[:2], dtype=bool), np.empty(self.num_envs, dtype=bool)
             params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
-            advance(
-                self.q, self.qd, _plain(tau), external, limit, _plain(params), sc.dt / sc.substeps,
-                sc.substeps, float(sc.speed_bound), float(self.position_bound), q, qd, applied, clipped,
-                diverged, self._friction,
-            )  # fmt: skip
-            self.q, self.qd = q, qd
-            return applied, clipped, diverged
+            return self._kernel_advance(advance, _plain(tau), external, _plain(params))
         applied, clipped = self._clip(tau)
         plant_tau = applied if external is None else applied + external
         with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
@@ -506,6 +481,23 @@ class SyncCore:
                 self.plant_model, self.q, self.qd, plant_tau, self.plant_params, sc.dt, sc.substeps
             )
         return applied, clipped, self._diverged()
+
+    def _kernel_advance(
+        self, advance: Any, tau: FloatArray, external: FloatArray | None, params: FloatArray
+    ) -> tuple[FloatArray, BoolArray, BoolArray]:
+        """One call of a compiled advance kernel (see :func:`sync_env.kernels.advance_two_link`)
+        on torques τ (B, m, n) N·m, external torques or None and params (1 or B, m, P); the
+        state becomes the kernel's new arrays. Returns (applied, clipped, diverged)."""
+        shape = self.q.shape
+        q, qd, applied = np.empty(shape), np.empty(shape), np.empty(shape)
+        clipped, diverged = np.empty(shape[:2], dtype=bool), np.empty(shape[0], dtype=bool)
+        limit, h, substeps, speed_bound, position_bound = self._advance_constants
+        advance(
+            self.q, self.qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q, qd,
+            applied, clipped, diverged, self._friction,
+        )  # fmt: skip
+        self.q, self.qd = q, qd
+        return applied, clipped, diverged
 
     def _clip(self, tau: FloatArray) -> tuple[FloatArray, BoolArray]:
         """(applied torque (B, m, n) N·m, clipped (B, m)) under the torque limit."""
