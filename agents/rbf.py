@@ -50,7 +50,7 @@ import math
 import os
 import zipfile
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -60,6 +60,7 @@ from numpy.typing import ArrayLike, NDArray
 from agents import kernels
 from agents.base import (
     Controller,
+    State,
     SpecsLike,
     damping_gain,
     named_preset,
@@ -73,6 +74,8 @@ from sync_env.files import write_atomic
 FloatArray = NDArray[np.float64]
 Variant = Literal["neighbour", "paper"]
 Structure = Literal["full", "joint", "additive", "joint+additive"]
+Learning = Literal["gradient", "composite"]
+MAX_COVARIANCE_BYTES = 4 * 2**30  # composite learning's B·m N×N matrices, float64
 MAX_FEATURES = 200_000  # per follower; Ŵ has n times as many weights per env
 
 # input signals the network may read, each n-dimensional; "alpha"/"alpha_dot" are the
@@ -89,20 +92,27 @@ INPUTS: dict[str, str] = {
 
 @dataclass(frozen=True, eq=False)
 class GridBlock:
-    """A Cartesian grid of Gaussians over some input dimensions.
+    """A Cartesian grid of Gaussians over some input dimensions, optionally times
+    some inputs themselves.
 
-    φ_(p_1…p_k)(x) = Π_t exp(−½ ((x_dims[t] − axes[t][p_t]) / widths[t])²), flattened in
-    row-major order (the last dimension fastest), P_1·…·P_k features.
+    φ_(p_1…p_k)(x) = Π_t f_t(x), f_t = exp(−½ ((x_dims[t] − axes[t][p_t]) / widths[t])²)
+    for a Gaussian dimension and f_t = (x_dims[t] − axes[t][0]) / widths[t] (one point)
+    for a ``linear`` one; flattened in row-major order (the last dimension fastest),
+    P_1·…·P_k features. Linear dimensions let a network be linear in an input where the
+    function is (H is linear in α̇ and bilinear in (q̇, α): :func:`structured_network`).
 
     Attributes:
         dims: indices into the input x of the block's dimensions (distinct).
-        axes: per dimension, the strictly increasing centre coordinates, in its units.
-        widths: per dimension, s > 0, same units.
+        axes: per dimension, the strictly increasing centre coordinates, in its units
+            (a linear dimension: one offset).
+        widths: per dimension, s > 0, same units (a linear dimension: its scale).
+        linear: per dimension, True for a linear factor (default: none).
     """
 
     dims: tuple[int, ...]
     axes: tuple[FloatArray, ...]
     widths: tuple[float, ...]
+    linear: tuple[bool, ...] | None = None
 
     def __post_init__(self) -> None:
         k = len(self.dims)
@@ -111,6 +121,12 @@ class GridBlock:
                 f"a GridBlock needs one axis and one width per distinct dimension, got dims {self.dims}, "
                 f"{len(self.axes)} axes, {len(self.widths)} widths"
             )
+        linear = (False,) * k if self.linear is None else tuple(bool(v) for v in self.linear)
+        if len(linear) != k:
+            raise ValueError(f"GridBlock linear must have one flag per dimension ({k}), got {self.linear}")
+        if any(lin and np.size(a) != 1 for lin, a in zip(linear, self.axes, strict=True)):
+            raise ValueError("a linear GridBlock dimension has exactly one axis point (its offset)")
+        object.__setattr__(self, "linear", linear)
         axes = []
         for d, a, s in zip(self.dims, self.axes, self.widths, strict=True):
             a = np.array(a, dtype=float).reshape(-1)
@@ -156,7 +172,7 @@ class RBFNetwork:
     n: int
     blocks: tuple[GridBlock, ...]
     floor: float = 0.0
-    _meta: tuple[NDArray[Any], ...] = field(init=False, repr=False)
+    _meta: tuple[Any, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         unknown = [i for i in self.inputs if i not in INPUTS]
@@ -194,14 +210,21 @@ class RBFNetwork:
     def factors(self, x: FloatArray) -> FloatArray:
         """Every block's per-dimension factors for inputs (..., d), concatenated in block
         then dimension order: (..., num_factors), in [0, 1], those below ``floor`` set to 0."""
-        dim, centre, width = self._meta[5:]
+        dim, centre, width, linear = self._meta[5:]
         u = (x[..., dim] - centre) / width  # one gather and four passes over (..., F)
-        u *= u
-        u *= -0.5
-        f = np.exp(u, out=u)
+        if linear is None:
+            u *= u
+            u *= -0.5
+            f = np.exp(u, out=u)
+            if self.floor > 0.0:
+                f[f < self.floor] = 0.0
+            return f
+        gauss = ~linear
+        g = np.exp(-0.5 * u[..., gauss] ** 2)
         if self.floor > 0.0:
-            f[f < self.floor] = 0.0
-        return f
+            g[g < self.floor] = 0.0
+        u[..., gauss] = g
+        return u
 
     def features(self, x: FloatArray) -> FloatArray:
         """φ(x) for inputs (..., d): shape (..., N), in [0, 1]."""
@@ -233,6 +256,7 @@ class RBFNetwork:
                     "low": [float(a[0]) for a in b.axes],
                     "high": [float(a[-1]) for a in b.axes],
                     "widths": list(b.widths),
+                    **({"linear": list(b.linear)} if any(b.linear) else {}),
                 }
                 for b in self.blocks
             ],
@@ -242,7 +266,12 @@ class RBFNetwork:
         """Every centre coordinate and width, as JSON: two networks with the same
         signature have the same features (stored with saved weights)."""
         blocks = [
-            {"dims": list(b.dims), "axes": [a.tolist() for a in b.axes], "widths": list(b.widths)}
+            {
+                "dims": list(b.dims),
+                "axes": [a.tolist() for a in b.axes],
+                "widths": list(b.widths),
+                **({"linear": list(b.linear)} if any(b.linear) else {}),  # older files have none
+            }
             for b in self.blocks
         ]
         return json.dumps({"inputs": list(self.inputs), "n": self.n, "blocks": blocks})
@@ -254,7 +283,7 @@ def _block_meta(blocks: Sequence[GridBlock]) -> tuple[NDArray[Any], ...]:
     points and its stride in the block's flat feature index; per factor its input
     dimension, centre and width (:meth:`RBFNetwork.factors`)."""
     feat, row, start, length, stride = [0], [0], [], [], []
-    dim, centre, width = [], [], []
+    dim, centre, width, linear = [], [], [], []
     f0 = 0
     for b in blocks:
         shape = b.shape
@@ -266,10 +295,12 @@ def _block_meta(blocks: Sequence[GridBlock]) -> tuple[NDArray[Any], ...]:
             dim += [b.dims[t]] * p
             centre += b.axes[t].tolist()
             width += [b.widths[t]] * p
+            linear += [b.linear[t]] * p
         feat.append(feat[-1] + b.num_features)
         row.append(row[-1] + len(shape))
     ints = tuple(np.array(v, dtype=np.int64) for v in (feat, row, start, length, stride, dim))
-    return (*ints, np.array(centre), np.array(width))
+    lin = np.array(linear, dtype=bool) if any(linear) else None  # None: all Gaussian, the fast path
+    return (*ints, np.array(centre), np.array(width), lin)
 
 
 def grid_network(
@@ -422,11 +453,79 @@ def leader_network(
     )
 
 
+def structured_network(
+    n: int = 2,
+    q_low: ArrayLike = -1.0,
+    q_high: ArrayLike = 1.0,
+    q_points: int = 5,
+    accel_scale: float = 10.0,
+    rate_scale: float = 2.0,
+    q_basis: Literal["full", "joint"] | None = None,
+) -> RBFNetwork:
+    """A network shaped like H_i = M(q)α̇ + C(q, q̇)α + g(q): Gaussians in q only,
+    multiplied by the terms H is made of. H is linear in α̇ and, C being linear in q̇,
+    bilinear in (q̇, α), so with a basis φ_p(q) the features
+
+        φ_p(q),   φ_p(q)·α̇_l / accel_scale,   φ_p(q)·(q̇_k / rate_scale)(α_l / rate_scale)
+
+    (k, l = 1..n) hold g, M and C exactly where the basis holds their q-dependence: the
+    structure of Ge, Lee & Harris (1998), who approximate M, C and g by separate
+    networks. Outside the range of α̇ and q̇ the features extrapolate linearly, as H
+    does, which a Gaussian grid over α̇ cannot; that is what lets a least-squares
+    estimate learned on measured accelerations (``learning="composite"``) be used at the
+    law's α̇ (measured on ``rl``: 1.0e-4 rad RMS over 5–10 s against 0.03 for the
+    gradient law, preset ``rl``).
+
+    Args:
+        n: joints. q_low, q_high: the q range of the basis, rad (numbers or n entries).
+        q_points: Gaussians per joint on it, each as wide as the spacing.
+        accel_scale: rad/s², rate_scale: rad/s: divide α̇, q̇ and α so features are O(1).
+        q_basis: "full", one grid over every joint (q_points^n Gaussians); "joint", one
+            1-D grid per joint (n·q_points; what H's q-dependence cannot be summed from
+            is then lost). Default: "full" for n ≤ 2, else "joint".
+
+    N = G·(1 + n + n²) features with G basis functions: 175 for the two-link arm.
+    """
+    if not (isinstance(q_points, int) and q_points >= 2):
+        raise ValueError(f"q_points must be an integer >= 2, got {q_points!r}")
+    if not (accel_scale > 0 and rate_scale > 0 and math.isfinite(accel_scale) and math.isfinite(rate_scale)):
+        raise ValueError(
+            f"accel_scale and rate_scale must be finite and > 0, got {accel_scale}, {rate_scale}"
+        )
+    basis = ("full" if n <= 2 else "joint") if q_basis is None else q_basis
+    if basis not in ("full", "joint"):
+        raise ValueError(f"q_basis must be 'full' or 'joint', got {q_basis!r}")
+    lo = np.broadcast_to(np.asarray(q_low, dtype=float), (n,))
+    hi = np.broadcast_to(np.asarray(q_high, dtype=float), (n,))
+    if not (np.all(np.isfinite(lo)) and np.all(hi > lo)):
+        raise ValueError(f"q_low < q_high must hold for every joint, got {q_low}, {q_high}")
+    axes = [np.linspace(lo[c], hi[c], q_points) for c in range(n)]
+    widths = [float(a[1] - a[0]) for a in axes]
+    groups = [list(range(n))] if basis == "full" else [[c] for c in range(n)]
+    qd, alpha, alpha_dot = n, 2 * n, 3 * n  # first dimension of each input in x
+    multipliers: list[list[tuple[int, float]]] = [[]]  # (dimension, scale) of each linear factor
+    multipliers += [[(alpha_dot + c, accel_scale)] for c in range(n)]
+    multipliers += [[(qd + k, rate_scale), (alpha + c, rate_scale)] for k in range(n) for c in range(n)]
+    zero = np.zeros(1)
+    blocks = tuple(
+        GridBlock(  # linear factors first: the last dimension (a q axis) is the inner loop
+            tuple([d for d, _ in lin] + g),
+            tuple([zero] * len(lin) + [axes[c] for c in g]),
+            tuple([s for _, s in lin] + [widths[c] for c in g]),
+            tuple([True] * len(lin) + [False] * len(g)),
+        )
+        for lin in multipliers
+        for g in groups
+    )
+    return RBFNetwork(inputs=("q", "qd", "alpha", "alpha_dot"), n=n, blocks=blocks, floor=1e-12)
+
+
 # the network presets by name (RBFPreset.network, RBFAdaptiveController(network=...))
 NETWORKS: dict[str, Callable[[int], RBFNetwork]] = {
     "paper": paper_network,
     "working": working_network,
     "full": full_grid_network,
+    "structured": structured_network,
 }
 
 
@@ -616,6 +715,13 @@ class RBFPreset:
         learn_limit: rad/s, the z the weight step uses is clipped to ±learn_limit (None:
             not clipped); see :class:`RBFAdaptiveController`.
         anti_windup: skip the weight step of joints whose torque is past the torque limit.
+        learning: "gradient" (the paper's update) or "composite" (plus a least-squares
+            step on the torque prediction error; see :class:`RBFAdaptiveController`).
+        covariance: composite learning's initial covariance P(0) = covariance·I
+            (dimensionless, as the features are): the first sample, of ‖φ‖² = 1, moves
+            the prediction by covariance / (1 + covariance) of its error.
+        forgetting: composite learning's forgetting factor per control step, in (0, 1]
+            (1: none; λ forgets with a time constant dt / (1 − λ)).
     """
 
     network: str
@@ -626,6 +732,9 @@ class RBFPreset:
     k_z: tuple[float, ...] | None = None
     learn_limit: float | None = None
     anti_windup: bool = True
+    learning: Learning = "gradient"
+    covariance: float = 1000.0
+    forgetting: float = 1.0
 
 
 # The paper's Table 2 (Case 2), for its 3 followers, with its switched-off network.
@@ -693,7 +802,8 @@ PRESETS: dict[str, RBFPreset] = {
     # The working network here: 0.32 rad at these gains (its smaller ‖φ‖² per unit Γ;
     # Γ = 100: 0.77), and learn_limit = 0.1 drops this preset to 0.33.
     # Anti-windup off: on here it costs seed 0 (0.10 against 0.03 rad).
-    "rl": RBFPreset(
+    # Kept to compare with "rl", which replaces this gradient law by composite learning.
+    "rl-gradient": RBFPreset(
         network="full",
         k=(20.0,) * 3,
         p=(60.0,) * 3,
@@ -702,7 +812,52 @@ PRESETS: dict[str, RBFPreset] = {
         k_z=(6.0,) * 3,
         anti_windup=False,
     ),
+    # The "rl" scenario with composite learning (see RBFAdaptiveController) on the
+    # structured network: Ŵ learns from the torque identity of each 10 ms hold, an
+    # estimator whose step the control period does not cap. Measured over 16 random
+    # starts (seed 0, RMS tracking over 5–10 s; backstepping with gains="rl": 5.6e-5
+    # rad): this preset 4.4e-5 rad (max 5.2e-5), 1.5% of steps clipped, all in the first
+    # second. On the working network 0.31 rad: its Gaussian grid over α̇ does not
+    # extrapolate from the measured q̈ to the law's α̇, where the structured features are
+    # linear in α̇ as H is. The gradient term is off (Γ = 0): on these features, whose
+    # α̇ and q̇α products reach 20 and more in the first second, Γ = 0.1 already
+    # diverges in 4 of the 16 starts. P(0) = 1000·I (100: 1.1e-4 rad); λ = 0.999
+    # forgets over dt/(1 − λ) = 10 s (λ = 1: 4.5e-5). k = 25, p = 80 passes the
+    # sampled-data limit (0.12 rad, 82% clipped); k_z = 8: 3.8e-5 with more clipping.
+    "rl": RBFPreset(
+        network="structured",
+        k=(20.0,) * 3,
+        p=(60.0,) * 3,
+        gamma=(0.0,) * 3,
+        sigma=(0.0,) * 3,
+        k_z=(6.0,) * 3,
+        anti_windup=False,
+        learning="composite",
+        covariance=1000.0,
+        forgetting=0.999,
+    ),
 }
+
+
+@dataclass(frozen=True)
+class CompositeState:
+    """Composite learning's memory of the last hold period, for B envs.
+
+    Attributes:
+        cov: the least-squares covariance P, (B, m, N, N), dimensionless.
+        q, qd: own joint angles (rad) and velocities (rad/s) at the last sample, (B, m, n).
+        sent: the torque sent for the period that followed it, (B, m, n), N·m (after
+            the hold compensation; None until the wrapper has sent one).
+        has_sample: (B,) True where the last sample belongs to this episode.
+        error: the last prediction error Ŵᵀφ(x̄) − τ_applied, (B, m, n), N·m.
+    """
+
+    cov: FloatArray
+    q: FloatArray
+    qd: FloatArray
+    sent: FloatArray | None
+    has_sample: NDArray[np.bool_]
+    error: FloatArray
 
 
 @dataclass(frozen=True)
@@ -718,6 +873,7 @@ class RBFState:
 
     W: FloatArray
     estimate: FloatArray
+    composite: CompositeState | None = None
 
     @property
     def weights(self) -> FloatArray:
@@ -731,8 +887,8 @@ class RBFAdaptiveController(Controller):
     Args:
         specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).
         preset: "working" (default, learns; see PRESETS), "paper" (Table 2, network
-            off) or "rl" (the full grid with gains stable under the rl scenario's 100 Hz
-            hold).
+            off), "rl" (composite learning on the structured network, for the rl
+            scenario's 100 Hz hold) or "rl-gradient" (the gradient law there).
         variant: "neighbour" (default; ξ_i, neighbour-only) or "paper" (e_i = q_i − q0;
             needs q0 at every follower).
         network: replaces the preset's RBFNetwork (an RBFNetwork or a :data:`NETWORKS` name).
@@ -751,6 +907,31 @@ class RBFAdaptiveController(Controller):
             Γσ stays per follower.
         hold_compensation: extrapolate the torque over the zero-order hold
             (:mod:`agents.base`).
+        learning: "gradient" (the paper's update above) or "composite": before each
+            control step, also a recursive least-squares step on how well Ŵ predicts
+            the torque of the hold period just ended (below); None keeps the preset's.
+        covariance, forgetting: composite learning's P(0) = covariance·I and forgetting
+            factor λ per step (see :class:`RBFPreset`); None keeps the preset's.
+
+    Composite learning. The gradient update learns only through z, a loop closed
+    through the arm whose gain the control period caps (see PRESETS["rl-gradient"]).
+    But the arm's own dynamics give a direct measurement: over the hold period
+    [t_{k−1}, t_k] the torque τ_a (the sent torque, clipped to the spec's limit) is
+    constant, and H(q, q̇, α = q̇, α̇ = q̈) = M q̈ + C q̇ + g = τ_a, so with the midpoints
+    q̄, q̄̇ and the mean acceleration ā = (q̇_k − q̇_{k−1}) / dt (all from the follower's
+    own observations; no model) the prediction error ε = Ŵᵀφ(q̄, q̄̇, q̄̇, ā) − τ_a is
+    O(dt²) away from the network's error on H. Recursive least squares on ε
+    (per follower, shared by its n outputs):
+
+        g = P φ / (λ + φᵀ P φ),   Ŵ_c ← Ŵ_c − g ε_c,   P ← (P − g φᵀ P) / λ
+
+    with trace(P) kept at most its start value (so λ < 1 cannot wind P up when the
+    motion excites few directions). It is an estimator, not a loop through the arm,
+    so its step is stable at any control period. The network must read only q, q̇,
+    α, α̇ (the prediction puts q̄̇ and ā in α's and α̇'s places); it needs q̇ measured
+    without delay, and costs B·m·N² numbers of memory (refused above 4 GiB). This is
+    the composite adaptation of Slotine & Li (1989) with a least-squares estimator,
+    on a sampled torque identity instead of their filtered one.
 
     Attributes:
         initial_weights: Ŵ(0), (1, m, N, n) broadcast over envs, or (B, m, N, n) once
@@ -772,6 +953,9 @@ class RBFAdaptiveController(Controller):
         anti_windup: bool | None = None,
         hold_compensation: bool = True,
         gamma_joint: ArrayLike | None = None,
+        learning: Learning | None = None,
+        covariance: float | None = None,
+        forgetting: float | None = None,
     ) -> None:
         super().__init__(specs, hold_compensation)
         pre = named_preset(PRESETS, preset, "RBF")
@@ -808,6 +992,23 @@ class RBFAdaptiveController(Controller):
         self.gamma_joint = scale
         self._step_size, self._leak = step[:, None] * scale, 1.0 - step * self.sigma  # (m, n), (m,)
         self._factors = (bool(np.any(self.sigma > 0)), bool(np.any(step > 0)))
+        self.learning = pre.learning if learning is None else learning
+        self.covariance = float(pre.covariance if covariance is None else covariance)
+        self.forgetting = float(pre.forgetting if forgetting is None else forgetting)
+        if self.learning not in ("gradient", "composite"):
+            raise ValueError(f"learning must be 'gradient' or 'composite', got {self.learning!r}")
+        if not (math.isfinite(self.covariance) and self.covariance > 0):
+            raise ValueError(f"covariance must be a finite number > 0, got {covariance!r}")
+        if not (0.0 < self.forgetting <= 1.0):
+            raise ValueError(f"forgetting must be in (0, 1] (1: no forgetting), got {forgetting!r}")
+        if self.learning == "composite":
+            other = [name for name in self.network.inputs if name not in _PREDICTION_INPUTS]
+            if other:
+                raise ValueError(
+                    f"composite learning predicts the torque from q, q̇, α, α̇ only; the network also "
+                    f"reads {other}: use a network of those inputs (e.g. network='structured')"
+                )
+        self._applied_limit = _torque_bounds(self.specs)  # (m, n), N·m: what the env clips to
         compiled = kernels.available()
         self.backend = "numba" if compiled else "numpy"
         self._errors = LocalErrorsLaw(self.layout, compiled)
@@ -836,6 +1037,9 @@ class RBFAdaptiveController(Controller):
     def _law(self, law_state: RBFState, obs: FloatArray, reuse: bool) -> tuple[RBFState, FloatArray]:
         x, err, z = self.inputs(obs)
         W = law_state.W if reuse else law_state.W.copy()  # (B, m, n, N), the largest array here
+        composite = law_state.composite
+        if composite is not None:  # first learn from the hold period just ended
+            composite = self._least_squares_step(composite, W, err.q, err.qd, reuse)
         # the weights step after the torque used Ŵ_k, with φ and z sampled at t_k
         learn_z = z if self.learn_limit is None else np.clip(z, -self.learn_limit, self.learn_limit)
         sz = self._step_size * learn_z
@@ -852,7 +1056,51 @@ class RBFAdaptiveController(Controller):
         # Ŵᵀφ (B, m, n), N·m
         estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
         tau = feedback(estimate, coupling, z, self.p[:, None], self.k_z[:, None], False)
-        return RBFState(W, estimate), tau
+        return RBFState(W, estimate, composite), tau
+
+    def _least_squares_step(
+        self, st: CompositeState, W: FloatArray, q: FloatArray, qd: FloatArray, reuse: bool
+    ) -> CompositeState:
+        """Composite learning's step on the hold period from the last sample to (q, q̇)
+        (B, m, n): Ŵ (B, m, n, N) in place, the next CompositeState returned."""
+        cov = st.cov if reuse else st.cov.copy()
+        has = st.has_sample if st.sent is not None else np.zeros_like(st.has_sample)
+        error = np.zeros_like(q)
+        if has.any():
+            mid_qd = 0.5 * (st.qd + qd)
+            signal = {
+                "q": 0.5 * (st.q + q),
+                "qd": mid_qd,
+                "alpha": mid_qd,
+                "alpha_dot": (qd - st.qd) / self.dt,
+            }
+            phi = self.network.features(
+                np.concatenate([signal[name] for name in self.network.inputs], axis=-1)
+            )
+            assert st.sent is not None
+            applied = np.clip(st.sent, -self._applied_limit, self._applied_limit)
+            error = np.matmul(W, phi[..., None])[..., 0] - applied  # (B, m, n)
+            error *= has[:, None, None]
+            p_phi = np.matmul(cov, phi[..., None])[..., 0]  # (B, m, N)
+            gain = p_phi / (self.forgetting + np.einsum("bmk,bmk->bm", phi, p_phi))[..., None]
+            gain *= has[:, None, None]
+            W -= error[..., None] * gain[:, :, None, :]
+            cov -= gain[..., :, None] * p_phi[..., None, :]
+            if self.forgetting < 1.0:
+                cov /= self.forgetting
+                # trace(P) at most its start value N·P(0): no wind-up without excitation
+                trace = np.einsum("bmkk->bm", cov)
+                cap = self.covariance * cov.shape[-1]
+                cov *= np.minimum(1.0, cap / np.maximum(trace, 1e-300))[..., None, None]
+        return CompositeState(cov, q.copy(), qd.copy(), None, np.ones_like(st.has_sample), error)
+
+    def _step(self, state: State, obs: NDArray[np.floating], reuse: bool) -> tuple[State, FloatArray]:
+        new, sent = super()._step(state, obs, reuse)
+        law = new.law
+        if law.composite is None:
+            return new, sent
+        # composite learning pairs the next sample with the torque actually sent
+        return replace(new, law=replace(law, composite=replace(law.composite, sent=sent))), sent
 
     # ------------------------------------------------------------------ state
 
@@ -863,7 +1111,23 @@ class RBFAdaptiveController(Controller):
                 f"the loaded weights are for {len(init)} envs, not {num_envs}: load them again with num_envs"
             )
         W = np.ascontiguousarray(np.broadcast_to(init, (num_envs, *init.shape[1:])).transpose(0, 1, 3, 2))
-        return RBFState(W, np.zeros((num_envs, self.m, self.n)))
+        return RBFState(W, np.zeros((num_envs, self.m, self.n)), self._init_composite(num_envs))
+
+    def _init_composite(self, num_envs: int) -> CompositeState | None:
+        if self.learning != "composite":
+            return None
+        N, B, m, n = self.network.num_features, num_envs, self.m, self.n
+        need = B * m * N * N * 8
+        if need > MAX_COVARIANCE_BYTES:
+            raise ValueError(
+                f"composite learning keeps an N×N covariance per follower: {B} envs × {m} followers × "
+                f"{N}² features × 8 bytes = {need / 2**30:.1f} GiB (limit {MAX_COVARIANCE_BYTES / 2**30:.0f}); "
+                f"run fewer envs at once or use a smaller network"
+            )
+        cov = np.zeros((B, m, N, N))
+        cov[..., np.arange(N), np.arange(N)] = self.covariance
+        zeros = np.zeros((B, m, n))
+        return CompositeState(cov, zeros, zeros.copy(), None, np.zeros(B, dtype=bool), zeros.copy())
 
     def _reset_law_state(self, law_state: RBFState, mask: NDArray[np.bool_], reuse: bool) -> RBFState:
         if not reuse:
@@ -871,7 +1135,17 @@ class RBFAdaptiveController(Controller):
         init = self.initial_weights
         law_state.weights[mask] = init[0] if len(init) == 1 else init[mask]  # writes through
         law_state.estimate[mask] = 0.0
-        return law_state
+        c = law_state.composite
+        if c is None:
+            return law_state
+        if not reuse:
+            c = CompositeState(c.cov.copy(), c.q, c.qd, c.sent, c.has_sample.copy(), c.error.copy())
+        N = c.cov.shape[-1]
+        c.cov[mask] = 0.0
+        c.cov[mask, :, np.arange(N), np.arange(N)] = self.covariance
+        c.has_sample[mask] = False
+        c.error[mask] = 0.0
+        return replace(law_state, composite=c)
 
     @property
     def weights(self) -> FloatArray:
@@ -897,10 +1171,15 @@ class RBFAdaptiveController(Controller):
         (B, m, n), N·m (zero before the first step).
         """
         law = self._law_state() if state is None else state.law
-        return {
+        out = {
             "weight_norm": np.sqrt(np.einsum("bmnk,bmnk->bm", law.W, law.W)),
             "estimate": law.estimate.copy(),
         }
+        if law.composite is not None:  # N·m, zero where no period has been learned from yet
+            out["prediction_error"] = np.sqrt(
+                np.einsum("bmn,bmn->bm", law.composite.error, law.composite.error)
+            )
+        return out
 
     def lyapunov_gains(self) -> tuple[FloatArray, FloatArray]:
         return self.k, self.p
@@ -918,6 +1197,12 @@ class RBFAdaptiveController(Controller):
             "sigma": self.sigma.tolist(),
             "learn_limit": self.learn_limit,
             "anti_windup": self.anti_windup,
+            "learning": self.learning,
+            **(
+                {"covariance": self.covariance, "forgetting": self.forgetting}
+                if self.learning == "composite"
+                else {}
+            ),
             "network": self.network.describe(),
         }
 
@@ -974,6 +1259,19 @@ class RBFAdaptiveController(Controller):
             raise ValueError(f"{path} holds weights of {W.shape[0]} envs; cannot spread them over {B}")
         self.initial_weights = W.copy()
         self.reset(num_envs=B)
+
+
+_PREDICTION_INPUTS = ("q", "qd", "alpha", "alpha_dot")
+
+
+def _torque_bounds(specs: Sequence[Any]) -> FloatArray:
+    """|τ| bounds per follower and joint, (m, n), N·m (inf where unlimited), from the
+    specs' ``torque_limit`` (None, one number, or one per joint)."""
+    rows = []
+    for sp in specs:
+        limit = np.inf if sp.torque_limit is None else sp.torque_limit
+        rows.append(np.broadcast_to(np.asarray(limit, dtype=float), (sp.n_dof,)))
+    return np.array(rows)
 
 
 def _network(network: RBFNetwork | str, n: int) -> RBFNetwork:

@@ -103,7 +103,7 @@ def test_presets_for_other_team_sizes_use_the_middle_follower():
         sync_env.make_scenario("paper", graph=sync_env.graph.ring(5, pinned=[0]), initial={"q": np.zeros(2)})
     )
     bs = agents.BacksteppingController(specs)
-    rbf = agents.RBFAdaptiveController(specs, preset="rl")
+    rbf = agents.RBFAdaptiveController(specs, preset="rl-gradient")
     assert bs.k.tolist() == [40.0] * 5 and bs.p.tolist() == [100.0] * 5
     assert rbf.k_z.tolist() == [6.0] * 5 and rbf.gamma.tolist() == [7.0] * 5
 
