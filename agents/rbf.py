@@ -60,8 +60,8 @@ from numpy.typing import ArrayLike, NDArray
 from agents import kernels
 from agents.base import (
     Controller,
-    State,
     SpecsLike,
+    State,
     damping_gain,
     named_preset,
     preset_gain,
@@ -1087,7 +1087,7 @@ class RBFAdaptiveController(Controller):
             W -= error[..., None] * gain[:, :, None, :]
             cov -= gain[..., :, None] * p_phi[..., None, :]
             if self.forgetting < 1.0:
-                cov /= self.forgetting
+                cov *= np.where(has, 1.0 / self.forgetting, 1.0)[:, None, None, None]
                 # trace(P) at most its start value N·P(0): no wind-up without excitation
                 trace = np.einsum("bmkk->bm", cov)
                 cap = self.covariance * cov.shape[-1]
@@ -1121,7 +1121,8 @@ class RBFAdaptiveController(Controller):
         if need > MAX_COVARIANCE_BYTES:
             raise ValueError(
                 f"composite learning keeps an N×N covariance per follower: {B} envs × {m} followers × "
-                f"{N}² features × 8 bytes = {need / 2**30:.1f} GiB (limit {MAX_COVARIANCE_BYTES / 2**30:.0f}); "
+                f"{N}² features × 8 bytes = {need / 2**30:.1f} GiB "
+                f"(limit {MAX_COVARIANCE_BYTES / 2**30:.0f} GiB); "
                 f"run fewer envs at once or use a smaller network"
             )
         cov = np.zeros((B, m, N, N))
