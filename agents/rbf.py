@@ -1132,7 +1132,7 @@ class RBFAdaptiveController(Controller):
 
     def _reset_law_state(self, law_state: RBFState, mask: NDArray[np.bool_], reuse: bool) -> RBFState:
         if not reuse:
-            law_state = RBFState(law_state.W.copy(), law_state.estimate.copy())
+            law_state = RBFState(law_state.W.copy(), law_state.estimate.copy(), law_state.composite)
         init = self.initial_weights
         law_state.weights[mask] = init[0] if len(init) == 1 else init[mask]  # writes through
         law_state.estimate[mask] = 0.0

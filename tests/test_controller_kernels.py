@@ -36,6 +36,7 @@ LAWS = {
     "pd": lambda specs: PDController(specs, feedforward_inertia=0.1),
     "rbf": lambda specs: RBFAdaptiveController(specs),
     "rbf-paper": lambda specs: RBFAdaptiveController(specs, preset="paper", variant="paper"),
+    "rbf-composite": lambda specs: RBFAdaptiveController(specs, preset="rl"),  # linear factors, RLS
 }
 needs_jit = pytest.mark.skipif(not kernels.available(), reason="numba unavailable or disabled")
 
@@ -76,9 +77,11 @@ def test_compiled_and_numpy_paths_give_the_same_bits(law, graph_name, dtype, mon
     plain = LAWS[law](specs)
     assert (compiled.backend, plain.backend) == ("numba", "numpy")
     if law.startswith("rbf"):  # Ŵᵀφ is summed in another order: rounding, not bits (agents/rbf.py)
-        np.testing.assert_allclose(run(compiled, batches), run(plain, batches), rtol=1e-12, atol=1e-9)
+        # composite learning feeds that rounding back through the least-squares step
+        rtol = 1e-9 if law == "rbf-composite" else 1e-12
+        np.testing.assert_allclose(run(compiled, batches), run(plain, batches), rtol=rtol, atol=1e-9)
         for name, value in plain.signals().items():
-            np.testing.assert_allclose(compiled.signals()[name], value, rtol=1e-12, atol=1e-9)
+            np.testing.assert_allclose(compiled.signals()[name], value, rtol=rtol, atol=1e-9)
         return
     np.testing.assert_array_equal(run(compiled, batches), run(plain, batches))
     for name, value in plain.signals().items():
