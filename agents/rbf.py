@@ -45,6 +45,7 @@ torques over 40 steps within a relative 1e-12 (tests/test_controller_kernels.py)
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -142,7 +143,7 @@ class GridBlock:
         object.__setattr__(self, "axes", tuple(axes))
         object.__setattr__(self, "widths", tuple(float(s) for s in self.widths))
 
-    @property
+    @functools.cached_property
     def shape(self) -> tuple[int, ...]:
         return tuple(a.size for a in self.axes)
 
@@ -703,6 +704,90 @@ def law_step(
     return est
 
 
+def least_squares_step(
+    cov: FloatArray,
+    W: FloatArray,
+    phi: FloatArray,
+    applied: FloatArray,
+    has: NDArray[np.bool_],
+    forgetting: float,
+    cap: float,
+    compiled: bool,
+) -> FloatArray:
+    """One recursive least-squares step of composite learning, in place on P = cov
+    (B, m, N, N) and Ŵ = W (B, m, n, N), for the features φ (B, m, N) of a hold period
+    and its applied torque (B, m, n), N·m, in the envs where ``has`` (B,) is True:
+
+        ε = Ŵᵀφ − τ_a,   g = P φ / (λ + φᵀ P φ),   Ŵ_c ← Ŵ_c − g ε_c,   P ← (P − g (Pφ)ᵀ) / λ
+
+    then, with λ < 1, P scaled down to trace ``cap`` if above it. Returns ε (B, m, n)
+    (0 where ``has`` is False). Compiled (:func:`rls_loop`, no temporaries of P's
+    size) or on numpy; the two agree to rounding (P φ is summed in another order)."""
+    if compiled:
+        error = np.zeros(applied.shape)
+        kernels.kernel(JIT, rls_loop, forgetting < 1.0)(cov, W, phi, applied, has, forgetting, cap, error)
+        return error
+    error = np.matmul(W, phi[..., None])[..., 0] - applied  # (B, m, n)
+    error *= has[:, None, None]
+    p_phi = np.matmul(cov, phi[..., None])[..., 0]  # (B, m, N)
+    gain = p_phi / (forgetting + np.einsum("bmk,bmk->bm", phi, p_phi))[..., None]
+    gain *= has[:, None, None]
+    W -= error[..., None] * gain[:, :, None, :]
+    cov -= gain[..., :, None] * p_phi[..., None, :]
+    if forgetting < 1.0:
+        cov *= np.where(has, 1.0 / forgetting, 1.0)[:, None, None, None]
+        trace = np.einsum("bmkk->bm", cov)
+        scale = np.where(has[:, None] & (trace > cap), cap / np.maximum(trace, 1e-300), 1.0)
+        cov *= scale[..., None, None]
+    return error
+
+
+def rls_loop(forgets: bool) -> Callable[..., None]:
+    """Compiled (see :mod:`agents.kernels`): ``step(cov, W, phi, applied, has, lam, cap,
+    error)``, :func:`least_squares_step` per env and follower, P's update fused with
+    the forgetting and the trace in one pass over P."""
+
+    def step(cov, W, phi, applied, has, lam, cap, error):  # type: ignore[no-untyped-def]
+        N, n = cov.shape[2], W.shape[2]
+        p_phi = np.empty(N)
+        inv = 1.0 / lam
+        for b in range(cov.shape[0]):
+            if not has[b]:
+                continue
+            for i in range(cov.shape[1]):
+                P, f, w = cov[b, i], phi[b, i], W[b, i]
+                den = lam
+                for r in range(N):
+                    acc = 0.0
+                    for c in range(N):
+                        acc += P[r, c] * f[c]
+                    p_phi[r] = acc
+                    den += f[r] * acc
+                for c in range(n):
+                    e = -applied[b, i, c]
+                    for k in range(N):
+                        e += w[c, k] * f[k]
+                    error[b, i, c] = e
+                    for k in range(N):
+                        w[c, k] = w[c, k] - e * (p_phi[k] / den)
+                trace = 0.0
+                for r in range(N):
+                    g = p_phi[r] / den
+                    for c in range(N):
+                        v = P[r, c] - g * p_phi[c]
+                        if forgets:
+                            v = v * inv
+                        P[r, c] = v
+                    trace += P[r, r]
+                if forgets and trace > cap:
+                    scale = cap / trace
+                    for r in range(N):
+                        for c in range(N):
+                            P[r, c] = P[r, c] * scale
+
+    return step
+
+
 @dataclass(frozen=True)
 class RBFPreset:
     """Gains and network of a preset; tuples are per follower.
@@ -1079,19 +1164,9 @@ class RBFAdaptiveController(Controller):
             )
             assert st.sent is not None
             applied = np.clip(st.sent, -self._applied_limit, self._applied_limit)
-            error = np.matmul(W, phi[..., None])[..., 0] - applied  # (B, m, n)
-            error *= has[:, None, None]
-            p_phi = np.matmul(cov, phi[..., None])[..., 0]  # (B, m, N)
-            gain = p_phi / (self.forgetting + np.einsum("bmk,bmk->bm", phi, p_phi))[..., None]
-            gain *= has[:, None, None]
-            W -= error[..., None] * gain[:, :, None, :]
-            cov -= gain[..., :, None] * p_phi[..., None, :]
-            if self.forgetting < 1.0:
-                cov *= np.where(has, 1.0 / self.forgetting, 1.0)[:, None, None, None]
-                # trace(P) at most its start value N·P(0): no wind-up without excitation
-                trace = np.einsum("bmkk->bm", cov)
-                cap = self.covariance * cov.shape[-1]
-                cov *= np.minimum(1.0, cap / np.maximum(trace, 1e-300))[..., None, None]
+            cap = self.covariance * cov.shape[-1]  # trace(P) at most its start value N·P(0)
+            compiled = self.backend == "numba"
+            error = least_squares_step(cov, W, phi, applied, has, self.forgetting, cap, compiled)
         return CompositeState(cov, q.copy(), qd.copy(), None, np.ones_like(st.has_sample), error)
 
     def _step(self, state: State, obs: NDArray[np.floating], reuse: bool) -> tuple[State, FloatArray]:

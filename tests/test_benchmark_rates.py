@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TINY_SUITE
 
 import sync_env
 from agents import BacksteppingController
@@ -20,7 +21,6 @@ from baselines.benchmark.runner import predicted_rate
 from baselines.cli import main as cli_main
 from baselines.runner import run
 from sync_env import graph
-from helpers import TINY_SUITE
 
 # ----------------------------------------------------------------------------- the fit
 

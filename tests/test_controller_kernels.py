@@ -77,8 +77,9 @@ def test_compiled_and_numpy_paths_give_the_same_bits(law, graph_name, dtype, mon
     plain = LAWS[law](specs)
     assert (compiled.backend, plain.backend) == ("numba", "numpy")
     if law.startswith("rbf"):  # Ŵᵀφ is summed in another order: rounding, not bits (agents/rbf.py)
-        # composite learning feeds that rounding back through the least-squares step
-        rtol = 1e-9 if law == "rbf-composite" else 1e-12
+        # composite learning feeds that rounding back through the least-squares step, whose
+        # P(0) = 1000·I amplifies it on these random torques (one step: test_rbf_composite)
+        rtol = 1e-6 if law == "rbf-composite" else 1e-12
         np.testing.assert_allclose(run(compiled, batches), run(plain, batches), rtol=rtol, atol=1e-9)
         for name, value in plain.signals().items():
             np.testing.assert_allclose(compiled.signals()[name], value, rtol=rtol, atol=1e-9)

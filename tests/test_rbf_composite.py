@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sync_env
-from agents import RBFAdaptiveController
-from agents.rbf import GridBlock, RBFNetwork, law_step, structured_network
+from agents import RBFAdaptiveController, kernels
+from agents.rbf import GridBlock, RBFNetwork, law_step, least_squares_step, structured_network
 from baselines import metrics
 from baselines.runner import run
 from sync_env.core import SyncCore
@@ -211,3 +211,28 @@ def test_structured_network_size_and_validation():
         GridBlock((0, 1), (np.zeros(1), np.zeros(1)), (1.0, 1.0), (True,))
     lin = RBFNetwork(("q",), 1, (GridBlock((0,), (np.array([0.5]),), (2.0,), (True,)),), floor=0.5)
     np.testing.assert_array_equal(lin.features(np.array([[-1.5], [0.5], [4.5]])), [[-1.0], [0.0], [2.0]])
+
+
+@pytest.mark.skipif(not kernels.available(), reason="numba unavailable or disabled")
+@pytest.mark.parametrize("forgetting", [1.0, 0.99, 0.5])
+def test_compiled_least_squares_step_matches_numpy(forgetting, rng):
+    """One step on random data, with envs that have no sample and (λ = 0.5) the trace cap hit."""
+    B, m, n, N = 3, 2, 2, 30
+    a = rng.normal(size=(B, m, N, N))
+    cov = np.einsum("bmij,bmkj->bmik", a, a) + np.eye(N)  # symmetric positive definite
+    W = rng.normal(size=(B, m, n, N))
+    phi, applied = rng.uniform(0, 1, (B, m, N)), rng.normal(size=(B, m, n))
+    has = np.array([True, False, True])
+    cap = float(np.einsum("bmkk->bm", cov).mean())
+    out = {}
+    for compiled in (True, False):
+        c, w = cov.copy(), W.copy()
+        e = least_squares_step(c, w, phi, applied, has, forgetting, cap, compiled)
+        out[compiled] = (c, w, e)
+    for x, y in zip(out[True], out[False], strict=True):
+        np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    c, w, e = out[True]
+    np.testing.assert_array_equal(c[1], cov[1])  # no sample: untouched
+    assert not np.any(e[1])
+    if forgetting < 1.0:
+        assert np.all(np.einsum("bmkk->bm", c[has]) <= cap * (1 + 1e-12))
