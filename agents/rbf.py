@@ -807,6 +807,8 @@ class RBFPreset:
             the prediction by covariance / (1 + covariance) of its error.
         forgetting: composite learning's forgetting factor per control step, in (0, 1]
             (1: none; λ forgets with a time constant dt / (1 − λ)).
+        clip_estimate: the law uses Ŵᵀφ clipped to the torque limit (per joint): an
+            estimate of H the actuators cannot deliver is no estimate of it.
     """
 
     network: str
@@ -820,6 +822,7 @@ class RBFPreset:
     learning: Learning = "gradient"
     covariance: float = 1000.0
     forgetting: float = 1.0
+    clip_estimate: bool = False
 
 
 # The paper's Table 2 (Case 2), for its 3 followers, with its switched-off network.
@@ -901,14 +904,21 @@ PRESETS: dict[str, RBFPreset] = {
     # structured network: Ŵ learns from the torque identity of each 10 ms hold, an
     # estimator whose step the control period does not cap. Measured over 16 random
     # starts (seed 0, RMS tracking over 5–10 s; backstepping with gains="rl": 5.6e-5
-    # rad): this preset 4.4e-5 rad (max 5.2e-5), 1.5% of steps clipped, all in the first
-    # second. On the working network 0.31 rad: its Gaussian grid over α̇ does not
-    # extrapolate from the measured q̈ to the law's α̇, where the structured features are
-    # linear in α̇ as H is. The gradient term is off (Γ = 0): on these features, whose
-    # α̇ and q̇α products reach 20 and more in the first second, Γ = 0.1 already
-    # diverges in 4 of the 16 starts. P(0) = 1000·I (100: 1.1e-4 rad); λ = 0.999
+    # rad): this preset 4.7e-5 rad (max 6.1e-5), 1.4% of steps clipped, all in the first
+    # second (4.4e-5 without clip_estimate; the figures below are without it). On the
+    # working network 0.31 rad: its Gaussian grid over α̇ does not extrapolate from the
+    # measured q̈ to the law's α̇, where the structured features are linear in α̇ as H
+    # is. The gradient term is off (Γ = 0): on these features, whose α̇ and q̇α products
+    # reach 20 and more in the first second, Γ = 0.1 already diverges in 4 of the 16
+    # starts. P(0) = 1000·I (100: 1.1e-4 rad); λ = 0.999
     # forgets over dt/(1 − λ) = 10 s (λ = 1: 4.5e-5). k = 25, p = 80 passes the
     # sampled-data limit (0.12 rad, 82% clipped); k_z = 8: 3.8e-5 with more clipping.
+    # clip_estimate: under white torque noise of 5 N·m std (not in τ_a, so the fit sees
+    # it as noise) the early fit, with fewer samples than its 175 weights, wound Ŵ up to
+    # |Ŵ| ≈ 2000 (30 without noise) and 7 of 16 starts diverged; with Ŵᵀφ clipped to the
+    # 50 N·m limit none does (1.7e-2 rad, backstepping 1.6e-2) and the noise-free result
+    # moves from 4.4e-5 to 4.7e-5 rad. Normalising the regression instead (φ/√(1+‖φ‖²))
+    # still lost 1 of 16.
     "rl": RBFPreset(
         network="structured",
         k=(20.0,) * 3,
@@ -920,6 +930,7 @@ PRESETS: dict[str, RBFPreset] = {
         learning="composite",
         covariance=1000.0,
         forgetting=0.999,
+        clip_estimate=True,
     ),
 }
 
@@ -997,6 +1008,8 @@ class RBFAdaptiveController(Controller):
             the torque of the hold period just ended (below); None keeps the preset's.
         covariance, forgetting: composite learning's P(0) = covariance·I and forgetting
             factor λ per step (see :class:`RBFPreset`); None keeps the preset's.
+        clip_estimate: use Ŵᵀφ clipped to the specs' torque limit (see
+            :class:`RBFPreset`); None keeps the preset's.
 
     Composite learning. The gradient update learns only through z, a loop closed
     through the arm whose gain the control period caps (see PRESETS["rl-gradient"]).
@@ -1041,6 +1054,7 @@ class RBFAdaptiveController(Controller):
         learning: Learning | None = None,
         covariance: float | None = None,
         forgetting: float | None = None,
+        clip_estimate: bool | None = None,
     ) -> None:
         super().__init__(specs, hold_compensation)
         pre = named_preset(PRESETS, preset, "RBF")
@@ -1094,6 +1108,7 @@ class RBFAdaptiveController(Controller):
                     f"reads {other}: use a network of those inputs (e.g. network='structured')"
                 )
         self._applied_limit = _torque_bounds(self.specs)  # (m, n), N·m: what the env clips to
+        self.clip_estimate = bool(pre.clip_estimate if clip_estimate is None else clip_estimate)
         compiled = kernels.available()
         self.backend = "numba" if compiled else "numpy"
         self._errors = LocalErrorsLaw(self.layout, compiled)
@@ -1140,7 +1155,10 @@ class RBFAdaptiveController(Controller):
         compiled = self.backend == "numba"
         # Ŵᵀφ (B, m, n), N·m
         estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
-        tau = feedback(estimate, coupling, z, self.p[:, None], self.k_z[:, None], False)
+        used = estimate
+        if self.clip_estimate:
+            used = np.clip(estimate, -self._applied_limit, self._applied_limit)
+        tau = feedback(used, coupling, z, self.p[:, None], self.k_z[:, None], False)
         return RBFState(W, estimate, composite), tau
 
     def _least_squares_step(
@@ -1274,6 +1292,7 @@ class RBFAdaptiveController(Controller):
             "learn_limit": self.learn_limit,
             "anti_windup": self.anti_windup,
             "learning": self.learning,
+            "clip_estimate": self.clip_estimate,
             **(
                 {"covariance": self.covariance, "forgetting": self.forgetting}
                 if self.learning == "composite"

@@ -49,13 +49,28 @@ def test_the_torque_identity_holds_over_a_hold_period(rng):
 @pytest.mark.slow
 def test_rl_preset_tracks_within_the_issue_target_over_16_random_starts():
     """Issue 14: RMS ≤ 1e-3 rad over 5–10 s, no divergence, 16 starts (measured: at most
-    5.2e-5 rad, median 4.4e-5; the gradient preset rl-gradient: 0.033)."""
+    6.1e-5 rad, median 4.7e-5; the gradient preset rl-gradient: 0.033)."""
     sc = sync_env.make_scenario("rl")
     r = run(RBFAdaptiveController(sync_env.describe_agents(sc), preset="rl"), sc, num_envs=16, seed=0)
     assert not r.diverged.any()
     per_start = np.sqrt(np.mean(metrics.rms_tracking(r, (5.0, 10.0)) ** 2, axis=1))
     assert np.all(per_start <= 1e-3)
     assert np.median(per_start) <= 1e-4
+
+
+@pytest.mark.slow
+def test_clipping_the_estimate_keeps_the_rl_preset_alive_under_torque_noise():
+    """White torque noise of 5 N·m std is not in the torque the fit regresses on; without
+    the clip 7 of these 16 starts diverged (measured), with it none does."""
+    from sync_env.perturbations import NoiseDisturbance
+
+    sc = sync_env.make_scenario("rl", disturbances=[NoiseDisturbance(std=(5.0, 5.0))])
+    specs = sync_env.describe_agents(sc)
+    clipped = run(RBFAdaptiveController(specs, preset="rl"), sc, num_envs=16, seed=0)
+    assert not clipped.diverged.any()
+    assert np.all(np.abs(clipped.signals["estimate"][10:]).max(axis=(0, 2, 3)) > 1.0)  # it learns
+    unclipped = run(RBFAdaptiveController(specs, preset="rl", clip_estimate=False), sc, num_envs=16, seed=0)
+    assert unclipped.diverged.sum() >= 2
 
 
 def test_the_prediction_error_falls_and_the_estimate_approaches_h():
@@ -141,6 +156,7 @@ def test_composite_learning_validates_its_options():
         law.reset(num_envs=20_000)  # 20000 × 3 × 175² × 8 bytes = 13.7 GiB
     cfg = law.config()
     assert cfg["learning"] == "composite" and cfg["covariance"] == 1000.0 and cfg["forgetting"] == 0.999
+    assert cfg["clip_estimate"] is True and RBFAdaptiveController(specs).config()["clip_estimate"] is False
     assert "covariance" not in RBFAdaptiveController(specs).config()
 
 
