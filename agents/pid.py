@@ -151,7 +151,7 @@ class PIDController(Controller):
         self.integral_limit = per_follower(limit, self.m, "integral_limit")
         limits = [s.torque_limit for s in self.specs]
         # conditional integration needs the bound the env clips at; none: clamp only
-        self.torque_limit = None if limits[0] is None else np.array(limits, dtype=float)
+        self.torque_limit = None if limits[0] is None else np.array(limits, dtype=float)  # (m, n) N·m
         pinned = [s.index for s in self.specs if s.pinning_gain > 0]
         needs = {"leader_q": pinned, "leader_qd": pinned if np.any(self.kd > 0) else []}
         require_leader_signals(self.specs, needs, "PIDController")
@@ -170,7 +170,7 @@ class PIDController(Controller):
         if self.anti_windup:
             if self.torque_limit is not None:
                 # τ grows with −K_i I: integrating ξ pushes τ further out when τ·ξ < 0
-                saturated = np.abs(tau) >= self.torque_limit[:, None]
+                saturated = np.abs(tau) >= self.torque_limit
                 step = np.where(saturated & (tau * err.xi < 0), 0.0, step)
             new = np.clip(I + step, -self._integral_cap, self._integral_cap)
         else:

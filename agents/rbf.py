@@ -814,7 +814,7 @@ class RBFAdaptiveController(Controller):
         limits = [sp.torque_limit for sp in self.specs]
         self.anti_windup = pre.anti_windup if anti_windup is None else bool(anti_windup)
         off = not self.anti_windup or any(v is None for v in limits)
-        self._limit = None if off else np.array(limits, dtype=float)[:, None]  # (m, 1), N·m
+        self._limit = None if off else np.array(limits, dtype=float)  # (m, n), N·m per joint
 
     # ------------------------------------------------------------------ law
 

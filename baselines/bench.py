@@ -323,12 +323,13 @@ def _bare_kernels(core: SyncCore, torques: list[np.ndarray]) -> dict[str, Callab
         q_out, qd_out, applied = np.empty_like(q), np.empty_like(qd), np.empty_like(q)
         clipped, diverged = np.empty(q.shape[:2], dtype=bool), np.empty(q.shape[0], dtype=bool)
         h, inf = sc.dt / sc.substeps, np.inf  # no clipping, no bound: the RK4 of the fused step
+        no_limit = np.full(core.n, inf)  # per joint, N·m
         out["bare"] = lambda: k.advance_two_link(
             q,
             qd,
             next(bare),
             None,
-            inf,
+            no_limit,
             p3,
             h,
             sc.substeps,

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import re
 import subprocess
 import sys
@@ -67,9 +68,15 @@ def _bare(k: Any, B: int, m: int, substeps: int, threaded: bool = False) -> Call
     clipped, diverged = np.empty((B, m), dtype=bool), np.empty(B, dtype=bool)
     fn = k.advance_two_link_threaded if threaded else k.advance_two_link
     inf = np.inf
+    # the torque limit: per joint (2,) since the per-joint limits, one number before
+    per_joint = "limit[0]" in inspect.getsource(k.advance_two_link.py_func)
+    limit = np.full(2, inf) if per_joint else inf
 
     def call() -> None:
-        fn(q, qd, tau, None, inf, params, 1e-3, substeps, inf, inf, q_out, qd_out, applied, clipped, diverged)
+        fn(
+            q, qd, tau, None, limit, params, 1e-3, substeps, inf, inf, q_out, qd_out, applied, clipped,
+            diverged,
+        )  # fmt: skip
 
     return call
 

@@ -34,7 +34,7 @@ from sync_env.observation import (
     write_features,
 )
 from sync_env.perturbations import FrictionModel, StepDisturbance, ViscousFriction, disturbance_torque
-from sync_env.reward import reward_terms, total_reward
+from sync_env.reward import effort_normaliser, reward_terms, total_reward
 from sync_env.robot import TwoLinkArm
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.tables import NetworkTables, check_memory
@@ -53,6 +53,8 @@ class StepResult:
     clipped: BoolArray  # (B, m): some joint's torque was clipped to the limit
     obs_clipped: BoolArray  # (B,): a diverged state was sanitised to keep obs finite, or
     # a noisy velocity was clipped to ±speed_bound to keep the observation in its space
+    outside_limits: BoolArray | None = None  # (B, m): some joint outside the scenario's
+    # position_limits after the step (None: the scenario has none)
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,7 +130,8 @@ class SyncCore:
         self.position_bound, self.leader_bound = tables.position_bound, tables.leader_bound
         self.channel = make_channel(scenario, B, self.nbr_index)  # None: perfect communication
         self.q_centre, self.qd_centre = scenario.initial.centres(m, n)
-        self.torque_limit = scenario.torque_limit
+        self.torque_limit = scenario.torque_limits  # (n,) N·m, or None
+        self.position_limits = scenario.position_limits  # (2, n) rad, or None
         self.q = np.zeros((B, m, n))
         self.qd = np.zeros((B, m, n))
         self.t = np.zeros(B)  # [s]
@@ -138,9 +141,9 @@ class SyncCore:
         # the two-link arm (with or without friction) has a fused elementwise RK4 step
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
         self._friction = self.plant_model.coefficient if friction.enabled else None  # (n,) N·m·s/rad
-        # the advance kernels' constant arguments: torque limit N·m, h s, substeps, bounds
+        # the advance kernels' constant arguments: torque limit per joint (n,) N·m, h s, substeps, bounds
         self._advance_constants = (
-            np.inf if self.torque_limit is None else float(self.torque_limit),
+            np.full(n, np.inf) if self.torque_limit is None else _plain(self.torque_limit),
             scenario.dt / scenario.substeps,
             scenario.substeps,
             float(scenario.speed_bound),
@@ -149,12 +152,14 @@ class SyncCore:
         # from this many arm-substeps per step the threaded kernel pays for its start-up
         self._threaded = B * m * scenario.substeps >= kernels.PARALLEL_MIN_ARM_STEPS
         self._max_steps = scenario.max_steps
-        self._effort_scale = scenario.effort_scale if scenario.reward.shape == "log" else 1.0
-        rw = scenario.reward  # the reward kernel's scalars: weights over their sum, ε, its log norm, n τ_s²
+        # the effort term's n τ_ref² and ratios τ_ref / τ_s (n,) (sync_env.reward.effort_normaliser)
+        log_shape = scenario.reward.shape == "log"
+        self._effort = effort_normaliser(scenario.effort_scale if log_shape else np.ones(n))
+        rw = scenario.reward  # the reward kernel's constants: weights over their sum, ε, log norm, effort
         scale = 1.0 / (rw.tracking + rw.sync + rw.effort)
         self._reward_constants = (
             rw.tracking * scale, rw.sync * scale, rw.effort * scale, rw.error_floor, rw.log_norm,
-            self.n * self._effort_scale * self._effort_scale,
+            *self._effort,
         )  # fmt: skip
         # the fixed graph with a leading env axis of 1, as the kernels take it
         padded = self.nbr_weight is not None  # no slots in the aggregated mode without a channel
@@ -379,6 +384,7 @@ class SyncCore:
             torque=applied,
             clipped=clipped,
             obs_clipped=obs_clipped,
+            outside_limits=None if self.position_limits is None else self._outside_limits(),
         )
 
     # The lean step: the common case (compiled kernels, the plain two-link arm, a fixed
@@ -451,6 +457,7 @@ class SyncCore:
             torque=applied,
             clipped=clipped,
             obs_clipped=diverged.copy(),  # no channel: only a diverged state is sanitised
+            outside_limits=None if self.position_limits is None else self._outside_limits(),
         )
 
     # Each stage below runs as one numba kernel when the backend is "numba" and as
@@ -500,7 +507,7 @@ class SyncCore:
         return applied, clipped, diverged
 
     def _clip(self, tau: FloatArray) -> tuple[FloatArray, BoolArray]:
-        """(applied torque (B, m, n) N·m, clipped (B, m)) under the torque limit."""
+        """(applied torque (B, m, n) N·m, clipped (B, m)) under the per-joint torque limits."""
         if self.torque_limit is None:
             return tau, np.zeros((self.num_envs, self.m), dtype=bool)
         applied = np.clip(tau, -self.torque_limit, self.torque_limit)
@@ -544,7 +551,7 @@ class SyncCore:
                 arc_weight, degree, _count = self._arcs_now()
                 sums = (neighbour_sums.sync_sums(self.q, self.arcs, arc_weight), degree)
             terms = reward_terms(
-                spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort_scale, sums
+                spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort, sums
             )
         divergence = np.zeros((self.num_envs, self.m))
         if np.count_nonzero(diverged):
@@ -561,6 +568,11 @@ class SyncCore:
             return arcs.weights, arcs.degree, arcs.count
         g = self.topology.active(self.steps)
         return arcs.weights[g], arcs.degree[g], arcs.count[g]
+
+    def _outside_limits(self) -> BoolArray:
+        """(B, m): some joint of the follower outside the scenario's position limits."""
+        low, high = self.position_limits
+        return np.any((self.q < low) | (self.q > high), axis=-1)
 
     def _diverged(self) -> BoolArray:
         """(B,): some |q| over the position bound, |q̇| over speed_bound, or a non-finite state."""

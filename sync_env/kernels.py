@@ -133,8 +133,8 @@ def advance_two_link(  # type: ignore[no-untyped-def]
     q, qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q_out, qd_out, applied,
     clipped, out, friction=None,
 ):  # fmt: skip
-    """One control period of every two-link arm: clip τ (B, m, 2) to ±limit
-    (``applied``, ``clipped`` (B, m)), add the ``external`` torques (B, m, 2) or None
+    """One control period of every two-link arm: clip τ (B, m, 2) to ±limit, per joint
+    (2,) N·m (``applied``, ``clipped`` (B, m)), add the ``external`` torques (B, m, 2) or None
     (compiled out), integrate ``substeps`` RK4 steps of h s with params (1 or B, m, 5)
     and viscous ``friction`` (2,) N·m·s/rad or None into q_out, q̇_out, and flag in out
     (B,) every env with some |q| > position_bound, |q̇| > speed_bound or a non-finite
@@ -166,8 +166,8 @@ def advance_two_link(  # type: ignore[no-untyped-def]
         i = lo - b * m
         for k in range(size):  # gather: (B, m, 2) rows into the block's columns
             pb = 0 if shared else b
-            t1 = clip_value(tau[b, i, 0], limit)
-            t2 = clip_value(tau[b, i, 1], limit)
+            t1 = clip_value(tau[b, i, 0], limit[0])
+            t2 = clip_value(tau[b, i, 1], limit[1])
             applied[b, i, 0] = t1
             applied[b, i, 1] = t2
             clipped[b, i] = t1 != tau[b, i, 0] or t2 != tau[b, i, 1]
@@ -267,12 +267,14 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
 
 
 def arm_reward_terms(  # type: ignore[no-untyped-def]
-    q1, q2, q01, q02, weighted, degree, qa1, qa2, tau1, tau2, m1, m2, l1, l2, g0, w_effort, effort_norm,
+    q1, q2, q01, q02, weighted, degree, qa1, qa2, tau1, tau2, m1, m2, l1, l2, g0, w_effort, effort_norm, r1,
+    r2,
 ):  # fmt: skip
     """(‖q_i − q0‖ rad, the rms distance to the neighbours rad, the effort term) of one
     two-link arm: q (rad) after the step, the leader's q0, the sync sums
     Σ_j a_ij ‖q_i − q_j‖² (rad²) and Σ_j a_ij, the state q_applied where τ (N·m) was
-    applied, the arm's parameters; w_effort, effort_norm as :func:`reward_loop`'s.
+    applied, the arm's parameters; w_effort, effort_norm and the joints' effort ratios
+    r1, r2 as :func:`reward_loop`'s.
     The per-arm arithmetic of :func:`reward_loop` and
     :func:`sync_env.neighbour_sums.arc_rewards`, in the order of
     :func:`sync_env.reward.reward_terms`; :func:`log_reward_terms` finishes the terms."""
@@ -283,8 +285,8 @@ def arm_reward_terms(  # type: ignore[no-untyped-def]
     g1, g2 = robot.two_link_gravity(qa1, qa2, m1, m2, l1, l2, g0)
     g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
     g2 = g2 if np.isfinite(g2) else 0.0
-    x0 = tau1 - g1
-    x1 = tau2 - g2
+    x0 = (tau1 - g1) * r1  # r = 1 (one effort scale): x·1 is x, the bits of the plain sum
+    x1 = (tau2 - g2) * r2
     excess = (x0 * x0 + x1 * x1) / effort_norm
     return np.sqrt(track), rms, -w_effort * np.minimum(excess, 1.0)
 
@@ -303,17 +305,18 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
     """The log-shaped reward kernel of the two-link arm, for K neighbour slots:
 
     ``rewards(q, q_applied, q0, tau, params, nbr_index, nbr_weight, w_track, w_sync,
-    w_effort, floor, log_norm, effort_norm, out)`` writes out[0..3] = tracking, sync,
+    w_effort, floor, log_norm, effort_norm, effort_ratio, out)`` writes out[0..3] = tracking, sync,
     effort terms and their sum, each (B, m). q (after the step) and q_applied (where τ
     was applied), τ: (B, m, 2); q0 (B, n); params (1 or B, m, 5); nbr_index (m, K);
-    nbr_weight (1 or B, m, K); w_*: the weights over their sum; effort_norm = n τ_s²;
+    nbr_weight (1 or B, m, K); w_*: the weights over their sum; effort_norm = n τ_ref²
+    and effort_ratio (2,) = τ_ref / τ_s per joint (:func:`sync_env.reward.effort_normaliser`);
     out C-contiguous.
     The formulas and order of :func:`sync_env.reward.reward_terms` (log shape).
     """
 
     def rewards(  # type: ignore[no-untyped-def]
         q, q_applied, q0, tau, params, nbr_index, nbr_weight, w_track, w_sync, w_effort, floor, log_norm,
-        effort_norm, out,
+        effort_norm, effort_ratio, out,
     ):  # fmt: skip
         shared_w = nbr_weight.shape[0] == 1
         shared_p = params.shape[0] == 1
@@ -334,7 +337,7 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
                     q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree,
                     q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
                     params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
-                    w_effort, effort_norm,
+                    w_effort, effort_norm, effort_ratio[0], effort_ratio[1],
                 )  # fmt: skip
         log_reward_terms(out, w_track, w_sync, floor, log_norm)
 

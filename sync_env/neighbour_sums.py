@@ -182,7 +182,7 @@ def aggregated_feature_loop(n: int, starts: tuple[int, ...]):  # type: ignore[no
 
 def arc_rewards(  # type: ignore[no-untyped-def]
     q, q_applied, q0, tau, params, indptr, indices, weight, degree, w_track, w_sync, w_effort, floor,
-    log_norm, effort_norm, out,
+    log_norm, effort_norm, effort_ratio, out,
 ):  # fmt: skip
     """The two-link arm's log-shaped reward terms with the sync term summed over the
     arcs: out[0..2] = tracking, sync, effort, each (B, m). Arguments as
@@ -205,7 +205,7 @@ def arc_rewards(  # type: ignore[no-untyped-def]
                 q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree[g, i],
                 q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
                 params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
-                w_effort, effort_norm,
+                w_effort, effort_norm, effort_ratio[0], effort_ratio[1],
             )  # fmt: skip
     kernels.log_reward_terms(out, w_track, w_sync, floor, log_norm)
 

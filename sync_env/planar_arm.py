@@ -361,9 +361,10 @@ def advance_planar(  # type: ignore[no-untyped-def]
     clipped, out, friction=None,
 ):  # fmt: skip
     """One control period of every n-link arm: the contract of
-    :func:`sync_env.kernels.advance_two_link` (clip, external torques, RK4, divergence
-    flags) for joint arrays (B, m, n) and params (1 or B, m, 5n + 1); ``friction`` (n,)
-    N·m·s/rad or None adds viscous joint friction inside the RK4 stages."""
+    :func:`sync_env.kernels.advance_two_link` (clip to the per-joint ``limit`` (n,) N·m,
+    external torques, RK4, divergence flags) for joint arrays (B, m, n) and params
+    (1 or B, m, 5n + 1); ``friction`` (n,) N·m·s/rad or None adds viscous joint
+    friction inside the RK4 stages."""
     n = q.shape[2]
     shared = params.shape[0] == 1
     scratch = np.empty((12 + n, n))
@@ -374,7 +375,7 @@ def advance_planar(  # type: ignore[no-untyped-def]
         for i in range(q.shape[1]):
             hit = False
             for k in range(n):
-                tk = min(max(tau[b, i, k], -limit), limit)
+                tk = min(max(tau[b, i, k], -limit[k]), limit[k])
                 applied[b, i, k] = tk
                 hit = hit or tk != tau[b, i, k]
                 t[k] = tk if external is None else tk + external[b, i, k]

@@ -8,7 +8,7 @@ synchronisation, on a bounded per-step scale. Each term is a cost in [0, 1]:
     c(x)      = min(1, log(1 + (x/ε)²) / log(1 + (E/ε)²))     ε = error_floor, E = error_ceiling
     tracking  = c(‖q_i − q0‖)                                  rad
     sync      = c(√(Σ_j a_ij ‖q_i − q_j‖² / Σ_j a_ij))          rad (weighted RMS distance; 0 alone)
-    effort    = min(1, ‖τ_i − g_i(q_i)‖² / (n τ_s²))           τ_s = effort_scale, N·m
+    effort    = min(1, Σ_k ((τ_ik − g_ik(q_i)) / τ_s,k)² / n)    τ_s,k = effort_scale, N·m
 
     r_i = −(w_t·tracking + w_s·sync + w_e·effort) / (w_t + w_s + w_e)  ∈ [−1, 0]
 
@@ -16,7 +16,10 @@ c costs the same for every decade of error between ε and E (a log shape, as
 safe-control-gym's exponential cost resolves small errors), so the reward separates
 1e-2 from 1e-3 from 1e-4 rad; a quadratic is flat there. Effort is charged on the
 torque beyond the static load g_i(q_i) of the true plant at the state the torque was
-applied in, so holding an arm up costs nothing.
+applied in, so holding an arm up costs nothing. τ_s is per joint when the scenario's
+torque limits are (a wrist's 28 N·m counts as much as a shoulder's 150); with one τ_s
+on every joint the term is ‖τ_i − g_i‖² / (n τ_s²), computed in those same bits (see
+:func:`effort_normaliser`).
 
 ``"quadratic"`` is round one's reward, kept for comparison: r_i = −(w_t ‖q_i − q0‖² +
 w_s Σ_j a_ij ‖q_i − q_j‖² + w_e ‖τ_i‖²). It is unbounded, charges holding the arms up
@@ -68,7 +71,7 @@ class Reward:
             errors above it cost log-linearly.
         error_ceiling: E, rad ("log"): errors at or beyond it cost the full 1.
         effort_scale: τ_s, N·m ("log"): a torque beyond the static load of τ_s on every
-            joint costs the full 1. None: the scenario's torque limit.
+            joint costs the full 1. None: the scenario's torque limit on each joint.
         discount: γ in (0, 1) ("log"): the discount the divergence charge is sized for.
     """
 
@@ -142,6 +145,17 @@ def log_cost(x, floor, log_norm):  # type: ignore[no-untyped-def]
     return np.minimum(log1p(r * r) / log_norm, 1.0)
 
 
+def effort_normaliser(effort_scale: FloatArray) -> tuple[float, FloatArray]:
+    """(n τ_ref², r (n,)) for the per-joint effort scales τ_s (n,) N·m: τ_ref = max_k
+    τ_s,k and r_k = τ_ref / τ_s,k, so that ‖(τ − g)·r‖² / (n τ_ref²) = Σ_k ((τ_k − g_k) /
+    τ_s,k)² / n. r_k is exactly 1 where τ_s,k = τ_ref, and x·1 is x, so one τ_s on every
+    joint gives the bits of ‖τ − g‖² / (n τ_s²); the numpy path and the kernels both
+    use this."""
+    scale = np.asarray(effort_scale, dtype=np.float64).reshape(-1)
+    ref = float(scale.max())
+    return scale.shape[0] * ref * ref, np.ascontiguousarray(ref / scale)
+
+
 def reward_terms(
     spec: Reward,
     q: FloatArray,
@@ -150,7 +164,7 @@ def reward_terms(
     static_load: FloatArray,
     nbr_index: NDArray[np.int64] | None,
     nbr_weight: FloatArray | None,
-    effort_scale: float,
+    effort: tuple[float, FloatArray],
     sync_sums: tuple[FloatArray, FloatArray] | None = None,
 ) -> dict[str, FloatArray]:
     """The reward's terms except ``divergence``, each (B, m) and ≤ 0.
@@ -166,7 +180,8 @@ def reward_terms(
             (used by the log shape only).
         nbr_index: padded neighbours (m, K); nbr_weight: their weights, (m, K) or
             (B, m, K) under a switching topology; padding has weight 0.
-        effort_scale: τ_s, N·m (the resolved ``spec.effort_scale``).
+        effort: (n τ_ref², r (n,)): :func:`effort_normaliser` of the per-joint τ_s
+            (:attr:`sync_env.scenario.Scenario.effort_scale`), N·m.
         sync_sums: (Σ_j a_ij ‖q_i − q_j‖² rad², Σ_j a_ij), each (B, m) or broadcasting,
             already summed over the graph's arcs (:func:`sync_env.neighbour_sums.sync_sums`,
             the aggregated mode): then ``nbr_index`` and ``nbr_weight`` are not read.
@@ -187,7 +202,11 @@ def reward_terms(
     else:
         with np.errstate(invalid="ignore", divide="ignore"):
             rms_distance = np.where(degree > 0, np.sqrt(weighted / degree), 0.0)
-        excess = _sum_of_squares(tau - static_load) / (q.shape[-1] * effort_scale * effort_scale)
+        effort_norm, ratio = effort
+        excess = tau - static_load
+        if np.any(ratio != 1.0):  # per-joint scales (x·1 is x: skipped, same bits)
+            excess = excess * ratio
+        excess = _sum_of_squares(excess) / effort_norm
         norm = spec.log_norm
         costs = (
             log_cost(np.sqrt(track), spec.error_floor, norm),

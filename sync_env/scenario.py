@@ -1,9 +1,10 @@
 """Scenarios: frozen, validated descriptions of one networked-manipulator experiment.
 
 A :class:`Scenario` holds everything the simulator needs: the robots, the graph, the
-leader, the initial state, timing, torque limit, reward weights and what the leader
-broadcasts. Presets are built by :func:`make_scenario`; keyword overrides are checked
-against the field names, so a typo is an error rather than a silent no-op.
+leader, the initial state, timing, torque limits (one or per joint), joint position
+limits, reward weights and what the leader broadcasts. Presets are built by
+:func:`make_scenario`; keyword overrides are checked against the field names, so a
+typo is an error rather than a silent no-op.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ from sync_env.topology import TopologySchedule
 
 MAX_EPISODE_STEPS = 10_000_000
 """Longest episode in control steps (the observation bounds scan the leader over it)."""
+
+_LEADER_SCAN_MAX_ROWS = 1 << 20
+"""The position-limit check evaluates the leader at most at this many instants."""
 
 
 def _is_real(value: object) -> bool:
@@ -71,8 +75,15 @@ class Scenario:
         dt: control period, s. The action is held (zero-order hold) over it.
         substeps: RK4 physics steps per control period (physics step dt / substeps).
         horizon: episode length, s; episodes are truncated after round(horizon / dt) steps.
-        torque_limit: |τ| bound per joint, N·m; actions beyond it are clipped and the
-            clip is reported in ``info``. ``None``: unlimited.
+        torque_limit: |τ| bound, N·m: one number for every joint, or a sequence of n
+            per-joint bounds (e.g. a URDF's effort limits); actions beyond it are clipped
+            and the clip is reported in ``info``. ``None``: unlimited. Kept as given (a
+            float or a tuple of floats); :attr:`torque_limits` is the per-joint view.
+        position_limits: (lower, upper) joint angles per joint, shape (2, n), rad, or
+            None. Checked, not enforced by the physics: the leader (at every control
+            instant of an episode) and every initial state (with its spread) must lie
+            inside, and ``info["outside_position_limits"]`` flags a follower that leaves
+            them (there are no joint stops: the arm moves on through the limit).
         reward: the reward's shape, weights, scales and discount (:class:`sync_env.reward.Reward`).
         broadcast: what the leader broadcasts and to whom.
         speed_bound: |q̇| above this (rad/s), or a non-finite state, ends the episode
@@ -110,7 +121,8 @@ class Scenario:
     dt: float = 1e-3
     substeps: int = 1
     horizon: float = 20.0
-    torque_limit: float | None = None
+    torque_limit: float | tuple[float, ...] | None = None
+    position_limits: FloatArray | None = None
     reward: Reward = field(default_factory=Reward)
     broadcast: Broadcast = field(default_factory=Broadcast)
     speed_bound: float = 100.0
@@ -145,6 +157,19 @@ class Scenario:
             value = getattr(self, name)
             if _is_real(value) and not isinstance(value, float):
                 object.__setattr__(self, name, float(value))
+        limit = self.torque_limit
+        if isinstance(limit, np.ndarray) and limit.ndim == 0:
+            object.__setattr__(self, "torque_limit", float(limit))
+        elif isinstance(limit, (tuple, list, np.ndarray)):  # per joint: a tuple of floats
+            values = list(np.asarray(limit).reshape(-1)) if isinstance(limit, np.ndarray) else list(limit)
+            if not all(_is_real(v) or isinstance(v, np.floating | np.integer) for v in values):
+                raise TypeError(f"Scenario.torque_limit must hold numbers (N·m), got {limit!r}")
+            object.__setattr__(self, "torque_limit", tuple(float(v) for v in values))
+        elif limit is not None and not _is_real(limit):
+            raise TypeError(
+                f"Scenario.torque_limit must be a number (N·m, every joint), a sequence of "
+                f"per-joint numbers or None, got {limit!r}"
+            )
         if not isinstance(self.graph, Graph) and hasattr(self.graph, "adj"):  # a networkx graph
             object.__setattr__(self, "graph", Graph.from_networkx(self.graph))
         if not isinstance(self.graph, Graph):
@@ -210,15 +235,9 @@ class Scenario:
             )
 
     def _check_limits(self) -> None:
-        """The torque limit, the speed bound against the initial state, the position bound."""
-        if self.torque_limit is not None and not _positive(self.torque_limit):
-            raise ValueError(
-                f"Scenario.torque_limit must be a finite number > 0 N·m or None (unlimited), "
-                f"got {self.torque_limit!r}"
-            )
-        if self.torque_limit is not None and not 1e-9 <= self.torque_limit <= 1e30:
-            # the action box is float32, and n τ² scales the reward's effort term
-            raise ValueError(f"Scenario.torque_limit must be in [1e-9, 1e30] N·m, got {self.torque_limit!r}")
+        """The torque limits, the speed bound against the initial state, the position
+        bound, the joint position limits against the leader and the initial states."""
+        self._check_torque_limit()
         if self.reward.effort_scale is None and self.torque_limit is None:
             raise ValueError(
                 "Scenario.reward.effort_scale must be given (N·m) when torque_limit is None: "
@@ -239,6 +258,80 @@ class Scenario:
             raise ValueError(
                 f"initial.q_spread, Scenario.speed_bound and Scenario.horizon give a position bound "
                 f"of {farthest + self.speed_bound * self.horizon:.3g} rad; it must stay below 1e30"
+            )
+        self._check_position_limits()
+
+    def _check_torque_limit(self) -> None:
+        limit = self.torque_limit
+        if limit is None:
+            return
+        if isinstance(limit, tuple):
+            n = self.model.n_dof
+            if len(limit) != n:
+                raise ValueError(
+                    f"Scenario.torque_limit has {len(limit)} per-joint entries but {self.model.name} has "
+                    f"{n} joints: give one number for every joint or {n} numbers (N·m)"
+                )
+            label, values = "each entry of Scenario.torque_limit", limit
+        else:
+            label, values = "Scenario.torque_limit", (limit,)
+        for k, value in enumerate(values):
+            where = f" at joint {k + 1}" if isinstance(limit, tuple) else ""
+            if not _positive(value):
+                raise ValueError(
+                    f"{label} must be a finite number > 0 N·m or None (unlimited), got {value!r}{where}"
+                )
+            if not 1e-9 <= value <= 1e30:  # the action box is float32, and n τ² scales the effort term
+                raise ValueError(f"{label} must be in [1e-9, 1e30] N·m, got {value!r}{where}")
+
+    def _check_position_limits(self) -> None:
+        """(2, n) finite-or-infinite rad with lower < upper; the leader at every control
+        instant and every initial state (centre ± spread) inside."""
+        if self.position_limits is None:
+            return
+        n = self.n_dof
+        try:
+            limits = np.array(self.position_limits, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise TypeError(
+                f"Scenario.position_limits must be a (2, {n}) array of rad (lower, upper) or None, "
+                f"got {self.position_limits!r}"
+            ) from None
+        if limits.shape != (2, n):
+            raise ValueError(
+                f"Scenario.position_limits must have shape (2, {n}) (lower, upper per joint, rad), "
+                f"got {limits.shape}"
+            )
+        low, high = limits
+        if np.isnan(limits).any() or not np.all(low < high):
+            raise ValueError(
+                f"Scenario.position_limits must have lower < upper on every joint (rad), got "
+                f"lower {low.tolist()}, upper {high.tolist()}"
+            )
+        limits.setflags(write=False)
+        object.__setattr__(self, "position_limits", limits)
+        q = np.broadcast_to(self.initial.centres(self.num_followers, n)[0], (self.num_followers, n))
+        spread = self.initial.q_spread
+        outside = (q - spread < low) | (q + spread > high)
+        if outside.any():
+            i, k = (int(x) for x in np.argwhere(outside)[0])
+            raise ValueError(
+                f"follower {i + 1}'s initial joint {k + 1} can start at {q[i, k] - spread:.4g} to "
+                f"{q[i, k] + spread:.4g} rad (initial.q ± initial.q_spread), outside the position "
+                f"limits [{low[k]:.4g}, {high[k]:.4g}] rad: start inside them"
+            )
+        if self.max_steps + 1 <= _LEADER_SCAN_MAX_ROWS:  # every control instant of an episode
+            t = np.arange(self.max_steps + 1) * self.dt
+        else:  # a long episode: a dense grid over it
+            t = np.linspace(0.0, self.max_steps * self.dt, _LEADER_SCAN_MAX_ROWS)
+        q0 = np.asarray(self.leader.evaluate(t)[0]).reshape(len(t), n)
+        lo, hi = q0.min(axis=0), q0.max(axis=0)
+        bad = (lo < low) | (hi > high)
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"the leader's joint {k + 1} spans [{lo[k]:.4g}, {hi[k]:.4g}] rad over the episode, "
+                f"outside the position limits [{low[k]:.4g}, {high[k]:.4g}] rad: keep it inside them"
             )
 
     def _check_imperfections(self) -> None:
@@ -262,11 +355,22 @@ class Scenario:
         return self.model.n_dof
 
     @property
-    def effort_scale(self) -> float:
-        """τ_s of the reward's effort term, N·m: ``reward.effort_scale`` or the torque limit."""
-        scale = self.reward.effort_scale if self.reward.effort_scale is not None else self.torque_limit
-        assert scale is not None  # checked in __post_init__
-        return float(scale)
+    def torque_limits(self) -> FloatArray | None:
+        """The torque limit per joint, shape (n,), N·m (a single number repeated), or
+        None (unlimited). What the simulator, the action spaces and the laws read."""
+        if self.torque_limit is None:
+            return None
+        return np.broadcast_to(np.asarray(self.torque_limit, dtype=np.float64), (self.n_dof,)).copy()
+
+    @property
+    def effort_scale(self) -> FloatArray:
+        """τ_s per joint of the reward's effort term, shape (n,), N·m:
+        ``reward.effort_scale`` on every joint, or the torque limits."""
+        if self.reward.effort_scale is not None:
+            return np.full(self.n_dof, float(self.reward.effort_scale))
+        limits = self.torque_limits
+        assert limits is not None  # checked in __post_init__
+        return limits
 
     @property
     def max_steps(self) -> int:
@@ -359,8 +463,9 @@ def ur5() -> Scenario:
     with followers 1 and 3 pinned, tracking a smooth joint-space leader that stays inside
     the URDF's joint limits (each joint swings ±0.4 rad around :data:`UR5_POSE` at
     0.1–0.2 Hz, at most 0.5 rad/s, far below the 3.15 rad/s velocity limits). The torque
-    limit is the URDF's largest effort limit (150 N·m; the scenario's limit is one number
-    for every joint, so the wrists' 28 N·m is not enforced by the simulator). Followers
+    limits are the URDF's per-joint effort limits (150, 150, 150, 28, 28, 28 N·m) and the
+    position limits its joint ranges (±2π rad: checked against the leader and the
+    starts, and flagged per follower in ``info``; there are no joint stops). Followers
     start 0.05–0.1 rad off the leader, at rest: backstepping's start transient then stays
     within every joint's URDF effort limit (peaks measured at 19, 42, 22, 19, 16, 16 N·m
     under ``gains="rl"``; starts twice as far off drive the wrists to 37 N·m). 1 kHz
@@ -392,6 +497,7 @@ def ur5() -> Scenario:
         dt=1e-3,
         horizon=10.0,
         torque_limit=bounds["torque_limit"],
+        position_limits=bounds["position_limits"],
         speed_bound=50.0,
     )
 

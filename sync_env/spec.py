@@ -32,7 +32,8 @@ class AgentSpec:
         receives: which of "leader_q", "leader_qd", "leader_qdd" it gets.
         layout: the observation layout.
         dt: control period, s.
-        torque_limit: |τ| bound, N·m, or None.
+        torque_limit: |τ| bound per joint, N·m (a tuple of n floats, the scenario's one
+            number repeated when it gives one), or None (unlimited).
     """
 
     name: str
@@ -44,7 +45,7 @@ class AgentSpec:
     receives: frozenset[str]
     layout: ObservationLayout
     dt: float
-    torque_limit: float | None
+    torque_limit: tuple[float, ...] | None
 
     @property
     def n_dof(self) -> int:
@@ -62,6 +63,8 @@ def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> 
     weight, layout, masks = tables.nbr_weight, tables.layout, tables.leader_mask
     arcs = tables.arcs
     nominal = scenario.nominal_params
+    limits = scenario.torque_limits
+    limit = None if limits is None else tuple(float(x) for x in limits)
     out = []
     for i, name in enumerate(agent_names(scenario.num_followers)):
         own = weight[i] if weight is not None else arcs.weights[0, arcs.indptr[i] : arcs.indptr[i + 1]]
@@ -79,7 +82,7 @@ def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> 
                 receives=frozenset(f for f, on in zip(LEADER_MASK_FIELDS, masks[i], strict=False) if on),
                 layout=layout,
                 dt=scenario.dt,
-                torque_limit=scenario.torque_limit,
+                torque_limit=limit,
             )
         )
     return tuple(out)

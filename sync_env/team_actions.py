@@ -21,7 +21,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from gymnasium import spaces
 
-from sync_env.arrays import BoolArray, ObsArray
+from sync_env.arrays import BoolArray, FloatArray, ObsArray
 
 
 @runtime_checkable
@@ -56,7 +56,8 @@ class TeamActions:
     Args:
         num_followers: m.
         n_dof: n, joints per follower.
-        torque_limit: τ_max, N·m; the plain mode scales [−1, 1] to [−τ_max, τ_max].
+        torque_limit: τ_max, N·m: one number, or (n,) per joint; the plain mode scales
+            [−1, 1] to [−τ_max, τ_max] on each joint.
         learned: 0-based indices of the learned followers (sorted, distinct).
         scripted: the team's scripted law; it drives every follower not learned and is
             the base of the residual. Required unless every follower is learned in the
@@ -70,7 +71,7 @@ class TeamActions:
         self,
         num_followers: int,
         n_dof: int,
-        torque_limit: float | None,
+        torque_limit: float | Sequence[float] | FloatArray | None,
         learned: Sequence[int],
         scripted: TeamPolicy | None = None,
         residual_scale: float | None = None,
@@ -105,7 +106,19 @@ class TeamActions:
                 "set the scenario's torque_limit or use residual_scale"
             )
         self.num_followers, self.n_dof = num_followers, n_dof
-        self.torque_limit = torque_limit
+        self.torque_limit = None  # (n,) N·m
+        if torque_limit is not None:
+            limit = np.asarray(torque_limit, dtype=np.float64)
+            if limit.shape not in ((), (n_dof,)):
+                raise ValueError(
+                    f"torque_limit must be one number or {n_dof} (one per joint), got {torque_limit!r}"
+                )
+            limit = np.broadcast_to(limit, (n_dof,)).copy()
+            if not np.all(np.isfinite(limit) & (limit > 0)):
+                raise ValueError(
+                    f"torque_limit must be finite and > 0 N·m on every joint, got {torque_limit!r}"
+                )
+            self.torque_limit = limit
         self.learned = learned
         self.scripted = scripted
         self.residual_scale = None if residual_scale is None else float(residual_scale)

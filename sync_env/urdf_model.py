@@ -291,15 +291,17 @@ class URDFModel:
 
 
 def urdf_bounds(model: URDFModel) -> dict[str, Any]:
-    """What a URDF's limits give a scenario: ``torque_limit`` (the largest joint effort
-    limit, N·m, or None when the URDF gives none: the scenario's torque limit is one
-    number for all joints) and ``position_limits`` (2, n) rad, for choosing a leader
-    inside them."""
+    """What a URDF's limits give a scenario, under the names of its fields:
+    ``torque_limit``, the per-joint effort limits (a tuple of n floats, N·m; None when
+    some joint has none: a per-joint limit must be finite, so give the scenario one
+    yourself), and ``position_limits``, (2, n) rad (lower, upper), or None when some
+    joint has no finite range (a continuous joint)."""
     effort = model.effort_limit
-    finite = effort[np.isfinite(effort)]
+    position = model.position_limits
+    ranged = np.all(np.isfinite(position)) and np.all(position[0] < position[1])
     return {
-        "torque_limit": float(finite.max()) if finite.size else None,
-        "position_limits": model.position_limits,
+        "torque_limit": tuple(float(x) for x in effort) if np.all(np.isfinite(effort)) else None,
+        "position_limits": position if ranged else None,
     }
 
 

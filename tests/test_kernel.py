@@ -166,7 +166,7 @@ def test_threaded_kernel_is_bit_identical_at_any_thread_count(
             np.empty((B, m), bool),
             np.empty(B, bool),
         ]
-        fn(q, qd, tau, None, 50.0, params, 1e-3, substeps, 100.0, 50.0, *outs, friction)
+        fn(q, qd, tau, None, np.full(2, 50.0), params, 1e-3, substeps, 100.0, 50.0, *outs, friction)
         return outs
 
     serial = run(k.advance_two_link)

@@ -47,7 +47,7 @@ def test_the_lean_step_gives_the_general_paths_bits(
     preset: str, overrides: dict, num_envs: int, rng: np.random.Generator
 ) -> None:
     lean, general = _pair(make_scenario(preset, **overrides), num_envs)
-    limit = 2.0 * float(lean.torque_limit or 50.0)  # some torques clipped
+    limit = 2.0 * (50.0 if lean.torque_limit is None else float(lean.torque_limit.max()))  # some clipped
     for _ in range(25):
         tau = rng.uniform(-limit, limit, (num_envs, lean.m, lean.n))
         _assert_same(lean.step_checked(tau), general.step_checked(tau))

@@ -215,7 +215,7 @@ def test_compiled_step_with_friction_matches_the_friction_model() -> None:
         qd,
         tau,
         None,
-        np.inf,
+        np.full(4, np.inf),
         params[None],
         1e-3,
         2,
@@ -233,8 +233,9 @@ def test_compiled_step_with_friction_matches_the_friction_model() -> None:
     assert not clipped.any() and not diverged.any()
     plain_q = np.empty_like(q)
     arm.compiled_advance()(
-        q, qd, tau, None, np.inf, params[None], 1e-3, 2, 1e9, 1e9, plain_q, got_qd, applied, clipped, diverged
-    )
+        q, qd, tau, None, np.full(4, np.inf), params[None], 1e-3, 2, 1e9, 1e9, plain_q, got_qd, applied,
+        clipped, diverged,
+    )  # fmt: skip
     assert np.abs(plain_q - got_q).max() > 1e-8  # friction changed the step
 
 

@@ -123,15 +123,16 @@ def test_urdf_limits_feed_the_scenario(tmp_path: Path, ur5: URDFModel) -> None:
 
     bounds = urdf_bounds(ur5)
     np.testing.assert_array_equal(ur5.effort_limit, [150, 150, 150, 28, 28, 28])
-    assert bounds["torque_limit"] == 150.0
+    assert bounds["torque_limit"] == (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)  # per joint
     assert bounds["position_limits"].shape == (2, 6)
     sc = make_scenario("ur5")
-    assert sc.torque_limit == 150.0
+    assert sc.torque_limit == bounds["torque_limit"]
+    np.testing.assert_array_equal(sc.position_limits, ur5.position_limits)
     q0 = sc.leader.evaluate(np.linspace(0, 60, 6001))[0]
     low, high = bounds["position_limits"]
     assert np.all(q0 > low) and np.all(q0 < high)  # the leader stays inside the joint limits
     two = URDFModel(write_two_link(tmp_path, 1.0, 0.8, 1.0, 0.8, effort=42.0))
-    assert urdf_bounds(two)["torque_limit"] == 42.0
+    assert urdf_bounds(two)["torque_limit"] == (42.0, 42.0)
     np.testing.assert_array_equal(two.position_limits, [[-3, -2], [3, 2]])
 
 

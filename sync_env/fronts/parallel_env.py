@@ -21,6 +21,9 @@ from sync_env.spec import AgentSpec, agent_names, describe_agents
 ENV_NAME = "sync_env_v0"
 # every agent's info keys, in order, at reset and at every step (SyncParallelEnv._agent_infos)
 INFO_KEYS = ("t", "torque", "torque_clipped", *REWARD_INFO_KEYS, "diverged", "obs_clipped")
+POSITION_LIMIT_KEY = "outside_position_limits"
+"""The info key added after INFO_KEYS when the scenario has position_limits: some joint
+of the follower is outside them after the step (False at reset)."""
 
 
 def _holds_a_bool(action: Any) -> bool:
@@ -44,12 +47,13 @@ class SyncParallelEnv(ParallelEnv):
     ## Action space
     ``Box(-τ_max, τ_max, (n,))``: joint torques in N·m, for n joints (n = 2).
 
-    | index | action          | min    | max   | unit |
-    |-------|-----------------|--------|-------|------|
-    | 0     | torque, joint 1 | −τ_max | τ_max | N·m  |
-    | 1     | torque, joint 2 | −τ_max | τ_max | N·m  |
+    | index | action          | min      | max     | unit |
+    |-------|-----------------|----------|---------|------|
+    | 0     | torque, joint 1 | −τ_max,1 | τ_max,1 | N·m  |
+    | 1     | torque, joint 2 | −τ_max,2 | τ_max,2 | N·m  |
 
-    τ_max is ``torque_limit`` (5000 N·m in ``"paper"``, never reached there). Actions outside
+    τ_max is ``torque_limit``, one number for every joint (5000 N·m in ``"paper"``, never
+    reached there) or one per joint (the URDF's effort limits in ``"ur5"``). Actions outside
     the box are clipped and ``info["torque_clipped"]`` is True. A non-finite or wrongly
     shaped action raises ``ValueError`` and leaves the state untouched.
 
@@ -124,7 +128,9 @@ class SyncParallelEnv(ParallelEnv):
     tensorise infos (TorchRL, BenchMARL) can: ``t`` (s), ``torque`` (applied, N·m, (n,)),
     ``torque_clipped``, the four ``reward_*`` terms,
     ``diverged``, ``obs_clipped`` (True when the observation was sanitised: a diverged
-    state, or a noisy velocity clipped to ±v̄ under measurement noise).
+    state, or a noisy velocity clipped to ±v̄ under measurement noise); when the scenario
+    has ``position_limits`` (``"ur5"``), also ``outside_position_limits`` (some joint of
+    the follower is outside them: the simulator has no joint stops).
 
     ## State
     ``state()``: [q (m·n), q̇ (m·n), q0, q̇0, q̈0, t], in ``obs_dtype``, for centralised
@@ -228,6 +234,7 @@ class SyncParallelEnv(ParallelEnv):
             terms["divergence"][0].tolist() if terminated else self._no_charge,  # charged on divergence only
             terminated,
             bool(res.obs_clipped[0]),
+            None if res.outside_limits is None else res.outside_limits[0].tolist(),
         )
         # obs and torque: rows of arrays the core allocates afresh each step, so later
         # steps never write what a step returned (all zips: m long by construction)
@@ -314,8 +321,9 @@ class SyncParallelEnv(ParallelEnv):
         """The infos after reset: the step's keys with neutral values (no torque yet)."""
         m = len(self.possible_agents)
         zeros = [0.0] * m
+        outside = None if self.core.position_limits is None else [False] * m
         return self._agent_infos(
-            np.zeros((m, self.core.n)), [False] * m, zeros, zeros, zeros, zeros, False, False
+            np.zeros((m, self.core.n)), [False] * m, zeros, zeros, zeros, zeros, False, False, outside
         )
 
     def _agent_infos(
@@ -328,10 +336,12 @@ class SyncParallelEnv(ParallelEnv):
         divergence: list[float],
         diverged: bool,
         obs_clipped: bool,
+        outside: list[bool] | None = None,
     ) -> dict[str, dict[str, Any]]:
         """Per agent: the same flat keys and types at reset and at every step (clients that
         tensorise infos need that). torque (m, n) N·m; clipped and the four reward terms
-        (those of REWARD_TERMS): one entry per agent. The keys are written out (a
+        (those of REWARD_TERMS): one entry per agent; ``outside`` (one per agent, or None
+        without position limits) adds POSITION_LIMIT_KEY. The keys are written out (a
         constant-key dict builds in one instruction); INFO_KEYS lists them and a test
         holds the two together. A plain loop: 1.5x faster than a comprehension over a
         strict zip at m = 3."""
@@ -351,4 +361,7 @@ class SyncParallelEnv(ParallelEnv):
                 "diverged": diverged,
                 "obs_clipped": obs_clipped,
             }
+        if outside is not None:
+            for a, o in zip(self.possible_agents, outside, strict=False):
+                infos[a][POSITION_LIMIT_KEY] = o
         return infos

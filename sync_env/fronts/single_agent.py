@@ -115,6 +115,8 @@ class SingleAgentEnv(gym.Env):
             },
             "diverged": bool(res.terminated[0]),
         }
+        if res.outside_limits is not None:  # the scenario has position_limits
+            info["outside_position_limits"] = bool(res.outside_limits[0, i])
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
         self._obs = None if terminated or truncated else res.obs  # Gymnasium semantics: the caller resets
         if self.render_mode == "human":

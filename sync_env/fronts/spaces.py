@@ -18,9 +18,10 @@ def observation_space(core: SyncCore) -> spaces.Box:
 
 
 def action_space(core: SyncCore) -> spaces.Box:
-    """One agent's torque box, N·m (unbounded without a torque limit)."""
-    limit = np.inf if core.torque_limit is None else core.torque_limit
-    return spaces.Box(-limit, limit, shape=(core.n,), dtype=core.obs_dtype)
+    """One agent's torque box, N·m, per joint: ±the joint's torque limit (unbounded
+    without a torque limit)."""
+    limit = np.full(core.n, np.inf) if core.torque_limit is None else core.torque_limit
+    return spaces.Box(-limit.astype(core.obs_dtype), limit.astype(core.obs_dtype), dtype=core.obs_dtype)
 
 
 def state_space(core: SyncCore) -> spaces.Box:

@@ -107,6 +107,8 @@ class SyncVectorEnv:
             "obs_clipped": res.obs_clipped,
             "done": done,
         }
+        if res.outside_limits is not None:  # (B, m): the scenario has position_limits
+            infos["outside_position_limits"] = res.outside_limits
         obs = res.obs
         if self.autoreset and done.any():
             obs, infos["final_state"] = self.core.restart_done(res)
