@@ -192,6 +192,33 @@ def clip_fraction(r: Rollout) -> FloatArray:
     return np.mean(r.clipped, axis=0)
 
 
+def joint_clip_counts(r: Rollout) -> NDArray[np.int64]:
+    """Recorded control steps in which joint k of follower i was clipped (its commanded
+    torque differs from the applied one), (B, m, n)."""
+    return np.sum(r.tau_cmd != r.tau, axis=0, where=np.isfinite(r.tau), dtype=np.int64)
+
+
+def peak_torque_ratio(r: Rollout) -> FloatArray:
+    """max |τ_k| / τ_max,k over time, per joint k, (B, m, n): how close each joint came
+    to its torque limit (1: at it); NaN without a torque limit."""
+    limits = r.scenario.torque_limits
+    if limits is None:
+        return np.full(r.tau.shape[1:], np.nan)
+    return np.nanmax(np.abs(r.tau), axis=0) / limits
+
+
+def outside_position_limits(r: Rollout) -> FloatArray:
+    """Fraction of recorded samples in which some joint of follower i is outside the
+    scenario's position limits, (B, m); 0 when it has none."""
+    limits = r.scenario.position_limits
+    if limits is None:
+        return np.zeros(r.q.shape[1:3])
+    low, high = limits
+    with np.errstate(invalid="ignore"):  # a diverged env's NaN samples count as inside
+        outside = np.any((r.q < low) | (r.q > high), axis=-1)
+    return np.mean(outside, axis=0)
+
+
 # Below this the fit of decay_rate stops, rad: 14x the ≈ 7e-7 rad floor that the 1 kHz
 # zero-order hold leaves in the paper case, so sampling effects do not bend the fit.
 RATE_FLOOR = 1e-5

@@ -393,6 +393,8 @@ def build_rows(
         overall, per = case_metrics(r)
         if "estimate" in r.signals:
             overall["network_share"] = network_share(r)
+        if r.scenario.position_limits is not None:
+            overall["outside_position_limits"] = float(metrics.outside_position_limits(r)[0].max())
         rows.append(
             {
                 "key": c.key,
@@ -404,9 +406,47 @@ def build_rows(
                 "per_follower": per,
                 "controller": r.config,
                 "diverged": bool(r.diverged[0]),
+                **_limit_entries(r),
             }
         )
     return rows
+
+
+def _limit_entries(r: Rollout) -> dict[str, Any]:
+    """Per joint, for a scenario with a torque limit: the recorded steps clipped (summed
+    over the followers), the largest max |τ_k| / τ_max,k over the followers, the limits."""
+    limits = r.scenario.torque_limits
+    if limits is None:
+        return {}
+    return {
+        "torque_limits": limits.tolist(),
+        "recorded_steps": int(r.tau.shape[0]) * r.tau.shape[2],  # control steps × followers
+        "clipped_steps_per_joint": metrics.joint_clip_counts(r)[0].sum(axis=0).tolist(),
+        "peak_torque_ratio_per_joint": metrics.peak_torque_ratio(r)[0].max(axis=0).tolist(),
+    }
+
+
+def limits_table(rows: Sequence[dict[str, Any]]) -> str:
+    """Markdown: per law, each joint's clipped steps (over all followers) and its peak
+    |τ| against its torque limit; "" when no row has a torque limit."""
+    rows = [row for row in rows if "torque_limits" in row]
+    if not rows:
+        return ""
+    limits = rows[0]["torque_limits"]
+    head = ["run (follower-steps)", *(f"joint {k + 1} ({v:g} N·m)" for k, v in enumerate(limits))]
+    lines = [
+        "Clipped steps per joint, summed over the followers, and (in brackets) the peak |τ| / τ_max:",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    for row in rows:
+        cells = [
+            f"{c:,} ({p:.2f})"
+            for c, p in zip(row["clipped_steps_per_joint"], row["peak_torque_ratio_per_joint"], strict=True)
+        ]
+        lines.append("| " + " | ".join([f"{row['key']} ({row['recorded_steps']:,})", *cells]) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def markdown_table(rows: Sequence[dict[str, Any]], reference: bool = True) -> str:
@@ -693,6 +733,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     rollouts = run_cases(cases, horizon, progress=not args.no_progress, skipped=skipped)
     rows = build_rows(cases, rollouts, skipped)
     table = markdown_table(rows, reference=paper)
+    if not paper:
+        table += "\n" + limits_table(rows)
     elapsed = time.perf_counter() - started
     meta = {
         "command": "sync-env reproduce" + ("" if paper else f" --scenario {args.scenario}"),

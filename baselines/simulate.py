@@ -81,6 +81,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def _limit_text(limit: float | tuple[float, ...]) -> str:
+    """The scenario's torque limit as given: one number, or one per joint."""
+    return f"{limit:g}" if isinstance(limit, float) else "(" + ", ".join(f"{v:g}" for v in limit) + ")"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     overrides: dict[str, Any] = {}
@@ -123,7 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     print(
         f"{args.controller} on {sc.name!r}: {r.num_envs} env(s), {r.t[-1]:g} s at dt = {sc.dt:g} s"
-        f"{'' if sc.torque_limit is None else f', |τ| ≤ {sc.torque_limit:g} N·m'}"
+        f"{'' if sc.torque_limits is None else f', |τ| ≤ {_limit_text(sc.torque_limit)} N·m'}"
     )
     width = max(len(k) for k in summary)
     header = f"{'metric':<{width}}  {'unit':<9}  {'mean':>10}  {'worst':>10}"
