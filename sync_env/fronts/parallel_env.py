@@ -102,8 +102,10 @@ class SyncParallelEnv(ParallelEnv):
     |------------|-------------------------------------------------------------------|
     | tracking   | −(w_t/W) c(‖q_i − q0‖)                                            |
     | sync       | −(w_s/W) c(√(Σ_j a_ij ‖q_i − q_j‖² / Σ_j a_ij))                    |
-    | effort     | −(w_e/W) min(1, ‖τ_i − g_i(q_i)‖² / (n τ_s²)), τ_s = torque limit  |
+    | effort     | −(w_e/W) min(1, Σ_k ((τ_ik − g_ik(q_i)) / τ_s,k)² / n)             |
     | divergence | −(max(steps left, 1/(1 − γ)) + 1) on the diverging step, else 0   |
+
+    τ_s,k is joint k's torque limit (or ``reward.effort_scale`` on every joint).
 
     Weights (w_t, w_s, w_e) = (1, 0.5, 0.1); γ = ``reward.discount`` = 0.99. Without the
     divergence term each step's reward is in [−1, 0]; holding an arm up against gravity
