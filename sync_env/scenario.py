@@ -158,7 +158,7 @@ class Scenario:
             if _is_real(value) and not isinstance(value, float):
                 object.__setattr__(self, name, float(value))
         limit = self.torque_limit
-        if isinstance(limit, np.ndarray) and limit.ndim == 0:
+        if isinstance(limit, np.integer | np.floating) or (isinstance(limit, np.ndarray) and limit.ndim == 0):
             object.__setattr__(self, "torque_limit", float(limit))
         elif isinstance(limit, (tuple, list, np.ndarray)):  # per joint: a tuple of floats
             values = list(np.asarray(limit).reshape(-1)) if isinstance(limit, np.ndarray) else list(limit)

@@ -330,3 +330,16 @@ def test_a_follower_outside_its_position_limits_is_flagged_in_info() -> None:
     vec.reset(seed=0)
     assert vec.step(np.zeros((2, 3, 2)))[4]["outside_position_limits"].shape == (2, 3)
     assert POSITION_LIMIT_KEY not in SyncParallelEnv("rl").reset(seed=0)[1]["follower_1"]  # none: no key
+
+
+@pytest.mark.needs_jit
+@pytest.mark.parametrize("neighbour_obs", ["padded", "aggregated"])
+def test_per_joint_limits_give_the_same_bits_on_both_backends(neighbour_obs: str) -> None:
+    rng = np.random.default_rng(7)
+    taus = [rng.uniform(-60, 60, (2, 3, 2)) for _ in range(30)]
+    cores = [SyncCore(_rl(neighbour_obs=neighbour_obs), 2, backend=b) for b in ("numba", "numpy")]
+    for core in cores:
+        core.reset(seed=1)
+    for a, b in zip(*(_steps(c, taus) for c in cores), strict=True):
+        _assert_same_results(a, b)
+        assert a.clipped.any()
