@@ -467,9 +467,9 @@ def ur5() -> Scenario:
     position limits its joint ranges (±2π rad: checked against the leader and the
     starts, and flagged per follower in ``info``; there are no joint stops). Followers
     start 0.05–0.1 rad off the leader, at rest: backstepping's start transient then stays
-    within every joint's URDF effort limit (peaks measured at 19, 42, 22, 19, 16, 16 N·m
-    under ``gains="rl"``; starts twice as far off drive the wrists to 37 N·m). 1 kHz
-    control, 10 s."""
+    within every joint's URDF effort limit (peaks measured at 19.3, 46.2, 22.0, 19.1,
+    16.3, 16.1 N·m under ``gains="rl"``, no step clipped; starts twice as far off drive
+    the wrists to 37 N·m). 1 kHz control, 10 s."""
     from sync_env.graph import ring
     from sync_env.leader import SinusoidLeader
     from sync_env.urdf_model import URDFModel, URDFParams, urdf_bounds
