@@ -251,6 +251,15 @@ def test_per_joint_spaces_pass_pettingzoos_parallel_api_test() -> None:
     assert space.high.tolist() == list(LIMITS) and space.low.tolist() == [-40.0, -15.0]
 
 
+def test_the_ur5_env_passes_the_parallel_api_test_with_its_per_joint_box_and_limit_flag() -> None:
+    pytest.importorskip("pinocchio")
+    env = sync_env.parallel_env("ur5", max_cycles=20)
+    parallel_api_test(env, num_cycles=20)
+    _, infos = env.reset(seed=0)
+    assert list(infos["follower_1"]) == [*INFO_KEYS, POSITION_LIMIT_KEY]
+    assert env.action_space("follower_1").high.tolist() == [150.0, 150.0, 150.0, 28.0, 28.0, 28.0]
+
+
 def test_per_joint_spaces_pass_gymnasium_and_sb3_checkers() -> None:
     sc = _rl()
     law = make_law("backstepping", describe_agents(sc), scenario="rl")
