@@ -1112,10 +1112,9 @@ class RBFAdaptiveController(Controller):
         compiled = kernels.available()
         self.backend = "numba" if compiled else "numpy"
         self._errors = LocalErrorsLaw(self.layout, compiled)
-        limits = [sp.torque_limit for sp in self.specs]
         self.anti_windup = pre.anti_windup if anti_windup is None else bool(anti_windup)
-        off = not self.anti_windup or any(v is None for v in limits)
-        self._limit = None if off else np.array(limits, dtype=float)  # (m, n), N·m per joint
+        off = not self.anti_windup or any(sp.torque_limit is None for sp in self.specs)
+        self._limit = None if off else self._applied_limit  # (m, n), N·m per joint
 
     # ------------------------------------------------------------------ law
 
@@ -1361,12 +1360,9 @@ _PREDICTION_INPUTS = ("q", "qd", "alpha", "alpha_dot")
 
 def _torque_bounds(specs: Sequence[Any]) -> FloatArray:
     """|τ| bounds per follower and joint, (m, n), N·m (inf where unlimited), from the
-    specs' ``torque_limit`` (None, one number, or one per joint)."""
-    rows = []
-    for sp in specs:
-        limit = np.inf if sp.torque_limit is None else sp.torque_limit
-        rows.append(np.broadcast_to(np.asarray(limit, dtype=float), (sp.n_dof,)))
-    return np.array(rows)
+    specs' per-joint ``torque_limit``."""
+    rows = [np.full(sp.n_dof, np.inf) if sp.torque_limit is None else sp.torque_limit for sp in specs]
+    return np.array(rows, dtype=float)
 
 
 def _network(network: RBFNetwork | str, n: int) -> RBFNetwork:
