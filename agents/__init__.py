@@ -27,6 +27,7 @@ from agents.rbf import (
     RBFNetwork,
     grid_network,
     leader_network,
+    leader_structured_network,
     paper_network,
     working_network,
 )
@@ -53,6 +54,7 @@ __all__ = [
     "State",
     "grid_network",
     "leader_network",
+    "leader_structured_network",
     "make_controller",
     "paper_network",
     "quasi_static_bound",

@@ -521,6 +521,34 @@ def structured_network(
     return RBFNetwork(inputs=("q", "qd", "alpha", "alpha_dot"), n=n, blocks=blocks, floor=1e-12)
 
 
+def leader_structured_network(
+    q_low: ArrayLike,
+    q_high: ArrayLike,
+    qd_max: ArrayLike,
+    qdd_max: ArrayLike,
+    q_margin: float = 0.2,
+    q_points: int = 3,
+) -> RBFNetwork:
+    """:func:`structured_network` placed on a robot's operating region, as
+    :func:`leader_network` places the Gaussian grid: per joint the basis spans the
+    leader's range [q_low, q_high] (rad) widened by ``q_margin`` each side, on
+    ``q_points`` Gaussians of a 1-D basis per joint; α̇ is scaled by 1.5·max|q̈0| and q̇,
+    α by max|q̇0| (floors 0.1 rad/s², 0.1 rad/s), so the linear factors are O(1) on the
+    leader's motion. N = 3n·(1 + n + n²) with 3 points: 774 for the UR5."""
+    lo = np.asarray(q_low, dtype=float).reshape(-1)
+    hi = np.asarray(q_high, dtype=float).reshape(-1)
+    n = lo.size
+    if hi.size != n or n == 0 or not np.all(np.isfinite(lo)) or not np.all(hi >= lo) or not q_margin > 0:
+        raise ValueError(
+            f"q_low <= q_high must be n finite angles and q_margin > 0, got {lo}, {hi}, {q_margin}"
+        )
+    rate = max(float(np.max(np.abs(qd_max))), 0.1)
+    accel = 1.5 * max(float(np.max(np.abs(qdd_max))), 0.1)
+    return structured_network(
+        n, lo - q_margin, hi + q_margin, q_points, accel_scale=accel, rate_scale=rate, q_basis="joint"
+    )
+
+
 # the network presets by name (RBFPreset.network, RBFAdaptiveController(network=...))
 NETWORKS: dict[str, Callable[[int], RBFNetwork]] = {
     "paper": paper_network,

@@ -45,6 +45,7 @@ from agents import (
     PDController,
     RBFAdaptiveController,
     leader_network,
+    leader_structured_network,
 )
 from baselines import metrics, plots
 from baselines.arguments import CommandParser, UsageError, positive_float
@@ -194,15 +195,17 @@ def tractable_rbf(specs: tuple[AgentSpec, ...], **kwargs: Any) -> RBFAdaptiveCon
     return controller
 
 
-def leader_rbf(scenario: str, **kwargs: Any) -> Build:
-    """A Build of :func:`tractable_rbf` on :func:`agents.rbf.leader_network` placed on the
-    named scenario's leader: its extremes of q0, |q̇0|, |q̈0| per joint over the horizon,
+def leader_rbf(scenario: str, structured: bool = False, **kwargs: Any) -> Build:
+    """A Build of :func:`tractable_rbf` on :func:`agents.rbf.leader_network` (or, with
+    ``structured``, :func:`agents.rbf.leader_structured_network`) placed on the named
+    scenario's leader: its extremes of q0, |q̇0|, |q̈0| per joint over the horizon,
     sampled every 10 ms. ``kwargs``: the controller's gains."""
 
     def build(specs: tuple[AgentSpec, ...]) -> Controller:
         sc = build_scenario(scenario, {})
         q, qd, qdd = sc.leader.evaluate(np.arange(0.0, sc.horizon + 1e-9, 0.01))
-        net = leader_network(q.min(0), q.max(0), np.abs(qd).max(0), np.abs(qdd).max(0))
+        place = leader_structured_network if structured else leader_network
+        net = place(q.min(0), q.max(0), np.abs(qd).max(0), np.abs(qdd).max(0))
         return tractable_rbf(specs, network=net, **kwargs)
 
     return build
@@ -230,6 +233,24 @@ UR5_RBF = {
     "gamma_joint": (0.25, 0.25, 0.5, 1.0, 1.0, 1.0),
     "sigma": 0.0,
     "learn_limit": 0.1,
+}
+
+# Composite learning on ur5 (agents.rbf, errata 24): the structured network on the
+# leader's region (774 features, 3.6 ms of least squares per 1 ms step) with
+# backstepping's rl gains; Γ = 0; λ = 0.9999 forgets over 10 s at 1 kHz. Measured (10 s,
+# before the per-joint limits): at most 4.8e-4 rad from 5 s on, RMS 7.6e-5 over 3–10 s,
+# against the gradient law's 0.013.
+UR5_RBF_COMPOSITE = {
+    "k": 10.0,
+    "p": 40.0,
+    "k_z": 5.0,
+    "gamma": 0.0,
+    "sigma": 0.0,
+    "learning": "composite",
+    "covariance": 1000.0,
+    "forgetting": 0.9999,
+    "clip_estimate": True,
+    "anti_windup": False,
 }
 
 # planar10 (RMS tracking over 4–8 s, k = 10, p = 200, k_z = 40): the working network
@@ -271,6 +292,13 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
             "ur5",
             "neighbour-only adaptive, leader-region RBF network, k = 80, p = 200, k_z = 14, Γ = 5–20",
             leader_rbf("ur5", **UR5_RBF),
+            scenario="ur5",
+        ),
+        Case(
+            "ur5-rbf-composite",
+            "ur5",
+            "neighbour-only adaptive, composite least squares, structured network, k = 10, p = 40, k_z = 5",
+            leader_rbf("ur5", structured=True, **UR5_RBF_COMPOSITE),
             scenario="ur5",
         ),
     ),

@@ -11,7 +11,14 @@ from hypothesis import strategies as st
 
 import sync_env
 from agents import RBFAdaptiveController, kernels
-from agents.rbf import GridBlock, RBFNetwork, law_step, least_squares_step, structured_network
+from agents.rbf import (
+    GridBlock,
+    RBFNetwork,
+    law_step,
+    leader_structured_network,
+    least_squares_step,
+    structured_network,
+)
 from baselines import metrics
 from baselines.runner import run
 from sync_env.core import SyncCore
@@ -252,3 +259,33 @@ def test_compiled_least_squares_step_matches_numpy(forgetting, rng):
     assert not np.any(e[1])
     if forgetting < 1.0:
         assert np.all(np.einsum("bmkk->bm", c[has]) <= cap * (1 + 1e-12))
+
+
+def test_leader_structured_network_spans_the_leader_range():
+    lo, hi = np.array([-1.8, -0.2, 0.5]), np.array([-1.0, 0.4, 1.5])
+    net = leader_structured_network(lo, hi, qd_max=[0.5, 0.2, 0.0], qdd_max=0.6)
+    assert net.num_features == 3 * 3 * (1 + 3 + 9)
+    q_blocks = [b for b in net.blocks if not any(b.linear)]
+    assert [(b.dims, b.axes[0][0], b.axes[0][-1]) for b in q_blocks] == [
+        ((c,), lo[c] - 0.2, hi[c] + 0.2) for c in range(3)
+    ]
+    scales = {(b.dims[0], b.widths[0]) for b in net.blocks if b.linear[0]}
+    assert (9, 1.5 * 0.6) in scales and (3, 0.5) in scales  # α̇ by 1.5·max|q̈0|, q̇ by max|q̇0|
+    with pytest.raises(ValueError, match="q_low <= q_high"):
+        leader_structured_network([1.0], [0.0], 1.0, 1.0)
+
+
+@pytest.mark.slow
+def test_composite_learning_runs_the_ur5_network_without_clipping():
+    """The reproduce row's law for 0.5 s (the full 10 s row: at most 4.9e-4 rad from 5 s
+    on, no joint ever clipped; docs/reproduce-ur5): it learns, and stays in the limits."""
+    pytest.importorskip("pinocchio")
+    from baselines.reproduce import UR5_RBF_COMPOSITE, leader_rbf
+
+    sc = sync_env.make_scenario("ur5", horizon=0.5)
+    law = leader_rbf("ur5", structured=True, **UR5_RBF_COMPOSITE)(sync_env.describe_agents(sc))
+    assert law.learning == "composite" and law.network.num_features == 774
+    r = run(law, sc)
+    assert not r.diverged.any() and not r.clipped.any()
+    error = r.signals["prediction_error"]
+    assert np.median(error[-50:]) < 0.1 * np.median(error[2:12])
