@@ -462,6 +462,7 @@ def structured_network(
     accel_scale: float = 10.0,
     rate_scale: float = 2.0,
     q_basis: Literal["full", "joint"] | None = None,
+    coriolis: bool = True,
 ) -> RBFNetwork:
     """A network shaped like H_i = M(q)α̇ + C(q, q̇)α + g(q): Gaussians in q only,
     multiplied by the terms H is made of. H is linear in α̇ and, C being linear in q̇,
@@ -484,6 +485,8 @@ def structured_network(
         q_basis: "full", one grid over every joint (q_points^n Gaussians); "joint", one
             1-D grid per joint (n·q_points; what H's q-dependence cannot be summed from
             is then lost). Default: "full" for n ≤ 2, else "joint".
+        coriolis: include the n² q̇_k α_l terms (False: N = G·(1 + n), for slow
+            motions of many joints, where C(q, q̇)α is small and n² blocks are costly).
 
     N = G·(1 + n + n²) features with G basis functions: 175 for the two-link arm.
     """
@@ -506,7 +509,8 @@ def structured_network(
     qd, alpha, alpha_dot = n, 2 * n, 3 * n  # first dimension of each input in x
     multipliers: list[list[tuple[int, float]]] = [[]]  # (dimension, scale) of each linear factor
     multipliers += [[(alpha_dot + c, accel_scale)] for c in range(n)]
-    multipliers += [[(qd + k, rate_scale), (alpha + c, rate_scale)] for k in range(n) for c in range(n)]
+    if coriolis:
+        multipliers += [[(qd + k, rate_scale), (alpha + c, rate_scale)] for k in range(n) for c in range(n)]
     zero = np.zeros(1)
     blocks = tuple(
         GridBlock(  # linear factors first: the last dimension (a q axis) is the inner loop
@@ -528,13 +532,17 @@ def leader_structured_network(
     qdd_max: ArrayLike,
     q_margin: float = 0.2,
     q_points: int = 3,
+    coriolis: bool = False,
 ) -> RBFNetwork:
     """:func:`structured_network` placed on a robot's operating region, as
     :func:`leader_network` places the Gaussian grid: per joint the basis spans the
     leader's range [q_low, q_high] (rad) widened by ``q_margin`` each side, on
     ``q_points`` Gaussians of a 1-D basis per joint; α̇ is scaled by 1.5·max|q̈0| and q̇,
     α by max|q̇0| (floors 0.1 rad/s², 0.1 rad/s), so the linear factors are O(1) on the
-    leader's motion. N = 3n·(1 + n + n²) with 3 points: 774 for the UR5."""
+    leader's motion. Without the Coriolis terms by default (slow leaders, many joints):
+    N = 3n·(1 + n), 126 for the UR5 (774 with them). Measured on ur5 (composite
+    learning, 10 s): at most 5.7e-4 rad from 5 s on, peak 46 N·m, 10 s of wall-clock;
+    with the Coriolis terms 4.9e-4 rad, peak 100 N·m, 50 s."""
     lo = np.asarray(q_low, dtype=float).reshape(-1)
     hi = np.asarray(q_high, dtype=float).reshape(-1)
     n = lo.size
@@ -545,7 +553,14 @@ def leader_structured_network(
     rate = max(float(np.max(np.abs(qd_max))), 0.1)
     accel = 1.5 * max(float(np.max(np.abs(qdd_max))), 0.1)
     return structured_network(
-        n, lo - q_margin, hi + q_margin, q_points, accel_scale=accel, rate_scale=rate, q_basis="joint"
+        n,
+        lo - q_margin,
+        hi + q_margin,
+        q_points,
+        accel_scale=accel,
+        rate_scale=rate,
+        q_basis="joint",
+        coriolis=coriolis,
     )
 
 

@@ -235,15 +235,13 @@ UR5_RBF = {
     "learn_limit": 0.1,
 }
 
-# Composite learning on ur5 (agents.rbf, errata 24): the structured network on the
-# leader's region (774 features, 3.6 ms of least squares per 1 ms step) with
-# backstepping's rl gains; Γ = 0; λ = 0.9999 forgets over 10 s at 1 kHz. Measured (10 s,
-# before the per-joint limits): at most 4.8e-4 rad from 5 s on, RMS 7.6e-5 over 3–10 s,
-# against the gradient law's 0.013.
-UR5_RBF_COMPOSITE = {
-    "k": 10.0,
-    "p": 40.0,
-    "k_z": 5.0,
+# Composite learning on the robots (agents.rbf, errata 24): the structured network on
+# the leader's region without its Coriolis terms (126 features for the UR5, 330 for the
+# ten-link arm); Γ = 0; λ = 0.9999 forgets over 10 s at 1 kHz; each robot's
+# backstepping gains. Measured (10 s): ur5 at most 5.7e-4 rad from 5 s on, RMS 7.1e-5,
+# peak 46 N·m (with the Coriolis terms, 774 features: 4.9e-4 rad, 100 N·m, 5x the
+# time), against the gradient law's 0.014; planar10 7.1e-4 rad, RMS 1.0e-4, against 0.105.
+COMPOSITE_RBF = {
     "gamma": 0.0,
     "sigma": 0.0,
     "learning": "composite",
@@ -252,6 +250,8 @@ UR5_RBF_COMPOSITE = {
     "clip_estimate": True,
     "anti_windup": False,
 }
+UR5_RBF_COMPOSITE = {"k": 10.0, "p": 40.0, "k_z": 5.0, **COMPOSITE_RBF}
+PLANAR10_RBF_COMPOSITE = {"k": 10.0, "p": 200.0, "k_z": 40.0, **COMPOSITE_RBF}
 
 # planar10 (RMS tracking over 4–8 s, k = 10, p = 200, k_z = 40): the working network
 # with Γ = 5000, 0.56 rad over 5–10 s; on the leader's region Γ = 20: 0.107 (Γ = 0: 0.16,
@@ -322,6 +322,13 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
             "planar10",
             "neighbour-only adaptive, leader-region RBF network, k = 10, p = 200, k_z = 40, Γ = 20",
             leader_rbf("planar10", **PLANAR10_RBF),
+            scenario="planar10",
+        ),
+        Case(
+            "planar10-rbf-composite",
+            "planar10",
+            "neighbour-only adaptive, composite least squares, structured network, k = 10, p = 200, k_z = 40",
+            leader_rbf("planar10", structured=True, **PLANAR10_RBF_COMPOSITE),
             scenario="planar10",
         ),
     ),

@@ -263,8 +263,9 @@ def test_compiled_least_squares_step_matches_numpy(forgetting, rng):
 
 def test_leader_structured_network_spans_the_leader_range():
     lo, hi = np.array([-1.8, -0.2, 0.5]), np.array([-1.0, 0.4, 1.5])
-    net = leader_structured_network(lo, hi, qd_max=[0.5, 0.2, 0.0], qdd_max=0.6)
+    net = leader_structured_network(lo, hi, qd_max=[0.5, 0.2, 0.0], qdd_max=0.6, coriolis=True)
     assert net.num_features == 3 * 3 * (1 + 3 + 9)
+    assert leader_structured_network(lo, hi, 0.5, 0.6).num_features == 3 * 3 * (1 + 3)
     q_blocks = [b for b in net.blocks if not any(b.linear)]
     assert [(b.dims, b.axes[0][0], b.axes[0][-1]) for b in q_blocks] == [
         ((c,), lo[c] - 0.2, hi[c] + 0.2) for c in range(3)
@@ -277,14 +278,14 @@ def test_leader_structured_network_spans_the_leader_range():
 
 @pytest.mark.slow
 def test_composite_learning_runs_the_ur5_network_without_clipping():
-    """The reproduce row's law for 0.5 s (the full 10 s row: at most 4.9e-4 rad from 5 s
-    on, no joint ever clipped; docs/reproduce-ur5): it learns, and stays in the limits."""
+    """The reproduce row's law for 0.5 s (the full 10 s row: docs/reproduce-ur5): it
+    learns, and stays in the limits."""
     pytest.importorskip("pinocchio")
     from baselines.reproduce import UR5_RBF_COMPOSITE, leader_rbf
 
     sc = sync_env.make_scenario("ur5", horizon=0.5)
     law = leader_rbf("ur5", structured=True, **UR5_RBF_COMPOSITE)(sync_env.describe_agents(sc))
-    assert law.learning == "composite" and law.network.num_features == 774
+    assert law.learning == "composite" and law.network.num_features == 126
     r = run(law, sc)
     assert not r.diverged.any() and not r.clipped.any()
     error = r.signals["prediction_error"]
