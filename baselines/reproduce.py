@@ -44,6 +44,7 @@ from agents import (
     Controller,
     PDController,
     RBFAdaptiveController,
+    RBFNetwork,
     leader_network,
     leader_structured_network,
 )
@@ -53,6 +54,7 @@ from baselines.output import json_text, png_bytes, stamped_sibling, write_folder
 from baselines.rollout import Rollout
 from baselines.runner import control_steps, run
 from baselines.scenarios import build_scenario
+from sync_env.scenario import Scenario
 from sync_env.spec import AgentSpec, describe_agents
 
 DEFAULT_OUT = Path("results/reproduce")
@@ -195,17 +197,35 @@ def tractable_rbf(specs: tuple[AgentSpec, ...], **kwargs: Any) -> RBFAdaptiveCon
     return controller
 
 
+# The RBF networks a scenario's leader places, by name (also a benchmark suite's
+# ``network = "leader-structured"``): the Gaussian grid or the structured network.
+LEADER_NETWORKS: dict[str, Callable[..., RBFNetwork]] = {
+    "leader": leader_network,
+    "leader-structured": leader_structured_network,
+}
+
+
+def leader_region_network(scenario: Scenario, kind: str = "leader") -> RBFNetwork:
+    """Network ``kind`` (a key of :data:`LEADER_NETWORKS`) placed on ``scenario``'s
+    leader: its extremes of q0 (rad), |q̇0| (rad/s) and |q̈0| (rad/s²) per joint over the
+    scenario's horizon, sampled every 10 ms."""
+    if kind not in LEADER_NETWORKS:
+        raise ValueError(
+            f"unknown leader-placed RBF network {kind!r}; choose one of {sorted(LEADER_NETWORKS)}"
+        )
+    q, qd, qdd = scenario.leader.evaluate(np.arange(0.0, scenario.horizon + 1e-9, 0.01))
+    return LEADER_NETWORKS[kind](q.min(0), q.max(0), np.abs(qd).max(0), np.abs(qdd).max(0))
+
+
 def leader_rbf(scenario: str, structured: bool = False, **kwargs: Any) -> Build:
     """A Build of :func:`tractable_rbf` on :func:`agents.rbf.leader_network` (or, with
     ``structured``, :func:`agents.rbf.leader_structured_network`) placed on the named
-    scenario's leader: its extremes of q0, |q̇0|, |q̈0| per joint over the horizon,
-    sampled every 10 ms. ``kwargs``: the controller's gains."""
+    scenario preset's leader (:func:`leader_region_network`). ``kwargs``: the
+    controller's gains."""
 
     def build(specs: tuple[AgentSpec, ...]) -> Controller:
-        sc = build_scenario(scenario, {})
-        q, qd, qdd = sc.leader.evaluate(np.arange(0.0, sc.horizon + 1e-9, 0.01))
-        place = leader_structured_network if structured else leader_network
-        net = place(q.min(0), q.max(0), np.abs(qd).max(0), np.abs(qdd).max(0))
+        kind = "leader-structured" if structured else "leader"
+        net = leader_region_network(build_scenario(scenario, {}), kind)
         return tractable_rbf(specs, network=net, **kwargs)
 
     return build

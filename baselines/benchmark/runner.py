@@ -12,13 +12,12 @@ import numpy as np
 from agents import sampling_ratio
 from agents.backstepping import inertia_range
 from baselines.benchmark.store import ResultStore
-from baselines.benchmark.suite import RunSpec, Suite, resolve_class
+from baselines.benchmark.suite import RunSpec, Suite
 from baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
 from baselines.output import jsonable
 from baselines.rollout import Rollout
 from baselines.runner import run as run_rollout
 from sync_env.scenario import Scenario
-from sync_env.spec import describe_agents
 from sync_env.topology import all_graphs
 
 
@@ -41,8 +40,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")  # recorded into the result, never raised
         scenario = suite.scenario_for(cond)
-        cls = resolve_class(f"[controllers.{spec.controller.name}]", spec.controller.target)
-        controller = cls(describe_agents(scenario), **spec.controller.options)
+        controller = spec.controller.build(scenario)
         rollout = run_rollout(controller, scenario, num_envs=1, seed=spec.seed, stride=suite.stride)
         metrics = {
             k: float(v[0]) for k, v in summarize(rollout, suite.times, suite.window, suite.tol).items()

@@ -22,12 +22,16 @@ from typing import Any
 
 import numpy as np
 
+from agents.base import Controller
+from agents.rbf import NETWORKS, RBFAdaptiveController
 from agents.registry import class_paths
 from baselines.metrics import METRICS
 from baselines.output import json_text, jsonable
+from baselines.reproduce import LEADER_NETWORKS, leader_region_network
 from baselines.scenarios import build_scenario
 from sync_env import graph as graphs
 from sync_env.scenario import PRESETS, Scenario
+from sync_env.spec import describe_agents
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -53,11 +57,25 @@ class SuiteError(ValueError):
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """A controller of the suite: ``target`` ("module:Class") built with ``options``."""
+    """A controller of the suite: ``target`` ("module:Class") built with ``options``.
+
+    An RBF law's ``network`` may name a network placed on the run's scenario's leader
+    (a key of :data:`baselines.reproduce.LEADER_NETWORKS`, e.g. "leader-structured"),
+    built when the run starts; the options keep the name, so the record key hashes it
+    with the scenario it is placed on.
+    """
 
     name: str
     target: str
     options: dict[str, Any]
+
+    def build(self, scenario: Scenario) -> Controller:
+        """The controller for ``scenario``'s followers."""
+        cls = resolve_class(f"[controllers.{self.name}]", self.target)
+        options = dict(self.options)
+        if _is_rbf(cls) and options.get("network") in LEADER_NETWORKS:
+            options["network"] = leader_region_network(scenario, options["network"])
+        return cls(describe_agents(scenario), **options)
 
 
 @dataclass(frozen=True)
@@ -379,8 +397,24 @@ def _parse_controllers(raw: Mapping[str, Any]) -> dict[str, ControllerSpec]:
         except TypeError as exc:
             params = [p for p in inspect.signature(cls).parameters if p != "specs"]
             raise SuiteError(f"[controllers.{name}]: {exc}; {cls.__name__} takes {params}") from None
+        if _is_rbf(cls) and "network" in options:
+            _check_network(f"[controllers.{name}]", options["network"])
         out[name] = ControllerSpec(name, target, options)
     return out
+
+
+def _is_rbf(cls: type) -> bool:
+    return isinstance(cls, type) and issubclass(cls, RBFAdaptiveController)
+
+
+def _check_network(where: str, network: Any) -> None:
+    """An RBF law's ``network``: a preset of :data:`agents.rbf.NETWORKS` or a network
+    placed on the scenario's leader (:data:`baselines.reproduce.LEADER_NETWORKS`)."""
+    if not (isinstance(network, str) and (network in NETWORKS or network in LEADER_NETWORKS)):
+        raise SuiteError(
+            f"{where} network {network!r} is neither an RBF network preset {sorted(NETWORKS)} "
+            f"nor a network placed on the scenario's leader {sorted(LEADER_NETWORKS)}"
+        )
 
 
 def resolve_class(where: str, target: str) -> type:
