@@ -253,6 +253,20 @@ COMPOSITE_RBF = {
 UR5_RBF_COMPOSITE = {"k": 10.0, "p": 40.0, "k_z": 5.0, **COMPOSITE_RBF}
 PLANAR10_RBF_COMPOSITE = {"k": 10.0, "p": 200.0, "k_z": 40.0, **COMPOSITE_RBF}
 
+
+def composite_case(robot: str, options: dict[str, Any]) -> Case:
+    """The robot scenario's RBF row with composite learning on its leader-region
+    structured network."""
+    gains = ", ".join(f"{name} = {options[name]:g}" for name in ("k", "p", "k_z"))
+    return Case(
+        f"{robot}-rbf-composite",
+        robot,
+        f"neighbour-only adaptive, composite least squares, structured network, {gains}",
+        leader_rbf(robot, structured=True, **options),
+        scenario=robot,
+    )
+
+
 # planar10 (RMS tracking over 4–8 s, k = 10, p = 200, k_z = 40): the working network
 # with Γ = 5000, 0.56 rad over 5–10 s; on the leader's region Γ = 20: 0.107 (Γ = 0: 0.16,
 # 5, 10, 60: 0.21, 0.19, 0.22); k = 20, p = 400: 0.099 with the 500 N·m limit reached;
@@ -294,13 +308,7 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
             leader_rbf("ur5", **UR5_RBF),
             scenario="ur5",
         ),
-        Case(
-            "ur5-rbf-composite",
-            "ur5",
-            "neighbour-only adaptive, composite least squares, structured network, k = 10, p = 40, k_z = 5",
-            leader_rbf("ur5", structured=True, **UR5_RBF_COMPOSITE),
-            scenario="ur5",
-        ),
+        composite_case("ur5", UR5_RBF_COMPOSITE),
     ),
     "planar10": (
         Case(
@@ -324,13 +332,7 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
             leader_rbf("planar10", **PLANAR10_RBF),
             scenario="planar10",
         ),
-        Case(
-            "planar10-rbf-composite",
-            "planar10",
-            "neighbour-only adaptive, composite least squares, structured network, k = 10, p = 200, k_z = 40",
-            leader_rbf("planar10", structured=True, **PLANAR10_RBF_COMPOSITE),
-            scenario="planar10",
-        ),
+        composite_case("planar10", PLANAR10_RBF_COMPOSITE),
     ),
 }
 
