@@ -22,8 +22,8 @@ from agents.base import Controller, State
 from agents.computed_torque import ComputedTorqueController
 from agents.pd import PDController, quasi_static_bound
 from agents.pid import PIDController
-from agents.rbf import (
-    RBFAdaptiveController,
+from agents.rbf import RBFAdaptiveController
+from agents.rbf_network import (
     RBFNetwork,
     grid_network,
     leader_network,

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from agents import backstepping, computed_torque, pd, pid, rbf
+from agents import backstepping, computed_torque, pd, pid, rbf, rbf_network
 from agents.base import Controller, SpecsLike
 
 
@@ -116,7 +116,7 @@ PRESET_TABLES: Mapping[str, Mapping[str, Any]] = MappingProxyType(
     {
         "backstepping.gains": backstepping.GAIN_PRESETS,
         "rbf.preset": rbf.PRESETS,
-        "rbf.network": rbf.NETWORKS,
+        "rbf.network": rbf_network.NETWORKS,
         "pd.preset": pd.PRESETS,
         "pid.preset": pid.PRESETS,
         "computed_torque.preset": computed_torque.PRESETS,

@@ -15,7 +15,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from agents.rbf import NETWORKS, RBFAdaptiveController
+from agents.rbf import RBFAdaptiveController
+from agents.rbf_network import NETWORKS
 from baselines.bench import time_alternating
 from sync_env.fronts.vector_env import SyncVectorEnv
 

@@ -196,8 +196,8 @@ def tractable_rbf(specs: tuple[AgentSpec, ...], **kwargs: Any) -> RBFAdaptiveCon
 
 
 def leader_rbf(scenario: str, structured: bool = False, **kwargs: Any) -> Build:
-    """A Build of :func:`tractable_rbf` on :func:`agents.rbf.leader_network` (or, with
-    ``structured``, :func:`agents.rbf.leader_structured_network`) placed on the named
+    """A Build of :func:`tractable_rbf` on :func:`agents.rbf_network.leader_network` (or,
+    with ``structured``, :func:`agents.rbf_network.leader_structured_network`) on the named
     scenario's leader: its extremes of q0, |q̇0|, |q̈0| per joint over the horizon,
     sampled every 10 ms. ``kwargs``: the controller's gains."""
 

@@ -18,7 +18,7 @@ import pytest
 import sync_env
 from agents import BacksteppingController, PDController, RBFAdaptiveController, kernels
 from agents.errors import LocalErrorsLaw
-from agents.rbf import law_step, working_network
+from agents.rbf_network import law_step, working_network
 from sync_env import graph
 from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.kernels import DISABLE_ENV

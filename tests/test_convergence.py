@@ -9,7 +9,7 @@ import pytest
 import agents
 import sync_env
 from agents import BacksteppingController, PDController, RBFAdaptiveController, sampling_ratio
-from agents.rbf import paper_network
+from agents.rbf_network import paper_network
 from baselines import metrics
 from baselines.runner import run
 from sync_env.leader import SinusoidLeader

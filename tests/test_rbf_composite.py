@@ -11,12 +11,12 @@ from hypothesis import strategies as st
 
 import sync_env
 from agents import RBFAdaptiveController, kernels
-from agents.rbf import (
+from agents.rbf import least_squares_step
+from agents.rbf_network import (
     GridBlock,
     RBFNetwork,
     law_step,
     leader_structured_network,
-    least_squares_step,
     structured_network,
 )
 from baselines import metrics

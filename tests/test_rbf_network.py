@@ -20,9 +20,9 @@ from hypothesis import strategies as st
 
 import sync_env
 from agents import kernels
-from agents.rbf import (
+from agents.rbf import RBFAdaptiveController
+from agents.rbf_network import (
     GridBlock,
-    RBFAdaptiveController,
     RBFNetwork,
     grid_network,
     law_step,

@@ -1,5 +1,5 @@
 """The RBF law on the robot scenarios: per-joint grid ranges, the leader-region network
-(agents.rbf.leader_network) and the ur5 row of ``sync-env reproduce``."""
+(agents.rbf_network.leader_network) and the ur5 row of ``sync-env reproduce``."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.rbf import grid_network, leader_network, working_network
+from agents.rbf_network import grid_network, leader_network, working_network
 
 
 def test_scalar_ranges_build_the_same_network_as_before() -> None:
