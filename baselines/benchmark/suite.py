@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from agents.base import Controller
-from agents.rbf import NETWORKS, RBFAdaptiveController
+from agents.rbf import RBFAdaptiveController
+from agents.rbf_network import NETWORKS
 from agents.registry import class_paths
 from baselines.metrics import METRICS
 from baselines.output import json_text, jsonable
@@ -408,7 +409,7 @@ def _is_rbf(cls: type) -> bool:
 
 
 def _check_network(where: str, network: Any) -> None:
-    """An RBF law's ``network``: a preset of :data:`agents.rbf.NETWORKS` or a network
+    """An RBF law's ``network``: a preset of :data:`agents.rbf_network.NETWORKS` or a network
     placed on the scenario's leader (:data:`baselines.reproduce.LEADER_NETWORKS`)."""
     if not (isinstance(network, str) and (network in NETWORKS or network in LEADER_NETWORKS)):
         raise SuiteError(
