@@ -178,6 +178,9 @@ class RBFPreset:
             (1: none; λ forgets with a time constant dt / (1 − λ)).
         clip_estimate: the law uses Ŵᵀφ clipped to the torque limit (per joint): an
             estimate of H the actuators cannot deliver is no estimate of it.
+        window: composite learning regresses on the torque identity over this many hold
+            periods (K ≥ 1): the velocity difference over K·dt divides the measurement
+            noise of the acceleration by K, the midpoint rule's error grows as (K·dt)².
     """
 
     network: str
@@ -192,6 +195,7 @@ class RBFPreset:
     covariance: float = 1000.0
     forgetting: float = 1.0
     clip_estimate: bool = False
+    window: int = 1
 
 
 # The paper's Table 2 (Case 2), for its 3 followers, with its switched-off network.
@@ -306,22 +310,28 @@ PRESETS: dict[str, RBFPreset] = {
 
 @dataclass(frozen=True)
 class CompositeState:
-    """Composite learning's memory of the last hold period, for B envs.
+    """Composite learning's memory of the last ``window`` hold periods, for B envs.
 
     Attributes:
         cov: the least-squares covariance P, (B, m, N, N), dimensionless.
-        q, qd: own joint angles (rad) and velocities (rad/s) at the last sample, (B, m, n).
-        sent: the torque sent for the period that followed it, (B, m, n), N·m (after
-            the hold compensation; None until the wrapper has sent one).
-        has_sample: (B,) True where the last sample belongs to this episode.
-        error: the last prediction error Ŵᵀφ(x̄) − τ_applied, (B, m, n), N·m.
+        q, qd: own joint angles (rad) and velocities (rad/s) at the last K samples, a
+            ring (B, m, K, n); the next sample goes to ``slot``.
+        applied: the torque applied over the period after each of them, (B, m, K, n),
+            N·m (the sent torque clipped to the limit).
+        sent: the torque sent after the last sample, (B, m, n), N·m (after the hold
+            compensation; None until the wrapper has sent one).
+        count: (B,) samples stored since the env's reset (at most K + 1).
+        slot: the ring index of the next sample (the oldest stored one).
+        error: the last prediction error Ŵᵀφ(x̄) − τ̄_applied, (B, m, n), N·m.
     """
 
     cov: FloatArray
     q: FloatArray
     qd: FloatArray
+    applied: FloatArray
     sent: FloatArray | None
-    has_sample: NDArray[np.bool_]
+    count: NDArray[np.int64]
+    slot: int
     error: FloatArray
 
 
@@ -379,6 +389,8 @@ class RBFAdaptiveController(Controller):
             factor λ per step (see :class:`RBFPreset`); None keeps the preset's.
         clip_estimate: use Ŵᵀφ clipped to the specs' torque limit (see
             :class:`RBFPreset`); None keeps the preset's.
+        window: composite learning's hold periods per sample (see :class:`RBFPreset`);
+            None keeps the preset's.
 
     Composite learning. The gradient update learns only through z, a loop closed
     through the arm whose gain the control period caps (see PRESETS["rl-gradient"]).
@@ -424,6 +436,7 @@ class RBFAdaptiveController(Controller):
         covariance: float | None = None,
         forgetting: float | None = None,
         clip_estimate: bool | None = None,
+        window: int | None = None,
     ) -> None:
         super().__init__(specs, hold_compensation)
         pre = named_preset(PRESETS, preset, "RBF")
@@ -478,6 +491,14 @@ class RBFAdaptiveController(Controller):
                 )
         self._applied_limit = _torque_bounds(self.specs)  # (m, n), N·m: what the env clips to
         self.clip_estimate = bool(pre.clip_estimate if clip_estimate is None else clip_estimate)
+        self.window = pre.window if window is None else window
+        if not (
+            isinstance(self.window, (int, np.integer))
+            and not isinstance(self.window, bool)
+            and self.window >= 1
+        ):
+            raise ValueError(f"window must be an integer >= 1 (hold periods), got {window!r}")
+        self.window = int(self.window)
         compiled = kernels.available()
         self.backend = "numba" if compiled else "numpy"
         self._errors = LocalErrorsLaw(self.layout, compiled)
@@ -532,28 +553,37 @@ class RBFAdaptiveController(Controller):
     def _least_squares_step(
         self, st: CompositeState, W: FloatArray, q: FloatArray, qd: FloatArray, reuse: bool
     ) -> CompositeState:
-        """Composite learning's step on the hold period from the last sample to (q, q̇)
-        (B, m, n): Ŵ (B, m, n, N) in place, the next CompositeState returned."""
-        cov = st.cov if reuse else st.cov.copy()
-        has = st.has_sample if st.sent is not None else np.zeros_like(st.has_sample)
+        """Composite learning's step on the ``window`` hold periods from the oldest stored
+        sample to (q, q̇) (B, m, n): Ŵ (B, m, n, N) in place, the next state returned."""
+        K, slot = self.window, st.slot
+        cov, ring_q, ring_qd, applied = (
+            (st.cov, st.q, st.qd, st.applied)
+            if reuse
+            else (st.cov.copy(), st.q.copy(), st.qd.copy(), st.applied.copy())
+        )
+        if st.sent is not None:  # the torque of the period after the last sample
+            applied[:, :, (slot - 1) % K] = np.clip(st.sent, -self._applied_limit, self._applied_limit)
+        valid = (st.count >= K) & (st.sent is not None)  # K periods, each with its torque
         error = np.zeros_like(q)
-        if has.any():
-            mid_qd = 0.5 * (st.qd + qd)
+        if valid.any():
+            q_old, qd_old = ring_q[:, :, slot], ring_qd[:, :, slot]
+            mid_qd = 0.5 * (qd_old + qd)
             signal = {
-                "q": 0.5 * (st.q + q),
+                "q": 0.5 * (q_old + q),
                 "qd": mid_qd,
                 "alpha": mid_qd,
-                "alpha_dot": (qd - st.qd) / self.dt,
+                "alpha_dot": (qd - qd_old) / (K * self.dt),
             }
             phi = self.network.features(
                 np.concatenate([signal[name] for name in self.network.inputs], axis=-1)
             )
-            assert st.sent is not None
-            applied = np.clip(st.sent, -self._applied_limit, self._applied_limit)
+            mean_tau = applied.sum(axis=2) / K  # K = 1: the period's torque, exactly
             cap = self.covariance * cov.shape[-1]  # trace(P) at most its start value N·P(0)
             compiled = self.backend == "numba"
-            error = least_squares_step(cov, W, phi, applied, has, self.forgetting, cap, compiled)
-        return CompositeState(cov, q.copy(), qd.copy(), None, np.ones_like(st.has_sample), error)
+            error = least_squares_step(cov, W, phi, mean_tau, valid, self.forgetting, cap, compiled)
+        ring_q[:, :, slot], ring_qd[:, :, slot] = q, qd
+        count = np.minimum(st.count + 1, K + 1)
+        return CompositeState(cov, ring_q, ring_qd, applied, None, count, (slot + 1) % K, error)
 
     def _step(self, state: State, obs: NDArray[np.floating], reuse: bool) -> tuple[State, FloatArray]:
         new, sent = super()._step(state, obs, reuse)
@@ -588,8 +618,9 @@ class RBFAdaptiveController(Controller):
             )
         cov = np.zeros((B, m, N, N))
         cov[..., np.arange(N), np.arange(N)] = self.covariance
-        zeros = np.zeros((B, m, n))
-        return CompositeState(cov, zeros, zeros.copy(), None, np.zeros(B, dtype=bool), zeros.copy())
+        ring = np.zeros((B, m, self.window, n))
+        count = np.zeros(B, dtype=np.int64)
+        return CompositeState(cov, ring, ring.copy(), ring.copy(), None, count, 0, np.zeros((B, m, n)))
 
     def _reset_law_state(self, law_state: RBFState, mask: NDArray[np.bool_], reuse: bool) -> RBFState:
         if not reuse:
@@ -601,11 +632,11 @@ class RBFAdaptiveController(Controller):
         if c is None:
             return law_state
         if not reuse:
-            c = CompositeState(c.cov.copy(), c.q, c.qd, c.sent, c.has_sample.copy(), c.error.copy())
+            c = replace(c, cov=c.cov.copy(), count=c.count.copy(), error=c.error.copy())
         N = c.cov.shape[-1]
         c.cov[mask] = 0.0
         c.cov[mask, :, np.arange(N), np.arange(N)] = self.covariance
-        c.has_sample[mask] = False
+        c.count[mask] = 0  # the stale ring entries are never read before K new samples
         c.error[mask] = 0.0
         return replace(law_state, composite=c)
 
@@ -662,7 +693,7 @@ class RBFAdaptiveController(Controller):
             "learning": self.learning,
             "clip_estimate": self.clip_estimate,
             **(
-                {"covariance": self.covariance, "forgetting": self.forgetting}
+                {"covariance": self.covariance, "forgetting": self.forgetting, "window": self.window}
                 if self.learning == "composite"
                 else {}
             ),

@@ -117,7 +117,7 @@ def test_a_step_leaves_its_state_alone_and_reset_restores_the_selected_envs():
         state, tau = law.step(state, obs)
         obs = core.step(tau).obs
     c = state.law.composite
-    assert c is not None and c.has_sample.all() and c.sent is not None
+    assert c is not None and (c.count >= 1).all() and c.sent is not None
     snapshot = (state.law.W.copy(), c.cov.copy(), c.q.copy(), c.sent.copy())
     a = law.step(state, obs)
     b = law.step(state, obs)
@@ -131,7 +131,7 @@ def test_a_step_leaves_its_state_alone_and_reset_restores_the_selected_envs():
     N = law.network.num_features
     np.testing.assert_array_equal(rc.cov[0], np.broadcast_to(1000.0 * np.eye(N), rc.cov[0].shape))
     np.testing.assert_array_equal(rc.cov[1:], a[0].law.composite.cov[1:])
-    assert rc.has_sample.tolist() == [False, True, True]
+    assert (rc.count > 0).tolist() == [False, True, True]
     assert not np.any(reset.law.W[0]) and np.array_equal(reset.law.W[1:], a[0].law.W[1:])
 
 
@@ -290,3 +290,37 @@ def test_composite_learning_runs_the_ur5_network_without_clipping():
     assert not r.diverged.any() and not r.clipped.any()
     error = r.signals["prediction_error"]
     assert np.median(error[-50:]) < 0.1 * np.median(error[2:12])
+
+
+@pytest.mark.slow
+def test_a_longer_window_averages_measurement_noise_out():
+    """q, q̇ noise of 1e-3 rad, 1e-2 rad/s on rl: a 3-period window divides the
+    acceleration's noise by 3 (measured over 16 starts: RMS 4.8e-3 against 5.5e-2 rad,
+    the noise-free result 1.1e-4 against 4.7e-5)."""
+    noise = {"own_q": 1e-3, "nbr_q": 1e-3, "own_qd": 1e-2, "nbr_qd": 1e-2}
+    sc = sync_env.make_scenario("rl", noise=noise)
+    specs = sync_env.describe_agents(sc)
+    rms = {}
+    for window in (1, 3):
+        r = run(RBFAdaptiveController(specs, preset="rl", window=window), sc, num_envs=16, seed=0)
+        assert not r.diverged.any()
+        rms[window] = np.median(np.sqrt(np.mean(metrics.rms_tracking(r, (5.0, 10.0)) ** 2, axis=1)))
+    assert rms[3] < 0.3 * rms[1]
+
+
+def test_the_window_gates_learning_until_it_is_full():
+    specs = rl_specs()
+    core = SyncCore(sync_env.make_scenario("rl"), num_envs=2, obs_dtype=np.float64)
+    obs = core.reset(seed=0)
+    law = RBFAdaptiveController(specs, preset="rl", window=3)
+    state = law.init_state(2)
+    learned = []
+    for _ in range(5):
+        state, tau = law.step(state, obs)
+        learned.append(bool(np.any(state.law.W)))
+        obs = core.step(tau).obs
+    assert learned == [False, False, False, True, True]  # the 4th sample closes 3 periods
+    assert law.config()["window"] == 3
+    for bad in (0, 1.5, True, "3"):
+        with pytest.raises(ValueError, match="window must be"):
+            RBFAdaptiveController(specs, preset="rl", window=bad)  # type: ignore[arg-type]
