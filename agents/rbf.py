@@ -520,8 +520,17 @@ class RBFAdaptiveController(Controller):
             "leader_q": views(self.layout, obs, "leader_q")[0],
             "leader_qd": err.leader_qd,
         }
-        x = np.concatenate([signal[name] for name in self.network.inputs], axis=-1)
-        return x, err, z
+        return self._network_input(signal), err, z
+
+    def _network_input(self, signal: dict[str, FloatArray]) -> FloatArray:
+        """x (B, m, d): the network's inputs, each (B, m, n), concatenated in its order."""
+        return np.concatenate([signal[name] for name in self.network.inputs], axis=-1)
+
+    def _model_term(self, estimate: FloatArray) -> FloatArray:
+        """The Ŵᵀφ (B, m, n) the law uses: clipped to the torque limit with clip_estimate."""
+        if self.clip_estimate:
+            return np.clip(estimate, -self._applied_limit, self._applied_limit)
+        return estimate
 
     def _law(self, law_state: RBFState, obs: FloatArray, reuse: bool) -> tuple[RBFState, FloatArray]:
         x, err, z = self.inputs(obs)
@@ -539,15 +548,13 @@ class RBFAdaptiveController(Controller):
         if self._limit is not None:
             # anti-windup: a joint whose torque, with the last step's Ŵᵀφ, is past the
             # limit does not learn this step (the clipped torque is not what Ŵ acts through)
-            guess = feedback(law_state.estimate, coupling, z, self.p[:, None], self.k_z[:, None], False)
+            model = self._model_term(law_state.estimate)
+            guess = feedback(model, coupling, z, self.p[:, None], self.k_z[:, None], False)
             sz = np.where(np.abs(guess) > self._limit, 0.0, sz)
         compiled = self.backend == "numba"
         # Ŵᵀφ (B, m, n), N·m
         estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
-        used = estimate
-        if self.clip_estimate:
-            used = np.clip(estimate, -self._applied_limit, self._applied_limit)
-        tau = feedback(used, coupling, z, self.p[:, None], self.k_z[:, None], False)
+        tau = feedback(self._model_term(estimate), coupling, z, self.p[:, None], self.k_z[:, None], False)
         return RBFState(W, estimate, composite), tau
 
     def _least_squares_step(
@@ -574,9 +581,7 @@ class RBFAdaptiveController(Controller):
                 "alpha": mid_qd,
                 "alpha_dot": (qd - qd_old) / (K * self.dt),
             }
-            phi = self.network.features(
-                np.concatenate([signal[name] for name in self.network.inputs], axis=-1)
-            )
+            phi = self.network.features(self._network_input(signal))
             mean_tau = applied.sum(axis=2) / K  # K = 1: the period's torque, exactly
             cap = self.covariance * cov.shape[-1]  # trace(P) at most its start value N·P(0)
             compiled = self.backend == "numba"

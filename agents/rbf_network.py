@@ -30,12 +30,15 @@ import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from agents import kernels
+
+if TYPE_CHECKING:
+    from sync_env.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
 Structure = Literal["full", "joint", "additive", "joint+additive"]
@@ -524,6 +527,26 @@ def leader_structured_network(
         q_basis="joint",
         coriolis=coriolis,
     )
+
+
+# the networks a scenario's leader places, by name (baselines.reproduce's robot rows, a
+# benchmark suite's network = "leader-structured"): the Gaussian grid or the structured one
+LEADER_NETWORKS: dict[str, Callable[..., RBFNetwork]] = {
+    "leader": leader_network,
+    "leader-structured": leader_structured_network,
+}
+
+
+def leader_region_network(scenario: Scenario, kind: str = "leader") -> RBFNetwork:
+    """Network ``kind`` (a key of :data:`LEADER_NETWORKS`) placed on ``scenario``'s
+    leader: its extremes of q0 (rad), |q̇0| (rad/s) and |q̈0| (rad/s²) per joint over the
+    scenario's horizon, sampled every 10 ms."""
+    if kind not in LEADER_NETWORKS:
+        raise ValueError(
+            f"unknown leader-placed RBF network {kind!r}; choose one of {sorted(LEADER_NETWORKS)}"
+        )
+    q, qd, qdd = scenario.leader.evaluate(np.arange(0.0, scenario.horizon + 1e-9, 0.01))
+    return LEADER_NETWORKS[kind](q.min(0), q.max(0), np.abs(qd).max(0), np.abs(qdd).max(0))
 
 
 # the network presets by name (RBFPreset.network, RBFAdaptiveController(network=...))

@@ -44,17 +44,14 @@ from agents import (
     Controller,
     PDController,
     RBFAdaptiveController,
-    RBFNetwork,
-    leader_network,
-    leader_structured_network,
 )
+from agents.rbf_network import leader_region_network
 from baselines import metrics, plots
 from baselines.arguments import CommandParser, UsageError, positive_float
 from baselines.output import json_text, png_bytes, stamped_sibling, write_folder
 from baselines.rollout import Rollout
 from baselines.runner import control_steps, run
 from baselines.scenarios import build_scenario
-from sync_env.scenario import Scenario
 from sync_env.spec import AgentSpec, describe_agents
 
 DEFAULT_OUT = Path("results/reproduce")
@@ -195,26 +192,6 @@ def tractable_rbf(specs: tuple[AgentSpec, ...], **kwargs: Any) -> RBFAdaptiveCon
     if features > MAX_RBF_FEATURES:
         raise CaseUnavailableError(f"the RBF network for n = {n} joints has {features:,} features")
     return controller
-
-
-# The RBF networks a scenario's leader places, by name (also a benchmark suite's
-# ``network = "leader-structured"``): the Gaussian grid or the structured network.
-LEADER_NETWORKS: dict[str, Callable[..., RBFNetwork]] = {
-    "leader": leader_network,
-    "leader-structured": leader_structured_network,
-}
-
-
-def leader_region_network(scenario: Scenario, kind: str = "leader") -> RBFNetwork:
-    """Network ``kind`` (a key of :data:`LEADER_NETWORKS`) placed on ``scenario``'s
-    leader: its extremes of q0 (rad), |q̇0| (rad/s) and |q̈0| (rad/s²) per joint over the
-    scenario's horizon, sampled every 10 ms."""
-    if kind not in LEADER_NETWORKS:
-        raise ValueError(
-            f"unknown leader-placed RBF network {kind!r}; choose one of {sorted(LEADER_NETWORKS)}"
-        )
-    q, qd, qdd = scenario.leader.evaluate(np.arange(0.0, scenario.horizon + 1e-9, 0.01))
-    return LEADER_NETWORKS[kind](q.min(0), q.max(0), np.abs(qd).max(0), np.abs(qdd).max(0))
 
 
 def leader_rbf(scenario: str, structured: bool = False, **kwargs: Any) -> Build:

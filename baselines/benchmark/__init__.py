@@ -40,7 +40,7 @@ Suite file reference (every key is checked; an unknown one is an error)::
                    or "module:Class") and the class's keyword arguments; an RBF
                    law's network is a preset name ("working") or a network placed
                    on each run's leader ("leader", "leader-structured":
-                   baselines.reproduce.leader_region_network)
+                   agents.rbf_network.leader_region_network)
     [[conditions]] name, group, overrides, controllers (names; default all)
     [[sweeps]]     name, group, label (x axis, with unit), paths (option paths such as
                    "delay.steps" or "graph.m"), values, factors (per path, default 1),

@@ -24,11 +24,10 @@ import numpy as np
 
 from agents.base import Controller
 from agents.rbf import RBFAdaptiveController
-from agents.rbf_network import NETWORKS
+from agents.rbf_network import LEADER_NETWORKS, NETWORKS, leader_region_network
 from agents.registry import class_paths
 from baselines.metrics import METRICS
 from baselines.output import json_text, jsonable
-from baselines.reproduce import LEADER_NETWORKS, leader_region_network
 from baselines.scenarios import build_scenario
 from sync_env import graph as graphs
 from sync_env.scenario import PRESETS, Scenario
@@ -61,7 +60,7 @@ class ControllerSpec:
     """A controller of the suite: ``target`` ("module:Class") built with ``options``.
 
     An RBF law's ``network`` may name a network placed on the run's scenario's leader
-    (a key of :data:`baselines.reproduce.LEADER_NETWORKS`, e.g. "leader-structured"),
+    (a key of :data:`agents.rbf_network.LEADER_NETWORKS`, e.g. "leader-structured"),
     built when the run starts; the options keep the name, so the record key hashes it
     with the scenario it is placed on.
     """
@@ -410,7 +409,7 @@ def _is_rbf(cls: type) -> bool:
 
 def _check_network(where: str, network: Any) -> None:
     """An RBF law's ``network``: a preset of :data:`agents.rbf_network.NETWORKS` or a network
-    placed on the scenario's leader (:data:`baselines.reproduce.LEADER_NETWORKS`)."""
+    placed on the scenario's leader (:data:`agents.rbf_network.LEADER_NETWORKS`)."""
     if not (isinstance(network, str) and (network in NETWORKS or network in LEADER_NETWORKS)):
         raise SuiteError(
             f"{where} network {network!r} is neither an RBF network preset {sorted(NETWORKS)} "
