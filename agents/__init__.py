@@ -1,7 +1,7 @@
 """Scripted policies: the paper's control laws (corrected) and a model-free baseline.
 
 Every controller is built from the env's public agent description and acts on
-observations only (see :mod:`agents.base`):
+observations only (see :mod:`sync_env.agents.base`):
 
 >>> import sync_env, agents
 >>> env = sync_env.parallel_env("paper")
@@ -10,20 +10,25 @@ observations only (see :mod:`agents.base`):
 >>> actions = policy.act(obs)  # {agent: torque (2,)}, N·m
 
 ``make_controller(name, specs, **kwargs)`` builds one by name from the one registry
-(:data:`agents.registry.LAWS`; :data:`CONTROLLERS` lists it as (factory, description)).
+(:data:`sync_env.agents.registry.LAWS`; :data:`CONTROLLERS` lists it as (factory, description)).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-from agents.backstepping import GAIN_PRESETS, BacksteppingController, BacksteppingGains, sampling_ratio
-from agents.base import Controller, State
-from agents.computed_torque import ComputedTorqueController
-from agents.pd import PDController, quasi_static_bound
-from agents.pid import PIDController
-from agents.rbf import RBFAdaptiveController
-from agents.rbf_network import (
+from sync_env.agents.backstepping import (
+    GAIN_PRESETS,
+    BacksteppingController,
+    BacksteppingGains,
+    sampling_ratio,
+)
+from sync_env.agents.base import Controller, State
+from sync_env.agents.computed_torque import ComputedTorqueController
+from sync_env.agents.pd import PDController, quasi_static_bound
+from sync_env.agents.pid import PIDController
+from sync_env.agents.rbf import RBFAdaptiveController
+from sync_env.agents.rbf_network import (
     RBFNetwork,
     grid_network,
     leader_network,
@@ -31,9 +36,9 @@ from agents.rbf_network import (
     paper_network,
     working_network,
 )
-from agents.registry import LAWS, make_controller
+from sync_env.agents.registry import LAWS, make_controller
 
-# name -> (factory(specs, **kwargs), one-line description): a view of agents.registry.LAWS
+# name -> (factory(specs, **kwargs), one-line description): a view of sync_env.agents.registry.LAWS
 CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
     name: (law.build, law.description) for name, law in LAWS.items()
 }

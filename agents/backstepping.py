@@ -24,9 +24,8 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from agents import kernels
-from agents.base import (
+from sync_env.agents import kernels
+from sync_env.agents.base import (
     Controller,
     SpecsLike,
     as_specs,
@@ -37,7 +36,7 @@ from agents.base import (
     preset_gain,
     require_leader_signals,
 )
-from agents.errors import (
+from sync_env.agents.errors import (
     LocalErrorsLaw,
     feedback,
     law_jit,
@@ -47,7 +46,8 @@ from agents.errors import (
     virtual_control,
     virtual_control_terms,
 )
-from agents.layout import Offsets, offsets, views
+from sync_env.agents.layout import Offsets, offsets, views
+
 from sync_env import robot
 from sync_env.robot import TwoLinkArm, two_link_coriolis, two_link_terms
 from sync_env.spec import AgentSpec
@@ -87,7 +87,7 @@ GAIN_PRESETS: dict[str, BacksteppingGains] = {
 
 
 def resolve_gains(preset: str, m: int) -> BacksteppingGains:
-    """The named preset for m followers (:func:`agents.base.for_followers`)."""
+    """The named preset for m followers (:func:`sync_env.agents.base.for_followers`)."""
     g = named_preset(GAIN_PRESETS, preset, "gain")
     k_z = None if g.k_z is None else for_followers(g.k_z, m)
     return BacksteppingGains(k=for_followers(g.k, m), p=for_followers(g.p, m), k_z=k_z)
@@ -131,7 +131,7 @@ LAW_GAINS = ("k", "p", "k_z", "m1", "m2", "l1", "l2", "g0")
 
 def two_link_backstepping(fields: Any, gains: Any, out: Any, config: tuple[Offsets, bool]) -> None:
     """The law on the two-link arm written out elementwise (an
-    :class:`agents.kernels.ArmLaw`), with one evaluation of the model's terms
+    :class:`sync_env.agents.kernels.ArmLaw`), with one evaluation of the model's terms
     (:func:`sync_env.robot.two_link_terms`): writes (τ1, τ2), N·m, to ``out``.
 
     ``gains`` holds :data:`LAW_GAINS` (the nominal params m1, m2, l1, l2, g0 after
@@ -182,10 +182,10 @@ class BacksteppingController(Controller):
         p: overrides p_i, N·m/rad.
         k_z: overrides k_z,i, N·m·s/rad (default k_i / 2).
         hold_compensation: extrapolate the torque over the zero-order hold
-            (:mod:`agents.base`); False sends the sampled law as is.
+            (:mod:`sync_env.agents.base`); False sends the sampled law as is.
 
     Attributes:
-        backend: "numba" (the law as one compiled loop over the arms, :mod:`agents.kernels`)
+        backend: "numba" (the law as one compiled loop over the arms, :mod:`sync_env.agents.kernels`)
             or "numpy" (no numba, or the JIT disabled when the controller was built);
             both give the same bits. Models other than the plain TwoLinkArm run the
             matrix form M α̇ + C α + g on numpy.

@@ -1,4 +1,4 @@
-"""The scripted-policy interface shared by every controller in :mod:`agents`.
+"""The scripted-policy interface shared by every controller in :mod:`sync_env.agents`.
 
 A controller is built from the environment's public description of its agents (one
 :class:`sync_env.spec.AgentSpec` per follower, from ``env.agent_specs`` or
@@ -174,7 +174,7 @@ class State:
     Attributes:
         prev_tau: (B, m, n), the law's value at the last step, N·m (hold compensation).
         has_prev: (B,), True where the env has a previous sample (fresh envs hold).
-        law: the law's own state (e.g. :class:`agents.rbf.RBFState`); None for a static law.
+        law: the law's own state (e.g. :class:`sync_env.agents.rbf.RBFState`); None for a static law.
     """
 
     prev_tau: FloatArray

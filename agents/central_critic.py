@@ -8,7 +8,7 @@ gradient and the deployed actor needs (and sees) only the agent's own observatio
 With parameter sharing this is MAPPO (Yu et al., 2022) with an agent-specific
 global state.
 
-This module imports torch and stable-baselines3; ``import agents`` does not import it.
+This module imports torch and stable-baselines3; ``import sync_env.agents`` does not import it.
 """
 
 from __future__ import annotations

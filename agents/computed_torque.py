@@ -2,7 +2,7 @@
 
     τ_i = M̂_i(q_i) (q̈0 − K_d,i ξ̇_i − K_p,i ξ_i) + Ĉ_i(q_i, q̇_i) q̇_i + ĝ_i(q_i)
 
-ξ_i, ξ̇_i are the local neighbourhood errors of DESIGN.md §2 (:mod:`agents.errors`);
+ξ_i, ξ̇_i are the local neighbourhood errors of DESIGN.md §2 (:mod:`sync_env.agents.errors`);
 M̂_i, Ĉ_i, ĝ_i are follower i's own nominal model (``spec.model`` with
 ``spec.nominal_params``), any :class:`sync_env.robot.LagrangianModel` in matrix form.
 The reference acceleration is the leader's q̈0, so the law needs, as the backstepping
@@ -46,10 +46,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from agents import kernels
-from agents.base import Controller, SpecsLike, named_preset, per_follower, require_leader_signals
-from agents.errors import LocalErrorsLaw, matvec
+from sync_env.agents import kernels
+from sync_env.agents.base import Controller, SpecsLike, named_preset, per_follower, require_leader_signals
+from sync_env.agents.errors import LocalErrorsLaw, matvec
 
 FloatArray = NDArray[np.float64]
 
@@ -92,10 +91,10 @@ class ComputedTorqueController(Controller):
         kp: K_p,i, 1/s² (scalar or one per follower, > 0); overrides the preset's.
         kd: K_d,i, 1/s (> 0); overrides the preset's.
         hold_compensation: extrapolate the torque over the zero-order hold
-            (:mod:`agents.base`).
+            (:mod:`sync_env.agents.base`).
 
     Attributes:
-        backend: "numba" when the local errors run compiled (:mod:`agents.kernels`),
+        backend: "numba" when the local errors run compiled (:mod:`sync_env.agents.kernels`),
             else "numpy"; the model terms are numpy (matrix form, any model).
     """
 

@@ -17,10 +17,10 @@ PD, the RBF law) accepts either layout.
 
 The formulas are written once, elementwise (:func:`consensus_error`,
 :func:`virtual_control_terms`, :func:`feedback`), on ``fields[j]``, the observation's
-entry j (offsets from :mod:`agents.layout`):
+entry j (offsets from :mod:`sync_env.agents.layout`):
 
 - on one agent's observation vector (obs_dim,), they give its scalars (the compiled
-  per-arm loops, :func:`agents.kernels.arm_loop`);
+  per-arm loops, :func:`sync_env.agents.kernels.arm_loop`);
 - on field-major observations (obs_dim, m, B), they give every agent at once, one
   contiguous (m, B) array per entry, with per-follower gains as (m, 1) columns.
 
@@ -37,9 +37,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from sync_env.agents.kernels import ArmLaw, Jit
+from sync_env.agents.layout import Offsets, offsets, views
 
-from agents.kernels import ArmLaw, Jit
-from agents.layout import Offsets, offsets, views
 from sync_env.observation import ObservationLayout
 
 FloatArray = NDArray[np.float64]
@@ -93,7 +93,7 @@ def feedback(model: Any, coupling: Any, z: Any, p: Any, k_z: Any, damp_first: bo
 
 
 def local_error_terms(fields: Any, gains: Any, out: Any, at: Offsets) -> None:
-    """The elementwise law (:class:`agents.kernels.ArmLaw`) of the local errors: writes
+    """The elementwise law (:class:`sync_env.agents.kernels.ArmLaw`) of the local errors: writes
     ξ_i to ``out[0:n]`` and ξ̇_i to ``out[n:2n]``; it has no gains."""
     for c in range(at.n):
         out[c] = position_error(fields, at, c)

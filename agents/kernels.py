@@ -1,15 +1,15 @@
 """The laws' two backends behind one interface, and the numba compile machinery.
 
-A law is written once, elementwise (:mod:`agents.errors`): ``law(fields, gains, out,
+A law is written once, elementwise (:mod:`sync_env.agents.errors`): ``law(fields, gains, out,
 config)`` reads the observation entries ``fields[j]`` (offsets from
-:mod:`agents.layout`) and the follower's parameters ``gains[j]`` and writes its
+:mod:`sync_env.agents.layout`) and the follower's parameters ``gains[j]`` and writes its
 outputs ``out[c]``. :class:`ArmLaw` runs it on either backend:
 
 - "numba": one compiled loop over the arms (:func:`arm_loop`), which copies each arm's
   observation row into a float64 buffer (float32 observations are read as they are,
   with no converted copy of the batch) and calls the law on scalars;
 - "numpy": the law once on the whole batch, with ``fields`` the field-major
-  observations (obs_dim, m, B) (:func:`agents.layout.field_major`), ``gains`` (P, m, 1)
+  observations (obs_dim, m, B) (:func:`sync_env.agents.layout.field_major`), ``gains`` (P, m, 1)
   columns and ``out`` (n_out, m, B) blocks.
 
 The two give the same bits (tests/test_controller_kernels.py).
@@ -44,8 +44,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from sync_env.agents.layout import field_major
 
-from agents.layout import field_major
 from sync_env import kernels as env_kernels
 
 FloatArray = NDArray[np.float64]
@@ -140,7 +140,7 @@ class ArmLaw:
             the module docstring); registered for inlining into the compiled loop.
         n_out: values the law writes per arm.
         config: compile-time constants (a hashable tuple of ints and bools, e.g.
-            :class:`agents.layout.Offsets` and a variant flag).
+            :class:`sync_env.agents.layout.Offsets` and a variant flag).
         jit: what the compiled loop needs (the law itself is added to ``jit.inline``).
         compiled: True for the numba backend, False for numpy.
     """

@@ -1,7 +1,7 @@
 """The observation layout as the laws read it: named entry offsets and named views.
 
 Both come from :class:`sync_env.observation.ObservationLayout` by field name, here and
-nowhere else in :mod:`agents`:
+nowhere else in :mod:`sync_env.agents`:
 
 - :class:`Offsets`: where each field the laws read starts in the flat vector, with the
   layout's joints n and neighbour slots K. The elementwise formulas index
@@ -83,7 +83,7 @@ def views(layout: ObservationLayout, obs: NDArray[np.floating], *names: str) -> 
 def field_major(obs: NDArray[np.floating], out: FloatArray | None = None) -> FloatArray:
     """Observations (B, m, obs_dim), float32 or float64, as a float64 copy with the
     axes reversed, (obs_dim, m, B): each entry is one contiguous (m, B) block, which
-    numpy's elementwise operations run through fastest (see :mod:`agents.errors`).
+    numpy's elementwise operations run through fastest (see :mod:`sync_env.agents.errors`).
 
     ``out``: a buffer to reuse when it has that shape (a law keeps one: at large B a
     fresh multi-megabyte array per call costs more in page faults than the copy).

@@ -21,9 +21,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from sync_env.agents.base import Controller, SpecsLike, State
+from sync_env.agents.residual import make_law
 
-from agents.base import Controller, SpecsLike, State
-from agents.residual import make_law
 from sync_env.team_actions import TeamActions, reset_policy
 
 FloatArray = NDArray[np.float64]
@@ -108,7 +108,7 @@ class LearnedPolicy(Controller):
             specs: the agents it will drive.
             law: the residual's scripted law; by default it is rebuilt from the run's
                 configuration (``law`` and ``scenario`` in ``model.json``) with
-                :func:`agents.residual.make_law`.
+                :func:`sync_env.agents.residual.make_law`.
         """
         model_path, folder = _resolve(Path(path))
         info = _read_info(folder)

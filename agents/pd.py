@@ -21,11 +21,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from agents import kernels
-from agents.base import Controller, SpecsLike, named_preset, per_follower, require_leader_signals
-from agents.errors import law_jit, position_error, rate_error
-from agents.layout import Offsets, offsets
+from sync_env.agents import kernels
+from sync_env.agents.base import Controller, SpecsLike, named_preset, per_follower, require_leader_signals
+from sync_env.agents.errors import law_jit, position_error, rate_error
+from sync_env.agents.layout import Offsets, offsets
 
 FloatArray = NDArray[np.float64]
 
@@ -65,7 +64,7 @@ PRESETS: dict[str, PDGains] = {
 
 def pd_torque(fields: Any, gains: Any, out: Any, at: Offsets) -> None:
     """τ = −K_p ξ − K_d ξ̇ + J q̈0 of every joint, N·m, written out elementwise (an
-    :class:`agents.kernels.ArmLaw`; ``gains`` holds K_p, K_d, J)."""
+    :class:`sync_env.agents.kernels.ArmLaw`; ``gains`` holds K_p, K_d, J)."""
     kp, kd, inertia = gains[0], gains[1], gains[2]
     for c in range(at.n):
         xi, xi_dot = position_error(fields, at, c), rate_error(fields, at, c)
@@ -86,10 +85,10 @@ class PDController(Controller):
         kd: K_d,i, N·m·s/rad; overrides the preset's.
         feedforward_inertia: J_i, kg·m², multiplies the broadcast q̈0 (0: none).
         hold_compensation: extrapolate the torque over the zero-order hold
-            (:mod:`agents.base`).
+            (:mod:`sync_env.agents.base`).
 
     Attributes:
-        backend: "numba" (the law as one compiled loop over the arms, :mod:`agents.kernels`)
+        backend: "numba" (the law as one compiled loop over the arms, :mod:`sync_env.agents.kernels`)
             or "numpy" (no numba, or the JIT disabled when the controller was built);
             both give the same bits.
     """

@@ -2,8 +2,8 @@
 
     τ_i = −K_p,i ξ_i − K_d,i ξ̇_i − K_i,i I_i,      İ_i = ξ_i   (I_i = ∫ξ_i dt, rad·s)
 
-ξ_i, ξ̇_i are the local neighbourhood errors of DESIGN.md §2 (:mod:`agents.errors`), as
-in the PD baseline (:mod:`agents.pd`), so the law is neighbour-only and knows nothing of
+ξ_i, ξ̇_i are the local neighbourhood errors of DESIGN.md §2 (:mod:`sync_env.agents.errors`), as
+in the PD baseline (:mod:`sync_env.agents.pd`), so the law is neighbour-only and knows nothing of
 the robot. The integral is what PD lacks: it supplies the torque that holds the arm
 (H_i = M α̇ + C α + g, up to ≈ 37 N·m on the paper's trajectory), so ξ_i need not carry
 all of it. On the paper case the preset's high gains (K_p = 4000) bring the error to
@@ -11,7 +11,7 @@ all of it. On the paper case the preset's high gains (K_p = 4000) bring the erro
 remains is the integral's lag behind the time-varying load (:data:`PRESETS`).
 
 The integral is the law's state (:class:`PIDState`), carried in the controller's
-explicit :class:`agents.base.State` and advanced by forward Euler once per control
+explicit :class:`sync_env.agents.base.State` and advanced by forward Euler once per control
 period, after the torque of that period used I_k: I_{k+1} = I_k + dt·ξ_k.
 
 Anti-windup (``anti_windup=True``, the default), two parts:
@@ -41,10 +41,9 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from agents import kernels
-from agents.base import Controller, SpecsLike, named_preset, per_follower, require_leader_signals
-from agents.errors import LocalErrorsLaw
+from sync_env.agents import kernels
+from sync_env.agents.base import Controller, SpecsLike, named_preset, per_follower, require_leader_signals
+from sync_env.agents.errors import LocalErrorsLaw
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -84,7 +83,7 @@ PRESETS: dict[str, PIDGains] = {
     # less the high gains saturate most steps and the error grows to 0.1–2 rad.
     "paper": PIDGains(kp=4000.0, kd=40.0, ki=4000.0, integral_limit=100.0),
     # The "rl" scenario (10 ms hold, |τ| ≤ 50 N·m): PD's rl gains, whose K_d is held down
-    # by the sampled loop (agents.pd), so joint 1 is lightly damped and integral action
+    # by the sampled loop (sync_env.agents.pd), so joint 1 is lightly damped and integral action
     # barely helps (integral_bound: 6·120·0.278/3.98 ≈ 50): RMS over 5–10 s on 5 random
     # starts 0.475 rad (K_i = 0), 0.461 (5), 0.474 (10), 0.588 (30), 0.821 (60); K_p =
     # 60–80 is worse. The integral may hold up to the torque limit.
@@ -124,7 +123,7 @@ class PIDController(Controller):
         anti_windup: conditional integration against the torque limit and the clamp
             (module docstring); False integrates without limit.
         hold_compensation: extrapolate the torque over the zero-order hold
-            (:mod:`agents.base`).
+            (:mod:`sync_env.agents.base`).
     """
 
     def __init__(

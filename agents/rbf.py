@@ -10,9 +10,9 @@ M, C or g); a Gaussian RBF network learns it online:
 with φ_j(x) = exp(−½ ‖(x − c_j) / s‖²). The paper's eq. 37 has the opposite sign for
 τ = +Ŵᵀφ; this is the sign that makes ½ tr(W̃ᵀΓ⁻¹W̃) cancel the z-cross term.
 
-The network (:class:`agents.rbf_network.RBFNetwork`: grid blocks of Gaussians, their
+The network (:class:`sync_env.agents.rbf_network.RBFNetwork`: grid blocks of Gaussians, their
 builders and the compiled pass over each block's active patch) is in
-:mod:`agents.rbf_network`; this module is the law: its presets, its state, the
+:mod:`sync_env.agents.rbf_network`; this module is the law: its presets, its state, the
 gradient update and composite learning.
 
 Discretisation: once per control step k, after the torque τ_k has been computed
@@ -23,12 +23,12 @@ through the arm (z responds to Ŵ over many steps); see PRESETS for the measured
 
 Ŵ is explicit per-env, per-follower state of shape (B, m, N, n) (N features, n
 joints), the law's part of the controller's state (:class:`RBFState`, see
-:mod:`agents.base`); ``reset(mask)`` / ``reset_state`` return the selected envs to
+:mod:`sync_env.agents.base`); ``reset(mask)`` / ``reset_state`` return the selected envs to
 Ŵ_init. ``save_weights`` / ``load_weights`` store and restore the wrapper's (npz,
 written atomically).
 
 Backends: Ŵᵀφ and the weight step run compiled or on numpy
-(:func:`agents.rbf_network.law_step`), and so does composite learning's least-squares
+(:func:`sync_env.agents.rbf_network.law_step`), and so does composite learning's least-squares
 step (:func:`least_squares_step`); both agree with numpy to rounding.
 """
 
@@ -45,9 +45,8 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from agents import kernels
-from agents.base import (
+from sync_env.agents import kernels
+from sync_env.agents.base import (
     Controller,
     SpecsLike,
     State,
@@ -56,13 +55,14 @@ from agents.base import (
     preset_gain,
     require_leader_signals,
 )
-from agents.errors import LocalErrors, LocalErrorsLaw, feedback, virtual_control
-from agents.layout import views
-from agents.rbf_network import (
+from sync_env.agents.errors import LocalErrors, LocalErrorsLaw, feedback, virtual_control
+from sync_env.agents.layout import views
+from sync_env.agents.rbf_network import (
     NETWORKS,
     RBFNetwork,
     law_step,
 )
+
 from sync_env.files import write_atomic
 
 FloatArray = NDArray[np.float64]
@@ -112,7 +112,7 @@ def least_squares_step(
 
 
 def rls_loop(forgets: bool) -> Callable[..., None]:
-    """Compiled (see :mod:`agents.kernels`): ``step(cov, W, phi, applied, has, lam, cap,
+    """Compiled (see :mod:`sync_env.agents.kernels`): ``step(cov, W, phi, applied, has, lam, cap,
     error)``, :func:`least_squares_step` per env and follower, P's update fused with
     the forgetting and the trace in one pass over P."""
 
@@ -381,7 +381,7 @@ class RBFAdaptiveController(Controller):
             takes a larger Γ than the light wrist that bounds the common one. The leak
             Γσ stays per follower.
         hold_compensation: extrapolate the torque over the zero-order hold
-            (:mod:`agents.base`).
+            (:mod:`sync_env.agents.base`).
         learning: "gradient" (the paper's update above) or "composite": before each
             control step, also a recursive least-squares step on how well Ŵ predicts
             the torque of the hold period just ended (below); None keeps the preset's.

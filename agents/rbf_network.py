@@ -1,4 +1,4 @@
-"""Gaussian RBF networks for the adaptive law (:mod:`agents.rbf`): their structure, the
+"""Gaussian RBF networks for the adaptive law (:mod:`sync_env.agents.rbf`): their structure, the
 builders of the presets' networks, and the pass that evaluates Ŵᵀφ and steps Ŵ.
 
 Network structure (:class:`RBFNetwork`): the features are the concatenation of
@@ -34,8 +34,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-
-from agents import kernels
+from sync_env.agents import kernels
 
 if TYPE_CHECKING:
     from sync_env.scenario import Scenario
@@ -529,7 +528,7 @@ def leader_structured_network(
     )
 
 
-# the networks a scenario's leader places, by name (baselines.reproduce's robot rows, a
+# the networks a scenario's leader places, by name (sync_env.baselines.reproduce's robot rows, a
 # benchmark suite's network = "leader-structured"): the Gaussian grid or the structured one
 LEADER_NETWORKS: dict[str, Callable[..., RBFNetwork]] = {
     "leader": leader_network,
@@ -559,7 +558,7 @@ NETWORKS: dict[str, Callable[[int], RBFNetwork]] = {
 
 
 def patch_loop(leaks: bool, learns: bool) -> Callable[..., None]:
-    """Compiled (see :mod:`agents.kernels`): ``step(W, leak, sz, fac, meta..., est)``
+    """Compiled (see :mod:`sync_env.agents.kernels`): ``step(W, leak, sz, fac, meta..., est)``
     for W (B, m, n, N), leak (m,) = 1 − dtΓσ, sz (B, m, n) = dtΓ z, the factors fac
     (B, m, F) of :meth:`RBFNetwork.factors` and the index tables of
     :func:`_block_meta`: writes Ŵᵀφ (with Ŵ before the step) to est (B, m, n) and

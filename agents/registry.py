@@ -1,12 +1,12 @@
 """The one registry of scripted laws: names, what each fixes, and its presets.
 
 Every command reads the laws from here: ``sync-env simulate --controller``, training
-and evaluation under a residual (:mod:`agents.residual`), the benchmark suite's
+and evaluation under a residual (:mod:`sync_env.agents.residual`), the benchmark suite's
 ``class = "<name>"``. A :class:`Law` names its controller class, the options the name
 fixes (a variant, a preset) and the keyword that picks a gain preset with that
 keyword's table, so a scenario preset's name can select the law's gains for it.
 
->>> from agents.registry import LAWS
+>>> from sync_env.agents.registry import LAWS
 >>> LAWS["pd"].scenario_options("rl")
 {'preset': 'rl'}
 """
@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from agents import backstepping, computed_torque, pd, pid, rbf, rbf_network
-from agents.base import Controller, SpecsLike
+from sync_env.agents import backstepping, computed_torque, pd, pid, rbf, rbf_network
+from sync_env.agents.base import Controller, SpecsLike
 
 
 @dataclass(frozen=True)

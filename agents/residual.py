@@ -7,7 +7,7 @@ only some followers are learned, the others run a scripted law. Training
 same way, and a saved model's ``model.json`` records the name and the scenario
 preset, so the law under a residual is rebuilt exactly as it was trained.
 
-Names are those of :data:`agents.registry.LAWS` (also :data:`agents.CONTROLLERS`). A
+Names are those of :data:`sync_env.agents.registry.LAWS` (also :data:`sync_env.agents.CONTROLLERS`). A
 law takes the gain preset named after the scenario preset when it has one (the "rl"
 gains of the backstepping, RBF and PD laws are stable under the rl preset's 100 Hz
 hold; the paper-case gains are not), else its defaults.
@@ -17,8 +17,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from agents.base import Controller, SpecsLike
-from agents.registry import LAWS, make_controller
+from sync_env.agents.base import Controller, SpecsLike
+from sync_env.agents.registry import LAWS, make_controller
 
 
 def law_names() -> list[str]:
@@ -28,7 +28,7 @@ def law_names() -> list[str]:
 
 def preset_options(name: str, scenario: str | None) -> dict[str, Any]:
     """The keyword arguments that select law ``name``'s gain preset for ``scenario``
-    (:meth:`agents.registry.Law.scenario_options`; empty for an unknown name)."""
+    (:meth:`sync_env.agents.registry.Law.scenario_options`; empty for an unknown name)."""
     return LAWS[name].scenario_options(scenario) if name in LAWS else {}
 
 

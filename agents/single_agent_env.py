@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from agents.registry import law as registered_law
+from sync_env.agents.registry import law as registered_law
+
 from sync_env import Scenario, SingleAgentEnv, describe_agents, make_scenario
 
 

@@ -9,7 +9,8 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from agents.registry import law as registered_law
+from sync_env.agents.registry import law as registered_law
+
 from sync_env import parallel_env
 
 

@@ -62,9 +62,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sync_env.baselines.arguments import CommandParser, positive_int
+from sync_env.baselines.output import write_json
 
-from baselines.arguments import CommandParser, positive_int
-from baselines.output import write_json
 from sync_env import graph as graphs
 from sync_env import kernels
 from sync_env.core import SyncCore, warm_up_kernels
@@ -416,7 +416,7 @@ def bench_stages(plan: Plan) -> list[Row]:
 
 def bench_controller(plan: Plan) -> list[Row]:
     try:
-        from agents.backstepping import BacksteppingController
+        from sync_env.agents.backstepping import BacksteppingController
     except ImportError as exc:  # agents/ ships with this repo; say so if it is missing
         return [Row("controller", f"backstepping unavailable ({exc})", float("nan"), "")]
     rows = []
@@ -748,7 +748,7 @@ def _target_friction(plan: Plan) -> Row:
 
 def _target_rbf(plan: Plan) -> Row:
     try:
-        from agents.rbf import RBFAdaptiveController
+        from sync_env.agents.rbf import RBFAdaptiveController
     except ImportError as exc:  # agents/ ships with this repo; say so if it is missing
         return Row("targets", f"RBF act / env step: unavailable ({exc})", float("nan"), "x")
     B = plan.rbf_batch
@@ -1117,7 +1117,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if out.exists():
         print(f"sync-env bench: {out} appeared while running; not overwriting it", file=sys.stderr)
         return 2
-    write_json(out, record)  # an unavailable figure's NaN is written "nan" (baselines.output)
+    write_json(out, record)  # an unavailable figure's NaN is written "nan" (sync_env.baselines.output)
     print(f"\nsaved {out}")
     return 0
 

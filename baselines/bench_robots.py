@@ -1,7 +1,7 @@
 """Step rates of the robot presets (issue 14): control steps per second of one env.
 
-    python -m baselines.bench_robots                  # ur5 and planar10, both backends
-    python -m baselines.bench_robots --rounds 7 --steps 400
+    python -m sync_env.baselines.bench_robots                  # ur5 and planar10, both backends
+    python -m sync_env.baselines.bench_robots --rounds 7 --steps 400
 
 For each preset and backend ("numba": the compiled kernels, with the planar arm's own
 RK4 kernel; "numpy") it times ``steps`` control steps of a one-env :class:`SyncCore`,
@@ -20,13 +20,13 @@ import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from sync_env.agents import BacksteppingController
 
-from agents import BacksteppingController
 from sync_env.core import SyncCore
 from sync_env.scenario import make_scenario
 from sync_env.spec import describe_agents
 
-# the gains reproduce --scenario uses (baselines.reproduce.ROBOT_CASES)
+# the gains reproduce --scenario uses (sync_env.baselines.reproduce.ROBOT_CASES)
 LAWS: dict[str, dict[str, object]] = {
     "ur5": {"gains": "rl"},
     "planar10": {"k": 10.0, "p": 200.0, "k_z": 40.0},
@@ -77,7 +77,9 @@ def measure(presets: Sequence[str], steps: int, rounds: int) -> dict[str, float]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m baselines.bench_robots", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m sync_env.baselines.bench_robots", description=__doc__.split("\n")[0]
+    )
     ap.add_argument(
         "--presets", default="ur5,planar10", help="comma-separated presets (default ur5,planar10)"
     )

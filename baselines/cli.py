@@ -10,16 +10,19 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from baselines.arguments import UsageError
+from sync_env.baselines.arguments import UsageError
 
 # name -> (module exposing main(argv) -> int, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("baselines.simulate", "run one scenario with a controller and print error metrics"),
-    "reproduce": ("baselines.reproduce", "reproduce the paper's Section 4 simulation (figures + table)"),
-    "bench": ("baselines.bench", "measure simulator speed (steps/s, overhead vs a bare RK4 kernel)"),
-    "benchmark": ("baselines.benchmark", "benchmark controllers across imperfect conditions"),
-    "train": ("baselines.train", "train an RL policy with stable-baselines3"),
-    "evaluate": ("baselines.evaluate", "evaluate scripted and learned policies on the same seeds"),
+    "simulate": ("sync_env.baselines.simulate", "run one scenario with a controller and print error metrics"),
+    "reproduce": (
+        "sync_env.baselines.reproduce",
+        "reproduce the paper's Section 4 simulation (figures + table)",
+    ),
+    "bench": ("sync_env.baselines.bench", "measure simulator speed (steps/s, overhead vs a bare RK4 kernel)"),
+    "benchmark": ("sync_env.baselines.benchmark", "benchmark controllers across imperfect conditions"),
+    "train": ("sync_env.baselines.train", "train an RL policy with stable-baselines3"),
+    "evaluate": ("sync_env.baselines.evaluate", "evaluate scripted and learned policies on the same seeds"),
 }
 
 

@@ -2,8 +2,8 @@
 
 Each ``--policy`` is ``[label=]SPEC`` where SPEC is
 
-- a scripted law by name (``backstepping``, ``rbf``, ``pd``, ...; :data:`agents.CONTROLLERS`),
-  built with the scenario's gain preset where it has one (:func:`agents.residual.make_law`);
+- a scripted law by name (``backstepping``, ``rbf``, ``pd``, ...; :data:`sync_env.agents.CONTROLLERS`),
+  built with the scenario's gain preset where it has one (:func:`sync_env.agents.residual.make_law`);
 - a model trained by ``sync-env train``: its run folder, a checkpoint folder or a
   ``model.zip`` (loaded with :meth:`agents.LearnedPolicy.load`; one shared network
   drives every follower, a residual model on the law it was trained on);
@@ -18,10 +18,10 @@ env's own episode return per follower (:mod:`sync_env.reward`), so a reader can 
 that it ranks the policies as their errors do.
 
 Every policy runs from the same initial states: seed s resets the env with
-``reset(seed=s)``. Rollouts go through the shared runner (:mod:`baselines.runner`) and
-the numbers through the shared metrics module (:mod:`baselines.metrics`). The output
+``reset(seed=s)``. Rollouts go through the shared runner (:mod:`sync_env.baselines.runner`) and
+the numbers through the shared metrics module (:mod:`sync_env.baselines.metrics`). The output
 folder (never overwritten) gets ``table.md``, ``results.json`` (every seed's values;
-NaN and infinities as "nan", "inf", "-inf", see :mod:`baselines.output`) and
+NaN and infinities as "nan", "inf", "-inf", see :mod:`sync_env.baselines.output`) and
 ``errors.png`` (tracking and synchronisation errors over time, one panel per follower,
 all policies overlaid).
 """
@@ -37,16 +37,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sync_env.agents import Controller
+from sync_env.agents.learned import LearnedPolicy, MixedTeam
+from sync_env.agents.residual import law_names, make_law
+from sync_env.baselines import metrics
+from sync_env.baselines.arguments import CommandParser, nonneg_float, nonneg_int, positive_float
+from sync_env.baselines.output import require_new_folder, save_figure, write_atomic, write_json
+from sync_env.baselines.rollout import Rollout
+from sync_env.baselines.runner import control_steps, run
+from sync_env.baselines.scenarios import build_scenario
 
-from agents import Controller
-from agents.learned import LearnedPolicy, MixedTeam
-from agents.residual import law_names, make_law
-from baselines import metrics
-from baselines.arguments import CommandParser, nonneg_float, nonneg_int, positive_float
-from baselines.output import require_new_folder, save_figure, write_atomic, write_json
-from baselines.rollout import Rollout
-from baselines.runner import control_steps, run
-from baselines.scenarios import build_scenario
 from sync_env import describe_agents
 from sync_env.scenario import PRESETS, Scenario
 

@@ -1,9 +1,9 @@
 """Side-by-side timing of the advance kernel against another git revision's.
 
-    python -m baselines.kernel_bench [--rev main] [--repeats 7] [--budget 0.2]
+    python -m sync_env.baselines.kernel_bench [--rev main] [--repeats 7] [--budget 0.2]
 
 Copies ``sync_env`` as of ``--rev`` into a temporary package (``sync_env_<rev>``),
-then times, alternating the contenders in each repeat (``baselines.bench.
+then times, alternating the contenders in each repeat (``sync_env.baselines.bench.
 time_alternating``) and printing medians:
 
 - the bare advance kernel, one thread, 12,288 arms (4096 envs × 3), 1 substep:
@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sync_env.baselines.bench import time_alternating
 
-from baselines.bench import time_alternating
 from sync_env import graph as graphs
 from sync_env import kernels
 from sync_env.core import SyncCore

@@ -1,12 +1,12 @@
 """Side-by-side timing of the ParallelEnv step (B = 1) against another git revision's.
 
-    python -m baselines.lean_bench [--rev main] [--repeats 9] [--budget 0.2] [--preset paper]
+    python -m sync_env.baselines.lean_bench [--rev main] [--repeats 9] [--budget 0.2] [--preset paper]
 
 Imports ``sync_env`` as of ``--rev`` as a separate package
-(:func:`baselines.kernel_bench.import_revision`) and times ``env.step`` of the old and
+(:func:`sync_env.baselines.kernel_bench.import_revision`) and times ``env.step`` of the old and
 the new ``SyncParallelEnv`` on the same preset with zero torques (float32 actions, as a
 policy hands them), alternating the two in each repeat
-(:func:`baselines.bench.time_alternating`); prints the medians (wall and CPU time per
+(:func:`sync_env.baselines.bench.time_alternating`); prints the medians (wall and CPU time per
 step, steps/s) and their ratio, with the load average. Read the ratio, not the rates:
 the machine is shared.
 """
@@ -18,9 +18,9 @@ import os
 from typing import Any
 
 import numpy as np
+from sync_env.baselines.bench import time_alternating
+from sync_env.baselines.kernel_bench import import_revision
 
-from baselines.bench import time_alternating
-from baselines.kernel_bench import import_revision
 from sync_env.fronts.parallel_env import SyncParallelEnv
 
 

@@ -1,6 +1,6 @@
 """Error and effort metrics of a recorded rollout (pure functions on arrays).
 
-Every function takes a :class:`baselines.rollout.Rollout` (or its arrays) and returns
+Every function takes a :class:`sync_env.baselines.rollout.Rollout` (or its arrays) and returns
 arrays with the env axis B and, per follower, the follower axis m. Norms over joints
 are ∞-norms (the largest joint error, rad), as in DESIGN.md's reference figures.
 
@@ -26,8 +26,8 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
+from sync_env.baselines.rollout import FloatArray, Rollout
 
-from baselines.rollout import FloatArray, Rollout
 from sync_env.tables import topology as core_topology
 
 # name -> (unit, description) of every entry of summarize()

@@ -1,7 +1,7 @@
 """Padded against aggregated neighbour observations, timed side by side (issue 13).
 
-``python -m baselines.neighbour_bench`` times, in one process, alternating the two
-modes in every repeat (:func:`baselines.bench.time_alternating`) and printing medians:
+``python -m sync_env.baselines.neighbour_bench`` times, in one process, alternating the two
+modes in every repeat (:func:`sync_env.baselines.bench.time_alternating`) and printing medians:
 
 - one env (the vector env at B = 1, as ``sync-env bench``'s scale section), the paper's
   arm and rates at rest on a star of m = 1000 followers (999 slots per agent padded,
@@ -20,9 +20,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from sync_env.agents import BacksteppingController
+from sync_env.baselines.bench import time_alternating
 
-from agents import BacksteppingController
-from baselines.bench import time_alternating
 from sync_env import describe_agents, make_scenario
 from sync_env import graph as graphs
 from sync_env.fronts.vector_env import SyncVectorEnv

@@ -1,7 +1,7 @@
 """Figures of recorded rollouts (matplotlib, imported lazily, no pyplot global state).
 
-Every function takes :class:`baselines.rollout.Rollout` objects (env 0 is plotted) and
-returns a ``matplotlib.figure.Figure``; :func:`baselines.output.save_figure` writes it as
+Every function takes :class:`sync_env.baselines.rollout.Rollout` objects (env 0 is plotted) and
+returns a ``matplotlib.figure.Figure``; :func:`sync_env.baselines.output.save_figure` writes it as
 PNG atomically. One colour per follower throughout, the leader in dashed black; error
 plots are on a log scale because the errors span many decades.
 """
@@ -12,9 +12,8 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-
-from baselines import metrics
-from baselines.rollout import Rollout
+from sync_env.baselines import metrics
+from sync_env.baselines.rollout import Rollout
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn
     from matplotlib.figure import Figure

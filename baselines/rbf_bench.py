@@ -1,9 +1,9 @@
 """The RBF law's cost against the env step it drives (issue 13's "RBF act / env step").
 
-``python -m baselines.rbf_bench [--batches 1 64 1024] [--network working]`` times, in one
+``python -m sync_env.baselines.rbf_bench [--batches 1 64 1024] [--network working]`` times, in one
 process, the RBF law's call on a ``paper`` vector env's observations and that env's step
 (:class:`sync_env.fronts.vector_env.SyncVectorEnv`), alternating the two in blocks
-(:func:`baselines.bench.time_alternating`), and prints the median ratio per batch size
+(:func:`sync_env.baselines.bench.time_alternating`), and prints the median ratio per batch size
 with its spread over the repeats. The law runs on its compiled backend when numba is
 available (``SYNC_ENV_DISABLE_JIT=1`` for numpy). Target: ≤ 10x at 1024 envs.
 """
@@ -14,10 +14,10 @@ import argparse
 from collections.abc import Sequence
 
 import numpy as np
+from sync_env.agents.rbf import RBFAdaptiveController
+from sync_env.agents.rbf_network import NETWORKS
+from sync_env.baselines.bench import time_alternating
 
-from agents.rbf import RBFAdaptiveController
-from agents.rbf_network import NETWORKS
-from baselines.bench import time_alternating
 from sync_env.fronts.vector_env import SyncVectorEnv
 
 TARGET = 10.0  # ≤, RBF act time / env step time at 1024 envs

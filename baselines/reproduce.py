@@ -37,21 +37,21 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from agents import (
+from sync_env.agents import (
     BacksteppingController,
     ComputedTorqueController,
     Controller,
     PDController,
     RBFAdaptiveController,
 )
-from agents.rbf_network import leader_region_network
-from baselines import metrics, plots
-from baselines.arguments import CommandParser, UsageError, positive_float
-from baselines.output import json_text, png_bytes, stamped_sibling, write_folder
-from baselines.rollout import Rollout
-from baselines.runner import control_steps, run
-from baselines.scenarios import build_scenario
+from sync_env.agents.rbf_network import leader_region_network
+from sync_env.baselines import metrics, plots
+from sync_env.baselines.arguments import CommandParser, UsageError, positive_float
+from sync_env.baselines.output import json_text, png_bytes, stamped_sibling, write_folder
+from sync_env.baselines.rollout import Rollout
+from sync_env.baselines.runner import control_steps, run
+from sync_env.baselines.scenarios import build_scenario
+
 from sync_env.spec import AgentSpec, describe_agents
 
 DEFAULT_OUT = Path("results/reproduce")
@@ -195,8 +195,8 @@ def tractable_rbf(specs: tuple[AgentSpec, ...], **kwargs: Any) -> RBFAdaptiveCon
 
 
 def leader_rbf(scenario: str, structured: bool = False, **kwargs: Any) -> Build:
-    """A Build of :func:`tractable_rbf` on :func:`agents.rbf_network.leader_network` (or,
-    with ``structured``, :func:`agents.rbf_network.leader_structured_network`) placed on
+    """A Build of :func:`tractable_rbf` on :func:`sync_env.agents.rbf_network.leader_network` (or,
+    with ``structured``, :func:`sync_env.agents.rbf_network.leader_structured_network`) placed on
     the named scenario preset's leader (:func:`leader_region_network`). ``kwargs``: the
     controller's gains."""
 
@@ -232,7 +232,7 @@ UR5_RBF = {
     "learn_limit": 0.1,
 }
 
-# Composite learning on the robots (agents.rbf, errata 24): the structured network on
+# Composite learning on the robots (sync_env.agents.rbf, errata 24): the structured network on
 # the leader's region without its Coriolis terms (126 features for the UR5, 330 for the
 # ten-link arm); Γ = 0; λ = 0.9999 forgets over 10 s at 1 kHz; each robot's
 # backstepping gains. Measured (10 s): ur5 at most 5.7e-4 rad from 5 s on, RMS 7.1e-5,
@@ -272,7 +272,7 @@ def composite_case(robot: str, options: dict[str, Any]) -> Case:
 PLANAR10_RBF = {"k": 10.0, "p": 200.0, "k_z": 40.0, "gamma": 20.0, "sigma": 0.0, "learn_limit": 0.1}
 
 # Other robots: the same laws on the ur5 and planar10 presets (sync_env.scenario). Gains
-# are set by the sampled-data limit dt·(k_z/λmin(M) + k·d_i) < 1 (agents.backstepping):
+# are set by the sampled-data limit dt·(k_z/λmin(M) + k·d_i) < 1 (sync_env.agents.backstepping):
 # λmin(M) is 0.0158 kg·m² for the UR5 (its last wrist link), 0.051 for the ten-link arm
 # (its armature), d_i = 3 on the pinned ring.
 ROBOT_CASES: dict[str, tuple[Case, ...]] = {
@@ -792,7 +792,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for name, fig in figures.items():
             files[name] = png_bytes(fig)
     if args.animation:
-        from baselines.animation import animation_mp4
+        from sync_env.baselines.animation import animation_mp4
 
         files["animation_case1.mp4"] = animation_mp4("paper", "backstepping", seconds=min(horizon, 5.0))
     write_folder(out, files, args.overwrite)

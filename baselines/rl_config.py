@@ -12,7 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from agents.residual import law_names
+from sync_env.agents.residual import law_names
+
 from sync_env.scenario import PRESETS
 
 Algorithm = Literal["PPO", "SAC"]

@@ -16,8 +16,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from baselines.arguments import CommandParser, UsageError, nonneg_int, positive_int
-from baselines.output import write_json
+from sync_env.baselines.arguments import CommandParser, UsageError, nonneg_int, positive_int
+from sync_env.baselines.output import write_json
+
 from sync_env import PRESETS, parallel_env
 from sync_env.spec import agent_names
 

@@ -1,4 +1,4 @@
-"""The record of a rollout: plain arrays that :mod:`baselines.metrics` turns into numbers.
+"""The record of a rollout: plain arrays that :mod:`sync_env.baselines.metrics` turns into numbers.
 
 Its own module so that the runner (which writes it) and the metrics (which read it)
 both depend on it and not on each other.

@@ -4,10 +4,10 @@ Shared by ``sync-env reproduce``, ``simulate``, the controller benchmark and RL
 evaluation. It drives the batched core (:class:`sync_env.core.SyncCore`) directly
 with ``num_envs`` ≥ 1 identical-scenario envs, all starting together and running for
 a fixed number of control steps, and returns a :class:`Rollout` of plain arrays that
-:mod:`baselines.metrics` turns into numbers.
+:mod:`sync_env.baselines.metrics` turns into numbers.
 
 A policy is anything with ``policy(obs (B, m, obs_dim)) -> torques (B, m, n)``: an
-:class:`agents.base.Controller`, a learned policy wrapped to that signature, or a
+:class:`sync_env.agents.base.Controller`, a learned policy wrapped to that signature, or a
 plain function. When it has ``reset(num_envs=...)`` and ``signals()`` (as
 controllers do), the runner resets it and records its internal signals. When it has
 ``lyapunov_gains()``, the runner adds V(t) of DESIGN.md §3, computed from the recorded
@@ -19,9 +19,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from sync_env.baselines.metrics import lyapunov
+from sync_env.baselines.rollout import BoolArray, FloatArray, Policy, Rollout
 
-from baselines.metrics import lyapunov
-from baselines.rollout import BoolArray, FloatArray, Policy, Rollout
 from sync_env.core import SyncCore
 from sync_env.scenario import Scenario, make_scenario
 

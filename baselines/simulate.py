@@ -8,7 +8,7 @@
 
 Rollouts go through the shared runner and the numbers through the shared metrics
 module. With several envs the table shows the mean and the worst env. ``--json``
-writes NaN and infinities as the strings "nan", "inf", "-inf" (:mod:`baselines.output`).
+writes NaN and infinities as the strings "nan", "inf", "-inf" (:mod:`sync_env.baselines.output`).
 """
 
 from __future__ import annotations
@@ -21,14 +21,14 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from sync_env.agents import CONTROLLERS, make_controller
+from sync_env.agents.residual import preset_options
+from sync_env.baselines import metrics
+from sync_env.baselines.arguments import CommandParser, nonneg_int, positive_float, positive_int
+from sync_env.baselines.output import json_text
+from sync_env.baselines.runner import run
+from sync_env.baselines.scenarios import build_scenario
 
-from agents import CONTROLLERS, make_controller
-from agents.residual import preset_options
-from baselines import metrics
-from baselines.arguments import CommandParser, nonneg_int, positive_float, positive_int
-from baselines.output import json_text
-from baselines.runner import run
-from baselines.scenarios import build_scenario
 from sync_env.scenario import PRESETS
 from sync_env.spec import describe_agents
 

@@ -2,7 +2,7 @@
 
 Reads top to bottom: configuration -> scenario and scripted law -> training env ->
 model -> learn with checkpoints -> final model. Every setting is a field of
-:class:`baselines.rl_config.TrainConfig` and a ``--field-name`` option.
+:class:`sync_env.baselines.rl_config.TrainConfig` and a ``--field-name`` option.
 
 A run folder holds::
 
@@ -22,7 +22,7 @@ and the next older one used); a finished run is reported and left as it is.
 PPO/SAC optimise the env's own reward (:mod:`sync_env.reward`): bounded, and with the
 divergence charge sized for ``gamma`` (passed to the env as ``reward.discount``), so
 no training wrapper changes it. ``--critic central`` trains MAPPO: the value function
-also reads the global state (:mod:`agents.central_critic`).
+also reads the global state (:mod:`sync_env.agents.central_critic`).
 """
 
 from __future__ import annotations
@@ -44,13 +44,13 @@ import numpy as np
 import stable_baselines3 as sb3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
+from sync_env.agents.learned import read_train_json
+from sync_env.agents.residual import make_law
+from sync_env.baselines.arguments import CommandParser, UsageError, nonneg_int, positive_float, positive_int
+from sync_env.baselines.output import write_json
+from sync_env.baselines.rl_config import Algorithm, Critic, Mode, Schedule, TrainConfig
+from sync_env.baselines.scenarios import build_scenario
 
-from agents.learned import read_train_json
-from agents.residual import make_law
-from baselines.arguments import CommandParser, UsageError, nonneg_int, positive_float, positive_int
-from baselines.output import write_json
-from baselines.rl_config import Algorithm, Critic, Mode, Schedule, TrainConfig
-from baselines.scenarios import build_scenario
 from sync_env import Scenario, describe_agents
 from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
 
@@ -104,7 +104,7 @@ def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
     policy: Any = "MlpPolicy"
     if cfg.algorithm == "PPO":
         if cfg.critic == "central":
-            from agents.central_critic import CentralCriticPolicy  # only a central critic needs it
+            from sync_env.agents.central_critic import CentralCriticPolicy  # only a central critic needs it
 
             policy = CentralCriticPolicy
             policy_kwargs["local_dim"] = env.get_attr("layout", [0])[0].dim
@@ -424,11 +424,11 @@ def _parse_bool(text: str) -> bool:
 def main(argv: Sequence[str] | None = None) -> int:
     """``sync-env train``; an interrupt outside training (while parsing or building the
     env) exits with 130 and one line, like one during training. ``--engine rllib`` hands
-    the other arguments to :mod:`baselines.rllib_train`."""
+    the other arguments to :mod:`sync_env.baselines.rllib_train`."""
     argv = list(sys.argv[1:] if argv is None else argv)
     engine, rest = _engine(argv)
     if engine == "rllib":
-        from baselines import rllib_train
+        from sync_env.baselines import rllib_train
 
         return rllib_train.main(rest)
     try:

@@ -74,7 +74,7 @@ def _register() -> None:
     law by name); it is a string, imported by ``gym.make`` only, so this package never
     imports ``agents``."""
     if GYMNASIUM_ID not in gym.registry:
-        gym.register(GYMNASIUM_ID, entry_point="agents.single_agent_env:single_agent_env")
+        gym.register(GYMNASIUM_ID, entry_point="sync_env.agents.single_agent_env:single_agent_env")
     try:
         from pettingzoo import aec_registry, parallel_registry, register
     except ImportError:  # older PettingZoo: no registry

@@ -2,7 +2,7 @@
 
 :class:`TeamActions` turns the actions of the learned followers (in [−1, 1]) into the
 whole team's torques. It is the one place that defines what a learned action means,
-shared by the single-agent view, the SB3 adapter and ``agents.learned``:
+shared by the single-agent view, the SB3 adapter and ``sync_env.agents.learned``:
 
 - plain:    τ_i = τ_max · a_i                      (the action scaled to the torque limit)
 - residual: τ_i = τ_law,i(o) + residual_scale · a_i (a bounded correction to a scripted law)
@@ -28,7 +28,7 @@ from sync_env.arrays import BoolArray, FloatArray, ObsArray
 class TeamPolicy(Protocol):
     """A batched policy for the whole team: observations (B, m, dim) -> torques (B, m, n), N·m.
 
-    A stateful one also has ``reset(mask=None, num_envs=None)`` (see ``agents.base``)."""
+    A stateful one also has ``reset(mask=None, num_envs=None)`` (see ``sync_env.agents.base``)."""
 
     def __call__(self, obs: ObsArray) -> ObsArray: ...
 

@@ -17,11 +17,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from sync_env.agents import BacksteppingController, PDController, RBFAdaptiveController
+from sync_env.agents import kernels as law_kernels
+from sync_env.agents.residual import make_law
 
 import sync_env
-from agents import BacksteppingController, PDController, RBFAdaptiveController
-from agents import kernels as law_kernels
-from agents.residual import make_law
 from sync_env import describe_agents, graph, make_scenario
 from sync_env.core import SyncCore
 from sync_env.fronts.single_agent import SingleAgentEnv

@@ -10,8 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from baselines import bench, cli
+from sync_env.baselines import bench, cli
 
 
 @pytest.mark.slow

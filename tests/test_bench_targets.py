@@ -9,8 +9,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from sync_env.baselines import bench
 
-from baselines import bench
 from sync_env import kernels
 
 # a plan small enough for the fast tier: one repeat of a few calls each

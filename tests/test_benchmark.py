@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import TINY_SUITE as TINY
+from sync_env.baselines import benchmark
+from sync_env.baselines.benchmark import ResultStore, SuiteError, load_suite, parse_suite, report, runner
+from sync_env.baselines.benchmark import cli as benchmark_cli
+from sync_env.baselines.cli import main as cli_main
 
-from baselines import benchmark
-from baselines.benchmark import ResultStore, SuiteError, load_suite, parse_suite, report, runner
-from baselines.benchmark import cli as benchmark_cli
-from baselines.cli import main as cli_main
 from sync_env.leader import SinusoidLeader
 from sync_env.perturbations import ImpulseDisturbance, StepDisturbance
 
@@ -337,11 +337,12 @@ def test_parallel_workers_write_the_same_records_as_one_process(tmp_path: Path) 
 
 
 def test_one_scenario_builder_serves_every_command() -> None:
-    """baselines.scenarios.build_scenario: the suite's tables, a mass mismatch (evaluate,
+    """sync_env.baselines.scenarios.build_scenario: the suite's tables, a mass mismatch (evaluate,
     train) and plain field values (simulate, reproduce) give the same Scenario as
     make_scenario with the built objects (compared field by field, arrays by bytes)."""
-    from baselines.benchmark import scenario_digest as same
-    from baselines.scenarios import build_scenario
+    from sync_env.baselines.benchmark import scenario_digest as same
+    from sync_env.baselines.scenarios import build_scenario
+
     from sync_env import graph as graphs
     from sync_env.scenario import make_scenario
 

@@ -1,5 +1,5 @@
-"""Convergence rates in the benchmark: the log-error fit (baselines.metrics.decay_rate),
-the laws' predicted rates (baselines.benchmark.runner.predicted_rate) and the summary's
+"""Convergence rates in the benchmark: the log-error fit (sync_env.baselines.metrics.decay_rate),
+the laws' predicted rates (sync_env.baselines.benchmark.runner.predicted_rate) and the summary's
 table of one against the other."""
 
 from __future__ import annotations
@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import TINY_SUITE
+from sync_env.agents import BacksteppingController
+from sync_env.agents.computed_torque import ComputedTorqueController
+from sync_env.agents.pid import PIDController
+from sync_env.baselines import metrics
+from sync_env.baselines.benchmark import SuiteError, load_suite, report
+from sync_env.baselines.benchmark.runner import predicted_rate
+from sync_env.baselines.cli import main as cli_main
+from sync_env.baselines.runner import run
 
 import sync_env
-from agents import BacksteppingController
-from agents.computed_torque import ComputedTorqueController
-from agents.pid import PIDController
-from baselines import metrics
-from baselines.benchmark import SuiteError, load_suite, report
-from baselines.benchmark.runner import predicted_rate
-from baselines.cli import main as cli_main
-from baselines.runner import run
 from sync_env import graph
 
 # ----------------------------------------------------------------------------- the fit

@@ -7,8 +7,7 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from baselines import cli
+from sync_env.baselines import cli
 
 BAD_ARGUMENTS = [
     (["simulate", "--horizon", "-1"], "argument --horizon: must be a number > 0, got -1"),
@@ -68,7 +67,7 @@ def test_debug_shows_the_traceback_instead(tmp_path: Path) -> None:
 def test_every_command_takes_no_progress() -> None:
     for name in cli.SUBCOMMANDS:
         out = subprocess.run(
-            [sys.executable, "-m", "baselines.cli", name, "--help"],
+            [sys.executable, "-m", "sync_env.baselines.cli", name, "--help"],
             capture_output=True,
             text=True,
             check=True,
@@ -90,6 +89,6 @@ def test_a_missing_extra_is_named_with_its_install_command(
         return real_import(name, *args, **kwargs)  # type: ignore[arg-type]
 
     monkeypatch.setattr(builtins, "__import__", no_sb3)
-    monkeypatch.delitem(sys.modules, "baselines.train", raising=False)
+    monkeypatch.delitem(sys.modules, "sync_env.baselines.train", raising=False)
     assert cli.main(["train", "--help"]) == 2
     assert "needs the package 'stable_baselines3': pip install 'sync-env[rl]'" in capsys.readouterr().err

@@ -252,7 +252,7 @@ def test_benchmarl_ippo_and_mappo_run_on_the_shipped_task(algorithm: str, tmp_pa
 @pytest.mark.slow
 def test_reproduce_writes_an_animation_of_the_paper_case(tmp_path: Path) -> None:
     pytest.importorskip("moviepy")
-    from baselines import cli
+    from sync_env.baselines import cli
 
     out = tmp_path / "rep"
     argv = ["reproduce", "--quick", "--cases", "case1-default", "--no-figures", "--animation"]

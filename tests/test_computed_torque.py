@@ -1,4 +1,4 @@
-"""The nominal-model computed-torque consensus law (agents.computed_torque): it
+"""The nominal-model computed-torque consensus law (sync_env.agents.computed_torque): it
 synchronises the paper network, with exact nominal parameters it follows its linear
 closed loop ë = −K_d H ė − K_p H e, and it is stable on any pinned graph."""
 
@@ -6,14 +6,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import sync_env.agents as agents
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from sync_env.agents.computed_torque import ComputedTorqueController
+from sync_env.baselines import metrics
+from sync_env.baselines.runner import run
 
-import agents
 import sync_env
-from agents.computed_torque import ComputedTorqueController
-from baselines import metrics
-from baselines.runner import run
 from sync_env.fronts.vector_env import SyncVectorEnv
 
 

@@ -2,7 +2,7 @@
 
 The laws are written once elementwise and run either as a compiled per-arm loop
 (numba) or on whole field-major arrays (numpy), the two backends of
-:class:`agents.kernels.ArmLaw`; the two must agree bit for bit (the RBF law's Ŵᵀφ to
+:class:`sync_env.agents.kernels.ArmLaw`; the two must agree bit for bit (the RBF law's Ŵᵀφ to
 rounding, relative 1e-12: the patch walk sums in another order), and
 the two-link backstepping law written out must agree with its matrix form
 M α̇ + C α + g (which any other LagrangianModel runs) to rounding.
@@ -14,11 +14,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from sync_env.agents import BacksteppingController, PDController, RBFAdaptiveController, kernels
+from sync_env.agents.errors import LocalErrorsLaw
+from sync_env.agents.rbf_network import law_step, working_network
 
 import sync_env
-from agents import BacksteppingController, PDController, RBFAdaptiveController, kernels
-from agents.errors import LocalErrorsLaw
-from agents.rbf_network import law_step, working_network
 from sync_env import graph
 from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.kernels import DISABLE_ENV

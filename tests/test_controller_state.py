@@ -9,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import sync_env.agents as agents
+from sync_env.agents import kernels, layout, registry
+from sync_env.agents.base import for_followers
+from sync_env.agents.learned import MixedTeam
+from sync_env.agents.residual import law_names, make_law, preset_options
 
-import agents
 import sync_env
-from agents import kernels, layout, registry
-from agents.base import for_followers
-from agents.learned import MixedTeam
-from agents.residual import law_names, make_law, preset_options
 from sync_env.fronts.vector_env import SyncVectorEnv
 
 
@@ -83,11 +83,11 @@ def test_one_registry_serves_every_command():
     assert preset_options("rbf-paper", "rl") == {}  # it fixes its own preset
     assert preset_options("pd", "nosuch") == {}
     assert registry.class_paths() == {
-        "backstepping": "agents.backstepping:BacksteppingController",
-        "rbf": "agents.rbf:RBFAdaptiveController",
-        "pd": "agents.pd:PDController",
-        "pid": "agents.pid:PIDController",
-        "computed-torque": "agents.computed_torque:ComputedTorqueController",
+        "backstepping": "sync_env.agents.backstepping:BacksteppingController",
+        "rbf": "sync_env.agents.rbf:RBFAdaptiveController",
+        "pd": "sync_env.agents.pd:PDController",
+        "pid": "sync_env.agents.pid:PIDController",
+        "computed-torque": "sync_env.agents.computed_torque:ComputedTorqueController",
     }
     specs = sync_env.describe_agents(sync_env.make_scenario("rl"))
     law = make_law("pd", specs, scenario="rl")
@@ -130,9 +130,15 @@ def test_a_mixed_team_steps_its_members_states():
 
 
 def test_the_compile_machinery_imports_no_law():
-    """agents.kernels and agents.layout sit under the laws: they import none of them
+    """sync_env.agents.kernels and sync_env.agents.layout sit under the laws: they import none of them
     (each law hands kernels its Jit), so agents has no import circle."""
-    laws = {"agents.backstepping", "agents.errors", "agents.pd", "agents.rbf", "agents.registry"}
+    laws = {
+        "sync_env.agents.backstepping",
+        "sync_env.agents.errors",
+        "sync_env.agents.pd",
+        "sync_env.agents.rbf",
+        "sync_env.agents.registry",
+    }
     for module in (kernels, layout):
         tree = ast.parse(Path(module.__file__).read_text())
         imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}

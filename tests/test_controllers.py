@@ -6,10 +6,10 @@ import copy
 
 import numpy as np
 import pytest
+import sync_env.agents as agents
+from sync_env.agents import BacksteppingController, PDController, RBFAdaptiveController
 
-import agents
 import sync_env
-from agents import BacksteppingController, PDController, RBFAdaptiveController
 from sync_env import graph
 from sync_env.core import SyncCore
 from sync_env.observation import build_observations

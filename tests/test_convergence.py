@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import sync_env.agents as agents
+from sync_env.agents import BacksteppingController, PDController, RBFAdaptiveController, sampling_ratio
+from sync_env.agents.rbf_network import paper_network
+from sync_env.baselines import metrics
+from sync_env.baselines.runner import run
 
-import agents
 import sync_env
-from agents import BacksteppingController, PDController, RBFAdaptiveController, sampling_ratio
-from agents.rbf_network import paper_network
-from baselines import metrics
-from baselines.runner import run
 from sync_env.leader import SinusoidLeader
 
 ALL_BROADCAST = {"position": "all"}

@@ -20,10 +20,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-import baselines.benchmark as benchmark
-import baselines.train as train_mod
-from baselines.benchmark import load_suite
+import sync_env.baselines.benchmark as benchmark
+import sync_env.baselines.train as train_mod
+from sync_env.baselines.benchmark import load_suite
 
 TRIES = 30
 SIGNALS = (signal.SIGINT, signal.SIGTERM)

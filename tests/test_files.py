@@ -6,8 +6,8 @@ import os
 from pathlib import Path
 
 import pytest
+from sync_env.baselines import reproduce
 
-from baselines import reproduce
 from sync_env.files import umask_mode, write_atomic
 
 
@@ -55,8 +55,7 @@ def test_json_has_one_convention_for_nan_and_infinities() -> None:
     import math
 
     import numpy as np
-
-    from baselines.output import json_text
+    from sync_env.baselines.output import json_text
 
     text = json_text({"a": math.nan, "b": np.float64(math.inf), "c": [-math.inf, 1.5], "d": np.arange(2)})
     data = json.loads(text)
@@ -67,8 +66,7 @@ def test_json_has_one_convention_for_nan_and_infinities() -> None:
 def test_a_results_folder_is_replaced_whole_and_a_figure_written_atomically(tmp_path: Path) -> None:
     pytest.importorskip("matplotlib")
     from matplotlib.figure import Figure
-
-    from baselines.output import save_figure, write_folder
+    from sync_env.baselines.output import save_figure, write_folder
 
     out = tmp_path / "results"
     write_folder(out, {"a.txt": b"old"}, overwrite=False)

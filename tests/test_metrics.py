@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sync_env.agents import BacksteppingController
+from sync_env.baselines import metrics
+from sync_env.baselines.runner import Rollout, run
 
 import sync_env
-from agents import BacksteppingController
-from baselines import metrics
-from baselines.runner import Rollout, run
 
 
 def rollout(q: np.ndarray, q0: np.ndarray, tau: np.ndarray | None = None, dt: float = 0.1, **kw) -> Rollout:

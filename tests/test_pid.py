@@ -1,4 +1,4 @@
-"""The consensus PID law (agents.pid): it synchronises the paper network where PD does
+"""The consensus PID law (sync_env.agents.pid): it synchronises the paper network where PD does
 not, its anti-windup bounds the integral under saturation, and its state behaves as a
 controller state must (batches, masked resets)."""
 
@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import sync_env.agents as agents
+from sync_env.agents.pid import PRESETS, PIDController, integral_bound
+from sync_env.baselines import metrics
+from sync_env.baselines.runner import run
 
-import agents
 import sync_env
-from agents.pid import PRESETS, PIDController, integral_bound
-from baselines import metrics
-from baselines.runner import run
 from sync_env.fronts.vector_env import SyncVectorEnv
 
 

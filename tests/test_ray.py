@@ -11,8 +11,7 @@ import pytest
 pytest.importorskip("ray")
 
 from helpers import TINY_SUITE
-
-from baselines import benchmark, cli
+from sync_env.baselines import benchmark, cli
 
 
 def _records(folder: Path) -> dict[str, dict]:

@@ -8,19 +8,19 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-import sync_env
-from agents import RBFAdaptiveController, kernels
-from agents.rbf import least_squares_step
-from agents.rbf_network import (
+from sync_env.agents import RBFAdaptiveController, kernels
+from sync_env.agents.rbf import least_squares_step
+from sync_env.agents.rbf_network import (
     GridBlock,
     RBFNetwork,
     law_step,
     leader_structured_network,
     structured_network,
 )
-from baselines import metrics
-from baselines.runner import run
+from sync_env.baselines import metrics
+from sync_env.baselines.runner import run
+
+import sync_env
 from sync_env.core import SyncCore
 
 
@@ -281,7 +281,7 @@ def test_composite_learning_runs_the_ur5_network_without_clipping():
     """The reproduce row's law for 0.5 s (the full 10 s row: docs/reproduce-ur5): it
     learns, and stays in the limits."""
     pytest.importorskip("pinocchio")
-    from baselines.reproduce import UR5_RBF_COMPOSITE, leader_rbf
+    from sync_env.baselines.reproduce import UR5_RBF_COMPOSITE, leader_rbf
 
     sc = sync_env.make_scenario("ur5", horizon=0.5)
     law = leader_rbf("ur5", structured=True, **UR5_RBF_COMPOSITE)(sync_env.describe_agents(sc))

@@ -17,11 +17,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-import sync_env
-from agents import kernels
-from agents.rbf import RBFAdaptiveController
-from agents.rbf_network import (
+from sync_env.agents import kernels
+from sync_env.agents.rbf import RBFAdaptiveController
+from sync_env.agents.rbf_network import (
     GridBlock,
     RBFNetwork,
     grid_network,
@@ -29,6 +27,8 @@ from agents.rbf_network import (
     paper_network,
     working_network,
 )
+
+import sync_env
 from sync_env import graph
 from sync_env.core import SyncCore
 from sync_env.leader import SinusoidLeader

@@ -1,5 +1,5 @@
 """The RBF law on the robot scenarios: per-joint grid ranges, the leader-region network
-(agents.rbf_network.leader_network) and the ur5 row of ``sync-env reproduce``."""
+(sync_env.agents.rbf_network.leader_network) and the ur5 row of ``sync-env reproduce``."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from agents.rbf_network import grid_network, leader_network, working_network
+from sync_env.agents.rbf_network import grid_network, leader_network, working_network
 
 
 def test_scalar_ranges_build_the_same_network_as_before() -> None:
@@ -76,10 +75,11 @@ def test_grid_network_rejects_a_range_of_the_wrong_length() -> None:
 @pytest.mark.slow  # ~5 s idle, 10 s on the shared machine (build + 2000 steps)
 def test_rbf_on_ur5_does_not_diverge_and_tracks() -> None:
     pytest.importorskip("pinocchio")
-    from baselines import metrics
-    from baselines.reproduce import UR5_RBF, leader_rbf
-    from baselines.runner import run
-    from baselines.scenarios import build_scenario
+    from sync_env.baselines import metrics
+    from sync_env.baselines.reproduce import UR5_RBF, leader_rbf
+    from sync_env.baselines.runner import run
+    from sync_env.baselines.scenarios import build_scenario
+
     from sync_env.spec import describe_agents
 
     sc = build_scenario("ur5", {})
@@ -93,8 +93,9 @@ def test_rbf_on_ur5_does_not_diverge_and_tracks() -> None:
 
 
 def test_gamma_joint_scales_each_joints_weight_step() -> None:
+    from sync_env.agents import RBFAdaptiveController
+
     import sync_env
-    from agents import RBFAdaptiveController
     from sync_env.core import SyncCore
 
     sc = sync_env.make_scenario("paper")

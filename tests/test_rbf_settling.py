@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sync_env.agents import BacksteppingController, RBFAdaptiveController
+from sync_env.baselines import metrics
+from sync_env.baselines.runner import run
 
 import sync_env
 import sync_env.core
-from agents import BacksteppingController, RBFAdaptiveController
-from baselines import metrics
-from baselines.runner import run
 
 
 @pytest.mark.slow

@@ -5,9 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-
-from baselines import cli, reproduce
-from baselines.arguments import UsageError
+from sync_env.baselines import cli, reproduce
+from sync_env.baselines.arguments import UsageError
 
 
 @pytest.mark.slow
@@ -91,7 +90,8 @@ def test_overwrite_replaces_only_an_earlier_reproduce_output(tmp_path):
 @pytest.mark.parametrize("law", ["backstepping", "rbf", "pd"])
 def test_simulate_picks_a_laws_preset_as_evaluate_does(law: str, capsys) -> None:
     """`simulate --scenario rl` runs the same configured law as `evaluate --scenario rl`."""
-    from agents.residual import make_law
+    from sync_env.agents.residual import make_law
+
     from sync_env import describe_agents, make_scenario
 
     assert cli.main(["simulate", "--scenario", "rl", "--controller", law, "--horizon", "0.05", "--json"]) == 0

@@ -16,9 +16,9 @@ import pytest
 from helpers import rollout, run_episode
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from sync_env.agents.residual import make_law
+from sync_env.agents.scaled import ScaledPolicy
 
-from agents.residual import make_law
-from agents.scaled import ScaledPolicy
 from sync_env import describe_agents, make_scenario
 from sync_env.fronts.vector_env import SyncVectorEnv
 from sync_env.reward import Reward

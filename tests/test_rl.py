@@ -14,17 +14,17 @@ from pathlib import Path
 import gymnasium.utils.env_checker as gym_checker
 import numpy as np
 import pytest
+import sync_env.baselines.train as train_mod
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+from sync_env.agents import BacksteppingController, PDController
+from sync_env.agents.learned import LearnedPolicy, MixedTeam
+from sync_env.agents.residual import make_law
+from sync_env.baselines import evaluate as evaluate_mod
+from sync_env.baselines.rl_config import TrainConfig
+from sync_env.baselines.runner import run
 
-import baselines.train as train_mod
-from agents import BacksteppingController, PDController
-from agents.learned import LearnedPolicy, MixedTeam
-from agents.residual import make_law
-from baselines import evaluate as evaluate_mod
-from baselines.rl_config import TrainConfig
-from baselines.runner import run
 from sync_env import describe_agents, make_scenario
 from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
 from sync_env.fronts.single_agent import SingleAgentEnv, TeamActions
@@ -628,7 +628,7 @@ def test_evaluate_groups_runs_given_one_label_into_mean_and_std_over_runs(tmp_pa
 
 def test_importing_the_env_and_agents_does_not_import_sb3_or_torch() -> None:
     code = (
-        "import sys, sync_env, agents, agents.learned, sync_env.fronts.single_agent; "
+        "import sys, sync_env, agents, sync_env.agents.learned, sync_env.fronts.single_agent; "
         "bad = [m for m in ('stable_baselines3', 'torch') if m in sys.modules]; "
         "sys.exit(1 if bad else 0)"
     )

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from helpers import run_episode
+from sync_env.agents import make_controller
+from sync_env.agents.residual import make_law
 
 import sync_env
-from agents import make_controller
-from agents.residual import make_law
 
 # law -> (bound on every follower's RMS tracking error over 5–10 s, rad; the paper-case
 # preset it must beat by 25%). Seeds 11 (3 starts) give at most 6.4e-5, 0.038, 0.47 rad.

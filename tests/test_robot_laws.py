@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sync_env.agents import BacksteppingController, PDController, RBFAdaptiveController
+from sync_env.baselines import metrics
+from sync_env.baselines.runner import run
 
-from agents import BacksteppingController, PDController, RBFAdaptiveController
-from baselines import metrics
-from baselines.runner import run
 from sync_env.graph import ring
 from sync_env.leader import SinusoidLeader
 from sync_env.options import InitialState
@@ -71,7 +71,7 @@ def test_pd_and_rbf_run_on_other_models() -> None:
 
 def test_reproduce_ur5_writes_the_table_and_figures(tmp_path: Path) -> None:
     pytest.importorskip("pinocchio", reason="the urdf extra is not installed")
-    from baselines import reproduce
+    from sync_env.baselines import reproduce
 
     out = tmp_path / "ur5"
     code = reproduce.main(
@@ -105,7 +105,7 @@ def test_reproduce_ur5_writes_the_table_and_figures(tmp_path: Path) -> None:
 
 
 def test_a_case_that_cannot_be_built_is_reported_not_run(tmp_path: Path) -> None:
-    from baselines import reproduce
+    from sync_env.baselines import reproduce
 
     def refuse(specs: object) -> None:
         raise reproduce.CaseUnavailableError("too large for this test")
@@ -124,7 +124,7 @@ def test_a_case_that_cannot_be_built_is_reported_not_run(tmp_path: Path) -> None
 
 
 def test_memory_cap_turns_an_oversized_allocation_into_memory_error() -> None:
-    from baselines import reproduce
+    from sync_env.baselines import reproduce
 
     with pytest.raises(MemoryError), reproduce.memory_cap(2**28):
         np.ones(2**31)  # 16 GB
@@ -133,7 +133,7 @@ def test_memory_cap_turns_an_oversized_allocation_into_memory_error() -> None:
 
 def test_robots_suite_loads_with_the_preset_models_parameters() -> None:
     pytest.importorskip("pinocchio", reason="the urdf extra is not installed")
-    from baselines.benchmark.suite import load_suite
+    from sync_env.baselines.benchmark.suite import load_suite
 
     suite = load_suite("robots", quick=True)
     assert suite.scenario == "ur5"

@@ -10,9 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import TINY_SUITE as TINY
-
-from agents.rbf import RBFAdaptiveController
-from baselines.benchmark import SuiteError, load_suite, runner
+from sync_env.agents.rbf import RBFAdaptiveController
+from sync_env.baselines.benchmark import SuiteError, load_suite, runner
 
 RBF_ON_THE_LEADER = """
 [controllers.rbf]
@@ -49,14 +48,15 @@ def q_axes(controller: RBFAdaptiveController) -> np.ndarray:
 
 def test_robots_suite_has_the_missing_laws_with_reproduce_s_rbf() -> None:
     pytest.importorskip("pinocchio", reason="the urdf extra is not installed")
-    from baselines.reproduce import UR5_RBF_COMPOSITE
+    from sync_env.baselines.reproduce import UR5_RBF_COMPOSITE
 
     suite = load_suite("robots", quick=True)
     assert set(suite.controllers) == {"backstepping", "pd", "pid", "computed_torque", "rbf"}
-    assert suite.controllers["pid"].target == "agents.pid:PIDController"
-    assert suite.controllers["computed_torque"].target == "agents.computed_torque:ComputedTorqueController"
+    assert suite.controllers["pid"].target == "sync_env.agents.pid:PIDController"
+    target = "sync_env.agents.computed_torque:ComputedTorqueController"
+    assert suite.controllers["computed_torque"].target == target
     rbf = suite.controllers["rbf"]
-    assert rbf.target == "agents.rbf:RBFAdaptiveController"
+    assert rbf.target == "sync_env.agents.rbf:RBFAdaptiveController"
     # the law `sync-env reproduce --scenario ur5` runs: the same gains and learning
     assert rbf.options == {"network": "leader-structured", **UR5_RBF_COMPOSITE}
     ideal = next(c for c in suite.conditions if c.name == "ideal")

@@ -17,10 +17,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from sync_env.agents import PIDController
+from sync_env.agents.residual import make_law
 
 import sync_env
-from agents import PIDController
-from agents.residual import make_law
 from sync_env import describe_agents, make_scenario
 from sync_env.core import SyncCore
 from sync_env.fronts.parallel_env import INFO_KEYS, POSITION_LIMIT_KEY, SyncParallelEnv

@@ -155,8 +155,9 @@ def test_ur5_preset_steps_renders_and_pickles() -> None:
 
 
 def test_ur5_backstepping_transient_stays_within_the_urdf_effort_limits(ur5: URDFModel) -> None:
-    from agents import BacksteppingController
-    from baselines.runner import run
+    from sync_env.agents import BacksteppingController
+    from sync_env.baselines.runner import run
+
     from sync_env.scenario import make_scenario
     from sync_env.spec import describe_agents
 

@@ -3,14 +3,14 @@
 A suite file (TOML) names the base scenario, the controllers, single conditions and
 sweeps (one option, or several tied together, over a list of values). Every run is
 one controller on one condition with one seed, rolled out by the shared runner
-(:func:`baselines.runner.run`) and scored by the shared metrics
-(:func:`baselines.metrics.summarize`). The default suite ships with the package
+(:func:`sync_env.baselines.runner.run`) and scored by the shared metrics
+(:func:`sync_env.baselines.metrics.summarize`). The default suite ships with the package
 (``baselines/suites/default.toml``); ``--quick`` runs a seconds-long smoke version.
 
-The package, by concern: :mod:`~baselines.benchmark.suite` reads the file and expands
-it into runs, :mod:`~baselines.benchmark.store` keeps their records on disk,
-:mod:`~baselines.benchmark.runner` runs them, :mod:`~baselines.benchmark.report` writes
-the tables, summary and plots, and :mod:`~baselines.benchmark.cli` is the command.
+The package, by concern: :mod:`~sync_env.baselines.benchmark.suite` reads the file and expands
+it into runs, :mod:`~sync_env.baselines.benchmark.store` keeps their records on disk,
+:mod:`~sync_env.baselines.benchmark.runner` runs them, :mod:`~sync_env.baselines.benchmark.report` writes
+the tables, summary and plots, and :mod:`~sync_env.baselines.benchmark.cli` is the command.
 
 The output folder holds::
 
@@ -31,7 +31,7 @@ Suite file reference (every key is checked; an unknown one is an error)::
 
     [suite]        name, description, scenario (preset), seeds, horizon (s), stride,
                    times (s), window ([s, s]), tol (rad), sync_after (s), sync_tol (rad),
-                   plot_metric (a key of baselines.metrics.summarize), rate_groups
+                   plot_metric (a key of sync_env.baselines.metrics.summarize), rate_groups
                    (condition groups whose measured convergence rates the summary
                    sets against the laws' predicted ones)
     [suite.overrides]  Scenario overrides applied to every condition
@@ -40,7 +40,7 @@ Suite file reference (every key is checked; an unknown one is an error)::
                    or "module:Class") and the class's keyword arguments; an RBF
                    law's network is a preset name ("working") or a network placed
                    on each run's leader ("leader", "leader-structured":
-                   agents.rbf_network.leader_region_network)
+                   sync_env.agents.rbf_network.leader_region_network)
     [[conditions]] name, group, overrides, controllers (names; default all)
     [[sweeps]]     name, group, label (x axis, with unit), paths (option paths such as
                    "delay.steps" or "graph.m"), values, factors (per path, default 1),
@@ -50,17 +50,17 @@ Suite file reference (every key is checked; an unknown one is an error)::
                    max_followers
 
 Scenario overrides are any :class:`sync_env.scenario.Scenario` field, in the table
-language of :mod:`baselines.scenarios` (graphs, leaders, disturbances, switching
+language of :mod:`sync_env.baselines.scenarios` (graphs, leaders, disturbances, switching
 topologies and robots built from tables).
 """
 
 from __future__ import annotations
 
-from baselines.benchmark.cli import main
-from baselines.benchmark.report import aggregate, plot_sweeps, rows, summary_markdown, write_tables
-from baselines.benchmark.runner import execute, graph_facts, run_suite
-from baselines.benchmark.store import RecordError, ResultStore
-from baselines.benchmark.suite import (
+from sync_env.baselines.benchmark.cli import main
+from sync_env.baselines.benchmark.report import aggregate, plot_sweeps, rows, summary_markdown, write_tables
+from sync_env.baselines.benchmark.runner import execute, graph_facts, run_suite
+from sync_env.baselines.benchmark.store import RecordError, ResultStore
+from sync_env.baselines.benchmark.suite import (
     Condition,
     ControllerSpec,
     RunSpec,

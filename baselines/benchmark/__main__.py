@@ -1,5 +1,5 @@
-"""``python -m baselines.benchmark``: the same as ``sync-env benchmark``."""
+"""``python -m sync_env.baselines.benchmark``: the same as ``sync-env benchmark``."""
 
-from baselines.benchmark.cli import main
+from sync_env.baselines.benchmark.cli import main
 
 raise SystemExit(main())

@@ -1,4 +1,4 @@
-"""``sync-env benchmark``: the command line (see :mod:`baselines.benchmark`)."""
+"""``sync-env benchmark``: the command line (see :mod:`sync_env.baselines.benchmark`)."""
 
 from __future__ import annotations
 
@@ -10,12 +10,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from baselines.arguments import CommandParser, positive_int
-from baselines.benchmark.report import aggregate, plot_sweeps, rows, summary_markdown, write_tables
-from baselines.benchmark.runner import run_suite
-from baselines.benchmark.store import ResultStore
-from baselines.benchmark.suite import Suite, SuiteError, load_suite
-from baselines.output import write_atomic
+from sync_env.baselines.arguments import CommandParser, positive_int
+from sync_env.baselines.benchmark.report import aggregate, plot_sweeps, rows, summary_markdown, write_tables
+from sync_env.baselines.benchmark.runner import run_suite
+from sync_env.baselines.benchmark.store import ResultStore
+from sync_env.baselines.benchmark.suite import Suite, SuiteError, load_suite
+from sync_env.baselines.output import write_atomic
 
 
 def _missing_optional(progress: bool, plots: bool) -> str | None:

@@ -14,11 +14,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from baselines.benchmark.store import write_record
-from baselines.benchmark.suite import Suite, Sweep
-from baselines.metrics import METRICS, RATE_FLOOR, metric_unit
-from baselines.output import save_figure, write_atomic
+from sync_env.baselines.benchmark.store import write_record
+from sync_env.baselines.benchmark.suite import Suite, Sweep
+from sync_env.baselines.metrics import METRICS, RATE_FLOOR, metric_unit
+from sync_env.baselines.output import save_figure, write_atomic
 
 BASELINE = "ideal"  # a condition of this name is the reference row of the loss table
 SUMMARY_COLUMNS = ("worst_after", "rms_tracking", "rms_sync", "settling", "peak_torque")
@@ -155,8 +154,8 @@ def _note(suite: Suite, e: dict[str, Any]) -> str:
 RATE_TEXT = (
     "The measured rate is −d ln(max_i ‖q_i − q0‖∞)/dt, a least-squares fit over the second "
     "half of the decaying part of each run (from the error's peak to where it first falls "
-    "to {floor:g} rad, or the run's end; `baselines.metrics.decay_rate`), mean ± std over "
-    "seeds. The predicted rate is the law's slowest mode (`baselines.benchmark.runner."
+    "to {floor:g} rad, or the run's end; `sync_env.baselines.metrics.decay_rate`), mean ± std over "
+    "seeds. The predicted rate is the law's slowest mode (`sync_env.baselines.benchmark.runner."
     "predicted_rate`): for backstepping and the RBF law the smaller of the graph's slow mode "
     "λmin(G^½ H G^½), G = diag(k + p/k_z) (k·λmin(H)·(1 + p/(k·k_z)) for common gains, "
     "H = L + B), and the z-loop's k_z/λmax(M); for the computed-torque law the exact-model "

@@ -8,15 +8,15 @@ import warnings
 from typing import Any
 
 import numpy as np
+from sync_env.agents import sampling_ratio
+from sync_env.agents.backstepping import inertia_range
+from sync_env.baselines.benchmark.store import ResultStore
+from sync_env.baselines.benchmark.suite import RunSpec, Suite
+from sync_env.baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
+from sync_env.baselines.output import jsonable
+from sync_env.baselines.rollout import Rollout
+from sync_env.baselines.runner import run as run_rollout
 
-from agents import sampling_ratio
-from agents.backstepping import inertia_range
-from baselines.benchmark.store import ResultStore
-from baselines.benchmark.suite import RunSpec, Suite
-from baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
-from baselines.output import jsonable
-from baselines.rollout import Rollout
-from baselines.runner import run as run_rollout
 from sync_env.scenario import Scenario
 from sync_env.topology import all_graphs
 
@@ -115,7 +115,7 @@ def _worst_after(rollout: Rollout, t: float) -> float:
 
 
 def _sampling_ratio(controller: Any) -> float | None:
-    """max_i dt·(k_z,i/λmin(M_i) + k_i·d_i) for laws with k and k_z (agents.backstepping)."""
+    """max_i dt·(k_z,i/λmin(M_i) + k_i·d_i) for laws with k and k_z (sync_env.agents.backstepping)."""
     if not (hasattr(controller, "k") and hasattr(controller, "k_z")):
         return None
     return float(np.max(sampling_ratio(controller.specs, controller.k, controller.k_z)))

@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from baselines.benchmark.suite import Suite, SuiteError
-from baselines.output import stamped_sibling, write_json
+from sync_env.baselines.benchmark.suite import Suite, SuiteError
+from sync_env.baselines.output import stamped_sibling, write_json
 
 RECORD_KEYS = ("key", "content", "condition", "controller", "seed", "metrics", "synchronised", "diverged_at")
 """Keys every run record has (written by :func:`execute`)."""

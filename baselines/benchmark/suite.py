@@ -1,7 +1,7 @@
 """The suite: a TOML file read, checked and expanded into its runs.
 
 Every key is checked (an unknown one is an error); sweeps expand into one condition per
-value; every condition's scenario is built (:func:`baselines.scenarios.build_scenario`)
+value; every condition's scenario is built (:func:`sync_env.baselines.scenarios.build_scenario`)
 before anything runs, and each run's record key hashes what its numbers depend on.
 """
 
@@ -21,14 +21,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sync_env.agents.base import Controller
+from sync_env.agents.rbf import RBFAdaptiveController
+from sync_env.agents.rbf_network import LEADER_NETWORKS, NETWORKS, leader_region_network
+from sync_env.agents.registry import class_paths
+from sync_env.baselines.metrics import METRICS
+from sync_env.baselines.output import json_text, jsonable
+from sync_env.baselines.scenarios import build_scenario
 
-from agents.base import Controller
-from agents.rbf import RBFAdaptiveController
-from agents.rbf_network import LEADER_NETWORKS, NETWORKS, leader_region_network
-from agents.registry import class_paths
-from baselines.metrics import METRICS
-from baselines.output import json_text, jsonable
-from baselines.scenarios import build_scenario
 from sync_env import graph as graphs
 from sync_env.scenario import PRESETS, Scenario
 from sync_env.spec import describe_agents
@@ -60,7 +60,7 @@ class ControllerSpec:
     """A controller of the suite: ``target`` ("module:Class") built with ``options``.
 
     An RBF law's ``network`` may name a network placed on the run's scenario's leader
-    (a key of :data:`agents.rbf_network.LEADER_NETWORKS`, e.g. "leader-structured"),
+    (a key of :data:`sync_env.agents.rbf_network.LEADER_NETWORKS`, e.g. "leader-structured"),
     built when the run starts; the options keep the name, so the record key hashes it
     with the scenario it is placed on.
     """
@@ -107,7 +107,7 @@ class Sweep:
 
 @dataclass(frozen=True)
 class Suite:
-    """A validated suite (the file's keys: see :mod:`baselines.benchmark`)."""
+    """A validated suite (the file's keys: see :mod:`sync_env.baselines.benchmark`)."""
 
     name: str
     description: str
@@ -374,7 +374,7 @@ def _parse_condition(
 
 
 def summary_keys(times: Sequence[float], tol: float) -> list[str]:
-    """The keys :func:`baselines.metrics.summarize` returns for these times and tolerance."""
+    """The keys :func:`sync_env.baselines.metrics.summarize` returns for these times and tolerance."""
     keys = [f"tracking_at_{t:g}s" for t in times] + [f"tracking_max_after_{t:g}s" for t in times]
     keys.append(f"settling_time_{tol:g}")
     keys += [k for k in METRICS if k not in ("tracking_at", "tracking_max_after", "settling_time")]
@@ -408,8 +408,8 @@ def _is_rbf(cls: type) -> bool:
 
 
 def _check_network(where: str, network: Any) -> None:
-    """An RBF law's ``network``: a preset of :data:`agents.rbf_network.NETWORKS` or a network
-    placed on the scenario's leader (:data:`agents.rbf_network.LEADER_NETWORKS`)."""
+    """An RBF law's ``network``: a preset of :data:`sync_env.agents.rbf_network.NETWORKS` or a network
+    placed on the scenario's leader (:data:`sync_env.agents.rbf_network.LEADER_NETWORKS`)."""
     if not (isinstance(network, str) and (network in NETWORKS or network in LEADER_NETWORKS)):
         raise SuiteError(
             f"{where} network {network!r} is neither an RBF network preset {sorted(NETWORKS)} "

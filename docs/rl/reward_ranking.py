@@ -14,11 +14,11 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from sync_env.agents.residual import make_law
+from sync_env.agents.scaled import ScaledPolicy
+from sync_env.baselines import metrics
+from sync_env.baselines.runner import run
 
-from agents.residual import make_law
-from agents.scaled import ScaledPolicy
-from baselines import metrics
-from baselines.runner import run
 from sync_env import describe_agents, make_scenario
 
 SEEDS = (0, 1, 2, 3, 4)

@@ -60,7 +60,7 @@ class SyncSB3VecEnv(VecEnv):
         critic_state: append the network's global state (``state()``) to every
             sub-env's observation, for a centralised critic (MAPPO; the actor must
             read only the first ``layout.dim`` entries, as
-            :class:`agents.central_critic.CentralCriticPolicy` does).
+            :class:`sync_env.agents.central_critic.CentralCriticPolicy` does).
         **overrides: any ``Scenario`` field.
 
     The action space is [−1, 1]^n for every sub-env; the observation space is the
