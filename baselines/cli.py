@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "benchmark": ("sync_env.baselines.benchmark", "benchmark controllers across imperfect conditions"),
     "train": ("sync_env.baselines.train", "train an RL policy with stable-baselines3"),
     "evaluate": ("sync_env.baselines.evaluate", "evaluate scripted and learned policies on the same seeds"),
+    "rl-benchmark": ("sync_env.baselines.rl_benchmark", "the RL benchmark's tables (resumable run by run)"),
 }
 
 
@@ -47,6 +48,7 @@ EXTRAS = {
     "ray": "ray",
     "torchrl": "torchrl",
     "benchmarl": "torchrl",
+    "rliable": "eval",
 }
 
 

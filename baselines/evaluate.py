@@ -46,6 +46,7 @@ from sync_env.baselines.output import require_new_folder, save_figure, write_ato
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import control_steps, run
 from sync_env.baselines.scenarios import build_scenario
+from sync_env.baselines.task_score import add_task_options, evaluate_task
 
 from sync_env import describe_agents
 from sync_env.scenario import PRESETS, Scenario
@@ -274,6 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
         "joined by commas (a mixed team, follower by follower); repeat for each policy",
     )
     p.add_argument("--scenario", default="rl", choices=sorted(PRESETS), help="scenario preset (default rl)")
+    add_task_options(p)
     p.add_argument(
         "--mass-mismatch",
         type=float,
@@ -300,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.task is not None:  # the RL benchmark's score on a task's evaluation episodes
+        return evaluate_task(args)
     try:
         require_new_folder(args.out, "choose a new --out (results are never overwritten)")
         if not (math.isfinite(args.mass_mismatch) and args.mass_mismatch > -1):

@@ -1,0 +1,508 @@
+"""``sync-env rl-benchmark``: the RL benchmark's table, resumable run by run.
+
+A *run* is one row-entry: a scripted law, the zero-torque or the random policy on a task,
+or one training seed of a learned configuration (SB3 PPO / MAPPO, BenchMARL MAPPO, IPPO,
+MASAC, IDDPG) trained on a task and evaluated on a task's evaluation episodes
+(:mod:`sync_env.baselines.score`). Each finished run writes one JSON file,
+``OUT/runs/<task>/<label>/seed_<k>.json``, atomically (its episodes' metrics and scores,
+the compute it took, its configuration); a run whose file exists is skipped, so the
+command resumes where it was stopped and loses at most the run in flight (an SB3 run
+even continues from its last checkpoint). ``--report-only`` rebuilds ``tables.md``,
+``summary.json`` and ``performance_profile.png`` from the run files.
+
+Budgets come from a *profile* (:data:`PROFILES`): ``quick`` is what a few CPU-minutes
+per run allow, ``full`` the issue's target (5 seeds, budgets the learning curves need);
+``--plan`` prints the runs and, with ``--fps FILE`` (written by ``--measure-fps``), the
+estimated CPU time of each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from sync_env.baselines import score as scoring
+from sync_env.baselines.arguments import CommandParser, positive_int
+from sync_env.baselines.output import write_atomic, write_json
+
+from sync_env.rl_tasks import TASK_IDS, TASK_OVERRIDES, TASKS
+
+SCRIPTED = ("backstepping", "rbf", "computed_torque", "pd", "zero", "random")
+"""The scripted rows of every task (the laws with the rl gains, zero torque, uniform random)."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run of the table.
+
+    Args:
+        task: the task whose evaluation episodes score it (a key of :data:`TASKS`).
+        label: the row it belongs to.
+        kind: "law", "zero", "random", "sb3" or "benchmarl".
+        seed: the training seed (0 for the scripted rows).
+        train_task: what a learned run trains on: a task name, or "nominal-aggregated"
+            (the nominal task with aggregated neighbours, for the generalisation row).
+        options: the law's name, or the learner's settings (SB3 TrainConfig fields,
+            or the BenchMARL algorithm and :class:`BenchmarlBudget` fields).
+    """
+
+    task: str
+    label: str
+    kind: str
+    seed: int = 0
+    train_task: str = ""
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        return f"{self.task}/{self.label}/seed_{self.seed}"
+
+    def result_path(self, out: Path) -> Path:
+        return out / "runs" / self.task / self.label / f"seed_{self.seed}.json"
+
+    def train_folder(self, out: Path) -> Path:
+        return out / "train" / self.train_task / self.label / f"seed_{self.seed}"
+
+    def frames(self) -> int:
+        """Training budget in team steps (0 for the scripted rows)."""
+        if self.kind == "sb3":
+            return int(self.options["total_timesteps"]) // _followers(self.train_task)
+        if self.kind == "benchmarl":
+            return int(self.options["frames"])
+        return 0
+
+
+def _followers(train_task: str) -> int:
+    return _train_scenario_overrides(train_task)[1]
+
+
+def _train_scenario_overrides(train_task: str) -> tuple[dict[str, Any], int]:
+    """(Scenario overrides of the ``rl`` preset, followers) of a training task."""
+    if train_task == "nominal-aggregated":
+        return {"neighbour_obs": "aggregated"}, 3
+    overrides = dict(TASK_OVERRIDES[train_task])
+    return overrides, TASKS[train_task]().num_followers
+
+
+# ----------------------------------------------------------------------------- profiles
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Budgets and seeds of one version of the table."""
+
+    seeds: int
+    sb3_timesteps: int  # agent-steps (3 per team step on the 3-follower tasks)
+    benchmarl_frames: dict[str, int]  # algorithm -> team steps
+    benchmarl_tasks: tuple[str, ...]
+    benchmarl_seeds: int
+    generalisation: tuple[str, ...]  # BenchMARL algorithms trained on nominal-aggregated, scored on graph
+
+
+PROFILES = {
+    "quick": Profile(
+        seeds=5,
+        sb3_timesteps=600_000,
+        benchmarl_frames={"mappo": 60_000, "ippo": 60_000, "masac": 24_000, "iddpg": 24_000},
+        benchmarl_tasks=("nominal", "mismatch"),
+        benchmarl_seeds=3,
+        generalisation=("mappo",),
+    ),
+    "full": Profile(
+        seeds=5,
+        sb3_timesteps=3_000_000,
+        benchmarl_frames={"mappo": 1_000_000, "ippo": 1_000_000, "masac": 300_000, "iddpg": 300_000},
+        benchmarl_tasks=("nominal", "mismatch", "network", "graph"),
+        benchmarl_seeds=5,
+        generalisation=("mappo", "ippo"),
+    ),
+}
+
+
+def plan(profile: Profile, tasks: Sequence[str]) -> list[Run]:
+    """Every run of the table, cheapest first: scripted rows on every task, SB3 on the
+    nominal task, BenchMARL seed by seed (seed 0 of every algorithm before seed 1),
+    then the generalisation rows."""
+    runs: list[Run] = []
+    for task in tasks:
+        for name in SCRIPTED:
+            kind = name if name in ("zero", "random") else "law"
+            runs.append(Run(task, name, kind, options={"law": name} if kind == "law" else {}))
+    if "nominal" in tasks:
+        for critic, label in (("local", "sb3-ppo"), ("central", "sb3-mappo")):
+            for seed in range(profile.seeds):
+                opts = {"total_timesteps": profile.sb3_timesteps, "critic": critic}
+                runs.append(Run("nominal", label, "sb3", seed, "nominal", opts))
+    for seed in range(profile.benchmarl_seeds):
+        for task in (t for t in profile.benchmarl_tasks if t in tasks):
+            for algo, frames in profile.benchmarl_frames.items():
+                opts = {"algorithm": algo, "frames": frames}
+                runs.append(Run(task, f"benchmarl-{algo}", "benchmarl", seed, task, opts))
+        if "graph" in tasks:
+            for algo in profile.generalisation:
+                opts = {"algorithm": algo, "frames": profile.benchmarl_frames[algo]}
+                label = f"benchmarl-{algo}-m3-aggregated"
+                runs.append(Run("graph", label, "benchmarl", seed, "nominal-aggregated", opts))
+    return runs
+
+
+# ----------------------------------------------------------------------------- compute
+
+
+def cpu_seconds() -> float:
+    """User + system CPU time of this process (all its threads), s."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+@dataclass
+class Meter:
+    """Wall-clock and CPU seconds since it was made."""
+
+    wall: float = field(default_factory=time.perf_counter)
+    cpu: float = field(default_factory=cpu_seconds)
+
+    def read(self) -> dict[str, float]:
+        return {
+            "wall_s": round(time.perf_counter() - self.wall, 2),
+            "cpu_s": round(cpu_seconds() - self.cpu, 2),
+        }
+
+
+# ----------------------------------------------------------------------------- executing a run
+
+
+def references(out: Path, task: str, episodes: list[scoring.EvalEpisode]) -> list[dict[str, float]]:
+    """The task's per-episode references, computed once and kept in OUT/references/."""
+    path = out / "references" / f"{task}.json"
+    seeds = [ep.seed for ep in episodes]
+    if path.is_file():
+        saved = json.loads(path.read_text())
+        if [r["seed"] for r in saved["references"]] == seeds:
+            return saved["references"]
+    refs = scoring.references(episodes)
+    write_json(path, {"task": task, "references": refs})
+    return refs
+
+
+def _factory(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory, dict[str, Any]]:
+    """The run's policy factory and its training record (trains a learned run)."""
+    if run.kind == "law":
+        return scoring.law(run.options["law"]), {}
+    if run.kind == "zero":
+        return scoring.zero_torque, {}
+    if run.kind == "random":
+        return (lambda sc: scoring.RandomPolicy(sc, seed=run.seed)), {}
+    if run.kind == "sb3":
+        return _train_sb3(run, out, progress)
+    if run.kind == "benchmarl":
+        return _train_benchmarl(run, out, progress)
+    raise ValueError(f"unknown run kind {run.kind!r}")
+
+
+def _train_sb3(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory, dict[str, Any]]:
+    from sync_env.agents.learned import LearnedPolicy
+    from sync_env.baselines.rl_config import TrainConfig
+    from sync_env.baselines.train import train
+
+    from sync_env import describe_agents
+
+    if run.train_task != "nominal":
+        raise ValueError("SB3 runs train on the nominal task only (TrainConfig builds presets)")
+    folder = run.train_folder(out)
+    cfg = TrainConfig(seed=run.seed, checkpoint_every=100_000, **run.options)
+    meter = Meter()
+    code = train(cfg, folder, resume=(folder / "config.json").is_file(), progress=progress)
+    if code != 0:
+        raise RuntimeError(f"sync-env train stopped with exit code {code} in {folder}")
+    model = json.loads((folder / "model.json").read_text())
+    record = {
+        "frames": int(model["timesteps"]) // _followers(run.train_task),
+        "agent_steps": int(model["timesteps"]),
+        "train_wall_s": float(model["wall_clock_s"]),
+        "train_cpu_s": meter.read()["cpu_s"],
+        "model": str(folder.relative_to(out)),
+    }
+    return (lambda sc: LearnedPolicy.load(folder, describe_agents(sc))), record
+
+
+def _train_benchmarl(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory, dict[str, Any]]:
+    from sync_env.baselines.rl_benchmarl import BenchmarlBudget, train_benchmarl
+
+    opts = dict(run.options)
+    algorithm = opts.pop("algorithm")
+    overrides, _ = _train_scenario_overrides(run.train_task)
+    meter = Meter()
+    folder = run.train_folder(out)
+    policy, info = train_benchmarl(algorithm, overrides, run.seed, BenchmarlBudget(**opts), folder, progress)
+    spent = meter.read()
+    record = {**info, "train_wall_s": spent["wall_s"], "train_cpu_s": spent["cpu_s"]}
+    record["model"] = str(folder.relative_to(out))
+    return (lambda sc: policy), record
+
+
+def execute(run: Run, out: Path, episodes: int, progress: bool = False) -> dict[str, Any]:
+    """Train (if learned) and evaluate one run; writes and returns its result."""
+    eps = scoring.evaluation_episodes(run.task, episodes)
+    refs = references(out, run.task, eps)
+    factory, training = _factory(run, out, progress)
+    meter = Meter()
+    results = scoring.run_episodes(factory, eps)
+    spent = meter.read()
+    result = {
+        "run": asdict(run),
+        "task_id": TASK_IDS[run.task],
+        "episodes": results,
+        "scores": scoring.scores(results, refs).tolist(),
+        "training": training,
+        "evaluation": {"episodes": len(eps), "eval_wall_s": spent["wall_s"], "eval_cpu_s": spent["cpu_s"]},
+    }
+    write_json(run.result_path(out), result)
+    return result
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def load_results(out: Path) -> list[dict[str, Any]]:
+    return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/seed_*.json"))]
+
+
+def _fmt(x: float) -> str:
+    return "—" if x is None or not math.isfinite(x) else f"{x:.3g}"
+
+
+def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None = None) -> str:
+    """tables.md (one table per task), summary.json and performance_profile.png."""
+    from sync_env.baselines.rl_stats import iqm_ci, performance_profile
+
+    by_task: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    for res in results:
+        by_task.setdefault(res["run"]["task"], {}).setdefault(res["run"]["label"], []).append(res)
+    summary: dict[str, Any] = {}
+    lines = []
+    for task in [t for t in TASKS if t in by_task]:
+        rows = by_task[task]
+        stats = iqm_ci({label: np.concatenate([r["scores"] for r in rs]) for label, rs in rows.items()})
+        lines += [
+            f"### {task} ({TASK_IDS[task]})",
+            "",
+            "| policy | runs × episodes | score IQM [95% CI] | solved | steady-state error (rad), median | "
+            "transient error (rad), median | return per follower, mean | diverged | training frames per run "
+            "(team steps) | training CPU-s per run | training wall-s per run |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        summary[task] = {}
+        order = sorted(rows, key=lambda label: -stats[label][0])
+        for label in order:
+            rs = rows[label]
+            eps = [e for r in rs for e in r["episodes"]]
+            iqm, lo, hi = stats[label]
+            steady = np.array([e["steady"] for e in eps])
+            transient = np.array([e["transient"] for e in eps])
+            diverged = int(sum(e["diverged"] for e in eps))
+            tr = [r["training"] for r in rs if r["training"]]
+            frames = np.mean([t["frames"] for t in tr]) if tr else None
+            cpu = np.mean([t["train_cpu_s"] for t in tr]) if tr else None
+            wall = np.mean([t["train_wall_s"] for t in tr]) if tr else None
+            lines.append(
+                f"| {label} | {len(rs)} × {len(rs[0]['episodes'])} | {iqm:.3f} [{lo:.3f}, {hi:.3f}] | "
+                f"{'yes' if iqm >= scoring.SOLVED else 'no'} | {_fmt(float(np.nanmedian(steady)))} | "
+                f"{_fmt(float(np.nanmedian(transient)))} | {np.mean([e['return'] for e in eps]):.1f} | "
+                f"{diverged}/{len(eps)} | {'—' if frames is None else f'{frames:,.0f}'} | "
+                f"{'—' if cpu is None else f'{cpu:.0f}'} | {'—' if wall is None else f'{wall:.0f}'} |"
+            )
+            summary[task][label] = {
+                "runs": len(rs),
+                "seeds": [r["run"]["seed"] for r in rs],
+                "score_iqm": iqm,
+                "ci95": [lo, hi],
+                "per_run_mean_score": [float(np.mean(r["scores"])) for r in rs],
+                "steady_median_rad": float(np.nanmedian(steady)),
+                "transient_median_rad": float(np.nanmedian(transient)),
+                "diverged": diverged,
+                "episodes": len(eps),
+                "train_frames_per_run": frames,
+                "train_cpu_s_per_run": cpu,
+                "train_wall_s_per_run": wall,
+            }
+        lines.append("")
+    if planned is not None:
+        done = {
+            res["run"]["task"] + "/" + res["run"]["label"] + "/seed_" + str(res["run"]["seed"])
+            for res in results
+        }
+        missing = [r for r in planned if r.key not in done]
+        lines += [
+            f"Runs planned: {len(planned)}; done: {len(planned) - len(missing)}; missing: {len(missing)}."
+        ]
+        if missing:
+            lines += ["", "Missing: " + ", ".join(r.key for r in missing)]
+    text = "\n".join(lines) + "\n"
+    write_atomic(out / "tables.md", text)
+    write_json(out / "summary.json", summary)
+    profile_scores = {
+        task: {label: np.concatenate([r["scores"] for r in rs]) for label, rs in by_task[task].items()}
+        for task in TASKS
+        if task in by_task
+    }
+    if profile_scores:
+        performance_profile(profile_scores, out / "performance_profile.png")
+    return text
+
+
+# ----------------------------------------------------------------------------- frames/s
+
+
+def measure_fps(out: Path, algorithms: Sequence[str], frames: int) -> dict[str, Any]:
+    """Train each algorithm briefly on the nominal task; team frames per CPU-second."""
+    from sync_env.baselines.rl_benchmarl import BenchmarlBudget, train_benchmarl
+    from sync_env.baselines.rl_config import TrainConfig
+    from sync_env.baselines.train import train
+
+    found: dict[str, Any] = {}
+    for algo in algorithms:
+        meter = Meter()
+        folder = out / "fps" / f"{algo}_{int(time.time())}"
+        if algo in ("sb3-ppo", "sb3-mappo"):
+            critic = "central" if algo == "sb3-mappo" else "local"
+            cfg = TrainConfig(total_timesteps=3 * frames, critic=critic, checkpoint_every=10**9)
+            train(cfg, folder, progress=False)
+            done = int(json.loads((folder / "model.json").read_text())["timesteps"]) // 3
+        else:
+            _, info = train_benchmarl(
+                algo.removeprefix("benchmarl-"), {}, 0, BenchmarlBudget(frames=frames), folder
+            )
+            done = info["frames"]
+        spent = meter.read()
+        found[algo] = {"frames": done, **spent, "frames_per_cpu_s": round(done / spent["cpu_s"], 1)}
+        print(f"{algo}: {found[algo]}", flush=True)
+    write_json(out / "fps.json", found)
+    return found
+
+
+def estimate(runs: Sequence[Run], fps: dict[str, Any], eval_cpu_s: float) -> list[tuple[Run, float | None]]:
+    """Each run's estimated CPU-s: training frames / measured frames per CPU-s + evaluation."""
+    out = []
+    for r in runs:
+        name = r.label if r.kind == "sb3" else f"benchmarl-{r.options.get('algorithm')}"
+        rate = fps.get(name, {}).get("frames_per_cpu_s") if r.kind in ("sb3", "benchmarl") else None
+        train_s = 0.0 if r.kind not in ("sb3", "benchmarl") else (r.frames() / rate if rate else None)
+        out.append((r, None if train_s is None else train_s + eval_cpu_s))
+    return out
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = CommandParser(
+        prog="sync-env rl-benchmark",
+        description="The RL benchmark: every task, scripted and learned rows, resumable run by run.",
+    )
+    p.add_argument("--out", type=Path, required=True, help="results folder (created, or resumed)")
+    p.add_argument("--profile", choices=sorted(PROFILES), default="quick", help="budgets (default quick)")
+    p.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS), help="tasks (default all)")
+    p.add_argument("--only", nargs="+", metavar="LABEL", help="run only these rows (labels)")
+    p.add_argument("--max-seed", type=int, help="run only seeds below this")
+    p.add_argument(
+        "--episodes", type=positive_int, default=scoring.EPISODES, help="evaluation episodes (default 20)"
+    )
+    p.add_argument("--plan", action="store_true", help="print the runs (and their estimated cost) and exit")
+    p.add_argument("--fps", type=Path, help="fps.json of --measure-fps, for --plan's estimates")
+    p.add_argument("--report-only", action="store_true", help="rebuild the tables from the run files")
+    p.add_argument(
+        "--measure-fps",
+        nargs="*",
+        metavar="ALGO",
+        help="train each algorithm briefly (sb3-ppo, sb3-mappo, benchmarl-mappo, ...) and write fps.json",
+    )
+    p.add_argument("--fps-frames", type=positive_int, default=12_000, help="team steps per --measure-fps run")
+    p.add_argument("--progress", action="store_true", help="the trainers' own progress bars")
+    return p
+
+
+def _select(runs: list[Run], only: Sequence[str] | None, max_seed: int | None) -> list[Run]:
+    if only:
+        labels = {r.label for r in runs}
+        unknown = sorted(set(only) - labels)
+        if unknown:
+            raise ValueError(f"--only names unknown rows {unknown}; rows are {sorted(labels)}")
+        runs = [r for r in runs if r.label in only]
+    if max_seed is not None:
+        runs = [r for r in runs if r.seed < max_seed]
+    return runs
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    out: Path = args.out
+    if args.measure_fps is not None:
+        algos = args.measure_fps or [
+            "sb3-ppo",
+            "sb3-mappo",
+            *(f"benchmarl-{a}" for a in ("mappo", "ippo", "masac", "iddpg")),
+        ]
+        measure_fps(out, algos, args.fps_frames)
+        return 0
+    try:
+        everything = plan(PROFILES[args.profile], args.tasks)
+        runs = _select(everything, args.only, args.max_seed)
+    except ValueError as exc:
+        print(f"sync-env rl-benchmark: {exc}", file=sys.stderr)
+        return 2
+    if args.plan:
+        fps = json.loads(args.fps.read_text()) if args.fps else {}
+        total = 0.0
+        for r, cost in estimate(runs, fps, eval_cpu_s=10.0):
+            state = "done" if r.result_path(out).is_file() else "todo"
+            shown = _fmt(cost) if cost is not None else "?"
+            print(f"{state}  {r.key:<55} frames {r.frames():>9,}  est. CPU-s {shown}")
+            total += cost or 0.0
+        print(f"{len(runs)} runs; estimated CPU time of those with a rate: {total / 60:.1f} min")
+        return 0
+    if not args.report_only:
+        todo = [r for r in runs if not r.result_path(out).is_file()]
+        print(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run", flush=True)
+        failed = 0
+        for k, r in enumerate(todo, 1):
+            meter = Meter()
+            print(f"[{k}/{len(todo)}] {r.key} (frames {r.frames():,}) ...", flush=True)
+            try:
+                res = execute(r, out, args.episodes, progress=args.progress)
+            except (
+                Exception
+            ) as exc:  # one failing run must not stop the table; it is reported and left to rerun
+                failed += 1
+                print(
+                    f"[{k}/{len(todo)}] {r.key} FAILED: {type(exc).__name__}: {exc}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                continue
+            spent = meter.read()
+            print(
+                f"[{k}/{len(todo)}] {r.key}: mean score {np.mean(res['scores']):.3f}, "
+                f"{spent['wall_s']:.0f} s wall, {spent['cpu_s']:.0f} CPU-s",
+                flush=True,
+            )
+        if failed:
+            print(f"{failed} run(s) failed; rerun the command to retry them", file=sys.stderr)
+    text = report(out, load_results(out), everything)
+    print(text)
+    return 0
+
+
+Main = Callable[[Sequence[str] | None], int]
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,170 @@
+"""BenchMARL training for the RL benchmark, and its trained actor as a team policy.
+
+:func:`train_benchmarl` runs one BenchMARL experiment (MAPPO, IPPO, MASAC, IDDPG, ...) on
+a task of :mod:`sync_env.rl_tasks` through :class:`sync_env.fronts.benchmarl_task.SyncEnvTask`
+and returns a :class:`BenchmarlPolicy`: the deterministic actor (the Gaussian's mode, or
+the DDPG actor without exploration noise) wrapped as ``policy(obs (B, m, dim)) -> torques
+(B, m, n)`` N·m, so that the benchmark's runner evaluates it on the same episodes as the
+scripted laws and the SB3 models. One parameter-shared actor drives every follower
+(BenchMARL's ``share_policy_params``), so an actor trained on an aggregated-neighbour
+observation also runs on a larger graph.
+
+This module imports benchmarl; the benchmark imports it only when a BenchMARL run is due.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# third-party warnings only: torchrl deprecates a base class of its own, its PettingZoo
+# wrapper names the PettingZoo version it was tested with, benchmarl builds a deprecated collector
+THIRD_PARTY_WARNINGS: tuple[tuple[str, type[Warning]], ...] = (
+    (r"Creating \w+ which inherits from WeightUpdaterBase is deprecated", DeprecationWarning),
+    ("PettingZoo in TorchRL is tested", UserWarning),
+    ("SyncDataCollector has been deprecated", DeprecationWarning),
+)
+
+ALGORITHMS = {"mappo": "MappoConfig", "ippo": "IppoConfig", "masac": "MasacConfig", "iddpg": "IddpgConfig"}
+"""The benchmark's BenchMARL algorithms: its name -> benchmarl.algorithms class name."""
+
+ON_POLICY = ("mappo", "ippo")
+
+
+@dataclass(frozen=True)
+class BenchmarlBudget:
+    """The experiment settings the benchmark changes from BenchMARL's yaml defaults.
+
+    Frames are team steps (one control period of every follower of one network), as
+    BenchMARL counts them; SB3 counts agent-steps (m per team step).
+    """
+
+    frames: int = 300_000
+    """Training budget, team steps."""
+    frames_per_batch: int = 6_000
+    """Frames collected per iteration (BenchMARL's default)."""
+    n_envs: int = 10
+    """Networks simulated per collector (BenchMARL's default)."""
+    lr: float = 3e-4
+    """Adam learning rate (BenchMARL's default 5e-5 learns nothing at these budgets)."""
+    minibatch_size: int = 400
+    minibatch_iters: int = 45
+    """On-policy: minibatch size and minibatch iterations per batch (BenchMARL's defaults)."""
+    off_policy_optimizer_steps: int = 200
+    """Off-policy: gradient steps per batch (BenchMARL's default 1000 costs 5x more here)."""
+    off_policy_batch_size: int = 256
+    memory_size: int = 300_000
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Any other ExperimentConfig field."""
+
+
+def _silence_third_party() -> None:
+    for message, category in THIRD_PARTY_WARNINGS:
+        warnings.filterwarnings("ignore", message=message, category=category)
+
+
+def train_benchmarl(
+    algorithm: str,
+    overrides: dict[str, Any],
+    seed: int,
+    budget: BenchmarlBudget,
+    folder: Path,
+    progress: bool = False,
+) -> tuple[BenchmarlPolicy, dict[str, Any]]:
+    """Train ``algorithm`` (a key of :data:`ALGORITHMS`) on the ``rl`` preset with the task's
+    Scenario ``overrides`` (:data:`sync_env.rl_tasks.TASK_OVERRIDES`); returns the
+    deterministic team policy and {"frames", "iterations", "final_train_return"}."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(
+            f"unknown BenchMARL algorithm {algorithm!r}; the benchmark runs {sorted(ALGORITHMS)}"
+        )
+    _silence_third_party()
+    import torch
+    from benchmarl import algorithms
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models.mlp import MlpConfig
+
+    from sync_env.fronts.benchmarl_task import SyncEnvTask
+
+    torch.set_num_threads(1)
+    cfg = ExperimentConfig.get_from_yaml()
+    cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
+    cfg.max_n_iters, cfg.max_n_frames = None, budget.frames
+    cfg.lr = budget.lr
+    cfg.on_policy_collected_frames_per_batch = cfg.off_policy_collected_frames_per_batch = (
+        budget.frames_per_batch
+    )
+    cfg.on_policy_n_envs_per_worker = cfg.off_policy_n_envs_per_worker = budget.n_envs
+    cfg.on_policy_minibatch_size, cfg.on_policy_n_minibatch_iters = (
+        budget.minibatch_size,
+        budget.minibatch_iters,
+    )
+    cfg.off_policy_n_optimizer_steps = budget.off_policy_optimizer_steps
+    cfg.off_policy_train_batch_size = budget.off_policy_batch_size
+    cfg.off_policy_memory_size = budget.memory_size
+    cfg.loggers, cfg.create_json, cfg.render, cfg.evaluation = [], False, False, False
+    cfg.checkpoint_interval, cfg.checkpoint_at_end = 0, False
+    for key, value in budget.extra.items():
+        if not hasattr(cfg, key):
+            raise ValueError(f"BenchmarlBudget.extra: ExperimentConfig has no field {key!r}")
+        setattr(cfg, key, value)
+    folder.mkdir(parents=True, exist_ok=True)
+    cfg.save_folder = str(folder)
+    task = SyncEnvTask.RL.get_task({"preset": "rl", "overrides": dict(overrides)})
+    experiment = Experiment(
+        task=task,
+        algorithm_config=getattr(algorithms, ALGORITHMS[algorithm]).get_from_yaml(),
+        model_config=MlpConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=seed,
+        config=cfg,
+    )
+    if not progress:  # BenchMARL draws a tqdm bar per iteration; the benchmark prints its own lines
+        import benchmarl.experiment.experiment as bm
+
+        bm.tqdm = _quiet_tqdm(bm.tqdm)
+    experiment.run()
+    info = {
+        "frames": int(experiment.total_frames),
+        "iterations": int(experiment.n_iters_performed),
+        "final_train_return": float(experiment.mean_return),
+    }
+    policy = BenchmarlPolicy(experiment.policy, experiment.group_map)
+    torch.save(experiment.policy.state_dict(), folder / "policy_state_dict.pt")
+    return policy, info
+
+
+def _quiet_tqdm(tqdm: Any) -> Any:
+    def make(*args: Any, **kwargs: Any) -> Any:
+        return tqdm(*args, **{**kwargs, "disable": True})
+
+    return make
+
+
+class BenchmarlPolicy:
+    """A BenchMARL actor as a team policy: obs (B, m, dim) -> torques (B, m, n), N·m.
+
+    Deterministic: the TanhNormal's mode (PPO, SAC) or the actor's output without its
+    exploration noise (DDPG), under TorchRL's ``ExplorationType.DETERMINISTIC``.
+    """
+
+    def __init__(self, actor: Any, group_map: dict[str, list[str]]) -> None:
+        if list(group_map) != ["follower"]:
+            raise ValueError(f"expected one agent group 'follower', got {list(group_map)}")
+        self.actor = actor
+        self.group = "follower"
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        import torch
+        from tensordict import TensorDict
+        from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        td = TensorDict({(self.group, "observation"): x}, batch_size=[x.shape[0]])
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            out = self.actor(td)
+        return out.get((self.group, "action")).numpy().astype(np.float64)
