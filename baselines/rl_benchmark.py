@@ -36,8 +36,19 @@ from sync_env.baselines.output import write_atomic, write_json
 
 from sync_env.rl_tasks import TASK_IDS, TASK_OVERRIDES, TASKS
 
-SCRIPTED = ("backstepping", "rbf", "computed_torque", "pd", "zero", "random")
+SCRIPTED = ("backstepping", "rbf", "computed-torque", "pd", "zero", "random")
 """The scripted rows of every task (the laws with the rl gains, zero torque, uniform random)."""
+
+COMMITTED_MODELS = Path(__file__).resolve().parent.parent / "docs" / "models"
+PRETRAINED: dict[str, tuple[str, tuple[str, ...]]] = {
+    "sb3-ppo-3M (docs/models)": ("ppo_plain_s{seed}", ("nominal", "mismatch", "network", "network-severe")),
+    "sb3-mappo-3M (docs/models)": ("mappo_s{seed}", ("nominal", "mismatch", "network", "network-severe")),
+    "sb3-ppo-residual (docs/models)": ("ppo_residual_s{seed}", ("nominal", "mismatch")),
+    "sb3-ppo-residual-mass130 (docs/models)": ("ppo_residual_mass130_s{seed}", ("nominal", "mismatch")),
+}
+"""The models of docs/RL.md's tables (seeds 0–2, trained by docs/rl/train_all.sh on the nominal
+task, the last on +30% mass), scored on the tasks their 3-follower observation fits: rows
+that cost an evaluation only. Row -> (folder under docs/models, tasks)."""
 
 
 @dataclass(frozen=True)
@@ -100,7 +111,7 @@ def _train_scenario_overrides(train_task: str) -> tuple[dict[str, Any], int]:
 class Profile:
     """Budgets and seeds of one version of the table."""
 
-    seeds: int
+    sb3_seeds: dict[str, int]  # row -> training seeds (sb3-ppo: local critic, sb3-mappo: central)
     sb3_timesteps: int  # agent-steps (3 per team step on the 3-follower tasks)
     benchmarl_frames: dict[str, int]  # algorithm -> team steps
     benchmarl_tasks: tuple[str, ...]
@@ -109,21 +120,24 @@ class Profile:
 
 
 PROFILES = {
+    # what a few CPU-minutes per run buy on this 2-core machine (docs/RL-benchmark.md)
     "quick": Profile(
-        seeds=5,
+        sb3_seeds={"sb3-ppo": 5, "sb3-mappo": 3},
         sb3_timesteps=600_000,
-        benchmarl_frames={"mappo": 60_000, "ippo": 60_000, "masac": 24_000, "iddpg": 24_000},
+        benchmarl_frames={"mappo": 12_000, "ippo": 12_000, "masac": 6_000, "iddpg": 6_000},
         benchmarl_tasks=("nominal", "mismatch"),
         benchmarl_seeds=3,
         generalisation=("mappo",),
     ),
+    # the issue's table sized to about 4 hours of this machine unshared (2 cores, 8 CPU-hours) at
+    # the measured frames/s: 5 seeds for SB3, 3 for the BenchMARL rows (docs/RL-benchmark.md)
     "full": Profile(
-        seeds=5,
+        sb3_seeds={"sb3-ppo": 5, "sb3-mappo": 5},
         sb3_timesteps=3_000_000,
-        benchmarl_frames={"mappo": 1_000_000, "ippo": 1_000_000, "masac": 300_000, "iddpg": 300_000},
-        benchmarl_tasks=("nominal", "mismatch", "network", "graph"),
-        benchmarl_seeds=5,
-        generalisation=("mappo", "ippo"),
+        benchmarl_frames={"mappo": 240_000, "ippo": 240_000, "masac": 150_000, "iddpg": 150_000},
+        benchmarl_tasks=("nominal", "mismatch"),
+        benchmarl_seeds=3,
+        generalisation=("mappo",),
     ),
 }
 
@@ -137,9 +151,13 @@ def plan(profile: Profile, tasks: Sequence[str]) -> list[Run]:
         for name in SCRIPTED:
             kind = name if name in ("zero", "random") else "law"
             runs.append(Run(task, name, kind, options={"law": name} if kind == "law" else {}))
+    for label, (pattern, on) in PRETRAINED.items():
+        for task in (t for t in on if t in tasks):
+            for seed in range(3):
+                runs.append(Run(task, label, "model", seed, options={"folder": pattern.format(seed=seed)}))
     if "nominal" in tasks:
         for critic, label in (("local", "sb3-ppo"), ("central", "sb3-mappo")):
-            for seed in range(profile.seeds):
+            for seed in range(profile.sb3_seeds[label]):
                 opts = {"total_timesteps": profile.sb3_timesteps, "critic": critic}
                 runs.append(Run("nominal", label, "sb3", seed, "nominal", opts))
     for seed in range(profile.benchmarl_seeds):
@@ -202,11 +220,32 @@ def _factory(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory
         return scoring.zero_torque, {}
     if run.kind == "random":
         return (lambda sc: scoring.RandomPolicy(sc, seed=run.seed)), {}
+    if run.kind == "model":
+        return _committed_model(run)
     if run.kind == "sb3":
         return _train_sb3(run, out, progress)
     if run.kind == "benchmarl":
         return _train_benchmarl(run, out, progress)
     raise ValueError(f"unknown run kind {run.kind!r}")
+
+
+def _committed_model(run: Run) -> tuple[scoring.PolicyFactory, dict[str, Any]]:
+    from sync_env.agents.learned import LearnedPolicy
+
+    from sync_env import describe_agents
+
+    folder = COMMITTED_MODELS / run.options["folder"]
+    if not (folder / "model.json").is_file():
+        raise FileNotFoundError(f"{folder} holds no trained model (model.json)")
+    model = json.loads((folder / "model.json").read_text())
+    record = {
+        "frames": int(model["timesteps"]) // 3,
+        "agent_steps": int(model["timesteps"]),
+        "train_wall_s": float(model["wall_clock_s"]),
+        "train_cpu_s": None,  # not recorded when these were trained (two runs at a time on 2 cores)
+        "model": f"docs/models/{run.options['folder']}",
+    }
+    return (lambda sc: LearnedPolicy.load(folder, describe_agents(sc))), record
 
 
 def _train_sb3(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory, dict[str, Any]]:
@@ -222,6 +261,8 @@ def _train_sb3(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFacto
     cfg = TrainConfig(seed=run.seed, checkpoint_every=100_000, **run.options)
     meter = Meter()
     code = train(cfg, folder, resume=(folder / "config.json").is_file(), progress=progress)
+    if code == 130:  # stopped by a signal: it checkpointed; stop the whole command, not just this run
+        raise KeyboardInterrupt
     if code != 0:
         raise RuntimeError(f"sync-env train stopped with exit code {code} in {folder}")
     model = json.loads((folder / "model.json").read_text())
@@ -273,8 +314,26 @@ def execute(run: Run, out: Path, episodes: int, progress: bool = False) -> dict[
 # ----------------------------------------------------------------------------- report
 
 
+NON_FINITE = ("nan", "inf", "-inf")  # how write_json stores non-finite floats
+
+
 def load_results(out: Path) -> list[dict[str, Any]]:
-    return [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*/*/seed_*.json"))]
+    """Every run file under OUT/runs, with the episodes' non-finite values as floats again."""
+    found = []
+    for path in sorted((out / "runs").glob("*/*/seed_*.json")):
+        res = json.loads(path.read_text())
+        for ep in res["episodes"]:
+            for key, value in ep.items():
+                if isinstance(value, str) and value in NON_FINITE:
+                    ep[key] = float(value)
+        found.append(res)
+    return found
+
+
+def _median(x: np.ndarray) -> float:
+    """Median of the finite values (a diverged episode's error is NaN; the diverged column counts it)."""
+    finite = x[np.isfinite(x)]
+    return float(np.median(finite)) if finite.size else math.nan
 
 
 def _fmt(x: float) -> str:
@@ -312,12 +371,13 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
             diverged = int(sum(e["diverged"] for e in eps))
             tr = [r["training"] for r in rs if r["training"]]
             frames = np.mean([t["frames"] for t in tr]) if tr else None
-            cpu = np.mean([t["train_cpu_s"] for t in tr]) if tr else None
+            cpus = [t["train_cpu_s"] for t in tr if t.get("train_cpu_s") is not None]
+            cpu = np.mean(cpus) if cpus else None
             wall = np.mean([t["train_wall_s"] for t in tr]) if tr else None
             lines.append(
                 f"| {label} | {len(rs)} × {len(rs[0]['episodes'])} | {iqm:.3f} [{lo:.3f}, {hi:.3f}] | "
-                f"{'yes' if iqm >= scoring.SOLVED else 'no'} | {_fmt(float(np.nanmedian(steady)))} | "
-                f"{_fmt(float(np.nanmedian(transient)))} | {np.mean([e['return'] for e in eps]):.1f} | "
+                f"{'yes' if iqm >= scoring.SOLVED else 'no'} | {_fmt(_median(steady))} | "
+                f"{_fmt(_median(transient))} | {np.mean([e['return'] for e in eps]):.1f} | "
                 f"{diverged}/{len(eps)} | {'—' if frames is None else f'{frames:,.0f}'} | "
                 f"{'—' if cpu is None else f'{cpu:.0f}'} | {'—' if wall is None else f'{wall:.0f}'} |"
             )
@@ -327,8 +387,8 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
                 "score_iqm": iqm,
                 "ci95": [lo, hi],
                 "per_run_mean_score": [float(np.mean(r["scores"])) for r in rs],
-                "steady_median_rad": float(np.nanmedian(steady)),
-                "transient_median_rad": float(np.nanmedian(transient)),
+                "steady_median_rad": _median(steady),
+                "transient_median_rad": _median(transient),
                 "diverged": diverged,
                 "episodes": len(eps),
                 "train_frames_per_run": frames,
@@ -346,7 +406,11 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
             f"Runs planned: {len(planned)}; done: {len(planned) - len(missing)}; missing: {len(missing)}."
         ]
         if missing:
-            lines += ["", "Missing: " + ", ".join(r.key for r in missing)]
+            rows_missing: dict[str, list[int]] = {}
+            for r in missing:
+                rows_missing.setdefault(f"{r.task}/{r.label}", []).append(r.seed)
+            lines += ["", "Missing (row: seeds):", ""]
+            lines += [f"- {row}: {seeds}" for row, seeds in rows_missing.items()]
     text = "\n".join(lines) + "\n"
     write_atomic(out / "tables.md", text)
     write_json(out / "summary.json", summary)
@@ -479,9 +543,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"[{k}/{len(todo)}] {r.key} (frames {r.frames():,}) ...", flush=True)
             try:
                 res = execute(r, out, args.episodes, progress=args.progress)
-            except (
-                Exception
-            ) as exc:  # one failing run must not stop the table; it is reported and left to rerun
+            except KeyboardInterrupt:
+                print(f"\ninterrupted in {r.key}; rerun the same command to resume", file=sys.stderr)
+                return 130
+            except Exception as exc:  # a failing run must not stop the table; reported, left to rerun
                 failed += 1
                 print(
                     f"[{k}/{len(todo)}] {r.key} FAILED: {type(exc).__name__}: {exc}",

@@ -51,9 +51,10 @@ class BenchmarlBudget:
     """Networks simulated per collector (BenchMARL's default)."""
     lr: float = 3e-4
     """Adam learning rate (BenchMARL's default 5e-5 learns nothing at these budgets)."""
-    minibatch_size: int = 400
-    minibatch_iters: int = 45
-    """On-policy: minibatch size and minibatch iterations per batch (BenchMARL's defaults)."""
+    minibatch_size: int = 1_000
+    minibatch_iters: int = 10
+    """On-policy: minibatch size and passes over each batch: 60 gradient steps per 6000 frames,
+    as SB3's PPO here (BenchMARL's 400 × 45, 675 steps, costs 11x more per frame)."""
     off_policy_optimizer_steps: int = 200
     """Off-policy: gradient steps per batch (BenchMARL's default 1000 costs 5x more here)."""
     off_policy_batch_size: int = 256

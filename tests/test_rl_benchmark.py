@@ -1,0 +1,80 @@
+"""``sync-env rl-benchmark`` resumes run by run, and a BenchMARL actor runs as a team policy."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sync_env.baselines import rl_benchmark
+
+
+def _files(out: Path) -> list[Path]:
+    return sorted((out / "runs").glob("*/*/seed_*.json"))
+
+
+def test_rerun_skips_finished_runs_and_redoes_only_the_missing_one(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = tmp_path / "bench"
+    argv = ["--out", str(out), "--tasks", "nominal", "--only", "zero", "pd", "--episodes", "2"]
+    assert rl_benchmark.main(argv) == 0
+    files = _files(out)
+    assert [p.relative_to(out / "runs").as_posix() for p in files] == [
+        "nominal/pd/seed_0.json",
+        "nominal/zero/seed_0.json",
+    ]
+    first = {p: p.read_text() for p in files}
+    pd = json.loads(first[files[0]])
+    assert len(pd["scores"]) == 2 and all(0.0 < s < 1.0 for s in pd["scores"])  # PD: between zero and the law
+    assert json.loads(first[files[1]])["scores"] == [0.0, 0.0]
+    tables = (out / "tables.md").read_text()
+    assert "| pd | 1 × 2 |" in tables and "Missing (row: seeds):" in tables  # the other rows are listed as missing
+
+    files[0].unlink()  # as if killed while pd ran: its file was never written
+    capsys.readouterr()
+    assert rl_benchmark.main(argv) == 0
+    assert "2 runs, 1 already done, 1 to run" in capsys.readouterr().out
+    assert files[1].read_text() == first[files[1]]  # the finished run was not redone
+    assert json.loads(files[0].read_text())["scores"] == pd["scores"]  # the redone one is reproducible
+
+
+def test_plan_lists_every_row_of_the_issue() -> None:
+    runs = rl_benchmark.plan(rl_benchmark.PROFILES["full"], list(rl_benchmark.TASKS))
+    labels = {(r.task, r.label) for r in runs}
+    for task in rl_benchmark.TASKS:
+        for name in rl_benchmark.SCRIPTED:
+            assert (task, name) in labels
+    for algo in ("mappo", "ippo", "masac", "iddpg"):
+        for task in ("nominal", "mismatch"):
+            assert (task, f"benchmarl-{algo}") in labels
+    assert ("nominal", "sb3-ppo") in labels and ("nominal", "sb3-mappo") in labels
+    assert any(r.task == "graph" and r.train_task == "nominal-aggregated" for r in runs)  # generalisation
+    assert len({r.key for r in runs}) == len(runs)  # one result file per run
+
+
+def test_unknown_row_is_a_usage_error(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    assert rl_benchmark.main(["--out", str(tmp_path / "x"), "--only", "nope", "--plan"]) == 2
+    assert "unknown rows ['nope']" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_benchmarl_actor_drives_the_runner(tmp_path: Path) -> None:
+    pytest.importorskip("benchmarl")
+    import warnings
+
+    from sync_env.baselines.rl_benchmarl import THIRD_PARTY_WARNINGS, BenchmarlBudget, train_benchmarl
+    from sync_env.baselines.runner import run
+
+    from sync_env import make_scenario
+
+    warnings.simplefilter("error")  # importing torchrl puts a "once" filter in front of pytest's
+    for message, category in THIRD_PARTY_WARNINGS:
+        warnings.filterwarnings("ignore", message=message, category=category)
+    budget = BenchmarlBudget(frames=200, frames_per_batch=200, n_envs=2, minibatch_size=100, minibatch_iters=1)
+    policy, info = train_benchmarl("mappo", {"horizon": 0.5}, 0, budget, tmp_path / "m")
+    assert info["frames"] == 200 and (tmp_path / "m" / "policy_state_dict.pt").is_file()
+    sc = make_scenario("rl", horizon=0.5)
+    a = run(policy, sc, num_envs=2, seed=3)
+    b = run(policy, sc, num_envs=2, seed=3)
+    np.testing.assert_array_equal(a.tau, b.tau)  # deterministic actions
+    assert a.tau.shape == (50, 2, 3, 2) and np.all(np.abs(a.tau) <= 50.0)
