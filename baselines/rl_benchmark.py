@@ -41,10 +41,10 @@ SCRIPTED = ("backstepping", "rbf", "computed-torque", "pd", "zero", "random")
 
 COMMITTED_MODELS = Path(__file__).resolve().parent.parent / "docs" / "models"
 PRETRAINED: dict[str, tuple[str, tuple[str, ...]]] = {
-    "sb3-ppo-3M (docs/models)": ("ppo_plain_s{seed}", ("nominal", "mismatch", "network", "network-severe")),
-    "sb3-mappo-3M (docs/models)": ("mappo_s{seed}", ("nominal", "mismatch", "network", "network-severe")),
-    "sb3-ppo-residual (docs/models)": ("ppo_residual_s{seed}", ("nominal", "mismatch")),
-    "sb3-ppo-residual-mass130 (docs/models)": ("ppo_residual_mass130_s{seed}", ("nominal", "mismatch")),
+    "sb3-ppo-3M-committed": ("ppo_plain_s{seed}", ("nominal", "mismatch", "network", "network-severe")),
+    "sb3-mappo-3M-committed": ("mappo_s{seed}", ("nominal", "mismatch", "network", "network-severe")),
+    "sb3-ppo-residual-committed": ("ppo_residual_s{seed}", ("nominal", "mismatch")),
+    "sb3-ppo-residual-mass130-committed": ("ppo_residual_mass130_s{seed}", ("nominal", "mismatch")),
 }
 """The models of docs/RL.md's tables (seeds 0–2, trained by docs/rl/train_all.sh on the nominal
 task, the last on +30% mass), scored on the tasks their 3-follower observation fits: rows
@@ -72,6 +72,10 @@ class Run:
     seed: int = 0
     train_task: str = ""
     options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.label or any(c in self.label for c in "/\\ "):
+            raise ValueError(f"a row label names a folder: no '/', '\\' or spaces, got {self.label!r}")
 
     @property
     def key(self) -> str:
@@ -491,7 +495,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="train each algorithm briefly (sb3-ppo, sb3-mappo, benchmarl-mappo, ...) and write fps.json",
     )
     p.add_argument("--fps-frames", type=positive_int, default=12_000, help="team steps per --measure-fps run")
-    p.add_argument("--progress", action="store_true", help="the trainers' own progress bars")
+    p.add_argument(
+        "--no-progress", action="store_true", help="no trainer progress bars (the per-run lines stay)"
+    )
     return p
 
 
@@ -542,7 +548,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             meter = Meter()
             print(f"[{k}/{len(todo)}] {r.key} (frames {r.frames():,}) ...", flush=True)
             try:
-                res = execute(r, out, args.episodes, progress=args.progress)
+                res = execute(r, out, args.episodes, progress=not args.no_progress)
             except KeyboardInterrupt:
                 print(f"\ninterrupted in {r.key}; rerun the same command to resume", file=sys.stderr)
                 return 130
