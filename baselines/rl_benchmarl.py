@@ -149,8 +149,12 @@ def _quiet_tqdm(tqdm: Any) -> Any:
 class BenchmarlPolicy:
     """A BenchMARL actor as a team policy: obs (B, m, dim) -> torques (B, m, n), N·m.
 
-    Deterministic: the TanhNormal's mode (PPO, SAC) or the actor's output without its
-    exploration noise (DDPG), under TorchRL's ``ExplorationType.DETERMINISTIC``.
+    Deterministic: the TanhNormal's deterministic sample (PPO, SAC) or the actor's output
+    without its exploration noise (DDPG), under TorchRL's ``ExplorationType.DETERMINISTIC``.
+    Through TensorDict a call costs about 20 ms of CPU (20 episodes of 1000 steps: 400 s);
+    for a shared-parameter TanhNormal actor the same action is computed from the MLP
+    directly (≈ 0.05 ms), high·tanh-scaled as TanhNormal does, and used only if it
+    reproduces the TensorDict path on a probe batch.
     """
 
     def __init__(self, actor: Any, group_map: dict[str, list[str]]) -> None:
@@ -158,8 +162,20 @@ class BenchmarlPolicy:
             raise ValueError(f"expected one agent group 'follower', got {list(group_map)}")
         self.actor = actor
         self.group = "follower"
+        self.fast = _tanh_normal_mlp(actor)
+        if self.fast is not None:  # keep it only if it gives the actor's own actions
+            probe = np.random.default_rng(0).normal(size=(4, len(group_map["follower"]), self._obs_dim()))
+            if not np.allclose(self._slow(probe), self.fast(probe), rtol=1e-5, atol=1e-5):
+                self.fast = None
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def _obs_dim(self) -> int:
+        for module in self.actor.modules():
+            spec = getattr(module, "input_spec", None)
+            if spec is not None and (self.group, "observation") in spec.keys(True):
+                return int(spec[self.group, "observation"].shape[-1])
+        raise ValueError("cannot find the actor's observation size")
+
+    def _slow(self, obs: np.ndarray) -> np.ndarray:
         import torch
         from tensordict import TensorDict
         from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -169,3 +185,33 @@ class BenchmarlPolicy:
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             out = self.actor(td)
         return out.get((self.group, "action")).numpy().astype(np.float64)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self._slow(obs) if self.fast is None else self.fast(obs)
+
+
+def _tanh_normal_mlp(actor: Any) -> Any:
+    """obs -> action from a shared, decentralised MLP and a TanhNormal head (BenchMARL's
+    MAPPO/IPPO actor), or None when the actor is another kind."""
+    import torch
+    from torchrl.modules import TanhNormal
+    from torchrl.modules.models.multiagent import MultiAgentNetBase
+
+    heads = [m for m in actor.modules() if getattr(m, "distribution_class", None) is TanhNormal]
+    nets = [m for m in actor.modules() if isinstance(m, MultiAgentNetBase)]
+    if len(heads) != 1 or len(nets) != 1 or not nets[0].share_params or nets[0].centralized:
+        return None
+    net = nets[0].get_stateful_net()
+    kwargs = heads[0].distribution_kwargs
+    low = torch.as_tensor(kwargs["low"], dtype=torch.float32)
+    high = torch.as_tensor(kwargs["high"], dtype=torch.float32)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        with torch.no_grad():
+            logits = net(x)
+            loc = logits[..., : logits.shape[-1] // 2]  # NormalParamExtractor: (loc, scale) halves
+            action = low + (high - low) * (torch.tanh(loc) + 1) / 2
+        return action.numpy().astype(np.float64)
+
+    return act
