@@ -77,6 +77,9 @@ PRESETS: dict[str, ComputedTorqueGains] = {
     # 400, 40: 4.9e-5, 3.2%. K_p = 100, K_d = 30 keeps dt·K_d·d_i = 0.45, well inside the
     # hold-compensated limit of 1 (200, 40: 0.6).
     "rl": ComputedTorqueGains(kp=100.0, kd=30.0),
+    # ur5 (1 kHz, per-joint URDF limits): K_p, K_d = 50, 20 is the stiffest pair that
+    # never clips the 28 N·m wrists (peak 92 N·m on the shoulder); below 1e-5 rad from 5 s.
+    "ur5": ComputedTorqueGains(kp=50.0, kd=20.0),
 }
 
 

@@ -59,6 +59,10 @@ PRESETS: dict[str, PDGains] = {
     # 24% at 200). No gravity compensation: ‖H⁻¹‖∞ = 4.0 on this graph, so holding the
     # 23.9 N·m static gravity torque alone costs up to ≈ 0.8 rad (quasi_static_bound).
     "rl": PDGains(kp=120.0, kd=6.0),
+    # ur5 (1 kHz): K_d held at 3 by the last wrist (dt·K_d·d_i/λmin(M) = 0.57).
+    "ur5": PDGains(kp=400.0, kd=3.0),
+    # planar10 (1 kHz, λmin(M) = 0.051 kg·m²): dt·K_d·d_i/λmin(M) = 0.59.
+    "planar10": PDGains(kp=200.0, kd=10.0),
 }
 
 

@@ -88,6 +88,10 @@ PRESETS: dict[str, PIDGains] = {
     # starts 0.475 rad (K_i = 0), 0.461 (5), 0.474 (10), 0.588 (30), 0.821 (60); K_p =
     # 60–80 is worse. The integral may hold up to the torque limit.
     "rl": PIDGains(kp=120.0, kd=6.0, ki=5.0, integral_limit=50.0),
+    # ur5 (1 kHz): K_d = 3 as PD's; K_i below integral_bound (279 at K_p = 1000); the
+    # integral may hold up to the shoulder's 150 N·m effort limit (baselines/suites/robots.toml
+    # has the measurements).
+    "ur5": PIDGains(kp=1000.0, kd=3.0, ki=100.0, integral_limit=150.0),
 }
 
 

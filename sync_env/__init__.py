@@ -13,7 +13,7 @@ from typing import Any
 import gymnasium as gym
 from pettingzoo.utils import parallel_to_aec, wrappers
 
-from sync_env import graph
+from sync_env import graph, presets  # presets: registers the catalogue make_scenario reads
 from sync_env.core import StepResult, SyncCore
 from sync_env.fronts.parallel_env import ENV_NAME, SyncParallelEnv
 from sync_env.fronts.single_agent import SingleAgentEnv
@@ -40,6 +40,7 @@ from sync_env.scenario import (
     make_scenario,
 )
 from sync_env.spec import AgentSpec, describe_agents
+from sync_env.tasks import ConsensusTask, FormationTask, RewardTerm, Task, register_term
 from sync_env.topology import TopologySchedule
 
 __version__ = "0.1.0"
@@ -96,6 +97,8 @@ __all__ = [
     "AgentSpec",
     "Broadcast",
     "CommDelay",
+    "ConsensusTask",
+    "FormationTask",
     "ImpulseDisturbance",
     "InitialState",
     "LagrangianModel",
@@ -109,6 +112,7 @@ __all__ = [
     "PlanarArmParams",
     "PointToPointLeader",
     "Reward",
+    "RewardTerm",
     "Scenario",
     "SingleAgentEnv",
     "SinusoidDisturbance",
@@ -118,6 +122,7 @@ __all__ = [
     "SyncCore",
     "SyncParallelEnv",
     "SyncVectorEnv",
+    "Task",
     "TopologySchedule",
     "TwoLinkArm",
     "TwoLinkParams",
@@ -127,5 +132,7 @@ __all__ = [
     "graph",
     "make_scenario",
     "parallel_env",
+    "presets",
     "raw_env",
+    "register_term",
 ]

@@ -13,6 +13,13 @@ installed (the ``fast`` extra), as one compiled loop over (env, follower) from
 :func:`sync_env.integrator.rk4_two_link`) and give the same bits. The leader is
 evaluated once per episode, at every control instant, and looked up by step count.
 ``sync-env bench`` measures both backends.
+
+A step is one sequence (:meth:`SyncCore.step_checked`): advance → time → divergence →
+channel → leader → graph → rewards → observations. Each stage is bound once per core
+into its :class:`StepPlan`, for the backend, neighbour mode, channel and topology the
+scenario has: a faster configuration is another binding of a stage, never a second
+copy of the sequence. The rewards stage is the task's (:mod:`sync_env.tasks`); the
+state the stages read and write is one explicit value, :class:`sync_env.state.SimState`.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import numpy as np
 
 from sync_env import kernels, neighbour_sums
 from sync_env.arrays import BoolArray, FloatArray
+from sync_env.arrays import plain as _plain
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_zoh
 from sync_env.observation import (
@@ -34,10 +42,12 @@ from sync_env.observation import (
     write_features,
 )
 from sync_env.perturbations import FrictionModel, StepDisturbance, ViscousFriction, disturbance_torque
-from sync_env.reward import effort_normaliser, reward_terms, total_reward
-from sync_env.robot import TwoLinkArm
+from sync_env.reward import effort_normaliser, total_reward
 from sync_env.scenario import Scenario, make_scenario
+from sync_env.state import SimState
 from sync_env.tables import NetworkTables, check_memory
+from sync_env.tasks import BUILT_IN_TERMS
+from sync_env.tasks.base import RewardStage
 
 
 @dataclass
@@ -58,22 +68,26 @@ class StepResult:
 
 
 @dataclass(frozen=True, slots=True)
-class _LeanPlan:
-    """What the lean step calls and passes, bound once per core: the kernels, the plant
-    parameters (1, m, P), the fixed graph (nbr_mask, leader_mask, pinning, nbr_weight),
-    each with a leading axis of 1, the reward kernel's scalars and the leader table
-    (steps + 1, 3, n)."""
+class StepPlan:
+    """The stages of one step, bound once per core (see the module docstring).
+
+    Attributes:
+        advance: τ (B, m, n) N·m -> (applied τ, clipped (B, m), diverged (B,)); the state
+            becomes the new arrays.
+        leader: steps (B,) -> (q0, q̇0, q̈0), each (B, n).
+        graph: steps (B,) -> the graph in force (weight, mask, pinning, leader mask).
+        rewards: the task's stage (:data:`sync_env.tasks.base.RewardStage`).
+        observe: (leader, graph) -> observations (B, m, dim), learning features and the
+            task's entries filled.
+        names: what each stage is bound to, for ``sync-env bench`` and tests.
+    """
 
     advance: Any
-    rewards: Any
-    observations: Any
-    features: Any
-    params: FloatArray
-    nbr_index: Any
-    graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray]
-    reward_constants: tuple[float, ...]
-    leader_table: FloatArray
-    max_steps: int
+    leader: Any
+    graph: Any
+    rewards: RewardStage
+    observe: Any
+    names: dict[str, str]
 
 
 def select_kernels(backend: str) -> kernels.Kernels | None:
@@ -105,7 +119,7 @@ class SyncCore:
     def __init__(
         self, scenario: Scenario, num_envs: int = 1, obs_dtype: type = np.float32, backend: str = "auto"
     ) -> None:
-        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         if np.dtype(obs_dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
             raise ValueError(f"obs_dtype must be float32 or float64, got {obs_dtype!r}")
@@ -114,9 +128,10 @@ class SyncCore:
         self.model = scenario.model
         self.m, self.n = m, n = scenario.num_followers, scenario.n_dof
         self.obs_dtype = np.dtype(obs_dtype)
-        self.plant_params = scenario.plant_params  # (m, P); broadcasts against (B, m)
+        self.task = scenario.task
+        plant_params = scenario.plant_params  # (m, P); broadcasts against (B, m)
         if scenario.mismatch.random:  # redrawn per env at every reset
-            self.plant_params = np.broadcast_to(self.plant_params, (B, *self.plant_params.shape)).copy()
+            plant_params = np.broadcast_to(plant_params, (B, *plant_params.shape)).copy()
         # the plant's dynamics: the model, plus joint friction when that option is on
         friction = scenario.friction
         self.plant_model = FrictionModel(self.model, friction.coefficient) if friction.enabled else self.model
@@ -128,15 +143,11 @@ class SyncCore:
         self.arcs = tables.arcs  # the graph as CSR arcs: the aggregated mode's sums and its reward
         self._aggregated = self.layout.aggregated
         self.position_bound, self.leader_bound = tables.position_bound, tables.leader_bound
-        self.channel = make_channel(scenario, B, self.nbr_index)  # None: perfect communication
         self.q_centre, self.qd_centre = scenario.initial.centres(m, n)
         self.torque_limit = scenario.torque_limits  # (n,) N·m, or None
         self.position_limits = scenario.position_limits  # (2, n) rad, or None
-        self.q = np.zeros((B, m, n))
-        self.qd = np.zeros((B, m, n))
-        self.t = np.zeros(B)  # [s]
-        self.steps = np.zeros(B, dtype=np.int64)
-        self.rng = np.random.default_rng()
+        channel = make_channel(scenario, B, self.nbr_index)  # None: perfect communication
+        self.sim = SimState.zeros(B, m, n, plant_params, channel)
         self._obs_shape = (B, m, self.layout.dim)
         # the two-link arm (with or without friction) has a fused elementwise RK4 step
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
@@ -154,39 +165,39 @@ class SyncCore:
         self._max_steps = scenario.max_steps
         # the effort term's n τ_ref² and ratios τ_ref / τ_s (n,) (sync_env.reward.effort_normaliser)
         log_shape = scenario.reward.shape == "log"
-        self._effort = effort_normaliser(scenario.effort_scale if log_shape else np.ones(n))
-        rw = scenario.reward  # the reward kernel's constants: weights over their sum, ε, log norm, effort
-        scale = 1.0 / (rw.tracking + rw.sync + rw.effort)
-        self._reward_constants = (
-            rw.tracking * scale, rw.sync * scale, rw.effort * scale, rw.error_floor, rw.log_norm,
-            *self._effort,
-        )  # fmt: skip
+        self.effort_normaliser = effort_normaliser(scenario.effort_scale if log_shape else np.ones(n))
         # the fixed graph with a leading env axis of 1, as the kernels take it
         padded = self.nbr_weight is not None  # no slots in the aggregated mode without a channel
-        self._graph = (
+        self.fixed_graph = (
             self.nbr_weight[None] if padded else None,
             self.nbr_mask[None] if padded else None,
             self.pinning[None],
             self.leader_mask[None],
         )
+        self._offsets = scenario.task.offsets(m, n)  # δ (m, n) rad, or None
         self._requested_backend = backend
-        # the lean step's bound arguments, built at the first step (False until then)
-        self._lean: _LeanPlan | bool | None = False
-        self._feature_kernel: Any = None
-        self._reward_kernel: Any = None
-        self._bind_kernels()
+        self._bind()
 
-    def _bind_kernels(self) -> None:
-        """Pick the backend's kernels (again after unpickling: compiled code does not pickle)."""
-        self._kernels = select_kernels(self._requested_backend)
-        self._feature_kernel = self._reward_kernel = None
-        self.backend = "numpy" if self._kernels is None else "numba"
+    # the state, read and written through the one SimState value (fronts and tests use these)
+    q = property(lambda self: self.sim.q, lambda self, v: setattr(self.sim, "q", v))
+    qd = property(lambda self: self.sim.qd, lambda self, v: setattr(self.sim, "qd", v))
+    t = property(lambda self: self.sim.t, lambda self, v: setattr(self.sim, "t", v))
+    steps = property(lambda self: self.sim.steps, lambda self, v: setattr(self.sim, "steps", v))
+    rng = property(lambda self: self.sim.rng, lambda self, v: setattr(self.sim, "rng", v))
+    plant_params = property(lambda self: self.sim.plant_params)
+    channel = property(lambda self: self.sim.channel)
+
+    def _bind(self) -> None:
+        """Pick the backend's kernels and bind the step's stages (again after unpickling:
+        compiled code does not pickle)."""
+        self.kernels = select_kernels(self._requested_backend)
+        self.backend = "numpy" if self.kernels is None else "numba"
         # a model with its own compiled step (sync_env.planar_arm) offers it as compiled_advance();
         # it takes the joint friction as an argument, as the two-link kernel does
         hook = getattr(self.model, "compiled_advance", None)
-        self._model_advance = hook() if self._kernels is not None and hook is not None else None
-        reward_kernel = isinstance(self.model, TwoLinkArm) and self.scenario.reward.shape == "log"
-        if self._kernels is not None and self._aggregated:  # loops over the arcs
+        self._model_advance = hook() if self.kernels is not None and hook is not None else None
+        self._feature_kernel = self._observation_kernel = None
+        if self.kernels is not None and self._aggregated:  # loops over the arcs
             agg = neighbour_sums.load()
             names = neighbour_sums.AGGREGATED_OBSERVATION_FIELDS
             self._observation_kernel = agg.observations(
@@ -196,31 +207,58 @@ class SyncCore:
                 names = (*neighbour_sums.AGGREGATED_FEATURE_INPUTS, *FEATURE_FIELDS)
                 starts = tuple(self.layout.slice(f).start for f in names)
                 self._feature_kernel = agg.features(self.n, starts)
-            if reward_kernel:
-                self._reward_kernel = agg.rewards
-        elif self._kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
+        elif self.kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
             K = self.nbr_index.shape[1]
             threaded = self.num_envs * self.m >= kernels.PARALLEL_MIN_AGENTS  # env loop on numba's threads
             starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
-            self._observation_kernel = self._kernels.observations(self.n, K, starts, threaded)
+            self._observation_kernel = self.kernels.observations(self.n, K, starts, threaded)
             if self.layout.features:
                 names = (*kernels.FEATURE_INPUTS, *FEATURE_FIELDS)
-                self._feature_kernel = self._kernels.features(
+                self._feature_kernel = self.kernels.features(
                     self.n, K, tuple(self.layout.slice(name).start for name in names), threaded
                 )
-            if reward_kernel:
-                self._reward_kernel = self._kernels.rewards(K, threaded)
+        # the task's extra observation entries: (slice, values (m, size) or a function of the core)
+        self._entries = tuple(
+            (self.layout.slice(e.name), np.asarray(e.fn(self)) if e.constant else e.fn)
+            for e in self.task.observation_entries(self.m, self.n)
+        )
+        terms = self.task.terms(self)
+        self.reward_term_names = (*(t.name for t in terms), "divergence")
+        # a continuing step costs at most 1 for the built-in terms (their weights sum to 1)
+        # plus each other term's worst: the divergence charge is sized past it
+        self._worst_cost = 1.0 + sum(t.worst_cost for t in terms if t not in BUILT_IN_TERMS)
+        advance, advance_name = self._bind_advance()
+        observe, observe_name = self._bind_observe()
+        self.plan = StepPlan(
+            advance=advance,
+            leader=self._leader_rows,
+            graph=self._graph_at,
+            rewards=self.task.bind(self),
+            observe=observe,
+            names={
+                "advance": advance_name,
+                "observe": observe_name,
+                "rewards": f"{self.task.name} ({self.backend})",
+                "graph": "switching" if self.topology is not None else "fixed",
+            },
+        )
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
-        for key in ("_kernels", "_observation_kernel", "_feature_kernel", "_reward_kernel", "_model_advance"):
+        for key in (
+            "kernels",
+            "_observation_kernel",
+            "_feature_kernel",
+            "_model_advance",
+            "plan",
+            "_entries",
+        ):
             state.pop(key, None)
-        state["_lean"] = False  # it holds compiled kernels: rebuilt at the next step
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        self._bind_kernels()
+        self._bind()
 
     # ------------------------------------------------------------------ reset
 
@@ -344,40 +382,31 @@ class SyncCore:
     def step_checked(self, tau: FloatArray) -> StepResult:
         """:meth:`step` for torques the caller has validated as :meth:`check_action` does
         (float64, (B, m, n), finite): a front that checks its actions itself calls this,
-        so nothing is checked twice. Unchecked torques here corrupt the state."""
-        q_applied = self.q  # the state τ is applied in (the step replaces the arrays)
-        lean = self._lean
-        if lean is False:
-            lean = self._lean = self._lean_plan()
-        if lean is not None and not self._threaded:
-            applied, clipped, diverged = self._kernel_advance(lean.advance, tau, None, lean.params)
-        else:
-            applied, clipped, diverged = self._advance(tau)
-        steps = self.steps
+        so nothing is checked twice. Unchecked torques here corrupt the state.
+
+        The one step sequence; each stage is the plan's binding for this core."""
+        plan, sim = self.plan, self.sim
+        q_applied = sim.q  # the state τ is applied in (the advance replaces the arrays)
+        applied, clipped, diverged = plan.advance(tau)
+        steps = sim.steps
         steps += 1
-        self.t = steps * self.scenario.dt  # no accumulated round-off in t
+        sim.t = steps * self.scenario.dt  # no accumulated round-off in t
         any_diverged = np.count_nonzero(diverged) > 0  # 5x cheaper than .any() on a few envs
-        if lean is not None and not any_diverged:
-            try:  # past the leader table's end (a poked step count) the general path evaluates it
-                rows = lean.leader_table.take(steps, axis=0)  # (B, 3, n)
-            except IndexError:
-                pass
-            else:
-                return self._lean_finish(lean, q_applied, rows, applied, clipped, diverged)
-        obs_clipped = diverged.copy()
         truncated = steps >= self._max_steps
+        obs_clipped = diverged.copy()  # a diverged state is sanitised to keep obs finite
         if any_diverged:
             self._sanitise(diverged)
             truncated &= ~diverged
-        if self.channel is not None:
-            self.channel.update(self.q, self.qd, self.steps, self.rng)
-            obs_clipped |= self.channel.velocity_clipped
-        q0, _, _ = leader = self.leader()
-        graph = self._graph_now()
-        terms, reward = self._rewards(q_applied, q0, applied, graph[0], diverged)
+        if sim.channel is not None:
+            sim.channel.update(sim.q, sim.qd, steps, sim.rng)
+            obs_clipped |= sim.channel.velocity_clipped
+        leader = plan.leader(steps)
+        graph = plan.graph(steps)
+        terms = plan.rewards(q_applied, leader, applied, graph, diverged)
+        terms["divergence"] = self._divergence(diverged, any_diverged)
         return StepResult(
-            obs=self._observe(leader, graph),
-            reward=reward,
+            obs=plan.observe(leader, graph),
+            reward=total_reward(terms),
             reward_terms=terms,
             terminated=diverged,
             truncated=truncated,
@@ -387,105 +416,73 @@ class SyncCore:
             outside_limits=None if self.position_limits is None else self._outside_limits(),
         )
 
-    # The lean step: the common case (compiled kernels, the plain two-link arm, a fixed
-    # graph with padded slots, perfect communication, no disturbance, the leader in its
-    # table) calls the advance, reward, observation and feature kernels directly on
-    # arguments bound once, instead of going through the stage methods' dispatch; the
-    # arithmetic is the kernels' own, so the bits are those of the general path. At
-    # B = 1 that dispatch (array allocations, flag tests) was about half the core step.
+    def _divergence(self, diverged: BoolArray, any_diverged: bool) -> FloatArray:
+        """The divergence term (B, m): the charge on the envs that diverged this step."""
+        divergence = np.zeros((self.num_envs, self.m))
+        if any_diverged:
+            steps_left = self._max_steps - self.sim.steps[diverged] + 1  # counting this step
+            charge = self.scenario.reward.divergence_charge(steps_left, self._worst_cost)
+            divergence[diverged] = charge[:, None]
+        return divergence
 
-    def _lean_plan(self) -> _LeanPlan | None:
-        """The kernels and constant arguments of the lean step, or None when this core's
-        configuration needs the general path."""
-        sc = self.scenario
-        if (
-            self._kernels is None
-            or not self._fused_rk4
-            or self._reward_kernel is None
-            or sc.disturbances
-            or self.channel is not None
-            or self.topology is not None
-            or self._aggregated
-            or self.tables.leader_table is None
-            or self.plant_params.ndim != 2
-        ):
-            return None
-        weight, mask, gain, lmask = self._graph
-        return _LeanPlan(
-            advance=self._kernels.advance_two_link,
-            rewards=self._reward_kernel,
-            observations=self._observation_kernel,
-            features=self._feature_kernel,
-            params=_plain(self.plant_params[None]),
-            nbr_index=self.nbr_index,
-            graph=(mask, lmask, gain, weight),
-            reward_constants=self._reward_constants,
-            leader_table=self.tables.leader_table,
-            max_steps=self._max_steps,
-        )
-
-    def _lean_finish(
-        self,
-        lean: _LeanPlan,
-        q_applied: FloatArray,
-        rows: FloatArray,
-        applied: FloatArray,
-        clipped: BoolArray,
-        diverged: BoolArray,
-    ) -> StepResult:
-        """The rest of a lean step with no env diverged: rewards, observations, flags.
-        ``rows`` (B, 3, n): the leader's (q0, q̇0, q̈0) at the new step counts."""
-        B, m = clipped.shape
-        q0, qd0, qdd0 = rows[:, 0], rows[:, 1], rows[:, 2]
-        out = np.empty((3, B, m))
-        lean.rewards(
-            self.q, q_applied, q0, applied, lean.params, lean.nbr_index, lean.graph[3],
-            *lean.reward_constants, out,
-        )  # fmt: skip
-        terms = {"tracking": out[0], "sync": out[1], "effort": out[2], "divergence": np.zeros((B, m))}
-        obs = np.empty(self._obs_shape, dtype=self.obs_dtype)
-        mask, lmask, gain, weight = lean.graph
-        lean.observations(self.q, self.qd, lean.nbr_index, mask, q0, qd0, qdd0, lmask, gain, weight, obs)
-        if lean.features is not None:
-            lean.features(obs)
-        return StepResult(
-            obs=obs,
-            reward=total_reward(terms),
-            reward_terms=terms,
-            terminated=diverged,
-            truncated=self.steps >= lean.max_steps,
-            torque=applied,
-            clipped=clipped,
-            obs_clipped=diverged.copy(),  # no channel: only a diverged state is sanitised
-            outside_limits=None if self.position_limits is None else self._outside_limits(),
-        )
-
+    # ------------------------------------------------------------------ stages
     # Each stage below runs as one numba kernel when the backend is "numba" and as
-    # numpy array operations otherwise; both compute the same numbers.
+    # numpy array operations otherwise; both compute the same numbers. _bind_* picks
+    # the binding once per core.
+
+    def _bind_advance(self) -> tuple[Any, str]:
+        """The advance stage: clip τ, add external torques, integrate one control period
+        and check divergence, as one compiled pass where the model allows it."""
+        sc = self.scenario
+        disturbances = sc.disturbances
+        if self._model_advance is not None:  # a model's own compiled step (sync_env.planar_arm)
+            own = self._model_advance
+
+            def model_kernel(tau: FloatArray) -> tuple[FloatArray, BoolArray, BoolArray]:
+                return self._kernel_advance(own, _plain(tau), self._external(tau), self._params())
+
+            return model_kernel, "model kernel"
+        if self.kernels is not None and self._fused_rk4:  # the two-link arm, fused clip-RK4-check
+            k = self.kernels
+            single, threaded = k.advance_two_link, k.advance_two_link_threaded
+            fixed = _plain(self.sim.plant_params[None]) if self.sim.plant_params.ndim == 2 else None
+
+            def fused_kernel(tau: FloatArray) -> tuple[FloatArray, BoolArray, BoolArray]:
+                kernel = threaded if self._threaded and k.threads() > 1 else single
+                external = self._external(tau) if disturbances else None
+                params = fixed if fixed is not None else _plain(self.sim.plant_params)
+                return self._kernel_advance(kernel, _plain(tau), external, params)
+
+            return fused_kernel, "fused two-link kernel"
+        return self._advance_numpy, "numpy RK4"
+
+    def _params(self) -> FloatArray:
+        """The plant parameters as the kernels take them, (1 or B, m, P)."""
+        params = self.sim.plant_params
+        return _plain(params if params.ndim == 3 else params[None])
+
+    def _external(self, tau: FloatArray) -> FloatArray | None:
+        """External torques (B, m, n) N·m at this step, or None without disturbances."""
+        sc = self.scenario
+        if not sc.disturbances:
+            return None
+        return disturbance_torque(sc.disturbances, self.sim.steps, sc.dt, tau.shape, self.sim.rng)
 
     def _advance(self, tau: FloatArray) -> tuple[FloatArray, BoolArray, BoolArray]:
+        """The advance stage as bound (``sync-env bench`` times it alone)."""
+        return self.plan.advance(tau)
+
+    def _advance_numpy(self, tau: FloatArray) -> tuple[FloatArray, BoolArray, BoolArray]:
         """Clip τ (B, m, n), add the external torques, integrate one control period (the
         state becomes new arrays) and check divergence. Returns (applied torque N·m,
         clipped (B, m), diverged (B,))."""
-        sc = self.scenario
-        external = None
-        if sc.disturbances:  # external torques add to the (clipped) actuator torque
-            external = disturbance_torque(sc.disturbances, self.steps, sc.dt, tau.shape, self.rng)
-        advance = self._model_advance  # a model's own kernel, set only with the JIT on
-        if advance is None and self._kernels is not None and self._fused_rk4:
-            k = self._kernels
-            advance = (
-                k.advance_two_link_threaded if self._threaded and k.threads() > 1 else k.advance_two_link
-            )
-        if advance is not None:
-            # the plain arm or a model's own kernel: clip, RK4 and the divergence check in one pass
-            params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
-            return self._kernel_advance(advance, _plain(tau), external, _plain(params))
+        sc, sim = self.scenario, self.sim
+        external = self._external(tau)
         applied, clipped = self._clip(tau)
         plant_tau = applied if external is None else applied + external
         with np.errstate(all="ignore"):  # a diverging state is reported, not warned about
-            self.q, self.qd = rk4_zoh(
-                self.plant_model, self.q, self.qd, plant_tau, self.plant_params, sc.dt, sc.substeps
+            sim.q, sim.qd = rk4_zoh(
+                self.plant_model, sim.q, sim.qd, plant_tau, sim.plant_params, sc.dt, sc.substeps
             )
         return applied, clipped, self._diverged()
 
@@ -495,15 +492,16 @@ class SyncCore:
         """One call of a compiled advance kernel (see :func:`sync_env.kernels.advance_two_link`)
         on torques τ (B, m, n) N·m, external torques or None and params (1 or B, m, P); the
         state becomes the kernel's new arrays. Returns (applied, clipped, diverged)."""
-        shape = self.q.shape
+        sim = self.sim
+        shape = sim.q.shape
         q, qd, applied = np.empty(shape), np.empty(shape), np.empty(shape)
         clipped, diverged = np.empty(shape[:2], dtype=bool), np.empty(shape[0], dtype=bool)
         limit, h, substeps, speed_bound, position_bound = self._advance_constants
         advance(
-            self.q, self.qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q, qd,
+            sim.q, sim.qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q, qd,
             applied, clipped, diverged, self._friction,
         )  # fmt: skip
-        self.q, self.qd = q, qd
+        sim.q, sim.qd = q, qd
         return applied, clipped, diverged
 
     def _clip(self, tau: FloatArray) -> tuple[FloatArray, BoolArray]:
@@ -521,53 +519,26 @@ class SyncCore:
         weight: FloatArray | None,
         diverged: BoolArray,
     ) -> tuple[dict[str, FloatArray], FloatArray]:
-        """(reward terms, each (B, m), and their total (B, m)) at the current state, for the
-        torque ``applied`` (B, m, n) N·m held from the state ``q_applied`` (B, m, n) rad;
-        ``weight``: the padded slots' weights in force (not read in the aggregated mode)."""
-        spec = self.scenario.reward
-        params = self.plant_params if self.plant_params.ndim == 3 else self.plant_params[None]
-        if self._reward_kernel is not None and self._aggregated:  # the sync term over the arcs
-            out = np.empty((3, self.num_envs, self.m))
-            arc_weight, degree, _count = self._arcs_now()
-            self._reward_kernel(
-                self.q, _plain(q_applied), q0, _plain(applied), _plain(params), self.arcs.indptr,
-                self.arcs.indices, arc_weight, degree, *self._reward_constants, out,
-            )  # fmt: skip
-            terms = {"tracking": out[0], "sync": out[1], "effort": out[2]}
-        elif self._reward_kernel is not None:
-            out = np.empty((3, self.num_envs, self.m))
-            w = weight if weight.ndim == 3 else self._graph[0]
-            self._reward_kernel(
-                self.q, _plain(q_applied), q0, _plain(applied), _plain(params), self.nbr_index, w,
-                *self._reward_constants, out,
-            )  # fmt: skip
-            terms = {"tracking": out[0], "sync": out[1], "effort": out[2]}
-        else:
-            static_load = self.model.gravity(q_applied, self.plant_params) if spec.shape == "log" else applied
-            if np.count_nonzero(diverged):  # a poked, non-finite start state: charge the whole torque
-                static_load = np.where(np.isfinite(static_load), static_load, 0.0)
-            sums = None  # the aggregated mode sums over the arcs (O(m + E), the slots' bits)
-            if self._aggregated:
-                arc_weight, degree, _count = self._arcs_now()
-                sums = (neighbour_sums.sync_sums(self.q, self.arcs, arc_weight), degree)
-            terms = reward_terms(
-                spec, self.q, q0, applied, static_load, self.nbr_index, weight, self._effort, sums
-            )
-        divergence = np.zeros((self.num_envs, self.m))
-        if np.count_nonzero(diverged):
-            steps_left = self._max_steps - self.steps[diverged] + 1  # counting this step
-            divergence[diverged] = spec.divergence_charge(steps_left)[:, None]
-        terms["divergence"] = divergence
+        """The rewards stage alone at the current state (``sync-env bench`` times it):
+        (terms, each (B, m), and their total (B, m)) for the torque ``applied`` held from
+        ``q_applied``."""
+        steps = self.sim.steps
+        leader = self.plan.leader(steps)
+        leader = (q0, leader[1], leader[2])
+        terms = self.plan.rewards(q_applied, leader, applied, self.plan.graph(steps), diverged)
+        terms["divergence"] = self._divergence(diverged, bool(np.count_nonzero(diverged)))
         return terms, total_reward(terms)
 
-    def _arcs_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def arcs_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(arc weights (·, A), degree (·, m), neighbour count (·, m)) of the graph in
         force, with a leading axis of 1 for a fixed graph, else B."""
         arcs = self.arcs
         if self.topology is None:
             return arcs.weights, arcs.degree, arcs.count
-        g = self.topology.active(self.steps)
+        g = self.topology.active(self.sim.steps)
         return arcs.weights[g], arcs.degree[g], arcs.count[g]
+
+    _arcs_now = arcs_now
 
     def _outside_limits(self) -> BoolArray:
         """(B, m): some joint of the follower outside the scenario's position limits."""
@@ -593,33 +564,63 @@ class SyncCore:
 
     def leader(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(q0, q̇0, q̈0) at each env's current time, each (B, n)."""
+        return self._leader_rows(self.sim.steps)
+
+    def _leader_rows(self, steps: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The leader stage: (q0, q̇0, q̈0) at step counts ``steps`` (B,), from the table
+        of the episode's control instants (evaluated past its end, e.g. a poked count)."""
         table = self.tables.leader_table
         rows = None
         if table is not None:
-            try:  # cheaper than checking steps.max() first; past the table's end, evaluate
-                rows = table.take(self.steps, axis=0)  # (B, 3, n)
+            try:  # cheaper than checking steps.max() first
+                rows = table.take(steps, axis=0)  # (B, 3, n)
             except IndexError:
                 pass
         if rows is None:
-            rows = np.stack(self.scenario.leader.evaluate(self.t), axis=1)
+            rows = np.stack(self.scenario.leader.evaluate(steps * self.scenario.dt), axis=1)
         return rows[:, 0], rows[:, 1], rows[:, 2]
 
     def observe(self) -> FloatArray:
         """Observations of every agent at the current state, (B, m, dim)."""
-        return self._observe(self.leader(), self._graph_now())
+        return self.plan.observe(self.leader(), self._graph_now())
 
     def _observe(
         self,
         leader: tuple[FloatArray, FloatArray, FloatArray],
         graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
     ) -> FloatArray:
+        """The observations stage as bound (``sync-env bench`` times it alone)."""
+        return self.plan.observe(leader, graph)
+
+    def _bind_observe(self) -> tuple[Any, str]:
+        """The observations stage: the compiled kernel on the fixed graph's bound
+        arguments when there is no channel, else the general padded or aggregated form."""
         if self._aggregated:
-            return self._observe_aggregated(leader, graph)
+            return self._observe_aggregated, f"aggregated ({self.backend})"
+        if self.sim.channel is None and self.kernels is not None and self.topology is None:
+            kernel, index = self._observation_kernel, self.nbr_index
+            weight, mask, gain, lmask = self.fixed_graph
+            shape, dtype = self._obs_shape, self.obs_dtype
+
+            def padded_kernel(leader: Any, graph: Any) -> FloatArray:
+                sim = self.sim
+                out = np.empty(shape, dtype=dtype)
+                kernel(sim.q, sim.qd, index, mask, *leader, lmask, gain, weight, out)
+                return self._features(out)
+
+            return padded_kernel, "padded kernel, fixed graph"
+        return self._observe_padded, f"padded ({self.backend})"
+
+    def _observe_padded(
+        self,
+        leader: tuple[FloatArray, FloatArray, FloatArray],
+        graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+    ) -> FloatArray:
+        """Observations (B, m, dim) of the padded layout, of the true state or of what
+        each follower received when there is a channel."""
         weight, mask, gain, lmask = graph
         ch = self.channel
-        if ch is None and self._kernels is not None:
-            if self.topology is None:  # the fixed graph with a leading env axis of 1
-                weight, mask, gain, lmask = self._graph
+        if ch is None and self.kernels is not None:  # a switching topology: each env's graph
             out = np.empty(self._obs_shape, dtype=self.obs_dtype)
             self._observation_kernel(self.q, self.qd, self.nbr_index, mask, *leader, lmask, gain, weight, out)
             return self._features(out)
@@ -660,9 +661,9 @@ class SyncCore:
         ch, arcs = self.channel, self.arcs
         arc_weight, degree, count = self._arcs_now()
         out = np.empty(self._obs_shape, dtype=self.obs_dtype)
-        if ch is None and self._kernels is not None:
+        if ch is None and self.kernels is not None:
             if self.topology is None:
-                gain, lmask = self._graph[2], self._graph[3]
+                gain, lmask = self.fixed_graph[2], self.fixed_graph[3]
             self._observation_kernel(
                 self.q,
                 self.qd,
@@ -693,15 +694,25 @@ class SyncCore:
         return self._features(out)
 
     def _features(self, out: FloatArray) -> FloatArray:
-        """``out`` (B, m, dim) with its learning-feature fields filled (when the layout has them)."""
-        if not self.layout.features:
-            return out
-        if self._feature_kernel is None:
-            return write_features(self.layout, out)
-        self._feature_kernel(out)
+        """``out`` (B, m, dim) with its learning-feature fields and the task's entries filled."""
+        if self.layout.features:
+            if self._feature_kernel is None:
+                write_features(self.layout, out)
+            else:
+                self._feature_kernel(out)
+        for where, value in self._entries:
+            out[..., where] = value if isinstance(value, np.ndarray) else value(self)
         return out
 
-    def _graph_now(self) -> tuple[FloatArray | None, FloatArray | None, FloatArray, FloatArray]:
+    def graph_now(self) -> tuple[FloatArray | None, FloatArray | None, FloatArray, FloatArray]:
+        """The graph in force at each env's current time (see :meth:`_graph_at`)."""
+        return self._graph_at(self.sim.steps)
+
+    _graph_now = graph_now
+
+    def _graph_at(
+        self, steps: FloatArray
+    ) -> tuple[FloatArray | None, FloatArray | None, FloatArray, FloatArray]:
         """(weight, mask, pinning, leader mask) of the graph active at each env's time:
         (B, m, K), (B, m, K), (B, m), (B, m, 3) under a switching topology, else the
         fixed graph's (m, K), (m, K), (m,), (m, 3). Weight and mask are None when there
@@ -709,7 +720,7 @@ class SyncCore:
         topo = self.topology
         if topo is None:
             return self.nbr_weight, self.nbr_mask, self.pinning, self.leader_mask
-        g = topo.active(self.steps)
+        g = topo.active(steps)
         if self.nbr_index is None:
             return None, None, topo.pinning[g], self.tables.leader_masks[g]
         return topo.weight[g], topo.mask[g], topo.pinning[g], self.tables.leader_masks[g]
@@ -769,11 +780,3 @@ def warm_up_kernels() -> float:
         core._threaded = True  # the same step through the threaded kernel
         core.step(np.zeros((1, core.m, core.n)))
     return time.perf_counter() - start
-
-
-def _plain(a: FloatArray) -> FloatArray:
-    """``a`` as a writeable C-contiguous float64 array (a copy only when it is not one), so
-    each kernel is compiled for one array type."""
-    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
-        return a
-    return np.array(a, dtype=np.float64, order="C")

@@ -26,13 +26,15 @@ from __future__ import annotations
 
 import functools
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from sync_env import kernels
 from sync_env.arrays import FloatArray, IntArray
-from sync_env.tables import NeighbourArcs
+
+if TYPE_CHECKING:  # annotations only: the tables are built from a scenario, the sums only read them
+    from sync_env.tables import NeighbourArcs
 
 AGGREGATED_OBSERVATION_FIELDS = (
     "own_q", "own_qd", "leader_q", "leader_qd", "leader_qdd", "leader_mask", "leader_gain",

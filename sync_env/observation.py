@@ -134,6 +134,7 @@ class ObservationLayout:
     stale_flags: bool = False  # packet loss on: add leader_stale and nbr_stale (nbr_stale_count)
     features: bool = False  # add the learning features (FEATURE_FIELDS)
     aggregated: bool = False  # neighbour sums (AGGREGATED_FIELDS) in place of the K slots
+    extra: tuple[tuple[str, int, float], ...] = ()  # a task's entries: (name, size, |value| bound)
 
     @cached_property
     def fields(self) -> dict[str, tuple[slice, tuple[int, ...]]]:
@@ -156,6 +157,10 @@ class ObservationLayout:
             shapes += [("leader_stale", (1,)), stale]
         if self.features:
             shapes += [(name, (n,)) for name in FEATURE_FIELDS]
+        for name, size, _bound in self.extra:
+            if any(name == existing for existing, _ in shapes):
+                raise ValueError(f"a task's observation entry {name!r} clashes with a built-in field")
+            shapes.append((name, (size,)))
         out, start = {}, 0
         for name, shape in shapes:
             size = int(np.prod(shape))
@@ -249,6 +254,8 @@ class ObservationLayout:
             }
             for name, bound in feature_bounds.items():
                 low[self.slice(name)], high[self.slice(name)] = -bound, bound
+        for name, _size, bound in self.extra:
+            low[self.slice(name)], high[self.slice(name)] = -bound, bound
         return low, high
 
 

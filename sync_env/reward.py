@@ -49,7 +49,8 @@ from sync_env.fastmath import log1p
 RewardShape = Literal["log", "quadratic"]
 
 REWARD_TERMS = ("tracking", "sync", "effort", "divergence")
-"""The reward's terms, in the order they are summed."""
+"""The built-in task's terms, in the order they are summed (a task with other terms
+reports its own: ``core.reward_term_names``)."""
 
 REWARD_INFO_KEYS = tuple(f"reward_{term}" for term in REWARD_TERMS)
 """Their keys in an agent's ``info`` (flat floats, so every client can tensorise them)."""
@@ -118,12 +119,16 @@ class Reward:
         """log(1 + (E/ε)²), the log shape's normaliser."""
         return math.log1p((self.error_ceiling / self.error_floor) ** 2)
 
-    def divergence_charge(self, steps_left: NDArray[np.int64]) -> FloatArray:
+    def divergence_charge(self, steps_left: NDArray[np.int64], worst_cost: float = 1.0) -> FloatArray:
         """The (negative) divergence term for envs that diverged with ``steps_left``
-        control steps of the episode still to run, counting the current one (B,)."""
+        control steps of the episode still to run, counting the current one (B,), when
+        a continuing step costs at most ``worst_cost`` (1 for the built-in terms; a
+        task's extra terms add their own worst cost)."""
         if self.shape == "quadratic":
             return np.zeros(steps_left.shape)
         horizon = np.maximum(steps_left.astype(np.float64), 1.0 / (1.0 - self.discount))
+        if worst_cost != 1.0:  # x·1 is x: the built-in task keeps its bits
+            horizon = horizon * worst_cost
         return -(horizon + 1.0)
 
 
@@ -186,7 +191,36 @@ def reward_terms(
             already summed over the graph's arcs (:func:`sync_env.neighbour_sums.sync_sums`,
             the aggregated mode): then ``nbr_index`` and ``nbr_weight`` are not read.
     """
+    return {
+        "tracking": tracking_term(spec, q, q0),
+        "sync": sync_term(spec, q, nbr_index, nbr_weight, sync_sums),
+        "effort": effort_term(spec, tau, static_load, effort),
+    }
+
+
+def _weight(spec: Reward, w: float) -> float:
+    """A term's weight in the sum: w / (w_t + w_s + w_e) for the log shape, w for the quadratic."""
+    return w * (1.0 / (spec.tracking + spec.sync + spec.effort)) if spec.shape == "log" else w * 1.0
+
+
+def tracking_term(spec: Reward, q: FloatArray, q0: FloatArray) -> FloatArray:
+    """The tracking term (B, m) of positions q (B, m, n) rad against the leader q0 (B, n) rad."""
     track = _sum_of_squares(q - q0[:, None, :])  # (B, m), rad²
+    if spec.shape == "quadratic":
+        return -_weight(spec, spec.tracking) * track
+    return -_weight(spec, spec.tracking) * log_cost(np.sqrt(track), spec.error_floor, spec.log_norm)
+
+
+def sync_term(
+    spec: Reward,
+    q: FloatArray,
+    nbr_index: NDArray[np.int64] | None,
+    nbr_weight: FloatArray | None,
+    sync_sums: tuple[FloatArray, FloatArray] | None = None,
+) -> FloatArray:
+    """The synchronisation term (B, m) of positions q (B, m, n) rad over the neighbour
+    slots (``nbr_index``, ``nbr_weight``) or the precomputed ``sync_sums`` (see
+    :func:`reward_terms`)."""
     if sync_sums is not None:
         weighted, degree = sync_sums
     else:
@@ -197,28 +231,25 @@ def reward_terms(
             weighted = weighted + nbr_weight[..., k] * dist[..., k]
             degree = degree + nbr_weight[..., k]
     if spec.shape == "quadratic":
-        costs = (track, weighted, _sum_of_squares(tau))
-        scale = 1.0
-    else:
-        with np.errstate(invalid="ignore", divide="ignore"):
-            rms_distance = np.where(degree > 0, np.sqrt(weighted / degree), 0.0)
-        effort_norm, ratio = effort
-        excess = tau - static_load
-        if np.any(ratio != 1.0):  # per-joint scales (x·1 is x: skipped, same bits)
-            excess = excess * ratio
-        excess = _sum_of_squares(excess) / effort_norm
-        norm = spec.log_norm
-        costs = (
-            log_cost(np.sqrt(track), spec.error_floor, norm),
-            log_cost(rms_distance, spec.error_floor, norm),
-            np.minimum(excess, 1.0),
-        )
-        scale = 1.0 / (spec.tracking + spec.sync + spec.effort)
-    return {
-        "tracking": -(spec.tracking * scale) * costs[0],
-        "sync": -(spec.sync * scale) * costs[1],
-        "effort": -(spec.effort * scale) * costs[2],
-    }
+        return -_weight(spec, spec.sync) * weighted
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms_distance = np.where(degree > 0, np.sqrt(weighted / degree), 0.0)
+    return -_weight(spec, spec.sync) * log_cost(rms_distance, spec.error_floor, spec.log_norm)
+
+
+def effort_term(
+    spec: Reward, tau: FloatArray, static_load: FloatArray, effort: tuple[float, FloatArray]
+) -> FloatArray:
+    """The effort term (B, m) of the applied torque τ (B, m, n) N·m beyond the static load
+    (log shape; the quadratic shape charges ‖τ‖²)."""
+    if spec.shape == "quadratic":
+        return -_weight(spec, spec.effort) * _sum_of_squares(tau)
+    effort_norm, ratio = effort
+    excess = tau - static_load
+    if np.any(ratio != 1.0):  # per-joint scales (x·1 is x: skipped, same bits)
+        excess = excess * ratio
+    excess = _sum_of_squares(excess) / effort_norm
+    return -_weight(spec, spec.effort) * np.minimum(excess, 1.0)
 
 
 def _sum_of_squares(x: FloatArray) -> FloatArray:
@@ -231,8 +262,10 @@ def _sum_of_squares(x: FloatArray) -> FloatArray:
 
 
 def total_reward(terms: dict[str, FloatArray]) -> FloatArray:
-    """Sum the terms in the fixed order of REWARD_TERMS, so info terms add up exactly."""
-    total = terms[REWARD_TERMS[0]]
-    for name in REWARD_TERMS[1:]:
-        total = total + terms[name]
+    """Sum the terms in their order (the task's terms, then divergence), left to right,
+    so the info terms add up to the reward exactly."""
+    values = iter(terms.values())
+    total = next(values)
+    for value in values:
+        total = total + value
     return total

@@ -18,12 +18,13 @@ from typing import Any
 import numpy as np
 
 from sync_env.arrays import FloatArray
-from sync_env.graph import Graph, paper_graph
+from sync_env.graph import Graph
 from sync_env.leader import LeaderTrajectory, PaperLeader
 from sync_env.options import Broadcast, CommDelay, InitialState, MeasurementNoise, PacketLoss
 from sync_env.perturbations import Disturbance, ModelMismatch, ViscousFriction, check_disturbances
 from sync_env.reward import Reward
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkParams
+from sync_env.tasks import ConsensusTask, Task
 from sync_env.topology import TopologySchedule
 
 MAX_EPISODE_STEPS = 10_000_000
@@ -109,6 +110,18 @@ class Scenario:
         mismatch: plant vs nominal model error, fixed or random per reset
             (:mod:`sync_env.perturbations`).
         topology: graphs that take over at given times (:mod:`sync_env.topology`).
+
+    What is asked of the followers, and the laws that suit the scenario:
+
+    Args:
+        task: the objective, the reward terms and any extra observation entries
+            (:mod:`sync_env.tasks`; default :class:`sync_env.tasks.ConsensusTask`, the
+            tracking + sync + effort reward).
+        laws: law name -> the keyword options that select its gains for this scenario
+            (e.g. ``{"backstepping": {"gains": "rl"}}``): what the registry's builders
+            use when none are given (:func:`sync_env.agents.make_controller`); the
+            presets of :mod:`sync_env.presets` fill it. A law with no entry runs its
+            default gains.
     """
 
     name: str
@@ -135,6 +148,8 @@ class Scenario:
     friction: ViscousFriction = field(default_factory=ViscousFriction)
     mismatch: ModelMismatch = field(default_factory=ModelMismatch)
     topology: TopologySchedule | None = None
+    task: Task = field(default_factory=ConsensusTask)
+    laws: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self._check_types()
@@ -145,6 +160,25 @@ class Scenario:
         self._check_imperfections()
 
     def _check_types(self) -> None:
+        model = self.model
+        if not all(hasattr(model, a) for a in ("n_dof", "stack_params", "mass_matrix", "gravity")):
+            raise TypeError(
+                "Scenario.model must be a robot model (TWO_LINK_ARM, PlanarArm(n), URDFModel(...) or "
+                f"one implementing sync_env.robot.LagrangianModel), got {model!r}"
+            )
+        if not isinstance(self.task, Task):
+            raise TypeError(
+                f"Scenario.task must be a sync_env.tasks.Task (e.g. ConsensusTask(), FormationTask(...)), "
+                f"got {self.task!r}"
+            )
+        if not isinstance(self.laws, Mapping) or not all(
+            isinstance(k, str) and isinstance(v, Mapping) for k, v in self.laws.items()
+        ):
+            raise TypeError(
+                "Scenario.laws must map law names to keyword options, e.g. {'backstepping': {'gains': 'rl'}}, "
+                f"got {self.laws!r}"
+            )
+        object.__setattr__(self, "laws", {k: dict(v) for k, v in self.laws.items()})
         for name, cls in _OPTION_TYPES:
             if not isinstance(getattr(self, name), cls):
                 raise TypeError(f"Scenario.{name} must be a {cls.__name__}, got {getattr(self, name)!r}")
@@ -345,6 +379,7 @@ class Scenario:
                 kind = type(self.topology).__name__
                 raise TypeError(f"Scenario.topology must be a TopologySchedule or None, got {kind}")
             self.topology.check(self.graph)
+        self.task.validate(self)
 
     @property
     def num_followers(self) -> int:
@@ -413,127 +448,9 @@ def _resolve_overrides(base: Any, overrides: Mapping[str, Any]) -> dict[str, Any
     return out
 
 
-# ----------------------------------------------------------------------------- presets
-
-
-def paper() -> Scenario:
-    """The paper's Section 4 case, exactly: 3 followers, A of eq. 43, b = (0.5, 0.4, 0),
-    leader sin t·sin(2 cos t) on both joints, q(0) = (20, 20), (10, 10), (−10, −10) deg,
-    q̇(0) = 0, dt = 1 ms, 20 s. The paper has no torque limit; the 5000 N·m here is
-    never reached (the laws peak at ≈ 740 N·m at t = 0) and keeps the action space
-    finite, as PettingZoo's checkers and bounded policies need."""
-    return Scenario(
-        name="paper",
-        graph=paper_graph(),
-        initial=InitialState(q=np.deg2rad([[20.0, 20.0], [10.0, 10.0], [-10.0, -10.0]])),
-        dt=1e-3,
-        substeps=1,
-        horizon=20.0,
-        torque_limit=5000.0,
-    )
-
-
-def rl() -> Scenario:
-    """The paper's network and leader at an RL-friendly control rate, with random starts
-    and a realistic torque limit. The reason for each number is beside it."""
-    return Scenario(
-        name="rl",
-        graph=paper_graph(),  # same network as the paper, so results compare with it
-        initial=InitialState(
-            q=np.zeros(2),  # the leader starts at q0(0) = 0 rad
-            q_spread=0.5,  # ±0.5 rad (±29°): as far off as the paper's starts, both signs
-            qd_spread=0.5,  # ±0.5 rad/s: arms not at rest when the episode starts
-        ),
-        dt=0.01,  # 100 Hz: a common robot control / RL decision rate; 10x fewer decisions
-        substeps=10,  # physics at 1 kHz, the paper's integration step
-        horizon=10.0,  # 1000 decisions; covers 1.6 periods (2π s) of the leader
-        torque_limit=50.0,  # ~2x the largest static gravity torque (23.9 N·m at joint 1)
-        reward=Reward(),  # bounded log shape; effort beyond gravity, scaled by the 50 N·m limit
-        speed_bound=50.0,  # 5x the fastest the laws drive the arms; beyond it is a runaway
-        learning_features=True,  # ξ_i, ξ̇_i, e_i at fixed scales: what a network learns from
-    )
-
-
-UR5_POSE = (0.0, -1.2, 1.4, -1.8, -1.57, 0.0)
-"""The ur5 preset's centre pose, rad: elbow up, wrist level, well inside the joint limits."""
-
-
-def ur5() -> Scenario:
-    """4 UR5s (example-robot-data's URDF through Pinocchio: the ``urdf`` extra) on a ring
-    with followers 1 and 3 pinned, tracking a smooth joint-space leader that stays inside
-    the URDF's joint limits (each joint swings ±0.4 rad around :data:`UR5_POSE` at
-    0.1–0.2 Hz, at most 0.5 rad/s, far below the 3.15 rad/s velocity limits). The torque
-    limits are the URDF's per-joint effort limits (150, 150, 150, 28, 28, 28 N·m) and the
-    position limits its joint ranges (±2π rad: checked against the leader and the
-    starts, and flagged per follower in ``info``; there are no joint stops). Followers
-    start 0.05–0.1 rad off the leader, at rest: backstepping's start transient then stays
-    within every joint's URDF effort limit (peaks measured at 19.3, 46.2, 22.0, 19.1,
-    16.3, 16.1 N·m under ``gains="rl"``, no step clipped; starts twice as far off drive
-    the wrists to 37 N·m). 1 kHz control, 10 s."""
-    from sync_env.graph import ring
-    from sync_env.leader import SinusoidLeader
-    from sync_env.urdf_model import URDFModel, URDFParams, urdf_bounds
-
-    model = URDFModel("ur5")
-    bounds = urdf_bounds(model)
-    amplitude = (0.4,) * 6
-    low, high = bounds["position_limits"]
-    pose = np.asarray(UR5_POSE)
-    assert np.all(pose - amplitude > low) and np.all(pose + amplitude < high)  # inside the limits
-    offsets = np.array([[0.05, -0.05, 0.05, -0.05, 0.05, -0.05], [-0.1, 0.05, -0.05, 0.1, -0.05, 0.05]])
-    q0 = np.concatenate([offsets, -offsets]) + pose
-    return Scenario(
-        name="ur5",
-        graph=ring(4, pinned=[0, 2]),
-        robots=(URDFParams(),),
-        model=model,
-        leader=SinusoidLeader(
-            amplitude=amplitude,
-            frequency=(0.1, 0.15, 0.2, 0.1, 0.15, 0.2),
-            phase=(0.0,) * 6,
-            offset=UR5_POSE,
-        ),
-        initial=InitialState(q=q0, qd=np.zeros(6)),
-        dt=1e-3,
-        horizon=10.0,
-        torque_limit=bounds["torque_limit"],
-        position_limits=bounds["position_limits"],
-        speed_bound=50.0,
-    )
-
-
-def planar10() -> Scenario:
-    """4 ten-link planar arms (uniform rods, 1 kg and 0.25 m each, 0.05 kg·m² of
-    armature per joint: without it λmin(M) is 1.4e-3 kg·m² against λmax ≈ 6, too stiff
-    for a 1 kHz velocity loop) on a ring with
-    followers 1 and 3 pinned; the leader swings every joint ±0.3 rad at 0.2 Hz around
-    a shallow curl (0.1 rad per joint), with phases spread over the chain. Followers start
-    within ±0.1 rad of it (seeded), at rest. 1 kHz control, 10 s."""
-    from sync_env.graph import ring
-    from sync_env.leader import SinusoidLeader
-    from sync_env.planar_arm import PlanarArm, PlanarArmParams
-
-    n = 10
-    return Scenario(
-        name="planar10",
-        graph=ring(4, pinned=[0, 2]),
-        robots=(PlanarArmParams.uniform(n, mass=1.0, length=0.25, armature=0.05),),
-        model=PlanarArm(n),
-        leader=SinusoidLeader(
-            amplitude=(0.3,) * n,
-            frequency=(0.2,) * n,
-            phase=tuple(0.3 * k for k in range(n)),
-            offset=(0.1,) * n,
-        ),
-        initial=InitialState(q=np.full(n, 0.1), qd=np.zeros(n), q_spread=0.1),
-        dt=1e-3,
-        horizon=10.0,
-        torque_limit=500.0,
-        speed_bound=50.0,
-    )
-
-
-PRESETS: dict[str, Callable[[], Scenario]] = {"paper": paper, "rl": rl, "ur5": ur5, "planar10": planar10}
+PRESETS: dict[str, Callable[[], Scenario]] = {}
+"""Preset name -> function building it; filled by :mod:`sync_env.presets` (the catalogue),
+which the package imports first."""
 
 
 def make_scenario(

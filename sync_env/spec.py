@@ -7,13 +7,16 @@ and the observation layout. Never the simulator, never another agent's state.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
 
 from sync_env.arrays import FloatArray
 from sync_env.observation import LEADER_MASK_FIELDS, ObservationLayout
 from sync_env.robot import LagrangianModel
 from sync_env.scenario import Scenario
 from sync_env.tables import NetworkTables
+from sync_env.tasks import formation_bias
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,6 +37,10 @@ class AgentSpec:
         dt: control period, s.
         torque_limit: |τ| bound per joint, N·m (a tuple of n floats, the scenario's one
             number repeated when it gives one), or None (unlimited).
+        laws: law name -> the keyword options that pick its gains on this scenario
+            (``Scenario.laws``; the same mapping for every agent).
+        formation_bias: c_i (n,), rad: what the task's offsets add to the follower's
+            consensus error u_i (zeros under consensus; :func:`sync_env.tasks.formation_bias`).
     """
 
     name: str
@@ -46,6 +53,8 @@ class AgentSpec:
     layout: ObservationLayout
     dt: float
     torque_limit: tuple[float, ...] | None
+    laws: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    formation_bias: FloatArray | None = None
 
     @property
     def n_dof(self) -> int:
@@ -65,6 +74,16 @@ def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> 
     nominal = scenario.nominal_params
     limits = scenario.torque_limits
     limit = None if limits is None else tuple(float(x) for x in limits)
+    offsets = scenario.task.offsets(scenario.num_followers, scenario.n_dof)
+    bias = None
+    if offsets is not None:
+        if scenario.topology is not None:
+            raise ValueError(
+                "a task with offsets (a formation) needs a fixed graph: its consensus bias "
+                "c = (L + B) δ changes when the graph switches; drop Scenario.topology"
+            )
+        bias = formation_bias(offsets, scenario.graph.h_matrix)
+        bias.setflags(write=False)
     out = []
     for i, name in enumerate(agent_names(scenario.num_followers)):
         own = weight[i] if weight is not None else arcs.weights[0, arcs.indptr[i] : arcs.indptr[i + 1]]
@@ -83,6 +102,8 @@ def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> 
                 layout=layout,
                 dt=scenario.dt,
                 torque_limit=limit,
+                laws=scenario.laws,
+                formation_bias=None if bias is None else bias[i],
             )
         )
     return tuple(out)

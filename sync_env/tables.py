@@ -98,6 +98,10 @@ def _layout(scenario: Scenario, K: int) -> ObservationLayout:
         stale_flags=scenario.loss.enabled,
         features=scenario.learning_features,
         aggregated=scenario.neighbour_obs == "aggregated",
+        extra=tuple(
+            (e.name, e.size, e.bound)
+            for e in scenario.task.observation_entries(scenario.num_followers, scenario.n_dof)
+        ),
     )
 
 

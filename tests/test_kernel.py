@@ -213,21 +213,19 @@ def test_core_steps_are_bit_identical_with_one_and_two_threads(monkeypatch: pyte
 def test_threaded_observation_feature_reward_kernels(preset: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """The threaded builds give the serial builds' bits; against numpy the observations
     and the rewards are equal too (both backends use fastmath.log1p)."""
-    monkeypatch.setattr(kernels, "PARALLEL_MIN_AGENTS", 4096)
     scenario = make_scenario(preset, horizon=0.05)
-    B = -(-kernels.PARALLEL_MIN_AGENTS // scenario.num_followers)  # the threaded builds
-    threaded, serial, numpy_core = (SyncCore(scenario, B, backend=b) for b in ("numba", "numba", "numpy"))
+    B = -(-4096 // scenario.num_followers)  # the threaded builds at the threshold below
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_AGENTS", 10**9)  # the serial builds: bound at construction
+    serial = SyncCore(scenario, B, backend="numba")
+    monkeypatch.setattr(kernels, "PARALLEL_MIN_AGENTS", 4096)
+    threaded, numpy_core = (SyncCore(scenario, B, backend=b) for b in ("numba", "numpy"))
     k, K = kernels.load(), serial.nbr_index.shape[1]
     assert k is not None
-    assert threaded._reward_kernel is k.rewards(K, True)
-    serial._reward_kernel = k.rewards(K, False)
+    assert threaded.plan.rewards.kernel is k.rewards(K, True)
+    assert serial.plan.rewards.kernel is k.rewards(K, False)
     starts = tuple(serial.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
-    serial._observation_kernel = k.observations(serial.n, K, starts, False)
-    if serial.layout.features:
-        names = (*kernels.FEATURE_INPUTS, *FEATURE_FIELDS)
-        serial._feature_kernel = k.features(
-            serial.n, K, tuple(serial.layout.slice(x).start for x in names), False
-        )
+    assert threaded._observation_kernel is k.observations(serial.n, K, starts, True)
+    assert serial._observation_kernel is k.observations(serial.n, K, starts, False)
     cores = (threaded, serial, numpy_core)
     rng = np.random.default_rng(1)
     obs = [core.reset(seed=5) for core in cores]

@@ -149,18 +149,17 @@ def test_each_joint_is_clipped_to_its_own_limit(backend: str) -> None:
 
 
 @pytest.mark.needs_jit
-def test_the_lean_step_clips_per_joint_with_the_general_paths_bits() -> None:
+def test_the_compiled_step_clips_per_joint_with_the_numpy_steps_bits() -> None:
     rng = np.random.default_rng(9)
-    lean, general = (SyncCore(_rl(), 2) for _ in range(2))
+    lean, general = SyncCore(_rl(), 2), SyncCore(_rl(), 2, backend="numpy")
     for core in (lean, general):
         core.reset(seed=4)
-    general._lean = None  # the general path
     for _ in range(25):
         tau = rng.uniform(-60, 60, (2, 3, 2))
         a, b = lean.step_checked(tau), general.step_checked(tau)
         _assert_same_results(a, b)
         assert np.all(np.abs(a.torque) <= np.array(LIMITS))
-    assert lean._lean is not None and lean._lean is not False  # the lean path ran
+    assert lean.plan.names["advance"] == "fused two-link kernel"
 
 
 @pytest.mark.needs_jit

@@ -19,7 +19,8 @@ from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
 
 ENV_NAME = "sync_env_v0"
-# every agent's info keys, in order, at reset and at every step (SyncParallelEnv._agent_infos)
+# every agent's info keys, in order, at reset and at every step, under the built-in task; a task
+# with other reward terms has reward_<name> for each of its terms (SyncParallelEnv._agent_infos)
 INFO_KEYS = ("t", "torque", "torque_clipped", *REWARD_INFO_KEYS, "diverged", "obs_clipped")
 POSITION_LIMIT_KEY = "outside_position_limits"
 """The info key added after INFO_KEYS when the scenario has position_limits: some joint
@@ -181,9 +182,12 @@ class SyncParallelEnv(ParallelEnv):
         self.state_space = state_space(self.core)
         self._agent_set = frozenset(self.possible_agents)  # the fast action check's key set
         self._action_shape = (self.core.n,)
-        self._no_charge = [0.0] * len(
-            self.possible_agents
-        )  # the divergence terms of a step that did not diverge
+        self._term_names = self.core.reward_term_names  # the task's terms, then divergence
+        self._info_keys = tuple(f"reward_{name}" for name in self._term_names)
+        m = len(self.possible_agents)
+        self._no_charge = {
+            "divergence": np.zeros((1, m))
+        }  # the divergence term of a step that did not diverge
 
     @property
     def layout(self) -> ObservationLayout:
@@ -227,13 +231,11 @@ class SyncParallelEnv(ParallelEnv):
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
         agents = self.possible_agents
         terms = res.reward_terms
+        charged = terms if terminated else self._no_charge  # divergence is charged on divergence only
         infos = self._agent_infos(
             res.torque[0],
             res.clipped[0].tolist(),
-            terms["tracking"][0].tolist(),
-            terms["sync"][0].tolist(),
-            terms["effort"][0].tolist(),
-            terms["divergence"][0].tolist() if terminated else self._no_charge,  # charged on divergence only
+            [charged[k][0].tolist() if k == "divergence" else terms[k][0].tolist() for k in self._term_names],
             terminated,
             bool(res.obs_clipped[0]),
             None if res.outside_limits is None else res.outside_limits[0].tolist(),
@@ -325,44 +327,32 @@ class SyncParallelEnv(ParallelEnv):
         zeros = [0.0] * m
         outside = None if self.core.position_limits is None else [False] * m
         return self._agent_infos(
-            np.zeros((m, self.core.n)), [False] * m, zeros, zeros, zeros, zeros, False, False, outside
+            np.zeros((m, self.core.n)), [False] * m, [zeros] * len(self._term_names), False, False, outside
         )
 
     def _agent_infos(
         self,
         torque: NDArray,
         clipped: list[bool],
-        tracking: list[float],
-        sync: list[float],
-        effort: list[float],
-        divergence: list[float],
+        terms: list[list[float]],
         diverged: bool,
         obs_clipped: bool,
         outside: list[bool] | None = None,
     ) -> dict[str, dict[str, Any]]:
         """Per agent: the same flat keys and types at reset and at every step (clients that
-        tensorise infos need that). torque (m, n) N·m; clipped and the four reward terms
-        (those of REWARD_TERMS): one entry per agent; ``outside`` (one per agent, or None
-        without position limits) adds POSITION_LIMIT_KEY. The keys are written out (a
-        constant-key dict builds in one instruction); INFO_KEYS lists them and a test
-        holds the two together. A plain loop: 1.5x faster than a comprehension over a
-        strict zip at m = 3."""
+        tensorise infos need that). torque (m, n) N·m; clipped: one entry per agent; terms:
+        one list of m values per reward term, in the task's order
+        (``core.reward_term_names``, keys ``reward_<name>``); ``outside`` (one per agent, or
+        None without position limits) adds POSITION_LIMIT_KEY."""
         t = float(self.core.t[0])
+        keys = self._info_keys
         infos = {}
-        for a, tq, c, x_t, x_s, x_e, x_d in zip(
-            self.possible_agents, torque, clipped, tracking, sync, effort, divergence, strict=False
-        ):  # all m long by construction
-            infos[a] = {
-                "t": t,
-                "torque": tq,
-                "torque_clipped": c,
-                "reward_tracking": x_t,
-                "reward_sync": x_s,
-                "reward_effort": x_e,
-                "reward_divergence": x_d,
-                "diverged": diverged,
-                "obs_clipped": obs_clipped,
-            }
+        for a, tq, c, values in zip(self.possible_agents, torque, clipped, zip(*terms), strict=False):
+            info = {"t": t, "torque": tq, "torque_clipped": c}
+            info.update(zip(keys, values))
+            info["diverged"] = diverged
+            info["obs_clipped"] = obs_clipped
+            infos[a] = info
         if outside is not None:
             for a, o in zip(self.possible_agents, outside, strict=False):
                 infos[a][POSITION_LIMIT_KEY] = o

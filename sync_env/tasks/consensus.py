@@ -1,0 +1,199 @@
+"""The built-in task: every follower tracks the leader and stays in step with its
+neighbours; the reward is tracking + sync + effort (:mod:`sync_env.reward`).
+
+Its three terms are registered by name (``tracking``, ``sync``, ``effort``), so other
+tasks can name them; each reads the positions relative to the task's offsets
+(:attr:`StepContext.q_rel`), so a formation reuses them unchanged. The consensus task
+computes the three together, as one compiled loop over (env, follower) when numba is
+on (the padded slots' kernel of :mod:`sync_env.kernels`, the arcs' of
+:mod:`sync_env.neighbour_sums`) or as numpy array operations, in the same bits.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from sync_env import kernels as kernel_table
+from sync_env import neighbour_sums
+from sync_env.arrays import FloatArray
+from sync_env.arrays import plain as _plain
+from sync_env.reward import effort_term, reward_terms, sync_term, tracking_term
+from sync_env.robot import TwoLinkArm
+from sync_env.tasks.base import (
+    RewardStage,
+    RewardTerm,
+    StepContext,
+    Task,
+    make_context,
+    register_term,
+    resolve_term,
+)
+
+if TYPE_CHECKING:
+    from sync_env.core import SyncCore
+
+
+def static_load(core: SyncCore, q_applied: FloatArray, applied: FloatArray, diverged: Any) -> FloatArray:
+    """g_i(q_i) (B, m, n) N·m of the true plant at the state the torque was applied in:
+    what the effort term does not charge (the applied torque itself for the quadratic
+    shape, which charges all of it)."""
+    sim = core.sim
+    if core.scenario.reward.shape != "log":
+        return applied
+    load = core.model.gravity(q_applied, sim.plant_params)
+    if np.count_nonzero(diverged):  # a poked, non-finite start state: charge the whole torque
+        load = np.where(np.isfinite(load), load, 0.0)
+    return load
+
+
+def _sync_inputs(core: SyncCore, q: FloatArray) -> tuple[Any, Any, Any]:
+    """(nbr_index, weight in force, sync sums or None) for the sync term of positions q."""
+    if core.layout.aggregated:  # over the arcs (O(m + E), the slots' bits)
+        arc_weight, degree, _count = core.arcs_now()
+        return None, None, (neighbour_sums.sync_sums(q, core.arcs, arc_weight), degree)
+    return core.nbr_index, core.graph_now()[0], None
+
+
+def _tracking(ctx: StepContext) -> FloatArray:
+    return tracking_term(ctx.core.scenario.reward, ctx.q_rel, ctx.q0)
+
+
+def _sync(ctx: StepContext) -> FloatArray:
+    return sync_term(ctx.core.scenario.reward, ctx.q_rel, *_sync_inputs(ctx.core, ctx.q_rel))
+
+
+def _effort(ctx: StepContext) -> FloatArray:
+    load = static_load(ctx.core, ctx.q_applied, ctx.torque, ctx.diverged)
+    return effort_term(ctx.core.scenario.reward, ctx.torque, load, ctx.core.effort_normaliser)
+
+
+# Their values already carry the Reward's weights (w / Σw for the log shape): scale 1.
+TRACKING = register_term(
+    RewardTerm("tracking", _tracking, bounds=(-1.0, 0.0), check=False,
+               description="log cost of ‖q_i − δ_i − q0‖ (rad), weight w_t / Σw"),
+)  # fmt: skip
+SYNC = register_term(
+    RewardTerm("sync", _sync, bounds=(-1.0, 0.0), check=False,
+               description="log cost of the weighted RMS distance to the neighbours (rad), weight w_s / Σw"),
+)  # fmt: skip
+EFFORT = register_term(
+    RewardTerm("effort", _effort, bounds=(-1.0, 0.0), check=False,
+               description="Σ_k ((τ_ik − g_ik) / τ_s,k)² / n, at most 1, weight w_e / Σw"),
+)  # fmt: skip
+BUILT_IN_TERMS = (TRACKING, SYNC, EFFORT)
+
+
+@dataclass(frozen=True)
+class ConsensusTask(Task):
+    """Track the leader and synchronise: q_i → q0 for every follower.
+
+    Args:
+        extra_terms: more reward terms, by registered name or as :class:`RewardTerm`,
+            summed after tracking, sync and effort (and before divergence).
+    """
+
+    extra_terms: Sequence[str | RewardTerm] = ()
+    name = "consensus"
+
+    def __post_init__(self) -> None:
+        terms = tuple(resolve_term(t) for t in self.extra_terms)  # unknown names: a clear error now
+        names = [t.name for t in (*BUILT_IN_TERMS, *terms)]
+        if len(set(names)) != len(names):
+            raise ValueError(f"{type(self).__name__}: reward term names must be unique, got {names}")
+        object.__setattr__(self, "extra_terms", tuple(self.extra_terms))
+
+    def terms(self, core: SyncCore | None = None) -> tuple[RewardTerm, ...]:
+        return (*BUILT_IN_TERMS, *(resolve_term(t) for t in self.extra_terms))
+
+    def describe(self) -> dict[str, Any]:
+        return {"task": self.name, "extra_terms": [resolve_term(t).name for t in self.extra_terms]}
+
+    def bind(self, core: SyncCore) -> RewardStage:
+        """The fused stage: the three built-in terms in one pass (compiled where it can be),
+        then the extra terms on the step's context."""
+        built_in = _fused_stage(core)
+        extras = tuple(resolve_term(t) for t in self.extra_terms)
+        if not extras:
+            return built_in
+
+        def stage(q_applied: FloatArray, leader: Any, applied: FloatArray, graph: Any, diverged: Any) -> Any:
+            terms = built_in(q_applied, leader, applied, graph, diverged)
+            ctx = make_context(core, None, q_applied, leader, applied, diverged)
+            for term in extras:
+                terms[term.name] = term.evaluate(ctx)
+            return terms
+
+        return stage
+
+
+def _fused_stage(core: SyncCore) -> RewardStage:
+    """tracking, sync and effort together for this core: the compiled kernel for the
+    two-link arm under the log shape when numba is on, else numpy (same bits)."""
+    kernels = core.kernels
+    spec = core.scenario.reward
+    compiled = kernels is not None and isinstance(core.model, TwoLinkArm) and spec.shape == "log"
+    if not compiled:
+
+        def numpy_stage(
+            q_applied: FloatArray, leader: Any, applied: FloatArray, graph: Any, diverged: Any
+        ) -> Any:
+            q = core.sim.q
+            load = static_load(core, q_applied, applied, diverged)
+            index, weight, sums = _sync_inputs(core, q)
+            if sums is None:
+                weight = graph[0]
+            return reward_terms(
+                spec, q, leader[0], applied, load, index, weight, core.effort_normaliser, sums
+            )
+
+        return numpy_stage
+    scale = 1.0 / (spec.tracking + spec.sync + spec.effort)  # weights over their sum, ε, log norm, effort
+    constants = (
+        spec.tracking * scale, spec.sync * scale, spec.effort * scale, spec.error_floor, spec.log_norm,
+        *core.effort_normaliser,
+    )  # fmt: skip
+    B, m = core.num_envs, core.m
+    fixed_weight = core.fixed_graph[0]
+    arcs = core.arcs
+    if core.layout.aggregated:  # the sync term over the arcs
+        kernel = neighbour_sums.load().rewards
+
+        def aggregated_stage(
+            q_applied: FloatArray, leader: Any, applied: FloatArray, graph: Any, diverged: Any
+        ) -> Any:
+            out = np.empty((3, B, m))
+            arc_weight, degree, _count = core.arcs_now()
+            sim = core.sim
+            params = sim.plant_params if sim.plant_params.ndim == 3 else sim.plant_params[None]
+            kernel(
+                sim.q, _plain(q_applied), leader[0], _plain(applied), _plain(params), arcs.indptr,
+                arcs.indices, arc_weight, degree, *constants, out,
+            )  # fmt: skip
+            return {"tracking": out[0], "sync": out[1], "effort": out[2]}
+
+        aggregated_stage.kernel = kernel  # type: ignore[attr-defined]
+        return aggregated_stage
+    K = core.nbr_index.shape[1]
+    threaded = B * m >= kernel_table.PARALLEL_MIN_AGENTS
+    kernel = kernels.rewards(K, threaded)
+    nbr_index = core.nbr_index
+
+    fixed_params = _plain(core.sim.plant_params[None]) if core.sim.plant_params.ndim == 2 else None
+
+    def padded_stage(
+        q_applied: FloatArray, leader: Any, applied: FloatArray, graph: Any, diverged: Any
+    ) -> Any:
+        out = np.empty((3, B, m))
+        weight = graph[0]
+        w = weight if weight.ndim == 3 else fixed_weight
+        sim = core.sim
+        params = fixed_params if fixed_params is not None else _plain(sim.plant_params)
+        kernel(sim.q, q_applied, leader[0], applied, params, nbr_index, w, *constants, out)
+        return {"tracking": out[0], "sync": out[1], "effort": out[2]}
+
+    padded_stage.kernel = kernel  # type: ignore[attr-defined]  # which build it runs (tests read it)
+    return padded_stage
