@@ -358,4 +358,33 @@ class Controller:
                 f"observations must have shape (num_envs, {self.m}, {self.layout.dim}) "
                 f"(envs, followers, obs_dim), got {arr.shape}"
             )
+        if self.specs[0].formation_offset is not None:
+            arr = formation_view(self.layout, self.specs, arr)
         return arr
+
+
+def formation_view(layout: Any, specs: tuple[AgentSpec, ...], obs: NDArray[np.floating]) -> FloatArray:
+    """Observations (B, m, dim) as a consensus law must see them to hold a formation.
+
+    With offsets δ, follower i's consensus errors of the shifted positions q_j − δ_j are
+    those of its observation with each neighbour slot's q_j replaced by q_j − δ_j + δ_i
+    and the leader's q0 by q0 + δ_i: then Σ_j a_ij (q_i − q̃_j) + b_i (q_i − q̃0) =
+    ξ_i − ((L + B) δ)_i, while its own q_i (which the model terms read) is unchanged.
+    In the aggregated layout the same shift of Σ_j a_ij q_j is ((L + B) δ)_i − b_i δ_i.
+    Every law built on the observation's errors (backstepping, PD, PID, computed torque,
+    RBF) thereby tracks q0 + δ_i, knowing only its own links and the formation's offsets.
+    Velocities are unchanged: the offsets are constant."""
+    out = np.array(obs, dtype=np.float64)  # a copy: the caller's observation stays as it was
+    own = np.stack([s.formation_offset for s in specs])  # (m, n) rad
+    received = layout.get(out, "leader_mask")[..., 0:1]  # 1 where q0 is received
+    out[..., layout.slice("leader_q")] += own * received
+    if layout.aggregated:
+        bias = np.stack([s.formation_bias for s in specs])
+        gain = np.array([s.pinning_gain for s in specs])[:, None]
+        out[..., layout.slice("nbr_q_sum")] += bias - gain * own
+        return out
+    slots = np.stack([s.neighbour_offsets for s in specs])  # (m, K, n)
+    mask = layout.get(out, "nbr_mask")[..., None]  # (B, m, K, 1)
+    shift = (own[:, None, :] - slots) * mask  # (B, m, K, n)
+    out[..., layout.slice("nbr_q")] += shift.reshape(*shift.shape[:2], -1)
+    return out

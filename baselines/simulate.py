@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 from sync_env.agents import CONTROLLERS, make_controller
+from sync_env.agents.registry import law
 from sync_env.agents.residual import preset_options
 from sync_env.baselines import metrics
 from sync_env.baselines.arguments import CommandParser, nonneg_int, positive_float, positive_int
@@ -29,6 +30,7 @@ from sync_env.baselines.output import json_text
 from sync_env.baselines.runner import run
 from sync_env.baselines.scenarios import build_scenario
 
+from sync_env import presets
 from sync_env.scenario import PRESETS
 from sync_env.spec import describe_agents
 
@@ -110,6 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         where = f" (with {given})" if given else ""
         print(f"sync-env simulate: {args.controller}{where}: {exc}{hint}", file=sys.stderr)
         return 2
+    _say_where_the_gains_come_from(args.controller, args.scenario, bool(args.option))
     horizon = sc.horizon if args.horizon is None else args.horizon
     r = run(
         controller, sc, num_envs=args.num_envs, horizon=horizon, seed=args.seed, progress=not args.no_progress
@@ -141,6 +144,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     if r.diverged.any():
         print(f"{int(r.diverged.sum())} env(s) diverged")
     return 0
+
+
+def _say_where_the_gains_come_from(name: str, scenario: str, given: bool) -> None:
+    """One line on stderr when the law has no stable gains on this preset, or runs its
+    default gains because the preset names none (nothing when it names them)."""
+    if given:
+        return
+    entry = law(name)
+    reason = entry.unstable_reason(scenario)
+    if reason is not None:
+        print(
+            f"sync-env simulate: note: {name} has no stable gains on {scenario!r}: {reason}", file=sys.stderr
+        )
+    elif scenario in presets.LAWS and not entry.scenario_options(scenario) and not entry.options:
+        print(
+            f"sync-env simulate: note: the {scenario!r} preset names no gains for {name}: "
+            "it runs the law's defaults (the paper case's); pass --option to set them",
+            file=sys.stderr,
+        )
 
 
 def _fmt(v: float) -> str:

@@ -175,7 +175,8 @@ class Scenario:
             isinstance(k, str) and isinstance(v, Mapping) for k, v in self.laws.items()
         ):
             raise TypeError(
-                "Scenario.laws must map law names to keyword options, e.g. {'backstepping': {'gains': 'rl'}}, "
+                "Scenario.laws must map law names to keyword options, e.g. "
+                "{'backstepping': {'gains': 'rl'}}, "
                 f"got {self.laws!r}"
             )
         object.__setattr__(self, "laws", {k: dict(v) for k, v in self.laws.items()})

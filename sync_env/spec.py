@@ -11,6 +11,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from sync_env.arrays import FloatArray
 from sync_env.observation import LEADER_MASK_FIELDS, ObservationLayout
 from sync_env.robot import LagrangianModel
@@ -39,8 +41,12 @@ class AgentSpec:
             number repeated when it gives one), or None (unlimited).
         laws: law name -> the keyword options that pick its gains on this scenario
             (``Scenario.laws``; the same mapping for every agent).
-        formation_bias: c_i (n,), rad: what the task's offsets add to the follower's
-            consensus error u_i (zeros under consensus; :func:`sync_env.tasks.formation_bias`).
+        formation_offset: δ_i (n,), rad: the task's offset of this follower (its target
+            is q0 + δ_i), or None under consensus.
+        neighbour_offsets: δ_j of the follower in each neighbour slot (K, n), rad (0 on
+            padding), or None (consensus, or the aggregated mode without slots).
+        formation_bias: c_i = ((L + B) δ)_i (n,), rad: what the offsets add to the
+            consensus error u_i (:func:`sync_env.tasks.formation_bias`), or None.
     """
 
     name: str
@@ -54,6 +60,8 @@ class AgentSpec:
     dt: float
     torque_limit: tuple[float, ...] | None
     laws: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    formation_offset: FloatArray | None = None
+    neighbour_offsets: FloatArray | None = None
     formation_bias: FloatArray | None = None
 
     @property
@@ -103,7 +111,18 @@ def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> 
                 dt=scenario.dt,
                 torque_limit=limit,
                 laws=scenario.laws,
-                formation_bias=None if bias is None else bias[i],
+                formation_offset=None if offsets is None else _frozen(offsets[i]),
+                neighbour_offsets=(
+                    None if offsets is None or tables.nbr_index is None
+                    else _frozen(offsets[tables.nbr_index[i]] * tables.nbr_mask[i][:, None])
+                ),
+                formation_bias=None if bias is None else _frozen(bias[i]),
             )
         )
     return tuple(out)
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    out = np.array(a, dtype=np.float64)
+    out.setflags(write=False)
+    return out

@@ -19,7 +19,6 @@ from hypothesis import strategies as st
 
 from sync_env import SyncCore, kernels, make_scenario
 from sync_env.integrator import rk4_two_link, rk4_zoh
-from sync_env.observation import FEATURE_FIELDS
 from sync_env.perturbations import FrictionModel, NoiseDisturbance, StepDisturbance, ViscousFriction
 from sync_env.robot import SINCOS_EXACT_RANGE, TWO_LINK_ARM, sincos
 

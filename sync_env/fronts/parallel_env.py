@@ -347,9 +347,11 @@ class SyncParallelEnv(ParallelEnv):
         t = float(self.core.t[0])
         keys = self._info_keys
         infos = {}
-        for a, tq, c, values in zip(self.possible_agents, torque, clipped, zip(*terms), strict=False):
+        for a, tq, c, values in zip(
+            self.possible_agents, torque, clipped, zip(*terms, strict=True), strict=False
+        ):
             info = {"t": t, "torque": tq, "torque_clipped": c}
-            info.update(zip(keys, values))
+            info.update(zip(keys, values, strict=True))
             info["diverged"] = diverged
             info["obs_clipped"] = obs_clipped
             infos[a] = info

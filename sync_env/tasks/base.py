@@ -145,7 +145,8 @@ class RewardTerm:
         shape = ctx.q.shape[:2]
         if value.shape != shape:
             raise ValueError(
-                f"reward term {self.name!r} returned shape {value.shape}; it must be {shape} (envs, followers)"
+                f"reward term {self.name!r} returned shape {value.shape}; "
+                f"it must be {shape} (envs, followers)"
             )
         low, high = self.bounds
         if not (np.all(value >= low) and np.all(value <= high)):  # NaN fails both

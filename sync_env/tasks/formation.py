@@ -56,7 +56,8 @@ class FormationTask(Task):
             ) from exc
         if arr.ndim != 2 or arr.size == 0 or not np.all(np.isfinite(arr)):
             raise ValueError(
-                f"FormationTask.offsets_rad must be a finite (followers, joints) array in rad, got shape {arr.shape}"
+                "FormationTask.offsets_rad must be a finite (followers, joints) array in rad, "
+                f"got shape {arr.shape}"
             )
         if np.abs(arr).max() > 2 * np.pi:
             raise ValueError(
