@@ -1,4 +1,4 @@
-"""The backstepping synchronisation law (DESIGN.md §3; paper Section 3.1), corrected.
+"""The backstepping synchronisation law (docs/theory/index.md §Backstepping; paper Section 3.1), corrected.
 
 Default, neighbour-only law (globally exponentially stable, uses only what follower i
 observes):
@@ -174,7 +174,7 @@ class BacksteppingController(Controller):
 
     Args:
         specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).
-        variant: "neighbour" (default, DESIGN.md §3, neighbour-only) or "paper"
+        variant: "neighbour" (default, neighbour-only; docs/theory/index.md §Backstepping) or "paper"
             (eq. 9 with g's sign corrected; needs q0 at every follower).
         gains: gain preset: "paper" (Table 1) or "rl" (stable at 100 Hz, see
             ``GAIN_PRESETS``).

@@ -323,9 +323,10 @@ class Controller:
         return {}
 
     def lyapunov_gains(self) -> tuple[FloatArray, FloatArray] | None:
-        """(k, p), each (m,), when the law is analysed with DESIGN.md §3's
-        V = ½ eᵀ(H⊗I)e + Σ z_iᵀ M_i z_i / (2 p_i); else None. V needs the global state,
-        so it is computed by the experiment runner from recorded states, not here."""
+        """(k, p), each (m,), when the law is analysed with the Lyapunov function of
+        docs/theory/index.md §Backstepping, V = ½ eᵀ(H⊗I)e + Σ z_iᵀ M_i z_i / (2 p_i);
+        else None. V needs the global state, so it is computed by the experiment runner
+        from recorded states, not here."""
         return None
 
     def config(self) -> dict[str, Any]:

@@ -2,7 +2,8 @@
 
     τ_i = M̂_i(q_i) (q̈0 − K_d,i ξ̇_i − K_p,i ξ_i) + Ĉ_i(q_i, q̇_i) q̇_i + ĝ_i(q_i)
 
-ξ_i, ξ̇_i are the local neighbourhood errors of DESIGN.md §2 (:mod:`sync_env.agents.errors`);
+ξ_i, ξ̇_i are the local neighbourhood errors of docs/theory/index.md §Error signals
+(:mod:`sync_env.agents.errors`);
 M̂_i, Ĉ_i, ĝ_i are follower i's own nominal model (``spec.model`` with
 ``spec.nominal_params``), any :class:`sync_env.robot.LagrangianModel` in matrix form.
 The reference acceleration is the leader's q̈0, so the law needs, as the backstepping
@@ -14,7 +15,7 @@ law does:
 
 Closed loop. With the exact model (M̂ = M, Ĉ = C, ĝ = g) the law cancels the dynamics
 and every follower obeys q̈_i = q̈0 − K_d,i ξ̇_i − K_p,i ξ_i. With the tracking errors
-e = q − q0 of all followers stacked per joint and ξ = H e (H = L + B, DESIGN.md §1):
+e = q − q0 of all followers stacked per joint and ξ = H e (H = L + B, docs/theory/index.md §The graph):
 
     ë = −K_d H ė − K_p H e,        K_p = diag(K_p,i), K_d = diag(K_d,i)
 

@@ -1,4 +1,5 @@
-"""Local error signals of DESIGN.md §2 and the laws' shared terms, from observations only.
+"""Local error signals and the laws' shared terms, from observations only
+(docs/theory/index.md §Error signals).
 
 For follower i, with neighbours j (weights a_ij) and pinning gain b_i:
 

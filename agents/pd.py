@@ -2,7 +2,7 @@
 
     τ_i = −K_p,i ξ_i − K_d,i ξ̇_i + J_i q̈0
 
-ξ_i and ξ̇_i are the local neighbourhood errors of DESIGN.md §2 (the consensus
+ξ_i and ξ̇_i are the local neighbourhood errors of docs/theory/index.md §Error signals (the consensus
 terms Σ_j a_ij (q_i − q_j) + b_i (q_i − q0) and their rates), so the law is
 neighbour-only like the default backstepping law. It knows nothing of the robot: no
 M, C, g. The optional feedforward J_i q̈0 uses a scalar inertia guess J_i (kg·m²) and

@@ -2,7 +2,8 @@
 
     τ_i = −K_p,i ξ_i − K_d,i ξ̇_i − K_i,i I_i,      İ_i = ξ_i   (I_i = ∫ξ_i dt, rad·s)
 
-ξ_i, ξ̇_i are the local neighbourhood errors of DESIGN.md §2 (:mod:`sync_env.agents.errors`), as
+ξ_i, ξ̇_i are the local neighbourhood errors of docs/theory/index.md §Error signals
+(:mod:`sync_env.agents.errors`), as
 in the PD baseline (:mod:`sync_env.agents.pd`), so the law is neighbour-only and knows nothing of
 the robot. The integral is what PD lacks: it supplies the torque that holds the arm
 (H_i = M α̇ + C α + g, up to ≈ 37 N·m on the paper's trajectory), so ξ_i need not carry

@@ -1,4 +1,5 @@
-"""The RBF neural-network adaptive law (DESIGN.md §4; paper Section 3.2), corrected.
+"""The RBF neural-network adaptive law (paper Section 3.2), corrected; the mathematics is in
+docs/theory/index.md §RBF adaptive law and §Composite learning.
 
 The model term H_i = M_i α̇_i + C_i α_i + g_i is unknown to the controller (it uses no
 M, C or g); a Gaussian RBF network learns it online:

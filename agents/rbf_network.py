@@ -44,7 +44,7 @@ Structure = Literal["full", "joint", "additive", "joint+additive"]
 MAX_FEATURES = 200_000  # per follower; Ŵ has n times as many weights per env
 
 # input signals the network may read, each n-dimensional; "alpha"/"alpha_dot" are the
-# locally computed virtual control α_i and its rate α̇_i (DESIGN.md §2)
+# locally computed virtual control α_i and its rate α̇_i (docs/theory/index.md §Error signals)
 INPUTS: dict[str, str] = {
     "q": "own joint angles q_i, rad",
     "qd": "own joint velocities q̇_i, rad/s",
@@ -58,13 +58,15 @@ INPUTS: dict[str, str] = {
 @dataclass(frozen=True, eq=False)
 class GridBlock:
     """A Cartesian grid of Gaussians over some input dimensions, optionally times
-    some inputs themselves.
+    some inputs themselves:
 
-    φ_(p_1…p_k)(x) = Π_t f_t(x), f_t = exp(−½ ((x_dims[t] − axes[t][p_t]) / widths[t])²)
-    for a Gaussian dimension and f_t = (x_dims[t] − axes[t][0]) / widths[t] (one point)
-    for a ``linear`` one; flattened in row-major order (the last dimension fastest),
-    P_1·…·P_k features. Linear dimensions let a network be linear in an input where the
-    function is (H is linear in α̇ and bilinear in (q̇, α): :func:`structured_network`).
+        φ_(p_1…p_k)(x) = Π_t f_t(x)
+        f_t = exp(−½ ((x_dims[t] − axes[t][p_t]) / widths[t])²)    a Gaussian dimension
+        f_t = (x_dims[t] − axes[t][0]) / widths[t]                 a ``linear`` one (one point)
+
+    flattened in row-major order (the last dimension fastest), P_1·…·P_k features.
+    Linear dimensions let a network be linear in an input where the function is (H is
+    linear in α̇ and bilinear in (q̇, α): :func:`structured_network`).
 
     Attributes:
         dims: indices into the input x of the block's dimensions (distinct).
@@ -330,8 +332,8 @@ def paper_network(n: int = 2) -> RBFNetwork:
     dimension, γ² = 50, on x = [q_i, q̇_i, q0] (two one-point grids). Every reachable
     input is ≈100 away in each of the 3n dimensions, so φ = exp(−‖x − c‖²/100) ≈
     exp(−600) ≈ 3e-261 at x = 0 and below 1e-254 wherever |q|, |q0| ≤ 0.75 rad and
-    |q̇| ≤ 2 rad/s (n = 2): the network is switched off in practice (DESIGN.md:
-    φ ≈ 1e-259). No floor, so the features keep those values."""
+    |q̇| ≤ 2 rad/s (n = 2): the network is switched off in practice (docs/theory/index.md
+    §RBF adaptive law: φ ≈ 1e-259). No floor, so the features keep those values."""
     d = 3 * n
     one = GridBlock(tuple(range(d)), (np.array([100.0]),) * d, (math.sqrt(50.0),) * d)
     return RBFNetwork(inputs=("q", "qd", "leader_q"), n=n, blocks=(one, one), floor=0.0)

@@ -67,7 +67,7 @@ LAWS: Mapping[str, Law] = MappingProxyType(
     {
         "backstepping": Law(
             backstepping.BacksteppingController,
-            "neighbour-only backstepping law (DESIGN.md §3), Table 1 gains",
+            "neighbour-only backstepping law (docs/theory/index.md §Backstepping), Table 1 gains",
             **_BACKSTEPPING_GAINS,
         ),
         "backstepping-paper": Law(

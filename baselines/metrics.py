@@ -2,7 +2,8 @@
 
 Every function takes a :class:`sync_env.baselines.rollout.Rollout` (or its arrays) and returns
 arrays with the env axis B and, per follower, the follower axis m. Norms over joints
-are ∞-norms (the largest joint error, rad), as in DESIGN.md's reference figures.
+are ∞-norms (the largest joint error, rad), as in the reference figures of
+docs/theory/index.md §Backstepping.
 
 Definitions (follower i, leader 0, neighbours j of i in the graph):
 
@@ -15,7 +16,7 @@ Definitions (follower i, leader 0, neighbours j of i in the graph):
   ≤ tol until the end of the run, s (inf if it ends above tol);
 - peak torque max |τ| over time and joints, N·m;
 - effort ∫‖τ_i‖² dt, N²·m²·s, exact under the zero-order hold (stride 1);
-- V(t), DESIGN.md §3's Lyapunov function, from the recorded global state;
+- V(t), the Lyapunov function of docs/theory/index.md §Backstepping, from the recorded global state;
 - decay rate: −d ln(err)/dt fitted over the decaying part of the run, 1/s
   (:func:`decay_rate`), to compare with a law's predicted slowest mode.
 """

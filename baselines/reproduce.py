@@ -5,8 +5,8 @@ the paper prints it (eq. 9 / eq. 31 with the sign errors corrected, q0 broadcast
 every follower as they need) and as the corrected neighbour-only default, plus the
 checks that explain the numbers: the default without sample-and-hold compensation,
 the adaptive law with its network switched off (Γ = 0), a model-free PD baseline,
-and the default at a 10 kHz control rate (≈ continuous evaluation, DESIGN.md's
-reference). Writes PNG figures equivalent to the paper's Figs. 5–12 plus V(t) and
+and the default at a 10 kHz control rate (≈ continuous evaluation, the reference of
+docs/theory/index.md §Backstepping). Writes PNG figures equivalent to the paper's Figs. 5–12 plus V(t) and
 ‖Ŵ(t)‖, and the metrics table as Markdown, CSV and JSON.
 
     sync-env reproduce                      # full run, results/reproduce/
@@ -56,11 +56,12 @@ from sync_env.spec import AgentSpec, describe_agents
 
 DEFAULT_OUT = Path("results/reproduce")
 BROADCAST_ALL = {"position": "all"}  # the paper variants need q0 at every follower
-TOL = 1e-3  # rad, settling tolerance of DESIGN.md's reference
+TOL = 1e-3  # rad, settling tolerance of the reference (docs/theory/index.md §Backstepping)
 ZOH_CHECK_HORIZON = 6.0  # s: the 10 kHz run is 10x the steps; 6 s covers the 1, 2, 5 s figures
 
-# DESIGN.md §3, reference behaviour of Case 1 (exact model, controller evaluated
-# continuously). Quoted, not measured: the table prints it for comparison.
+# The reference behaviour of Case 1 (exact model, controller evaluated continuously), as
+# the theory page states it. Quoted, not measured: the table prints it for comparison.
+REFERENCE_SOURCE = "docs/theory/index.md §Backstepping"
 REFERENCE = {
     "tracking_at_1s": 7e-4,
     "tracking_at_2s": 3e-6,
@@ -492,7 +493,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], reference: bool = True) -> st
         cells = [row["key"], label, *(_fmt(row["metrics"].get(k)) for k, _ in COLUMNS)]
         lines.append("| " + " | ".join(cells) + " |")
     if reference:
-        cells = ["DESIGN.md reference", "Case 1, continuous evaluation (quoted)"]
+        cells = ["theory reference", f"Case 1, continuous evaluation (quoted, {REFERENCE_SOURCE})"]
         cells += [
             ("< " if k == "tracking_max_after_5s" else "≈ ") + _fmt(REFERENCE[k]) if k in REFERENCE else ""
             for k, _ in COLUMNS
@@ -619,7 +620,7 @@ def _signal_figures(rollouts: dict[str, Rollout]) -> dict[str, Any]:
             [PAPER_LABEL if k.endswith("paper") else DEFAULT_LABEL for k in lyap],
             "V",
             "V(t) [rad²]",
-            "Case 1: V = ½ eᵀ(H⊗I)e + Σ z_iᵀM_i z_i/(2p_i) (DESIGN.md §3)",
+            "Case 1: V = ½ eᵀ(H⊗I)e + Σ z_iᵀM_i z_i/(2p_i) (theory page §Backstepping)",
         )
     wn = [k for k in ("case2-paper", "case2-default") if k in rollouts]
     if wn:
@@ -774,7 +775,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "command": "sync-env reproduce" + ("" if paper else f" --scenario {args.scenario}"),
         "horizon_s": horizon,
         "settling_tolerance_rad": TOL,
-        "reference_design_md": REFERENCE,
+        "reference": REFERENCE,
+        "reference_source": REFERENCE_SOURCE,
         "notes": (
             "errors are ∞-norms over joints, max over followers; RMS over the second half of each run; "
             "the paper variants run with the leader's position broadcast to every follower"

@@ -10,7 +10,7 @@ A policy is anything with ``policy(obs (B, m, obs_dim)) -> torques (B, m, n)``: 
 :class:`sync_env.agents.base.Controller`, a learned policy wrapped to that signature, or a
 plain function. When it has ``reset(num_envs=...)`` and ``signals()`` (as
 controllers do), the runner resets it and records its internal signals. When it has
-``lyapunov_gains()``, the runner adds V(t) of DESIGN.md §3, computed from the recorded
+``lyapunov_gains()``, the runner adds V(t) of docs/theory/index.md §Backstepping, computed from the recorded
 global states (the controller itself never sees them).
 """
 

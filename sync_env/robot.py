@@ -149,7 +149,7 @@ def sincos(x):  # type: ignore[no-untyped-def]
 
 
 def two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0):  # type: ignore[no-untyped-def]
-    """Elementwise M, C q̇ and g of the two-link arm (DESIGN.md §1).
+    """Elementwise M, C q̇ and g of the two-link arm (docs/theory/index.md §The system).
 
     Written on scalars-or-arrays so that one formula serves numpy broadcasting and a
     JIT loop alike. Returns (M11, M12, M22, Cqd1, Cqd2, g1, g2).

@@ -1,4 +1,4 @@
-"""The laws converge as DESIGN.md says: end-to-end runs through the experiment runner and
+"""The laws converge as docs/theory/index.md says: end-to-end runs through the experiment runner and
 its metrics (so, unlike the controllers' unit tests, these import ``baselines``)."""
 
 from __future__ import annotations
@@ -27,8 +27,8 @@ def paper_case():
 
 
 def test_default_backstepping_converges_in_the_paper_case(paper_case):
-    """Tracking error under 1e-5 rad by t = 3 s and kept there to 20 s; DESIGN.md's
-    reference behaviour at 1 s, for the settling time and the peak torque."""
+    """Tracking error under 1e-5 rad by t = 3 s and kept there to 20 s; the reference
+    behaviour of docs/theory/index.md §Backstepping at 1 s, for the settling time and the peak torque."""
     r = paper_case
     track = metrics.network(metrics.tracking_error(r))[:, 0]
     assert metrics.max_after(r.t, track, 3.0) < 1e-5
@@ -39,7 +39,7 @@ def test_default_backstepping_converges_in_the_paper_case(paper_case):
 
 
 def test_lyapunov_function_never_increases(paper_case):
-    """V(t) of DESIGN.md §3 decreases at every control step while it is above the floor
+    """V(t) of docs/theory/index.md §Backstepping decreases at every control step while it is above the floor
     that sampling leaves (V ≈ 1e-14 rad² here); any later increase is within 1e-12·V(0)."""
     V = paper_case.signals["V"][:, 0]
     dV = np.diff(V)

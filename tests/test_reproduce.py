@@ -14,7 +14,7 @@ def test_reproduce_quick_writes_figures_and_tables(tmp_path, capsys):
     out = tmp_path / "rep"
     assert cli.main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    assert "| case1-default |" in printed and "DESIGN.md reference" in printed
+    assert "| case1-default |" in printed and "theory reference" in printed
     names = {p.name for p in out.iterdir()}
     for fig in (5, 6, 7, 8, 9, 10, 11, 12):
         assert any(n.startswith(f"fig{fig:02d}_") and n.endswith(".png") for n in names), fig

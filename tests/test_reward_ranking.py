@@ -2,7 +2,7 @@
 
 On ``rl`` over five evaluation seeds the episode return must strictly order: the
 exact backstepping law > the same law with its torque scaled by 0.99 > by 0.95 > PD
-> zero torque (DESIGN.md §6). Round one's quadratic reward failed the first step (the
+> zero torque (docs/theory/index.md §The RL task). Round one's quadratic reward failed the first step (the
 0.99-scaled law scored better), because it charged the torque that holds the arms up.
 A divergence must never pay: its charge is worse than any continuation.
 """

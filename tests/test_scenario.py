@@ -156,7 +156,7 @@ def test_paper_graph_matches_design() -> None:
     g = graph.paper_graph()
     np.testing.assert_array_equal(g.adjacency, PAPER_A)
     np.testing.assert_array_equal(g.pinning, PAPER_B)
-    # L = D − A, not the paper's printed L (DESIGN.md)
+    # L = D − A, not the paper's printed L (docs/theory/index.md §The graph)
     np.testing.assert_allclose(g.laplacian, [[0.8, 0, -0.8], [0, 0.7, -0.7], [-0.8, -0.7, 1.5]])
     np.testing.assert_allclose(np.linalg.eigvalsh(g.h_matrix), [0.278, 1.189, 2.433], atol=5e-4)
     assert g.neighbours == ((2,), (2,), (0, 1))
