@@ -183,6 +183,17 @@ def test_optional_pages_join_the_nav_only_when_their_file_exists(tmp_path: Path)
     assert hook.on_config({"docs_dir": str(tmp_path / "theory"), "nav": nav()})["nav"] == nav()
 
 
+def test_the_getting_started_snippets_run_in_order() -> None:
+    """The blocks marked ``<!-- run -->`` in docs/getting-started.md, in one namespace."""
+    page = ROOT / "docs" / "getting-started.md"
+    snippets = re.findall(r"<!-- run -->\n```python\n(.*?)```", page.read_text(encoding="utf-8"), re.S)
+    assert len(snippets) == 3
+    namespace: dict[str, Any] = {}
+    for code in snippets:
+        exec(compile(code, str(page), "exec"), namespace)
+    assert -1.0 <= namespace["infos"]["follower_3"]["reward_tracking"] <= 0.0
+
+
 def test_no_file_points_to_a_design_document_outside_the_repository() -> None:
     name = "DESIGN" + ".md"  # spelled apart so that this file does not match itself
     suffixes = {".py", ".md", ".toml", ".json", ".yml", ".yaml", ".cff", ".ipynb", ".txt", ".csv"}

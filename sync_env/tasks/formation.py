@@ -38,7 +38,7 @@ class FormationTask(Task):
     """Track q0 + δ_i: the leader plus follower i's own offset.
 
     Args:
-        offsets: δ, rad: (m, n), one row per follower (frozen as nested tuples).
+        offsets_rad: δ, rad: (m, n), one row per follower (frozen as nested tuples).
         extra_terms: more reward terms after tracking, sync and effort (as
             :class:`sync_env.tasks.ConsensusTask`).
     """
