@@ -79,7 +79,7 @@ _BACKSTEPPING_GAINS = {"preset_keyword": "gains", "presets": backstepping.GAIN_P
 _LAWS: dict[str, Law] = {
     "backstepping": Law(
         backstepping.BacksteppingController,
-        "neighbour-only backstepping law (DESIGN.md §3), Table 1 gains",
+        "neighbour-only backstepping law (docs/theory/index.md §Backstepping), Table 1 gains",
         **_BACKSTEPPING_GAINS,
     ),
     "backstepping-paper": Law(
