@@ -29,6 +29,7 @@ all policies overlaid).
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import sys
 from collections.abc import Sequence
@@ -49,6 +50,7 @@ from sync_env.baselines.scenarios import build_scenario
 
 from sync_env import describe_agents
 from sync_env.scenario import PRESETS, Scenario
+from sync_env.tasks import Task
 
 
 @dataclass
@@ -135,6 +137,8 @@ def evaluate(
                 times = tuple(t for t in REPORT_TIMES if t <= r.t[-1]) or (float(r.t[-1]),)
                 for key, v in metrics.summarize(r, times=times, window=window, tol=tol).items():
                     per_metric.setdefault(key, []).append(float(v[0]))
+                for name, value in r.term_returns.items():  # the task's terms, then divergence
+                    per_metric.setdefault(f"{TERM_PREFIX}{name}", []).append(float(np.mean(value[0])))
                 rollouts.setdefault(entry.label, []).append(r)
     finally:
         bar.close()
@@ -142,6 +146,7 @@ def evaluate(
 
 
 REPORT_TIMES = (1.0, 2.0, 5.0)  # s: tracking error at these times (those within the run) in results.json
+TERM_PREFIX = "return_"  # per_seed keys of each reward term's episode return per follower
 
 
 def table(
@@ -157,6 +162,7 @@ def table(
         f"RMS tracking ({metrics.metric_unit('rms_tracking')})",
         f"RMS sync ({metrics.metric_unit('rms_sync')})",
         "return per follower",
+        "return by term",
         f"settling time to {tol:g} rad (s)",
         f"peak torque ({metrics.metric_unit('peak_torque')})",
         f"effort ({metrics.metric_unit('effort')})",
@@ -188,6 +194,11 @@ def table(
                 stat("rms_tracking"),
                 stat("rms_sync"),
                 stat("return"),
+                "; ".join(
+                    f"{key[len(TERM_PREFIX) :]} {np.mean(v[key]):.4g}"
+                    for key in v
+                    if key.startswith(TERM_PREFIX)
+                ),
                 settle_text,
                 f"{np.mean(v['peak_torque']):.1f}",
                 f"{np.mean(v['effort']):.4g}",
@@ -260,6 +271,23 @@ def plot(rollouts: dict[str, list[Rollout]], path: Path, tol: float) -> None:
 # ----------------------------------------------------------------------------- CLI
 
 
+def load_task(text: str) -> Task:
+    """The task named ``MODULE:NAME`` (a Task, or a function returning one)."""
+    module_name, sep, attr = text.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"--task must be MODULE:NAME (e.g. my_tasks:task), got {text!r}")
+    try:
+        found = getattr(importlib.import_module(module_name), attr)
+    except ImportError as exc:
+        raise ValueError(f"--task {text!r}: cannot import {module_name!r}: {exc}") from exc
+    except AttributeError as exc:
+        raise ValueError(f"--task {text!r}: module {module_name!r} has no {attr!r}") from exc
+    task = found() if callable(found) and not isinstance(found, Task) else found
+    if not isinstance(task, Task):
+        raise TypeError(f"--task {text!r} must name a sync_env.tasks.Task (or a function returning one)")
+    return task
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = CommandParser(
         prog="sync-env evaluate",
@@ -274,6 +302,12 @@ def build_parser() -> argparse.ArgumentParser:
         "joined by commas (a mixed team, follower by follower); repeat for each policy",
     )
     p.add_argument("--scenario", default="rl", choices=sorted(PRESETS), help="scenario preset (default rl)")
+    p.add_argument(
+        "--task",
+        metavar="MODULE:NAME",
+        help="the scenario's task from your code: a sync_env.tasks.Task, or a function returning one "
+        "(importing MODULE runs its code, e.g. its register_term calls)",
+    )
     p.add_argument(
         "--mass-mismatch",
         type=float,
@@ -309,6 +343,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"--window START END needs START < END, got {args.window[0]:g} {args.window[1]:g}"
             )
         scenario = build_scenario(args.scenario, mass_mismatch=args.mass_mismatch)
+        if args.task is not None:
+            scenario = scenario.replace(task=load_task(args.task))
         entries = [parse_policy(text, scenario, args.scenario) for text in args.policy]
         specs_by_label: dict[str, list[str]] = {}
         for e in entries:
@@ -328,7 +364,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     caption = (
         f"Scenario {args.scenario!r}, plant mass error {args.mass_mismatch:+.0%}, seeds {args.seeds}; "
         f"mean ± std over the evaluation seeds, or over the training runs where runs > 1; RMS errors "
-        f"over {span}; return: the env's episode return per follower."
+        f"over {span}; return: the env's episode return per follower; return by term: its mean "
+        f"split into the task's reward terms ({scenario.task.name})."
     )
     print(caption + "\n\n" + text)
     args.out.mkdir(parents=True)

@@ -19,6 +19,9 @@ Definitions (follower i, leader 0, neighbours j of i in the graph):
 - V(t), the Lyapunov function of docs/theory/index.md §Backstepping, from the recorded global state;
 - decay rate: −d ln(err)/dt fitted over the decaying part of the run, 1/s
   (:func:`decay_rate`), to compare with a law's predicted slowest mode.
+
+Under a task with offsets (a formation, :mod:`sync_env.tasks.formation`) every q_i
+above is q_i − δ_i (:attr:`Rollout.q_rel`): the errors are those of the task's objective.
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ METRICS: dict[str, tuple[str, str]] = {
 
 def tracking_error(r: Rollout) -> FloatArray:
     """‖q_i − q0‖∞ per sample, env and follower, (K+1, B, m), rad."""
-    return np.max(np.abs(r.q - r.q0[:, None, None, :]), axis=-1)
+    return np.max(np.abs(r.q_rel - r.q0[:, None, None, :]), axis=-1)
 
 
 def velocity_error(r: Rollout) -> FloatArray:
@@ -77,7 +80,8 @@ def _neighbour_differences(r: Rollout) -> tuple[FloatArray, FloatArray]:
     """q_i − q_j per neighbour slot, (K+1, B, m, K_max, n), and the slot mask in force,
     (S, 1, m, K_max) with S = 1 or K+1 (see :func:`graph_in_force`)."""
     index, _weight, mask, _pinning = graph_in_force(r)
-    return r.q[:, :, :, None, :] - r.q[:, :, index, :], mask[:, None]
+    q = r.q_rel
+    return q[:, :, :, None, :] - q[:, :, index, :], mask[:, None]
 
 
 def sync_error(r: Rollout) -> FloatArray:
@@ -99,7 +103,7 @@ def lyapunov(r: Rollout, k: FloatArray, p: FloatArray) -> FloatArray:
     state and q0, so only an observer of the whole network can compute it.
     """
     sc = r.scenario
-    e = r.q - r.q0[:, None, None, :]  # (K+1, B, m, n)
+    e = r.q_rel - r.q0[:, None, None, :]  # (K+1, B, m, n)
     # ξ = (H⊗I)e through the sparse neighbour slots, (He)_i = b_i e_i + Σ_j a_ij (e_i − e_j):
     # O(m·degree) per sample, where the dense H costs O(m²) (minutes at m = 1000)
     index, weight, _mask, pinning = graph_in_force(r)  # the graph in force at each sample
@@ -145,7 +149,7 @@ def window_mask(t: FloatArray, window: tuple[float, float]) -> NDArray[np.bool_]
 
 def rms_tracking(r: Rollout, window: tuple[float, float]) -> FloatArray:
     """RMS of q_i − q0 over the window's samples and joints, (B, m), rad."""
-    d = (r.q - r.q0[:, None, None, :])[window_mask(r.t, window)]
+    d = (r.q_rel - r.q0[:, None, None, :])[window_mask(r.t, window)]
     return np.sqrt(np.mean(d * d, axis=(0, -1)))
 
 

@@ -45,6 +45,7 @@ from sync_env.agents import (
     RBFAdaptiveController,
 )
 from sync_env.agents.rbf_network import leader_region_network
+from sync_env.agents.registry import law, make_controller
 from sync_env.baselines import metrics, plots
 from sync_env.baselines.arguments import CommandParser, UsageError, positive_float
 from sync_env.baselines.output import json_text, png_bytes, stamped_sibling, write_folder
@@ -52,6 +53,7 @@ from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import control_steps, run
 from sync_env.baselines.scenarios import build_scenario
 
+from sync_env import presets
 from sync_env.spec import AgentSpec, describe_agents
 
 DEFAULT_OUT = Path("results/reproduce")
@@ -252,6 +254,17 @@ UR5_RBF_COMPOSITE = {"k": 10.0, "p": 40.0, "k_z": 5.0, **COMPOSITE_RBF}
 PLANAR10_RBF_COMPOSITE = {"k": 10.0, "p": 200.0, "k_z": 40.0, **COMPOSITE_RBF}
 
 
+def preset_gains_text(law_name: str, scenario: str) -> str:
+    """The gains scenario preset ``scenario`` names for ``law_name`` (sync_env.presets.LAWS),
+    as the table writes them: "k = 10, p = 40, k_z = 5" or "K_p = 400, K_d = 3"."""
+    options = presets.LAWS[scenario][law_name]
+    entry = law(law_name)
+    chosen = entry.presets[options[entry.preset_keyword]]
+    if law_name == "pd":
+        return f"K_p = {chosen.kp:g}, K_d = {chosen.kd:g}"
+    return ", ".join(f"{name} = {getattr(chosen, name)[0]:g}" for name in ("k", "p", "k_z"))
+
+
 def composite_case(robot: str, options: dict[str, Any]) -> Case:
     """The robot scenario's RBF row with composite learning on its leader-region
     structured network."""
@@ -281,15 +294,15 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
         Case(
             "ur5-backstepping",
             "ur5",
-            "neighbour-only backstepping, k = 10, p = 40, k_z = 5",
-            lambda s: BacksteppingController(s, gains="rl"),
+            f"neighbour-only backstepping, {preset_gains_text('backstepping', 'ur5')}",
+            lambda s: make_controller("backstepping", s),
             scenario="ur5",
         ),
         Case(
             "ur5-pd",
             "ur5",
-            "model-free distributed PD, K_p = 400, K_d = 3",
-            lambda s: PDController(s, kp=400.0, kd=3.0),
+            f"model-free distributed PD, {preset_gains_text('pd', 'ur5')}",
+            lambda s: make_controller("pd", s),
             scenario="ur5",
         ),
         Case(
@@ -312,15 +325,15 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
         Case(
             "planar10-backstepping",
             "planar10",
-            "neighbour-only backstepping, k = 10, p = 200, k_z = 40",
-            lambda s: BacksteppingController(s, k=10.0, p=200.0, k_z=40.0),
+            f"neighbour-only backstepping, {preset_gains_text('backstepping', 'planar10')}",
+            lambda s: make_controller("backstepping", s),
             scenario="planar10",
         ),
         Case(
             "planar10-pd",
             "planar10",
-            "model-free distributed PD, K_p = 200, K_d = 10",
-            lambda s: PDController(s, kp=200.0, kd=10.0),
+            f"model-free distributed PD, {preset_gains_text('pd', 'planar10')}",
+            lambda s: make_controller("pd", s),
             scenario="planar10",
         ),
         Case(

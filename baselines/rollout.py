@@ -41,6 +41,8 @@ class Rollout:
         diverged_at: (B,) time (s) the env diverged, NaN if it never did.
         returns: (B, m) each follower's episode return, the sum of the env's reward over
             every control step it ran (with the divergence term on the step it diverged).
+        term_returns: term name -> (B, m) each follower's episode return of that reward
+            term (the task's terms, then divergence; they sum to ``returns``).
         dt: seconds between consecutive ``tau`` samples' control periods (= scenario.dt).
         stride: control steps between recorded samples.
         config: the policy's configuration (``policy.config()`` if it has one).
@@ -61,6 +63,15 @@ class Rollout:
     dt: float
     stride: int = 1
     config: dict[str, Any] = field(default_factory=dict)
+    term_returns: dict[str, FloatArray] = field(default_factory=dict)
+
+    @property
+    def q_rel(self) -> FloatArray:
+        """q − δ (K+1, B, m, n), rad: the positions relative to the task's offsets (q
+        itself under consensus), what every error metric compares with q0."""
+        sc = self.scenario
+        offsets = sc.task.offsets(sc.num_followers, sc.n_dof)
+        return self.q if offsets is None else self.q - offsets
 
     @property
     def num_envs(self) -> int:

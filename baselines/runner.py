@@ -109,6 +109,7 @@ class _Recorder:
         self.alive: BoolArray = np.ones(B, dtype=bool)
         self.diverged_at = np.full(B, np.nan)
         self.returns = np.zeros((B, m))
+        self.term_returns = {name: np.zeros((B, m)) for name in core.reward_term_names}
         self.record_state(0)
 
     def record_state(self, k: int) -> None:
@@ -133,6 +134,8 @@ class _Recorder:
         command = np.where(alive[:, None, None], command, 0.0)
         res = self.core.step(command)
         self.returns[alive] += res.reward[alive]
+        for name, value in res.reward_terms.items():
+            self.term_returns[name][alive] += value[alive]
         newly = res.terminated & alive
         if (step + 1) % stride == 0 or newly.any():
             k = step // stride
@@ -165,6 +168,7 @@ class _Recorder:
             dt=sc.dt,
             stride=stride,
             config=policy.config() if hasattr(policy, "config") else {},
+            term_returns=self.term_returns,
         )
         gains = policy.lyapunov_gains() if hasattr(policy, "lyapunov_gains") else None
         if gains is not None:

@@ -113,7 +113,8 @@ def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> 
                 laws=scenario.laws,
                 formation_offset=None if offsets is None else _frozen(offsets[i]),
                 neighbour_offsets=(
-                    None if offsets is None or tables.nbr_index is None
+                    None
+                    if offsets is None or tables.nbr_index is None
                     else _frozen(offsets[tables.nbr_index[i]] * tables.nbr_mask[i][:, None])
                 ),
                 formation_bias=None if bias is None else _frozen(bias[i]),

@@ -70,9 +70,12 @@ class ControllerSpec:
     options: dict[str, Any]
 
     def build(self, scenario: Scenario) -> Controller:
-        """The controller for ``scenario``'s followers."""
+        """The controller for ``scenario``'s followers: the gains the scenario names for
+        this law (``Scenario.laws``, from :data:`sync_env.presets.LAWS`) under the suite's
+        own options."""
         cls = resolve_class(f"[controllers.{self.name}]", self.target)
-        options = dict(self.options)
+        alias = {target: name for name, target in class_paths().items()}.get(self.target)
+        options = {**scenario.laws.get(alias or "", {}), **self.options}
         if _is_rbf(cls) and options.get("network") in LEADER_NETWORKS:
             options["network"] = leader_region_network(scenario, options["network"])
         return cls(describe_agents(scenario), **options)

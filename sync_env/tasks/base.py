@@ -152,7 +152,7 @@ class RewardTerm:
         if not (np.all(value >= low) and np.all(value <= high)):  # NaN fails both
             bad = value[~((value >= low) & (value <= high))]
             raise ValueError(
-                f"reward term {self.name!r} returned {bad.ravel()[0]!r}, outside its declared bounds "
+                f"reward term {self.name!r} returned {float(bad.ravel()[0])!r}, outside its declared bounds "
                 f"{self.bounds}: fix the term or its bounds"
             )
         return value if self.scale == 1.0 else self.scale * value
