@@ -197,8 +197,13 @@ class SyncCore:
         hook = getattr(self.model, "compiled_advance", None)
         self._model_advance = hook() if self.kernels is not None and hook is not None else None
         self._feature_kernel = self._observation_kernel = None
+        # the compiled primitives a task's compiled form may bind (sync_env.tasks.consensus)
+        self.neighbour_kernels = (
+            neighbour_sums.load() if self.kernels is not None and self._aggregated else None
+        )
+        self.threaded_agents = self.num_envs * self.m >= kernels.PARALLEL_MIN_AGENTS  # env loops on threads
         if self.kernels is not None and self._aggregated:  # loops over the arcs
-            agg = neighbour_sums.load()
+            agg = self.neighbour_kernels
             names = neighbour_sums.AGGREGATED_OBSERVATION_FIELDS
             self._observation_kernel = agg.observations(
                 self.n, tuple(self.layout.slice(f).start for f in names)
@@ -209,7 +214,7 @@ class SyncCore:
                 self._feature_kernel = agg.features(self.n, starts)
         elif self.kernels is not None:  # loops specialised on (n, K): see sync_env.kernels
             K = self.nbr_index.shape[1]
-            threaded = self.num_envs * self.m >= kernels.PARALLEL_MIN_AGENTS  # env loop on numba's threads
+            threaded = self.threaded_agents
             starts = tuple(self.layout.slice(name).start for name in kernels.OBSERVATION_FIELDS)
             self._observation_kernel = self.kernels.observations(self.n, K, starts, threaded)
             if self.layout.features:
@@ -539,6 +544,12 @@ class SyncCore:
         return arcs.weights[g], arcs.degree[g], arcs.count[g]
 
     _arcs_now = arcs_now
+
+    def sync_sums(self, q: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(Σ_j a_ij ‖q_i − q_j‖² (B, m) rad², Σ_j a_ij (·, m)) of positions q (B, m, n)
+        over the arcs of the graph in force (the aggregated mode's sync term, O(m + E))."""
+        arc_weight, degree, _count = self.arcs_now()
+        return neighbour_sums.sync_sums(q, self.arcs, arc_weight), degree
 
     def _outside_limits(self) -> BoolArray:
         """(B, m): some joint of the follower outside the scenario's position limits."""

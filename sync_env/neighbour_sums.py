@@ -4,7 +4,7 @@ With ``Scenario(neighbour_obs="aggregated")`` follower i observes, in place of o
 per neighbour, Σ_j a_ij q_j, Σ_j a_ij q̇_j, its weighted degree Σ_j a_ij and its
 neighbour count (:mod:`sync_env.observation`), and the reward's sync term
 Σ_j a_ij ‖q_i − q_j‖² is summed over the same arcs. The arcs are the CSR tables of
-:class:`sync_env.tables.NeighbourArcs` (2E arcs grouped by receiver, each receiver's
+:class:`sync_env.arcs.NeighbourArcs` (2E arcs grouped by receiver, each receiver's
 senders in increasing order, the order of its padded slots), so a star of 1000
 followers costs its 1998 arcs, not 1000 × 999 slots.
 
@@ -26,15 +26,13 @@ from __future__ import annotations
 
 import functools
 import sys
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from sync_env import kernels
+from sync_env.arcs import NeighbourArcs
 from sync_env.arrays import FloatArray, IntArray
-
-if TYPE_CHECKING:  # annotations only: the tables are built from a scenario, the sums only read them
-    from sync_env.tables import NeighbourArcs
 
 AGGREGATED_OBSERVATION_FIELDS = (
     "own_q", "own_qd", "leader_q", "leader_qd", "leader_qdd", "leader_mask", "leader_gain",

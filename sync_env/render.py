@@ -7,8 +7,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sync_env.core import SyncCore
-
 RENDER_MODES = ("rgb_array", "human")
 
 
@@ -29,7 +27,7 @@ def _pyplot(human: bool) -> Any:
 class ArmRenderer:
     """Draws env 0 of a core: each follower's arm side by side, the leader's pose dashed."""
 
-    def __init__(self, core: SyncCore, human: bool = False) -> None:
+    def __init__(self, core: Any, human: bool = False) -> None:  # a sync_env.core.SyncCore
         self.core = core
         self.human = human
         plt = _pyplot(human)
@@ -96,7 +94,7 @@ class LazyRenderer:
     """What a front holds to render: checks the mode up front, builds the figure on the
     first frame, and drops it when pickled (figures do not pickle)."""
 
-    def __init__(self, core: SyncCore, render_mode: str | None) -> None:
+    def __init__(self, core: Any, render_mode: str | None) -> None:  # a sync_env.core.SyncCore
         if render_mode is not None and render_mode not in RENDER_MODES:
             raise ValueError(f"render_mode must be None or one of {list(RENDER_MODES)}, got {render_mode!r}")
         self.core, self.render_mode = core, render_mode

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from sync_env.arcs import NeighbourArcs
 from sync_env.arrays import FloatArray
 from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario
@@ -109,49 +110,25 @@ def _has_channel(scenario: Scenario) -> bool:
     return scenario.noise.enabled or scenario.delay.enabled or scenario.loss.enabled
 
 
-@dataclass(frozen=True, eq=False)
-class NeighbourArcs:
-    """The follower graph as compressed sparse rows of arcs j → i (2E arcs for E links),
-    grouped by receiver i, each receiver's senders in increasing order (the order of its
-    padded slots). Under a switching topology the arcs are the union graph's and each
-    graph has its own weight row (0 on the arcs it lacks). G graphs (1 for a fixed one).
-
-    Attributes:
-        indptr: (m + 1,) receiver i's arcs are ``indptr[i]:indptr[i + 1]``.
-        indices: (A,) the sender j of each arc.
-        rows: (A,) the receiver i of each arc.
-        weights: (G, A) a_ij of each arc under each graph.
-        degree: (G, m) Σ_j a_ij, summed in arc order (the bits a loop over the arcs gives).
-        count: (G, m) how many arcs of receiver i have a_ij > 0.
-    """
-
-    indptr: NDArray[np.int64]
-    indices: NDArray[np.int64]
-    rows: NDArray[np.int64]
-    weights: FloatArray
-    degree: FloatArray
-    count: FloatArray
-
-    @classmethod
-    def build(cls, scenario: Scenario, topo: Topology | None = None) -> NeighbourArcs:
-        """The scenario's arcs (``topo``: its topology when already built, for its union graph)."""
-        graphs = all_graphs(scenario)
-        if len(graphs) == 1:
-            base = scenario.graph
-        else:
-            base = union_graph(graphs) if topo is None else topo.union
-        indptr, indices, weight = base.csr
-        m = scenario.num_followers
-        rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(indptr))
-        if len(graphs) == 1:
-            weights = weight[None].copy()
-        else:
-            weights = np.stack([g.link_weights(rows, indices) for g in graphs])
-        degree = np.stack([np.bincount(rows, weights=w, minlength=m) for w in weights])  # in arc order
-        count = np.stack([np.bincount(rows, weights=(w > 0).astype(float), minlength=m) for w in weights])
-        for arr in (rows, weights, degree, count):
-            arr.setflags(write=False)
-        return cls(indptr, indices, rows, weights, degree, count)
+def build_arcs(scenario: Scenario, topo: Topology | None = None) -> NeighbourArcs:
+    """The scenario's arcs (``topo``: its topology when already built, for its union graph)."""
+    graphs = all_graphs(scenario)
+    if len(graphs) == 1:
+        base = scenario.graph
+    else:
+        base = union_graph(graphs) if topo is None else topo.union
+    indptr, indices, weight = base.csr
+    m = scenario.num_followers
+    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(indptr))
+    if len(graphs) == 1:
+        weights = weight[None].copy()
+    else:
+        weights = np.stack([g.link_weights(rows, indices) for g in graphs])
+    degree = np.stack([np.bincount(rows, weights=w, minlength=m) for w in weights])  # in arc order
+    count = np.stack([np.bincount(rows, weights=(w > 0).astype(float), minlength=m) for w in weights])
+    for arr in (rows, weights, degree, count):
+        arr.setflags(write=False)
+    return NeighbourArcs(indptr, indices, rows, weights, degree, count)
 
 
 MEMORY_LIMIT_BYTES = 4 << 30
@@ -224,7 +201,7 @@ class NetworkTables:
         topo = topology(scenario)
         padded = scenario.neighbour_obs == "padded" or _has_channel(scenario)
         index = weight = mask = masks = None
-        arcs = NeighbourArcs.build(scenario, topo)
+        arcs = build_arcs(scenario, topo)
         if topo is None:
             if padded:
                 index, weight, mask = scenario.graph.padded_neighbours

@@ -32,15 +32,14 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from sync_env.arrays import FloatArray
 
-if TYPE_CHECKING:  # the core imports tasks, never the other way round at run time
-    from sync_env.core import SyncCore
+SyncCore = Any  # sync_env.core.SyncCore: tasks read the core they are bound to, never import it
 
 
 @dataclass(slots=True)

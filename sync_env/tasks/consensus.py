@@ -6,19 +6,18 @@ tasks can name them; each reads the positions relative to the task's offsets
 (:attr:`StepContext.q_rel`), so a formation reuses them unchanged. The consensus task
 computes the three together, as one compiled loop over (env, follower) when numba is
 on (the padded slots' kernel of :mod:`sync_env.kernels`, the arcs' of
-:mod:`sync_env.neighbour_sums`) or as numpy array operations, in the same bits.
+:mod:`sync_env.neighbour_sums`, both handed over by the core it binds to) or as numpy
+array operations, in the same bits.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from sync_env import kernels as kernel_table
-from sync_env import neighbour_sums
 from sync_env.arrays import FloatArray
 from sync_env.arrays import plain as _plain
 from sync_env.reward import effort_term, reward_terms, sync_term, tracking_term
@@ -33,8 +32,7 @@ from sync_env.tasks.base import (
     resolve_term,
 )
 
-if TYPE_CHECKING:
-    from sync_env.core import SyncCore
+SyncCore = Any  # sync_env.core.SyncCore: the tasks read the core it binds them to, never import it
 
 
 def static_load(core: SyncCore, q_applied: FloatArray, applied: FloatArray, diverged: Any) -> FloatArray:
@@ -53,8 +51,7 @@ def static_load(core: SyncCore, q_applied: FloatArray, applied: FloatArray, dive
 def _sync_inputs(core: SyncCore, q: FloatArray) -> tuple[Any, Any, Any]:
     """(nbr_index, weight in force, sync sums or None) for the sync term of positions q."""
     if core.layout.aggregated:  # over the arcs (O(m + E), the slots' bits)
-        arc_weight, degree, _count = core.arcs_now()
-        return None, None, (neighbour_sums.sync_sums(q, core.arcs, arc_weight), degree)
+        return None, None, core.sync_sums(q)
     return core.nbr_index, core.graph_now()[0], None
 
 
@@ -160,7 +157,7 @@ def _fused_stage(core: SyncCore) -> RewardStage:
     fixed_weight = core.fixed_graph[0]
     arcs = core.arcs
     if core.layout.aggregated:  # the sync term over the arcs
-        kernel = neighbour_sums.load().rewards
+        kernel = core.neighbour_kernels.rewards
 
         def aggregated_stage(
             q_applied: FloatArray, leader: Any, applied: FloatArray, graph: Any, diverged: Any
@@ -178,8 +175,7 @@ def _fused_stage(core: SyncCore) -> RewardStage:
         aggregated_stage.kernel = kernel  # type: ignore[attr-defined]
         return aggregated_stage
     K = core.nbr_index.shape[1]
-    threaded = B * m >= kernel_table.PARALLEL_MIN_AGENTS
-    kernel = kernels.rewards(K, threaded)
+    kernel = kernels.rewards(K, core.threaded_agents)
     nbr_index = core.nbr_index
 
     fixed_params = _plain(core.sim.plant_params[None]) if core.sim.plant_params.ndim == 2 else None

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -29,8 +29,7 @@ from sync_env.arrays import FloatArray
 from sync_env.tasks.base import ObservationEntry, RewardTerm, Task, resolve_term
 from sync_env.tasks.consensus import BUILT_IN_TERMS
 
-if TYPE_CHECKING:
-    from sync_env.core import SyncCore
+SyncCore = Any  # sync_env.core.SyncCore (tasks never import the core)
 
 
 @dataclass(frozen=True)
