@@ -84,6 +84,7 @@ nav:
       - theory/index.md
   - Errata: errata.md
   - Usage: usage.md
+  - Your own task: tasks.md
   - Clients: clients.md
   - Tutorial: tutorial.ipynb
   - RL: RL.md
