@@ -149,6 +149,7 @@ class SyncCore:
         channel = make_channel(scenario, B, self.nbr_index)  # None: perfect communication
         self.sim = SimState.zeros(B, m, n, plant_params, channel)
         self._obs_shape = (B, m, self.layout.dim)
+        self._reward_shape = (B, m)
         # the two-link arm (with or without friction) has a fused elementwise RK4 step
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
         self._friction = self.plant_model.coefficient if friction.enabled else None  # (n,) N·m·s/rad
@@ -252,6 +253,7 @@ class SyncCore:
         state = self.__dict__.copy()
         for key in (
             "kernels",
+            "neighbour_kernels",
             "_observation_kernel",
             "_feature_kernel",
             "_model_advance",
@@ -378,7 +380,7 @@ class SyncCore:
                 f"torque is not finite at (env, follower, joint) = {tuple(int(x) for x in bad)}: "
                 "actions must be finite numbers in N·m"
             )
-        return tau.astype(np.float64, copy=False)
+        return np.ascontiguousarray(tau, dtype=np.float64)  # the kernels' one array type
 
     def step(self, tau: FloatArray) -> StepResult:
         """Apply torques (B, m, n) in N·m for one control period and return the result."""
@@ -408,7 +410,7 @@ class SyncCore:
         leader = plan.leader(steps)
         graph = plan.graph(steps)
         terms = plan.rewards(q_applied, leader, applied, graph, diverged)
-        terms["divergence"] = self._divergence(diverged, any_diverged)
+        terms["divergence"] = self._divergence(diverged) if any_diverged else np.zeros(self._reward_shape)
         return StepResult(
             obs=plan.observe(leader, graph),
             reward=total_reward(terms),
@@ -421,13 +423,12 @@ class SyncCore:
             outside_limits=None if self.position_limits is None else self._outside_limits(),
         )
 
-    def _divergence(self, diverged: BoolArray, any_diverged: bool) -> FloatArray:
+    def _divergence(self, diverged: BoolArray) -> FloatArray:
         """The divergence term (B, m): the charge on the envs that diverged this step."""
-        divergence = np.zeros((self.num_envs, self.m))
-        if any_diverged:
-            steps_left = self._max_steps - self.sim.steps[diverged] + 1  # counting this step
-            charge = self.scenario.reward.divergence_charge(steps_left, self._worst_cost)
-            divergence[diverged] = charge[:, None]
+        divergence = np.zeros(self._reward_shape)
+        steps_left = self._max_steps - self.sim.steps[diverged] + 1  # counting this step
+        charge = self.scenario.reward.divergence_charge(steps_left, self._worst_cost)
+        divergence[diverged] = charge[:, None]
         return divergence
 
     # ------------------------------------------------------------------ stages
@@ -456,7 +457,7 @@ class SyncCore:
                 kernel = threaded if self._threaded and k.threads() > 1 else single
                 external = self._external(tau) if disturbances else None
                 params = fixed if fixed is not None else _plain(self.sim.plant_params)
-                return self._kernel_advance(kernel, _plain(tau), external, params)
+                return self._kernel_advance(kernel, tau, external, params)
 
             return fused_kernel, "fused two-link kernel"
         return self._advance_numpy, "numpy RK4"
@@ -531,7 +532,7 @@ class SyncCore:
         leader = self.plan.leader(steps)
         leader = (q0, leader[1], leader[2])
         terms = self.plan.rewards(q_applied, leader, applied, self.plan.graph(steps), diverged)
-        terms["divergence"] = self._divergence(diverged, bool(np.count_nonzero(diverged)))
+        terms["divergence"] = self._divergence(diverged)
         return terms, total_reward(terms)
 
     def arcs_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -711,8 +712,9 @@ class SyncCore:
                 write_features(self.layout, out)
             else:
                 self._feature_kernel(out)
-        for where, value in self._entries:
-            out[..., where] = value if isinstance(value, np.ndarray) else value(self)
+        if self._entries:
+            for where, value in self._entries:
+                out[..., where] = value if isinstance(value, np.ndarray) else value(self)
         return out
 
     def graph_now(self) -> tuple[FloatArray | None, FloatArray | None, FloatArray, FloatArray]:

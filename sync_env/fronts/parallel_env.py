@@ -185,9 +185,8 @@ class SyncParallelEnv(ParallelEnv):
         self._term_names = self.core.reward_term_names  # the task's terms, then divergence
         self._info_keys = tuple(f"reward_{name}" for name in self._term_names)
         m = len(self.possible_agents)
-        self._no_charge = {
-            "divergence": np.zeros((1, m))
-        }  # the divergence term of a step that did not diverge
+        self._task_terms = self._term_names[:-1]  # the task's terms; divergence is last
+        self._no_charge = [0.0] * m  # the divergence term of a step that did not diverge
 
     @property
     def layout(self) -> ObservationLayout:
@@ -231,11 +230,12 @@ class SyncParallelEnv(ParallelEnv):
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
         agents = self.possible_agents
         terms = res.reward_terms
-        charged = terms if terminated else self._no_charge  # divergence is charged on divergence only
+        # divergence is charged on divergence only
+        charged = terms["divergence"][0].tolist() if terminated else self._no_charge
         infos = self._agent_infos(
             res.torque[0],
             res.clipped[0].tolist(),
-            [charged[k][0].tolist() if k == "divergence" else terms[k][0].tolist() for k in self._term_names],
+            [*[terms[k][0].tolist() for k in self._task_terms], charged],
             terminated,
             bool(res.obs_clipped[0]),
             None if res.outside_limits is None else res.outside_limits[0].tolist(),
@@ -347,14 +347,29 @@ class SyncParallelEnv(ParallelEnv):
         t = float(self.core.t[0])
         keys = self._info_keys
         infos = {}
-        for a, tq, c, values in zip(
-            self.possible_agents, torque, clipped, zip(*terms, strict=True), strict=False
-        ):
-            info = {"t": t, "torque": tq, "torque_clipped": c}
-            info.update(zip(keys, values, strict=True))
-            info["diverged"] = diverged
-            info["obs_clipped"] = obs_clipped
-            infos[a] = info
+        if keys == REWARD_INFO_KEYS:  # the built-in task: a constant-key dict builds in one instruction
+            for a, tq, c, x_t, x_s, x_e, x_d in zip(
+                self.possible_agents, torque, clipped, *terms, strict=False
+            ):
+                infos[a] = {
+                    "t": t,
+                    "torque": tq,
+                    "torque_clipped": c,
+                    "reward_tracking": x_t,
+                    "reward_sync": x_s,
+                    "reward_effort": x_e,
+                    "reward_divergence": x_d,
+                    "diverged": diverged,
+                    "obs_clipped": obs_clipped,
+                }
+        else:  # a task's own terms, in its order
+            rows = zip(*terms, strict=True)
+            for a, tq, c, values in zip(self.possible_agents, torque, clipped, rows, strict=False):
+                info = {"t": t, "torque": tq, "torque_clipped": c}
+                info.update(zip(keys, values, strict=True))
+                info["diverged"] = diverged
+                info["obs_clipped"] = obs_clipped
+                infos[a] = info
         if outside is not None:
             for a, o in zip(self.possible_agents, outside, strict=False):
                 infos[a][POSITION_LIMIT_KEY] = o
