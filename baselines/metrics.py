@@ -15,7 +15,8 @@ Definitions (follower i, leader 0, neighbours j of i in the graph):
   ≤ tol until the end of the run, s (inf if it ends above tol);
 - peak torque max |τ| over time and joints, N·m;
 - effort ∫‖τ_i‖² dt, N²·m²·s, exact under the zero-order hold (stride 1);
-- V(t), DESIGN.md §3's Lyapunov function, from the recorded global state;
+- V(t), the backstepping law's Lyapunov function, from the recorded global state
+  (on a digraph its weighted form, :func:`lyapunov`);
 - decay rate: −d ln(err)/dt fitted over the decaying part of the run, 1/s
   (:func:`decay_rate`), to compare with a law's predicted slowest mode.
 """
@@ -29,6 +30,7 @@ from numpy.typing import NDArray
 from sync_env.baselines.rollout import FloatArray, Rollout
 
 from sync_env.tables import topology as core_topology
+from sync_env.topology import all_graphs
 
 # name -> (unit, description) of every entry of summarize()
 METRICS: dict[str, tuple[str, str]] = {
@@ -96,7 +98,15 @@ def lyapunov(r: Rollout, k: FloatArray, p: FloatArray) -> FloatArray:
     e_i = q_i − q0, ξ = (H⊗I)e, α_i = −k_i ξ_i + q̇0, z_i = q̇_i − α_i, with H = L + B
     of the scenario's graph and M_i the plant's inertia. It needs every follower's
     state and q0, so only an observer of the whole network can compute it.
+
+    On a digraph (any graph of the scenario directed) the weighted form
+    V = ½ eᵀ(Q⊗I)e + Σ_i P_i z_iᵀ M_i z_i / (2 p_i), with Qu's weights P
+    (:attr:`sync_env.graph.Graph.lyapunov_weights`) and Q = ½(PH + HᵀP) of the graph in
+    force: V_s of :mod:`sync_env.agents.lyapunov` at s = 0, which decreases along the
+    exact-model closed loop when that module's ``certificate(..., s=0.0)`` holds.
     """
+    if any(g.is_directed for g in all_graphs(r.scenario)):
+        return _weighted_lyapunov(r, k, p)
     sc = r.scenario
     e = r.q - r.q0[:, None, None, :]  # (K+1, B, m, n)
     # ξ = (H⊗I)e through the sparse neighbour slots, (He)_i = b_i e_i + Σ_j a_ij (e_i − e_j):
@@ -109,6 +119,30 @@ def lyapunov(r: Rollout, k: FloatArray, p: FloatArray) -> FloatArray:
     M = sc.model.mass_matrix(r.q, sc.plant_params)
     kinetic = np.einsum("kbmi,kbmij,kbmj->kbm", z, M, z) / (2.0 * np.asarray(p))
     return 0.5 * np.sum(e * xi, axis=(-1, -2)) + np.sum(kinetic, axis=-1)
+
+
+def _weighted_lyapunov(r: Rollout, k: FloatArray, p: FloatArray) -> FloatArray:
+    """:func:`lyapunov` on a digraph, through the dense Q (small graphs)."""
+    sc = r.scenario
+    graphs = all_graphs(sc)
+    topo = core_topology(sc)
+    active = 0 if topo is None else topo.active(np.rint(r.t / sc.dt).astype(np.int64))
+    H = np.stack([g.h_matrix for g in graphs])[active]  # (m, m) or (K+1, m, m)
+    Q = np.stack([g.lyapunov_matrix for g in graphs])[active]
+    P = np.stack([g.lyapunov_weights for g in graphs])[active]
+    e = r.q - r.q0[:, None, None, :]  # (K+1, B, m, n)
+    if topo is None:
+        xi = np.einsum("ij,kbjn->kbin", H, e)
+        quad = np.einsum("kbin,ij,kbjn->kb", e, Q, e)
+        weight = P / np.asarray(p)
+    else:
+        xi = np.einsum("kij,kbjn->kbin", H, e)
+        quad = np.einsum("kbin,kij,kbjn->kb", e, Q, e)
+        weight = (P / np.asarray(p))[:, None, :]
+    z = r.qd - (r.qd0[:, None, None, :] - np.asarray(k)[:, None] * xi)
+    M = sc.model.mass_matrix(r.q, sc.plant_params)
+    kinetic = np.einsum("kbmi,kbmij,kbmj->kbm", z, M, z) * weight / 2.0
+    return 0.5 * quad + np.sum(kinetic, axis=-1)
 
 
 # ----------------------------------------------------------------------------- reductions

@@ -7,8 +7,9 @@ scenario with :func:`build_scenario`. Overrides are any
 (dicts) of their fields, and these are built from tables, as a benchmark suite file
 writes them:
 
-- ``graph = {kind, m, pinned, weight, gain, seed, average_degree}`` (kinds: paper,
-  ring, line, star, complete, random);
+- ``graph = {kind, m, pinned, weight, gain, seed, average_degree, branching}`` (kinds:
+  paper, ring, line, star, complete, random; directed: directed_ring, directed_tree
+  (``branching``), random_digraph (``seed``, ``average_degree`` = mean in-degree));
 - ``leader = {kind = "sinusoid" | "point_to_point" | "paper", …}`` (a per-joint field
   given as one number applies to every joint);
 - ``disturbances = [{kind = "step" | "impulse" | "sinusoid" | "noise", …}]``;
@@ -60,11 +61,30 @@ def build_scenario(
     return make_scenario(base, **tables, **built)
 
 
-GRAPH_KINDS = ("paper", "ring", "line", "star", "complete", "random")
+GRAPH_KINDS = (
+    "paper",
+    "ring",
+    "line",
+    "star",
+    "complete",
+    "random",
+    "directed_ring",
+    "directed_tree",
+    "random_digraph",
+)
+_RANDOM_KINDS = {"random": graphs.random_connected, "random_digraph": graphs.random_digraph}
+_REGULAR_KINDS = {
+    "ring": graphs.ring,
+    "line": graphs.line,
+    "star": graphs.star,
+    "complete": graphs.complete,
+    "directed_ring": graphs.directed_ring,
+    "directed_tree": graphs.directed_tree,
+}
 
 
 def build_graph(spec: Any, default_m: int) -> graphs.Graph:
-    """A Graph from ``{kind, m, pinned, weight, gain, seed, average_degree}``."""
+    """A Graph from ``{kind, m, pinned, weight, gain, seed, average_degree, branching}``."""
     if not isinstance(spec, Mapping) or "kind" not in spec:
         raise ValueError(f"graph must be a table with a 'kind' (one of {list(GRAPH_KINDS)}), got {spec!r}")
     opts = dict(spec)
@@ -73,9 +93,11 @@ def build_graph(spec: Any, default_m: int) -> graphs.Graph:
         if opts:
             raise ValueError(f"graph kind 'paper' takes no options, got {sorted(opts)}")
         return graphs.paper_graph()
-    allowed = {"m", "pinned", "weight", "gain"} | ({"seed", "average_degree"} if kind == "random" else set())
-    if kind == "random":
-        allowed.discard("weight")
+    allowed = {"m", "pinned", "weight", "gain"}
+    if kind in _RANDOM_KINDS:
+        allowed = (allowed - {"weight"}) | {"seed", "average_degree"}
+    if kind == "directed_tree":
+        allowed.add("branching")
     unknown = sorted(set(opts) - allowed)
     if kind not in GRAPH_KINDS or unknown:
         what = f"unknown graph kind {kind!r}" if kind not in GRAPH_KINDS else f"unknown option(s) {unknown}"
@@ -83,11 +105,9 @@ def build_graph(spec: Any, default_m: int) -> graphs.Graph:
     m = opts.pop("m", default_m)
     if not isinstance(m, int) or isinstance(m, bool) or m < 1:
         raise ValueError(f"graph m must be a positive integer, got {m!r}")
-    if kind == "random":
-        return graphs.random_connected(m, seed=opts.pop("seed", 0), **opts)
-    return {"ring": graphs.ring, "line": graphs.line, "star": graphs.star, "complete": graphs.complete}[kind](
-        m, **opts
-    )
+    if kind in _RANDOM_KINDS:
+        return _RANDOM_KINDS[kind](m, seed=opts.pop("seed", 0), **opts)
+    return _REGULAR_KINDS[kind](m, **opts)
 
 
 def build_topology(spec: Any, m: int) -> TopologySchedule:

@@ -2,11 +2,13 @@
 
 The scenario option ``topology`` is a :class:`TopologySchedule` (default ``None``: the
 graph never changes). Every graph in it is a validated :class:`~sync_env.graph.Graph`
-(so each has H = L + B positive definite) over the same followers.
+(so each has H = L + B nonsingular: positive definite when undirected, a nonsingular
+M-matrix when directed) over the same followers; directed and undirected graphs may
+alternate.
 
 Observation slots are those of the *union* of all the graphs, so slot k of follower i
-always names the same neighbour j; the weight and mask a slot shows are those of the
-graph active at the time (0 while the link i–j is absent). Controllers that read
+always names the same (in-)neighbour j; the weight and mask a slot shows are those of
+the graph active at the time (0 while the link i–j or arc j → i is absent). Controllers that read
 ``nbr_weight`` and ``leader_gain`` from the observation follow the switches;
 :func:`sync_env.spec.describe_agents` reports the weights of the initial graph.
 """
@@ -79,15 +81,24 @@ class TopologySchedule:
 
 
 def union_graph(graphs: tuple[Graph, ...]) -> Graph:
-    """A graph with every link of any of ``graphs`` (weights: the largest), for slot layout."""
-    edges = np.concatenate([g.edges for g in graphs])
-    weights = np.concatenate([g.weights for g in graphs])
+    """A graph with every link of any of ``graphs`` (weights: the largest), for slot layout.
+
+    If any graph is directed the union is a digraph with every arc j → i of any graph
+    (an undirected link i–j gives both arcs), so slot k of follower i names the same
+    in-neighbour under every graph."""
+    directed = any(g.is_directed for g in graphs)
+    if directed:  # arcs as (sender, receiver)
+        edges = np.concatenate([np.stack(g.arcs[1::-1], axis=1) for g in graphs])
+        weights = np.concatenate([g.arcs[2] for g in graphs])
+    else:
+        edges = np.concatenate([g.edges for g in graphs])
+        weights = np.concatenate([g.weights for g in graphs])
     order = np.lexsort((-weights, edges[:, 1], edges[:, 0]))  # each link's largest weight first
     edges, weights = edges[order], weights[order]
     first = np.ones(len(edges), dtype=bool)
     first[1:] = np.any(edges[1:] != edges[:-1], axis=1)
     b = np.max([g.pinning for g in graphs], axis=0)
-    return Graph.from_edges(graphs[0].num_followers, edges[first], weights[first], b)
+    return Graph.from_edges(graphs[0].num_followers, edges[first], weights[first], b, directed=directed)
 
 
 class Topology:

@@ -164,7 +164,10 @@ def test_networkx_graph_is_accepted_as_the_scenario_graph() -> None:
 
 def test_networkx_graph_errors_say_what_to_fix() -> None:
     nx = pytest.importorskip("networkx")
-    with pytest.raises(ValueError, match="undirected"):
+    with pytest.raises(ValueError, match="simple"):
+        Graph.from_networkx(nx.MultiGraph([(0, 1), (0, 1)]))
+    # a DiGraph is a directed graph: here no follower is pinned, so the leader reaches nobody
+    with pytest.raises(ValueError, match=r"\{follower_1, follower_2\} cannot be reached from the leader"):
         Graph.from_networkx(nx.DiGraph([(0, 1)]))
     loop = nx.Graph([(0, 1), (1, 1)])
     with pytest.raises(ValueError, match="self-loops"):

@@ -40,6 +40,7 @@ def rows(suite: Suite, records: Mapping[str, dict[str, Any]]) -> list[dict[str, 
             **{k: rec["scenario"][k] for k in ("m", "max_degree", "pinned", "lambda_min_H", "dt")},
             "slow_time_constant_s": rec["slow_time_constant"],
             "predicted_rate_per_s": rec["predicted_rate"],
+            "lyapunov_rate_per_s": rec.get("lyapunov_rate"),  # absent in records before digraphs
             "measured_rate_per_s": rec["measured_rate"],
             "sampling_ratio": rec["sampling_ratio"],
             "synchronised": rec["synchronised"],
@@ -118,6 +119,7 @@ def aggregate(suite: Suite, table: list[dict[str, Any]]) -> list[dict[str, Any]]
             "lambda_min_H": first["lambda_min_H"],
             "slow_time_constant_s": first["slow_time_constant_s"],
             "predicted_rate": first["predicted_rate_per_s"],
+            "lyapunov_rate": first["lyapunov_rate_per_s"],
             "measured_rate": _stats(r["measured_rate_per_s"] for r in runs),
             "sampling_ratio": first["sampling_ratio"],
             "runs": n,
@@ -157,9 +159,13 @@ RATE_TEXT = (
     "to {floor:g} rad, or the run's end; `sync_env.baselines.metrics.decay_rate`), mean ± std over "
     "seeds. The predicted rate is the law's slowest mode (`sync_env.baselines.benchmark.runner."
     "predicted_rate`): for backstepping and the RBF law the smaller of the graph's slow mode "
-    "λmin(G^½ H G^½), G = diag(k + p/k_z) (k·λmin(H)·(1 + p/(k·k_z)) for common gains, "
-    "H = L + B), and the z-loop's k_z/λmax(M); for the computed-torque law the exact-model "
-    "closed loop's slowest eigenvalue. A rate, unlike the error at the end of a "
+    "min Re λ(GH), G = diag(k + p/k_z) (λmin(G^½ H G^½) on an undirected graph, "
+    "k·λmin(H)·(1 + p/(k·k_z)) for common gains, H = L + B), and the z-loop's k_z/λmax(M); "
+    "for the computed-torque law the exact-model closed loop's slowest eigenvalue. On a "
+    "digraph λmin(H) stands for min Re λ(H). The Lyapunov bound replaces the slow mode by "
+    "the rate the weighted Lyapunov function proves, λmin(½(PH + HᵀP))·min_i G_i/P_i with "
+    "Qu's weights P (`sync_env.agents.lyapunov.lyapunov_rate`): a lower bound, the slow mode "
+    "itself on an undirected graph with common gains. A rate, unlike the error at the end of a "
     "{horizon:g} s run, is measurable when the slowest mode outlasts the run, so the "
     "horizon is not scaled with the mode: 3/rate (a fall by e³) reaches {longest}, and a "
     "1 kHz run that long on the largest graphs is beyond a benchmark's budget."
@@ -194,6 +200,7 @@ def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
         "predicted rate (1/s)",
         "measured rate (1/s)",
         "measured / predicted",
+        "Lyapunov bound (1/s)",
         "3/predicted (s)",
         "why they differ",
     ]
@@ -217,6 +224,7 @@ def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
             _g(pred),
             _fmt(mean, std, count, e["runs"]),
             ratio,
+            "—" if e.get("lyapunov_rate") is None else _g(float(e["lyapunov_rate"])),
             _g(3.0 / pred),
             _rate_note(suite, e),
         ]

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from sync_env.agents import sampling_ratio
 from sync_env.agents.backstepping import inertia_range
+from sync_env.agents.lyapunov import lyapunov_rate, slow_mode_rate
 from sync_env.baselines.benchmark.store import ResultStore
 from sync_env.baselines.benchmark.suite import RunSpec, Suite
 from sync_env.baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
@@ -21,9 +22,18 @@ from sync_env.scenario import Scenario
 from sync_env.topology import all_graphs
 
 
+def smallest_mode(h_matrix: Any) -> float:
+    """λmin(H) of a symmetric H; min Re λ(H) of a digraph's (the same number when symmetric)."""
+    H = np.asarray(h_matrix)
+    if np.array_equal(H, H.T):
+        return float(np.linalg.eigvalsh(H)[0])
+    return float(np.linalg.eigvals(H).real.min())
+
+
 def graph_facts(scenario: Scenario) -> dict[str, Any]:
-    """λmin(H) (the smallest over a switching schedule), size and degree of the graph."""
-    lam = min(float(np.linalg.eigvalsh(g.h_matrix)[0]) for g in all_graphs(scenario))
+    """λmin(H) (min Re λ(H) on a digraph; the smallest over a switching schedule), size
+    and degree of the graph."""
+    lam = min(smallest_mode(g.h_matrix) for g in all_graphs(scenario))
     g = scenario.graph
     return {
         "m": g.num_followers,
@@ -47,6 +57,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         }
     facts = graph_facts(scenario)
     predicted = predicted_rate(controller, scenario)
+    bound = predicted_rate(controller, scenario, lyapunov=True)
     measured = float(decay_rate(rollout.t, network(tracking_error(rollout)))[0])
     ratio = _sampling_ratio(controller)
     worst = metrics.get(f"tracking_max_after_{suite.sync_after:g}s")
@@ -69,6 +80,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
             "diverged_at": diverged_at,
             "slow_time_constant": None if predicted is None else 1.0 / predicted,
             "predicted_rate": predicted,
+            "lyapunov_rate": bound,
             "measured_rate": measured,
             "sampling_ratio": ratio,
             "warnings": sorted({_short(str(w.message)) for w in caught}),
@@ -77,23 +89,33 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     )
 
 
-def predicted_rate(controller: Any, scenario: Scenario) -> float | None:
+def predicted_rate(controller: Any, scenario: Scenario, lyapunov: bool = False) -> float | None:
     """The law's predicted slowest convergence rate on the scenario's graph (the
     slowest over a switching schedule), 1/s, or None when the law has no prediction.
 
     - A law with ``convergence_rate(H)`` (the computed-torque law): its exact-model
-      closed loop's slowest rate.
+      closed loop's slowest rate (the real parts of its eigenvalues, on a digraph too).
     - A law with gains k, p, k_z (backstepping, the RBF law), two time scales of
       ė = −k H e + z, M ż ≈ −p H e − k_z z, the smaller of
       - the graph's slow mode with z in quasi-steady state (z ≈ −(p/k_z) H e), so
-        ė = −diag(k + p/k_z) H e: λmin(G^½ H G^½) with G = diag(k + p/k_z), which is
-        k·λmin(H)·(1 + p/(k·k_z)) for common gains (Table 1: 1.125·k·λmin(H));
+        ė = −diag(k + p/k_z) H e: min Re λ(GH) with G = diag(k + p/k_z)
+        (:func:`sync_env.agents.lyapunov.slow_mode_rate`), which is λmin(G^½ H G^½) for an
+        undirected graph and k·λmin(H)·(1 + p/(k·k_z)) for common gains (Table 1:
+        1.125·k·λmin(H));
       - the z-loop's own rate min_i k_z,i / λmax(M_i) (20 / 3.98 = 5.0 1/s for the
         paper arm at Table 1's k_z), which is the slower one on the paper's graph.
-    - A law with gains k only: k·λmin(H) (λmin(K^½ H K^½)).
+    - A law with gains k only: k·λmin(H) (λmin(K^½ H K^½); min Re λ(KH) on a digraph).
+
+    ``lyapunov=True``: for the laws with gains k (and p, k_z), the graph's slow mode is
+    replaced by the rate the weighted Lyapunov function proves for ė = −GHe,
+    λmin(½(PH + HᵀP))·min_i G_i/P_i with Qu's weights P
+    (:func:`sync_env.agents.lyapunov.lyapunov_rate`): a lower bound, equal to the slow mode
+    on an undirected graph with common gains. Other laws: None.
     """
     graphs = all_graphs(scenario)
     if hasattr(controller, "convergence_rate"):
+        if lyapunov:
+            return None
         return min(float(controller.convergence_rate(g.h_matrix)) for g in graphs)
     k = getattr(controller, "k", None)
     if k is None:
@@ -105,8 +127,8 @@ def predicted_rate(controller: Any, scenario: Scenario) -> float | None:
         gain = gain + np.asarray(p, dtype=float) / np.asarray(k_z, dtype=float)
         heaviest = np.array([inertia_range(s)[1] for s in controller.specs])
         z_loop = float(np.min(np.asarray(k_z, dtype=float) / heaviest))
-    root = np.sqrt(gain)
-    slow = min(float(np.linalg.eigvalsh(root[:, None] * g.h_matrix * root[None, :])[0]) for g in graphs)
+    mode = lyapunov_rate if lyapunov else slow_mode_rate
+    slow = min(mode(g.h_matrix, gain) for g in graphs)
     return min(slow, z_loop)
 
 
