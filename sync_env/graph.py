@@ -512,11 +512,12 @@ def qu_weights(h_matrix: ArrayLike) -> FloatArray:
     if H.ndim != 2 or H.shape[0] != H.shape[1]:
         raise ValueError(f"h_matrix must be square (m, m), got shape {H.shape}")
     ones = np.ones(H.shape[0])
-    if np.array_equal(H, H.T):
-        return ones
-    q, r = np.linalg.solve(H, ones), np.linalg.solve(H.T, ones)
+    q = np.linalg.solve(H, ones)
+    r = q if np.array_equal(H, H.T) else np.linalg.solve(H.T, ones)
     if not (np.all(q > 0) and np.all(r > 0)):
         raise ValueError("h_matrix is not a nonsingular M-matrix (H⁻¹1 or H⁻ᵀ1 has an entry <= 0)")
+    if r is q:
+        return ones
     P = r / q
     return P / P.max()
 
@@ -605,7 +606,8 @@ def _component_labels(m: int, edges: IntArray) -> IntArray:
 def _check_row_sums(graph: Graph) -> None:
     """Refuse a row sum Σ_j a_ij + b_i above WEIGHT_SUM_BOUND (float32 overflow)."""
     rows, _senders, a = graph._arcs
-    total = np.bincount(rows, weights=a, minlength=graph._m) + graph._pinning
+    with np.errstate(over="ignore"):  # a sum past float64's range is inf, and refused
+        total = np.bincount(rows, weights=a, minlength=graph._m) + graph._pinning
     over = np.flatnonzero(~(total <= WEIGHT_SUM_BOUND))
     if over.size:
         i = int(over[0])

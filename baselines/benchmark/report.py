@@ -7,6 +7,7 @@ convergence rate against the law's predicted one), and the degradation curves
 from __future__ import annotations
 
 import csv
+import itertools
 import io
 import math
 from collections.abc import Iterable, Mapping, Sequence
@@ -176,7 +177,10 @@ def _rate_note(suite: Suite, e: dict[str, Any]) -> str:
     """Why a measured rate may not be the predicted slowest mode, as far as the
     records tell."""
     notes = []
-    if 1.0 / float(e["predicted_rate"]) > suite.horizon:
+    predicted = float(e["predicted_rate"])
+    if predicted <= 0:  # e.g. computed torque on a long directed ring (complex eigenvalues of H)
+        notes.append(f"predicted unstable: a mode grows at {_g(-predicted)} 1/s")
+    elif 1.0 / predicted > suite.horizon:
         notes.append("the slowest mode outlasts the run: the fit still sees faster modes")
     ratio = e["sampling_ratio"]
     if ratio is not None and ratio >= 1:
@@ -190,7 +194,8 @@ def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
     picked = [e for e in agg if e["group"] in suite.rate_groups and e["predicted_rate"]]
     if not picked:
         return []
-    longest = max(picked, key=lambda e: 1.0 / e["predicted_rate"])
+    stable = [e for e in picked if e["predicted_rate"] > 0] or picked
+    longest = max(stable, key=lambda e: 1.0 / e["predicted_rate"])
     longest_text = f"{_g(3.0 / longest['predicted_rate'])} s ({longest['condition']})"
     headers = [
         "condition",
@@ -225,7 +230,7 @@ def rate_markdown(suite: Suite, agg: list[dict[str, Any]]) -> list[str]:
             _fmt(mean, std, count, e["runs"]),
             ratio,
             "—" if e.get("lyapunov_rate") is None else _g(float(e["lyapunov_rate"])),
-            _g(3.0 / pred),
+            _g(3.0 / pred) if pred > 0 else "—",
             _rate_note(suite, e),
         ]
         lines.append("| " + " | ".join(cells) + " |")
@@ -354,7 +359,7 @@ def plot_sweeps(suite: Suite, agg: list[dict[str, Any]], out: Path) -> list[Path
     paths = []
     for group, sweeps in groups.items():
         fig, ax = plt.subplots(figsize=(6.4, 4.2))
-        colours = iter(plt.get_cmap("tab10").colors)
+        colours = itertools.cycle(plt.get_cmap("tab10").colors)  # a group may have > 10 lines
         finite_max = 0.0
         diverged_pts: list[tuple[float, Any]] = []
         for sw in sweeps:
