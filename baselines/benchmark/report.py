@@ -7,8 +7,8 @@ convergence rate against the law's predicted one), and the degradation curves
 from __future__ import annotations
 
 import csv
-import itertools
 import io
+import itertools
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
