@@ -167,7 +167,7 @@ def test_every_law_runs_on_a_digraph(mode: str) -> None:
     """PD, PID and computed torque run as they are on in-neighbours; each stays finite
     over half a second of the rl preset, and backstepping agrees between the two
     observation modes. (On the random digraph the rl computed-torque gains pass the
-    sampled limit dt·K_d·d_i < 1 at follower 1, whose in-degree d_1 = 3.7, and warn.)"""
+    sampled limit dt·K_d·(d_i + b_i) < 1 at follower 1, where d_1 + b_1 = 3.67, and warn.)"""
     g = graph.directed_ring(5)
     sc = sync_env.make_scenario("rl", graph=g, horizon=0.5, neighbour_obs=mode)
     specs = sync_env.describe_agents(sc)

@@ -381,3 +381,24 @@ def test_switching_between_digraphs_shows_the_arcs_in_force() -> None:
     for _ in range(5):
         obs = env.step(np.zeros((1, 4, 2)))[0]
     np.testing.assert_array_equal(shown(obs), tree.adjacency)
+
+
+def test_the_packaged_digraph_suites_build_directed_scenarios() -> None:
+    from sync_env.baselines.benchmark import load_suite
+
+    for name in ("digraphs", "digraphs-rl"):
+        suite = load_suite(name)
+        directed = [c for c in suite.conditions if c.group != "undirected reference"]
+        assert len(directed) == 10
+        for cond in directed:
+            g = suite.scenario_for(cond).graph
+            assert g.is_directed and g.pinned == (0,)
+        assert suite.scenario == ("paper" if name == "digraphs" else "rl")
+
+
+def test_a_predicted_unstable_row_says_so() -> None:
+    from sync_env.baselines.benchmark import load_suite, report
+
+    suite = load_suite("digraphs")
+    row = {"predicted_rate": -0.976, "sampling_ratio": 0.2}
+    assert report._rate_note(suite, row) == "predicted unstable: a mode grows at 0.976 1/s"
