@@ -7,13 +7,18 @@ and the observation layout. Never the simulator, never another agent's state.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
 
 from sync_env.arrays import FloatArray
 from sync_env.observation import LEADER_MASK_FIELDS, ObservationLayout
 from sync_env.robot import LagrangianModel
 from sync_env.scenario import Scenario
 from sync_env.tables import NetworkTables
+from sync_env.tasks import formation_bias
 
 
 @dataclass(frozen=True, eq=False)
@@ -34,6 +39,14 @@ class AgentSpec:
         dt: control period, s.
         torque_limit: |τ| bound per joint, N·m (a tuple of n floats, the scenario's one
             number repeated when it gives one), or None (unlimited).
+        laws: law name -> the keyword options that pick its gains on this scenario
+            (``Scenario.laws``; the same mapping for every agent).
+        formation_offset: δ_i (n,), rad: the task's offset of this follower (its target
+            is q0 + δ_i), or None under consensus.
+        neighbour_offsets: δ_j of the follower in each neighbour slot (K, n), rad (0 on
+            padding), or None (consensus, or the aggregated mode without slots).
+        formation_bias: c_i = ((L + B) δ)_i (n,), rad: what the offsets add to the
+            consensus error u_i (:func:`sync_env.tasks.formation_bias`), or None.
     """
 
     name: str
@@ -46,6 +59,10 @@ class AgentSpec:
     layout: ObservationLayout
     dt: float
     torque_limit: tuple[float, ...] | None
+    laws: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    formation_offset: FloatArray | None = None
+    neighbour_offsets: FloatArray | None = None
+    formation_bias: FloatArray | None = None
 
     @property
     def n_dof(self) -> int:
@@ -65,6 +82,16 @@ def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> 
     nominal = scenario.nominal_params
     limits = scenario.torque_limits
     limit = None if limits is None else tuple(float(x) for x in limits)
+    offsets = scenario.task.offsets(scenario.num_followers, scenario.n_dof)
+    bias = None
+    if offsets is not None:
+        if scenario.topology is not None:
+            raise ValueError(
+                "a task with offsets (a formation) needs a fixed graph: its consensus bias "
+                "c = (L + B) δ changes when the graph switches; drop Scenario.topology"
+            )
+        bias = formation_bias(offsets, scenario.graph.h_matrix)
+        bias.setflags(write=False)
     out = []
     for i, name in enumerate(agent_names(scenario.num_followers)):
         own = weight[i] if weight is not None else arcs.weights[0, arcs.indptr[i] : arcs.indptr[i + 1]]
@@ -83,6 +110,19 @@ def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> 
                 layout=layout,
                 dt=scenario.dt,
                 torque_limit=limit,
+                laws=scenario.laws,
+                formation_offset=None if offsets is None else _frozen(offsets[i]),
+                neighbour_offsets=(
+                    None if offsets is None or tables.nbr_index is None
+                    else _frozen(offsets[tables.nbr_index[i]] * tables.nbr_mask[i][:, None])
+                ),
+                formation_bias=None if bias is None else _frozen(bias[i]),
             )
         )
     return tuple(out)
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    out = np.array(a, dtype=np.float64)
+    out.setflags(write=False)
+    return out
