@@ -13,6 +13,8 @@ exclude_docs: |
   hooks/
   models/
   benchmark-robots/runs/
+  benchmark-digraphs/runs/
+  benchmark-digraphs-rl/runs/
 
 hooks:
   - docs/hooks/sync_env_docs.py
@@ -82,6 +84,7 @@ nav:
       - SingleAgent-v1: envs/single-agent.md
   - Theory:
       - theory/index.md
+      - Directed graphs: theory/directed-graphs.md
   - Errata: errata.md
   - Usage: usage.md
   - Clients: clients.md
@@ -93,6 +96,8 @@ nav:
       - Ten-link arm reproduction: reproduce-planar10/table.md
       - Controller benchmark: benchmark/summary.md
       - Robots benchmark: benchmark-robots/summary.md
+      - Digraph benchmark: benchmark-digraphs/summary.md
+      - Digraph benchmark (rl): benchmark-digraphs-rl/summary.md
       - Simulator speed: bench.md
   - API reference:
       - sync_env: api/sync_env.md
