@@ -47,7 +47,10 @@ def _square(h_matrix: ArrayLike) -> FloatArray:
 
 
 def _gains(value: ArrayLike, m: int, name: str) -> FloatArray:
-    arr = np.broadcast_to(np.asarray(value, dtype=float), (m,)).copy()
+    arr = np.asarray(value, dtype=float)
+    if arr.shape not in ((), (m,)):
+        raise ValueError(f"{name} must be one number or one per follower ({m},), got shape {arr.shape}")
+    arr = np.broadcast_to(arr, (m,)).copy()
     if not np.all(np.isfinite(arr) & (arr > 0)):
         raise ValueError(f"{name} must be finite and > 0 for every follower, got {arr}")
     return arr

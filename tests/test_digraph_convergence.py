@@ -105,6 +105,8 @@ def test_the_certificate_on_an_undirected_graph_is_the_undirected_proof() -> Non
     assert isinstance(certificate(H, 50.0, 100.0, 25.0, 3.975), Certificate)
     with pytest.raises(ValueError, match="p must be finite and > 0"):
         certificate(H, 1.0, 0.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match=r"k must be one number or one per follower \(3,\), got shape \(2,\)"):
+        certificate(H, [1.0, 2.0], 1.0, 1.0, 1.0)
     with pytest.raises(ValueError, match="s must be a finite number >= 0"):
         certificate(H, 1.0, 1.0, 1.0, 1.0, s=-1.0)
 
