@@ -105,7 +105,9 @@ def test_the_certificate_on_an_undirected_graph_is_the_undirected_proof() -> Non
     assert isinstance(certificate(H, 50.0, 100.0, 25.0, 3.975), Certificate)
     with pytest.raises(ValueError, match="p must be finite and > 0"):
         certificate(H, 1.0, 0.0, 1.0, 1.0)
-    with pytest.raises(ValueError, match=r"k must be one number or one per follower \(3,\), got shape \(2,\)"):
+    with pytest.raises(
+        ValueError, match=r"k must be one number or one per follower \(3,\), got shape \(2,\)"
+    ):
         certificate(H, [1.0, 2.0], 1.0, 1.0, 1.0)
     with pytest.raises(ValueError, match="s must be a finite number >= 0"):
         certificate(H, 1.0, 1.0, 1.0, 1.0, s=-1.0)
@@ -184,3 +186,25 @@ def test_every_law_runs_on_a_digraph(mode: str) -> None:
     padded = run(BacksteppingController(specs, gains="rl"), sc.replace(neighbour_obs="padded"), seed=0)
     agg = run(BacksteppingController(specs, gains="rl"), sc.replace(neighbour_obs="aggregated"), seed=0)
     np.testing.assert_allclose(agg.q, padded.q, atol=1e-9)
+
+
+@pytest.mark.slow  # compiles the switching-topology kernels: ≈ 50 s on a loaded machine
+def test_the_weighted_lyapunov_function_follows_a_switching_digraph() -> None:
+    """Under a schedule directed ring → directed tree, V at each sample uses the P, Q and
+    H of the graph in force (the definition, evaluated by hand at one sample each side)."""
+    from sync_env.topology import TopologySchedule
+
+    ring, tree = graph.directed_ring(4), graph.directed_tree(4, branching=1)
+    sc = sync_env.make_scenario("rl", graph=ring, topology=TopologySchedule(((0.5, tree),)), horizon=1.0)
+    law = BacksteppingController(sync_env.describe_agents(sc), gains="rl")
+    r = run(law, sc, seed=2)
+    V = metrics.lyapunov(r, law.k, law.p)[:, 0]
+    M = sc.model.mass_matrix(r.q[:, 0], sc.plant_params)
+    for t, g in ((0.3, ring), (0.8, tree)):
+        k = int(np.argmin(np.abs(r.t - t)))
+        e = r.q[k, 0] - r.q0[k]  # (m, n)
+        xi = g.h_matrix @ e
+        z = r.qd[k, 0] - (r.qd0[k] - law.k[:, None] * xi)
+        kinetic = np.einsum("mi,mij,mj->m", z, M[k], z) * g.lyapunov_weights / (2 * law.p)
+        expected = 0.5 * np.einsum("in,ij,jn->", e, g.lyapunov_matrix, e) + kinetic.sum()
+        assert V[k] == pytest.approx(expected, rel=1e-10)
