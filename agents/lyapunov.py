@@ -7,8 +7,8 @@ followers (e = q − q0, ξ = (H⊗I)e, z = q̇ − α):
     ė = z − (KH⊗I) e,     M_i ż_i = −C_i z_i − k_z,i z_i − p_i ξ_i
 
 with H = L + B, K = diag(k_i). On an undirected graph V = ½ eᵀ(H⊗I)e + Σ z_iᵀM_iz_i/(2p_i)
-cancels the cross terms for any positive gains. On a digraph H is not symmetric and no
-neighbour-only law cancels them; this module uses
+cancels the cross terms for any positive gains. On a digraph H is not symmetric and the
+law's coupling term −p_i ξ_i cannot cancel them in general; they are dominated instead, with
 
     V_s = ½ eᵀ((Q + s PK⁻¹)⊗I) e + ½ Σ_i (P_i / p_i) z_iᵀ M_i z_i,      s ≥ 0
 
