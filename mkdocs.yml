@@ -87,6 +87,7 @@ nav:
       - Directed graphs: theory/directed-graphs.md
   - Errata: errata.md
   - Usage: usage.md
+  - Your own task: tasks.md
   - Clients: clients.md
   - Tutorial: tutorial.ipynb
   - RL: RL.md
