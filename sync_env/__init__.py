@@ -11,10 +11,11 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-from pettingzoo.utils import parallel_to_aec, wrappers
+from pettingzoo.utils import wrappers
 
 from sync_env import graph
 from sync_env.core import StepResult, SyncCore
+from sync_env.fronts.aec import SyncAECEnv
 from sync_env.fronts.parallel_env import ENV_NAME, SyncParallelEnv
 from sync_env.fronts.single_agent import SingleAgentEnv
 from sync_env.fronts.vector_env import SyncVectorEnv
@@ -52,8 +53,9 @@ def parallel_env(scenario: str | Scenario = "paper", **overrides: Any) -> SyncPa
 
 
 def raw_env(scenario: str | Scenario = "paper", **overrides: Any) -> Any:
-    """The AEC version of :func:`parallel_env` (PettingZoo's parallel_to_aec)."""
-    return parallel_to_aec(parallel_env(scenario, **overrides))
+    """The AEC version of :func:`parallel_env` (PettingZoo's parallel_to_aec, with each
+    action checked when it is given: :class:`sync_env.fronts.aec.SyncAECEnv`)."""
+    return SyncAECEnv(parallel_env(scenario, **overrides))
 
 
 def env(scenario: str | Scenario = "paper", **overrides: Any) -> Any:

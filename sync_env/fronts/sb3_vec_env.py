@@ -34,6 +34,7 @@ from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
+from sync_env.validation import count, indices, real_array, seed_value
 
 
 @dataclass(frozen=True)
@@ -92,10 +93,11 @@ class SyncSB3VecEnv(VecEnv):
         critic_state: bool = False,
         **overrides: Any,
     ) -> None:
+        num_envs = count(num_envs, "num_envs")
         self.scenario = make_scenario(scenario, **overrides)
         self.core = SyncCore(self.scenario, num_envs=num_envs, obs_dtype=np.dtype(obs_dtype).type)
         m, n = self.core.m, self.core.n
-        learned = tuple(range(m)) if learned is None else tuple(sorted(int(i) for i in learned))
+        learned = tuple(range(m)) if learned is None else indices(learned, "learned", m)
         self.team = TeamActions(m, n, self.core.torque_limit, learned, scripted, residual_scale)
         self.learned = self.team.learned
         self.num_networks = B = self.core.num_envs
@@ -171,8 +173,16 @@ class SyncSB3VecEnv(VecEnv):
                 groups.append((options, mask))
         return groups
 
+    def seed(self, seed: int | None = None) -> list[int | None]:
+        """Seed sub-env i with ``seed + i`` at the next reset (SB3's rule); the seed is
+        checked first (an int >= 0, not a bool)."""
+        return list(super().seed(seed_value(seed)))
+
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
+        # exactly (sub-envs, joints): a transposed or flattened batch would reshape silently
+        self._actions = real_array(
+            actions, (self.num_envs, self.core.n), "SB3 actions", "sub-envs, joints", "[-1, 1] units"
+        )
 
     def step_wait(self) -> VecEnvStepReturn:
         if self._actions is None:

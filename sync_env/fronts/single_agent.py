@@ -19,6 +19,7 @@ from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
+from sync_env.validation import index, real_array, seed_value
 
 
 class SingleAgentEnv(gym.Env):
@@ -72,9 +73,7 @@ class SingleAgentEnv(gym.Env):
         self.core = SyncCore(self.scenario, num_envs=1, obs_dtype=np.dtype(obs_dtype).type)
         self._renderer = LazyRenderer(self.core, render_mode)
         m = self.core.m
-        if not isinstance(follower, (int, np.integer)) or not 0 <= follower < m:
-            raise ValueError(f"follower must be an index in [0, {m}), got {follower!r}")
-        self.follower = int(follower)
+        self.follower = index(follower, "follower", m)
         self.agent = agent_names(m)[self.follower]
         self.team = TeamActions(
             m, self.core.n, self.core.torque_limit, (self.follower,), scripted, residual_scale
@@ -91,6 +90,7 @@ class SingleAgentEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[ObsArray, dict[str, Any]]:
+        seed = seed_value(seed)  # a numpy int too (Gymnasium takes Python ints only), never a bool
         super().reset(seed=seed)
         obs, ignored = self.core.reset_from_options(seed, options, masked=False)
         self.team.reset(1)
@@ -103,7 +103,8 @@ class SingleAgentEnv(gym.Env):
     def step(self, action: ObsArray) -> tuple[ObsArray, float, bool, bool, dict[str, Any]]:
         if self._obs is None:
             raise RuntimeError("call reset() before step() (and again after an episode ends)")
-        a = np.asarray(action, dtype=np.float64).reshape(1, 1, -1)
+        n = self.core.n
+        a = real_array(action, (n,), "action", "joints", "[-1, 1] units").reshape(1, 1, n)
         res = self.core.step(self.team(self._obs, a))
         i = self.follower
         info = {
