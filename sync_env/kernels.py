@@ -45,13 +45,12 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import fastmath, integrator, observation, reward, robot
-
-try:  # numba's prange is range in plain Python and in the serial build
-    from numba import prange
-except ImportError:  # pragma: no cover - the kernels are only compiled with numba
-    prange = range
+from sync_env import fastmath, integrator, jit_cache, observation, reward, robot
 from sync_env.observation import ObservationLayout
+
+# numba's prange is range in plain Python and in the serial build; a bad NUMBA_* variable
+# is named in one line and leaves numba unused (jit_cache)
+prange = jit_cache.import_prange()
 
 DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
 
@@ -79,6 +78,8 @@ def jit_unavailable_reason() -> str | None:
         return f"{DISABLE_ENV} is set"
     if _flag("NUMBA_DISABLE_JIT"):
         return "NUMBA_DISABLE_JIT is set"
+    if jit_cache.problem() is not None:
+        return jit_cache.problem()
     try:
         import numba
     except ImportError:
@@ -500,7 +501,8 @@ def _cache_class(numba: Any, stamp: str, suffix: str = "") -> Any:
     impl = type(
         "SyncEnvCacheImpl", (base_impl,), {"_locator_classes": locators, "get_filename_base": filename_base}
     )
-    return type("SyncEnvFunctionCache", (caching.FunctionCache,), {"_impl_class": impl})
+    # an unreadable entry (a run killed while writing it) is removed and recompiled
+    return jit_cache.healing(type("SyncEnvFunctionCache", (caching.FunctionCache,), {"_impl_class": impl}))
 
 
 @functools.cache

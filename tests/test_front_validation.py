@@ -23,7 +23,7 @@ from sync_env.fronts.single_agent import SingleAgentEnv
 from sync_env.fronts.vector_env import SyncVectorEnv
 
 pytest.importorskip("stable_baselines3")
-from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv  # noqa: E402
+from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
 
 CORE = pytest.mark.xfail(
     strict=True, reason="the SyncCore does not call sync_env.validation yet (seed, num_envs, q/qd)"
