@@ -9,12 +9,22 @@ network; its action in [−1, 1] becomes a torque through
 (plain: scaled to the torque limit; residual: added to the scripted law's torque).
 
 stable-baselines3 (and torch) are imported only when a model is loaded.
+
+A model folder is code: ``model.zip`` and ``vecnormalize.pkl`` are pickles, and
+unpickling runs whatever they hold. So a folder is checked before anything in it is
+unpickled: ``model.json`` records the size and sha256 of each file and a digest of the
+settings that change what the policy does (its ``train_config``: mode, law, residual
+scale, scenario, ...), :func:`seal` writes that record and :func:`verify` checks it,
+naming the file that is missing or differs. ``trust=True`` loads a folder that fails
+the check (or has no record) with a warning. Load only model folders you would run as code.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import pickle
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -34,6 +44,85 @@ Members = tuple[Any, ...]  # a MixedTeam's law state: one entry per distinct mem
 MODEL_FILE = "model.zip"
 CONFIG_FILE = "model.json"
 NORMALIZE_FILE = "vecnormalize.pkl"
+REPLAY_FILE = "replay_buffer.pkl"  # SAC checkpoints only
+INTEGRITY_KEY = "integrity"
+"""model.json's record of its folder: {"files": {name: {"bytes", "sha256"}}, "digest"}."""
+
+
+class ModelFolderError(ValueError):
+    """A model folder whose files or settings do not match what its model.json records."""
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _record_digest(files: dict[str, Any], train_config: Any) -> str:
+    """sha256 of the file record and the settings, as canonical JSON."""
+    text = json.dumps({"files": files, "train_config": train_config}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def seal(folder: str | Path, train_config: dict[str, Any]) -> dict[str, Any]:
+    """The integrity record of a model folder whose files are written: the size and
+    sha256 of model.zip, vecnormalize.pkl (and a SAC checkpoint's replay buffer), and a
+    digest over those and ``train_config``. ``sync-env train`` stores it in model.json."""
+    folder = Path(folder)
+    files = {
+        name: {"bytes": (folder / name).stat().st_size, "sha256": _sha256(folder / name)}
+        for name in (MODEL_FILE, NORMALIZE_FILE, REPLAY_FILE)
+        if (folder / name).is_file()
+    }
+    return {"files": files, "digest": _record_digest(files, train_config)}
+
+
+def verify(folder: str | Path, info: dict[str, Any], trust: bool = False) -> None:
+    """Check a model folder against its model.json (``info``) before anything in it is
+    unpickled; ModelFolderError (FileNotFoundError for a missing file) naming the file
+    and what differs. With ``trust`` a failed check is a warning instead."""
+    folder = Path(folder)
+    try:
+        _verify(folder, info)
+    except (ModelFolderError, FileNotFoundError) as exc:
+        if not trust:
+            raise
+        warnings.warn(f"loading {folder} although it fails its check (trust=True): {exc}", stacklevel=3)
+
+
+def _verify(folder: Path, info: dict[str, Any]) -> None:
+    config = folder / CONFIG_FILE
+    record = info.get(INTEGRITY_KEY)
+    advice = "check where the folder came from (its pickles run as code), then load it with trust=True"
+    if not isinstance(record, dict) or not isinstance(record.get("files"), dict):
+        raise ModelFolderError(
+            f"{config} records no digests of the model files (an older sync-env train wrote it, or it "
+            f"was edited): {advice} (sync-env evaluate --trust-model)"
+        )
+    files = record["files"]
+    if record.get("digest") != _record_digest(files, info.get("train_config")):
+        raise ModelFolderError(
+            f"{config} was edited after training: its train_config (mode, law, residual scale, scenario, "
+            f"...) or its file list no longer matches the digest recorded with them; {advice}"
+        )
+    for name in (MODEL_FILE, NORMALIZE_FILE):
+        if name not in files:
+            raise ModelFolderError(
+                f"{config} records no {name}: sync-env train writes one in each model folder"
+            )
+    for name, entry in files.items():
+        path = folder / name
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} is missing: {config} records it ({entry.get('bytes')} bytes)")
+        size = path.stat().st_size  # the cheap check first
+        if size != entry.get("bytes") or _sha256(path) != entry.get("sha256"):
+            raise ModelFolderError(
+                f"{path} does not match the size and sha256 that {config} records for it ({size} bytes "
+                f"against {entry.get('bytes')}): it was changed or replaced after training; {advice}"
+            )
 
 
 def _import_sb3() -> Any:
@@ -99,8 +188,11 @@ class LearnedPolicy(Controller):
         )
 
     @classmethod
-    def load(cls, path: str | Path, specs: SpecsLike, law: Controller | None = None) -> LearnedPolicy:
-        """Load a model written by ``sync-env train``.
+    def load(
+        cls, path: str | Path, specs: SpecsLike, law: Controller | None = None, trust: bool = False
+    ) -> LearnedPolicy:
+        """Load a model written by ``sync-env train``, after checking the folder against
+        its model.json (:func:`verify`): nothing is unpickled before that passes.
 
         Args:
             path: a model folder (a run folder or ``checkpoints/step_N``) or the
@@ -109,9 +201,14 @@ class LearnedPolicy(Controller):
             law: the residual's scripted law; by default it is rebuilt from the run's
                 configuration (``law`` and ``scenario`` in ``model.json``) with
                 :func:`sync_env.agents.residual.make_law`.
+            trust: load a folder that fails the check, or has no record, with a warning
+                (its pickles run as code: only for a folder you know).
         """
         model_path, folder = _resolve(Path(path))
         info = _read_info(folder)
+        if model_path.name != MODEL_FILE:
+            raise ValueError(f"{model_path}: a model file is named {MODEL_FILE} inside its model folder")
+        verify(folder, info, trust=trust)
         train = info.get("train_config", {})
         algorithm = train.get("algorithm")
         sb3 = _import_sb3()
@@ -128,7 +225,9 @@ class LearnedPolicy(Controller):
             law = make_law(train["law"], specs, scenario=train.get("scenario"))
         normalizer = None
         norm_path = folder / NORMALIZE_FILE
-        if norm_path.exists():
+        if not norm_path.exists():  # only under trust=True (verify requires it)
+            warnings.warn(f"{norm_path} is missing: the model sees raw observations", stacklevel=2)
+        else:
             try:
                 with open(norm_path, "rb") as fh:
                     normalizer = pickle.load(fh)  # SB3's VecNormalize, pickled without its env
@@ -138,6 +237,7 @@ class LearnedPolicy(Controller):
                 ) from None
             if not callable(getattr(normalizer, "normalize_obs", None)):
                 raise ValueError(f"{norm_path} holds a {type(normalizer).__name__}, not SB3's VecNormalize")
+            _check_statistics(norm_path, normalizer, tuple(model.observation_space.shape))
         return cls(specs, model, residual_scale, law, normalizer, info)
 
     @property
@@ -176,6 +276,19 @@ class LearnedPolicy(Controller):
         if self.law is not None:
             out["law"] = self.law.config()
         return out
+
+
+def _check_statistics(path: Path, normalizer: Any, shape: tuple[int, ...]) -> None:
+    """The observation statistics have the model's observation shape (size-1 statistics
+    would broadcast over every entry without a word)."""
+    rms = getattr(normalizer, "obs_rms", None)
+    for name in ("mean", "var"):
+        got = getattr(np.asarray(getattr(rms, name, None)), "shape", None)
+        if got != shape:
+            raise ValueError(
+                f"{path} holds observation statistics of shape {got} ({name}) but the model observes "
+                f"vectors of shape {shape}: it belongs to another model"
+            )
 
 
 def _resolve(path: Path) -> tuple[Path, Path]:

@@ -7,6 +7,8 @@ imports torch and a missing optional dependency only affects its own subcommand.
 from __future__ import annotations
 
 import importlib
+import os
+import stat
 import sys
 from collections.abc import Sequence
 
@@ -53,7 +55,43 @@ EXTRAS = {
 def main(argv: Sequence[str] | None = None) -> int:
     """Run a subcommand. Exit codes: 0 done, 2 bad usage or an error the command reports
     (one line ``sync-env CMD: message``; ``--debug`` shows the traceback instead), 130
-    interrupted."""
+    interrupted; 1 when what it printed could not be written (a full disk, a closed pipe)."""
+    try:
+        code = _main(argv)
+        _flush_stdout()
+    except OSError as exc:
+        if exc.errno is None or sys.stdout is None:
+            raise
+        _drop_stdout()
+        print(f"sync-env: cannot write the output to standard output ({exc})", file=sys.stderr)
+        return 1
+    return code
+
+
+def _flush_stdout() -> None:
+    """Flush what the command printed, and sync it when stdout is a file: a full disk
+    can report its error only then (at exit Python would ignore it and exit 0)."""
+    if sys.stdout is None:
+        return
+    sys.stdout.flush()
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # a captured or replaced stdout
+        return
+    if stat.S_ISREG(os.fstat(fd).st_mode):
+        os.fsync(fd)
+
+
+def _drop_stdout() -> None:
+    """After a failed write: point stdout at /dev/null, so the interpreter's own flush at
+    exit does not fail a second time with a traceback."""
+    try:
+        sys.stdout = open(os.devnull, "w")  # lives until the process ends
+    except OSError:
+        sys.stdout = None  # type: ignore[assignment]
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     args = [a for a in args if a != "--debug"]

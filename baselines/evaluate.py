@@ -17,10 +17,16 @@ single policy's ± is the std over the evaluation seeds. The ``return`` column i
 env's own episode return per follower (:mod:`sync_env.reward`), so a reader can check
 that it ranks the policies as their errors do.
 
+A model folder is code (its pickles run when loaded): it is checked against the sizes,
+sha256 and settings digest its ``model.json`` records before anything in it is loaded,
+and refused, by file, if it fails; ``--trust-model`` loads it anyway, with a warning.
+
 Every policy runs from the same initial states: seed s resets the env with
 ``reset(seed=s)``. Rollouts go through the shared runner (:mod:`sync_env.baselines.runner`) and
 the numbers through the shared metrics module (:mod:`sync_env.baselines.metrics`). The output
-folder (never overwritten) gets ``table.md``, ``results.json`` (every seed's values;
+folder (never overwritten; written whole into a temporary folder beside it and renamed
+into place, so a full disk or a kill leaves no folder that looks complete) gets
+``table.md``, ``results.json`` (every seed's values;
 NaN and infinities as "nan", "inf", "-inf", see :mod:`sync_env.baselines.output`) and
 ``errors.png`` (tracking and synchronisation errors over time, one panel per follower,
 all policies overlaid).
@@ -42,7 +48,7 @@ from sync_env.agents.learned import LearnedPolicy, MixedTeam
 from sync_env.agents.residual import law_names, make_law
 from sync_env.baselines import metrics
 from sync_env.baselines.arguments import CommandParser, nonneg_float, nonneg_int, positive_float
-from sync_env.baselines.output import require_new_folder, save_figure, write_atomic, write_json
+from sync_env.baselines.output import json_text, png_bytes, require_new_folder, write_folder
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import control_steps, run
 from sync_env.baselines.scenarios import build_scenario
@@ -64,8 +70,9 @@ class Entry:
 # ----------------------------------------------------------------------------- policies
 
 
-def parse_policy(text: str, scenario: Scenario, preset: str) -> Entry:
-    """``[label=]SPEC`` -> an Entry (see the module docstring for SPEC)."""
+def parse_policy(text: str, scenario: Scenario, preset: str, trust: bool = False) -> Entry:
+    """``[label=]SPEC`` -> an Entry (see the module docstring for SPEC); ``trust`` loads
+    a model folder that fails its check (:meth:`LearnedPolicy.load`) with a warning."""
     label, _, spec = text.rpartition("=")
     spec = spec.strip()
     if not spec:
@@ -79,7 +86,7 @@ def parse_policy(text: str, scenario: Scenario, preset: str) -> Entry:
             if item in law_names():
                 cache[item] = make_law(item, specs, scenario=preset)
             elif Path(item).exists():
-                cache[item] = LearnedPolicy.load(item, specs)
+                cache[item] = LearnedPolicy.load(item, specs, trust=trust)
             else:
                 raise ValueError(
                     f"policy {item!r} is neither a scripted law ({', '.join(law_names())}) nor an "
@@ -216,9 +223,9 @@ def _num(x: Any, fmt: str) -> str:
     return "—" if x is None else fmt.format(x)
 
 
-def plot(rollouts: dict[str, list[Rollout]], path: Path, tol: float) -> None:
-    """Tracking and sync errors over time: one column per follower, one line per policy
-    (median over seeds, band from the best to the worst seed), log scale."""
+def plot(rollouts: dict[str, list[Rollout]], tol: float) -> bytes:
+    """Tracking and sync errors over time, as PNG bytes: one column per follower, one
+    line per policy (median over seeds, band from the best to the worst seed), log scale."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -253,8 +260,9 @@ def plot(rollouts: dict[str, list[Rollout]], path: Path, tol: float) -> None:
     n_seeds = len(next(iter(rollouts.values())))
     fig.suptitle(f"scenario {first.scenario.name!r}: median over {n_seeds} seeds, band best to worst seed")
     fig.tight_layout()
-    save_figure(fig, path, dpi=120)
+    png = png_bytes(fig, dpi=120)
     plt.close(fig)
+    return png
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -294,6 +302,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", type=Path, required=True, help="results folder to create (must not exist)")
     p.add_argument("--no-plot", action="store_true", help="skip errors.png")
+    p.add_argument(
+        "--trust-model",
+        action="store_true",
+        help="load model folders that fail their check against model.json (or predate it), with a "
+        "warning; a model folder's pickles run as code",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -309,7 +323,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"--window START END needs START < END, got {args.window[0]:g} {args.window[1]:g}"
             )
         scenario = build_scenario(args.scenario, mass_mismatch=args.mass_mismatch)
-        entries = [parse_policy(text, scenario, args.scenario) for text in args.policy]
+        run_s = control_steps(scenario, args.horizon) * scenario.dt
+        if args.window is not None and args.window[1] > run_s * (1 + 1e-9):
+            raise ValueError(
+                f"--window {args.window[0]:g} {args.window[1]:g} ends after the run ({run_s:g} s): "
+                "give a window within it, or a longer --horizon"
+            )
+        entries = [parse_policy(text, scenario, args.scenario, args.trust_model) for text in args.policy]
         specs_by_label: dict[str, list[str]] = {}
         for e in entries:
             specs_by_label.setdefault(e.label, []).append(e.spec)
@@ -331,8 +351,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"over {span}; return: the env's episode return per follower."
     )
     print(caption + "\n\n" + text)
-    args.out.mkdir(parents=True)
-    write_atomic(args.out / "table.md", caption + "\n\n" + text + "\n")
     results = {
         "scenario": args.scenario,
         "mass_mismatch": args.mass_mismatch,
@@ -350,9 +368,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         },
         "command": ["sync-env", "evaluate", *(argv if argv is not None else sys.argv[1:])],
     }
-    write_json(args.out / "results.json", results)
+    files = {
+        "table.md": (caption + "\n\n" + text + "\n").encode("utf-8"),
+        "results.json": (json_text(results) + "\n").encode("utf-8"),
+    }
     if not args.no_plot:
-        plot(rollouts, args.out / "errors.png", args.tol)
+        files["errors.png"] = plot(rollouts, args.tol)
+    write_folder(args.out, files, overwrite=False)  # all or nothing: a temporary folder, renamed
     print(f"\nwritten to {args.out}", file=sys.stderr)
     return 0
 

@@ -44,7 +44,7 @@ import numpy as np
 import stable_baselines3 as sb3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
-from sync_env.agents.learned import read_train_json
+from sync_env.agents.learned import INTEGRITY_KEY, read_train_json, seal, verify
 from sync_env.agents.residual import make_law
 from sync_env.baselines.arguments import CommandParser, UsageError, nonneg_int, positive_float, positive_int
 from sync_env.baselines.output import write_json
@@ -140,14 +140,16 @@ def save_model_folder(folder: Path, model: Any, info: dict[str, Any]) -> None:
     """model.zip, vecnormalize.pkl (and SAC's replay_buffer.pkl), model.json into ``folder``.
 
     model.json goes last and the old one first, so a write cut short never leaves a
-    folder that looks complete (see :func:`model_folders`)."""
+    folder that looks complete (see :func:`model_folders`). It records the size and
+    sha256 of each file and a digest of the settings (:func:`sync_env.agents.learned.seal`),
+    which every load checks before unpickling anything."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "model.json").unlink(missing_ok=True)
     model.save(str(folder / "model.zip"))
     model.get_vec_normalize_env().save(str(folder / "vecnormalize.pkl"))
     if hasattr(model, "replay_buffer") and model.replay_buffer is not None and info.get("checkpoint"):
         model.save_replay_buffer(str(folder / "replay_buffer.pkl"))
-    write_json(folder / "model.json", info)
+    write_json(folder / "model.json", {**info, INTEGRITY_KEY: seal(folder, info["train_config"])})
 
 
 def save_checkpoint(run: Path, model: Any, info: dict[str, Any]) -> Path:
@@ -601,6 +603,7 @@ def _load_newest(
     for _, folder in candidates:
         try:
             saved = json.loads((folder / "model.json").read_text())
+            verify(folder, saved)  # before anything in it is unpickled
             venv = VecNormalize.load(str(folder / "vecnormalize.pkl"), env.venv)
             model = getattr(sb3, cfg.algorithm).load(str(folder / "model.zip"), env=venv, device="cpu")
             if (folder / "replay_buffer.pkl").exists():

@@ -333,6 +333,10 @@ def test_mappo_actor_reads_only_the_local_observation(tmp_path: Path) -> None:
     [
         ("model.json", b"{trunc", "not a readable model configuration"),
         ("model.json", b"[]", "has no 'train_config'"),
+        # the digest in model.json catches a changed file before it is unpickled
+        ("model.zip", b"PK\x03\x04 garbage", "does not match the size and sha256"),
+        ("vecnormalize.pkl", b"\x80\x04garbage", "does not match the size and sha256"),
+        # trusted anyway (with a warning), the loader still names the file
         ("model.zip", b"PK\x03\x04 garbage", "is not a loadable PPO model"),
         ("model.zip", b"", "is not a loadable PPO model"),
         ("vecnormalize.pkl", b"\x80\x04garbage", "is not readable observation statistics"),
@@ -347,8 +351,13 @@ def test_a_corrupt_model_file_is_named_in_a_clear_error(
     model = train_mod.build_model(cfg, env, tmp_path / "tb")
     train_mod.save_model_folder(tmp_path / "run", model, {"train_config": cfg.to_dict()})
     (tmp_path / "run" / name).write_bytes(damage)
+    trust = "does not match" not in match and name != "model.json"
     with pytest.raises(ValueError, match=match) as info:
-        LearnedPolicy.load(tmp_path / "run", describe_agents(scenario))
+        if trust:
+            with pytest.warns(UserWarning, match="fails its check"):
+                LearnedPolicy.load(tmp_path / "run", describe_agents(scenario), trust=True)
+        else:
+            LearnedPolicy.load(tmp_path / "run", describe_agents(scenario))
     assert str(tmp_path / "run" / name) in str(info.value)
 
 
