@@ -26,12 +26,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from sync_env.files import umask_mode, write_atomic
+from sync_env.files import sibling_name, umask_mode, write_atomic
 
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is written
     from matplotlib.figure import Figure
 
 __all__ = [
+    "FolderLock",
+    "FolderLockError",
     "json_text",
     "jsonable",
     "png_bytes",
@@ -112,14 +114,67 @@ def require_new_folder(path: Path, advice: str) -> None:
 
 
 def stamped_sibling(path: Path, tag: str = "") -> Path:
-    """A new path beside ``path``: NAME[tag]-YYYYmmdd-HHMMSS, then -2, -3, ... if taken."""
+    """A new path beside ``path``: NAME[tag]-YYYYmmdd-HHMMSS, then -2, -3, ... if taken
+    (NAME shortened, with a hash of it, where the whole would not fit a file name)."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    candidate = path.with_name(f"{path.name}{tag}-{stamp}")
+    candidate = path.with_name(sibling_name(path.name, suffix=f"{tag}-{stamp}", room=8))
     n = 2
     while candidate.exists():
-        candidate = path.with_name(f"{path.name}{tag}-{stamp}-{n}")
+        candidate = path.with_name(sibling_name(path.name, suffix=f"{tag}-{stamp}-{n}", room=8))
         n += 1
     return candidate
+
+
+class FolderLockError(RuntimeError):
+    """Another process holds the lock of a folder."""
+
+
+class FolderLock:
+    """An exclusive lock on a folder that a command writes, held while this object is
+    open (and released when the process ends, however it ends).
+
+    The lock is the file ``.NAME.lock`` beside the folder *as resolved*: a folder
+    reached through a symlink, or by another spelling of its path, has one lock, and the
+    lock stays put when the folder itself is moved aside or replaced. Where there is no
+    ``flock`` (not POSIX), commands run unlocked.
+
+    Args:
+        folder: the folder (it need not exist yet; its parent is created).
+        holder: who is asking, for the message ("sync-env train").
+    """
+
+    def __init__(self, folder: str | os.PathLike[str], holder: str) -> None:
+        self.folder = Path(folder).resolve()
+        self.path = self.folder.parent / sibling_name(self.folder.name, ".", ".lock")
+        self._handle: Any = None
+        try:
+            import fcntl
+        except ImportError:  # no flock on this platform: run unlocked
+            return
+        self.folder.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(self.path, "a")  # kept open: it is the lock
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BaseException as exc:  # a busy lock, or an interrupt right here: do not leak the file
+            handle.close()
+            if not isinstance(exc, BlockingIOError):
+                raise
+            raise FolderLockError(
+                f"another {holder} is writing to {self.folder} (it holds {self.path}); wait for it to "
+                "finish, or choose another folder"
+            ) from None
+        self._handle = handle
+
+    def close(self) -> None:
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
+
+    def __enter__(self) -> FolderLock:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def write_folder(out: Path, files: Mapping[str, bytes], overwrite: bool) -> None:
@@ -127,8 +182,9 @@ def write_folder(out: Path, files: Mapping[str, bytes], overwrite: bool) -> None
     move it into place in one rename; with ``overwrite`` the old folder is removed only
     after the new one is complete. FileExistsError if, without ``overwrite``, a
     non-empty ``out`` appeared meanwhile."""
+    out = out.resolve()  # through a symlink: replace the folder it points to, keep the link
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=sibling_name(out.name, ".", ".tmp-", room=12)))
     try:
         tmp.chmod(umask_mode(directory=True))  # mkdtemp's folder is private (0700)
         for name, data in files.items():
@@ -136,7 +192,7 @@ def write_folder(out: Path, files: Mapping[str, bytes], overwrite: bool) -> None
         if out.exists():
             if not overwrite and any(out.iterdir()):
                 raise FileExistsError(f"{out} appeared while running; not overwriting it")
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            old = out.with_name(sibling_name(out.name, ".", f".old-{os.getpid()}"))
             os.replace(out, old)
             os.replace(tmp, out)
             shutil.rmtree(old)

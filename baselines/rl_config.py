@@ -145,6 +145,9 @@ def _field_checks(names: tuple[str, ...], ok: Callable[[Any], bool], what: str) 
     ]
 
 
+LOG_STD_RANGE = (-20.0, 5.0)
+"""The accepted log_std_init, with σ = e^log_std_init in the [-1, 1] action box."""
+
 # (passes(config), error message(config)), checked in this order
 _CHECKS: list[Check] = [
     (
@@ -200,8 +203,17 @@ _CHECKS: list[Check] = [
         lambda c: f"mass_mismatch must be a relative error > -1, got {c.mass_mismatch!r}",
     ),
     (
-        lambda c: math.isfinite(c.log_std_init) and c.ent_coef >= 0,
-        lambda c: "log_std_init must be finite and ent_coef >= 0",
+        # σ = e^log_std_init in the [-1, 1] action box: beyond e^5 ≈ 148 every action is
+        # clipped, below e^-20 ≈ 2e-9 nothing is explored, and e^1e9 is inf (NaN losses)
+        lambda c: LOG_STD_RANGE[0] <= c.log_std_init <= LOG_STD_RANGE[1],
+        lambda c: (
+            f"log_std_init must lie in [{LOG_STD_RANGE[0]:g}, {LOG_STD_RANGE[1]:g}] "
+            f"(σ = e^log_std_init in the [-1, 1] action box), got {c.log_std_init!r}"
+        ),
+    ),
+    (
+        lambda c: math.isfinite(c.ent_coef) and c.ent_coef >= 0,
+        lambda c: f"ent_coef must be finite and >= 0, got {c.ent_coef!r}",
     ),
     (
         lambda c: isinstance(c.seed, int) and c.seed >= 0,

@@ -19,6 +19,15 @@ middle of another write) and exits with 130. ``--resume FOLDER`` continues from 
 newest complete model (the final one or a checkpoint; an unreadable one is reported
 and the next older one used); a finished run is reported and left as it is.
 
+One process at a time trains a run folder: ``train`` holds a lock on it (the file
+``.NAME.lock`` beside the folder as resolved), so a ``--resume`` while the run trains, or
+two at once, stop with an error and change nothing. config.json records a run id and a
+digest of the configuration: ``--resume`` refuses a config.json edited since, and
+checkpoint pruning deletes only ``step_N`` folders (never a symlink) whose model.json
+carries this run's id, so a checkpoints folder shared with another run keeps its
+entries. A run folder killed before it had a config.json holds nothing: ``--out`` on it
+starts the run there.
+
 PPO/SAC optimise the env's own reward (:mod:`sync_env.reward`): bounded, and with the
 divergence charge sized for ``gamma`` (passed to the env as ``reward.discount``), so
 no training wrapper changes it. ``--critic central`` trains MAPPO: the value function
@@ -36,6 +45,7 @@ import shutil
 import signal
 import sys
 import time
+import uuid
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, get_args
@@ -47,7 +57,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 from sync_env.agents.learned import INTEGRITY_KEY, read_train_json, seal, verify
 from sync_env.agents.residual import make_law
 from sync_env.baselines.arguments import CommandParser, UsageError, nonneg_int, positive_float, positive_int
-from sync_env.baselines.output import write_json
+from sync_env.baselines.output import FolderLock, FolderLockError, write_json
 from sync_env.baselines.rl_config import Algorithm, Critic, Mode, Schedule, TrainConfig
 from sync_env.baselines.scenarios import build_scenario
 
@@ -152,32 +162,61 @@ def save_model_folder(folder: Path, model: Any, info: dict[str, Any]) -> None:
     write_json(folder / "model.json", {**info, INTEGRITY_KEY: seal(folder, info["train_config"])})
 
 
-def save_checkpoint(run: Path, model: Any, info: dict[str, Any]) -> Path:
+def save_checkpoint(run: Path, model: Any, info: dict[str, Any]) -> Path | None:
     """checkpoints/step_N: written in full to a temporary folder, then renamed, so a
-    checkpoint folder is always complete; the newest KEEP_CHECKPOINTS are kept."""
+    checkpoint folder is always complete; of this run's checkpoints (model.json with
+    ``info["run_id"]``, real folders, never a symlink) the newest KEEP_CHECKPOINTS are
+    kept, and nothing else is ever deleted. None if step_N exists and is another run's."""
     root = run / CHECKPOINTS
     root.mkdir(exist_ok=True)
+    run_id = info.get("run_id")
     final = root / f"step_{model.num_timesteps:010d}"
-    if final.exists():
-        return final
-    tmp = root / f".tmp_{final.name}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
+    if final.exists() or final.is_symlink():
+        if _written_by(final, run_id):
+            return final
+        print(
+            f"sync-env train: {final} is not this run's; it is kept and this step not saved", file=sys.stderr
+        )
+        return None
+    tmp = root / f".tmp_{final.name}.{run_id or os.getpid()}"  # this run's own temporary name
+    if tmp.is_symlink():
+        tmp.unlink()  # the link only, never what it points to
+    elif tmp.exists():
+        shutil.rmtree(tmp)  # this run's own, left by a kill
     save_model_folder(tmp, model, {**info, "checkpoint": True})
     os.replace(tmp, final)
-    ours = sorted(p for p in root.glob("step_*") if p.name[5:].isdigit())  # never a stray folder
+    ours = sorted(p for p in _checkpoint_folders(root) if not p.is_symlink() and _written_by(p, run_id))
     for old in ours[:-KEEP_CHECKPOINTS]:
         shutil.rmtree(old)
     return final
 
 
-def model_folders(run: Path) -> list[tuple[int, Path]]:
+def _checkpoint_folders(root: Path) -> list[Path]:
+    """The step_N entries of a checkpoints folder (never a stray name)."""
+    return sorted(p for p in root.glob("step_*") if p.name[5:].isdigit())
+
+
+def _written_by(folder: Path, run_id: str | None) -> bool:
+    """``folder`` is a checkpoint written by run ``run_id`` (its model.json says so);
+    False for a run without an id (written before runs had one): nothing is proven."""
+    if run_id is None:
+        return False
+    try:
+        return json.loads((folder / "model.json").read_text()).get("run_id") == run_id
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def model_folders(run: Path, run_id: str | None = None) -> list[tuple[int, Path]]:
     """Every complete model folder of a run, newest first: (timesteps, folder). The
-    final model (the run folder) and each checkpoint count; a folder whose model.json
-    is unreadable or lacks its model files is left out (a stray or broken folder is
-    never taken for a model)."""
+    final model (the run folder) and each checkpoint count (with ``run_id``, only the
+    checkpoints that run wrote: a shared checkpoints folder holds others'); a folder
+    whose model.json is unreadable or lacks its model files is left out (a stray or
+    broken folder is never taken for a model)."""
     found = []
-    checkpoints = sorted(p for p in (run / CHECKPOINTS).glob("step_*") if p.name[5:].isdigit())
+    checkpoints = _checkpoint_folders(run / CHECKPOINTS)
+    if run_id is not None:
+        checkpoints = [p for p in checkpoints if _written_by(p, run_id)]
     for folder in [run, *checkpoints]:
         if not all((folder / name).is_file() for name in ("model.zip", "vecnormalize.pkl", "model.json")):
             continue
@@ -461,9 +500,12 @@ def _main(argv: Sequence[str] | None) -> int:
     if (args.out is None) == (args.resume is None):
         print("sync-env train: give one of --out (a new run) or --resume (an existing run)", file=sys.stderr)
         return 2
+    lock = None
+    run_id = None
     try:
+        run = args.resume if args.resume is not None else args.out
+        lock = FolderLock(run, "sync-env train")  # held until the run has written its last file
         if args.resume is not None:
-            run = args.resume
             saved = _read_run_config(run / "config.json")
             extra = sorted(set(given) - {"total_timesteps"})
             if extra:
@@ -471,44 +513,104 @@ def _main(argv: Sequence[str] | None) -> int:
                     f"--resume continues the run as configured in {run / 'config.json'}; only "
                     f"--total-timesteps may change, not {extra}"
                 )
+            _check_config_digest(run / "config.json", saved)
+            run_id = saved.get("run_id")
             cfg = TrainConfig.from_dict({**saved["train_config"], **given})
         else:
-            run = args.out
-            if run.exists():
+            if run.exists() and not _never_started(run):
                 raise FileExistsError(
                     f"{run} already exists; choose a new --out, or continue it with --resume {run}"
                 )
             cfg = TrainConfig(**given)
-    except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileExistsError, FileNotFoundError, FolderLockError) as exc:
+        if lock is not None:
+            lock.close()
         print(f"sync-env train: {exc}", file=sys.stderr)
         return 2
-    return train(
-        cfg,
-        run,
-        resume=args.resume is not None,
-        argv=list(argv or sys.argv[1:]),
-        progress=not args.no_progress,
+    try:
+        return train(
+            cfg,
+            run,
+            resume=args.resume is not None,
+            argv=list(argv or sys.argv[1:]),
+            progress=not args.no_progress,
+            run_id=run_id,
+        )
+    finally:
+        lock.close()
+
+
+def _never_started(run: Path) -> bool:
+    """``run`` is a folder that train made and was killed in before config.json was
+    whole: empty, or holding only write_atomic's temporary copies of config.json."""
+    return (
+        run.is_dir()
+        and not run.is_symlink()
+        and all(
+            p.name.startswith(".config.json.") and p.name.endswith(".tmp") and p.is_file()
+            for p in run.iterdir()
+        )
     )
 
 
+def _config_digest(train_config: Any) -> str:
+    import hashlib
+
+    text = json.dumps(train_config, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+def _check_config_digest(path: Path, saved: dict[str, Any]) -> None:
+    """ValueError if config.json's train_config changed since the run wrote it (runs
+    written before the digest existed are not checked here; see _policy_mismatch)."""
+    recorded = saved.get("config_digest")
+    if recorded is not None and recorded != _config_digest(saved["train_config"]):
+        raise ValueError(
+            f"{path} was edited after the run started (its train_config no longer matches the digest "
+            "written with it); --resume continues the run as it was configured: restore the file, "
+            "or start a new run with --out"
+        )
+
+
+def _policy_mismatch(model: Any, cfg: TrainConfig) -> str | None:
+    """What differs between the saved network and the configuration (an edited config.json)."""
+    kwargs = getattr(model, "policy_kwargs", {}) or {}
+    arch = kwargs.get("net_arch")
+    if arch is not None and list(arch) != list(cfg.net_arch):
+        return (
+            f"the saved model's network has layers {list(arch)} but config.json says net_arch "
+            f"{list(cfg.net_arch)}: config.json was edited; restore it, or start a new run with --out"
+        )
+    return None
+
+
 def train(
-    cfg: TrainConfig, run: Path, resume: bool = False, argv: list[str] | None = None, progress: bool = True
+    cfg: TrainConfig,
+    run: Path,
+    resume: bool = False,
+    argv: list[str] | None = None,
+    progress: bool = True,
+    run_id: str | None = None,
 ) -> int:
-    """Train (or resume) the run in folder ``run``; returns an exit code (130: interrupted)."""
+    """Train (or resume) the run in folder ``run``; returns an exit code (130: interrupted).
+    ``run_id``: the resumed run's id (config.json); a new run gets a fresh one."""
     import torch
 
     run = Path(run).resolve()  # whatever the current folder is later, a run writes only here
     torch.set_num_threads(cfg.torch_threads)
     scenario = training_scenario(cfg)
     env = build_env(cfg, scenario)
+    if not resume:
+        run_id = uuid.uuid4().hex
     info = {
+        "run_id": run_id,
         "train_config": cfg.to_dict(),
         "reward": dataclasses.asdict(scenario.reward),
         "versions": versions(),
         "command": ["sync-env", "train", *(argv or [])],
     }
     earlier_s = 0.0
-    candidates = model_folders(run) if resume else []
+    candidates = model_folders(run, run_id) if resume else []
     if resume and not candidates:  # stopped before its first checkpoint: nothing to lose
         print(f"{run} has no complete checkpoint yet: training it from step 0", file=sys.stderr)
         model = build_model(cfg, env, run / "tb")
@@ -524,13 +626,19 @@ def train(
             print(f"sync-env train: no model in {run} could be loaded (see above)", file=sys.stderr)
             return 2
         model, source, earlier_s = loaded
+        mismatch = _policy_mismatch(model, cfg)
+        if mismatch is not None:
+            print(f"sync-env train: {mismatch}", file=sys.stderr)
+            return 2
         model.tensorboard_log = str(run / "tb")  # the saved path may be relative to another folder
         env = model.get_env()
         model.set_random_seed(cfg.seed + model.num_timesteps)  # fresh episodes, reproducible
         print(f"resuming {run} from {source} ({model.num_timesteps} steps)", file=sys.stderr)
     else:
-        run.mkdir(parents=True)
-        write_json(run / "config.json", info)
+        run.mkdir(parents=True, exist_ok=True)  # exists only if _never_started: reused
+        for leftover in run.glob(".config.json.*.tmp"):
+            leftover.unlink()
+        write_json(run / "config.json", {**info, "config_digest": _config_digest(info["train_config"])})
         model = build_model(cfg, env, run / "tb")
     remaining = cfg.total_timesteps - model.num_timesteps
     planned = planned_steps(model, cfg.total_timesteps)
@@ -557,7 +665,7 @@ def train(
         except KeyboardInterrupt:  # raised by code that bypasses the handlers (a callback, a thread)
             stop.signum = signal.SIGINT
         if stop.signum is not None:
-            ckpt = save_checkpoint(run, model, clock.budget(info, model.num_timesteps))
+            ckpt = save_checkpoint(run, model, clock.budget(info, model.num_timesteps)) or "not written"
             print(
                 f"\ninterrupted ({signal.Signals(stop.signum).name}) at {model.num_timesteps} steps; "
                 f"checkpoint {ckpt}; continue with: sync-env train --resume {run}",
@@ -580,6 +688,11 @@ def train(
 def _read_run_config(path: Path) -> dict[str, Any]:
     """A run folder's config.json; ValueError naming the file if it is not one."""
     if not path.is_file():
+        if _never_started(path.parent):
+            raise FileNotFoundError(
+                f"{path} does not exist: the run was stopped before it wrote it, so nothing was trained; "
+                f"start it with sync-env train --out {path.parent} (the folder is reused)"
+            )
         raise FileNotFoundError(f"{path} does not exist: --resume needs a folder written by sync-env train")
     return read_train_json(path, "run configuration")
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from sync_env.baselines.benchmark.suite import Suite, SuiteError
-from sync_env.baselines.output import stamped_sibling, write_json
+from sync_env.baselines.output import FolderLock, FolderLockError, stamped_sibling, write_json
 
 RECORD_KEYS = ("key", "content", "condition", "controller", "seed", "metrics", "synchronised", "diverged_at")
 """Keys every run record has (written by :func:`execute`)."""
@@ -22,28 +22,6 @@ RECORD_KEYS = ("key", "content", "condition", "controller", "seed", "metrics", "
 
 class RecordError(ValueError):
     """A stored run record is truncated, garbled or not the run's."""
-
-
-def _lock_folder(out: Path) -> Any:
-    """An exclusive lock on output folder ``out`` (the file ``.OUT.lock`` beside it),
-    held while the returned file stays open; SuiteError if another process holds it."""
-    try:
-        import fcntl
-    except ImportError:  # no flock on this platform: run unlocked
-        return None
-    out.parent.mkdir(parents=True, exist_ok=True)
-    handle = open(out.parent / f".{out.name}.lock", "a")  # kept open: it is the lock
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BaseException as exc:  # a busy lock, or an interrupt right here: do not leak the file
-        handle.close()
-        if not isinstance(exc, BlockingIOError):
-            raise
-        raise SuiteError(
-            f"another sync-env benchmark is writing to {out} (it holds {handle.name}); wait for it to "
-            "finish or choose another --out"
-        ) from None
-    return handle
 
 
 class ResultStore:
@@ -57,8 +35,11 @@ class ResultStore:
     """
 
     def __init__(self, out: Path, suite: Suite, fresh: bool = False) -> None:
-        self.out = Path(out)
-        self._lock = _lock_folder(self.out)  # held until close() or the process ends
+        self.out = Path(out).resolve()  # a symlink's target: what --fresh moves aside is the folder
+        try:  # on the resolved folder: through a symlink too, and --fresh waits its turn
+            self._lock: FolderLock | None = FolderLock(self.out, "sync-env benchmark")
+        except FolderLockError as exc:
+            raise SuiteError(str(exc)) from None
         try:
             self._open(suite, fresh)
         except BaseException:
