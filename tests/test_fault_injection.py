@@ -1,4 +1,7 @@
-"""Signals at random instants never lose finished work (train and benchmark).
+"""Faults never lose finished work or pass silently (train, evaluate, benchmark).
+
+Round two: signals at random instants. Round three (below): model folders, run
+folders, records, locks, interrupts and full disks, as a hostile user meets them.
 
 Each try starts a small run in this process and sends SIGINT or SIGTERM to it from a
 timer thread after a random delay, so the signal lands anywhere: while the env is
@@ -10,19 +13,34 @@ command (train: ``--resume``) finishes the run.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import pickle
+import shutil
 import signal
+import subprocess
+import sys
 import threading
+import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import sync_env.baselines.benchmark as benchmark
 import sync_env.baselines.train as train_mod
-from sync_env.baselines.benchmark import load_suite
+from sync_env.agents.learned import INTEGRITY_KEY, LearnedPolicy, ModelFolderError, seal, verify
+from sync_env.baselines import evaluate as evaluate_mod
+from sync_env.baselines.benchmark import ResultStore, SuiteError, load_suite, parse_suite
+from sync_env.baselines.benchmark.runner import RAY_CONNECT_TIMEOUT_S
+from sync_env.baselines.output import FolderLock, write_folder
+from sync_env.baselines.rl_config import TrainConfig
+
+from sync_env import describe_agents, make_scenario
 
 TRIES = 30
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -143,3 +161,504 @@ def test_benchmark_survives_signals_at_random_instants(tmp_path: Path, capsys) -
         assert {p.stem for p in (out / "runs").glob("*.json")} == keys
         assert (out / "summary.md").exists()
     assert interrupted >= 5
+
+
+# ============================================================================= round three
+# Inputs that were accepted and gave a wrong or unusable result, or data lost, in the
+# third hostile-user round: each case gives a clear error naming what to fix, or the
+# correct result.
+
+TINY_TRAIN = [
+    "--num-envs",
+    "1",
+    "--n-steps",
+    "25",
+    "--batch-size",
+    "25",
+    "--n-epochs",
+    "1",
+    "--net-arch",
+    "8",
+]
+REPO = Path(__file__).resolve().parent.parent
+
+
+# ----------------------------------------------------------------------------- model folders
+
+
+@pytest.fixture(scope="module")
+def sealed_folder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A model folder as sync-env train writes it (an untrained PPO, plain mode)."""
+    root = tmp_path_factory.mktemp("model")
+    cfg = TrainConfig(num_envs=1, n_steps=8, batch_size=8, net_arch=(8,), total_timesteps=8)
+    scenario = train_mod.training_scenario(cfg)
+    env = train_mod.build_env(cfg, scenario)
+    model = train_mod.build_model(cfg, env, root / "tb")
+    train_mod.save_model_folder(root / "run", model, {"train_config": cfg.to_dict()})
+    return root / "run"
+
+
+def _copy(folder: Path, tmp_path: Path) -> Path:
+    out = tmp_path / "copy"
+    shutil.copytree(folder, out)
+    return out
+
+
+def _edit_config(folder: Path, **changes: Any) -> None:
+    info = json.loads((folder / "model.json").read_text())
+    info["train_config"].update(changes)
+    (folder / "model.json").write_text(json.dumps(info))
+
+
+SPECS = describe_agents(make_scenario("rl"))
+
+
+def test_a_sealed_folder_loads(sealed_folder: Path) -> None:
+    assert LearnedPolicy.load(sealed_folder, SPECS).mode == "plain"
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"mode": "residual"},  # residual on a plain model
+        {"law": "pd"},
+        {"residual_scale": 3.0},
+        {"scenario": "paper"},
+    ],
+)
+def test_an_edited_model_json_is_refused_and_trust_overrides_with_a_warning(
+    sealed_folder: Path, tmp_path: Path, changes: dict[str, Any]
+) -> None:
+    folder = _copy(sealed_folder, tmp_path)
+    _edit_config(folder, **changes)
+    with pytest.raises(ModelFolderError, match="was edited after training") as info:
+        LearnedPolicy.load(folder, SPECS)
+    assert str(folder / "model.json") in str(info.value)
+    with pytest.warns(UserWarning, match="fails its check"):
+        policy = LearnedPolicy.load(folder, SPECS, trust=True)
+    assert policy.info["train_config"][next(iter(changes))] == next(iter(changes.values()))
+
+
+def test_a_missing_vecnormalize_is_refused_by_path_in_load_and_evaluate(
+    sealed_folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    folder = _copy(sealed_folder, tmp_path)
+    (folder / "vecnormalize.pkl").unlink()
+    with pytest.raises(FileNotFoundError, match=r"vecnormalize\.pkl is missing"):
+        LearnedPolicy.load(folder, SPECS)
+    argv = ["--seeds", "0", "--horizon", "0.05", "--no-plot", "--no-progress", "--policy", str(folder)]
+    assert evaluate_mod.main([*argv, "--out", str(tmp_path / "eval")]) == 2
+    assert str(folder / "vecnormalize.pkl") in capsys.readouterr().err
+    assert not (tmp_path / "eval").exists()
+    with pytest.warns(UserWarning):  # trusted: loads, and says it sees raw observations
+        LearnedPolicy.load(folder, SPECS, trust=True)
+
+
+def test_statistics_of_another_shape_are_refused_naming_the_file(sealed_folder: Path, tmp_path: Path) -> None:
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    folder = _copy(sealed_folder, tmp_path)
+    with open(folder / "vecnormalize.pkl", "rb") as fh:
+        norm = pickle.load(fh)
+    norm.obs_rms = RunningMeanStd(shape=(1,))  # would broadcast over every entry
+    norm.class_attributes = {}  # VecNormalize pickles itself without these (and its env)
+    norm.venv, norm.returns = None, None
+    with open(folder / "vecnormalize.pkl", "wb") as fh:
+        pickle.dump(norm, fh)
+    info = json.loads((folder / "model.json").read_text())
+    info[INTEGRITY_KEY] = seal(folder, info["train_config"])  # sealed as if trained so
+    (folder / "model.json").write_text(json.dumps(info))
+    with pytest.raises(ValueError, match=r"statistics of shape \(1,\)") as err:
+        LearnedPolicy.load(folder, SPECS)
+    assert str(folder / "vecnormalize.pkl") in str(err.value)
+
+
+class _Payload:
+    """A pickle that runs code when it is loaded (writes a marker file)."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (Path.write_text, (self.marker, "ran"))
+
+
+def test_nothing_is_unpickled_before_the_cheap_checks_pass(sealed_folder: Path, tmp_path: Path) -> None:
+    folder = _copy(sealed_folder, tmp_path)
+    marker = tmp_path / "payload-ran"
+    (folder / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(marker)))
+    with pytest.raises(ModelFolderError, match="does not match the size and sha256"):
+        LearnedPolicy.load(folder, SPECS)
+    assert not marker.exists()
+
+
+def test_a_folder_without_a_record_is_refused_naming_the_override(
+    sealed_folder: Path, tmp_path: Path
+) -> None:
+    folder = _copy(sealed_folder, tmp_path)
+    info = json.loads((folder / "model.json").read_text())
+    del info[INTEGRITY_KEY]
+    (folder / "model.json").write_text(json.dumps(info))
+    with pytest.raises(ModelFolderError, match=r"records no digests.*--trust-model"):
+        LearnedPolicy.load(folder, SPECS)
+
+
+def test_every_shipped_model_folder_verifies() -> None:
+    folders = sorted(p.parent for p in (REPO / "docs" / "models").glob("*/model.json"))
+    assert folders
+    for folder in folders:
+        verify(folder, json.loads((folder / "model.json").read_text()))
+
+
+# ----------------------------------------------------------------------------- train: folders
+
+
+def _trained(run_dir: Path, *extra: str) -> None:
+    argv = [
+        "--out",
+        str(run_dir),
+        "--total-timesteps",
+        "100",
+        "--checkpoint-every",
+        "25",
+        *TINY_TRAIN,
+        *extra,
+    ]
+    assert train_mod.main([*argv, "--no-progress"]) == 0
+
+
+def test_pruning_a_shared_symlinked_checkpoints_folder_keeps_every_entry_it_did_not_write(
+    tmp_path: Path,
+) -> None:
+    """REGRESSION: --resume on a run whose checkpoints/ is a symlink to a folder shared
+    with another run deleted that run's step_* checkpoints (and a symlinked entry made
+    resume fail with 'Cannot call rmtree on a symbolic link')."""
+    run_dir = tmp_path / "run"
+    _trained(run_dir)
+    shared = tmp_path / "shared"
+    (run_dir / "checkpoints").rename(shared)
+    (run_dir / "checkpoints").symlink_to(shared, target_is_directory=True)
+    own = sorted(p.name for p in shared.glob("step_*"))
+    template = shared / own[-1]
+    foreign = []
+    for steps in (1, 2, 999_999):  # older and newer than this run's: none is this run's
+        other = shared / f"step_{steps:010d}"
+        shutil.copytree(template, other)
+        _edit_model_json(other, run_id="another-run", timesteps=steps)
+        foreign.append(other.name)
+    elsewhere = tmp_path / "elsewhere"
+    shutil.copytree(template, elsewhere)
+    (shared / "step_0000000003").symlink_to(elsewhere, target_is_directory=True)  # a link entry
+    (shared / ".tmp_step_0000000004").symlink_to(elsewhere, target_is_directory=True)
+    before = {name: sorted(q.name for q in (shared / name).iterdir()) for name in foreign}
+    assert train_mod.main(["--resume", str(run_dir), "--total-timesteps", "300", "--no-progress"]) == 0
+    for name, files in before.items():  # every entry it did not write, as it was
+        assert sorted(q.name for q in (shared / name).iterdir()) == files
+    assert (shared / "step_0000000003").is_symlink() and sorted(p.name for p in elsewhere.iterdir())
+    assert (shared / ".tmp_step_0000000004").is_symlink()
+    final = json.loads((run_dir / "model.json").read_text())
+    assert 300 <= final["timesteps"] < 999_999  # resumed from its own checkpoint, not the foreign one
+    mine = [p for p in shared.glob("step_*") if not p.is_symlink() and p.name not in foreign]
+    assert len(mine) == train_mod.KEEP_CHECKPOINTS
+
+
+def _edit_model_json(folder: Path, **changes: Any) -> None:
+    info = json.loads((folder / "model.json").read_text())
+    info.update(changes)
+    (folder / "model.json").write_text(json.dumps(info))
+
+
+def test_a_second_train_on_a_locked_run_folder_stops_and_changes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`train --resume R` while `train --out R` runs (or two --resume at once): the lock
+    on R (flock: a second open in this process counts as another process)."""
+    run_dir = tmp_path / "run"
+    _trained(run_dir)
+    before = (run_dir / "model.zip").read_bytes()
+    capsys.readouterr()
+    with FolderLock(run_dir, "sync-env train"):  # the running one
+        assert train_mod.main(["--resume", str(run_dir), "--total-timesteps", "200", "--no-progress"]) == 2
+        assert "another sync-env train is writing to" in capsys.readouterr().err
+        link = tmp_path / "link"
+        link.symlink_to(run_dir, target_is_directory=True)  # the same folder by another path
+        assert train_mod.main(["--resume", str(link), "--total-timesteps", "200", "--no-progress"]) == 2
+    assert (run_dir / "model.zip").read_bytes() == before
+
+
+def test_a_run_killed_before_its_config_is_reused_by_out_and_resume_says_how(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / ".config.json.k3j2.tmp").write_text('{"train_co')  # killed inside write_atomic
+    assert train_mod.main(["--resume", str(run_dir), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "stopped before it wrote it" in err and f"--out {run_dir}" in err
+    _trained(run_dir)
+    assert json.loads((run_dir / "model.json").read_text())["timesteps"] >= 100
+    assert not list(run_dir.glob(".config.json.*"))
+
+
+def test_an_edited_config_json_is_refused_on_resume(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run_dir = tmp_path / "run"
+    _trained(run_dir)
+    config = json.loads((run_dir / "config.json").read_text())
+    config["train_config"]["net_arch"] = [16, 16]
+    (run_dir / "config.json").write_text(json.dumps(config))
+    assert train_mod.main(["--resume", str(run_dir), "--total-timesteps", "200", "--no-progress"]) == 2
+    assert "was edited after the run started" in capsys.readouterr().err
+    del config["config_digest"]  # as an older train wrote it: the network itself is compared
+    (run_dir / "config.json").write_text(json.dumps(config))
+    assert train_mod.main(["--resume", str(run_dir), "--total-timesteps", "200", "--no-progress"]) == 2
+    assert "net_arch [16, 16]" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["1e9", "-1e9", "nan", "inf"])
+def test_log_std_init_out_of_range_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], value: str
+) -> None:
+    assert train_mod.main(["--out", str(tmp_path / "r"), f"--log-std-init={value}", *TINY_TRAIN]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "log_std_init must lie in [-20, 5]" in err[0]
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_255_byte_out_name_gets_its_lock_and_temporary_names(tmp_path: Path) -> None:
+    run_dir = tmp_path / ("r" * 250)
+    _trained(run_dir)
+    assert (run_dir / "model.zip").is_file()
+    out = tmp_path / ("e" * 255)
+    argv = ["--seeds", "0", "--horizon", "0.05", "--no-plot", "--no-progress", "--policy", "pd"]
+    assert evaluate_mod.main([*argv, "--out", str(out)]) == 0 and (out / "results.json").is_file()
+
+
+# ----------------------------------------------------------------------------- evaluate and output
+
+
+def test_evaluate_refuses_a_window_beyond_the_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = [
+        "--seeds",
+        "0",
+        "--horizon",
+        "0.5",
+        "--policy",
+        "pd",
+        "--out",
+        str(tmp_path / "e"),
+        "--no-progress",
+    ]
+    assert evaluate_mod.main([*argv, "--window", "0", "1e9"]) == 2
+    assert "ends after the run (0.5 s)" in capsys.readouterr().err
+    assert not (tmp_path / "e").exists()
+
+
+def test_evaluate_on_a_full_disk_leaves_no_folder_that_looks_complete(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = Path.write_bytes
+
+    def full(self: Path, data: bytes) -> int:
+        if self.name == "results.json":
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, data)
+
+    monkeypatch.setattr(Path, "write_bytes", full)
+    out = tmp_path / "e"
+    argv = [
+        "--seeds",
+        "0",
+        "--horizon",
+        "0.05",
+        "--policy",
+        "pd",
+        "--out",
+        str(out),
+        "--no-progress",
+        "--no-plot",
+    ]
+    with pytest.raises(OSError, match="No space left"):
+        evaluate_mod.main(argv)
+    assert list(tmp_path.iterdir()) == []  # neither the folder nor its temporary copy
+
+
+def test_write_folder_through_a_symlink_replaces_its_target_and_keeps_the_link(tmp_path: Path) -> None:
+    """`reproduce --overwrite` with --out a symlink to an earlier output."""
+    target = tmp_path / "earlier"
+    target.mkdir()
+    (target / "old.txt").write_text("old")
+    link = tmp_path / "out"
+    link.symlink_to(target, target_is_directory=True)
+    write_folder(link, {"new.txt": b"new"}, overwrite=True)
+    assert link.is_symlink() and sorted(p.name for p in link.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["earlier", "out"]  # no .old left
+
+
+@pytest.mark.parametrize(
+    "command", [["--version"], ["simulate", "--horizon", "0.05", "--json", "--no-progress"]]
+)
+def test_a_write_error_on_stdout_is_a_nonzero_exit(command: list[str]) -> None:
+    with open("/dev/full", "w") as full:
+        out = subprocess.run(
+            [sys.executable, "-m", "sync_env.baselines.cli", *command],
+            stdout=full, stderr=subprocess.PIPE, text=True, timeout=300,
+        )  # fmt: skip
+    assert out.returncode != 0
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "No space left on device" in lines[0], out.stderr
+
+
+# ----------------------------------------------------------------------------- benchmark
+
+
+def _suite_file(tmp_path: Path, text: str = SUITE, name: str = "suite.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _bench(*args: str) -> int:
+    return benchmark.main([*args, "--no-progress", "--no-plots"])
+
+
+def test_a_benchmark_through_a_symlink_shares_the_folders_lock(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    suite_file = _suite_file(tmp_path)
+    real, link = tmp_path / "real", tmp_path / "link"
+    real.mkdir()
+    link.symlink_to(real, target_is_directory=True)
+    holder = ResultStore(link, load_suite(suite_file))  # running through the link
+    try:
+        assert _bench("--suite", str(suite_file), "--out", str(real)) == 2
+        assert _bench("--suite", str(suite_file), "--out", str(real), "--fresh") == 2  # never moves it away
+        assert "another sync-env benchmark is writing to" in capsys.readouterr().err
+    finally:
+        holder.close()
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith(".")) == [
+        "link",
+        "real",
+        "suite.toml",
+    ]
+
+
+@pytest.mark.parametrize("damage", ["edited metrics", "another run's record", "metrics a list", "no digest"])
+def test_a_failing_record_is_reported_by_file_and_redone(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], damage: str
+) -> None:
+    suite_file, out = _suite_file(tmp_path), tmp_path / "out"
+    assert _bench("--suite", str(suite_file), "--out", str(out)) == 0
+    records = sorted((out / "runs").glob("*.json"))
+    path, other = records[0], records[1]
+    good = json.loads(path.read_text())
+    record = dict(good)
+    if damage == "edited metrics":
+        record["metrics"] = {k: 0.0 for k in record["metrics"]}
+    elif damage == "another run's record":
+        record = {**json.loads(other.read_text()), "key": path.stem}
+    elif damage == "metrics a list":
+        record["metrics"] = [1, 2]
+    else:
+        del record["digest"]
+    path.write_text(json.dumps(record))
+    capsys.readouterr()
+    assert _bench("--suite", str(suite_file), "--out", str(out)) == 0
+    captured = capsys.readouterr()
+    assert f"sync-env benchmark: {path}" in captured.err and "running it again" in captured.err
+    assert "Traceback" not in captured.err and "1 runs done now" in captured.out
+    assert json.loads(path.read_text())["metrics"] == good["metrics"]
+
+
+@pytest.mark.parametrize("name", ["../../x", "/tmp/anywhere", ".", "..", "a/b", ""])
+def test_a_suite_name_must_be_a_plain_folder_name(name: str) -> None:
+    import tomllib
+
+    data = tomllib.loads(SUITE)
+    data["suite"]["name"] = name
+    with pytest.raises(SuiteError, match="plain folder name"):
+        parse_suite(data)
+
+
+def test_a_controller_gain_that_is_not_a_number_is_refused_when_the_suite_loads() -> None:
+    import tomllib
+
+    data = tomllib.loads(SUITE)
+    data["controllers"]["bs"]["k"] = "fast"
+    with pytest.raises(SuiteError, match=r"\[controllers.bs\] does not build.*fast"):
+        parse_suite(data)
+
+
+LONG_SUITE = SUITE.replace("seeds = [0, 1, 2]", "seeds = [0, 1, 2, 3, 4, 5]").replace(
+    "horizon = 0.2\ntimes = [0.1]\nwindow = [0.1, 0.2]\nsync_after = 0.1",
+    "horizon = 2.0\ntimes = [1.0]\nwindow = [1.0, 2.0]\nsync_after = 1.0",
+)  # 36 runs of 2 s: about 40 s on two workers
+
+
+def _start_benchmark(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
+    suite_file = _suite_file(tmp_path, LONG_SUITE)
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "sync_env.baselines.benchmark", "--suite", str(suite_file),
+               "--out", str(out), "--jobs", "2", "--no-progress", "--no-plots"]  # fmt: skip
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not (out / "runs").is_dir() or not list((out / "runs").glob("*.json")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
+        time.sleep(0.1)
+    return proc, out
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_benchmark_jobs_2_stops_promptly_on_a_signal_keeping_finished_runs(
+    tmp_path: Path, signum: int
+) -> None:
+    psutil = pytest.importorskip("psutil")
+    proc, out = _start_benchmark(tmp_path)
+    workers = psutil.Process(proc.pid).children(recursive=True)
+    start = time.monotonic()
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=60)
+    took = time.monotonic() - start
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert took < 10, f"{took:.1f} s to stop"  # it waited for every queued run before (44 s)
+    _, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive
+    store = ResultStore(out, load_suite(tmp_path / "suite.toml"))
+    try:
+        for path in (out / "runs").glob("*.json"):
+            store.load(path.stem)  # whole and valid
+    finally:
+        store.close()
+
+
+def test_benchmark_workers_die_with_their_parent(tmp_path: Path) -> None:
+    psutil = pytest.importorskip("psutil")
+    proc, _ = _start_benchmark(tmp_path)
+    workers = psutil.Process(proc.pid).children(recursive=True)  # the workers and the resource tracker
+    assert len(workers) >= 2
+    proc.kill()
+    proc.communicate(timeout=60)
+    _, alive = psutil.wait_procs(workers, timeout=15)
+    for p in alive:  # clean up before failing
+        p.kill()
+    assert not alive, f"{len(alive)} processes outlived the benchmark"
+
+
+def test_a_ray_address_where_nothing_listens_fails_within_the_stated_timeout(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    pytest.importorskip("ray")
+    import socket
+
+    with socket.socket() as probe:  # a port where nothing listens
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    start = time.monotonic()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Ray's own import-time deprecation notes
+        code = _bench("--suite", str(_suite_file(tmp_path)), "--out", str(tmp_path / "o"),
+                      "--executor", "ray", "--address", f"127.0.0.1:{port}")  # fmt: skip
+    assert code == 2
+    assert time.monotonic() - start < RAY_CONNECT_TIMEOUT_S + 30  # Ray's import included
+    assert f"nothing answers at the Ray address 127.0.0.1:{port}" in capsys.readouterr().err

@@ -121,6 +121,9 @@ def _run_and_report(
             file=sys.stderr,
         )
         return 130
+    except SuiteError as exc:  # e.g. a Ray address where nothing answers
+        print(f"sync-env benchmark: {exc}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - start
     try:
         table = rows(suite, records)

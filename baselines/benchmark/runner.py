@@ -3,6 +3,11 @@ several, each saved as it finishes."""
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import sys
+import threading
 import time
 import warnings
 from typing import Any
@@ -11,7 +16,7 @@ import numpy as np
 from sync_env.agents import sampling_ratio
 from sync_env.agents.backstepping import inertia_range
 from sync_env.baselines.benchmark.store import ResultStore
-from sync_env.baselines.benchmark.suite import RunSpec, Suite
+from sync_env.baselines.benchmark.suite import RunSpec, Suite, SuiteError
 from sync_env.baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
 from sync_env.baselines.output import jsonable
 from sync_env.baselines.rollout import Rollout
@@ -156,17 +161,91 @@ def run_suite(
                 store.save(execute(spec))
                 bar.update(1)
         else:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-
-            with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(execute, spec) for spec in todo]
-                for fut in as_completed(futures):
-                    store.save(fut.result())
-                    bar.update(1)
+            _run_in_processes(todo, store, bar, jobs)
     finally:
         bar.close()
     return {k: store.load(k) for k in unique}, len(todo)
+
+
+def _run_in_processes(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int) -> None:
+    """Each run in a pool of ``jobs`` worker processes, each record saved here as it
+    finishes. An interrupt (SIGINT, or SIGTERM turned into one) cancels the queued runs
+    and ends the workers at once: what is saved stays, the rest is redone on resume.
+    The workers ignore SIGINT (this process decides) and end with this process, however
+    it ends (:func:`_worker_start`)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    pool = ProcessPoolExecutor(
+        jobs,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_worker_start,
+        initargs=(os.getpid(),),
+    )
+    futures = []
+    try:
+        futures = [pool.submit(execute, spec) for spec in todo]
+        for fut in as_completed(futures):
+            store.save(fut.result())
+            bar.update(1)
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        for process in list(getattr(pool, "_processes", {}).values()):  # the runs under way
+            process.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+PARENT_POLL_S = 1.0
+"""How often a worker checks that the benchmark process is still there, s."""
+
+
+def _worker_start(parent: int) -> None:
+    """A worker process's set-up: ignore SIGINT (the benchmark process handles Ctrl-C
+    and ends the workers), and end when that process is gone, even after a SIGKILL
+    (Linux: the kernel's parent-death signal; elsewhere a thread polling the parent)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # it ended before the line above
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+RAY_CONNECT_TIMEOUT_S = 10.0
+"""How long ``--address HOST:PORT`` may take to answer before the benchmark gives up, s."""
+
+
+def _check_reachable(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """SuiteError unless something accepts a connection at Ray address ``HOST:PORT``
+    (or ``ray://HOST:PORT``) within ``timeout_s``: ``ray.init`` would wait for minutes.
+    Other forms ("auto", "local") are left to Ray."""
+    bare = address.removeprefix("ray://")
+    host, sep, port = bare.rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    try:
+        with socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise SuiteError(
+            f"nothing answers at the Ray address {address} within {timeout_s:g} s ({exc}): start the "
+            "cluster there, fix --address, or leave it out to start a local Ray"
+        ) from None
 
 
 def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, address: str | None) -> None:
@@ -175,6 +254,8 @@ def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, ad
 
     started = not ray.is_initialized()
     if started:  # a local instance of ``jobs`` CPUs, or the cluster at ``address``
+        if address is not None:
+            _check_reachable(address)
         local = {"num_cpus": jobs} if address is None else {}
         ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, **local)
     task = ray.remote(num_cpus=1)(execute)

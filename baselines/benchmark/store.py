@@ -1,19 +1,22 @@
 """The output folder: one atomic JSON record per run, and the suite it belongs to.
 
-Records are written atomically, so stopping anywhere keeps each finished record whole;
-a truncated, garbled or foreign record is reported and redone; a folder holding another
+Records are written atomically, so stopping anywhere keeps each finished record whole.
+Each carries the digest of its fields, and its key is the digest of its content, so a
+truncated, garbled, edited or foreign record (another run's under this key) is reported,
+by file, and redone; a folder holding another
 suite's results is never overwritten; an exclusive lock keeps a second process out.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 from pathlib import Path
 from typing import Any
 
-from sync_env.baselines.benchmark.suite import Suite, SuiteError
+from sync_env.baselines.benchmark.suite import Suite, SuiteError, content_key, record_digest
 from sync_env.baselines.output import FolderLock, FolderLockError, stamped_sibling, write_json
 
 RECORD_KEYS = ("key", "content", "condition", "controller", "seed", "metrics", "synchronised", "diverged_at")
@@ -122,10 +125,33 @@ class ResultStore:
         if missing or record.get("key") != key:
             what = f"lacks {missing}" if missing else f"holds run {record.get('key')!r}"
             raise RecordError(f"{path} is not the record of run {key} (it {what})")
+        if content_key(record["content"]) != key:
+            raise RecordError(f"{path} is not the record of run {key} (its content is another run's)")
+        if record.get("digest") != record_digest(record):
+            why = "has no digest (an older sync-env wrote it)" if "digest" not in record else "was edited"
+            raise RecordError(f"{path} {why}: its fields do not match the digest it was written with")
+        bad = _bad_metrics(record["metrics"])
+        if bad:
+            raise RecordError(f"{path} has malformed metrics ({bad})")
         return record
 
     def save(self, record: dict[str, Any]) -> None:
-        write_record(self.path(record["key"]), record)
+        record = {k: v for k, v in record.items() if k != "digest"}
+        write_record(self.path(record["key"]), {**record, "digest": record_digest(record)})
+
+
+def _bad_metrics(metrics: Any) -> str | None:
+    """What is wrong with a record's metrics (a table of numbers; non-finite ones as
+    "nan", "inf", "-inf"), or None."""
+    if not isinstance(metrics, dict):
+        return f"a {type(metrics).__name__}, not a table of numbers"
+    for name, value in metrics.items():
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        if not number and value not in ("nan", "inf", "-inf"):
+            return f"{name} = {value!r} is not a number"
+        if number and not math.isfinite(value):
+            return f"{name} = {value!r}"
+    return None
 
 
 def write_record(path: Path, obj: Any) -> None:

@@ -15,6 +15,7 @@ import inspect
 import math
 import os
 import sys
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -245,7 +246,25 @@ def parse_suite(data: Mapping[str, Any], quick: bool = False) -> Suite:
             suite.digests[cond.name] = scenario_digest(suite.scenario_for(cond))
         except (ValueError, TypeError) as exc:
             raise SuiteError(f"condition {cond.name!r}: {exc}") from None
+    _check_controllers_build(suite)
     return suite
+
+
+def _check_controllers_build(suite: Suite) -> None:
+    """Every controller builds, with its options, on the first condition it runs on: a
+    gain such as ``k = 'fast'`` is an error here, not in every run."""
+    for name, spec in suite.controllers.items():
+        cond = next((c for c in suite.conditions if name in c.controllers), None)
+        if cond is None:
+            continue
+        try:
+            with warnings.catch_warnings():  # a run records its warnings; here only errors count
+                warnings.simplefilter("ignore")
+                spec.build(suite.scenario_for(cond))
+        except (ValueError, TypeError) as exc:
+            raise SuiteError(
+                f"[controllers.{name}] does not build on condition {cond.name!r}: {exc}"
+            ) from None
 
 
 def _suite_head(data: Mapping[str, Any], quick: bool) -> tuple[dict[str, Any], tuple[int | None, int | None]]:
@@ -282,7 +301,7 @@ def _settings(head: Mapping[str, Any]) -> dict[str, Any]:
     if plot_metric not in metric_keys:
         raise SuiteError(f"[suite] plot_metric {plot_metric!r} is not one of the run's metrics {metric_keys}")
     return {
-        "name": head["name"],
+        "name": _plain_name(head["name"]),
         "description": head.get("description", ""),
         "scenario": scenario,
         "seeds": seeds,
@@ -294,6 +313,23 @@ def _settings(head: Mapping[str, Any]) -> dict[str, Any]:
         "sync_after": sync_after,
         "plot_metric": plot_metric,
     }
+
+
+def _plain_name(name: str) -> str:
+    """[suite] name: the default output folder is results/benchmark/NAME, so a plain
+    folder name (no path separators, not "." or "..", at most 200 bytes)."""
+    if (
+        not name
+        or name in (".", "..")
+        or any(c in name for c in "/\\\0")
+        or name != name.strip()
+        or len(name.encode("utf-8")) > 200
+    ):
+        raise SuiteError(
+            f"[suite] name must be a plain folder name (no '/' or '\\', not '.' or '..', no surrounding "
+            f"spaces, at most 200 bytes): it names the output folder results/benchmark/NAME; got {name!r}"
+        )
+    return name
 
 
 def _rate_groups(raw: list[Any], conditions: Sequence[Condition]) -> tuple[str, ...]:
@@ -575,7 +611,17 @@ class RunSpec:
 
     @property
     def key(self) -> str:
-        return _digest(self.content())[:20]
+        return content_key(self.content())
+
+
+def content_key(content: Any) -> str:
+    """A run's record key: the digest of its content (:meth:`RunSpec.content`)."""
+    return _digest(content)[:20]
+
+
+def record_digest(record: Mapping[str, Any]) -> str:
+    """The digest a stored record carries: sha256 of all its other fields."""
+    return _digest({k: v for k, v in record.items() if k != "digest"})
 
 
 def scenario_digest(scenario: Scenario) -> str:
