@@ -38,9 +38,10 @@ def nonneg_int(owner: str, name: str, value: Any, unit: str = "") -> int:
 
 
 def finite_tuple(
-    owner: str, name: str, value: Any, unit: str = "", nonneg: bool = False
+    owner: str, name: str, value: Any, unit: str = "", nonneg: bool = False, bound: float | None = None
 ) -> tuple[float, ...]:
-    """A scalar or a sequence of finite numbers, as a tuple (a scalar becomes a 1-tuple)."""
+    """A scalar or a sequence of finite numbers, as a tuple (a scalar becomes a 1-tuple);
+    with ``bound``, each at most ``bound`` in magnitude."""
     items = (value,) if is_number(value) else value
     if isinstance(items, np.ndarray) and items.ndim == 1:
         items = items.tolist()
@@ -52,6 +53,10 @@ def finite_tuple(
             raise ValueError(f"{owner}.{name} must hold finite numbers{_unit(unit)}, got {value!r}")
         if nonneg and v < 0:
             raise ValueError(f"{owner}.{name} must be >= 0{_unit(unit)}, got {value!r}")
+        if bound is not None and abs(v) > bound:
+            raise ValueError(
+                f"{owner}.{name} must be at most {bound:g} in magnitude{_unit(unit)}, got {value!r}"
+            )
         out.append(float(v))
     return tuple(out)
 

@@ -27,6 +27,14 @@ from sync_env.arrays import FloatArray
 from sync_env.checks import finite_nonneg, finite_tuple, follower_indices, is_number
 from sync_env.robot import LagrangianModel
 
+TORQUE_BOUND = 1e9
+"""Largest disturbance torque (N·m; an impulse in N·m·s, a noise std in N·m) and viscous
+friction coefficient (N·m·s/rad) a scenario accepts. Far beyond anything meant: a torque
+of 1e9 N·m on a 1 kg·m² link reaches 1e6 rad/s in 1 ms, so the episode diverges within
+its first control period, and a friction coefficient c makes explicit RK4 unstable once
+c·h/M exceeds 2.8 (h the physics step, M the link inertia). Larger values (1e39) only
+make every step diverge, slowly, or overflow the float32 observations (3.4e38)."""
+
 # ----------------------------------------------------------------------------- disturbances
 
 
@@ -78,7 +86,8 @@ class _Disturbance:
 
 def _validate(obj: Any, owner: str, vectors: dict[str, str], scalars: dict[str, str]) -> None:
     for name, unit in vectors.items():
-        object.__setattr__(obj, name, finite_tuple(owner, name, getattr(obj, name), unit))
+        bound = None if unit in ("Hz", "rad") else TORQUE_BOUND  # torques, impulses, stds
+        object.__setattr__(obj, name, finite_tuple(owner, name, getattr(obj, name), unit, bound=bound))
     for name, unit in scalars.items():
         value = getattr(obj, name)
         if not is_number(value) or not math.isfinite(value):
@@ -221,7 +230,14 @@ class ViscousFriction:
         object.__setattr__(
             self,
             "coefficient",
-            finite_tuple("ViscousFriction", "coefficient", self.coefficient, "N·m·s/rad", nonneg=True),
+            finite_tuple(
+                "ViscousFriction",
+                "coefficient",
+                self.coefficient,
+                "N·m·s/rad",
+                nonneg=True,
+                bound=TORQUE_BOUND,
+            ),
         )
 
     @property

@@ -41,6 +41,14 @@ from sync_env.baselines.output import FolderLock, write_folder
 from sync_env.baselines.rl_config import TrainConfig
 
 from sync_env import describe_agents, make_scenario
+from sync_env.perturbations import (
+    TORQUE_BOUND,
+    ImpulseDisturbance,
+    NoiseDisturbance,
+    SinusoidDisturbance,
+    StepDisturbance,
+    ViscousFriction,
+)
 
 TRIES = 30
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -662,3 +670,49 @@ def test_a_ray_address_where_nothing_listens_fails_within_the_stated_timeout(
     assert code == 2
     assert time.monotonic() - start < RAY_CONNECT_TIMEOUT_S + 30  # Ray's import included
     assert f"nothing answers at the Ray address 127.0.0.1:{port}" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- extremes
+
+
+@pytest.mark.parametrize(
+    ("build", "field"),
+    [
+        (lambda v: StepDisturbance(magnitude=v), "StepDisturbance.magnitude"),
+        (lambda v: ImpulseDisturbance(impulse=v), "ImpulseDisturbance.impulse"),
+        (lambda v: SinusoidDisturbance(amplitude=v), "SinusoidDisturbance.amplitude"),
+        (lambda v: NoiseDisturbance(std=v), "NoiseDisturbance.std"),
+        (lambda v: ViscousFriction(coefficient=v), "ViscousFriction.coefficient"),
+    ],
+)
+def test_disturbances_and_friction_beyond_the_documented_bound_are_refused(
+    build: Callable[[float], Any], field: str
+) -> None:
+    assert build(TORQUE_BOUND) is not None  # the bound itself is accepted
+    for value in (TORQUE_BOUND * 1.0001, 1e39, 1e308):
+        with pytest.raises(ValueError, match=rf"{field} must be at most 1e\+09"):
+            build(value)
+
+
+LEAD_SCENARIO = pytest.mark.xfail(
+    strict=True, reason="needs the Scenario checks the lead adds in scenario.py (dt / substeps, model)"
+)
+
+
+@LEAD_SCENARIO
+@pytest.mark.parametrize(
+    ("overrides", "match"),
+    [
+        ({"dt": 5e-324}, "Scenario.dt"),
+        ({"dt": 1e-300, "horizon": 1e-300}, "Scenario.dt"),
+        ({"substeps": 10**6}, "substeps"),
+        ({"model": "two-link"}, "Scenario.model"),
+        ({"model": None}, "Scenario.model"),
+        ({"model": 3}, "Scenario.model"),
+    ],
+)
+def test_scenario_values_that_overflow_or_cannot_be_meant_are_named(
+    overrides: dict[str, Any], match: str
+) -> None:
+    with pytest.raises((ValueError, TypeError), match=match):
+        make_scenario("paper", **overrides)
