@@ -49,6 +49,9 @@ Suite file reference (every key is checked; an unknown one is an error)::
     [quick]        horizon, seeds, times, window, sync_after, plot_metric, max_values,
                    max_followers
 
+A suite is code: ``class = "module:Class"`` imports that module. Its ``name`` must be a
+plain folder name, and every controller must build with its options when it loads.
+
 Scenario overrides are any :class:`sync_env.scenario.Scenario` field, in the table
 language of :mod:`sync_env.baselines.scenarios` (graphs, leaders, disturbances, switching
 topologies and robots built from tables).
