@@ -394,6 +394,31 @@ def test_a_second_train_on_a_locked_run_folder_stops_and_changes_nothing(
     assert (run_dir / "model.zip").read_bytes() == before
 
 
+def test_resume_while_the_run_trains_in_another_process_is_refused_and_loses_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    run_dir = tmp_path / "run"
+    command = [sys.executable, "-m", "sync_env.baselines.train", "--out", str(run_dir), "--total-timesteps",
+               "1000000", "--checkpoint-every", "50", *TINY_TRAIN, "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not list((run_dir / "checkpoints").glob("step_*")):
+            assert proc.poll() is None and time.monotonic() < deadline, (
+                proc.stderr.read() if proc.stderr else ""
+            )
+            time.sleep(0.2)
+        assert train_mod.main(["--resume", str(run_dir), "--no-progress"]) == 2
+        assert "another sync-env train is writing to" in capsys.readouterr().err
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert not (run_dir / "model.zip").exists()  # the running one was not replaced by a resumer's
+    newest = max((run_dir / "checkpoints").glob("step_*"))
+    LearnedPolicy.load(newest, SPECS)  # whole and verified
+
+
 def test_a_run_killed_before_its_config_is_reused_by_out_and_resume_says_how(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
