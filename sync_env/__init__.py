@@ -13,7 +13,7 @@ from typing import Any
 import gymnasium as gym
 from pettingzoo.utils import wrappers
 
-from sync_env import graph
+from sync_env import graph, presets  # presets: registers the catalogue make_scenario reads
 from sync_env.core import StepResult, SyncCore
 from sync_env.fronts.aec import SyncAECEnv
 from sync_env.fronts.parallel_env import ENV_NAME, SyncParallelEnv
@@ -41,6 +41,7 @@ from sync_env.scenario import (
     make_scenario,
 )
 from sync_env.spec import AgentSpec, describe_agents
+from sync_env.tasks import ConsensusTask, FormationTask, RewardTerm, Task, register_term
 from sync_env.topology import TopologySchedule
 
 __version__ = "0.1.0"
@@ -98,6 +99,8 @@ __all__ = [
     "AgentSpec",
     "Broadcast",
     "CommDelay",
+    "ConsensusTask",
+    "FormationTask",
     "ImpulseDisturbance",
     "InitialState",
     "LagrangianModel",
@@ -111,6 +114,7 @@ __all__ = [
     "PlanarArmParams",
     "PointToPointLeader",
     "Reward",
+    "RewardTerm",
     "Scenario",
     "SingleAgentEnv",
     "SinusoidDisturbance",
@@ -120,6 +124,7 @@ __all__ = [
     "SyncCore",
     "SyncParallelEnv",
     "SyncVectorEnv",
+    "Task",
     "TopologySchedule",
     "TwoLinkArm",
     "TwoLinkParams",
@@ -129,5 +134,7 @@ __all__ = [
     "graph",
     "make_scenario",
     "parallel_env",
+    "presets",
     "raw_env",
+    "register_term",
 ]
