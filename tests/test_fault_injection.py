@@ -720,8 +720,14 @@ def test_disturbances_and_friction_beyond_the_documented_bound_are_refused(
 
 
 LEAD_SCENARIO = pytest.mark.xfail(
-    strict=True, reason="needs the Scenario checks the lead adds in scenario.py (dt / substeps, model)"
+    strict=True, reason="needs the Scenario checks the lead adds in scenario.py (dt / substeps)"
 )
+
+
+@pytest.mark.parametrize("model", ["two-link", None, 3])
+def test_a_scenario_model_that_is_not_a_robot_model_is_named(model: Any) -> None:
+    with pytest.raises(TypeError, match="Scenario.model must be a robot model"):
+        make_scenario("paper", model=model)
 
 
 @LEAD_SCENARIO
@@ -731,9 +737,6 @@ LEAD_SCENARIO = pytest.mark.xfail(
         ({"dt": 5e-324}, "Scenario.dt"),
         ({"dt": 1e-300, "horizon": 1e-300}, "Scenario.dt"),
         ({"substeps": 10**6}, "substeps"),
-        ({"model": "two-link"}, "Scenario.model"),
-        ({"model": None}, "Scenario.model"),
-        ({"model": 3}, "Scenario.model"),
     ],
 )
 def test_scenario_values_that_overflow_or_cannot_be_meant_are_named(

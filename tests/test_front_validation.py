@@ -26,7 +26,7 @@ pytest.importorskip("stable_baselines3")
 from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
 
 CORE = pytest.mark.xfail(
-    strict=True, reason="the SyncCore does not call sync_env.validation yet (seed, num_envs, q/qd)"
+    strict=True, reason="the SyncCore does not call sync_env.validation yet (seed, q/qd, a bool in a list)"
 )
 M, N = 3, 2  # the "rl" preset's followers and joints
 
@@ -176,9 +176,7 @@ def test_every_front_takes_python_and_numpy_int_seeds_alike(name: str) -> None:
 @pytest.mark.parametrize(
     ("build", "match"),
     [
-        pytest.param(
-            lambda: SyncVectorEnv("rl", num_envs=True), "num_envs", marks=CORE, id="vector-num_envs"
-        ),
+        pytest.param(lambda: SyncVectorEnv("rl", num_envs=True), "num_envs", id="vector-num_envs"),
         pytest.param(lambda: SyncSB3VecEnv("rl", num_envs=True), "num_envs", id="sb3-num_envs"),
         pytest.param(lambda: SyncSB3VecEnv("rl", num_envs=2, learned=[True]), "learned", id="sb3-learned"),
         pytest.param(
