@@ -83,9 +83,7 @@ def training_scenario(cfg: TrainConfig) -> Scenario:
 def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
     """SB3 adapter -> VecMonitor (env returns) -> VecNormalize (observations only)."""
     m = scenario.num_followers
-    learned = cfg.learned or tuple(range(m))
-    if any(i >= m for i in learned):
-        raise ValueError(f"learned followers {cfg.learned} out of range: the scenario has {m} followers")
+    learned = check_learned(cfg, scenario)
     needs_law = cfg.mode == "residual" or len(learned) < m
     law = make_law(cfg.law, describe_agents(scenario), scenario=cfg.scenario) if needs_law else None
     env = SyncSB3VecEnv(
@@ -97,6 +95,16 @@ def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
         critic_state=cfg.critic == "central",
     )
     return VecNormalize(VecMonitor(env), norm_obs=True, norm_reward=False, gamma=cfg.gamma)
+
+
+def check_learned(cfg: TrainConfig, scenario: Scenario) -> tuple[int, ...]:
+    """The learned followers' indices (every follower for ``()``); ValueError if one is
+    beyond the scenario's followers."""
+    m = scenario.num_followers
+    learned = cfg.learned or tuple(range(m))
+    if any(i >= m for i in learned):
+        raise ValueError(f"learned followers {cfg.learned} out of range: the scenario has {m} followers")
+    return learned
 
 
 def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
@@ -504,7 +512,6 @@ def _main(argv: Sequence[str] | None) -> int:
     run_id = None
     try:
         run = args.resume if args.resume is not None else args.out
-        lock = FolderLock(run, "sync-env train")  # held until the run has written its last file
         if args.resume is not None:
             saved = _read_run_config(run / "config.json")
             extra = sorted(set(given) - {"total_timesteps"})
@@ -517,12 +524,18 @@ def _main(argv: Sequence[str] | None) -> int:
             run_id = saved.get("run_id")
             cfg = TrainConfig.from_dict({**saved["train_config"], **given})
         else:
-            if run.exists() and not _never_started(run):
-                raise FileExistsError(
-                    f"{run} already exists; choose a new --out, or continue it with --resume {run}"
-                )
             cfg = TrainConfig(**given)
-    except (ValueError, TypeError, FileExistsError, FileNotFoundError, FolderLockError) as exc:
+    except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
+        print(f"sync-env train: {exc}", file=sys.stderr)
+        return 2
+    check_learned(cfg, training_scenario(cfg))  # (the command's one-line error, or --debug's traceback)
+    try:  # after the checks, so that a refused command writes nothing, and before anything is written
+        lock = FolderLock(run, "sync-env train")  # held until the run has written its last file
+        if args.resume is None and run.exists() and not _never_started(run):
+            raise FileExistsError(
+                f"{run} already exists; choose a new --out, or continue it with --resume {run}"
+            )
+    except (FileExistsError, FolderLockError) as exc:
         if lock is not None:
             lock.close()
         print(f"sync-env train: {exc}", file=sys.stderr)

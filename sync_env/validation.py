@@ -53,10 +53,8 @@ def real_array(value: Any, shape: tuple[int, ...], name: str, axes: str, unit: s
             f"{name} must be an array of shape {shape} ({axes}) in {unit}, got {value!r}"
         ) from exc
     if arr.dtype.kind not in "fiu" or _holds_a_bool(value):  # bool, complex, str, bytes, object
-        raise TypeError(
-            f"{name} must be real numbers ({unit}), not {arr.dtype.name} "
-            f"{'with a bool in it ' if arr.dtype.kind in 'fiu' else ''}values: got {value!r}"
-        )
+        with_bool = " with a bool in it" if arr.dtype.kind in "fiu" else ""
+        raise TypeError(f"{name} must be real numbers in {unit}, got dtype {arr.dtype}{with_bool}: {value!r}")
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape} ({axes}), got {arr.shape}")
     out = arr.astype(np.float64, copy=False)
