@@ -726,7 +726,7 @@ LEAD_SCENARIO = pytest.mark.xfail(
 
 @pytest.mark.parametrize("model", ["two-link", None, 3])
 def test_a_scenario_model_that_is_not_a_robot_model_is_named(model: Any) -> None:
-    with pytest.raises(TypeError, match="Scenario.model must be a robot model"):
+    with pytest.raises(TypeError, match=r"Scenario\.model must be a robot model"):
         make_scenario("paper", model=model)
 
 
