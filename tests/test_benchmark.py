@@ -13,6 +13,7 @@ from helpers import TINY_SUITE as TINY
 from sync_env.baselines import benchmark
 from sync_env.baselines.benchmark import ResultStore, SuiteError, load_suite, parse_suite, report, runner
 from sync_env.baselines.benchmark import cli as benchmark_cli
+from sync_env.baselines.benchmark.suite import record_digest
 from sync_env.baselines.cli import main as cli_main
 
 from sync_env.leader import SinusoidLeader
@@ -271,8 +272,10 @@ def test_records_hold_metrics_graph_facts_and_captured_warnings(tmp_path: Path) 
     assert record["sampling_ratio"] > 1  # the hub's degree is too high for 1 kHz
     assert any("too high for the control period" in w for w in record["warnings"])
     assert set(benchmark.summary_keys(suite.times, suite.tol)) <= set(record["metrics"])
-    assert store.load(spec.key) == json.loads(json.dumps(record))
+    stored = store.load(spec.key)
     store.close()
+    assert stored.pop("digest") == record_digest(stored)  # each record carries its digest
+    assert stored == json.loads(json.dumps(record))
 
 
 def test_loss_point_reads_the_sweep_in_order() -> None:
