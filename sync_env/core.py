@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import kernels, neighbour_sums
+from sync_env import kernels, neighbour_sums, validation
 from sync_env.arrays import BoolArray, FloatArray
 from sync_env.arrays import plain as _plain
 from sync_env.channel import make_channel
@@ -119,8 +119,7 @@ class SyncCore:
     def __init__(
         self, scenario: Scenario, num_envs: int = 1, obs_dtype: type = np.float32, backend: str = "auto"
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        num_envs = validation.count(num_envs, "num_envs")
         if np.dtype(obs_dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
             raise ValueError(f"obs_dtype must be float32 or float64, got {obs_dtype!r}")
         self.scenario = scenario
@@ -271,7 +270,7 @@ class SyncCore:
 
     def seed(self, seed: int | None) -> None:
         """Re-seed the core's generator (the only source of randomness)."""
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(validation.seed_value(seed))
 
     def reset(
         self,
@@ -347,14 +346,9 @@ class SyncCore:
         return self.reset(mask=done), final_state
 
     def _check_state(self, name: str, value: FloatArray) -> FloatArray:
-        arr = np.asarray(value, dtype=np.float64)
-        if arr.shape != (self.m, self.n) or not np.all(np.isfinite(arr)):
-            raise ValueError(
-                f"initial {name} must be a finite array of shape ({self.m}, {self.n}) "
-                f"(followers, joints), got shape {arr.shape}"
-            )
         # beyond the divergence bounds the first observation would leave its Box
         bound, unit = (self.position_bound, "rad") if name == "q" else (self.scenario.speed_bound, "rad/s")
+        arr = validation.real_array(value, (self.m, self.n), f"initial {name}", "followers, joints", unit)
         if np.abs(arr).max(initial=0.0) > bound:
             raise ValueError(
                 f"initial {name} reaches |{name}| = {np.abs(arr).max():g} {unit}, beyond the bound "
@@ -366,21 +360,9 @@ class SyncCore:
 
     def check_action(self, tau: FloatArray) -> FloatArray:
         """Validate a torque batch (B, m, n); raise a clear error before touching state."""
-        tau = np.asarray(tau)
-        expected = (self.num_envs, self.m, self.n)
-        if tau.shape != expected:
-            raise ValueError(
-                f"torque batch must have shape {expected} (envs, followers, joints), got {tau.shape}"
-            )
-        if tau.dtype.kind not in "fiu":  # real numbers: float, signed or unsigned int
-            raise TypeError(f"torques must be real numbers, got dtype {tau.dtype}")
-        if not np.isfinite(tau).all():
-            bad = np.argwhere(~np.isfinite(tau))[0]
-            raise ValueError(
-                f"torque is not finite at (env, follower, joint) = {tuple(int(x) for x in bad)}: "
-                "actions must be finite numbers in N·m"
-            )
-        return np.ascontiguousarray(tau, dtype=np.float64)  # the kernels' one array type
+        shape = (self.num_envs, self.m, self.n)
+        tau = validation.real_array(tau, shape, "torque batch", "envs, followers, joints", "N·m")
+        return np.ascontiguousarray(tau)  # the kernels' one array type
 
     def step(self, tau: FloatArray) -> StepResult:
         """Apply torques (B, m, n) in N·m for one control period and return the result."""

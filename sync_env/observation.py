@@ -108,7 +108,8 @@ def symlog(x, floor, log_norm):  # type: ignore[no-untyped-def]
     log-linear between ε and X. Elementwise on scalars or arrays (numpy and the
     compiled feature kernel share it, and the branch-free
     :func:`sync_env.fastmath.log1p`, so both give the same bits)."""
-    return np.sign(x) * (log1p(np.abs(x) / floor) / log_norm)
+    # + 0.0: one sign of zero on both backends (numba's np.sign(-0.0) is -0.0, numpy's +0.0)
+    return np.sign(x) * (log1p(np.abs(x) / floor) / log_norm) + 0.0
 
 
 def log_norm(scale: tuple[float, float]) -> float:

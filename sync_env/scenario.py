@@ -29,6 +29,9 @@ from sync_env.topology import TopologySchedule
 
 MAX_EPISODE_STEPS = 10_000_000
 """Longest episode in control steps (the observation bounds scan the leader over it)."""
+MIN_PHYSICS_STEP = 1e-6
+"""Smallest physics step dt / substeps, s: at 1 µs RK4's local error (∝ h⁵) is far under
+float64 round-off for these arms, so more substeps add only time (10⁶ at 1 ms: 197 s a step)."""
 
 _LEADER_SCAN_MAX_ROWS = 1 << 20
 """The position-limit check evaluates the leader at most at this many instants."""
@@ -256,6 +259,13 @@ class Scenario:
             raise ValueError(f"Scenario.dt must be a positive number of seconds, got {self.dt!r}")
         if not (_is_real(self.substeps) and isinstance(self.substeps, int) and 1 <= self.substeps <= 10**6):
             raise ValueError(f"Scenario.substeps must be an integer in [1, 1e6], got {self.substeps!r}")
+        if self.dt / self.substeps < MIN_PHYSICS_STEP:  # also dt = 5e-324 s, before dt is divided into
+            raise ValueError(
+                f"Scenario.dt / substeps = {self.dt:g} s / {self.substeps} is a physics step below "
+                f"{MIN_PHYSICS_STEP:g} s: RK4's error is under float64 round-off long before that, so finer "
+                f"steps add only time; give dt >= {MIN_PHYSICS_STEP:g} s and at most "
+                f"{max(int(self.dt / MIN_PHYSICS_STEP), 1)} substeps at this dt"
+            )
         if not (
             isinstance(self.horizon, (int, float)) and math.isfinite(self.horizon) and self.horizon >= self.dt
         ):
@@ -263,9 +273,10 @@ class Scenario:
                 f"Scenario.horizon must be a finite number of seconds, at least one control period "
                 f"dt = {self.dt} s, got {self.horizon!r}"
             )
-        if self.max_steps > MAX_EPISODE_STEPS:
+        steps = self.horizon / self.dt  # before round(): never round an infinity
+        if not math.isfinite(steps) or steps > MAX_EPISODE_STEPS:
             raise ValueError(
-                f"Scenario.horizon / dt gives {self.max_steps:.3g} control steps per episode; at most "
+                f"Scenario.horizon / dt gives {steps:.3g} control steps per episode; at most "
                 f"{MAX_EPISODE_STEPS:,} are supported: shorten the horizon or lengthen dt"
             )
 

@@ -43,11 +43,6 @@ def _observations(tmp_path: Path, name: str, **env: str) -> np.ndarray:
 
 @pytest.mark.slow
 @pytest.mark.needs_jit
-@pytest.mark.xfail(
-    strict=True,
-    reason="observation.symlog gives -0.0 under numba and +0.0 under numpy for x = -0.0 (np.sign); "
-    "the lead's one-line change in observation.py (+ 0.0) makes them one",
-)
 def test_the_numpy_backend_writes_the_compiled_kernels_bytes(tmp_path: Path) -> None:
     assert kernels.jit_unavailable_reason() is None
     compiled = _observations(tmp_path, "numba")

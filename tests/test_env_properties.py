@@ -195,14 +195,14 @@ def test_out_of_range_action_is_exactly_the_bound(seed: int, tau: np.ndarray, be
 # ----------------------------------------------------------------------------- bad actions
 
 BAD_ACTIONS = [
-    (np.array([np.nan, 0.0]), ValueError, r"action of follower_\d is not finite .*torques must be finite"),
+    (np.array([np.nan, 0.0]), ValueError, r"action of follower_\d is not finite at \(joints\) = \(0,\)"),
     (np.array([0.0, np.inf]), ValueError, r"action of follower_\d is not finite"),
     (np.array([-np.inf, 1.0]), ValueError, r"action of follower_\d is not finite"),
-    (np.zeros(3), ValueError, r"action of follower_\d must have shape \(2,\) .*got \(3,\)"),
+    (np.zeros(3), ValueError, r"action of follower_\d must have shape \(2,\) \(joints\), got \(3,\)"),
     (np.zeros((1, 2)), ValueError, r"must have shape \(2,\) .*got \(1, 2\)"),
     (np.float32(1.0), ValueError, r"must have shape \(2,\) .*got \(\)"),
-    ("torque", TypeError, r"action of follower_\d must be real numbers \(torques in N·m\), got dtype <U6"),
-    (None, TypeError, r"action of follower_\d must be real numbers \(torques in N·m\), got dtype object"),
+    ("torque", TypeError, r"action of follower_\d must be real numbers in N·m, got dtype <U6"),
+    (None, TypeError, r"action of follower_\d must be real numbers in N·m, got dtype object"),
     (np.array([True, False]), TypeError, r"must be real numbers .*got dtype bool"),
 ]
 
@@ -263,11 +263,13 @@ def test_core_rejects_bad_torque_batches_before_touching_state() -> None:
     q, qd, t = core.q.copy(), core.qd.copy(), core.t.copy()
     bad = np.zeros((2, 3, 2))
     bad[1, 2, 0] = np.nan
-    with pytest.raises(ValueError, match=r"torque is not finite at \(env, follower, joint\) = \(1, 2, 0\)"):
+    with pytest.raises(
+        ValueError, match=r"torque batch is not finite at \(envs, followers, joints\) = \(1, 2, 0\)"
+    ):
         core.step(bad)
     with pytest.raises(ValueError, match=r"torque batch must have shape \(2, 3, 2\) .*got \(3, 2\)"):
         core.step(np.zeros((3, 2)))
-    with pytest.raises(TypeError, match="torques must be real numbers"):
+    with pytest.raises(TypeError, match="torque batch must be real numbers in N·m"):
         core.step(np.zeros((2, 3, 2), complex))
     np.testing.assert_array_equal(core.q, q)
     np.testing.assert_array_equal(core.qd, qd)
@@ -419,9 +421,9 @@ def test_reset_options_set_the_state_and_are_validated() -> None:
         ValueError, match=r"initial qd reaches \|qd\| = 1000 rad/s, beyond the bound 50 rad/s"
     ):
         env.reset(options={"qd": np.full((3, 2), 1e3)})
-    with pytest.raises(ValueError, match=r"initial q must be a finite array of shape \(3, 2\)"):
+    with pytest.raises(ValueError, match=r"initial q must have shape \(3, 2\) \(followers, joints\)"):
         env.reset(options={"q": np.zeros((2, 2))})
-    with pytest.raises(ValueError, match=r"initial qd must be a finite array"):
+    with pytest.raises(ValueError, match=r"initial qd is not finite at \(followers, joints\)"):
         env.reset(options={"qd": np.full((3, 2), np.nan)})
     _, infos = env.reset(options={"q": q, "colour": "red"})  # flagged: PettingZoo's API test passes options
     assert infos["follower_1"]["ignored_options"] == ["colour"]

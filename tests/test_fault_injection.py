@@ -719,18 +719,12 @@ def test_disturbances_and_friction_beyond_the_documented_bound_are_refused(
             build(value)
 
 
-LEAD_SCENARIO = pytest.mark.xfail(
-    strict=True, reason="needs the Scenario checks the lead adds in scenario.py (dt / substeps)"
-)
-
-
 @pytest.mark.parametrize("model", ["two-link", None, 3])
 def test_a_scenario_model_that_is_not_a_robot_model_is_named(model: Any) -> None:
     with pytest.raises(TypeError, match=r"Scenario\.model must be a robot model"):
         make_scenario("paper", model=model)
 
 
-@LEAD_SCENARIO
 @pytest.mark.parametrize(
     ("overrides", "match"),
     [

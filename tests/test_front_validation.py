@@ -114,11 +114,7 @@ BAD_ACTIONS: dict[str, Callable[[np.ndarray], Any]] = {
 
 
 def _action_params() -> list[Any]:
-    return [
-        pytest.param(name, case, marks=[CORE] if (name, case) == ("vector", "a bool in a list") else [])
-        for name in FRONTS
-        for case in sorted(BAD_ACTIONS)
-    ]
+    return [pytest.param(name, case, marks=[]) for name in FRONTS for case in sorted(BAD_ACTIONS)]
 
 
 @pytest.mark.parametrize(("name", "case"), _action_params())
@@ -153,7 +149,7 @@ BAD_SEEDS = (True, np.bool_(True), [1, 2], -1, 1.5, "1")
 def _seed_params() -> list[Any]:
     out = []
     for name in FRONTS:
-        marks = [CORE] if name in ("parallel", "aec", "vector") else []
+        marks: list[Any] = []
         for i, seed in enumerate(BAD_SEEDS):
             out.append(pytest.param(name, seed, marks=marks, id=f"{name}-{i}-{seed!r}"))
     return out
@@ -201,7 +197,7 @@ def test_numpy_ints_are_counts_and_indices() -> None:
     assert SingleAgentEnv("rl", follower=np.int64(2), scripted=lambda o: o).follower == 2
 
 
-@pytest.mark.parametrize("name", [pytest.param(n, marks=CORE) for n in FRONTS])
+@pytest.mark.parametrize("name", FRONTS)
 def test_a_bool_initial_state_is_refused(name: str) -> None:
     front = make_front(name)
     with pytest.raises((TypeError, ValueError), match="q"):

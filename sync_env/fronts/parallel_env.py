@@ -17,6 +17,7 @@ from sync_env.render import RENDER_MODES, LazyRenderer
 from sync_env.reward import REWARD_INFO_KEYS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
+from sync_env.validation import real_array
 
 ENV_NAME = "sync_env_v0"
 # every agent's info keys, in order, at reset and at every step, under the built-in task; a task
@@ -25,13 +26,6 @@ INFO_KEYS = ("t", "torque", "torque_clipped", *REWARD_INFO_KEYS, "diverged", "ob
 POSITION_LIMIT_KEY = "outside_position_limits"
 """The info key added after INFO_KEYS when the scenario has position_limits: some joint
 of the follower is outside them after the step (False at reset)."""
-
-
-def _holds_a_bool(action: Any) -> bool:
-    """A list or tuple with a bool in it ([True, 1.0] would become [1.0, 1.0] N·m)."""
-    if isinstance(action, (list, tuple)):
-        return any(isinstance(v, (bool, np.bool_)) or _holds_a_bool(v) for v in action)
-    return False
 
 
 class SyncParallelEnv(ParallelEnv):
@@ -298,27 +292,7 @@ class SyncParallelEnv(ParallelEnv):
         n = self.core.n
         tau = np.empty((1, len(self.possible_agents), n))
         for i, a in enumerate(self.possible_agents):
-            try:
-                raw = np.asarray(actions[a])
-            except (TypeError, ValueError) as exc:
-                raise TypeError(
-                    f"action of {a} must be an array of {n} torques in N·m, got {actions[a]!r}"
-                ) from exc
-            if raw.dtype.kind not in "fiu" or _holds_a_bool(actions[a]):  # bool, complex, str, object
-                raise TypeError(
-                    f"action of {a} must be real numbers (torques in N·m), "
-                    f"got dtype {raw.dtype}: {actions[a]!r}"
-                )
-            act = raw.astype(np.float64)
-            if act.shape != (n,):
-                raise ValueError(
-                    f"action of {a} must have shape ({n},) (one torque per joint, N·m), got {act.shape}"
-                )
-            if not np.all(np.isfinite(act)):
-                raise ValueError(
-                    f"action of {a} is not finite ({act}); torques must be finite numbers in N·m"
-                )
-            tau[0, i] = act
+            tau[0, i] = real_array(actions[a], (n,), f"action of {a}", "joints", "N·m")
         return tau
 
     def _reset_infos(self) -> dict[str, dict[str, Any]]:

@@ -173,6 +173,16 @@ def register_term(term: RewardTerm, *, replace: bool = False) -> RewardTerm:
     return term
 
 
+def resolve_terms(owner: str, terms: Any) -> tuple[RewardTerm, ...]:
+    """A task's ``extra_terms`` (names or RewardTerms, a list or tuple), resolved, with a
+    clear error for anything else and for repeated names (the built-in ones included)."""
+    if isinstance(terms, (str, bytes)) or not isinstance(terms, (list, tuple)):
+        raise TypeError(
+            f"{owner}.extra_terms must be a list or tuple of reward term names or RewardTerms, got {terms!r}"
+        )
+    return tuple(resolve_term(t) for t in terms)
+
+
 def resolve_term(term: str | RewardTerm) -> RewardTerm:
     """A term given by name (registered) or as a :class:`RewardTerm`."""
     if isinstance(term, RewardTerm):

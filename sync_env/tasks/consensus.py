@@ -30,6 +30,7 @@ from sync_env.tasks.base import (
     make_context,
     register_term,
     resolve_term,
+    resolve_terms,
 )
 
 SyncCore = Any  # sync_env.core.SyncCore: the tasks read the core it binds them to, never import it
@@ -97,7 +98,7 @@ class ConsensusTask(Task):
     name = "consensus"
 
     def __post_init__(self) -> None:
-        terms = tuple(resolve_term(t) for t in self.extra_terms)  # unknown names: a clear error now
+        terms = resolve_terms("ConsensusTask", self.extra_terms)  # unknown names: a clear error now
         names = [t.name for t in (*BUILT_IN_TERMS, *terms)]
         if len(set(names)) != len(names):
             raise ValueError(f"{type(self).__name__}: reward term names must be unique, got {names}")

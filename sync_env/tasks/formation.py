@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from sync_env.arrays import FloatArray
-from sync_env.tasks.base import ObservationEntry, RewardTerm, Task, resolve_term
+from sync_env.tasks.base import ObservationEntry, RewardTerm, Task, resolve_term, resolve_terms
 from sync_env.tasks.consensus import BUILT_IN_TERMS
 
 SyncCore = Any  # sync_env.core.SyncCore (tasks never import the core)
@@ -63,7 +63,7 @@ class FormationTask(Task):
                 f"FormationTask offsets reach {np.abs(arr).max():g} rad; give offsets within ±2π rad"
             )
         object.__setattr__(self, "offsets_rad", tuple(tuple(float(x) for x in row) for row in arr))
-        terms = tuple(resolve_term(t) for t in self.extra_terms)
+        terms = resolve_terms("FormationTask", self.extra_terms)
         names = [t.name for t in (*BUILT_IN_TERMS, *terms)]
         if len(set(names)) != len(names):
             raise ValueError(f"FormationTask: reward term names must be unique, got {names}")
