@@ -1,6 +1,6 @@
 """The single-agent Gymnasium view with its scripted team law chosen by name.
 
-``gym.make("sync-env/SingleAgent-v0", ...)`` (registered by ``import sync_env``) calls
+``gym.make("sync-env/SingleAgent-v1", ...)`` (registered by ``import sync_env``) calls
 :func:`single_agent_env`. It lives here, above ``sync_env``, because naming a law means
 knowing the laws.
 """

@@ -4,13 +4,16 @@ PettingZoo parallel environment.
 >>> import sync_env
 >>> env = sync_env.parallel_env("paper")
 >>> obs, infos = env.reset(seed=0)
+
+The registered ids (PettingZoo: :data:`PAPER_ID`, :data:`RL_ID`; Gymnasium:
+:data:`GYMNASIUM_ID`) are listed, with their version history, in
+:data:`sync_env.registration.ENV_IDS`.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import gymnasium as gym
 from pettingzoo.utils import parallel_to_aec, wrappers
 
 from sync_env import graph
@@ -30,6 +33,7 @@ from sync_env.perturbations import (
     ViscousFriction,
 )
 from sync_env.planar_arm import PlanarArm, PlanarArmParams
+from sync_env.registration import ENV_IDS, GYMNASIUM_ID, PAPER_ID, RL_ID, RetiredEnvError, register_all
 from sync_env.reward import Reward
 from sync_env.robot import TWO_LINK_ARM, LagrangianModel, TwoLinkArm, TwoLinkParams
 from sync_env.scenario import (
@@ -61,37 +65,17 @@ def env(scenario: str | Scenario = "paper", **overrides: Any) -> Any:
     return wrappers.OrderEnforcingWrapper(raw_env(scenario, **overrides))
 
 
-PETTINGZOO_ID = "sync-env/Sync-v0"
-"""The id in PettingZoo's parallel and AEC registries: ``pettingzoo.make(PETTINGZOO_ID, ...)``."""
-GYMNASIUM_ID = "sync-env/SingleAgent-v0"
-"""The single-agent view in Gymnasium's registry: ``gym.make(GYMNASIUM_ID, law="backstepping")``."""
-
-
-def _register() -> None:
-    """Register the envs with Gymnasium and (≥ 1.27, which has registries) PettingZoo.
-
-    The Gymnasium entry point names a factory in ``agents`` (it builds the scripted team
-    law by name); it is a string, imported by ``gym.make`` only, so this package never
-    imports ``agents``."""
-    if GYMNASIUM_ID not in gym.registry:
-        gym.register(GYMNASIUM_ID, entry_point="sync_env.agents.single_agent_env:single_agent_env")
-    try:
-        from pettingzoo import aec_registry, parallel_registry, register
-    except ImportError:  # older PettingZoo: no registry
-        return
-    if PETTINGZOO_ID not in parallel_registry:
-        register("parallel", PETTINGZOO_ID, entry_point="sync_env:parallel_env")
-    if PETTINGZOO_ID not in aec_registry:
-        register("aec", PETTINGZOO_ID, entry_point="sync_env:env")
-
-
-_register()
+# the registered ids (sync_env.registration.ENV_IDS); the Gymnasium entry point names
+# sync_env.agents as a string, imported by gym.make only, so this package never imports it
+register_all()
 
 __all__ = [
+    "ENV_IDS",
     "ENV_NAME",
     "GYMNASIUM_ID",
-    "PETTINGZOO_ID",
+    "PAPER_ID",
     "PRESETS",
+    "RL_ID",
     "TWO_LINK_ARM",
     "AgentSpec",
     "Broadcast",
@@ -108,6 +92,7 @@ __all__ = [
     "PlanarArm",
     "PlanarArmParams",
     "PointToPointLeader",
+    "RetiredEnvError",
     "Reward",
     "Scenario",
     "SingleAgentEnv",

@@ -19,10 +19,10 @@ from sync_env.graph import Graph, paper_graph, ring
 
 
 def test_pettingzoo_registry_makes_parallel_and_aec_envs_with_max_cycles() -> None:
-    par = pettingzoo.make("parallel", sync_env.PETTINGZOO_ID, max_cycles=10, scenario="rl")
+    par = pettingzoo.make("parallel", sync_env.RL_ID, max_cycles=10)
     assert isinstance(par, sync_env.SyncParallelEnv)
     assert par.scenario.max_steps == 10 and par.scenario.horizon == pytest.approx(0.1)
-    aec = pettingzoo.make("aec", sync_env.PETTINGZOO_ID, max_cycles=10)
+    aec = pettingzoo.make("aec", sync_env.PAPER_ID, max_cycles=10)
     aec.reset(seed=0)
     assert aec.agent_selection == "follower_1"
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pettingzoo
 import pytest
@@ -45,14 +46,42 @@ def test_parallel_seed(preset: str) -> None:
     parallel_seed_test(lambda: sync_env.parallel_env(preset), num_cycles=100)
 
 
-def test_registry_makes_the_env() -> None:
-    env = pettingzoo.make("parallel", "sync-env/Sync-v0")
+def test_registry_makes_each_task_id_with_its_preset() -> None:
+    env = pettingzoo.make("parallel", "sync-env/Paper-v1")
     assert isinstance(env, SyncParallelEnv)
-    assert env.scenario.name == "paper"
+    assert env.scenario.name == "paper" and env.scenario.dt == 1e-3
     obs, _ = env.reset(seed=0)
     assert set(obs) == set(env.possible_agents)
-    rl = pettingzoo.make("parallel", "sync-env/Sync-v0", scenario="rl", torque_limit=20.0)
+    rl = pettingzoo.make("parallel", "sync-env/RL-v1", torque_limit=20.0)
     assert rl.scenario.name == "rl" and rl.scenario.torque_limit == 20.0
+    assert pettingzoo.make("aec", sync_env.RL_ID).unwrapped.scenario.name == "rl"
+
+
+def test_every_id_of_the_table_is_registered_and_makes_its_preset() -> None:
+    for row in sync_env.ENV_IDS:
+        if row.registry == "pettingzoo":
+            env = pettingzoo.make("parallel", row.id, max_cycles=5)
+            assert pettingzoo.make("aec", row.id, max_cycles=5).unwrapped.scenario.name == row.preset
+        else:
+            env = gym.make(row.id, max_cycles=5).unwrapped
+        assert env.scenario.name == row.preset, row.id
+        assert row.history and row.history[-1].startswith(f"v{row.id.rsplit('-v', 1)[1]}:")
+
+
+@pytest.mark.parametrize("view", ["parallel", "aec"])
+def test_the_retired_pettingzoo_id_names_its_successors_and_why(view: str) -> None:
+    with pytest.raises(
+        sync_env.RetiredEnvError, match=r"Sync-v0 is retired \(round two's reward.*Paper-v1 or "
+    ):
+        pettingzoo.make(view, "sync-env/Sync-v0")
+
+
+@pytest.mark.filterwarnings("ignore:.*SingleAgent-v0 is out of date:DeprecationWarning")  # Gymnasium's own
+def test_the_retired_gymnasium_id_names_its_successor_and_why() -> None:
+    with pytest.raises(
+        gym.error.DeprecatedEnv, match=r"SingleAgent-v0 is retired \(round two.*SingleAgent-v1"
+    ):
+        gym.make("sync-env/SingleAgent-v0")
 
 
 @pytest.mark.parametrize("preset", PRESETS)

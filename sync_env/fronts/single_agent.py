@@ -41,7 +41,7 @@ class SingleAgentEnv(gym.Env):
         **overrides: any ``Scenario`` field.
 
     To get the scripted law by name, make it through Gymnasium's registry:
-    ``gym.make("sync-env/SingleAgent-v0", law="backstepping")`` (or
+    ``gym.make("sync-env/SingleAgent-v1", law="backstepping")`` (or
     ``sync_env.agents.single_agent_env(...)``, which that id points to).
 
     Reset options: ``{"q": (m, n) rad, "qd": (m, n) rad/s}`` set the initial state.
@@ -64,7 +64,7 @@ class SingleAgentEnv(gym.Env):
         if isinstance(scripted, str):
             raise TypeError(
                 f"scripted must be a batched policy, not the name {scripted!r}: build the env with "
-                f"gym.make('sync-env/SingleAgent-v0', law={scripted!r}) or "
+                f"gym.make('sync-env/SingleAgent-v1', law={scripted!r}) or "
                 f"sync_env.agents.single_agent_env(law=...)"
             )
         self.render_mode = render_mode

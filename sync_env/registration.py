@@ -1,0 +1,149 @@
+"""The registered env ids: one table, registered with PettingZoo and Gymnasium on ``import sync_env``.
+
+Ids follow Gymnasium's convention: a change that can change results bumps the version,
+and an old version either still makes the old env or fails with an error naming its
+successor. To add a task, add a row to :data:`ENV_IDS` (and, when a row's behaviour
+changes, bump its version and move the old id to :data:`RETIRED_IDS`).
+
+>>> import pettingzoo, sync_env
+>>> env = pettingzoo.make("parallel", sync_env.RL_ID, max_cycles=100)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import gymnasium as gym
+import pettingzoo
+
+Registry = Literal["pettingzoo", "gymnasium"]
+
+# entry points by registry and PettingZoo view; strings, so registering imports nothing
+_PARALLEL = "sync_env:parallel_env"
+_AEC = "sync_env:env"
+_SINGLE_AGENT = "sync_env.agents.single_agent_env:single_agent_env"
+_RETIRED = "sync_env.registration:retired_env"
+
+PAPER_ID = "sync-env/Paper-v1"
+"""PettingZoo (parallel and AEC): the ``paper`` preset."""
+RL_ID = "sync-env/RL-v1"
+"""PettingZoo (parallel and AEC): the ``rl`` preset, the RL task."""
+GYMNASIUM_ID = "sync-env/SingleAgent-v1"
+"""Gymnasium: one learned follower of the ``rl`` preset, ``gym.make(GYMNASIUM_ID, law="backstepping")``."""
+
+
+@dataclass(frozen=True)
+class EnvId:
+    """One registered id.
+
+    Attributes:
+        id: ``namespace/Name-vN``.
+        registry: "pettingzoo" (registered in the parallel and the AEC registry) or
+            "gymnasium" (the single-agent view).
+        preset: the scenario preset the id builds (any Scenario field can still be
+            overridden through ``make``'s keyword arguments).
+        description: one line, for the env page and ``pprint_registry``.
+        history: what each version changed, newest last.
+        kwargs: further default keyword arguments of the entry point.
+    """
+
+    id: str
+    registry: Registry
+    preset: str
+    description: str
+    history: tuple[str, ...]
+    kwargs: dict[str, Any] = field(default_factory=dict)
+
+    def entry_kwargs(self) -> dict[str, Any]:
+        return {"scenario": self.preset, **self.kwargs}
+
+
+# round one -> round two: why a v0 result cannot be compared with a v1 one
+_ROUND_TWO = (
+    "round two's reward (bounded, log-shaped, with the divergence charge: sync_env.reward) replaced "
+    "round one's quadratic one, and the rl preset's observation grew from 26 to 48 entries "
+    "(learning features)"
+)
+
+ENV_IDS: tuple[EnvId, ...] = (
+    EnvId(
+        PAPER_ID,
+        "pettingzoo",
+        "paper",
+        "the paper's Section 4 case: 3 followers, dt = 1 ms, 20 s, |τ| ≤ 5000 N·m",
+        ("v0 (sync-env/Sync-v0): round one", f"v1: {_ROUND_TWO}"),
+    ),
+    EnvId(
+        RL_ID,
+        "pettingzoo",
+        "rl",
+        "the RL task: the paper's network at 100 Hz, random starts, 10 s episodes, |τ| ≤ 50 N·m",
+        ("v0 (sync-env/Sync-v0 with scenario='rl'): round one", f"v1: {_ROUND_TWO}"),
+    ),
+    EnvId(
+        GYMNASIUM_ID,
+        "gymnasium",
+        "rl",
+        "one learned follower of the RL task, the others driven by a scripted law (law=...)",
+        ("v0 (sync-env/SingleAgent-v0): round one", f"v1: {_ROUND_TWO}"),
+    ),
+)
+"""Every id sync-env registers, one row each."""
+
+
+@dataclass(frozen=True)
+class RetiredId:
+    """An id whose behaviour no longer exists: making it raises :class:`RetiredEnvError`."""
+
+    id: str
+    registry: Registry
+    successors: tuple[str, ...]
+    reason: str
+
+
+RETIRED_IDS: tuple[RetiredId, ...] = (
+    RetiredId("sync-env/Sync-v0", "pettingzoo", (PAPER_ID, RL_ID), _ROUND_TWO),
+    RetiredId("sync-env/SingleAgent-v0", "gymnasium", (GYMNASIUM_ID,), _ROUND_TWO),
+)
+
+
+class RetiredEnvError(gym.error.DeprecatedEnv):
+    """A retired id was made: its env no longer exists; the message names the successor."""
+
+
+def retired_env(retired_id: str, **_: Any) -> Any:
+    """The entry point of every retired id: raises, naming the id to use and why."""
+    row = next(r for r in RETIRED_IDS if r.id == retired_id)
+    raise RetiredEnvError(f"{row.id} is retired ({row.reason}); use {' or '.join(row.successors)}")
+
+
+def env_id(name: str) -> EnvId:
+    """The row of a registered id (ValueError naming the ids if there is none)."""
+    for row in ENV_IDS:
+        if row.id == name:
+            return row
+    raise ValueError(f"unknown sync-env id {name!r}; registered: {[r.id for r in ENV_IDS]}")
+
+
+def _register(registry: Registry, name: str, kwargs: dict[str, Any], retired: bool = False) -> None:
+    """Register ``name`` with Gymnasium, or in PettingZoo's parallel and AEC registries,
+    unless it already is (``import sync_env`` may run this again after a reload)."""
+    if registry == "gymnasium":
+        if name not in gym.registry:
+            gym.register(name, entry_point=_RETIRED if retired else _SINGLE_AGENT, kwargs=kwargs)
+        return
+    for view, entry_point, table in (
+        ("parallel", _PARALLEL, pettingzoo.parallel_registry),
+        ("aec", _AEC, pettingzoo.aec_registry),
+    ):
+        if name not in table:
+            pettingzoo.register(view, name, entry_point=_RETIRED if retired else entry_point, kwargs=kwargs)
+
+
+def register_all() -> None:
+    """Register every row of :data:`ENV_IDS` and :data:`RETIRED_IDS`."""
+    for row in ENV_IDS:
+        _register(row.registry, row.id, row.entry_kwargs())
+    for old in RETIRED_IDS:
+        _register(old.registry, old.id, {"retired_id": old.id}, retired=True)
