@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from sync_env.agents.base import Controller, SpecsLike, State
 from sync_env.agents.residual import make_law
 
+from sync_env.extras import require
 from sync_env.team_actions import TeamActions, reset_policy
 
 FloatArray = NDArray[np.float64]
@@ -37,13 +38,9 @@ NORMALIZE_FILE = "vecnormalize.pkl"
 
 
 def _import_sb3() -> Any:
-    try:
-        import stable_baselines3
-    except ImportError as exc:  # pragma: no cover - depends on the installation
-        raise ImportError(
-            "loading a learned policy needs stable-baselines3 and torch: "
-            "pip install torch==2.13.0 (CPU build) and then pip install -e '.[rl]'"
-        ) from exc
+    require("rl", ["stable_baselines3", "torch"], "loading a learned policy")
+    import stable_baselines3
+
     return stable_baselines3
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from sync_env.agents.registry import law as registered_law
 
 from sync_env import parallel_env
+from sync_env.extras import MissingExtraError, install_hint
 
 
 def animation_mp4(
@@ -22,7 +23,7 @@ def animation_mp4(
     try:
         from moviepy import ImageSequenceClip
     except ImportError:
-        raise ImportError("the animation needs moviepy: pip install 'sync-env[video]'") from None
+        raise MissingExtraError(f"the animation needs moviepy: {install_hint('video')}") from None
     env = parallel_env(scenario, render_mode="rgb_array", horizon=seconds)
     entry = registered_law(law)
     policy = entry.build(tuple(env.agent_specs.values()), **entry.scenario_options(scenario))

@@ -1,7 +1,10 @@
 """The ``sync-env`` command: one subcommand per experiment, each in its own module.
 
 Subcommand modules are imported only when chosen, so ``sync-env simulate`` never
-imports torch and a missing optional dependency only affects its own subcommand.
+imports torch and a missing optional dependency only affects its own subcommand. A
+command imports no optional dependency before its arguments are parsed (``--help``
+works on the core install) and checks the extras its run needs before it starts
+(:func:`sync_env.extras.require`: one line naming the pip command).
 """
 
 from __future__ import annotations
@@ -11,6 +14,8 @@ import sys
 from collections.abc import Sequence
 
 from sync_env.baselines.arguments import UsageError
+
+from sync_env.extras import EXTRA_OF, MissingExtraError, install_hint
 
 # name -> (module exposing main(argv) -> int, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -31,23 +36,6 @@ def _usage() -> str:
     lines += [f"  {name:<10} {help_}" for name, (_, help_) in SUBCOMMANDS.items()]
     lines += ["", "Run 'sync-env <command> --help' for a command's options; --debug shows tracebacks."]
     return "\n".join(lines)
-
-
-# a missing module -> the extra that installs it
-EXTRAS = {
-    "torch": "rl",
-    "stable_baselines3": "rl",
-    "tensorboard": "rl",
-    "rich": "rl",
-    "matplotlib": "plot",
-    "tqdm": "plot",
-    "numba": "fast",
-    "moviepy": "video",
-    "networkx": "networkx",
-    "ray": "ray",
-    "torchrl": "torchrl",
-    "benchmarl": "torchrl",
-}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -83,12 +71,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"sync-env {name}: {exc}", file=sys.stderr)
         return 2
-    except ModuleNotFoundError as exc:
+    except MissingExtraError as exc:  # a command's check before it starts work
+        if debug:
+            raise
+        print(f"sync-env {name}: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:  # an import no check foresaw
         if debug:
             raise
         top = (exc.name or "").split(".")[0]
-        extra = EXTRAS.get(top)
-        hint = f": pip install 'sync-env[{extra}]'" if extra else ""
+        extra = EXTRA_OF.get(top)
+        hint = f": {install_hint(extra)}" if extra else ""
         print(f"sync-env {name}: needs the package {top!r}{hint}", file=sys.stderr)
         return 2
     except Exception as exc:  # one line, not a traceback, for any error a command raises

@@ -43,11 +43,14 @@ from sync_env.agents.residual import law_names, make_law
 from sync_env.baselines import metrics
 from sync_env.baselines.arguments import CommandParser, nonneg_float, nonneg_int, positive_float
 from sync_env.baselines.output import require_new_folder, save_figure, write_atomic, write_json
+from sync_env.baselines.progress import bar as progress_bar
+from sync_env.baselines.progress import wanted as progress_wanted
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import control_steps, run
 from sync_env.baselines.scenarios import build_scenario
 
 from sync_env import describe_agents
+from sync_env.extras import require
 from sync_env.scenario import PRESETS, Scenario
 
 
@@ -121,12 +124,10 @@ def evaluate(
 ) -> tuple[dict[str, dict[str, list[float]]], dict[str, list[Rollout]]]:
     """Run every policy from every seed for ``horizon`` s (default the scenario's);
     returns (label -> metric -> per-seed values, label -> rollouts)."""
-    from tqdm.auto import tqdm
-
     values: dict[str, dict[str, list[float]]] = {}
     rollouts: dict[str, list[Rollout]] = {}
     steps = control_steps(scenario, horizon)
-    bar = tqdm(total=len(entries) * len(seeds) * steps, unit="step", disable=not progress)
+    bar = progress_bar(progress, total=len(entries) * len(seeds) * steps, unit="step")
     try:
         for entry in entries:
             per_metric = values.setdefault(entry.label, {})  # a repeated label: one more training run
@@ -300,6 +301,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not args.no_plot:  # the extras first: a missing one fails before any rollout
+        require("plot", ["matplotlib"], "errors.png", "pass --no-plot")
     try:
         require_new_folder(args.out, "choose a new --out (results are never overwritten)")
         if not (math.isfinite(args.mass_mismatch) and args.mass_mismatch > -1):
@@ -320,8 +323,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sync-env evaluate: {exc}", file=sys.stderr)
         return 2
     window = None if args.window is None else (float(args.window[0]), float(args.window[1]))
+    show_progress = progress_wanted("sync-env evaluate", not args.no_progress)
     values, rollouts = evaluate(
-        entries, scenario, args.seeds, args.tol, window, args.horizon, progress=not args.no_progress
+        entries, scenario, args.seeds, args.tol, window, args.horizon, progress=show_progress
     )
     text = table(entries, values, args.tol, len(args.seeds))
     span = "the second half of the run" if window is None else f"{window[0]:g}–{window[1]:g} s"

@@ -15,6 +15,8 @@ import numpy as np
 from sync_env.baselines import metrics
 from sync_env.baselines.rollout import Rollout
 
+from sync_env.extras import MissingExtraError, install_hint
+
 if TYPE_CHECKING:  # matplotlib is imported only when a figure is drawn
     from matplotlib.figure import Figure
 
@@ -26,9 +28,7 @@ def _figure(rows: int, cols: int, width: float = 5.2, height: float = 3.0) -> Fi
     try:
         from matplotlib.figure import Figure
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError(
-            "figures need matplotlib: pip install 'sync-env[plot]' (or pip install matplotlib)"
-        ) from exc
+        raise MissingExtraError(f"figures need matplotlib: {install_hint('plot')}") from exc
     fig = Figure(figsize=(width * cols, height * rows), layout="constrained")
     fig.set_dpi(110)
     return fig

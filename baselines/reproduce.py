@@ -45,13 +45,14 @@ from sync_env.agents import (
     RBFAdaptiveController,
 )
 from sync_env.agents.rbf_network import leader_region_network
-from sync_env.baselines import metrics, plots
+from sync_env.baselines import metrics, plots, progress
 from sync_env.baselines.arguments import CommandParser, UsageError, positive_float
 from sync_env.baselines.output import json_text, png_bytes, stamped_sibling, write_folder
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import control_steps, run
 from sync_env.baselines.scenarios import build_scenario
 
+from sync_env.extras import require
 from sync_env.spec import AgentSpec, describe_agents
 
 DEFAULT_OUT = Path("results/reproduce")
@@ -748,6 +749,12 @@ def select_cases(spec: str | None, quick: bool, scenario: str = "paper") -> list
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
+    # the extras first: a missing one fails here, not after minutes of simulation
+    if not args.no_figures:
+        require("plot", ["matplotlib"], "the figures", "pass --no-figures")
+    if args.animation:
+        require("video", ["moviepy", "matplotlib"], "--animation")
+    show_progress = progress.wanted("sync-env reproduce", not args.no_progress)
     paper = args.scenario == "paper"
     default_horizon = 20.0 if paper else build_scenario(args.scenario, {}).horizon
     horizon = args.horizon if args.horizon is not None else (2.0 if args.quick else default_horizon)
@@ -764,7 +771,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = choose_output(requested, args.overwrite)
     started = time.perf_counter()
     skipped: dict[str, str] = {}
-    rollouts = run_cases(cases, horizon, progress=not args.no_progress, skipped=skipped)
+    rollouts = run_cases(cases, horizon, progress=show_progress, skipped=skipped)
     rows = build_rows(cases, rollouts, skipped)
     table = markdown_table(rows, reference=paper)
     if not paper:

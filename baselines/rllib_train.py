@@ -6,7 +6,7 @@ policy is shared by every follower (``--policies shared``) or one per follower
 existing cluster given by ``--address`` (there every node needs sync-env installed).
 Each iteration's metrics are written atomically to ``progress.json`` as it ends, and
 the algorithm is checkpointed to ``checkpoint/`` at the end or on Ctrl-C. Needs the
-extra ``ray`` (``pip install 'sync-env[ray]'``).
+extra ``ray`` (``pip install "lagrangian-sync-env[ray]"``).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from sync_env.baselines.arguments import CommandParser, UsageError, nonneg_int, 
 from sync_env.baselines.output import write_json
 
 from sync_env import PRESETS, parallel_env
+from sync_env.extras import require
 from sync_env.spec import agent_names
 
 ENV_ID = "sync_env_parallel"
@@ -75,6 +76,7 @@ def build_config(args: Any) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    require("ray", ["ray", "torch"], "--engine rllib")
     if args.out.exists():
         raise UsageError(f"{args.out} already exists; choose a new --out (results are never overwritten)")
     import ray

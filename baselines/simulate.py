@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from sync_env.agents import CONTROLLERS, make_controller
 from sync_env.agents.residual import preset_options
-from sync_env.baselines import metrics
+from sync_env.baselines import metrics, progress
 from sync_env.baselines.arguments import CommandParser, nonneg_int, positive_float, positive_int
 from sync_env.baselines.output import json_text
 from sync_env.baselines.runner import run
@@ -111,9 +111,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sync-env simulate: {args.controller}{where}: {exc}{hint}", file=sys.stderr)
         return 2
     horizon = sc.horizon if args.horizon is None else args.horizon
-    r = run(
-        controller, sc, num_envs=args.num_envs, horizon=horizon, seed=args.seed, progress=not args.no_progress
-    )
+    bar = progress.wanted("sync-env simulate", not args.no_progress)
+    r = run(controller, sc, num_envs=args.num_envs, horizon=horizon, seed=args.seed, progress=bar)
     times = tuple(t for t in (1.0, 2.0, 5.0) if t <= r.t[-1] + 1e-9)
     summary = metrics.summarize(r, times=times, tol=args.tol)
     if args.json:

@@ -38,21 +38,22 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, get_args
+from typing import TYPE_CHECKING, Any, get_args
 
 import numpy as np
-import stable_baselines3 as sb3
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize
 from sync_env.agents.learned import read_train_json
 from sync_env.agents.residual import make_law
+from sync_env.baselines import progress as progress_bars
 from sync_env.baselines.arguments import CommandParser, UsageError, nonneg_int, positive_float, positive_int
 from sync_env.baselines.output import write_json
 from sync_env.baselines.rl_config import Algorithm, Critic, Mode, Schedule, TrainConfig
 from sync_env.baselines.scenarios import build_scenario
 
 from sync_env import Scenario, describe_agents
-from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
+from sync_env.extras import require
+
+if TYPE_CHECKING:  # stable-baselines3 is imported when training starts, not for --help
+    from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 CHECKPOINTS = "checkpoints"
 KEEP_CHECKPOINTS = 2
@@ -72,6 +73,10 @@ def training_scenario(cfg: TrainConfig) -> Scenario:
 
 def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
     """SB3 adapter -> VecMonitor (env returns) -> VecNormalize (observations only)."""
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
+
     m = scenario.num_followers
     learned = cfg.learned or tuple(range(m))
     if any(i >= m for i in learned):
@@ -90,6 +95,8 @@ def build_env(cfg: TrainConfig, scenario: Scenario) -> VecNormalize:
 
 
 def build_model(cfg: TrainConfig, env: VecEnv, tb_dir: Path) -> Any:
+    import stable_baselines3 as sb3
+
     policy_kwargs: dict[str, Any] = {"net_arch": list(cfg.net_arch), "log_std_init": cfg.log_std_init}
     common = {
         "learning_rate": cfg.learning_rate
@@ -224,19 +231,19 @@ def make_callback(
     stop: StopRequest | None = None,
     progress: bool = True,
 ) -> Any:
-    from tqdm.auto import tqdm
+    from stable_baselines3.common.callbacks import BaseCallback
 
     class _Callback(BaseCallback):
         """Progress bar, periodic atomic checkpoints, and a stop when a signal came."""
 
         def _on_training_start(self) -> None:
-            self.bar = tqdm(
+            self.bar = progress_bars.bar(
+                progress,
                 total=planned_steps(self.model, cfg.total_timesteps),
                 initial=self.model.num_timesteps,
                 unit="step",
                 mininterval=2.0,
                 desc=run.name,
-                disable=not progress,
             )
             self.last = self.model.num_timesteps
 
@@ -454,6 +461,8 @@ def _engine(argv: list[str]) -> tuple[str, list[str]]:
 
 def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    require("rl", ["stable_baselines3", "torch"], "training")  # before any run folder is made
+    show_progress = progress_bars.wanted("sync-env train", not args.no_progress)
     names = [f.name for f in dataclasses.fields(TrainConfig)]
     given = {name: getattr(args, name) for name in names if getattr(args, name) is not None}
     if (args.out is None) == (args.resume is None):
@@ -485,7 +494,7 @@ def _main(argv: Sequence[str] | None) -> int:
         run,
         resume=args.resume is not None,
         argv=list(argv or sys.argv[1:]),
-        progress=not args.no_progress,
+        progress=show_progress,
     )
 
 
@@ -598,6 +607,9 @@ def _load_newest(
 ) -> tuple[Any, Path, float] | None:
     """(model, its folder, earlier wall-clock s) from the newest loadable model folder;
     a corrupt one is reported and the next older one tried."""
+    import stable_baselines3 as sb3
+    from stable_baselines3.common.vec_env import VecNormalize
+
     for _, folder in candidates:
         try:
             saved = json.loads((folder / "model.json").read_text())

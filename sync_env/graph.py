@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sync_env.arrays import FloatArray, IntArray
+from sync_env.extras import MissingExtraError, install_hint
 
 # an error message lists at most this many followers of a group
 _MAX_NAMES = 20
@@ -169,7 +170,7 @@ class Graph:
         try:
             import networkx as nx
         except ImportError:
-            raise ImportError("to_networkx needs networkx: pip install 'sync-env[networkx]'") from None
+            raise MissingExtraError(f"to_networkx needs networkx: {install_hint('networkx')}") from None
         g = nx.Graph()
         g.add_nodes_from((i, {"pinning": float(b)}) for i, b in enumerate(self.pinning))
         g.add_weighted_edges_from(

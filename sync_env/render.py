@@ -8,6 +8,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sync_env.core import SyncCore
+from sync_env.extras import MissingExtraError, install_hint
 
 RENDER_MODES = ("rgb_array", "human")
 
@@ -16,9 +17,7 @@ def _pyplot(human: bool) -> Any:
     try:
         import matplotlib
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError(
-            "rendering needs matplotlib: pip install 'sync-env[plot]' (or pip install matplotlib)"
-        ) from exc
+        raise MissingExtraError(f"rendering needs matplotlib: {install_hint('plot')}") from exc
     if not human:
         matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt

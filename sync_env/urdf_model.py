@@ -6,7 +6,7 @@ g(q) from ``pinocchio.computeGeneralizedGravity`` and q̈ from the articulated-b
 algorithm (``pinocchio.aba``). Pinocchio works on one configuration at a time, so the
 batched methods loop over the arms in Python (a few µs of C++ per call for a UR5).
 
-Pinocchio is an optional dependency (the ``urdf`` extra: ``pip install 'sync-env[urdf]'``,
+Pinocchio is an optional dependency (the ``urdf`` extra: ``pip install "lagrangian-sync-env[urdf]"``,
 which brings ``pin`` and ``example-robot-data``); it is imported when a model is built,
 never by ``import sync_env``.
 
@@ -28,8 +28,9 @@ from typing import Any, ClassVar
 import numpy as np
 
 from sync_env.arrays import FloatArray
+from sync_env.extras import install_hint
 
-EXTRA_HINT = "pip install 'sync-env[urdf]' (the pin and example-robot-data packages)"
+EXTRA_HINT = f"{install_hint('urdf')} (the pin and example-robot-data packages)"
 
 # short names for URDFs shipped by example-robot-data (paths inside its robots/ folder)
 KNOWN_ROBOTS: dict[str, str] = {

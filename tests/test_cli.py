@@ -76,19 +76,20 @@ def test_every_command_takes_no_progress() -> None:
         assert "--progress " not in out, name
 
 
-def test_a_missing_extra_is_named_with_its_install_command(
+def test_an_import_no_check_foresaw_still_names_its_extra(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    import builtins
+    """The commands check their extras first (tests/test_cli_core_install.py); a
+    ModuleNotFoundError that escapes anyway is one line naming the extra."""
+    from sync_env.baselines import simulate
 
-    real_import = builtins.__import__
+    def needs_moviepy(argv: object) -> int:
+        raise ModuleNotFoundError("No module named 'moviepy'", name="moviepy")
 
-    def no_sb3(name: str, *args: object, **kwargs: object) -> object:
-        if name.split(".")[0] == "stable_baselines3":
-            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
-        return real_import(name, *args, **kwargs)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(builtins, "__import__", no_sb3)
-    monkeypatch.delitem(sys.modules, "sync_env.baselines.train", raising=False)
-    assert cli.main(["train", "--help"]) == 2
-    assert "needs the package 'stable_baselines3': pip install 'sync-env[rl]'" in capsys.readouterr().err
+    monkeypatch.setattr(simulate, "main", needs_moviepy)
+    assert cli.main(["simulate"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        err
+        == """sync-env simulate: needs the package 'moviepy': pip install "lagrangian-sync-env[video]"\n"""
+    )

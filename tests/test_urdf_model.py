@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("pinocchio", reason="the urdf extra (pip install 'sync-env[urdf]') is not installed")
+pytest.importorskip("pinocchio", reason='the urdf extra (pip install "lagrangian-sync-env[urdf]") is missing')
 
 from sync_env.integrator import rk4_zoh
 from sync_env.robot import TWO_LINK_ARM, TwoLinkParams

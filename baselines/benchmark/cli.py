@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sync_env.baselines import progress
 from sync_env.baselines.arguments import CommandParser, positive_int
 from sync_env.baselines.benchmark.report import aggregate, plot_sweeps, rows, summary_markdown, write_tables
 from sync_env.baselines.benchmark.runner import run_suite
@@ -17,17 +18,17 @@ from sync_env.baselines.benchmark.store import ResultStore
 from sync_env.baselines.benchmark.suite import Suite, SuiteError, load_suite
 from sync_env.baselines.output import write_atomic
 
+from sync_env.extras import require
 
-def _missing_optional(progress: bool, plots: bool) -> str | None:
-    """Say what to install before any run starts, rather than fail at the end."""
-    import importlib.util
 
-    needs = [("tqdm", "the progress bar", "--no-progress")] if progress else []
-    needs += [("matplotlib", "the degradation plots", "--no-plots")] if plots else []
-    for module, what, flag in needs:
-        if importlib.util.find_spec(module) is None:
-            return f"{what} need {module}: pip install 'sync-env[plot]' (or pass {flag})"
-    return None
+def _require_extras(args: argparse.Namespace) -> bool:
+    """Check the extras this run needs before any run starts, rather than fail at the end;
+    returns whether to show the progress bar (a missing tqdm only drops the bar)."""
+    if args.executor == "ray":
+        require("ray", ["ray"], "--executor ray", "leave out --executor ray")
+    if not args.no_plots and not args.list:
+        require("plot", ["matplotlib"], "the degradation plots", "pass --no-plots")
+    return progress.wanted("sync-env benchmark", not args.no_progress and not args.list)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -67,10 +68,7 @@ def _main(argv: Sequence[str] | None) -> int:
     args = parser.parse_args(argv)
     if args.address is not None and args.executor != "ray":
         parser.error("--address is the Ray cluster of --executor ray; add --executor ray")
-    missing = _missing_optional(progress=not args.no_progress, plots=not args.no_plots and not args.list)
-    if missing:
-        print(f"sync-env benchmark: {missing}", file=sys.stderr)
-        return 2
+    args.no_progress = not _require_extras(args)  # the bar as it will be shown
     try:
         suite = load_suite(args.suite, quick=args.quick)
     except SuiteError as exc:

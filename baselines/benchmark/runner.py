@@ -14,6 +14,7 @@ from sync_env.baselines.benchmark.store import ResultStore
 from sync_env.baselines.benchmark.suite import RunSpec, Suite
 from sync_env.baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
 from sync_env.baselines.output import jsonable
+from sync_env.baselines.progress import bar as progress_bar
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import run as run_rollout
 
@@ -193,8 +194,4 @@ def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, ad
 
 
 def _bar(total: int, done: int, enabled: bool) -> Any:
-    from tqdm.auto import tqdm
-
-    return tqdm(
-        total=total, initial=done, unit="run", desc="benchmark", disable=not enabled, dynamic_ncols=True
-    )
+    return progress_bar(enabled, total=total, initial=done, unit="run", desc="benchmark", dynamic_ncols=True)
