@@ -31,10 +31,10 @@ class NullBar:
     def update(self, n: int = 1) -> None:
         self.n += n
 
-    def set_description(self, desc: str | None = None) -> None:
+    def set_description(self, desc: str | None = None, refresh: bool = True) -> None:
         pass
 
-    def set_postfix_str(self, s: str = "") -> None:
+    def set_postfix_str(self, s: str = "", refresh: bool = True) -> None:
         pass
 
     def close(self) -> None:
