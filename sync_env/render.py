@@ -26,7 +26,8 @@ def _pyplot(human: bool) -> Any:
 
 
 class ArmRenderer:
-    """Draws env 0 of a core: each follower's arm side by side, the leader's pose dashed."""
+    """Draws one env of a core (env 0 by default): each follower's arm side by side, the
+    leader's pose dashed."""
 
     def __init__(self, core: SyncCore, human: bool = False) -> None:
         self.core = core
@@ -47,13 +48,14 @@ class ArmRenderer:
         self.ax = self.fig.add_subplot(1, 1, 1)
         self.colors = [plt.get_cmap("tab10")(i % 10) for i in range(m)]
 
-    def draw(self) -> NDArray[np.uint8] | None:
-        core, ax = self.core, self.ax
+    def draw(self, env_index: int = 0) -> NDArray[np.uint8] | None:
+        core, ax, b = self.core, self.ax, env_index
         ax.clear()
-        q0 = core.leader()[0][0]  # (n,)
-        params = core.plant_params
-        joints = core.model.forward_kinematics(core.q[0], params)  # (m, n+1, 2)
-        ghost = core.model.forward_kinematics(np.broadcast_to(q0, core.q[0].shape), params)
+        q0 = core.leader()[0][b]  # (n,)
+        # (m, P), or (B, m, P) when the plant's parameters are drawn per env
+        params = core.plant_params if core.plant_params.ndim == 2 else core.plant_params[b]
+        joints = core.model.forward_kinematics(core.q[b], params)  # (m, n+1, 2)
+        ghost = core.model.forward_kinematics(np.broadcast_to(q0, core.q[b].shape), params)
         for i in range(core.m):
             dx = i * self.spacing
             ax.plot(ghost[i, :, 0] + dx, ghost[i, :, 1], "--", color="0.6", lw=1.5)
@@ -74,7 +76,7 @@ class ArmRenderer:
         horizontal, vertical = ("xyz"[a] for a in getattr(core.model, "plane", (0, 1)))
         ax.set_xlabel(f"{horizontal} [m]")
         ax.set_ylabel(f"{vertical} [m]")
-        ax.set_title(f"t = {core.t[0]:.3f} s   (dashed: leader pose)")
+        ax.set_title(f"t = {core.t[b]:.3f} s   (dashed: leader pose)")
         ax.legend(loc="upper right", fontsize="small", ncol=min(core.m, 4))
         if self.human:
             self.fig.canvas.draw_idle()
@@ -101,13 +103,14 @@ class LazyRenderer:
         self.core, self.render_mode = core, render_mode
         self._arms: ArmRenderer | None = None
 
-    def draw(self) -> NDArray[np.uint8] | None:
-        """An RGB frame (H, W, 3) in "rgb_array" mode; None in "human" mode or without a mode."""
+    def draw(self, env_index: int = 0) -> NDArray[np.uint8] | None:
+        """An RGB frame (H, W, 3) of env ``env_index`` in "rgb_array" mode; None in "human"
+        mode or without a mode."""
         if self.render_mode is None:
             return None
         if self._arms is None:
             self._arms = ArmRenderer(self.core, human=self.render_mode == "human")
-        return self._arms.draw()
+        return self._arms.draw(env_index)
 
     def close(self) -> None:
         if self._arms is not None:

@@ -134,6 +134,62 @@ def test_single_agent_frames_show_the_arms() -> None:
     assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 10  # arms drawn, not a blank canvas
 
 
+# ----------------------------------------------------------------------------- Stable-Baselines3
+
+
+def test_sb3_vec_env_renders_each_sub_envs_network() -> None:
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("matplotlib")
+    from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
+
+    env = SyncSB3VecEnv("rl", num_envs=2, render_mode="rgb_array")
+    assert env.render_mode == "rgb_array" and env.get_attr("render_mode") == ["rgb_array"] * 6
+    env.seed(0)
+    env.reset()
+    images = env.get_images()  # sub-env b·3 + j is follower j of network b
+    assert len(images) == 6 and images[0].dtype == np.uint8 and images[0].shape[2] == 3
+    assert all(np.array_equal(images[0], im) for im in images[1:3])  # network 0's three followers
+    assert not np.array_equal(images[0], images[3])  # network 1 starts elsewhere
+    from stable_baselines3.common.vec_env.base_vec_env import tile_images
+
+    assert np.array_equal(env.render(), tile_images(images))  # SB3's protocol: the frames tiled
+    env.step(np.ones((6, 2), dtype=np.float32))
+    assert not np.array_equal(env.get_images()[0], images[0])  # the arms moved
+    env.close()
+
+
+def test_sb3_vec_env_without_a_render_mode_gives_no_frames() -> None:
+    pytest.importorskip("stable_baselines3")
+    from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
+
+    env = SyncSB3VecEnv("rl", num_envs=1)
+    assert env.get_images() == [None, None, None]
+    with pytest.raises(ValueError, match=r"renders None or 'rgb_array' frames .*got render_mode='human'"):
+        SyncSB3VecEnv("rl", num_envs=1, render_mode="human")
+
+
+@pytest.mark.slow
+def test_sb3_video_recorder_records_the_vec_env(tmp_path: Path) -> None:
+    pytest.importorskip("moviepy")
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.vec_env import VecVideoRecorder
+
+    from sync_env.fronts.sb3_vec_env import SyncSB3VecEnv
+
+    env = VecVideoRecorder(
+        SyncSB3VecEnv("rl", num_envs=1, render_mode="rgb_array"),
+        str(tmp_path),
+        record_video_trigger=lambda step: step == 0,
+        video_length=10,
+    )
+    env.reset()
+    for _ in range(12):
+        env.step(np.zeros((3, 2), dtype=np.float32))
+    env.close()
+    videos = list(tmp_path.glob("*.mp4"))
+    assert videos and videos[0].stat().st_size > 1000
+
+
 # ----------------------------------------------------------------------------- networkx
 
 
@@ -206,6 +262,62 @@ BENCHMARL_WARNINGS: tuple[tuple[str, type[Warning]], ...] = (
     ("PettingZoo in TorchRL is tested", UserWarning),
     ("SyncDataCollector has been deprecated", DeprecationWarning),
 )
+
+
+def _benchmarl_task_module():  # importing torchrl deprecates its own classes (see BENCHMARL_WARNINGS)
+    pytest.importorskip("benchmarl")
+    import warnings
+
+    with warnings.catch_warnings():
+        for message, category in BENCHMARL_WARNINGS:
+            warnings.filterwarnings("ignore", message=message, category=category)
+        from sync_env.fronts import benchmarl_task
+    return benchmarl_task
+
+
+def test_benchmarl_get_from_yaml_reads_the_shipped_task_configs() -> None:
+    bt = _benchmarl_task_module()
+    for task, preset in ((bt.SyncEnvTask.RL, "rl"), (bt.SyncEnvTask.PAPER, "paper")):
+        assert bt.task_yaml(task).is_file()  # package data, in the wheel too
+        loaded = task.get_from_yaml()
+        assert loaded.config == {"preset": preset, "overrides": {}, "obs_dtype": "float32"}
+        assert loaded.config == task.get_task().config
+        assert loaded.max_steps(None) == sync_env.make_scenario(preset).max_steps
+
+
+def test_benchmarl_get_from_yaml_takes_a_file_and_checks_its_keys(tmp_path: Path) -> None:
+    bt = _benchmarl_task_module()
+    own = tmp_path / "mine.yaml"
+    own.write_text("preset: rl\noverrides:\n  torque_limit: 30.0\n  horizon: 2.0\n")
+    task = bt.SyncEnvTask.RL.get_from_yaml(str(own))
+    assert task.config["overrides"] == {"torque_limit": 30.0, "horizon": 2.0} and task.max_steps(None) == 200
+    own.write_text("preset: rl\ntorque: 30.0\n")
+    with pytest.raises(ValueError, match=r"mine\.yaml: .*'torque'.*the keys of TaskConfig"):
+        bt.SyncEnvTask.RL.get_from_yaml(str(own))
+    with pytest.raises(FileNotFoundError, match="no task config at"):
+        bt.SyncEnvTask.RL.get_from_yaml(str(tmp_path / "absent.yaml"))
+
+
+@pytest.mark.filterwarnings("ignore:TaskConfig python dataclass not found:UserWarning")  # BenchMARL's own
+def test_benchmarl_hydra_route_finds_the_tasks_by_name() -> None:
+    bt = _benchmarl_task_module()
+    pytest.importorskip("hydra")
+    from benchmarl.environments import task_config_registry
+    from benchmarl.hydra_config import load_task_config_from_hydra
+    from hydra import compose, initialize_config_module
+
+    assert task_config_registry["sync_env/rl"] is bt.SyncEnvTask.RL
+    assert task_config_registry["sync_env/paper"] is bt.SyncEnvTask.PAPER
+    overrides = [
+        "algorithm=mappo",
+        "task=sync_env/rl",
+        "+task.overrides.torque_limit=30.0",
+        "hydra.searchpath=[pkg://sync_env.fronts.conf]",
+    ]
+    with initialize_config_module(config_module="benchmarl.conf", version_base=None):
+        cfg = compose(config_name="config", overrides=overrides)
+    task = load_task_config_from_hydra(cfg.task, "sync_env/rl")
+    assert task.config == {"preset": "rl", "overrides": {"torque_limit": 30.0}, "obs_dtype": "float32"}
 
 
 @pytest.mark.slow

@@ -9,19 +9,34 @@ plain ``PettingZooWrapper`` (with the global state, for MAPPO's critic).
 >>> from sync_env.fronts.benchmarl_task import SyncEnvTask
 >>> task = SyncEnvTask.RL.get_task()  # the "rl" preset
 >>> task = SyncEnvTask.RL.get_task({"preset": "rl", "overrides": {"torque_limit": 30.0}})
+>>> task = SyncEnvTask.RL.get_from_yaml()  # the shipped sync_env/fronts/conf/task/sync_env/rl.yaml
 
-This module imports benchmarl; ``import sync_env`` does not.
+The task configs ship in the package (:data:`CONF`, laid out like BenchMARL's own
+``conf/``), and importing this module registers the tasks where BenchMARL looks them up
+by name: its ``task_config_registry`` ("sync_env/rl", "sync_env/paper"), its table of
+task dataclasses and Hydra's ConfigStore (``sync_env_rl_config``). BenchMARL's Hydra
+entry point then runs them with the configs' search path added::
+
+    python -m benchmarl.run algorithm=mappo task=sync_env/rl \
+        'hydra.searchpath=[pkg://sync_env.fronts.conf]'
+
+(the run script must import this module first, e.g. through ``python -c``; BenchMARL
+imports only its own tasks). This module imports benchmarl; ``import sync_env`` does not.
 """
 
 from __future__ import annotations
 
 import copy
+import importlib.resources
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
+from benchmarl.environments import _task_class_registry, task_config_registry
 from benchmarl.environments.common import Task
 from benchmarl.environments.pettingzoo.common import PettingZooClass
+from benchmarl.utils import _read_yaml_config
 from torchrl.envs import EnvBase
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
@@ -95,3 +110,46 @@ class SyncEnvTask(Task):
         """The task with ``config`` (keys of :class:`TaskConfig`; default: this preset)."""
         options = asdict(TaskConfig(preset=self.name.lower())) if config is None else config
         return self.associated_class()(name=self.name, config=TaskConfig(**options).__dict__)
+
+    def get_from_yaml(self, path: str | None = None) -> SyncEnvClass:
+        """The task with the config in ``path``, by default the shipped one
+        (:func:`task_yaml`); its keys are checked against :class:`TaskConfig`.
+
+        BenchMARL's own version reads only yaml files inside the benchmarl package."""
+        file = task_yaml(self) if path is None else Path(path)
+        if not file.is_file():
+            raise FileNotFoundError(f"no task config at {file}")
+        config = _read_yaml_config(str(file))  # BenchMARL's reader: drops Hydra's "defaults"
+        try:
+            return self.get_task(config)
+        except TypeError as exc:  # an unknown key
+            raise ValueError(f"{file}: {exc}; a task config has the keys of TaskConfig") from None
+
+
+CONF = importlib.resources.files("sync_env.fronts.conf")
+"""The shipped config folder (a Hydra search path: ``pkg://sync_env.fronts.conf``)."""
+
+
+def task_yaml(task: SyncEnvTask) -> Path:
+    """The shipped yaml of a task: ``CONF/task/sync_env/<task>.yaml``."""
+    return Path(str(CONF / "task" / SyncEnvClass.env_name() / f"{task.name.lower()}.yaml"))
+
+
+def _register() -> None:
+    """Add the tasks where BenchMARL looks tasks up by name (its registries are plain
+    dicts filled at its import, for its own tasks); idempotent."""
+    for task in SyncEnvTask:
+        full_name = f"{SyncEnvClass.env_name()}/{task.name.lower()}"
+        task_config_registry.setdefault(full_name, task)
+        _task_class_registry.setdefault(full_name.replace("/", "_"), TaskConfig)
+    try:
+        from hydra.core.config_store import ConfigStore
+    except ImportError:  # BenchMARL runs without Hydra too (its Python API)
+        return
+    for task in SyncEnvTask:  # the schemas the yamls' "defaults" name, as BenchMARL stores its own
+        ConfigStore.instance().store(
+            name=f"{SyncEnvClass.env_name()}_{task.name.lower()}_config", group="task", node=TaskConfig
+        )
+
+
+_register()

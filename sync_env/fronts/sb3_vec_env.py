@@ -31,6 +31,7 @@ from sync_env.arrays import ObsArray
 from sync_env.core import SyncCore
 from sync_env.fronts.spaces import observation_space, state_space
 from sync_env.observation import ObservationLayout
+from sync_env.render import LazyRenderer
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
@@ -61,6 +62,9 @@ class SyncSB3VecEnv(VecEnv):
             sub-env's observation, for a centralised critic (MAPPO; the actor must
             read only the first ``layout.dim`` entries, as
             :class:`sync_env.agents.central_critic.CentralCriticPolicy` does).
+        render_mode: None or "rgb_array": ``get_images()`` gives each sub-env its
+            network's frame (H, W, 3), ``render()`` SB3's tiling of them, as
+            ``VecVideoRecorder`` records (matplotlib, the ``plot`` extra).
         **overrides: any ``Scenario`` field.
 
     The action space is [−1, 1]^n for every sub-env; the observation space is the
@@ -90,8 +94,14 @@ class SyncSB3VecEnv(VecEnv):
         residual_scale: float | None = None,
         obs_dtype: str | type = "float32",
         critic_state: bool = False,
+        render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(
+                f"SyncSB3VecEnv renders None or 'rgb_array' frames (for SB3's VecVideoRecorder), "
+                f"got render_mode={render_mode!r}"
+            )
         self.scenario = make_scenario(scenario, **overrides)
         self.core = SyncCore(self.scenario, num_envs=num_envs, obs_dtype=np.dtype(obs_dtype).type)
         m, n = self.core.m, self.core.n
@@ -102,7 +112,8 @@ class SyncSB3VecEnv(VecEnv):
         k = len(self.learned)
         names = agent_names(m)
         self.slots = tuple(FollowerSlot(b, i, names[i]) for b in range(B) for i in self.learned)
-        self.render_mode: str | None = None
+        self.render_mode = render_mode
+        self._renderer = LazyRenderer(self.core, render_mode)
         self._obs: ObsArray = np.zeros((B, m, self.core.layout.dim), dtype=self.core.obs_dtype)
         self._actions: ObsArray | None = None
         self.critic_state = bool(critic_state)
@@ -221,8 +232,14 @@ class SyncSB3VecEnv(VecEnv):
             learned = np.concatenate([learned, shared], axis=-1)
         return learned.reshape(self.num_envs, -1).copy()
 
+    def get_images(self) -> list[NDArray[np.uint8] | None]:
+        """One RGB frame per sub-env: its network's (the sub-envs of a network share it);
+        None for each without a render mode."""
+        frames = [self._renderer.draw(b) for b in range(self.num_networks)]
+        return [frames[slot.env_index] for slot in self.slots]
+
     def close(self) -> None:
-        pass
+        self._renderer.close()
 
     # ------------------------------------------------------------------ attributes
 
@@ -251,7 +268,7 @@ class SyncSB3VecEnv(VecEnv):
             if hasattr(slot, attr_name):
                 out.append(getattr(slot, attr_name))
             elif attr_name == "render_mode":
-                out.append(None)
+                out.append(self.render_mode)
             else:
                 out.append(getattr(self, attr_name))  # AttributeError if absent, as SB3 expects
         return out
