@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from sync_env.agents.base import Controller, SpecsLike, State
 from sync_env.agents.residual import make_law
+from sync_env.agents.rllib_policy import is_rllib_run
 
 from sync_env.extras import require
 from sync_env.team_actions import TeamActions, reset_policy
@@ -180,6 +181,11 @@ def _resolve(path: Path) -> tuple[Path, Path]:
     or a model file inside one."""
     if path.is_dir():
         model = path / MODEL_FILE
+        if is_rllib_run(path):
+            raise ValueError(
+                f"{path} is a run of sync-env train --engine rllib: load it with "
+                "sync_env.agents.rllib_policy.RLlibPolicy.load (sync-env evaluate --policy does)"
+            )
         if not model.exists():
             found = sorted((path / "checkpoints").glob("step_*"))
             hint = f"; its newest checkpoint is {found[-1]}" if found else ""

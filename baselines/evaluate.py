@@ -7,6 +7,8 @@ Each ``--policy`` is ``[label=]SPEC`` where SPEC is
 - a model trained by ``sync-env train``: its run folder, a checkpoint folder or a
   ``model.zip`` (loaded with :meth:`agents.LearnedPolicy.load`; one shared network
   drives every follower, a residual model on the law it was trained on);
+- the run folder of ``sync-env train --engine rllib`` (its final checkpoint, loaded
+  with :meth:`sync_env.agents.rllib_policy.RLlibPolicy.load`);
 - a mixed team, follower by follower: m of the above joined by commas, e.g.
   ``runs/ppo,backstepping,pd`` (follower_1 learned, follower_2 backstepping, ...).
 
@@ -40,6 +42,7 @@ import numpy as np
 from sync_env.agents import Controller
 from sync_env.agents.learned import LearnedPolicy, MixedTeam
 from sync_env.agents.residual import law_names, make_law
+from sync_env.agents.rllib_policy import RLlibPolicy, is_rllib_run
 from sync_env.baselines import metrics
 from sync_env.baselines.arguments import CommandParser, nonneg_float, nonneg_int, positive_float
 from sync_env.baselines.output import require_new_folder, save_figure, write_atomic, write_json
@@ -81,6 +84,8 @@ def parse_policy(text: str, scenario: Scenario, preset: str) -> Entry:
         if item not in cache:
             if item in law_names():
                 cache[item] = make_law(item, specs, scenario=preset)
+            elif is_rllib_run(item):
+                cache[item] = RLlibPolicy.load(item, specs)
             elif Path(item).exists():
                 cache[item] = LearnedPolicy.load(item, specs)
             else:

@@ -250,7 +250,10 @@ def test_the_wheel_installs_no_top_level_package(wheels: dict[str, Path]) -> Non
     with zipfile.ZipFile(wheels["project"]) as zf:
         tops = {name.split("/")[0] for name in zf.namelist()}
         entry_points = zf.read(next(n for n in zf.namelist() if n.endswith("entry_points.txt"))).decode()
+        names = set(zf.namelist())
     assert {t for t in tops if not t.endswith(".dist-info")} == {"sync_env"}
+    # the package data: BenchMARL's task configs and the benchmark suites
+    assert {"sync_env/fronts/conf/task/sync_env/rl.yaml", "sync_env/baselines/suites/default.toml"} <= names
     assert "sync-env = sync_env.baselines.cli:main" in entry_points
 
 

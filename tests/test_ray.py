@@ -65,3 +65,89 @@ def test_rllib_ppo_trains_two_iterations_with_two_env_runners(policies: str, tmp
     config = json.loads((out / "config.json").read_text())
     assert config["engine"] == "rllib" and config["policies"] == policies
     assert cli.main([*argv, "--no-progress"]) == 2  # never overwrites a run
+    table = tmp_path / "eval"
+    evaluate = ["evaluate", "--policy", f"rllib={out}", "--horizon", "0.2", "--seeds", "0", "--no-plot"]
+    assert cli.main([*evaluate, "--no-progress", "--out", str(table)]) == 0  # its checkpoint loads
+    assert "| rllib | 1 |" in (table / "table.md").read_text()
+
+
+# ----------------------------------------------------------------------------- RLlib runs in evaluate
+
+
+def _rllib_run(folder: Path, policies: str) -> dict[str, object]:
+    """A run folder laid out as sync-env train --engine rllib writes it, with untrained
+    PPO modules (RLlib builds and saves them without a Ray instance)."""
+    import torch
+    from ray.rllib.algorithms.ppo.torch.default_ppo_torch_rl_module import DefaultPPOTorchRLModule
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+    from sync_env import parallel_env
+
+    env = parallel_env("rl")
+    agent = env.possible_agents[0]
+    spec = RLModuleSpec(
+        module_class=DefaultPPOTorchRLModule,
+        observation_space=env.observation_space(agent),
+        action_space=env.action_space(agent),
+        model_config={"fcnet_hiddens": [16]},
+    )
+    names = ["shared"] if policies == "shared" else env.possible_agents
+    modules = {}
+    for i, name in enumerate(names):
+        module = spec.build()
+        with torch.no_grad():  # outputs that reach the clip at ±1
+            for p in module.parameters():
+                p.add_(0.3 * (i + 1))
+        module.save_to_path(str(folder / "checkpoint" / "learner_group" / "learner" / "rl_module" / name))
+        modules[name] = module
+    (folder / "config.json").write_text(
+        json.dumps({"engine": "rllib", "scenario": "rl", "policies": policies})
+    )
+    return modules
+
+
+@pytest.mark.parametrize("policies", ["shared", "per-follower"])
+def test_an_rllib_run_acts_as_rllib_s_env_runners_would(policies: str, tmp_path: Path) -> None:
+    import numpy as np
+    import torch
+    from ray.rllib.utils.spaces.space_utils import unsquash_action
+    from sync_env.agents.rllib_policy import RLlibPolicy
+
+    from sync_env import parallel_env
+
+    modules = _rllib_run(tmp_path, policies)
+    env = parallel_env("rl")
+    policy = RLlibPolicy.load(tmp_path, env.agent_specs.values())
+    obs, _ = env.reset(seed=0)
+    torques = policy.act(obs)
+    for agent in env.possible_agents:
+        module = modules["shared" if policies == "shared" else agent]
+        with torch.no_grad():
+            out = module.forward_inference({"obs": torch.as_tensor(obs[agent][None])})
+        dist = module.get_inference_action_dist_cls().from_logits(out["action_dist_inputs"])
+        want = unsquash_action(dist.to_deterministic().sample().numpy()[0], env.action_space(agent))
+        np.testing.assert_allclose(torques[agent], want, rtol=1e-6, atol=1e-9)
+    assert any(np.abs(t).max() == 50.0 for t in torques.values())  # the clip at the limit is exercised
+
+
+def test_evaluate_takes_an_rllib_run_and_names_what_is_missing(tmp_path: Path) -> None:
+    from sync_env.agents.learned import LearnedPolicy
+    from sync_env.agents.rllib_policy import RLlibPolicy
+
+    from sync_env import describe_agents, make_scenario
+
+    run = tmp_path / "run"
+    run.mkdir()
+    _rllib_run(run, "shared")
+    argv = ["evaluate", "--policy", f"rllib={run}", "--horizon", "0.1", "--seeds", "0", "--no-plot"]
+    assert cli.main([*argv, "--no-progress", "--out", str(tmp_path / "e")]) == 0
+    specs = describe_agents(make_scenario("rl"))
+    with pytest.raises(ValueError, match=r"--engine rllib: load it with .*RLlibPolicy\.load"):
+        LearnedPolicy.load(run, specs)
+    stopped = tmp_path / "stopped"  # killed before its checkpoint was written
+    stopped.mkdir()
+    (stopped / "config.json").write_text(json.dumps({"engine": "rllib", "policies": "shared"}))
+    with pytest.raises(FileNotFoundError, match=r"has no RLlib checkpoint .*let the run finish"):
+        RLlibPolicy.load(stopped, specs)
+    with pytest.raises(ValueError, match=r"observes vectors of shape \(48,\) .* 26 entries"):
+        RLlibPolicy.load(run, describe_agents(make_scenario("paper")))
