@@ -16,7 +16,7 @@ from typing import Any
 
 from pettingzoo.utils import parallel_to_aec, wrappers
 
-from sync_env import graph
+from sync_env import graph, presets  # presets: registers the catalogue make_scenario reads
 from sync_env.core import StepResult, SyncCore
 from sync_env.fronts.parallel_env import ENV_NAME, SyncParallelEnv
 from sync_env.fronts.single_agent import SingleAgentEnv
@@ -44,6 +44,7 @@ from sync_env.scenario import (
     make_scenario,
 )
 from sync_env.spec import AgentSpec, describe_agents
+from sync_env.tasks import ConsensusTask, FormationTask, RewardTerm, Task, register_term
 from sync_env.topology import TopologySchedule
 
 __version__ = "0.1.0"
@@ -80,6 +81,8 @@ __all__ = [
     "AgentSpec",
     "Broadcast",
     "CommDelay",
+    "ConsensusTask",
+    "FormationTask",
     "ImpulseDisturbance",
     "InitialState",
     "LagrangianModel",
@@ -94,6 +97,7 @@ __all__ = [
     "PointToPointLeader",
     "RetiredEnvError",
     "Reward",
+    "RewardTerm",
     "Scenario",
     "SingleAgentEnv",
     "SinusoidDisturbance",
@@ -103,6 +107,7 @@ __all__ = [
     "SyncCore",
     "SyncParallelEnv",
     "SyncVectorEnv",
+    "Task",
     "TopologySchedule",
     "TwoLinkArm",
     "TwoLinkParams",
@@ -112,5 +117,7 @@ __all__ = [
     "graph",
     "make_scenario",
     "parallel_env",
+    "presets",
     "raw_env",
+    "register_term",
 ]
