@@ -14,14 +14,12 @@ plain ``PettingZooWrapper`` (with the global state, for MAPPO's critic).
 The task configs ship in the package (:data:`CONF`, laid out like BenchMARL's own
 ``conf/``), and importing this module registers the tasks where BenchMARL looks them up
 by name: its ``task_config_registry`` ("sync_env/rl", "sync_env/paper"), its table of
-task dataclasses and Hydra's ConfigStore (``sync_env_rl_config``). BenchMARL's Hydra
-entry point then runs them with the configs' search path added::
-
-    python -m benchmarl.run algorithm=mappo task=sync_env/rl \
-        'hydra.searchpath=[pkg://sync_env.fronts.conf]'
-
-(the run script must import this module first, e.g. through ``python -c``; BenchMARL
-imports only its own tasks). This module imports benchmarl; ``import sync_env`` does not.
+task dataclasses and Hydra's ConfigStore (``sync_env_rl_config``). Hydra then composes
+them into BenchMARL's config with ``task=sync_env/rl`` and the search path
+``hydra.searchpath=[pkg://sync_env.fronts.conf]``, and
+``benchmarl.hydra_config.load_task_config_from_hydra`` builds the task. BenchMARL's own
+``benchmarl/run.py`` imports only BenchMARL's tasks, so a Hydra run script imports this
+module first. This module imports benchmarl; ``import sync_env`` does not.
 """
 
 from __future__ import annotations
