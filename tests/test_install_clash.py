@@ -254,6 +254,15 @@ def test_the_wheel_installs_no_top_level_package(wheels: dict[str, Path]) -> Non
     assert {t for t in tops if not t.endswith(".dist-info")} == {"sync_env"}
     # the package data: BenchMARL's task configs and the benchmark suites
     assert {"sync_env/fronts/conf/task/sync_env/rl.yaml", "sync_env/baselines/suites/default.toml"} <= names
+    # every module of the checkout, at its installed place (a package left out of
+    # pyproject's list would be missing)
+    installed_as = {"sync_env": "sync_env", "agents": "sync_env/agents", "baselines": "sync_env/baselines"}
+    modules = {
+        f"{installed_as[folder]}/{path.relative_to(REPO / folder).as_posix()}"
+        for folder in installed_as
+        for path in (REPO / folder).rglob("*.py")
+    }
+    assert sorted(modules - names) == []
     assert "sync-env = sync_env.baselines.cli:main" in entry_points
 
 
