@@ -43,7 +43,7 @@ class EnvId:
             "gymnasium" (the single-agent view).
         preset: the scenario preset the id builds (any Scenario field can still be
             overridden through ``make``'s keyword arguments).
-        description: one line, for the env page and ``pprint_registry``.
+        description: one line, for the env pages.
         history: what each version changed, newest last.
         kwargs: further default keyword arguments of the entry point.
     """
@@ -116,14 +116,6 @@ def retired_env(retired_id: str, **_: Any) -> Any:
     """The entry point of every retired id: raises, naming the id to use and why."""
     row = next(r for r in RETIRED_IDS if r.id == retired_id)
     raise RetiredEnvError(f"{row.id} is retired ({row.reason}); use {' or '.join(row.successors)}")
-
-
-def env_id(name: str) -> EnvId:
-    """The row of a registered id (ValueError naming the ids if there is none)."""
-    for row in ENV_IDS:
-        if row.id == name:
-            return row
-    raise ValueError(f"unknown sync-env id {name!r}; registered: {[r.id for r in ENV_IDS]}")
 
 
 def _register(registry: Registry, name: str, kwargs: dict[str, Any], retired: bool = False) -> None:
