@@ -160,7 +160,7 @@ def make_venv(folder: Path, link: str, wheel: Path) -> Path:
     python = folder / "bin" / "python"
     site = Path(
         subprocess.run(
-            [str(python), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+            [str(python), "-I", "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
             capture_output=True,
             text=True,
             check=True,
@@ -210,8 +210,12 @@ print(json.dumps({
 
 
 def run_checks(python: Path, cwd: Path) -> dict:
-    """The env, a law and the Gymnasium id in the venv, then ``sync-env simulate``."""
-    proc = subprocess.run([str(python), "-c", CHECKS], capture_output=True, text=True, cwd=cwd, timeout=300)
+    """The env, a law and the Gymnasium id in the venv, then ``sync-env simulate``.
+    (Every interpreter here runs isolated, ``-I``: the current folder, which may be this
+    checkout with its sync_env and egg-info, is not on its path.)"""
+    proc = subprocess.run(
+        [str(python), "-I", "-c", CHECKS], capture_output=True, text=True, cwd=cwd, timeout=300
+    )
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.splitlines()[-1])
     sim = subprocess.run(
@@ -240,7 +244,7 @@ def wheel_files(python: Path) -> Iterator[Path]:
         "import importlib.metadata as m; d = m.distribution('lagrangian-sync-env');"
         "print('\\n'.join(str(d.locate_file(f)) for f in d.files))"
     )
-    out = subprocess.run([str(python), "-c", code], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run([str(python), "-I", "-c", code], capture_output=True, text=True, check=True).stdout
     for line in out.splitlines():
         if not line.endswith(".pyc"):
             yield Path(line)
@@ -297,7 +301,9 @@ def test_every_help_works_with_only_the_declared_dependencies(
     venv_pip(python, "install", "--no-index", str(wheels["project"]))  # fails if a dependency is missing
     # none of the extras' packages is importable
     probe = "import importlib.util as u; print([m for m in ('torch','matplotlib','tqdm') if u.find_spec(m)])"
-    found = subprocess.run([str(python), "-c", probe], capture_output=True, text=True, check=True).stdout
+    found = subprocess.run(
+        [str(python), "-I", "-c", probe], capture_output=True, text=True, check=True
+    ).stdout
     assert found.strip() == "[]"
     script = str(python.parent / "sync-env")
     for argv in (["--help"], *([name, "--help"] for name in SUBCOMMANDS)):
