@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import gymnasium as gym
@@ -74,7 +75,8 @@ def test_record_video_parallel_writes_a_video(tmp_path: Path) -> None:
 
 def test_gym_make_single_agent_view_passes_the_env_checker() -> None:
     env = gym.make(sync_env.GYMNASIUM_ID, max_cycles=40)
-    check_env(env.unwrapped)
+    # the checker renders every advertised mode: that needs the plot extra (matplotlib)
+    check_env(env.unwrapped, skip_render_check=importlib.util.find_spec("matplotlib") is None)
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs) and info["t"] == 0.0
     steps, done = 0, False
