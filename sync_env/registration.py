@@ -59,12 +59,13 @@ class EnvId:
         return {"scenario": self.preset, **self.kwargs}
 
 
-# round one -> round two: why a v0 result cannot be compared with a v1 one
+# what round two changed under sync-env/Sync-v0 without a new version
 _ROUND_TWO = (
-    "round two's reward (bounded, log-shaped, with the divergence charge: sync_env.reward) replaced "
-    "round one's quadratic one, and the rl preset's observation grew from 26 to 48 entries "
-    "(learning features)"
+    "round two's bounded log reward (with the divergence charge: sync_env.reward) replaced "
+    "round one's quadratic one and the rl preset's observation grew from 26 to 48 entries, "
+    "under the same id"
 )
+_SYNC_V0 = "v0 (sync-env/Sync-v0, retired): round one's quadratic reward, then round two's under the same id"
 
 ENV_IDS: tuple[EnvId, ...] = (
     EnvId(
@@ -72,21 +73,29 @@ ENV_IDS: tuple[EnvId, ...] = (
         "pettingzoo",
         "paper",
         "the paper's Section 4 case: 3 followers, dt = 1 ms, 20 s, |τ| ≤ 5000 N·m",
-        ("v0 (sync-env/Sync-v0): round one", f"v1: {_ROUND_TWO}"),
+        (_SYNC_V0, "v1: the paper preset under its own id, with round two's bounded log reward"),
     ),
     EnvId(
         RL_ID,
         "pettingzoo",
         "rl",
         "the RL task: the paper's network at 100 Hz, random starts, 10 s episodes, |τ| ≤ 50 N·m",
-        ("v0 (sync-env/Sync-v0 with scenario='rl'): round one", f"v1: {_ROUND_TWO}"),
+        (
+            "v0 (sync-env/Sync-v0 with scenario='rl', retired): round one's quadratic reward and "
+            "26-entry observation, then round two's log reward and 48 entries under the same id",
+            "v1: the rl preset under its own id, with round two's reward and 48-entry observation",
+        ),
     ),
     EnvId(
         GYMNASIUM_ID,
         "gymnasium",
         "rl",
         "one learned follower of the RL task, the others driven by a scripted law (law=...)",
-        ("v0 (sync-env/SingleAgent-v0): round one", f"v1: {_ROUND_TWO}"),
+        (
+            "v0 (sync-env/SingleAgent-v0, retired): registered in round two, with the log reward "
+            "and the 48-entry observation",
+            "v1: the version of the multi-agent ids; the env is v0's",
+        ),
     ),
 )
 """Every id sync-env registers, one row each."""
@@ -94,7 +103,7 @@ ENV_IDS: tuple[EnvId, ...] = (
 
 @dataclass(frozen=True)
 class RetiredId:
-    """An id whose behaviour no longer exists: making it raises :class:`RetiredEnvError`."""
+    """An id no longer registered as an env: making it raises :class:`RetiredEnvError`."""
 
     id: str
     registry: Registry
@@ -104,12 +113,18 @@ class RetiredId:
 
 RETIRED_IDS: tuple[RetiredId, ...] = (
     RetiredId("sync-env/Sync-v0", "pettingzoo", (PAPER_ID, RL_ID), _ROUND_TWO),
-    RetiredId("sync-env/SingleAgent-v0", "gymnasium", (GYMNASIUM_ID,), _ROUND_TWO),
+    RetiredId(
+        "sync-env/SingleAgent-v0",
+        "gymnasium",
+        (GYMNASIUM_ID,),
+        "renamed with the multi-agent ids, so that all three share version 1; it already had "
+        "round two's reward, so its results compare with v1's",
+    ),
 )
 
 
 class RetiredEnvError(gym.error.DeprecatedEnv):
-    """A retired id was made: its env no longer exists; the message names the successor."""
+    """A retired id was made; the message says why it was retired and names the successor."""
 
 
 def retired_env(retired_id: str, **_: Any) -> Any:

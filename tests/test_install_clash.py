@@ -31,8 +31,12 @@ from pathlib import Path
 import pytest
 from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
-from packaging.version import Version
 from sync_env.baselines.cli import SUBCOMMANDS
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 pytestmark = pytest.mark.slow
 
@@ -54,14 +58,16 @@ def _pip(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def _can_build_offline() -> bool:
-    """Whether this environment has the build backend pyproject asks for (then no
-    isolated build environment is downloaded)."""
-    try:
-        return Version(importlib.metadata.version("setuptools")) >= Version("68") and bool(
-            importlib.metadata.version("wheel")
-        )
-    except importlib.metadata.PackageNotFoundError:
-        return False
+    """Whether this environment has the build backend pyproject's [build-system] requires
+    (then no isolated build environment is downloaded)."""
+    for text in tomllib.loads((REPO / "pyproject.toml").read_text())["build-system"]["requires"]:
+        req = Requirement(text)
+        try:
+            if not req.specifier.contains(importlib.metadata.version(req.name), prereleases=True):
+                return False
+        except importlib.metadata.PackageNotFoundError:
+            return False
+    return True
 
 
 def _record_line(name: str, data: bytes) -> str:

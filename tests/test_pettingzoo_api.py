@@ -71,7 +71,7 @@ def test_every_id_of_the_table_is_registered_and_makes_its_preset() -> None:
 @pytest.mark.parametrize("view", ["parallel", "aec"])
 def test_the_retired_pettingzoo_id_names_its_successors_and_why(view: str) -> None:
     with pytest.raises(
-        sync_env.RetiredEnvError, match=r"Sync-v0 is retired \(round two's reward.*Paper-v1 or "
+        sync_env.RetiredEnvError, match=r"Sync-v0 is retired \(round two's bounded log reward.*Paper-v1 or "
     ):
         pettingzoo.make(view, "sync-env/Sync-v0")
 
@@ -79,7 +79,8 @@ def test_the_retired_pettingzoo_id_names_its_successors_and_why(view: str) -> No
 @pytest.mark.filterwarnings("ignore:.*SingleAgent-v0 is out of date:DeprecationWarning")  # Gymnasium's own
 def test_the_retired_gymnasium_id_names_its_successor_and_why() -> None:
     with pytest.raises(
-        gym.error.DeprecatedEnv, match=r"SingleAgent-v0 is retired \(round two.*SingleAgent-v1"
+        gym.error.DeprecatedEnv,
+        match=r"SingleAgent-v0 is retired \(renamed with the multi-agent ids.*use sync-env/SingleAgent-v1",
     ):
         gym.make("sync-env/SingleAgent-v0")
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -29,8 +29,7 @@ from sync_env.arrays import FloatArray
 from sync_env.tasks.base import ObservationEntry, RewardTerm, Task, resolve_term
 from sync_env.tasks.consensus import BUILT_IN_TERMS
 
-if TYPE_CHECKING:
-    from sync_env.core import SyncCore
+SyncCore = Any  # sync_env.core.SyncCore (tasks never import the core)
 
 
 @dataclass(frozen=True)
@@ -38,7 +37,7 @@ class FormationTask(Task):
     """Track q0 + δ_i: the leader plus follower i's own offset.
 
     Args:
-        offsets: δ, rad: (m, n), one row per follower (frozen as nested tuples).
+        offsets_rad: δ, rad: (m, n), one row per follower (frozen as nested tuples).
         extra_terms: more reward terms after tracking, sync and effort (as
             :class:`sync_env.tasks.ConsensusTask`).
     """
@@ -56,7 +55,8 @@ class FormationTask(Task):
             ) from exc
         if arr.ndim != 2 or arr.size == 0 or not np.all(np.isfinite(arr)):
             raise ValueError(
-                f"FormationTask.offsets_rad must be a finite (followers, joints) array in rad, got shape {arr.shape}"
+                "FormationTask.offsets_rad must be a finite (followers, joints) array in rad, "
+                f"got shape {arr.shape}"
             )
         if np.abs(arr).max() > 2 * np.pi:
             raise ValueError(
