@@ -9,12 +9,15 @@ reports it missing, as on an install without the extras."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from sync_env.baselines.cli import SUBCOMMANDS
+
+from sync_env import kernels
 
 OPTIONAL = (
     "tqdm",
@@ -57,6 +60,9 @@ def run_core_install(argvs: list[list[str]], cwd: Path) -> list[dict]:
         capture_output=True,
         text=True,
         cwd=cwd,
+        # the numpy backend: these runs check the command line, not the kernels, and so
+        # never wait for a compile
+        env={**os.environ, kernels.DISABLE_ENV: "1"},
         timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
