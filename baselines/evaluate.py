@@ -7,6 +7,8 @@ Each ``--policy`` is ``[label=]SPEC`` where SPEC is
 - a model trained by ``sync-env train``: its run folder, a checkpoint folder or a
   ``model.zip`` (loaded with :meth:`agents.LearnedPolicy.load`; one shared network
   drives every follower, a residual model on the law it was trained on);
+- the run folder of ``sync-env train --engine rllib`` (its final checkpoint, loaded
+  with :meth:`sync_env.agents.rllib_policy.RLlibPolicy.load`);
 - a mixed team, follower by follower: m of the above joined by commas, e.g.
   ``runs/ppo,backstepping,pd`` (follower_1 learned, follower_2 backstepping, ...).
 
@@ -47,14 +49,23 @@ import numpy as np
 from sync_env.agents import Controller
 from sync_env.agents.learned import LearnedPolicy, MixedTeam
 from sync_env.agents.residual import law_names, make_law
+from sync_env.agents.rllib_policy import RLlibPolicy, is_rllib_run
 from sync_env.baselines import metrics
 from sync_env.baselines.arguments import CommandParser, nonneg_float, nonneg_int, positive_float
-from sync_env.baselines.output import json_text, png_bytes, require_new_folder, write_folder
+from sync_env.baselines.output import (
+    json_text,
+    png_bytes,
+    require_new_folder,
+    write_folder,
+)
+from sync_env.baselines.progress import bar as progress_bar
+from sync_env.baselines.progress import wanted as progress_wanted
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import control_steps, run
 from sync_env.baselines.scenarios import build_scenario
 
 from sync_env import describe_agents
+from sync_env.extras import require
 from sync_env.scenario import PRESETS, Scenario
 from sync_env.tasks import Task
 
@@ -87,6 +98,8 @@ def parse_policy(text: str, scenario: Scenario, preset: str, trust: bool = False
         if item not in cache:
             if item in law_names():
                 cache[item] = make_law(item, specs, scenario=preset)
+            elif is_rllib_run(item):
+                cache[item] = RLlibPolicy.load(item, specs)
             elif Path(item).exists():
                 cache[item] = LearnedPolicy.load(item, specs, trust=trust)
             else:
@@ -130,12 +143,10 @@ def evaluate(
 ) -> tuple[dict[str, dict[str, list[float]]], dict[str, list[Rollout]]]:
     """Run every policy from every seed for ``horizon`` s (default the scenario's);
     returns (label -> metric -> per-seed values, label -> rollouts)."""
-    from tqdm.auto import tqdm
-
     values: dict[str, dict[str, list[float]]] = {}
     rollouts: dict[str, list[Rollout]] = {}
     steps = control_steps(scenario, horizon)
-    bar = tqdm(total=len(entries) * len(seeds) * steps, unit="step", disable=not progress)
+    bar = progress_bar(progress, total=len(entries) * len(seeds) * steps, unit="step")
     try:
         for entry in entries:
             per_metric = values.setdefault(entry.label, {})  # a repeated label: one more training run
@@ -348,6 +359,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not args.no_plot:  # the extras first: a missing one fails before any rollout
+        require("plot", ["matplotlib"], "errors.png", "pass --no-plot")
     try:
         require_new_folder(args.out, "choose a new --out (results are never overwritten)")
         if not (math.isfinite(args.mass_mismatch) and args.mass_mismatch > -1):
@@ -376,8 +389,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sync-env evaluate: {exc}", file=sys.stderr)
         return 2
     window = None if args.window is None else (float(args.window[0]), float(args.window[1]))
+    show_progress = progress_wanted("sync-env evaluate", not args.no_progress)
     values, rollouts = evaluate(
-        entries, scenario, args.seeds, args.tol, window, args.horizon, progress=not args.no_progress
+        entries, scenario, args.seeds, args.tol, window, args.horizon, progress=show_progress
     )
     text = table(entries, values, args.tol, len(args.seeds))
     span = "the second half of the run" if window is None else f"{window[0]:g}–{window[1]:g} s"
