@@ -5,8 +5,8 @@ the paper prints it (eq. 9 / eq. 31 with the sign errors corrected, q0 broadcast
 every follower as they need) and as the corrected neighbour-only default, plus the
 checks that explain the numbers: the default without sample-and-hold compensation,
 the adaptive law with its network switched off (Γ = 0), a model-free PD baseline,
-and the default at a 10 kHz control rate (≈ continuous evaluation, DESIGN.md's
-reference). Writes PNG figures equivalent to the paper's Figs. 5–12 plus V(t) and
+and the default at a 10 kHz control rate (≈ continuous evaluation, the reference of
+docs/theory/index.md §Backstepping). Writes PNG figures equivalent to the paper's Figs. 5–12 plus V(t) and
 ‖Ŵ(t)‖, and the metrics table as Markdown, CSV and JSON.
 
     sync-env reproduce                      # full run, results/reproduce/
@@ -45,22 +45,26 @@ from sync_env.agents import (
     RBFAdaptiveController,
 )
 from sync_env.agents.rbf_network import leader_region_network
-from sync_env.baselines import metrics, plots
+from sync_env.agents.registry import law, make_controller
+from sync_env.baselines import metrics, plots, progress
 from sync_env.baselines.arguments import CommandParser, UsageError, positive_float
 from sync_env.baselines.output import json_text, png_bytes, stamped_sibling, write_folder
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import control_steps, run
 from sync_env.baselines.scenarios import build_scenario
 
+from sync_env import presets
+from sync_env.extras import require
 from sync_env.spec import AgentSpec, describe_agents
 
 DEFAULT_OUT = Path("results/reproduce")
 BROADCAST_ALL = {"position": "all"}  # the paper variants need q0 at every follower
-TOL = 1e-3  # rad, settling tolerance of DESIGN.md's reference
+TOL = 1e-3  # rad, settling tolerance of the reference (docs/theory/index.md §Backstepping)
 ZOH_CHECK_HORIZON = 6.0  # s: the 10 kHz run is 10x the steps; 6 s covers the 1, 2, 5 s figures
 
-# DESIGN.md §3, reference behaviour of Case 1 (exact model, controller evaluated
-# continuously). Quoted, not measured: the table prints it for comparison.
+# The reference behaviour of Case 1 (exact model, controller evaluated continuously), as
+# the theory page states it. Quoted, not measured: the table prints it for comparison.
+REFERENCE_SOURCE = "docs/theory/index.md §Backstepping"
 REFERENCE = {
     "tracking_at_1s": 7e-4,
     "tracking_at_2s": 3e-6,
@@ -251,6 +255,17 @@ UR5_RBF_COMPOSITE = {"k": 10.0, "p": 40.0, "k_z": 5.0, **COMPOSITE_RBF}
 PLANAR10_RBF_COMPOSITE = {"k": 10.0, "p": 200.0, "k_z": 40.0, **COMPOSITE_RBF}
 
 
+def preset_gains_text(law_name: str, scenario: str) -> str:
+    """The gains scenario preset ``scenario`` names for ``law_name`` (sync_env.presets.LAWS),
+    as the table writes them: "k = 10, p = 40, k_z = 5" or "K_p = 400, K_d = 3"."""
+    options = presets.LAWS[scenario][law_name]
+    entry = law(law_name)
+    chosen = entry.presets[options[entry.preset_keyword]]
+    if law_name == "pd":
+        return f"K_p = {chosen.kp:g}, K_d = {chosen.kd:g}"
+    return ", ".join(f"{name} = {getattr(chosen, name)[0]:g}" for name in ("k", "p", "k_z"))
+
+
 def composite_case(robot: str, options: dict[str, Any]) -> Case:
     """The robot scenario's RBF row with composite learning on its leader-region
     structured network."""
@@ -280,15 +295,15 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
         Case(
             "ur5-backstepping",
             "ur5",
-            "neighbour-only backstepping, k = 10, p = 40, k_z = 5",
-            lambda s: BacksteppingController(s, gains="rl"),
+            f"neighbour-only backstepping, {preset_gains_text('backstepping', 'ur5')}",
+            lambda s: make_controller("backstepping", s),
             scenario="ur5",
         ),
         Case(
             "ur5-pd",
             "ur5",
-            "model-free distributed PD, K_p = 400, K_d = 3",
-            lambda s: PDController(s, kp=400.0, kd=3.0),
+            f"model-free distributed PD, {preset_gains_text('pd', 'ur5')}",
+            lambda s: make_controller("pd", s),
             scenario="ur5",
         ),
         Case(
@@ -311,15 +326,15 @@ ROBOT_CASES: dict[str, tuple[Case, ...]] = {
         Case(
             "planar10-backstepping",
             "planar10",
-            "neighbour-only backstepping, k = 10, p = 200, k_z = 40",
-            lambda s: BacksteppingController(s, k=10.0, p=200.0, k_z=40.0),
+            f"neighbour-only backstepping, {preset_gains_text('backstepping', 'planar10')}",
+            lambda s: make_controller("backstepping", s),
             scenario="planar10",
         ),
         Case(
             "planar10-pd",
             "planar10",
-            "model-free distributed PD, K_p = 200, K_d = 10",
-            lambda s: PDController(s, kp=200.0, kd=10.0),
+            f"model-free distributed PD, {preset_gains_text('pd', 'planar10')}",
+            lambda s: make_controller("pd", s),
             scenario="planar10",
         ),
         Case(
@@ -492,7 +507,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], reference: bool = True) -> st
         cells = [row["key"], label, *(_fmt(row["metrics"].get(k)) for k, _ in COLUMNS)]
         lines.append("| " + " | ".join(cells) + " |")
     if reference:
-        cells = ["DESIGN.md reference", "Case 1, continuous evaluation (quoted)"]
+        cells = ["theory reference", f"Case 1, continuous evaluation (quoted, {REFERENCE_SOURCE})"]
         cells += [
             ("< " if k == "tracking_max_after_5s" else "≈ ") + _fmt(REFERENCE[k]) if k in REFERENCE else ""
             for k, _ in COLUMNS
@@ -619,7 +634,7 @@ def _signal_figures(rollouts: dict[str, Rollout]) -> dict[str, Any]:
             [PAPER_LABEL if k.endswith("paper") else DEFAULT_LABEL for k in lyap],
             "V",
             "V(t) [rad²]",
-            "Case 1: V = ½ eᵀ(H⊗I)e + Σ z_iᵀM_i z_i/(2p_i) (DESIGN.md §3)",
+            "Case 1: V = ½ eᵀ(H⊗I)e + Σ z_iᵀM_i z_i/(2p_i) (theory page §Backstepping)",
         )
     wn = [k for k in ("case2-paper", "case2-default") if k in rollouts]
     if wn:
@@ -748,6 +763,12 @@ def select_cases(spec: str | None, quick: bool, scenario: str = "paper") -> list
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
+    # the extras first: a missing one fails here, not after minutes of simulation
+    if not args.no_figures:
+        require("plot", ["matplotlib"], "the figures", "pass --no-figures")
+    if args.animation:
+        require("video", ["moviepy", "matplotlib"], "--animation")
+    show_progress = progress.wanted("sync-env reproduce", not args.no_progress)
     paper = args.scenario == "paper"
     default_horizon = 20.0 if paper else build_scenario(args.scenario, {}).horizon
     horizon = args.horizon if args.horizon is not None else (2.0 if args.quick else default_horizon)
@@ -764,7 +785,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = choose_output(requested, args.overwrite)
     started = time.perf_counter()
     skipped: dict[str, str] = {}
-    rollouts = run_cases(cases, horizon, progress=not args.no_progress, skipped=skipped)
+    rollouts = run_cases(cases, horizon, progress=show_progress, skipped=skipped)
     rows = build_rows(cases, rollouts, skipped)
     table = markdown_table(rows, reference=paper)
     if not paper:
@@ -774,7 +795,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "command": "sync-env reproduce" + ("" if paper else f" --scenario {args.scenario}"),
         "horizon_s": horizon,
         "settling_tolerance_rad": TOL,
-        "reference_design_md": REFERENCE,
+        "reference": REFERENCE,
+        "reference_source": REFERENCE_SOURCE,
         "notes": (
             "errors are ∞-norms over joints, max over followers; RMS over the second half of each run; "
             "the paper variants run with the leader's position broadcast to every follower"

@@ -34,6 +34,7 @@ from sync_env.baselines import score as scoring
 from sync_env.baselines.arguments import CommandParser, positive_int
 from sync_env.baselines.output import write_atomic, write_json
 
+from sync_env.extras import require
 from sync_env.rl_tasks import TASK_IDS, TASK_OVERRIDES, TASKS
 
 SCRIPTED = ("backstepping", "rbf", "computed-torque", "pd", "zero", "random")
@@ -281,6 +282,7 @@ def _train_sb3(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFacto
 
 
 def _train_benchmarl(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory, dict[str, Any]]:
+    require("torchrl", ["torchrl", "benchmarl"], "the BenchMARL rows")
     from sync_env.baselines.rl_benchmarl import BenchmarlBudget, train_benchmarl
 
     opts = dict(run.options)
@@ -540,6 +542,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             total += cost or 0.0
         print(f"{len(runs)} runs; estimated CPU time of those with a rate: {total / 60:.1f} min")
         return 0
+    require("eval", ["rliable", "matplotlib"], "the benchmark's statistics and figure")
     if not args.report_only:
         todo = [r for r in runs if not r.result_path(out).is_file()]
         print(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run", flush=True)

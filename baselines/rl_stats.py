@@ -23,12 +23,11 @@ CONFIDENCE = 0.95
 
 
 def _rliable() -> tuple[object, object]:
-    try:
-        from rliable import library, metrics
-    except ImportError as exc:  # an optional dependency: say how to get it
-        raise ImportError(
-            "the RL benchmark's statistics need rliable: pip install 'lagrangian-sync-env[eval]'"
-        ) from exc
+    from sync_env.extras import require
+
+    require("eval", ["rliable"], "the RL benchmark's statistics")
+    from rliable import library, metrics
+
     return library, metrics
 
 

@@ -1,4 +1,4 @@
-"""``sync-env evaluate --task TASK``: the RL benchmark's score of given policies.
+"""``sync-env evaluate --rl-task TASK``: the RL benchmark's score of given policies.
 
 Each ``--policy`` (a law, a trained model folder or a mixed team, as for the rest of
 ``sync-env evaluate``) runs on the task's evaluation episodes
@@ -22,15 +22,16 @@ from sync_env.rl_tasks import TASK_IDS, TASKS
 
 def add_task_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--task",
+        "--rl-task",
         choices=list(TASKS),
-        help="score on this RL benchmark task's evaluation episodes instead of --scenario/--seeds",
+        help="score on this RL benchmark task's evaluation episodes (docs/RL-benchmark.md) "
+        "instead of --scenario/--seeds",
     )
     p.add_argument(
-        "--episodes",
+        "--rl-episodes",
         type=int,
         default=scoring.EPISODES,
-        help=f"--task: evaluation episodes (default {scoring.EPISODES})",
+        help=f"--rl-task: evaluation episodes (default {scoring.EPISODES})",
     )
 
 
@@ -40,12 +41,12 @@ def evaluate_task(args: argparse.Namespace) -> int:
 
     try:
         require_new_folder(args.out, "choose a new --out (results are never overwritten)")
-        if args.episodes < 1:
-            raise ValueError(f"--episodes must be at least 1, got {args.episodes}")
-        episodes = scoring.evaluation_episodes(args.task, args.episodes)
+        if args.rl_episodes < 1:
+            raise ValueError(f"--rl-episodes must be at least 1, got {args.rl_episodes}")
+        episodes = scoring.evaluation_episodes(args.rl_task, args.rl_episodes)
         labels = [text.rpartition("=")[0].strip() or text.rpartition("=")[2].strip() for text in args.policy]
         if len(set(labels)) != len(labels):
-            raise ValueError(f"--task needs a distinct label per --policy, got {labels}")
+            raise ValueError(f"--rl-task needs a distinct label per --policy, got {labels}")
         for text in args.policy:  # a bad spec fails here, before any rollout
             parse_policy(text, episodes[0].scenario, "rl")
     except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
@@ -76,7 +77,7 @@ def evaluate_task(args: argparse.Namespace) -> int:
         )
         v["score_iqm"], v["ci95"] = iqm, [lo, hi]
     caption = (
-        f"Task {args.task} ({TASK_IDS[args.task]}), {len(episodes)} evaluation episodes (seeds "
+        f"Task {args.rl_task} ({TASK_IDS[args.rl_task]}), {len(episodes)} evaluation episodes (seeds "
         f"{episodes[0].seed}–{episodes[-1].seed}); score 0 = zero torque, 1 = exact-model backstepping "
         f"on a perfect network; solved: IQM ≥ {scoring.SOLVED}."
     )
@@ -84,5 +85,5 @@ def evaluate_task(args: argparse.Namespace) -> int:
     print(text)
     args.out.mkdir(parents=True)
     write_atomic(args.out / "table.md", text + "\n")
-    write_json(args.out / "results.json", {"task": args.task, "references": refs, "policies": per_policy})
+    write_json(args.out / "results.json", {"task": args.rl_task, "references": refs, "policies": per_policy})
     return 0

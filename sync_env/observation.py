@@ -108,7 +108,8 @@ def symlog(x, floor, log_norm):  # type: ignore[no-untyped-def]
     log-linear between ε and X. Elementwise on scalars or arrays (numpy and the
     compiled feature kernel share it, and the branch-free
     :func:`sync_env.fastmath.log1p`, so both give the same bits)."""
-    return np.sign(x) * (log1p(np.abs(x) / floor) / log_norm)
+    # + 0.0: one sign of zero on both backends (numba's np.sign(-0.0) is -0.0, numpy's +0.0)
+    return np.sign(x) * (log1p(np.abs(x) / floor) / log_norm) + 0.0
 
 
 def log_norm(scale: tuple[float, float]) -> float:
@@ -134,6 +135,7 @@ class ObservationLayout:
     stale_flags: bool = False  # packet loss on: add leader_stale and nbr_stale (nbr_stale_count)
     features: bool = False  # add the learning features (FEATURE_FIELDS)
     aggregated: bool = False  # neighbour sums (AGGREGATED_FIELDS) in place of the K slots
+    extra: tuple[tuple[str, int, float], ...] = ()  # a task's entries: (name, size, |value| bound)
 
     @cached_property
     def fields(self) -> dict[str, tuple[slice, tuple[int, ...]]]:
@@ -156,6 +158,10 @@ class ObservationLayout:
             shapes += [("leader_stale", (1,)), stale]
         if self.features:
             shapes += [(name, (n,)) for name in FEATURE_FIELDS]
+        for name, size, _bound in self.extra:
+            if any(name == existing for existing, _ in shapes):
+                raise ValueError(f"a task's observation entry {name!r} clashes with a built-in field")
+            shapes.append((name, (size,)))
         out, start = {}, 0
         for name, shape in shapes:
             size = int(np.prod(shape))
@@ -249,6 +255,8 @@ class ObservationLayout:
             }
             for name, bound in feature_bounds.items():
                 low[self.slice(name)], high[self.slice(name)] = -bound, bound
+        for name, _size, bound in self.extra:
+            low[self.slice(name)], high[self.slice(name)] = -bound, bound
         return low, high
 
 

@@ -14,7 +14,9 @@ def _files(out: Path) -> list[Path]:
     return sorted((out / "runs").glob("*/*/seed_*.json"))
 
 
-def test_rerun_skips_finished_runs_and_redoes_only_the_missing_one(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_rerun_skips_finished_runs_and_redoes_only_the_missing_one(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "bench"
     argv = ["--out", str(out), "--tasks", "nominal", "--only", "zero", "pd", "--episodes", "2"]
     assert rl_benchmark.main(argv) == 0
@@ -25,10 +27,10 @@ def test_rerun_skips_finished_runs_and_redoes_only_the_missing_one(tmp_path: Pat
     ]
     first = {p: p.read_text() for p in files}
     pd = json.loads(first[files[0]])
-    assert len(pd["scores"]) == 2 and all(0.0 < s < 1.0 for s in pd["scores"])  # PD: between zero and the law
+    assert len(pd["scores"]) == 2 and all(0.0 < s < 1.0 for s in pd["scores"])  # between zero and the law
     assert json.loads(first[files[1]])["scores"] == [0.0, 0.0]
     tables = (out / "tables.md").read_text()
-    assert "| pd | 1 × 2 |" in tables and "Missing (row: seeds):" in tables  # the other rows are listed as missing
+    assert "| pd | 1 × 2 |" in tables and "Missing (row: seeds):" in tables  # the others: missing
 
     files[0].unlink()  # as if killed while pd ran: its file was never written
     capsys.readouterr()
@@ -52,7 +54,7 @@ def test_plan_lists_every_row_of_the_issue() -> None:
     assert len({r.key for r in runs}) == len(runs)  # one result file per run
 
 
-def test_unknown_row_is_a_usage_error(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_unknown_row_is_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert rl_benchmark.main(["--out", str(tmp_path / "x"), "--only", "nope", "--plan"]) == 2
     assert "unknown rows ['nope']" in capsys.readouterr().err
 
@@ -70,7 +72,9 @@ def test_benchmarl_actor_drives_the_runner(tmp_path: Path) -> None:
     warnings.simplefilter("error")  # importing torchrl puts a "once" filter in front of pytest's
     for message, category in THIRD_PARTY_WARNINGS:
         warnings.filterwarnings("ignore", message=message, category=category)
-    budget = BenchmarlBudget(frames=200, frames_per_batch=200, n_envs=2, minibatch_size=100, minibatch_iters=1)
+    budget = BenchmarlBudget(
+        frames=200, frames_per_batch=200, n_envs=2, minibatch_size=100, minibatch_iters=1
+    )
     policy, info = train_benchmarl("mappo", {"horizon": 0.5}, 0, budget, tmp_path / "m")
     assert info["frames"] == 200 and (tmp_path / "m" / "policy_state_dict.pt").is_file()
     sc = make_scenario("rl", horizon=0.5)
