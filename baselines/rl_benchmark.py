@@ -11,9 +11,9 @@ even continues from its last checkpoint). ``--report-only`` rebuilds ``tables.md
 ``summary.json`` and ``performance_profile.png`` from the run files.
 
 Budgets come from a *profile* (:data:`PROFILES`): ``quick`` is what a few CPU-minutes
-per run allow, ``full`` the issue's target (5 seeds, budgets the learning curves need);
+per run allow, ``full`` the issue's table (5 SB3 seeds at 3M agent-steps, 3 BenchMARL seeds);
 ``--plan`` prints the runs and, with ``--fps FILE`` (written by ``--measure-fps``), the
-estimated CPU time of each.
+estimated CPU time of each (docs/RL-benchmark.md gives the measured costs).
 """
 
 from __future__ import annotations
@@ -134,8 +134,8 @@ PROFILES = {
         benchmarl_seeds=3,
         generalisation=("mappo",),
     ),
-    # the issue's table sized to about 4 hours of this machine unshared (2 cores, 8 CPU-hours) at
-    # the measured frames/s: 5 seeds for SB3, 3 for the BenchMARL rows (docs/RL-benchmark.md)
+    # the issue's table: sized to about 4 hours of this machine unshared (8 CPU-hours) at the
+    # --measure-fps rates; the BenchMARL runs measured half those rates (docs/RL-benchmark.md)
     "full": Profile(
         sb3_seeds={"sb3-ppo": 5, "sb3-mappo": 5},
         sb3_timesteps=3_000_000,
