@@ -82,3 +82,16 @@ def test_benchmarl_actor_drives_the_runner(tmp_path: Path) -> None:
     b = run(policy, sc, num_envs=2, seed=3)
     np.testing.assert_array_equal(a.tau, b.tau)  # deterministic actions
     assert a.tau.shape == (50, 2, 3, 2) and np.all(np.abs(a.tau) <= 50.0)
+
+
+def test_evaluate_scores_policies_on_a_benchmark_task(tmp_path: Path) -> None:
+    from sync_env.baselines import evaluate
+
+    out = tmp_path / "ev"
+    argv = ["--rl-task", "nominal", "--rl-episodes", "2", "--policy", "backstepping", "--policy", "pd"]
+    assert evaluate.main([*argv, "--out", str(out)]) == 0
+    results = json.loads((out / "results.json").read_text())
+    np.testing.assert_allclose(results["policies"]["backstepping"]["scores"], 1.0)  # the reference itself
+    assert all(0.0 < s < 1.0 for s in results["policies"]["pd"]["scores"])
+    assert "| backstepping | 1.000 [1.000, 1.000] | yes |" in (out / "table.md").read_text()
+    assert evaluate.main([*argv, "--out", str(out)]) == 2  # never overwritten
