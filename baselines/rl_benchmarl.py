@@ -203,8 +203,11 @@ def _tanh_normal_mlp(actor: Any) -> Any:
         return None
     net = nets[0].get_stateful_net()
     kwargs = heads[0].distribution_kwargs
-    low = torch.as_tensor(kwargs["low"], dtype=torch.float32)
-    high = torch.as_tensor(kwargs["high"], dtype=torch.float32)
+    low = torch.as_tensor(kwargs["low"], dtype=torch.float32).reshape(-1, kwargs["low"].shape[-1])
+    high = torch.as_tensor(kwargs["high"], dtype=torch.float32).reshape(-1, kwargs["high"].shape[-1])
+    if not (torch.all(low == low[0]) and torch.all(high == high[0])):  # per-agent bounds: keep TensorDict
+        return None
+    low, high = low[0], high[0]  # one joint box for every follower: the actor then runs on any m
 
     def act(obs: np.ndarray) -> np.ndarray:
         x = torch.as_tensor(np.asarray(obs, dtype=np.float32))
