@@ -82,6 +82,10 @@ def test_benchmarl_actor_drives_the_runner(tmp_path: Path) -> None:
     b = run(policy, sc, num_envs=2, seed=3)
     np.testing.assert_array_equal(a.tau, b.tau)  # deterministic actions
     assert a.tau.shape == (50, 2, 3, 2) and np.all(np.abs(a.tau) <= 50.0)
+    assert policy.fast is not None  # the MLP path, checked against TensorDict's at construction
+    x = np.random.default_rng(1).normal(size=(2, 3, policy._obs_dim()))
+    np.testing.assert_allclose(policy(x), policy._slow(x), atol=1e-4)
+    assert policy(np.zeros((2, 10, policy._obs_dim()))).shape == (2, 10, 2)  # any number of followers
 
 
 def test_evaluate_scores_policies_on_a_benchmark_task(tmp_path: Path) -> None:
