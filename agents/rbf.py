@@ -57,6 +57,7 @@ from sync_env.agents.base import (
 )
 from sync_env.agents.errors import LocalErrors, LocalErrorsLaw, feedback, virtual_control
 from sync_env.agents.layout import views
+from sync_env.agents.rbf_filter import FilteredRegressor, FilteredState, filter_weights, identity_step
 from sync_env.agents.rbf_network import (
     NETWORKS,
     RBFNetwork,
@@ -67,7 +68,8 @@ from sync_env.files import write_atomic
 
 FloatArray = NDArray[np.float64]
 Variant = Literal["neighbour", "paper"]
-Learning = Literal["gradient", "composite"]
+Learning = Literal["gradient", "composite", "filtered"]
+GradientGain = Literal["constant", "covariance"]
 MAX_COVARIANCE_BYTES = 4 * 2**30  # composite learning's B·m N×N matrices, float64
 
 JIT = kernels.Jit(modules=(__name__,))
@@ -181,6 +183,14 @@ class RBFPreset:
         window: composite learning regresses on the torque identity over this many hold
             periods (K ≥ 1): the velocity difference over K·dt divides the measurement
             noise of the acceleration by K, the midpoint rule's error grows as (K·dt)².
+        filter_rate: λ, 1/s, the corner of the low-pass 1/(1 + s/λ) through which
+            ``learning="filtered"`` passes both sides of the torque identity
+            (:mod:`sync_env.agents.rbf_filter`): q̇'s noise enters its regressor times λ.
+        gradient_gain: "constant", the gradient step's gain is Γ (the paper's); or
+            "covariance", Γ·P/P(0) with P the least-squares covariance (composite learning
+            only): Γ at the start, then shrinking with P in the directions the torque
+            identity has measured, the gain under which one Lyapunov function covers both
+            terms (docs/theory/filtered-composite.md).
     """
 
     network: str
@@ -196,6 +206,8 @@ class RBFPreset:
     forgetting: float = 1.0
     clip_estimate: bool = False
     window: int = 1
+    filter_rate: float = 10.0
+    gradient_gain: GradientGain = "constant"
 
 
 # The paper's Table 2 (Case 2), for its 3 followers, with its switched-off network.
@@ -273,7 +285,8 @@ PRESETS: dict[str, RBFPreset] = {
         k_z=(6.0,) * 3,
         anti_windup=False,
     ),
-    # The "rl" scenario with composite learning (see RBFAdaptiveController) on the
+    # The "rl" scenario with composite learning on the sampled torque identity (see
+    # RBFAdaptiveController; "rl" until issue 22, kept to compare with the filtered "rl") on the
     # structured network: Ŵ learns from the torque identity of each 10 ms hold, an
     # estimator whose step the control period does not cap. Measured over 16 random
     # starts (seed 0, RMS tracking over 5–10 s; backstepping with gains="rl": 5.6e-5
@@ -292,7 +305,7 @@ PRESETS: dict[str, RBFPreset] = {
     # 50 N·m limit none does (1.7e-2 rad, backstepping 1.6e-2) and the noise-free result
     # moves from 4.4e-5 to 4.7e-5 rad. Normalising the regression instead (φ/√(1+‖φ‖²))
     # still lost 1 of 16.
-    "rl": RBFPreset(
+    "rl-sampled": RBFPreset(
         network="structured",
         k=(20.0,) * 3,
         p=(60.0,) * 3,
@@ -304,6 +317,43 @@ PRESETS: dict[str, RBFPreset] = {
         covariance=1000.0,
         forgetting=0.999,
         clip_estimate=True,
+    ),
+    # The "rl" scenario with filtered composite learning (learning="filtered",
+    # sync_env.agents.rbf_filter; issue 22): the torque identity over each hold period through
+    # the low-pass 1/(1 + s/λ), so q̇'s noise enters the regressor times λ = 10 1/s instead
+    # of 1/dt = 100 1/s; the paper's gradient term on with the covariance gain Γ·P/P(0).
+    # Measured over 16 starts of seed 11 (RMS tracking over 5–10 s, median [max]; the
+    # final figures on seed 0 are in docs/errata.md): noise-free 4.6e-5 [5.6e-5] rad
+    # (rl-sampled 4.6e-5 [5.7e-5]); under 1e-4 rad / 1e-3 rad/s noise 1.6e-4 [2.5e-4]
+    # (backstepping 1.3e-4 [1.7e-4], rl-sampled 8.0e-4 [1.4e-3]). λ = 5, 20, 40 (P(0) =
+    # 1000, 8 starts): 1.3e-4, 6.4e-5, 5.2e-5 noise-free, 1.6e-4, 1.3e-4, 1.7e-4 noisy: the
+    # identity's information grows with λ, its noise too. P(0) = 1e4 (the trace cap
+    # N·P(0) with it) keeps the estimator's gain up: 4.6e-5 against 8.6e-5 at 1000, noisy
+    # 1.3e-4 alike; 3e4: 4.2e-5 and 1.4e-4. The forgetting hardly matters here (0.998,
+    # 0.9995: the same to 1%). The gradient term: with the paper's constant gain Γ = 0.1
+    # and z unclipped 3 of 16 starts lose the leader (0.5 rad: the first second's z of
+    # ~10 rad/s winds Ŵ up); clipping the z it reads to ±0.1 rad/s (learn_limit) keeps
+    # Γ = 0.1 (4.6e-5), but Γ = 1 costs 6.3e-5 and Γ = 3 loses starts again (0.40 rad):
+    # a constant Γ and the least-squares step pull Ŵ apart. With the covariance gain,
+    # Γ·P/P(0) (the gain under which one Lyapunov function covers both terms), Γ = 1, 3,
+    # 10, 30: 4.6e-5 alike, noisy 1.4–1.6e-4, none lost; Γ = 1 keeps a 30× margin. Under
+    # a 5 N·m step at 2 s, 1.8e-2 (Γ = 0: 2.1e-2; backstepping 0.2). σ = 1, 10 (leak
+    # along P): 5.9e-5, 1.1e-4 noise-free, so σ = 0.
+    "rl": RBFPreset(
+        network="structured",
+        k=(20.0,) * 3,
+        p=(60.0,) * 3,
+        gamma=(1.0,) * 3,
+        sigma=(0.0,) * 3,
+        k_z=(6.0,) * 3,
+        learn_limit=0.1,
+        anti_windup=False,
+        learning="filtered",
+        covariance=1e4,
+        forgetting=0.999,
+        clip_estimate=True,
+        filter_rate=10.0,
+        gradient_gain="covariance",
     ),
 }
 
@@ -348,7 +398,7 @@ class RBFState:
 
     W: FloatArray
     estimate: FloatArray
-    composite: CompositeState | None = None
+    composite: CompositeState | FilteredState | None = None
 
     @property
     def weights(self) -> FloatArray:
@@ -437,6 +487,8 @@ class RBFAdaptiveController(Controller):
         forgetting: float | None = None,
         clip_estimate: bool | None = None,
         window: int | None = None,
+        filter_rate: float | None = None,
+        gradient_gain: GradientGain | None = None,
     ) -> None:
         super().__init__(specs, hold_compensation)
         pre = named_preset(PRESETS, preset, "RBF")
@@ -473,15 +525,27 @@ class RBFAdaptiveController(Controller):
         self.gamma_joint = scale
         self._step_size, self._leak = step[:, None] * scale, 1.0 - step * self.sigma  # (m, n), (m,)
         self._factors = (bool(np.any(self.sigma > 0)), bool(np.any(step > 0)))
+        self._leak_rate = step * self.sigma  # (m,) dtΓσ, per step
         self.learning = pre.learning if learning is None else learning
         self.covariance = float(pre.covariance if covariance is None else covariance)
         self.forgetting = float(pre.forgetting if forgetting is None else forgetting)
-        if self.learning not in ("gradient", "composite"):
-            raise ValueError(f"learning must be 'gradient' or 'composite', got {self.learning!r}")
+        if self.learning not in ("gradient", "composite", "filtered"):
+            raise ValueError(f"learning must be 'gradient', 'composite' or 'filtered', got {self.learning!r}")
         if not (math.isfinite(self.covariance) and self.covariance > 0):
             raise ValueError(f"covariance must be a finite number > 0, got {covariance!r}")
         if not (0.0 < self.forgetting <= 1.0):
             raise ValueError(f"forgetting must be in (0, 1] (1: no forgetting), got {forgetting!r}")
+        self.filter_rate = float(pre.filter_rate if filter_rate is None else filter_rate)
+        self._filter = filter_weights(self.filter_rate, self.dt)  # validates the rate
+        self._regressor = FilteredRegressor(self.network) if self.learning == "filtered" else None
+        self.gradient_gain = pre.gradient_gain if gradient_gain is None else gradient_gain
+        if self.gradient_gain not in ("constant", "covariance"):
+            raise ValueError(f"gradient_gain must be 'constant' or 'covariance', got {self.gradient_gain!r}")
+        if self.gradient_gain == "covariance" and self.learning == "gradient":
+            raise ValueError(
+                "gradient_gain='covariance' scales Γ by composite learning's covariance: "
+                "use it with learning='composite' or 'filtered'"
+            )
         if self.learning == "composite":
             other = [name for name in self.network.inputs if name not in _PREDICTION_INPUTS]
             if other:
@@ -536,7 +600,9 @@ class RBFAdaptiveController(Controller):
         x, err, z = self.inputs(obs)
         W = law_state.W if reuse else law_state.W.copy()  # (B, m, n, N), the largest array here
         composite = law_state.composite
-        if composite is not None:  # first learn from the hold period just ended
+        if isinstance(composite, FilteredState):  # first learn from the hold period just ended
+            composite = self._filtered_step(composite, W, err.q, err.qd, reuse)
+        elif composite is not None:
             composite = self._least_squares_step(composite, W, err.q, err.qd, reuse)
         # the weights step after the torque used Ŵ_k, with φ and z sampled at t_k
         learn_z = z if self.learn_limit is None else np.clip(z, -self.learn_limit, self.learn_limit)
@@ -552,8 +618,20 @@ class RBFAdaptiveController(Controller):
             guess = feedback(model, coupling, z, self.p[:, None], self.k_z[:, None], False)
             sz = np.where(np.abs(guess) > self._limit, 0.0, sz)
         compiled = self.backend == "numba"
-        # Ŵᵀφ (B, m, n), N·m
-        estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
+        if self.gradient_gain == "covariance":
+            # Ŵᵀφ, then the gradient step with the gain Γ·P/P(0): Ŵ ← Ŵ − (φ (dtΓz)ᵀ + dtΓσŴ) P/P(0),
+            # which moves Ŵ along what the torque identity has not measured (P large there)
+            estimate = law_step(self.network, W, self._leak, sz, x, (False, False), compiled)
+            leaks, learns = self._factors
+            if leaks or learns:
+                P = composite.cov  # (B, m, N, N), symmetric
+                step = np.matmul(W, P) * self._leak_rate[:, None, None] if leaks else np.zeros_like(W)
+                if learns:
+                    p_phi = np.matmul(P, self.network.features(x)[..., None])[..., 0]  # (B, m, N)
+                    step += sz[..., None] * p_phi[:, :, None, :]
+                W -= step / self.covariance
+        else:  # Ŵᵀφ (B, m, n), N·m, and the gradient step
+            estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
         tau = feedback(self._model_term(estimate), coupling, z, self.p[:, None], self.k_z[:, None], False)
         return RBFState(W, estimate, composite), tau
 
@@ -590,6 +668,33 @@ class RBFAdaptiveController(Controller):
         count = np.minimum(st.count + 1, K + 1)
         return CompositeState(cov, ring_q, ring_qd, applied, None, count, (slot + 1) % K, error)
 
+    def _filtered_step(
+        self, st: FilteredState, W: FloatArray, q: FloatArray, qd: FloatArray, reuse: bool
+    ) -> FilteredState:
+        """Filtered composite learning at the sample (q, q̇) (B, m, n): the filters over the
+        hold period just ended, then the least-squares step of Ŵᵀψ on F[τ_applied]
+        (:mod:`sync_env.agents.rbf_filter`), Ŵ (B, m, n, N) in place; the next state returned."""
+        direct, momentum = self._regressor.direct_and_momentum(q, qd)  # (B, m, N) each
+        w = self._filter
+        valid = (st.count >= 1) & (st.sent is not None)  # a period held since the filters started
+        keep = valid[:, None, None]
+        if st.sent is None:
+            torque, psi = st.torque, st.regressor
+        else:
+            applied = np.clip(st.sent, -self._applied_limit, self._applied_limit)
+            last, now = (st.last_direct, st.last_momentum), (direct, momentum)
+            torque, psi = identity_step(w, self.dt, st.torque, st.regressor, applied, last, now)
+            # envs whose filters start now: F[τ] = 0 = Ŵᵀψ, consistent for any Ŵ
+            torque, psi = np.where(keep, torque, 0.0), np.where(keep, psi, 0.0)
+        cov = st.cov if reuse else st.cov.copy()
+        error = np.zeros_like(q)
+        if valid.any():
+            cap = self.covariance * cov.shape[-1]  # trace(P) at most its start value N·P(0)
+            compiled = self.backend == "numba"
+            error = least_squares_step(cov, W, psi, torque, valid, self.forgetting, cap, compiled)
+        count = np.minimum(st.count + 1, 2)
+        return FilteredState(cov, torque, psi, direct, momentum, None, count, error)
+
     def _step(self, state: State, obs: NDArray[np.floating], reuse: bool) -> tuple[State, FloatArray]:
         new, sent = super()._step(state, obs, reuse)
         law = new.law
@@ -609,8 +714,8 @@ class RBFAdaptiveController(Controller):
         W = np.ascontiguousarray(np.broadcast_to(init, (num_envs, *init.shape[1:])).transpose(0, 1, 3, 2))
         return RBFState(W, np.zeros((num_envs, self.m, self.n)), self._init_composite(num_envs))
 
-    def _init_composite(self, num_envs: int) -> CompositeState | None:
-        if self.learning != "composite":
+    def _init_composite(self, num_envs: int) -> CompositeState | FilteredState | None:
+        if self.learning == "gradient":
             return None
         N, B, m, n = self.network.num_features, num_envs, self.m, self.n
         need = B * m * N * N * 8
@@ -623,8 +728,11 @@ class RBFAdaptiveController(Controller):
             )
         cov = np.zeros((B, m, N, N))
         cov[..., np.arange(N), np.arange(N)] = self.covariance
-        ring = np.zeros((B, m, self.window, n))
         count = np.zeros(B, dtype=np.int64)
+        if self.learning == "filtered":  # the filters start at the first sample (count 0)
+            feats = [np.zeros((B, m, N)) for _ in range(3)]
+            return FilteredState(cov, np.zeros((B, m, n)), *feats, None, count, np.zeros((B, m, n)))
+        ring = np.zeros((B, m, self.window, n))
         return CompositeState(cov, ring, ring.copy(), ring.copy(), None, count, 0, np.zeros((B, m, n)))
 
     def _reset_law_state(self, law_state: RBFState, mask: NDArray[np.bool_], reuse: bool) -> RBFState:
@@ -641,7 +749,7 @@ class RBFAdaptiveController(Controller):
         N = c.cov.shape[-1]
         c.cov[mask] = 0.0
         c.cov[mask, :, np.arange(N), np.arange(N)] = self.covariance
-        c.count[mask] = 0  # the stale ring entries are never read before K new samples
+        c.count[mask] = 0  # stale ring entries or filters are never read before new samples
         c.error[mask] = 0.0
         return replace(law_state, composite=c)
 
@@ -702,6 +810,16 @@ class RBFAdaptiveController(Controller):
                 if self.learning == "composite"
                 else {}
             ),
+            **(
+                {
+                    "covariance": self.covariance,
+                    "forgetting": self.forgetting,
+                    "filter_rate": self.filter_rate,
+                }
+                if self.learning == "filtered"
+                else {}
+            ),
+            "gradient_gain": self.gradient_gain,
             "network": self.network.describe(),
         }
 

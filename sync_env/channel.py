@@ -4,6 +4,11 @@ Three scenario options, each off by default, and the batched :class:`Channel` th
 applies them in the core. With all three off the core never builds a channel and the
 observations are exactly the true signals.
 
+With an encoder (``MeasurementNoise.encoder_counts``) each follower first measures its
+own state: its angles quantised to the encoder's step and its velocities estimated from
+their differences (:class:`Encoder`); that measurement is what it observes of itself
+and what it sends, and the Gaussian noise, delay and loss act on it as on the true state.
+
 A *link* is one (receiver i, neighbour slot k) pair of the padded neighbour table,
 plus one leader link per follower. Each control step every link carries one packet:
 the sender's state, ``d`` steps old (delay), with the sender-side measurement noise
@@ -28,6 +33,58 @@ from sync_env.options import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.scenario import Scenario
 
 Leader = tuple[FloatArray, FloatArray, FloatArray]
+
+
+class Encoder:
+    """Every follower's encoders: quantised angles and velocities estimated from them,
+    for B envs (see :class:`sync_env.options.MeasurementNoise`).
+
+    Attributes:
+        q: the last quantised angles q̃, (B, m, n), rad.
+        previous: the quantised angles one period before, (B, m, n), rad (the
+            second-order difference's third point).
+        qd: the velocity estimates v, (B, m, n), rad/s, clipped to ±speed_bound.
+        clipped: (B,), some estimate was clipped at the last sample.
+    """
+
+    def __init__(
+        self, noise: MeasurementNoise, shape: tuple[int, int, int], dt: float, speed_bound: float
+    ) -> None:
+        self.step = noise.resolution  # rad per count
+        cutoff = noise.velocity_cutoff
+        self.decay = 0.0 if cutoff is None else float(np.exp(-2.0 * np.pi * cutoff * dt))
+        self.order, self.dt, self.speed_bound = noise.velocity_order, dt, speed_bound
+        self.q = np.zeros(shape)
+        self.previous = np.zeros(shape)
+        self.qd = np.zeros(shape)
+        self.clipped = np.zeros(shape[0], dtype=bool)
+
+    def quantise(self, q: FloatArray) -> FloatArray:
+        """Angles (rad) rounded to the nearest count."""
+        return np.round(q / self.step) * self.step
+
+    def reset(self, idx: IntArray, q: FloatArray, qd: FloatArray) -> None:
+        """Envs ``idx`` start from their true state q, q̇ (B, m, n): the estimate at the
+        true velocity, as a drive that has been estimating before the episode."""
+        self.q[idx] = self.quantise(q[idx])
+        # the angle one period before, were the velocity held: the second-order difference
+        # of the next sample then starts from the true velocity too
+        self.previous[idx] = self.quantise(q[idx] - qd[idx] * self.dt)
+        self.qd[idx] = np.clip(qd[idx], -self.speed_bound, self.speed_bound)
+        self.clipped[idx] = False
+
+    def update(self, q: FloatArray) -> None:
+        """One control period later, with the true angles q (B, m, n)."""
+        now = self.quantise(q)
+        if self.order == 1:  # the mean velocity over the last period: it lags by dt/2
+            rate = (now - self.q) / self.dt
+        else:  # the slope at t_k of the parabola through the last three samples
+            rate = (1.5 * now - 2.0 * self.q + 0.5 * self.previous) / self.dt
+        self.previous = self.q
+        v = self.decay * self.qd + (1.0 - self.decay) * rate if self.decay else rate
+        self.qd = np.clip(v, -self.speed_bound, self.speed_bound)
+        self.clipped = np.any(self.qd != v, axis=(1, 2))
+        self.q = now
 
 
 class Channel:
@@ -87,12 +144,16 @@ class Channel:
         self.leader_stale = np.zeros((B, m)) if loss.enabled else None
         # (B,): some noisy velocity was clipped to ±speed_bound in the last update
         self.velocity_clipped = np.zeros(B, dtype=bool)
+        self.encoder = Encoder(noise, (B, m, n), dt, speed_bound) if noise.encoder else None
 
     # ------------------------------------------------------------------ API
 
     def reset(self, idx: IntArray, q: FloatArray, qd: FloatArray, rng: np.random.Generator) -> None:
         """Start envs ``idx`` afresh from their state in ``q``, ``qd`` (B, m, n): the
         delay buffer is filled with it, new random delays are drawn, every link delivers."""
+        if self.encoder is not None:  # what the followers measure is what they hold and send
+            self.encoder.reset(idx, q, qd)
+            q, qd = self.encoder.q, self.encoder.qd
         if self.delay.enabled:
             self.hist_q[idx] = q[idx][:, None]
             self.hist_qd[idx] = qd[idx][:, None]
@@ -106,6 +167,9 @@ class Channel:
     def update(self, q: FloatArray, qd: FloatArray, steps: IntArray, rng: np.random.Generator) -> None:
         """Send and receive one step's packets for every env; ``steps`` (B,) is the
         control step each env has just reached (its time is steps·dt)."""
+        if self.encoder is not None:
+            self.encoder.update(q)
+            q, qd = self.encoder.q, self.encoder.qd
         if self.delay.enabled:
             slot = steps % self.ring
             self.hist_q[self._all, slot] = q
@@ -128,7 +192,7 @@ class Channel:
         noise = self.noise
         if noise.nbr_q > 0:
             nq = nq + rng.normal(0.0, noise.nbr_q, nq.shape)
-        clipped = np.zeros(len(idx), dtype=bool)
+        clipped = np.zeros(len(idx), dtype=bool) if self.encoder is None else self.encoder.clipped[idx]
         if noise.nbr_qd > 0:
             nqd, clipped_nbr = self._clip_speed(nqd + rng.normal(0.0, noise.nbr_qd, nqd.shape))
             clipped |= clipped_nbr

@@ -122,9 +122,28 @@ MAX_NOISE_STD = 1e3
 """Largest measurement-noise standard deviation, rad or rad/s."""
 
 
+MAX_ENCODER_COUNTS = 2**40
+"""Largest encoder resolution, counts per revolution (2π/2^40 ≈ 6e-12 rad: past float resolution)."""
+
+
 @dataclass(frozen=True)
 class MeasurementNoise:
-    """Zero-mean Gaussian noise (standard deviations) on what each follower measures.
+    """What each follower's sensors add to its true joint state, and what it receives.
+
+    Two models, which combine:
+
+    - Gaussian noise (standard deviations) on the measured angles and velocities;
+    - an incremental encoder on every joint (``encoder_counts`` > 0): the follower
+      measures its angles quantised to the encoder's step Δ = 2π / encoder_counts rad,
+      q̃ = Δ·round(q / Δ), and has no velocity sensor: it estimates q̇ from backward
+      differences of its quantised angles over the control period, through a
+      first-order low-pass of corner ``velocity_cutoff`` Hz (None: none). A neighbour
+      receives that follower's own q̃ and estimate. The first-order difference
+      (q̃_k − q̃_k−1)/dt is the mean velocity over the last period and lags by dt/2;
+      the second-order one (3q̃_k − 4q̃_k−1 + q̃_k−2)/(2dt), the slope at t_k of the
+      parabola through the last three samples, has no such lag and 1.8× the
+      quantisation noise (coefficient norm √(13/2)/2 against √2/… per Δ/dt). The
+      low-pass lags by a further 1/(2π·velocity_cutoff) s.
 
     Args:
         own_q: on the agent's own joint angles, rad.
@@ -132,16 +151,31 @@ class MeasurementNoise:
         nbr_q: on each received neighbour joint angle, rad; drawn independently per
             link (receiver, neighbour) and per packet.
         nbr_qd: on each received neighbour joint velocity, rad/s.
+        encoder_counts: encoder resolution, counts per revolution of the joint (0: no
+            quantisation, velocities measured); e.g. 2**17 = 131 072 for a 17-bit
+            encoder, Δ = 4.8e-5 rad.
+        velocity_order: 1 or 2, the backward difference of the velocity estimate (with
+            the encoder only).
+        velocity_cutoff: Hz, the corner of the velocity estimate's low-pass (with the
+            encoder only; None: no low-pass). At the control rate 1/dt the filter is
+            v_k = a·v_k−1 + (1 − a)·d_k with d_k the difference and
+            a = exp(−2π·velocity_cutoff·dt).
 
-    Fresh noise is drawn every control step from the env's generator. The leader's
-    broadcast is a reference signal and carries no noise. All zero (the default) is
-    off: nothing is drawn and the observations are bit-identical to a noise-free run.
+    Fresh Gaussian noise is drawn every control step from the env's generator, on top of
+    the encoder's measurement. The leader's broadcast is a reference signal and carries
+    no noise. At a reset the estimate starts at the true velocity (the drive has been
+    estimating before the episode). All zero (the default) is off: nothing is drawn and
+    the observations are bit-identical to a noise-free run. :meth:`preset` gives named
+    levels (:data:`SENSING_PRESETS`).
     """
 
     own_q: float = 0.0
     own_qd: float = 0.0
     nbr_q: float = 0.0
     nbr_qd: float = 0.0
+    encoder_counts: int = 0
+    velocity_order: int = 1
+    velocity_cutoff: float | None = None
 
     def __post_init__(self) -> None:
         units = {"own_q": "rad", "own_qd": "rad/s", "nbr_q": "rad", "nbr_qd": "rad/s"}
@@ -152,10 +186,56 @@ class MeasurementNoise:
                     f"MeasurementNoise.{name} must be at most {MAX_NOISE_STD:g} {unit}, "
                     f"got {getattr(self, name)}"
                 )
+        counts = nonneg_int(
+            "MeasurementNoise", "encoder_counts", self.encoder_counts, "counts per revolution"
+        )
+        if counts > MAX_ENCODER_COUNTS:
+            raise ValueError(
+                f"MeasurementNoise.encoder_counts must be at most 2**40 counts per revolution, got {counts}"
+            )
+        if self.velocity_order not in (1, 2) or isinstance(self.velocity_order, bool):
+            raise ValueError(
+                f"MeasurementNoise.velocity_order must be 1 or 2 (the backward difference), "
+                f"got {self.velocity_order!r}"
+            )
+        cutoff = self.velocity_cutoff
+        if cutoff is not None:
+            cutoff = finite_nonneg("MeasurementNoise", "velocity_cutoff", cutoff, "Hz")
+            if cutoff == 0:
+                raise ValueError(
+                    "MeasurementNoise.velocity_cutoff must be > 0 Hz, or None for the plain difference"
+                )
+            if counts == 0:
+                raise ValueError(
+                    "MeasurementNoise.velocity_cutoff filters the encoder's velocity estimate: "
+                    "set encoder_counts too (or leave velocity_cutoff None)"
+                )
+        object.__setattr__(self, "velocity_cutoff", cutoff)
 
     @property
     def enabled(self) -> bool:
-        return any(v > 0 for v in (self.own_q, self.own_qd, self.nbr_q, self.nbr_qd))
+        return self.encoder or any(v > 0 for v in (self.own_q, self.own_qd, self.nbr_q, self.nbr_qd))
+
+    @property
+    def encoder(self) -> bool:
+        """True when the angles are quantised and the velocities estimated from them."""
+        return self.encoder_counts > 0
+
+    @property
+    def resolution(self) -> float:
+        """The encoder's step Δ = 2π / encoder_counts, rad (0 without an encoder)."""
+        return 2.0 * np.pi / self.encoder_counts if self.encoder else 0.0
+
+    @classmethod
+    def preset(cls, name: str) -> MeasurementNoise:
+        """The named sensing level ``SENSING_PRESETS[name]``."""
+        if name not in SENSING_PRESETS:
+            raise ValueError(f"unknown sensing preset {name!r}; presets are {sorted(SENSING_PRESETS)}")
+        return SENSING_PRESETS[name]
+
+
+SENSING_PRESETS: dict[str, MeasurementNoise] = {}
+"""Named sensing levels (:meth:`MeasurementNoise.preset`); filled below the class."""
 
 
 @dataclass(frozen=True)

@@ -36,7 +36,8 @@ LAWS = {
     "pd": lambda specs: PDController(specs, feedforward_inertia=0.1),
     "rbf": lambda specs: RBFAdaptiveController(specs),
     "rbf-paper": lambda specs: RBFAdaptiveController(specs, preset="paper", variant="paper"),
-    "rbf-composite": lambda specs: RBFAdaptiveController(specs, preset="rl"),  # linear factors, RLS
+    "rbf-composite": lambda specs: RBFAdaptiveController(specs, preset="rl-sampled"),  # linear factors, RLS
+    "rbf-filtered": lambda specs: RBFAdaptiveController(specs, preset="rl"),  # filtered RLS, P-weighted Γ
 }
 needs_jit = pytest.mark.skipif(not kernels.available(), reason="numba unavailable or disabled")
 
@@ -79,7 +80,7 @@ def test_compiled_and_numpy_paths_give_the_same_bits(law, graph_name, dtype, mon
     if law.startswith("rbf"):  # Ŵᵀφ is summed in another order: rounding, not bits (agents/rbf.py)
         # composite learning feeds that rounding back through the least-squares step, whose
         # P(0) = 1000·I amplifies it on these random torques (one step: test_rbf_composite)
-        rtol = 1e-6 if law == "rbf-composite" else 1e-12
+        rtol = 1e-6 if law in ("rbf-composite", "rbf-filtered") else 1e-12
         np.testing.assert_allclose(run(compiled, batches), run(plain, batches), rtol=rtol, atol=1e-9)
         for name, value in plain.signals().items():
             np.testing.assert_allclose(compiled.signals()[name], value, rtol=rtol, atol=1e-9)

@@ -58,7 +58,7 @@ def test_rl_preset_tracks_within_the_issue_target_over_16_random_starts():
     """Issue 14: RMS ≤ 1e-3 rad over 5–10 s, no divergence, 16 starts (measured: at most
     6.1e-5 rad, median 4.7e-5; the gradient preset rl-gradient: 0.033)."""
     sc = sync_env.make_scenario("rl")
-    r = run(RBFAdaptiveController(sync_env.describe_agents(sc), preset="rl"), sc, num_envs=16, seed=0)
+    r = run(RBFAdaptiveController(sync_env.describe_agents(sc), preset="rl-sampled"), sc, num_envs=16, seed=0)
     assert not r.diverged.any()
     per_start = np.sqrt(np.mean(metrics.rms_tracking(r, (5.0, 10.0)) ** 2, axis=1))
     assert np.all(per_start <= 1e-3)
@@ -73,10 +73,11 @@ def test_clipping_the_estimate_keeps_the_rl_preset_alive_under_torque_noise():
 
     sc = sync_env.make_scenario("rl", disturbances=[NoiseDisturbance(std=(5.0, 5.0))])
     specs = sync_env.describe_agents(sc)
-    clipped = run(RBFAdaptiveController(specs, preset="rl"), sc, num_envs=16, seed=0)
+    clipped = run(RBFAdaptiveController(specs, preset="rl-sampled"), sc, num_envs=16, seed=0)
     assert not clipped.diverged.any()
     assert np.all(np.abs(clipped.signals["estimate"][10:]).max(axis=(0, 2, 3)) > 1.0)  # it learns
-    unclipped = run(RBFAdaptiveController(specs, preset="rl", clip_estimate=False), sc, num_envs=16, seed=0)
+    unclipped_law = RBFAdaptiveController(specs, preset="rl-sampled", clip_estimate=False)
+    unclipped = run(unclipped_law, sc, num_envs=16, seed=0)
     assert unclipped.diverged.sum() >= 2
 
 
@@ -86,7 +87,7 @@ def test_the_prediction_error_falls_and_the_estimate_approaches_h():
     0.5 N·m of the true H (measured: median 0.018 N·m, first periods ~50 N·m)."""
     sc = sync_env.make_scenario("rl", horizon=3.0)
     specs = sync_env.describe_agents(sc)
-    law = RBFAdaptiveController(specs, preset="rl")
+    law = RBFAdaptiveController(specs, preset="rl-sampled")
     core = SyncCore(sc, num_envs=2, obs_dtype=np.float64)
     obs = core.reset(seed=0)
     law.reset(num_envs=2)
@@ -111,7 +112,7 @@ def test_a_step_leaves_its_state_alone_and_reset_restores_the_selected_envs():
     specs = rl_specs()
     core = SyncCore(sync_env.make_scenario("rl"), num_envs=3, obs_dtype=np.float64)
     obs = core.reset(seed=2)
-    law = RBFAdaptiveController(specs, preset="rl")
+    law = RBFAdaptiveController(specs, preset="rl-sampled")
     state = law.init_state(3)
     for _ in range(5):
         state, tau = law.step(state, obs)
@@ -140,7 +141,7 @@ def test_the_first_step_after_a_reset_does_not_learn():
     specs = rl_specs()
     core = SyncCore(sync_env.make_scenario("rl"), num_envs=2, obs_dtype=np.float64)
     obs = core.reset(seed=0)
-    law = RBFAdaptiveController(specs, preset="rl")
+    law = RBFAdaptiveController(specs, preset="rl-sampled")
     state, _ = law.step(law.init_state(2), obs)
     assert not np.any(state.law.W) and not np.any(state.law.composite.error)
 
@@ -151,14 +152,14 @@ def test_composite_learning_validates_its_options():
         RBFAdaptiveController(specs, learning="newton")  # type: ignore[arg-type]
     for bad in (0.0, -1.0, float("inf")):
         with pytest.raises(ValueError, match="covariance must be"):
-            RBFAdaptiveController(specs, preset="rl", covariance=bad)
+            RBFAdaptiveController(specs, preset="rl-sampled", covariance=bad)
     for bad in (0.0, 1.5, -0.1):
         with pytest.raises(ValueError, match="forgetting must be"):
-            RBFAdaptiveController(specs, preset="rl", forgetting=bad)
+            RBFAdaptiveController(specs, preset="rl-sampled", forgetting=bad)
     everyone = sync_env.describe_agents(sync_env.make_scenario("rl", broadcast={"position": "all"}))
     with pytest.raises(ValueError, match="network='structured'"):
-        RBFAdaptiveController(everyone, preset="rl", network="paper")  # reads leader_q
-    law = RBFAdaptiveController(specs, preset="rl")
+        RBFAdaptiveController(everyone, preset="rl-sampled", network="paper")  # reads leader_q
+    law = RBFAdaptiveController(specs, preset="rl-sampled")
     with pytest.raises(ValueError, match="GiB"):
         law.reset(num_envs=20_000)  # 20000 × 3 × 175² × 8 bytes = 13.7 GiB
     cfg = law.config()
@@ -171,7 +172,7 @@ def test_forgetting_keeps_the_covariance_trace_bounded_without_excitation():
     """With λ < 1 and the same sample over and over (one direction excited), P would
     grow as λ^−k in the others; the trace stays at most its start value N·P(0)."""
     specs = rl_specs()
-    law = RBFAdaptiveController(specs, preset="rl", forgetting=0.9)
+    law = RBFAdaptiveController(specs, preset="rl-sampled", forgetting=0.9)
     core = SyncCore(sync_env.make_scenario("rl"), num_envs=1, obs_dtype=np.float64)
     obs = core.reset(seed=0)
     state = law.init_state(1)
@@ -187,15 +188,15 @@ def test_saved_weights_of_the_structured_network_load_back(tmp_path):
     specs = rl_specs()
     core = SyncCore(sync_env.make_scenario("rl"), num_envs=1, obs_dtype=np.float64)
     obs = core.reset(seed=0)
-    law = RBFAdaptiveController(specs, preset="rl")
+    law = RBFAdaptiveController(specs, preset="rl-sampled")
     for _ in range(20):
         obs = core.step(law(obs)).obs
     path = law.save_weights(tmp_path / "w.npz")
-    other = RBFAdaptiveController(specs, preset="rl")
+    other = RBFAdaptiveController(specs, preset="rl-sampled")
     other.load_weights(path)
     np.testing.assert_array_equal(other.weights, law.weights)
     with pytest.raises(ValueError, match="different network"):
-        RBFAdaptiveController(specs, preset="rl", network="working").load_weights(path)
+        RBFAdaptiveController(specs, preset="rl-sampled", network="working").load_weights(path)
 
 
 finite = st.floats(-3.0, 3.0, allow_nan=False)
@@ -302,7 +303,7 @@ def test_a_longer_window_averages_measurement_noise_out():
     specs = sync_env.describe_agents(sc)
     rms = {}
     for window in (1, 3):
-        r = run(RBFAdaptiveController(specs, preset="rl", window=window), sc, num_envs=16, seed=0)
+        r = run(RBFAdaptiveController(specs, preset="rl-sampled", window=window), sc, num_envs=16, seed=0)
         assert not r.diverged.any()
         rms[window] = np.median(np.sqrt(np.mean(metrics.rms_tracking(r, (5.0, 10.0)) ** 2, axis=1)))
     assert rms[3] < 0.3 * rms[1]
@@ -312,7 +313,7 @@ def test_the_window_gates_learning_until_it_is_full():
     specs = rl_specs()
     core = SyncCore(sync_env.make_scenario("rl"), num_envs=2, obs_dtype=np.float64)
     obs = core.reset(seed=0)
-    law = RBFAdaptiveController(specs, preset="rl", window=3)
+    law = RBFAdaptiveController(specs, preset="rl-sampled", window=3)
     state = law.init_state(2)
     learned = []
     for _ in range(5):
@@ -323,4 +324,4 @@ def test_the_window_gates_learning_until_it_is_full():
     assert law.config()["window"] == 3
     for bad in (0, 1.5, True, "3"):
         with pytest.raises(ValueError, match="window must be"):
-            RBFAdaptiveController(specs, preset="rl", window=bad)  # type: ignore[arg-type]
+            RBFAdaptiveController(specs, preset="rl-sampled", window=bad)  # type: ignore[arg-type]
