@@ -318,6 +318,57 @@ PRESETS: dict[str, RBFPreset] = {
         forgetting=0.999,
         clip_estimate=True,
     ),
+    # The "paper" scenario with filtered composite learning (see "rl" below) on the
+    # structured network, with the working preset's k, p, k_z (1 kHz: k_z·dt/λmin(M) = 0.62).
+    # Measured (RMS tracking over 5–20 s, largest error after 5 s, peak torque): 1.2e-6 rad,
+    # 7.7e-6 rad, 746 N·m against the working preset's 6.6e-5, 5.6e-4, 774 (backstepping:
+    # 1.9e-7, 6.7e-7, 737); Table 1's k, p with k_z = k/2: 1.6e-6 rad but 1265 N·m. Under
+    # 1e-4 rad / 1e-3 rad/s noise 2.2e-5 rad RMS (working 7.4e-5, backstepping 2.9e-5).
+    # The registry keeps "working" for the paper scenario (RBF's "paper" is Table 2).
+    "paper-composite": RBFPreset(
+        network="structured",
+        k=(10.0,) * 3,
+        p=(100.0,) * 3,
+        gamma=(1.0,) * 3,
+        sigma=(0.0,) * 3,
+        k_z=(80.0,) * 3,
+        learn_limit=0.1,
+        anti_windup=False,
+        learning="filtered",
+        covariance=1e4,
+        forgetting=0.9999,
+        clip_estimate=True,
+        filter_rate=10.0,
+        gradient_gain="covariance",
+    ),
+    # The "ur5" scenario (1 kHz, per-joint effort limits) with filtered composite learning
+    # on the structured network placed on the ur5 leader (network "ur5": leader_structured_network,
+    # 126 features, no Coriolis terms). The leader's joints swing as sinusoids, so q̈0 is a
+    # function of q0 along its path: the torque identity there cannot tell M(q) q̈ from g(q)
+    # (measured: Ŵ's M and g apart 2–7 kg·m² and 1–5 N·m while Ŵᵀφ is within 0.05 N·m of H
+    # at the law's inputs). Measurement noise moves α̇ off that path (k·d_i·σ = 0.03 rad/s²
+    # of white noise at 1e-3 rad/s), and the torque it drives excites the split: with the
+    # sampled identity's gains (k = 10, p = 40, k_z = 5) 4e-3 to 3e-2 rad after 5 s however
+    # λ, P(0), forgetting or Γ were set (2 starts each). Stiffer feedback holds the arm
+    # against that error: k = 20, p = 200, k_z = 10 (dt·(k_z/λmin(M) + k·d_i) = 0.69 < 1):
+    # noise-free 2–3e-4 rad after 5 s (5.7e-4 at the old gains), noisy 1.3–3.7e-3 (4 starts
+    # of seeds 12, 13; the 16-start figures: docs/errata.md).
+    "ur5": RBFPreset(
+        network="ur5",
+        k=(20.0,) * 4,
+        p=(200.0,) * 4,
+        gamma=(1.0,) * 4,
+        sigma=(0.0,) * 4,
+        k_z=(10.0,) * 4,
+        learn_limit=0.1,
+        anti_windup=False,
+        learning="filtered",
+        covariance=1000.0,
+        forgetting=0.9999,
+        clip_estimate=True,
+        filter_rate=10.0,
+        gradient_gain="covariance",
+    ),
     # The "rl" scenario with filtered composite learning (learning="filtered",
     # sync_env.agents.rbf_filter; issue 22): the torque identity over each hold period through
     # the low-pass 1/(1 + s/λ), so q̇'s noise enters the regressor times λ = 10 1/s instead
@@ -412,8 +463,11 @@ class RBFAdaptiveController(Controller):
     Args:
         specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).
         preset: "working" (default, learns; see PRESETS), "paper" (Table 2, network
-            off), "rl" (composite learning on the structured network, for the rl
-            scenario's 100 Hz hold) or "rl-gradient" (the gradient law there).
+            off), "paper-composite" (filtered composite learning for the paper scenario),
+            "rl" (filtered composite learning on the structured network, for the rl
+            scenario's 100 Hz hold), "rl-sampled" (composite learning on the sampled
+            identity there), "rl-gradient" (the gradient law there) or "ur5" (filtered
+            composite learning on the ur5 leader's structured network; needs the urdf extra).
         variant: "neighbour" (default; ξ_i, neighbour-only) or "paper" (e_i = q_i − q0;
             needs q0 at every follower).
         network: replaces the preset's RBFNetwork (an RBFNetwork or a :data:`NETWORKS` name).

@@ -548,12 +548,25 @@ def leader_region_network(scenario: Scenario, kind: str = "leader") -> RBFNetwor
     return LEADER_NETWORKS[kind](q.min(0), q.max(0), np.abs(qd).max(0), np.abs(qdd).max(0))
 
 
+def ur5_network(n: int = 6) -> RBFNetwork:
+    """:func:`leader_structured_network` placed on the ``ur5`` scenario preset's leader over
+    its 10 s (:func:`leader_region_network`; 126 features): the network of the RBF
+    preset "ur5", which builds it without the run's scenario. Needs the ``urdf`` extra,
+    as the scenario does. ``n`` must be the UR5's 6 joints."""
+    from sync_env.scenario import make_scenario
+
+    if n != 6:
+        raise ValueError(f"the ur5 network is for the UR5's 6 joints, not n = {n}")
+    return leader_region_network(make_scenario("ur5"), "leader-structured")
+
+
 # the network presets by name (RBFPreset.network, RBFAdaptiveController(network=...))
 NETWORKS: dict[str, Callable[[int], RBFNetwork]] = {
     "paper": paper_network,
     "working": working_network,
     "full": full_grid_network,
     "structured": structured_network,
+    "ur5": ur5_network,
 }
 
 

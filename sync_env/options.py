@@ -234,8 +234,16 @@ class MeasurementNoise:
         return SENSING_PRESETS[name]
 
 
-SENSING_PRESETS: dict[str, MeasurementNoise] = {}
-"""Named sensing levels (:meth:`MeasurementNoise.preset`); filled below the class."""
+SENSING_PRESETS: dict[str, MeasurementNoise] = {
+    # A 17-bit absolute encoder per joint (2^17 = 131 072 counts/rev, Δ = 4.8e-5 rad, the
+    # resolution of common servo drives), read at the control rate, no velocity sensor:
+    # the second-order backward difference (no dt/2 lag: with the first-order one
+    # backstepping on rl reaches 4.5e-3 rad RMS against 9.6e-5) through a 100 Hz low-pass
+    # (1.6 ms of lag; at 1 kHz it cuts the difference's quantisation noise, ~0.035 rad/s
+    # std at 2^17 counts, by half; at rl's 100 Hz it is nearly transparent, a = 0.002).
+    "encoder": MeasurementNoise(encoder_counts=2**17, velocity_order=2, velocity_cutoff=100.0),
+}
+"""Named sensing levels (:meth:`MeasurementNoise.preset`)."""
 
 
 @dataclass(frozen=True)

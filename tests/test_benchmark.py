@@ -298,7 +298,7 @@ def test_default_suite_is_packaged_and_valid() -> None:
     suite = load_suite("default")
     names = {c.name for c in suite.conditions}
     assert {"ideal", "delay = 10", "mass mismatch = 30", "ring = 1000", "line = 1000", "star = 100"} <= names
-    assert {"backstepping", "rbf", "pd", "pid", "computed_torque"} == set(suite.controllers)
+    assert {"backstepping", "rbf", "rbf_composite", "pd", "pid", "computed_torque"} == set(suite.controllers)
     sizes = {suite.scenario_for(c).num_followers for c in suite.conditions if c.group == "graph size"}
     assert sizes == {3, 10, 100, 1000}
 
@@ -310,7 +310,14 @@ def test_quick_default_suite_end_to_end_through_the_cli(tmp_path: Path) -> None:
     suite = load_suite("default", quick=True)
     table = json.loads((out / "runs.json").read_text())["runs"]
     assert len(table) == len(suite.runs())
-    assert {r["controller"] for r in table} == {"backstepping", "rbf", "pd", "pid", "computed_torque"}
+    assert {r["controller"] for r in table} == {
+        "backstepping",
+        "rbf",
+        "rbf_composite",
+        "pd",
+        "pid",
+        "computed_torque",
+    }
     summary = (out / "summary.md").read_text()
     assert "| ideal | pid |" in summary and "| ideal | computed_torque |" in summary
     assert "## Convergence rate against the prediction" in summary

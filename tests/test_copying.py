@@ -47,6 +47,7 @@ OPTIONS = [
     Broadcast(position="all"),
     InitialState(q=np.zeros((3, 2)), q_spread=0.2, qd_spread=0.1),
     MeasurementNoise(own_q=1e-3, nbr_qd=1e-2),
+    MeasurementNoise.preset("encoder"),
     CommDelay(steps=2),
     PacketLoss(probability=0.2),
     StepDisturbance(magnitude=(1.0, -1.0), start=0.05),
@@ -86,9 +87,12 @@ def _everything_on() -> sync_env.Scenario:
 
 
 @pytest.mark.parametrize("how", sorted(COPIERS))
-@pytest.mark.parametrize("scenario", ["paper", "rl", "everything_on"])
+@pytest.mark.parametrize("scenario", ["paper", "rl", "everything_on", "encoder"])
 def test_a_copied_env_continues_bit_for_bit(scenario: str, how: str) -> None:
-    sc = _everything_on() if scenario == "everything_on" else make_scenario(scenario)
+    if scenario == "encoder":  # the encoders' state (last counts, velocity estimates) travels too
+        sc = make_scenario("rl", noise=MeasurementNoise.preset("encoder"), delay={"steps": 2})
+    else:
+        sc = _everything_on() if scenario == "everything_on" else make_scenario(scenario)
     env = sync_env.parallel_env(sc)
     env.reset(seed=3)
     rng = np.random.default_rng(0)

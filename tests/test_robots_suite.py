@@ -51,7 +51,7 @@ def test_robots_suite_has_the_missing_laws_with_reproduce_s_rbf() -> None:
     from sync_env.baselines.reproduce import UR5_RBF_COMPOSITE
 
     suite = load_suite("robots", quick=True)
-    assert set(suite.controllers) == {"backstepping", "pd", "pid", "computed_torque", "rbf"}
+    assert set(suite.controllers) == {"backstepping", "pd", "pid", "computed_torque", "rbf", "rbf_filtered"}
     assert suite.controllers["pid"].target == "sync_env.agents.pid:PIDController"
     target = "sync_env.agents.computed_torque:ComputedTorqueController"
     assert suite.controllers["computed_torque"].target == target
@@ -95,7 +95,7 @@ def test_an_unknown_network_is_a_clear_error(tmp_path: Path, network: str) -> No
     with pytest.raises(
         SuiteError,
         match=r"\[controllers.rbf\] network .* is neither an RBF network preset \['full', 'paper', "
-        r"'structured', 'working'\] nor a network placed on the scenario's leader \['leader', "
+        r"'structured', 'ur5', 'working'\] nor a network placed on the scenario's leader \['leader', "
         r"'leader-structured'\]",
     ):
         load_suite(write(tmp_path, text))

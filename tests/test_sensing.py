@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from test_imperfections import paper, record
 
+from sync_env.core import SyncCore
 from sync_env.options import SENSING_PRESETS, MeasurementNoise
 
 COARSE = 2**10  # 6.1e-3 rad per count: every step of the open-loop motion crosses counts
@@ -23,7 +24,7 @@ def test_the_encoder_quantises_angles_and_differences_them_into_velocities() -> 
     assert np.all(np.abs(own_q - q) <= step / 2 + 1e-12)  # the nearest count
     assert np.any(own_q != q)
     np.testing.assert_array_equal(own_qd[0], qd[0])  # at the reset: the true velocity
-    np.testing.assert_allclose(own_qd[1:], (own_q[1:] - own_q[:-1]) / core.dt, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(own_qd[1:], (own_q[1:] - own_q[:-1]) / 1e-3, rtol=1e-12, atol=1e-9)
     assert core.channel.encoder.step == pytest.approx(step)
 
 
@@ -43,14 +44,21 @@ def test_the_second_order_difference_and_the_low_pass_follow_their_formulas() ->
 
 
 def test_the_second_order_difference_does_not_lag_like_the_first() -> None:
-    """On a fine encoder the first-order difference is the mean velocity over the last
-    period (dt/2 behind), the second-order one the slope at the sample."""
+    """On a fine encoder and a smooth motion (the arms falling under a constant torque) the
+    first-order difference is the mean velocity over the last period (dt/2 behind), the
+    second-order one the slope at the sample. (Under torques that jump every period it
+    is off by dt/4 times the jump in acceleration.)"""
     errors = {}
     for order in (1, 2):
         noise = MeasurementNoise(encoder_counts=2**30, velocity_order=order)
-        core, obs, _, qd = record(paper(noise=noise))
-        errors[order] = np.abs(core.layout.get(obs, "own_qd")[2:] - qd[2:]).mean()
-    assert errors[2] < 0.1 * errors[1]
+        core = SyncCore(paper(noise=noise), num_envs=2, obs_dtype=np.float64)
+        obs = core.reset(seed=0)
+        err = []
+        for _ in range(50):
+            obs = core.step(np.full((2, core.m, 2), 5.0)).obs
+            err.append(np.abs(core.layout.get(obs, "own_qd") - core.qd).max())
+        errors[order] = max(err[2:])
+    assert errors[2] < 0.01 * errors[1]
 
 
 def test_neighbours_receive_the_senders_measurement() -> None:
@@ -98,3 +106,15 @@ def test_the_encoder_preset_is_a_named_level() -> None:
 def test_bad_sensing_options_raise_clear_errors(options, match) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ValueError, match=match):
         MeasurementNoise(**options)
+
+
+@pytest.mark.parametrize("suite_name", ["default", "robots"])
+def test_the_benchmark_suites_run_the_encoder_preset_as_a_condition(suite_name: str) -> None:
+    if suite_name == "robots":
+        pytest.importorskip("pinocchio", reason="the urdf extra is not installed")
+    from sync_env.baselines.benchmark.suite import load_suite
+
+    suite = load_suite(suite_name, quick=True)
+    sensing = [c for c in suite.conditions if c.group == "sensing"]
+    assert [c.name for c in sensing] == ["encoder sensing: 17-bit, velocities from filtered differences"]
+    assert suite.scenario_for(sensing[0]).noise == MeasurementNoise.preset("encoder")
