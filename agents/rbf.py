@@ -70,6 +70,7 @@ FloatArray = NDArray[np.float64]
 Variant = Literal["neighbour", "paper"]
 Learning = Literal["gradient", "composite", "filtered"]
 GradientGain = Literal["constant", "covariance"]
+IdentityVelocity = Literal["measured", "differences"]
 MAX_COVARIANCE_BYTES = 4 * 2**30  # composite learning's B·m N×N matrices, float64
 
 JIT = kernels.Jit(modules=(__name__,))
@@ -186,6 +187,13 @@ class RBFPreset:
         filter_rate: λ, 1/s, the corner of the low-pass 1/(1 + s/λ) through which
             ``learning="filtered"`` passes both sides of the torque identity
             (:mod:`sync_env.agents.rbf_filter`): q̇'s noise enters its regressor times λ.
+        identity_velocity: the velocity the filtered identity reads: "measured" (the
+            observed q̇) or "differences" (the mean velocity over each period, from the
+            observed angles alone, with the identity between the periods' midpoints):
+            for velocities that are themselves estimated from encoder counts, whose lag
+            and errors at every torque step the identity would otherwise learn (see
+            docs/theory/filtered-composite.md); with a velocity sensor of its own noise
+            the differences are far noisier (√2·σ_q/dt).
         gradient_gain: "constant", the gradient step's gain is Γ (the paper's); or
             "covariance", Γ·P/P(0) with P the least-squares covariance (composite learning
             only): Γ at the start, then shrinking with P in the directions the torque
@@ -208,6 +216,7 @@ class RBFPreset:
     window: int = 1
     filter_rate: float = 10.0
     gradient_gain: GradientGain = "constant"
+    identity_velocity: IdentityVelocity = "measured"
 
 
 # The paper's Table 2 (Case 2), for its 3 followers, with its switched-off network.
@@ -382,10 +391,10 @@ PRESETS: dict[str, RBFPreset] = {
     # N·P(0) with it) keeps the estimator's gain up: 4.6e-5 against 8.6e-5 at 1000, noisy
     # 1.3e-4 alike; 3e4: 4.2e-5 and 1.4e-4. The forgetting hardly matters here (0.998,
     # 0.9995: the same to 1%). The gradient term: with the paper's constant gain Γ = 0.1
-    # and z unclipped 3 of 16 starts lose the leader (0.5 rad: the first second's z of
+    # and z unclipped the worst start loses the leader (0.53 rad: the first second's z of
     # ~10 rad/s winds Ŵ up); clipping the z it reads to ±0.1 rad/s (learn_limit) keeps
-    # Γ = 0.1 (4.6e-5), but Γ = 1 costs 6.3e-5 and Γ = 3 loses starts again (0.40 rad):
-    # a constant Γ and the least-squares step pull Ŵ apart. With the covariance gain,
+    # Γ = 0.1 (4.6e-5), but Γ = 1 costs 6.3e-5 and at Γ = 3 the worst is lost again (0.40
+    # rad): a constant Γ and the least-squares step pull Ŵ apart. With the covariance gain,
     # Γ·P/P(0) (the gain under which one Lyapunov function covers both terms), Γ = 1, 3,
     # 10, 30: 4.6e-5 alike, noisy 1.4–1.6e-4, none lost; Γ = 1 keeps a 30× margin. Under
     # a 5 N·m step at 2 s, 1.8e-2 (Γ = 0: 2.1e-2; backstepping 0.2). σ = 1, 10 (leak
@@ -495,6 +504,9 @@ class RBFAdaptiveController(Controller):
             :class:`RBFPreset`); None keeps the preset's.
         window: composite learning's hold periods per sample (see :class:`RBFPreset`);
             None keeps the preset's.
+        filter_rate, gradient_gain, identity_velocity: filtered composite learning's λ
+            (1/s), the gradient term's gain ("constant" Γ or "covariance" Γ·P/P(0)) and
+            the velocity its identity reads (see :class:`RBFPreset`); None keeps the preset's.
 
     Composite learning. The gradient update learns only through z, a loop closed
     through the arm whose gain the control period caps (see PRESETS["rl-gradient"]).
@@ -515,6 +527,15 @@ class RBFAdaptiveController(Controller):
     without delay, and costs B·m·N² numbers of memory (refused above 4 GiB). This is
     the composite adaptation of Slotine & Li (1989) with a least-squares estimator,
     on a sampled torque identity instead of their filtered one.
+
+    Filtered composite learning (``learning="filtered"``, :mod:`sync_env.agents.rbf_filter`):
+    the same least-squares step on the identity's mean over each hold period passed
+    through the low-pass 1/(1 + s/λ), whose regressor needs q and q̇ only (the α̇ part
+    of the features enters through its momentum h(q)·q̇); a velocity noise reaches it
+    times λ instead of 1/dt. The network's α̇ features must be linear in α̇ with
+    coefficients in q alone (the structured networks). With ``gradient_gain="covariance"``
+    the paper's gradient term takes the gain Γ·P/P(0), under which one Lyapunov function
+    covers both updates (docs/theory/filtered-composite.md).
 
     Attributes:
         initial_weights: Ŵ(0), (1, m, N, n) broadcast over envs, or (B, m, N, n) once
@@ -543,6 +564,7 @@ class RBFAdaptiveController(Controller):
         window: int | None = None,
         filter_rate: float | None = None,
         gradient_gain: GradientGain | None = None,
+        identity_velocity: IdentityVelocity | None = None,
     ) -> None:
         super().__init__(specs, hold_compensation)
         pre = named_preset(PRESETS, preset, "RBF")
@@ -592,6 +614,11 @@ class RBFAdaptiveController(Controller):
         self.filter_rate = float(pre.filter_rate if filter_rate is None else filter_rate)
         self._filter = filter_weights(self.filter_rate, self.dt)  # validates the rate
         self._regressor = FilteredRegressor(self.network) if self.learning == "filtered" else None
+        self.identity_velocity = pre.identity_velocity if identity_velocity is None else identity_velocity
+        if self.identity_velocity not in ("measured", "differences"):
+            raise ValueError(
+                f"identity_velocity must be 'measured' or 'differences', got {self.identity_velocity!r}"
+            )
         self.gradient_gain = pre.gradient_gain if gradient_gain is None else gradient_gain
         if self.gradient_gain not in ("constant", "covariance"):
             raise ValueError(f"gradient_gain must be 'constant' or 'covariance', got {self.gradient_gain!r}")
@@ -728,26 +755,35 @@ class RBFAdaptiveController(Controller):
         """Filtered composite learning at the sample (q, q̇) (B, m, n): the filters over the
         hold period just ended, then the least-squares step of Ŵᵀψ on F[τ_applied]
         (:mod:`sync_env.agents.rbf_filter`), Ŵ (B, m, n, N) in place; the next state returned."""
-        direct, momentum = self._regressor.direct_and_momentum(q, qd)  # (B, m, N) each
-        w = self._filter
-        valid = (st.count >= 1) & (st.sent is not None)  # a period held since the filters started
-        keep = valid[:, None, None]
-        if st.sent is None:
-            torque, psi = st.torque, st.regressor
+        w, dt = self._filter, self.dt
+        applied = (
+            st.last_applied
+            if st.sent is None
+            else np.clip(st.sent, -self._applied_limit, self._applied_limit)
+        )
+        if self.identity_velocity == "differences":
+            # the identity between the midpoints of the last two periods, from angles alone:
+            # their mean velocity (q_k − q_k−1)/dt and the mean of the two periods' torques
+            start = 1
+            sample_q, sample_qd = 0.5 * (q + st.last_q), (q - st.last_q) / dt
+            held = 0.5 * (st.last_applied + applied)
         else:
-            applied = np.clip(st.sent, -self._applied_limit, self._applied_limit)
-            last, now = (st.last_direct, st.last_momentum), (direct, momentum)
-            torque, psi = identity_step(w, self.dt, st.torque, st.regressor, applied, last, now)
-            # envs whose filters start now: F[τ] = 0 = Ŵᵀψ, consistent for any Ŵ
-            torque, psi = np.where(keep, torque, 0.0), np.where(keep, psi, 0.0)
+            start, sample_q, sample_qd, held = 0, q, qd, applied
+        direct, momentum = self._regressor.direct_and_momentum(sample_q, sample_qd)  # (B, m, N) each
+        valid = (st.count > start) & (st.sent is not None)  # a period held since the filters started
+        keep = valid[:, None, None]
+        last, now = (st.last_direct, st.last_momentum), (direct, momentum)
+        torque, psi = identity_step(w, dt, st.torque, st.regressor, held, last, now)
+        # envs whose filters start now: F[τ] = 0 = Ŵᵀψ, consistent for any Ŵ
+        torque, psi = np.where(keep, torque, 0.0), np.where(keep, psi, 0.0)
         cov = st.cov if reuse else st.cov.copy()
         error = np.zeros_like(q)
         if valid.any():
             cap = self.covariance * cov.shape[-1]  # trace(P) at most its start value N·P(0)
             compiled = self.backend == "numba"
             error = least_squares_step(cov, W, psi, torque, valid, self.forgetting, cap, compiled)
-        count = np.minimum(st.count + 1, 2)
-        return FilteredState(cov, torque, psi, direct, momentum, None, count, error)
+        count = np.minimum(st.count + 1, start + 2)
+        return FilteredState(cov, torque, psi, direct, momentum, None, count, error, q, applied)
 
     def _step(self, state: State, obs: NDArray[np.floating], reuse: bool) -> tuple[State, FloatArray]:
         new, sent = super()._step(state, obs, reuse)
@@ -785,7 +821,8 @@ class RBFAdaptiveController(Controller):
         count = np.zeros(B, dtype=np.int64)
         if self.learning == "filtered":  # the filters start at the first sample (count 0)
             feats = [np.zeros((B, m, N)) for _ in range(3)]
-            return FilteredState(cov, np.zeros((B, m, n)), *feats, None, count, np.zeros((B, m, n)))
+            joints = [np.zeros((B, m, n)) for _ in range(4)]  # F[τ], the error, the last q and τ
+            return FilteredState(cov, joints[0], *feats, None, count, *joints[1:])
         ring = np.zeros((B, m, self.window, n))
         return CompositeState(cov, ring, ring.copy(), ring.copy(), None, count, 0, np.zeros((B, m, n)))
 
@@ -869,6 +906,7 @@ class RBFAdaptiveController(Controller):
                     "covariance": self.covariance,
                     "forgetting": self.forgetting,
                     "filter_rate": self.filter_rate,
+                    "identity_velocity": self.identity_velocity,
                 }
                 if self.learning == "filtered"
                 else {}

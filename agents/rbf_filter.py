@@ -208,3 +208,5 @@ class FilteredState:
     sent: FloatArray | None
     count: NDArray[np.int64]
     error: FloatArray
+    last_q: FloatArray
+    last_applied: FloatArray

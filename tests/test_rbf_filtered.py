@@ -23,6 +23,7 @@ from test_rbf_composite import true_h
 
 import sync_env
 from sync_env.core import SyncCore
+from sync_env.options import MeasurementNoise
 
 NOISE = {"own_q": 1e-4, "nbr_q": 1e-4, "own_qd": 1e-3, "nbr_qd": 1e-3}  # rad, rad/s
 
@@ -288,3 +289,38 @@ def test_the_gradient_term_with_the_covariance_gain_is_stable_where_the_constant
     assert np.median(strong) <= 1.2 * 4.8e-5 and np.all(strong < 1e-4)
     constant = RBFAdaptiveController(specs, preset="rl", gamma=3.0, gradient_gain="constant")
     assert np.median(per_start(run(constant, sc, num_envs=16, seed=0))) >= 3.0 * np.median(strong)
+
+
+def test_the_identity_from_angle_differences_starts_a_period_later():
+    """identity_velocity="differences": the first sample gives no midpoint, the second
+    starts the filters, the third takes the first least-squares step."""
+    specs = rl_specs()
+    core = SyncCore(sync_env.make_scenario("rl"), num_envs=2, obs_dtype=np.float64)
+    obs = core.reset(seed=0)
+    law = RBFAdaptiveController(specs, preset="rl", gamma=0.0, identity_velocity="differences")
+    state, learned = law.init_state(2), []
+    for _ in range(4):
+        state, tau = law.step(state, obs)
+        learned.append(bool(np.any(state.law.W)))
+        obs = core.step(tau).obs
+    assert learned == [False, False, True, True]
+    assert law.config()["identity_velocity"] == "differences"
+    with pytest.raises(ValueError, match="identity_velocity must be 'measured' or 'differences'"):
+        RBFAdaptiveController(specs, preset="rl", identity_velocity="estimated")  # type: ignore[arg-type]
+
+
+def test_under_encoder_sensing_the_identity_from_angle_differences_keeps_the_accuracy():
+    """Velocities estimated from 17-bit encoder counts (MeasurementNoise.preset("encoder")):
+    the identity on the measured velocities learns the estimator's errors (measured on 4
+    starts: 4.3e-3 rad RMS over 5–10 s), the one on the angles' differences does not
+    (2.8e-4; backstepping 1.0e-4)."""
+    sc = sync_env.make_scenario("rl", noise=MeasurementNoise.preset("encoder"))
+    specs = sync_env.describe_agents(sc)
+    measured = run(RBFAdaptiveController(specs, preset="rl"), sc, num_envs=4, seed=3)
+    differences = run(
+        RBFAdaptiveController(specs, preset="rl", identity_velocity="differences"), sc, num_envs=4, seed=3
+    )
+    model = run(BacksteppingController(specs, gains="rl"), sc, num_envs=4, seed=3)
+    assert not differences.diverged.any()
+    assert np.median(per_start(differences)) <= 4.0 * np.median(per_start(model))
+    assert np.median(per_start(measured)) >= 5.0 * np.median(per_start(differences))
