@@ -206,10 +206,10 @@ class LearnedPolicy(Controller):
         info = _read_info(folder)
         if model_path.name != MODEL_FILE:
             raise ValueError(f"{model_path}: a model file is named {MODEL_FILE} inside its model folder")
+        sb3 = _import_sb3()  # the extra first: a missing install is said before any check of the folder
         verify(folder, info, trust=trust)
         train = info.get("train_config", {})
         algorithm = train.get("algorithm")
-        sb3 = _import_sb3()
         if algorithm not in ("PPO", "SAC"):
             raise ValueError(f"{folder / CONFIG_FILE} names algorithm {algorithm!r}; expected 'PPO' or 'SAC'")
         try:
