@@ -237,7 +237,7 @@ class SyncCore:
         self.plan = StepPlan(
             advance=advance,
             leader=self._leader_rows,
-            graph=self._graph_at,
+            graph=self._graph_at if self.topology is not None else self._fixed_graph_stage,
             rewards=self.task.bind(self),
             observe=observe,
             names={
@@ -596,11 +596,16 @@ class SyncCore:
             weight, mask, gain, lmask = self.fixed_graph
             shape, dtype = self._obs_shape, self.obs_dtype
 
+            features = self._feature_kernel
+            if features is None or self._entries or not self.layout.features:
+                features = self._features  # numpy features or the task's entries: the general fill
+
             def padded_kernel(leader: Any, graph: Any) -> FloatArray:
                 sim = self.sim
                 out = np.empty(shape, dtype=dtype)
                 kernel(sim.q, sim.qd, index, mask, *leader, lmask, gain, weight, out)
-                return self._features(out)
+                features(out)
+                return out
 
             return padded_kernel, "padded kernel, fixed graph"
         return self._observe_padded, f"padded ({self.backend})"
@@ -698,6 +703,10 @@ class SyncCore:
             for where, value in self._entries:
                 out[..., where] = value if isinstance(value, np.ndarray) else value(self)
         return out
+
+    def _fixed_graph_stage(self, steps: FloatArray) -> tuple[Any, Any, FloatArray, FloatArray]:
+        """The graph stage of a fixed graph: the same (weight, mask, pinning, leader mask) at every step."""
+        return self.nbr_weight, self.nbr_mask, self.pinning, self.leader_mask
 
     def graph_now(self) -> tuple[FloatArray | None, FloatArray | None, FloatArray, FloatArray]:
         """The graph in force at each env's current time (see :meth:`_graph_at`)."""

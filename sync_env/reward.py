@@ -36,7 +36,9 @@ continuation, for every client, with no wrapper.
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 from dataclasses import dataclass
 from typing import Literal
 
@@ -264,8 +266,4 @@ def _sum_of_squares(x: FloatArray) -> FloatArray:
 def total_reward(terms: dict[str, FloatArray]) -> FloatArray:
     """Sum the terms in their order (the task's terms, then divergence), left to right,
     so the info terms add up to the reward exactly."""
-    values = iter(terms.values())
-    total = next(values)
-    for value in values:
-        total = total + value
-    return total
+    return functools.reduce(operator.add, terms.values())  # ((t + s) + e) + ..., in C

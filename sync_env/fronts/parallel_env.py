@@ -180,6 +180,7 @@ class SyncParallelEnv(ParallelEnv):
         self._info_keys = tuple(f"reward_{name}" for name in self._term_names)
         m = len(self.possible_agents)
         self._task_terms = self._term_names[:-1]  # the task's terms; divergence is last
+        self._built_in = self._info_keys == REWARD_INFO_KEYS
         self._no_charge = [0.0] * m  # the divergence term of a step that did not diverge
 
     @property
@@ -226,10 +227,19 @@ class SyncParallelEnv(ParallelEnv):
         terms = res.reward_terms
         # divergence is charged on divergence only
         charged = terms["divergence"][0].tolist() if terminated else self._no_charge
+        if self._built_in:  # the built-in terms by name: no loop over a key list at every step
+            lists = [
+                terms["tracking"][0].tolist(),
+                terms["sync"][0].tolist(),
+                terms["effort"][0].tolist(),
+                charged,
+            ]
+        else:
+            lists = [*[terms[k][0].tolist() for k in self._task_terms], charged]
         infos = self._agent_infos(
             res.torque[0],
             res.clipped[0].tolist(),
-            [*[terms[k][0].tolist() for k in self._task_terms], charged],
+            lists,
             terminated,
             bool(res.obs_clipped[0]),
             None if res.outside_limits is None else res.outside_limits[0].tolist(),
@@ -321,7 +331,7 @@ class SyncParallelEnv(ParallelEnv):
         t = float(self.core.t[0])
         keys = self._info_keys
         infos = {}
-        if keys == REWARD_INFO_KEYS:  # the built-in task: a constant-key dict builds in one instruction
+        if self._built_in:  # the built-in task: a constant-key dict builds in one instruction
             for a, tq, c, x_t, x_s, x_e, x_d in zip(
                 self.possible_agents, torque, clipped, *terms, strict=False
             ):
