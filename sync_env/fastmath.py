@@ -84,13 +84,13 @@ def register() -> None:
 
         return types.float64(types.int64), codegen
 
-    @overload(float_bits, inline="always")
+    @overload(float_bits)
     def _float_bits(x):  # type: ignore[no-untyped-def]  # numba compares parameters with the lambda's
         if isinstance(x, types.Float):
             return lambda x: _f2i(np.float64(x))
         return None
 
-    @overload(bits_float, inline="always")
+    @overload(bits_float)
     def _bits_float(i):  # type: ignore[no-untyped-def]
         if isinstance(i, types.Integer):
             return lambda i: _i2f(np.int64(i))

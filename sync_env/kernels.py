@@ -38,9 +38,10 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
+import logging
 import os
 from collections.abc import Callable, Sequence
-from types import ModuleType
+from types import CellType, FunctionType, ModuleType
 from typing import Any
 
 import numpy as np
@@ -66,6 +67,7 @@ _INLINED_FUNCTIONS = (
     robot.two_link_accel,
     integrator.rk4_two_link_step,
 )  # and this module's arm_reward_terms (see load)
+# Called, not inlined: small (LLVM inlines them) or a loop of their own
 _CALLED_FUNCTIONS = (robot.sincos, reward.log_cost, observation.symlog)
 
 
@@ -74,18 +76,76 @@ def _flag(name: str) -> bool:
 
 
 def jit_unavailable_reason() -> str | None:
-    """Why the kernels cannot be used here, or None when they can."""
+    """Why the kernels cannot be used here, or None when they can. When the cause is
+    that numba cannot be imported, the first call also logs :data:`SLOW_FALLBACK`."""
     if _flag(DISABLE_ENV):
         return f"{DISABLE_ENV} is set"
     if _flag("NUMBA_DISABLE_JIT"):
         return "NUMBA_DISABLE_JIT is set"
     try:
         import numba
-    except ImportError:
-        return "numba is not installed (pip install 'sync-env[fast]')"
+    except ImportError as exc:
+        _notice("fallback", SLOW_FALLBACK.format(cause=exc))
+        return f"numba cannot be imported ({exc}): pip install numba"
     if numba.config.DISABLE_JIT:
         return "numba's JIT is disabled (numba.config.DISABLE_JIT)"
     return None
+
+
+# ----------------------------------------------------------------------------- notices
+# Two one-line notices, each at most once per process, through the ``sync_env`` logger
+# at WARNING: with logging unconfigured, Python's last-resort handler prints the bare
+# line on stderr; ``logging.getLogger("sync_env").setLevel(logging.ERROR)`` silences
+# them. Not ``warnings.warn``: under ``-W error`` (pytest's filterwarnings = error, a
+# common CI setting) a warning is an exception, and neither notice reports an error:
+# the numpy backend gives the same numbers, only slower, and compiling is expected.
+
+LOGGER = logging.getLogger("sync_env")
+
+SLOW_FALLBACK = (
+    "sync-env: running on the numpy backend, the slow fallback (about 100x fewer steps/s "
+    "than the compiled kernels) because numba cannot be imported ({cause}); "
+    "`pip install numba` gives the fast backend"
+)
+"""Logged the first time the compiled kernels are found missing."""
+
+COMPILING = (
+    "sync-env: compiling the numba kernels this configuration uses (first use: a few seconds; {cache})"
+)
+"""Logged when the first kernel of the process starts compiling (not when it loads from
+the disk cache)."""
+
+_noticed: set[str] = set()
+_cache_status: dict[str, str] = {}  # the last compiler's status["cache"]
+
+
+def _notice(key: str, message: str) -> None:
+    if key not in _noticed:
+        _noticed.add(key)
+        LOGGER.warning(message)
+
+
+@functools.cache
+def _listen_for_compiles() -> None:
+    """Log :data:`COMPILING` when numba starts compiling a function of this package
+    (numba's event API: "numba:compile" fires on a compile, not on a disk-cache load).
+    Registered once, by the first :func:`compiler`."""
+    from numba.core import event
+
+    class CompileNotice(event.Listener):  # type: ignore[misc]
+        def on_start(self, ev: Any) -> None:
+            if "compiling" in _noticed:
+                return
+            module = getattr(getattr(ev.data.get("dispatcher"), "py_func", None), "__module__", "") or ""
+            if module.split(".")[0] == __name__.split(".")[0]:
+                cache = _cache_status.get("cache", "disk")
+                where = "cached on disk for later runs" if cache == "disk" else f"not cached: {cache}"
+                _notice("compiling", COMPILING.format(cache=where))
+
+        def on_end(self, ev: Any) -> None:
+            pass
+
+    event.register("numba:compile", CompileNotice())
 
 
 # ----------------------------------------------------------------------------- kernels
@@ -94,8 +154,9 @@ def jit_unavailable_reason() -> str | None:
 
 
 def clip_value(x, limit):  # type: ignore[no-untyped-def]
-    """x clipped to [−limit, limit] (np.clip's value for finite x)."""
-    return min(max(x, -limit), limit)
+    """x clipped to [−limit, limit] (np.clip's value for finite x; a conditional, not
+    min/max, which numba compiles as generic functions of their own)."""
+    return -limit if x < -limit else (limit if x > limit else x)
 
 
 def within(x, bound):  # type: ignore[no-untyped-def]
@@ -511,24 +572,105 @@ def load() -> Kernels | None:
     from numba.extending import register_jitable
 
     fastmath.register()
-    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, log_reward_terms, feature_entries):
+    # As overloads too, for loops compiled by other means than :func:`compiler` (those
+    # inline the same functions at the untyped level, see _rebound).
+    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, feature_entries):
         register_jitable(error_model="numpy", inline="always")(fn)
-    for fn in (*_CALLED_FUNCTIONS, clip_value, within):
+    for fn in (*_CALLED_FUNCTIONS, clip_value, within, log_reward_terms):
         register_jitable(error_model="numpy")(fn)
     compile_fn, status = compiler()
     return Kernels(compile_fn, status)
 
 
+# ----------------------------------------------------------------------------- inlining
+# numba inlines a function in one of two ways. An overload with inline="always" (what
+# register_jitable gives) is typed on its own for each signature, then copied into the
+# caller and typed again, at every call site and every level of nesting: the advance
+# kernel (four dynamics calls per RK4 step, each with the inertia, Coriolis and gravity
+# terms inside) took 9-20 s to compile that way. A jitted function with inline="always"
+# is copied into its caller's untyped IR before any typing, so the caller is typed once,
+# flat: 2-5 s for the same kernel, the same LLVM IR and the same bits. The kernels' Python
+# functions stay plain Python (the numpy backend calls them on arrays), so the compiler
+# gives each kernel a copy whose globals name jitted copies of the inlined functions.
+
+
+def _inline_dispatcher(fn: Callable[..., Any], inline: frozenset[Callable[..., Any]]) -> Any:
+    """``fn`` jitted with inline="always" (never compiled on its own: only copied into callers)."""
+    key = (fn, inline)
+    if key not in _INLINE_DISPATCHERS:
+        import numba
+
+        _INLINE_DISPATCHERS[key] = numba.njit(inline="always", error_model="numpy")(_rebound(fn, inline))
+    return _INLINE_DISPATCHERS[key]
+
+
+_INLINE_DISPATCHERS: dict[tuple[Any, frozenset[Any]], Any] = {}
+_PROXY_MODULES: dict[tuple[str, frozenset[Any]], ModuleType] = {}
+
+
+def _substitute(value: Any, inline: frozenset[Callable[..., Any]]) -> Any:
+    """What a global or closure value becomes in a kernel's copy: an inlined function
+    its dispatcher; a module holding inlined functions a copy of it with those replaced
+    (the kernels call ``robot.two_link_accel`` and the like through their modules)."""
+    if isinstance(value, FunctionType):
+        return _inline_dispatcher(value, inline) if value in inline else value
+    if isinstance(value, ModuleType):
+        held = {k: v for k, v in vars(value).items() if isinstance(v, FunctionType) and v in inline}
+        if not held:
+            return value
+        key = (value.__name__, inline)
+        if key not in _PROXY_MODULES:
+            proxy = ModuleType(value.__name__, value.__doc__)
+            proxy.__dict__.update(vars(value))
+            proxy.__dict__.update({k: _inline_dispatcher(v, inline) for k, v in held.items()})
+            _PROXY_MODULES[key] = proxy
+        return _PROXY_MODULES[key]
+    return value
+
+
+def _rebound(fn: Callable[..., Any], inline: frozenset[Callable[..., Any]]) -> Callable[..., Any]:
+    """A copy of ``fn`` (same code, so the same disk-cache entry) whose globals and
+    closure cells that name a function of ``inline``, or a module holding one, name its
+    jitted, inline="always" copy instead (see the section comment); ``fn`` itself when
+    none does."""
+    if not isinstance(fn, FunctionType):
+        return fn
+    code = fn.__code__
+    globals_ = fn.__globals__
+    changed = {
+        name: new
+        for name in code.co_names
+        if name in globals_ and (new := _substitute(globals_[name], inline)) is not globals_[name]
+    }
+    cells = fn.__closure__
+    new_cells = None
+    if cells is not None:
+        values = [c.cell_contents for c in cells]
+        subs = [_substitute(v, inline) for v in values]
+        if any(a is not b for a, b in zip(subs, values, strict=True)):
+            new_cells = tuple(CellType(v) for v in subs)
+    if not changed and new_cells is None:
+        return fn
+    copy = FunctionType(
+        code, {**globals_, **changed}, fn.__name__, fn.__defaults__, new_cells if new_cells else cells
+    )
+    copy.__qualname__, copy.__module__, copy.__doc__ = fn.__qualname__, fn.__module__, fn.__doc__
+    copy.__kwdefaults__ = fn.__kwdefaults__
+    return copy
+
+
 def compiler(
-    modules: Sequence[ModuleType] = (),
+    modules: Sequence[ModuleType] = (), inline: Sequence[Callable[..., Any]] = ()
 ) -> tuple[Callable[..., Any], dict[str, str]]:
     """(compile, status): ``compile(fn, parallel=False)`` is
     ``numba.njit(nogil=True, error_model="numpy", parallel=parallel)(fn)`` (numpy's
     error model: a float division by zero gives inf or NaN, with no check in the loop
-    that would stop LLVM vectorising it) with the
-    disk cache keyed on :func:`sources_digest` of ``modules`` (every file, beyond this
-    one's, whose functions the compiled code inlines); ``status["cache"]`` is "disk"
-    or why not. Needs numba: check :func:`jit_unavailable_reason` first."""
+    that would stop LLVM vectorising it) with the disk cache keyed on
+    :func:`sources_digest` of ``modules`` (every file, beyond this one's, whose
+    functions the compiled code inlines), and this module's inlined functions
+    (the dynamics, the reward and feature terms) and those of ``inline`` copied into
+    the kernel before typing (see :func:`_rebound`); ``status["cache"]`` is "disk" or
+    why not. Needs numba: check :func:`jit_unavailable_reason` first."""
     import numba
 
     status = {"cache": "disk"}
@@ -537,14 +679,19 @@ def compiler(
         cache_classes = {False: _cache_class(numba, stamp), True: _cache_class(numba, stamp, "-threaded")}
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
         cache_classes, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
+    inlined = frozenset((*_INLINED_FUNCTIONS, arm_reward_terms, feature_entries, *inline))
+    _cache_status.update(status)
+    _listen_for_compiles()
 
     def compile_fn(fn: Callable[..., Any], parallel: bool = False) -> Any:
-        dispatcher = numba.njit(cache=False, nogil=True, error_model="numpy", parallel=parallel)(fn)
+        dispatcher = numba.njit(cache=False, nogil=True, error_model="numpy", parallel=parallel)(
+            _rebound(fn, inlined)
+        )
         if cache_classes is not None:
             try:
                 dispatcher._cache = cache_classes[bool(parallel)](dispatcher.py_func)
             except (OSError, RuntimeError) as exc:  # no writable cache directory
-                status["cache"] = f"no disk cache ({exc})"
+                status["cache"] = _cache_status["cache"] = f"no disk cache ({exc})"
         return dispatcher
 
     return compile_fn, status

@@ -201,7 +201,7 @@ def test_missing_numba_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv(kernels.DISABLE_ENV, raising=False)
     monkeypatch.delenv("NUMBA_DISABLE_JIT", raising=False)
     monkeypatch.setitem(sys.modules, "numba", None)  # import numba now raises ImportError
-    assert "pip install 'sync-env[fast]'" in (kernels.jit_unavailable_reason() or "")
+    assert "pip install numba" in (kernels.jit_unavailable_reason() or "")
 
 
 def test_kernel_cache_is_keyed_on_every_inlined_source(
