@@ -20,9 +20,12 @@ Timings are ratios on a shared machine: read the ratios, not the absolute rates.
 from __future__ import annotations
 
 import argparse
+import ctypes
+import functools
 import importlib
 import inspect
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -58,6 +61,121 @@ def import_revision(rev: str) -> Any:
         out.write_text(text)
     sys.path.insert(0, str(target))
     return importlib.import_module(name)
+
+
+# ----------------------------------------------------------------------------- reference
+# An independent kernel to measure ours against: the textbook two-link arm (point masses
+# at the link ends, angles from the horizontal) and the classical RK4, written straight
+# in C, compiled by the system's C compiler with -O3 -march=native -ffast-math, the
+# arms as a structure of arrays in one vectorised loop, sin and cos from glibc's vector
+# math library (libmvec). It shares no code with sync_env; tests/test_bench.py checks
+# that it agrees with ours to 1e-13 after one step.
+
+REFERENCE_C = r"""
+#include <math.h>
+#include <stddef.h>
+static inline void accel(double q1, double q2, double v1, double v2, double t1, double t2,
+                         double m1, double m2, double l1, double l2, double g,
+                         double *a1, double *a2) {
+    double c2 = cos(q2), s2 = sin(q2);
+    double M11 = (m1 + m2) * l1 * l1 + m2 * l2 * l2 + 2.0 * m2 * l1 * l2 * c2;
+    double M12 = m2 * l2 * l2 + m2 * l1 * l2 * c2;
+    double M22 = m2 * l2 * l2;
+    double h = -m2 * l1 * l2 * s2;
+    double g2 = m2 * g * l2 * cos(q1 + q2);
+    double g1 = (m1 + m2) * g * l1 * cos(q1) + g2;
+    double r1 = t1 - (h * v2 * v1 + h * (v1 + v2) * v2) - g1;
+    double r2 = t2 + h * v1 * v1 - g2;
+    double det = M11 * M22 - M12 * M12;
+    *a1 = (M22 * r1 - M12 * r2) / det;
+    *a2 = (M11 * r2 - M12 * r1) / det;
+}
+void rk4(long n, double *restrict q1, double *restrict q2, double *restrict v1, double *restrict v2,
+         const double *restrict t1, const double *restrict t2, const double *restrict m1,
+         const double *restrict m2, const double *restrict l1, const double *restrict l2,
+         const double *restrict g, double h, int substeps) {
+    for (int s = 0; s < substeps; s++) {
+        #pragma omp simd
+        for (long i = 0; i < n; i++) {
+            double x1 = q1[i], x2 = q2[i], y1 = v1[i], y2 = v2[i];
+            double a1, a2, b1, b2, c1, c2, d1, d2;
+            accel(x1, x2, y1, y2, t1[i], t2[i], m1[i], m2[i], l1[i], l2[i], g[i], &a1, &a2);
+            double p1 = y1 + 0.5 * h * a1, p2 = y2 + 0.5 * h * a2;
+            accel(x1 + 0.5 * h * y1, x2 + 0.5 * h * y2, p1, p2, t1[i], t2[i], m1[i], m2[i], l1[i], l2[i],
+                  g[i], &b1, &b2);
+            double r1 = y1 + 0.5 * h * b1, r2 = y2 + 0.5 * h * b2;
+            accel(x1 + 0.5 * h * p1, x2 + 0.5 * h * p2, r1, r2, t1[i], t2[i], m1[i], m2[i], l1[i], l2[i],
+                  g[i], &c1, &c2);
+            double u1 = y1 + h * c1, u2 = y2 + h * c2;
+            accel(x1 + h * r1, x2 + h * r2, u1, u2, t1[i], t2[i], m1[i], m2[i], l1[i], l2[i], g[i], &d1, &d2);
+            q1[i] = x1 + h / 6.0 * (y1 + 2.0 * p1 + 2.0 * r1 + u1);
+            q2[i] = x2 + h / 6.0 * (y2 + 2.0 * p2 + 2.0 * r2 + u2);
+            v1[i] = y1 + h / 6.0 * (a1 + 2.0 * b1 + 2.0 * c1 + d1);
+            v2[i] = y2 + h / 6.0 * (a2 + 2.0 * b2 + 2.0 * c2 + d2);
+        }
+    }
+}
+"""
+
+# -fno-builtin-sin/cos: otherwise GCC fuses sin and cos of one angle into a scalar
+# sincos call and the loop does not vectorise; -fopenmp: glibc declares its vector
+# sin and cos only under OpenMP (the loop itself runs on one thread)
+REFERENCE_FLAGS = ("-O3", "-march=native", "-ffast-math", "-fopenmp", "-fno-builtin-sin", "-fno-builtin-cos")
+
+
+@functools.cache
+def reference_library(vector_bits: int) -> ctypes.CDLL | str:
+    """The reference kernel compiled for ``vector_bits``-bit vectors (256 or 512), or
+    why it cannot be (no C compiler, no libmvec, ...)."""
+    cc = shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        return "no C compiler (cc) on PATH"
+    folder = Path(tempfile.mkdtemp(prefix="sync_env_reference_"))
+    source, library = folder / "reference.c", folder / f"reference{vector_bits}.so"
+    source.write_text(REFERENCE_C)
+    command = [
+        cc, *REFERENCE_FLAGS, f"-mprefer-vector-width={vector_bits}", "-shared", "-fPIC",
+        "-o", str(library), str(source), "-lmvec", "-lm",
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        return f"{Path(cc).name} failed: {(done.stderr.strip().splitlines() or ['?'])[-1]}"
+    lib = ctypes.CDLL(str(library))
+    lib.rk4.restype = None
+    return lib
+
+
+def reference_kernel(
+    q: np.ndarray,
+    qd: np.ndarray,
+    tau: np.ndarray,
+    params: np.ndarray,
+    h: float,
+    substeps: int,
+    vector_bits: int = 512,
+) -> tuple[Callable[[], None], list[np.ndarray]] | str:
+    """(a call that advances copies of the arms q, q̇, τ (B, m, 2) with params (m, 5) or
+    (B, m, 5) by ``substeps`` RK4 steps of h s in place, those copies [q1, q2, q̇1, q̇2]
+    (B·m,) each), or why the reference is unavailable."""
+    lib = reference_library(vector_bits)
+    if isinstance(lib, str):
+        return lib
+    n = q.shape[0] * q.shape[1]
+    flat = [np.ascontiguousarray(a[..., c], dtype=np.float64).ravel() for a in (q, qd) for c in (0, 1)]
+    state = [flat[0], flat[1], flat[2], flat[3]]
+    torque = [np.ascontiguousarray(tau[..., c], dtype=np.float64).ravel() for c in (0, 1)]
+    p = np.broadcast_to(params, (*q.shape[:2], 5))
+    plant = [np.ascontiguousarray(p[..., c], dtype=np.float64).ravel() for c in range(5)]
+    ptr = ctypes.POINTER(ctypes.c_double)
+    args = [ctypes.c_long(n), *(a.ctypes.data_as(ptr) for a in (*state, *torque, *plant))]
+    args += [ctypes.c_double(h), ctypes.c_int(substeps)]
+    keep = (state, torque, plant)  # the arrays must outlive the pointers
+
+    def run() -> None:
+        lib.rk4(*args)
+        assert keep
+
+    return run, state
 
 
 def _bare(k: Any, B: int, m: int, substeps: int, threaded: bool = False) -> Callable[[], Any]:

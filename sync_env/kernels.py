@@ -6,9 +6,9 @@ at 4096 envs it spends it in memory traffic, one temporary array per operation.
 Each kernel below is a loop that does a stage's arithmetic in registers and writes its
 result once: the advance kernel over all B·m arms as a structure of arrays (blocks of
 ARM_BLOCK arms, substeps outside, arms inside, which LLVM vectorises), the
-observation, feature and reward kernels over (env, follower). Each has a threaded
-build (``prange``) for large batches; see PARALLEL_MIN_ARM_STEPS for when the core
-uses it.
+observation, feature and reward kernels over (env, follower). Large batches can run
+on several threads: slices of the batch through the same compiled kernel, chosen per
+call by :class:`ThreadChoice` (see PARALLEL_MIN_ARM_STEPS for when the core offers it).
 
 One implementation of the physics: the integration kernel calls
 :func:`sync_env.integrator.rk4_two_link_step`, which calls
@@ -26,11 +26,13 @@ paper network 5-10x faster than numpy at 1 to 64 envs (where numpy's per-call
 overhead dominates) and about 3x faster at 4096 envs (where numpy's temporaries
 dominate); the numpy path remains the fallback.
 
-The JIT is optional. :func:`load` returns ``None`` (and the core uses numpy) when numba
-is not installed, or ``SYNC_ENV_DISABLE_JIT=1`` or ``NUMBA_DISABLE_JIT=1`` is set.
+numba is a dependency; where it cannot be imported, or ``SYNC_ENV_DISABLE_JIT=1`` or
+``NUMBA_DISABLE_JIT=1`` is set, :func:`load` returns ``None`` and the core uses numpy
+(the first time for a missing numba, it logs that this is the slow fallback).
 Compiled code is cached on disk (numba's ``cache=True``); the cache is keyed on the
 contents of every source file the kernels compile in (this file, integrator.py,
-robot.py), so editing the dynamics can never leave a stale compiled copy in use.
+robot.py, ...), so editing the dynamics can never leave a stale compiled copy in use.
+Each kernel is compiled on its first call, for the argument types of that call only.
 """
 
 from __future__ import annotations
@@ -38,20 +40,19 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
+import itertools
 import logging
 import os
+import threading
+import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from types import CellType, FunctionType, ModuleType
 from typing import Any
 
 import numpy as np
 
 from sync_env import fastmath, integrator, observation, reward, robot
-
-try:  # numba's prange is range in plain Python and in the serial build
-    from numba import prange
-except ImportError:  # pragma: no cover - the kernels are only compiled with numba
-    prange = range
 from sync_env.observation import ObservationLayout
 
 DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
@@ -169,25 +170,16 @@ ARM_BLOCK = 256
 (11 float64 per arm, 22 KB) stay in the L1 cache over all substeps."""
 
 PARALLEL_MIN_ARM_STEPS = 8192
-"""Arm-substeps per control step (B·m·substeps) from which the core runs the threaded
-advance kernel (when numba has more than one thread); below it the serial one. Chosen
-by measurement on this project's 2-core machine when idle (load average ≈ 1, the
-whole core step, threaded against serial build, each at numba threads 1 and 2,
-alternated in one process, medians of 7): ``rl`` at B = 64 (1920 arm-substeps) 0.98x
-(so serial there), B = 256 1.25x, 1024 1.19x, 2048 1.30x, 4096 1.78x; ``paper`` at
-B = 4096 and 16384 1.63x. The cost of a parallel region is GNU OpenMP's wait policy
-(numba's default "omp" layer): a waiting thread spins before it sleeps, and on an
-oversubscribed machine the spinning thread takes the core its partner needs. At load
-average 5-6.5 the threaded step measured 0.01x at B = 64 and 0.3-0.4x at B = 4096
-(``OMP_WAIT_POLICY=PASSIVE`` or ``GOMP_SPINCOUNT=0``: 0.75x). On a busy machine, set
-``numba.set_num_threads(1)`` (or ``NUMBA_NUM_THREADS=1``), or raise this threshold;
-the core reads it when it is built. Results are bit-identical either way."""
+"""Arm-substeps per control step (B·m·substeps) from which the core offers the advance
+kernel threads (``Kernels.advance_two_link_threaded``, a :class:`ThreadChoice`); below
+it a call is too short for a second thread to pay for its hand-off. Whether a call
+then runs on one thread or on numba's thread count is decided per call by
+measurement, so a busy machine never makes the threaded step slower than the serial
+one by more than :data:`EXPLORE_COST`. Results are bit-identical either way."""
 
 PARALLEL_MIN_AGENTS = 8192
-"""Agents per step (B·m) from which the core uses the threaded builds of the
-observation, feature and reward kernels (their loop over envs a ``prange``); the
-same trade-off as :data:`PARALLEL_MIN_ARM_STEPS` (``paper`` at B = 4096, 12,288
-agents: 1.63x with both thresholds met)."""
+"""Agents per step (B·m) from which the core offers the observation and feature
+kernels threads (the same :class:`ThreadChoice`); the reward kernel runs on one."""
 
 
 def advance_two_link(  # type: ignore[no-untyped-def]
@@ -204,10 +196,10 @@ def advance_two_link(  # type: ignore[no-untyped-def]
     Structure of arrays: the arms are taken in blocks of ARM_BLOCK; each block is
     copied into a (11, ARM_BLOCK) scratch (q1, q2, q̇1, q̇2, τ1, τ2, m1, m2, l1, l2, g0),
     stepped with the substeps outside and the arms inside (the innermost loop, which
-    LLVM vectorises: no branch, no libm call, no division check with
-    ``error_model="numpy"``), and copied back. Blocks are independent (``prange``: the
-    threaded build runs them on numba's threads), and every arm's arithmetic is the
-    same whatever the thread count, so results are bit-identical across thread counts.
+    LLVM vectorises, 512 bits wide where the CPU has AVX-512: no branch, no libm call,
+    no division check with ``error_model="numpy"``), and copied back. Every arm's
+    arithmetic is the same wherever its block starts, so a batch stepped in slices (on
+    several threads) gives the same bits as stepped whole.
     """
     B, m = q.shape[0], q.shape[1]
     N = B * m
@@ -220,7 +212,7 @@ def advance_two_link(  # type: ignore[no-untyped-def]
         c2 = friction[1]
     n_blocks = (N + ARM_BLOCK - 1) // ARM_BLOCK
     x = np.empty((n_blocks, 11, ARM_BLOCK))
-    for blk in prange(n_blocks):
+    for blk in range(n_blocks):
         lo = blk * ARM_BLOCK
         size = min(ARM_BLOCK, N - lo)
         b = lo // m
@@ -268,7 +260,7 @@ def advance_two_link(  # type: ignore[no-untyped-def]
             if i == m:
                 i = 0
                 b += 1
-    for b in prange(B):
+    for b in range(B):
         bad = False
         for i in range(m):
             ok = within(q_out[b, i, 0], position_bound) and within(q_out[b, i, 1], position_bound)
@@ -304,8 +296,8 @@ def observation_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[n
     def observations(q, qd, nbr_index, nbr_mask, q0, qd0, qdd0, leader_mask, leader_gain, nbr_weight, out):  # type: ignore[no-untyped-def]
         shared = nbr_mask.shape[0] == 1
         # plain indexing, no row views: a view costs two atomic reference-count updates
-        for b in prange(q.shape[0]):
-            g = b - b if shared else b  # not a literal 0: with prange's unsigned index that unifies to float
+        for b in range(q.shape[0]):
+            g = 0 if shared else b
             for i in range(q.shape[1]):
                 for c in range(n):
                     out[b, i, s_q + c] = q[b, i, c]
@@ -381,9 +373,9 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
     ):  # fmt: skip
         shared_w = nbr_weight.shape[0] == 1
         shared_p = params.shape[0] == 1
-        for b in prange(q.shape[0]):
-            g = b - b if shared_w else b  # b - b, not 0: see observation_loop
-            pb = b - b if shared_p else b
+        for b in range(q.shape[0]):
+            g = 0 if shared_w else b
+            pb = 0 if shared_p else b
             for i in range(q.shape[1]):
                 weighted = 0.0
                 degree = 0.0
@@ -452,7 +444,7 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
     fields = (*starts[11:], s_l2)  # FEATURE_FIELDS' starts, then the leader q̈0's
 
     def features(out):  # type: ignore[no-untyped-def]
-        for b in prange(out.shape[0]):
+        for b in range(out.shape[0]):
             for i in range(out.shape[1]):
                 gain = np.float64(out[b, i, s_lg])
                 gain_q = gain * np.float64(out[b, i, s_lm])
@@ -480,15 +472,162 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
 # ----------------------------------------------------------------------------- compile
 
 
+# ----------------------------------------------------------------------------- threads
+# A threaded call runs the serial kernel on slices of the batch (split along the env
+# axis), one slice per thread: numba's thread count of Python threads, the kernels
+# release the GIL (nogil). Waiting threads block, they never spin (numba's OpenMP
+# layer spins, and on a busy machine a spinning thread takes the core its partner
+# needs: 13-20x slower than one thread at load 3-8.7), nothing extra is compiled, and
+# each arm's arithmetic is that of the serial call.
+
+# Per positional argument of a kernel: True for a per-env array, sliced where its
+# leading axis is the batch's (a shared one, leading axis 1, and None pass whole).
+# advance_two_link: q qd tau external | limit | params | h substeps bounds | outputs
+_ADVANCE_SPLIT = (True,) * 4 + (False, True) + (False,) * 4 + (True,) * 5
+_OBSERVATION_SPLIT = (True, True, False, True, True, True, True, True, True, True, True)
+_FEATURE_SPLIT = (True,)
+
+
+class _Pool:
+    """Worker threads that run slices of a batch through a kernel."""
+
+    def __init__(self) -> None:
+        self._executor: ThreadPoolExecutor | None = None
+        self._workers = 0
+        self._lock = threading.Lock()
+        if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads
+            os.register_at_fork(after_in_child=self._forget)
+
+    def _forget(self) -> None:
+        self._executor, self._workers = None, 0
+
+    def run(self, fn: Callable[..., Any], args: tuple[Any, ...], split: tuple[bool, ...], parts: int) -> None:
+        """``fn(*args)`` as ``parts`` calls on consecutive slices of the envs, at once."""
+        B = args[0].shape[0]
+        parts = min(parts, B)
+        if parts < 2:
+            fn(*args)
+            return
+        edges = [B * p // parts for p in range(parts + 1)]
+        chunks = [
+            tuple(
+                a[lo:hi] if cut and isinstance(a, np.ndarray) and a.shape[0] == B else a
+                for a, cut in zip(args, (*split, *(False,) * (len(args) - len(split))), strict=True)
+            )
+            for lo, hi in itertools.pairwise(edges)
+        ]
+        with self._lock:
+            if self._executor is None or self._workers < parts - 1:
+                if self._executor is not None:
+                    self._executor.shutdown(wait=False)
+                self._executor = ThreadPoolExecutor(parts - 1, thread_name_prefix="sync_env")
+                self._workers = parts - 1
+            executor = self._executor
+        futures = [executor.submit(fn, *chunk) for chunk in chunks[1:]]
+        fn(*chunks[0])  # this thread takes the first slice
+        for future in futures:
+            future.result()
+
+
+_POOL = _Pool()
+
+
+class ThreadChoice:
+    """A kernel on one thread or on numba's thread count (:data:`_POOL`), chosen per call:
+    the one that has lately been faster on the call's workload (the shape of its first
+    argument), so that threads are used where they pay and cost at most a few percent
+    where they do not (another process holding a core, a learner beside the env).
+
+    While numba has one thread (``numba.set_num_threads(1)``, ``NUMBA_NUM_THREADS=1``)
+    the serial call runs alone. Otherwise, once the serial call has spent
+    :data:`THREADS_AFTER` s on a workload, both are timed, three calls each; then the
+    faster runs and the other is timed once every ``interval`` calls, ``interval``
+    chosen so that those calls cost at most :data:`EXPLORE_COST` of the time:
+    (ratio − 1) / EXPLORE_COST calls, within [16, 4096]. Both give the same bits, so
+    the choice never changes a result.
+    """
+
+    def __init__(self, serial: Any, split: tuple[bool, ...]) -> None:
+        self.serial = serial
+        self.split = split
+        self._stats: dict[Any, _Workload] = {}
+
+    def threaded(self, *args: Any) -> None:
+        """The call on numba's thread count, whatever the timings say."""
+        _POOL.run(self.serial, args, self.split, Kernels.threads())
+
+    def __call__(self, *args: Any) -> Any:
+        if Kernels.threads() == 1:
+            return self.serial(*args)
+        key = getattr(args[0], "shape", None)
+        work = self._stats.get(key)
+        if work is None:
+            work = self._stats[key] = _Workload()
+        threaded, kind = work.pick()
+        start = time.perf_counter()
+        result = self.threaded(*args) if threaded else self.serial(*args)
+        work.record(threaded, kind, time.perf_counter() - start)
+        return result
+
+
+THREADS_AFTER = 0.05
+"""Seconds of serial calls on one workload (its first call, the compile, among them)
+after which :class:`ThreadChoice` times the threaded call."""
+
+EXPLORE_COST = 0.02
+"""The share of its time :class:`ThreadChoice` may spend re-timing the slower call."""
+
+
+class _Workload:
+    """:class:`ThreadChoice`'s timings of one workload."""
+
+    __slots__ = ("countdown", "probes", "seconds", "serial_seconds")
+
+    def __init__(self) -> None:
+        self.serial_seconds = 0.0  # serial time spent before the comparison
+        self.seconds: dict[bool, float] = {}  # threaded? -> s per call, once compared
+        self.probes: list[tuple[bool, str]] = []  # the comparison's calls still to make
+        self.countdown = 0
+
+    def pick(self) -> tuple[bool, str]:
+        """(threaded?, what the call's time is for: "serial", "warm-up", "probe", "run")."""
+        if self.probes:
+            return self.probes.pop()
+        if len(self.seconds) < 2:
+            if self.serial_seconds < THREADS_AFTER:
+                return False, "serial"
+            # popped from the end: a threaded call to start the threads, not timed, then
+            # three calls of each
+            self.probes = [(False, "probe"), (True, "probe")] * 3 + [(True, "warm-up")]
+            return self.probes.pop()
+        best = self.seconds[True] < self.seconds[False]
+        self.countdown -= 1
+        if self.countdown > 0:
+            return best, "run"
+        ratio = self.seconds[not best] / self.seconds[best]
+        self.countdown = int(min(4096, max(16, (ratio - 1.0) / EXPLORE_COST)))
+        return not best, "run"  # time the slower call once
+
+    def record(self, threaded: bool, kind: str, seconds: float) -> None:
+        if kind == "serial":
+            self.serial_seconds += seconds
+        elif kind == "probe":  # the best of three
+            self.seconds[threaded] = min(self.seconds.get(threaded, seconds), seconds)
+        elif kind == "run":  # the call in use follows slowly, the one re-timed at once
+            in_use = threaded == (self.seconds[True] < self.seconds[False])
+            self.seconds[threaded] += (0.1 if in_use else 0.5) * (seconds - self.seconds[threaded])
+
+
 class Kernels:
     """The compiled kernels (numba dispatchers with the signatures above); the
-    observation kernels are built per (n, K) on first request."""
+    observation kernels are built per (n, K) on first request. The ``threaded`` kernels
+    are :class:`ThreadChoice` objects over the serial ones."""
 
     def __init__(self, compile_fn: Callable[..., Any], status: dict[str, str]) -> None:
         self._compile = compile_fn
         self._status = status
-        self.advance_two_link = compile_fn(advance_two_link)
-        self.advance_two_link_threaded = compile_fn(advance_two_link, parallel=True)
+        self.advance_two_link = compile_fn(advance_two_link, vector_bits=512)
+        self.advance_two_link_threaded = ThreadChoice(self.advance_two_link, _ADVANCE_SPLIT)
         self._specialised: dict[tuple[Any, ...], Any] = {}
 
     @staticmethod
@@ -503,28 +642,35 @@ class Kernels:
         """ "disk", or why compiled code is not cached on disk."""
         return self._status["cache"]
 
-    # ``threaded``: the build whose loop over envs is a prange on numba's threads (for
-    # large batches; every env's arithmetic is the same, so are the bits)
+    # ``threaded``: a ThreadChoice over the serial kernel (every env's arithmetic is the
+    # same in a slice, so are the bits); the reward kernel writes (3, B, m), whose env
+    # slices are not contiguous, and is light: it runs on one thread
 
     def rewards(self, K: int, threaded: bool = False) -> Any:
         """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`)."""
-        return self._specialise(("rewards", K), reward_loop, threaded)
+        return self._specialise(("rewards", K), reward_loop, None)
 
     def features(self, n: int, K: int, starts: tuple[int, ...], threaded: bool = False) -> Any:
         """The learning-feature kernel for this layout (see :func:`feature_loop`)."""
-        return self._specialise(("features", n, K, tuple(int(s) for s in starts)), feature_loop, threaded)
+        key = ("features", n, K, tuple(int(s) for s in starts))
+        return self._specialise(key, feature_loop, _FEATURE_SPLIT if threaded else None)
 
     def observations(self, n: int, K: int, starts: tuple[int, ...], threaded: bool = False) -> Any:
         """The observation kernel for this layout (see :func:`observation_loop`)."""
-        return self._specialise(
-            ("observations", n, K, tuple(int(s) for s in starts)), observation_loop, threaded
-        )
+        key = ("observations", n, K, tuple(int(s) for s in starts))
+        return self._specialise(key, observation_loop, _OBSERVATION_SPLIT if threaded else None)
 
-    def _specialise(self, key: tuple[Any, ...], build: Callable[..., Any], threaded: bool) -> Any:
-        full = (*key, bool(threaded))
-        if full not in self._specialised:
-            self._specialised[full] = self._compile(build(*key[1:]), parallel=bool(threaded))
-        return self._specialised[full]
+    def _specialise(
+        self, key: tuple[Any, ...], build: Callable[..., Any], split: tuple[bool, ...] | None
+    ) -> Any:
+        if key not in self._specialised:
+            self._specialised[key] = self._compile(build(*key[1:]))
+        if split is None:
+            return self._specialised[key]
+        threaded = (*key, "threaded")
+        if threaded not in self._specialised:
+            self._specialised[threaded] = ThreadChoice(self._specialised[key], split)
+        return self._specialised[threaded]
 
 
 def sources_digest(modules: Sequence[ModuleType] = ()) -> str:
@@ -542,8 +688,8 @@ def _cache_class(numba: Any, stamp: str, suffix: str = "") -> Any:
     :func:`sources_digest` (numba's own stamp covers only this file, so an edit of
     robot.py would otherwise keep serving the old compiled dynamics), in files named
     with ``suffix`` after the function (numba's cache key leaves out the compile
-    flags: without it the threaded and the serial build of one function would serve
-    each other's code)."""
+    options: without it a 512-bit and a default build of one function would serve each
+    other's code)."""
     from numba.core import caching
 
     base_impl = caching.CompileResultCacheImpl
@@ -562,6 +708,49 @@ def _cache_class(numba: Any, stamp: str, suffix: str = "") -> Any:
         "SyncEnvCacheImpl", (base_impl,), {"_locator_classes": locators, "get_filename_base": filename_base}
     )
     return type("SyncEnvFunctionCache", (caching.FunctionCache,), {"_impl_class": impl})
+
+
+@functools.cache
+def _wide_pipeline(vector_bits: int) -> Any:
+    """A numba compiler class that marks the kernel's LLVM function
+    ``"prefer-vector-width"="<vector_bits>"``, for this kernel alone: LLVM's x86 backend
+    prefers 256-bit vectors on CPUs with AVX-512 unless told otherwise (its cost model
+    avoids the frequency drop of 512-bit code on older Xeons), and the advance kernel
+    measured 1.35-1.5x faster with 512 (the same bits). None when numba's or llvmlite's
+    internals have moved (the kernel is then built with the default width)."""
+    try:
+        from numba.core import compiler, lowering, typed_passes
+        from numba.core.compiler_machinery import register_pass
+
+        attribute = f'"prefer-vector-width"="{vector_bits}"'
+
+        class WideLower(lowering.Lower):  # type: ignore[misc]
+            def setup_function(self, fndesc: Any) -> None:
+                super().setup_function(fndesc)
+                # llvmlite's attribute set takes only LLVM's enum attributes by name; a
+                # string attribute is written into the IR as it is
+                set.add(self.function.attributes, attribute)
+
+        @register_pass(mutates_CFG=True, analysis_only=False)
+        class WideNativeLowering(typed_passes.NativeLowering):  # type: ignore[misc]
+            _name = f"sync_env_native_lowering_{vector_bits}"
+
+            @property
+            def lowering_class(self) -> type:
+                return WideLower
+
+        class WideCompiler(compiler.CompilerBase):  # type: ignore[misc]
+            def define_pipelines(self) -> list[Any]:
+                pm = compiler.DefaultPassBuilder.define_nopython_pipeline(self.state)
+                pm.passes = [
+                    (WideNativeLowering if p is typed_passes.NativeLowering else p, d) for p, d in pm.passes
+                ]
+                pm.finalize()
+                return [pm]
+
+        return WideCompiler
+    except (ImportError, AttributeError, TypeError):  # pragma: no cover - numba internals moved
+        return None
 
 
 @functools.cache
@@ -662,34 +851,40 @@ def _rebound(fn: Callable[..., Any], inline: frozenset[Callable[..., Any]]) -> C
 def compiler(
     modules: Sequence[ModuleType] = (), inline: Sequence[Callable[..., Any]] = ()
 ) -> tuple[Callable[..., Any], dict[str, str]]:
-    """(compile, status): ``compile(fn, parallel=False)`` is
-    ``numba.njit(nogil=True, error_model="numpy", parallel=parallel)(fn)`` (numpy's
-    error model: a float division by zero gives inf or NaN, with no check in the loop
-    that would stop LLVM vectorising it) with the disk cache keyed on
-    :func:`sources_digest` of ``modules`` (every file, beyond this one's, whose
-    functions the compiled code inlines), and this module's inlined functions
-    (the dynamics, the reward and feature terms) and those of ``inline`` copied into
-    the kernel before typing (see :func:`_rebound`); ``status["cache"]`` is "disk" or
-    why not. Needs numba: check :func:`jit_unavailable_reason` first."""
+    """(compile, status): ``compile(fn, vector_bits=None)`` is
+    ``numba.njit(nogil=True, error_model="numpy")(fn)`` (numpy's error model: a float
+    division by zero gives inf or NaN, with no check in the loop that would stop LLVM
+    vectorising it; nogil: the threaded calls run slices on several threads) with the
+    disk cache keyed on :func:`sources_digest` of ``modules`` (every file, beyond this
+    one's, whose functions the compiled code inlines), this module's inlined functions
+    (the dynamics, the reward and feature terms) and those of ``inline`` copied into the
+    kernel before typing (see :func:`_rebound`), and with ``vector_bits`` (512) the
+    kernel's loops vectorised that wide where the CPU allows (:func:`_wide_pipeline`);
+    ``status["cache"]`` is "disk" or why not. Needs numba: check
+    :func:`jit_unavailable_reason` first."""
     import numba
 
     status = {"cache": "disk"}
     try:
         stamp = sources_digest(modules)
-        cache_classes = {False: _cache_class(numba, stamp), True: _cache_class(numba, stamp, "-threaded")}
+        cache_class = functools.cache(functools.partial(_cache_class, numba, stamp))
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
-        cache_classes, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
+        cache_class, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
     inlined = frozenset((*_INLINED_FUNCTIONS, arm_reward_terms, feature_entries, *inline))
     _cache_status.update(status)
     _listen_for_compiles()
 
-    def compile_fn(fn: Callable[..., Any], parallel: bool = False) -> Any:
-        dispatcher = numba.njit(cache=False, nogil=True, error_model="numpy", parallel=parallel)(
+    def compile_fn(fn: Callable[..., Any], vector_bits: int | None = None) -> Any:
+        pipeline = None if vector_bits is None else _wide_pipeline(vector_bits)
+        options = {} if pipeline is None else {"pipeline_class": pipeline}
+        dispatcher = numba.njit(cache=False, nogil=True, error_model="numpy", **options)(
             _rebound(fn, inlined)
         )
-        if cache_classes is not None:
+        if cache_class is not None:
             try:
-                dispatcher._cache = cache_classes[bool(parallel)](dispatcher.py_func)
+                dispatcher._cache = cache_class("" if pipeline is None else f"-v{vector_bits}")(
+                    dispatcher.py_func
+                )
             except (OSError, RuntimeError) as exc:  # no writable cache directory
                 status["cache"] = _cache_status["cache"] = f"no disk cache ({exc})"
         return dispatcher
@@ -704,6 +899,7 @@ __all__ = [
     "PARALLEL_MIN_AGENTS",
     "PARALLEL_MIN_ARM_STEPS",
     "Kernels",
+    "ThreadChoice",
     "compiler",
     "jit_unavailable_reason",
     "load",

@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -174,7 +175,7 @@ def test_threaded_kernel_is_bit_identical_at_any_thread_count(
     try:
         for threads in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
             numba.set_num_threads(threads)
-            for a, b in zip(run(k.advance_two_link_threaded), serial, strict=True):
+            for a, b in zip(run(k.advance_two_link_threaded.threaded), serial, strict=True):
                 assert np.array_equal(a, b)
     finally:
         numba.set_num_threads(before)
@@ -192,6 +193,7 @@ def test_core_steps_are_bit_identical_with_one_and_two_threads(monkeypatch: pyte
 
     monkeypatch.setattr(kernels, "PARALLEL_MIN_ARM_STEPS", 4096)
     monkeypatch.setattr(kernels, "PARALLEL_MIN_AGENTS", 300)
+    monkeypatch.setattr(kernels, "THREADS_AFTER", 0.0)  # the threaded builds from the first steps
     scenario = make_scenario("rl", horizon=0.1)
     B = -(-kernels.PARALLEL_MIN_ARM_STEPS // (3 * scenario.substeps)) + 5  # over the threshold
     before = numba.get_num_threads()
@@ -214,6 +216,7 @@ def test_threaded_observation_feature_reward_kernels(preset: str, monkeypatch: p
     """The threaded builds give the serial builds' bits; against numpy the observations
     and the rewards are equal too (both backends use fastmath.log1p)."""
     monkeypatch.setattr(kernels, "PARALLEL_MIN_AGENTS", 4096)
+    monkeypatch.setattr(kernels, "THREADS_AFTER", 0.0)
     scenario = make_scenario(preset, horizon=0.05)
     B = -(-kernels.PARALLEL_MIN_AGENTS // scenario.num_followers)  # the threaded builds
     threaded, serial, numpy_core = (SyncCore(scenario, B, backend=b) for b in ("numba", "numba", "numpy"))
@@ -240,12 +243,35 @@ def test_threaded_observation_feature_reward_kernels(preset: str, monkeypatch: p
 
 
 @pytest.mark.needs_jit
-def test_threaded_and_serial_builds_have_separate_disk_caches() -> None:
-    """numba's cache key leaves out ``parallel``: shared files would serve one build as the other."""
+def test_wide_and_default_builds_have_separate_disk_caches() -> None:
+    """numba's cache key leaves out the pipeline: shared files would serve one build as the other."""
     k = kernels.load()
     assert k is not None
     if k.cache != "disk":
         pytest.skip(f"no disk cache here: {k.cache}")
-    serial, threaded = k.advance_two_link._cache._impl, k.advance_two_link_threaded._cache._impl
-    assert serial.filename_base != threaded.filename_base
-    assert serial.locator.get_source_stamp() == threaded.locator.get_source_stamp()
+    compile_fn, _ = kernels.compiler()
+    wide, default = k.advance_two_link._cache._impl, compile_fn(kernels.advance_two_link)._cache._impl
+    assert wide.filename_base != default.filename_base
+    assert wide.locator.get_source_stamp() == default.locator.get_source_stamp()
+
+
+@pytest.mark.needs_jit
+def test_the_advance_kernel_is_vectorised_512_bits_wide_where_the_cpu_allows() -> None:
+    import numba
+
+    with open("/proc/cpuinfo", encoding="utf-8") as f:
+        if "avx512f" not in f.read():
+            pytest.skip("no AVX-512 here")
+    assert kernels.load() is not None
+    pipeline = kernels._wide_pipeline(512)
+    assert pipeline is not None
+    # a build of its own, not cached (numba shows no assembly of cached code)
+    fn = numba.njit(error_model="numpy", pipeline_class=pipeline)(
+        kernels._rebound(kernels.advance_two_link, frozenset(kernels._INLINED_FUNCTIONS))
+    )
+    B, m = 4, 3
+    fn(np.zeros((B, m, 2)), np.zeros((B, m, 2)), np.zeros((B, m, 2)), None, np.full(2, np.inf),
+       np.ones((1, m, 5)), 1e-3, 1, 1e3, 1e3, np.empty((B, m, 2)), np.empty((B, m, 2)),
+       np.empty((B, m, 2)), np.empty((B, m), bool), np.empty(B, bool), None)  # fmt: skip
+    asm = next(iter(fn.inspect_asm().values()))
+    assert re.search(r"vmulpd\s+%zmm", asm)  # packed 8-double multiplies
