@@ -3,8 +3,10 @@
 M(q) comes from the CRBA (``pinocchio.crba``), C(q, q̇) from
 ``pinocchio.computeCoriolisMatrix`` (the Christoffel form, so Ṁ − 2C is skew-symmetric),
 g(q) from ``pinocchio.computeGeneralizedGravity`` and q̈ from the articulated-body
-algorithm (``pinocchio.aba``). Pinocchio works on one configuration at a time, so the
-batched methods loop over the arms in Python (a few µs of C++ per call for a UR5).
+algorithm (``pinocchio.aba``). q̈, what the integrator calls four times per RK4 step,
+runs for the whole batch in one call of Pinocchio's C++ loop over configurations
+(``pinocchio.abaInParallel`` on one thread); the other methods, called once per step
+at most, loop over the arms in Python (a few µs of C++ per call for a UR5).
 
 Pinocchio is an optional dependency (the ``urdf`` extra: ``pip install 'sync-env[urdf]'``,
 which brings ``pin`` and ``example-robot-data``); it is imported when a model is built,
@@ -131,6 +133,7 @@ class URDFModel:
             )
         self._pin, self._model, self._data = pin, model, model.createData()
         self._g0 = float(-model.gravity.linear[2])
+        self._pools: dict[float, Any] = {}  # the batched ABA's model and data, per gravity
         self.n_dof = int(model.nv)
         self.name = f"urdf_{model.name or self.path.stem}"
         self._tip_frame = len(model.frames) - 1
@@ -235,13 +238,41 @@ class URDFModel:
     def forward_dynamics(
         self, q: FloatArray, qd: FloatArray, tau: FloatArray, params: FloatArray
     ) -> FloatArray:
-        pin, model, data = self._pin, self._model, self._data
+        """q̈ = (s M)⁻¹ (τ − s (C q̇ + g)) = M⁻¹ (τ/s − C q̇ − g), (..., n), rad/s²: the
+        ABA of every arm in one C++ loop per gravity value in the batch (usually one);
+        the same bits as ``pinocchio.aba`` arm by arm."""
+        lead = np.broadcast_shapes(q.shape[:-1], qd.shape[:-1], tau.shape[:-1], params.shape[:-1])
 
-        def one(qk: FloatArray, vk: FloatArray, tk: FloatArray, s: float, g0: float) -> FloatArray:
-            self._set_gravity(g0)  # q̈ = (s M)⁻¹ (τ − s (C q̇ + g)) = M⁻¹ (τ/s − C q̇ − g)
-            return pin.aba(model, data, qk, vk, tk / s)
+        def rows(a: FloatArray) -> FloatArray:
+            if a.shape[:-1] != lead:
+                a = np.broadcast_to(a, (*lead, a.shape[-1]))
+            return np.ascontiguousarray(a, dtype=np.float64).reshape(-1, a.shape[-1])
 
-        return self._each((q, qd, tau), params, one, (self.n_dof,))
+        x, v, t, p = rows(q), rows(qd), rows(tau), rows(params)
+        scaled = t / p[:, :1]
+        out = np.empty_like(x)
+        gravities = p[:, 1]
+        g0 = gravities[0]
+        if np.all(gravities == g0):
+            self._batched_aba(float(g0), x, v, scaled, out)
+        else:  # one C++ loop per gravity value
+            for g in np.unique(gravities):
+                arms = gravities == g
+                part = np.empty((int(arms.sum()), x.shape[1]))
+                self._batched_aba(float(g), x[arms], v[arms], scaled[arms], part)
+                out[arms] = part
+        return out.reshape(*lead, x.shape[1])
+
+    def _batched_aba(
+        self, g0: float, q: FloatArray, qd: FloatArray, tau: FloatArray, out: FloatArray
+    ) -> None:
+        """``out`` (N, n) = the ABA of the N arms (rows of q, q̇, τ, C-contiguous) under gravity g0."""
+        pool = self._pools.get(g0)
+        if pool is None:  # a copy of the model with this gravity
+            self._set_gravity(g0)
+            pool = self._pools[g0] = self._pin.ModelPool(self._model, 1)
+        # rows (N, n) in C order are Pinocchio's (n, N) column-major batches, transposed
+        self._pin.abaInParallel(1, pool, q.T, qd.T, tau.T, out.T)
 
     def potential_energy(self, q: FloatArray, params: FloatArray) -> FloatArray:
         """Gravitational potential energy, world origin at height 0, J."""
