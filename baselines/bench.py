@@ -44,6 +44,7 @@ the timing would be of resets. Done envs reset as they would in training.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
@@ -124,12 +125,13 @@ class Plan:
     star_m: int = 1000  # followers on the star (one hub)
     rbf_batch: int = 1024  # envs for the RBF law against the env step
     small_batch: int = 64  # envs where two threads must not slow the step down (and at 1 env)
+    memory_m: int = 100_000  # followers on the ring whose memory per follower is measured
 
     @property
     def judged(self) -> bool:
         """The target rows are judged only at the issue's sizes."""
-        return (self.target_batch, self.target_m, self.star_m, self.rbf_batch) == (
-            TARGET_BATCH, TARGET_M, 1000, 1024,
+        return (self.target_batch, self.target_m, self.star_m, self.rbf_batch, self.memory_m) == (
+            TARGET_BATCH, TARGET_M, 1000, 1024, 100_000,
         )  # fmt: skip
 
 
@@ -138,7 +140,7 @@ FULL = Plan(
 )
 QUICK = Plan(
     repeats=3, batches=(1, 64), scale_sizes=(10, 100), budget=0.005, compile_time=False,
-    target_batch=64, target_m=100, star_m=50, rbf_batch=8, small_batch=8,
+    target_batch=64, target_m=100, star_m=50, rbf_batch=8, small_batch=8, memory_m=1000,
 )  # fmt: skip
 
 
@@ -825,6 +827,318 @@ def bench_targets(plan: Plan) -> list[Row]:
     return rows
 
 
+# ----------------------------------------------------------------------------- issue-23 targets
+
+# issue 23's targets (and issue 21's compile time): (target, at least?) per row key
+ISSUE23_TARGETS: dict[str, tuple[float, bool]] = {
+    "compile_cold_s": (5.0, False),  # parallel_env("rl") + 100 steps, empty numba cache, wall
+    "threads_default_over_1_idle": (0.95, True),  # default threads / 1 thread, speed; never 5% slower
+    "threads_default_over_1_busy": (0.95, True),  # the same with one core held by a spinning process
+    "threads_gain_idle": (1.5, True),  # 2 threads / 1 thread at the target batch, idle machine
+    "reset_cost_ratio": (1.1, False),  # rl step with divergences (and their resets) / without
+    "kernel_over_reference": (0.6, True),  # bare kernel / C reference, 1 thread, same arms
+    "vector_paper_over_reference": (0.25, True),  # vector env paper, 1 thread / reference, arm-steps/s
+    "ur5_over_aba_floor": (3.0, False),  # ur5 env step / 16 Pinocchio ABA calls
+    "memory_per_follower_kB": (0.5, False),  # beyond the arrays, m = 10^5
+}
+
+SPINNER = "while True: pass"
+"""What holds a core busy for the "busy" thread rows: a spinning Python process."""
+
+
+def _judge23(row: Row, key: str, plan: Plan, note: str = "") -> Row:
+    """Judge ``row`` against ISSUE23_TARGETS[key] at full sizes; a quick run shows the
+    target and judges nothing."""
+    target, at_least = ISSUE23_TARGETS[key]
+    if plan.judged:
+        _check(row, target, at_least)
+    else:
+        row.target = _target_text(target, at_least)
+        note = "; ".join(x for x in ("not judged: quick sizes", note) if x)
+    row.config["target_key"] = key
+    row.note = "; ".join(x for x in (row.note, note) if x)
+    return row
+
+
+def _load_note() -> str:
+    return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+
+
+@contextmanager
+def _core_held_busy() -> Iterator[None]:
+    """One core held by a spinning Python process (started here, ended here)."""
+    spinner = subprocess.Popen([sys.executable, "-c", SPINNER])
+    try:
+        time.sleep(0.5)  # let it take its core
+        yield
+    finally:
+        spinner.kill()
+        spinner.wait()
+
+
+def _random_policy_stepper(env: SyncVectorEnv, seed: int) -> Callable[[], Any]:
+    """Steps under uniform random torques over the whole action box (an untrained policy):
+    on ``rl`` about 26 of 4096 envs diverge and reset per step, so windows of consecutive
+    steps sample the steady state of resets."""
+    limit = env.scenario.torque_limit if env.scenario.torque_limit is not None else TORQUE
+    rng = np.random.default_rng(seed)
+    pool = itertools.cycle(
+        [rng.uniform(-limit, limit, (env.num_envs, env.num_agents, env.core.n)) for _ in range(16)]
+    )
+    return lambda: env.step(next(pool))
+
+
+def _rl_episode(plan: Plan) -> Scenario:
+    """``rl`` whole episodes: its 1000 steps at full sizes, 50 in a quick run."""
+    return make_scenario("rl") if plan.judged else make_scenario("rl", horizon=0.5)
+
+
+def _threads_rows(plan: Plan, busy: bool) -> list[Row]:
+    """Default threads against one, alternating ``numba.set_num_threads`` step by step,
+    on ``rl`` under a random policy (resets included), idle or with a core held busy."""
+    B = plan.target_batch
+    state = "one core held by a spinning process" if busy else "no load of ours"
+    key = "threads_default_over_1_busy" if busy else "threads_default_over_1_idle"
+    name = f"default threads / 1 thread, rl, {B} envs, {state} (speed-up)"
+    if _max_threads() < 2:
+        why = "numba unavailable" if kernels.jit_unavailable_reason() else "numba has 1 thread"
+        return [_judge23(Row("issue23", name, float("nan"), "x", {"num_envs": B}), key, plan, why)]
+    import numba
+
+    env = SyncVectorEnv(_rl_episode(plan), num_envs=B)
+    env.reset(seed=0)
+    step = _random_policy_stepper(env, B)
+    default = _max_threads()
+
+    def on(count: int) -> Callable[[], Any]:
+        return lambda: (numba.set_num_threads(count), step())
+
+    old = numba.get_num_threads()
+    try:
+        with _core_held_busy() if busy else contextlib.nullcontext():
+            note = _load_note()
+            t = time_alternating({"1": on(1), "default": on(default)}, plan.repeats, max(plan.budget, 0.05))
+    finally:
+        numba.set_num_threads(old)
+    rows = [_judge23(_ratio("issue23", name, t["1"], t["default"], num_envs=B, threads=default), key, plan,
+                     f"{note}; wall only: a threaded speed-up has no CPU-time equivalent")]  # fmt: skip
+    if not busy:
+        gain = _ratio("issue23", f"2 threads / 1 thread gain, rl, {B} envs, idle", t["1"], t["default"],
+                      num_envs=B, threads=default)  # fmt: skip
+        rows.append(_judge23(gain, "threads_gain_idle", plan, note))
+    return rows
+
+
+def _steady_rows(plan: Plan) -> list[Row]:
+    """``rl`` at the target batch over whole episodes (every reset they contain), one
+    timing per episode, under a random policy and under small torques (±10 N·m, no env
+    diverges): the steady-state rate, and what divergences and their resets cost."""
+    B = plan.target_batch
+    sc = _rl_episode(plan)
+    steps = sc.max_steps
+    envs = {"random policy": SyncVectorEnv(sc, num_envs=B), "±10 N·m": SyncVectorEnv(sc, num_envs=B)}
+    for env in envs.values():
+        env.reset(seed=0)
+    fns = {
+        "random policy": _random_policy_stepper(envs["random policy"], 1),
+        "±10 N·m": _vector_step(envs["±10 N·m"], 2),
+    }
+    episode = {k: (lambda f=f: [f() for _ in range(steps)]) for k, f in fns.items()}
+    repeats = max(3, plan.repeats // 2)
+    t = time_alternating(episode, repeats, 0.0)  # one whole episode per call
+    rows = [
+        _rate("issue23", f"rl, {B} envs, {k}: env-steps/s over whole episodes ({steps} steps, resets "
+              "included)", v, B * steps, "env-steps/s", num_envs=B, steps_per_episode=steps)
+        for k, v in t.items()
+    ]  # fmt: skip
+    ratio = _ratio("issue23", f"rl, {B} envs: time per step, random policy / ±10 N·m (divergences' cost)",
+                   t["random policy"], t["±10 N·m"], num_envs=B)  # fmt: skip
+    rows.append(_judge23(ratio, "reset_cost_ratio", plan, _load_note()))
+    core = envs["random policy"].core
+    mask = np.zeros(B, dtype=bool)
+    mask[: min(3, B)] = True
+    parts = time_alternating(
+        {"reset": lambda: core.reset(mask=mask), "observe": core.observe, "step": fns["±10 N·m"]},
+        plan.repeats, plan.budget,
+    )  # fmt: skip
+    k = int(mask.sum())
+    rows += [
+        _micros("issue23", f"rl, {B} envs: masked reset of {k} envs", parts["reset"], num_envs=B),
+        _micros("issue23", f"rl, {B} envs: observe() of all envs (in every reset)", parts["observe"]),
+        _ratio("issue23", f"rl, {B} envs: masked reset of {k} envs / one step", parts["reset"], parts["step"],
+               num_envs=B),
+    ]  # fmt: skip
+    return rows
+
+
+def _reference_rows(plan: Plan) -> list[Row]:
+    """Our bare kernel and the vector env on ``paper`` (1 thread) against an independent
+    C reference kernel (:mod:`sync_env.baselines.kernel_bench`) on the same arms,
+    interleaved; the reference at 256- and 512-bit vectors, the faster taken."""
+    from sync_env.baselines import kernel_bench
+
+    B = plan.target_batch
+    arms = B * 3
+    env = SyncVectorEnv("paper", num_envs=B)
+    env.reset(seed=0)
+    torques = _torques((B, 3, 2), seed=B)
+    fns = {"ours": _bare_kernels(env.core, torques)["bare"], "vector env": _vector_step(env, B)}
+    sc, core = env.scenario, env.core
+    h = sc.dt / sc.substeps
+    notes = []
+    for bits in (256, 512):
+        ref = kernel_bench.reference_kernel(
+            core.q, core.qd, torques[0], core.plant_params, h, sc.substeps, bits
+        )
+        if isinstance(ref, str):
+            notes.append(f"reference {bits}-bit unavailable: {ref}")
+        else:
+            fns[f"reference {bits}-bit"] = ref[0]
+    rows: list[Row] = []
+    with _numba_threads(1):
+        t = time_alternating(fns, plan.repeats, plan.budget)
+    for name, v in t.items():
+        per_call = arms * sc.substeps
+        rows.append(
+            _rate("issue23", f"{name}, 1 thread, {arms:,} arms: arm-steps/s", v, per_call, "arm-steps/s")
+        )
+    refs = [k for k in t if k.startswith("reference")]
+    if not refs:
+        for key, what in (
+            ("kernel_over_reference", "bare kernel"),
+            ("vector_paper_over_reference", "vector env paper"),
+        ):
+            row = Row("issue23", f"{what} / reference, 1 thread", float("nan"), "x")
+            rows.append(_judge23(row, key, plan, "; ".join(notes)))
+        return rows
+    best = min(refs, key=lambda k: _median(t[k].wall))
+    pairs = (("kernel_over_reference", "ours", "bare kernel"),
+             ("vector_paper_over_reference", "vector env", "vector env paper"))  # fmt: skip
+    for key, ours, what in pairs:
+        name = f"{what} / reference ({best}), 1 thread, {arms:,} arms, interleaved"
+        row = _ratio("issue23", name, t[best], t[ours], arms=arms)
+        rows.append(_judge23(row, key, plan, "; ".join(notes)))
+    return rows
+
+
+def _ur5_rows(plan: Plan) -> list[Row]:
+    """The ``ur5`` env step against its floor, 16 Pinocchio ABA calls (4 arms × 4 RK4
+    stages), timed interleaved."""
+    try:
+        sc = make_scenario("ur5")
+    except ImportError as exc:
+        row = Row("issue23", "ur5 step / ABA floor", float("nan"), "x")
+        return [_judge23(row, "ur5_over_aba_floor", plan, f"unavailable: {exc}")]
+    env = SyncVectorEnv(sc, num_envs=1)
+    env.reset(seed=0)
+    model = env.core.model
+    pin, pin_model, data = model._pin, model._model, model._data
+    q, v, tau = env.core.q[0, 0].copy(), np.zeros(model.n_dof), np.zeros(model.n_dof)
+    calls = 4 * env.num_agents * sc.substeps
+    zero = np.zeros((1, env.num_agents, model.n_dof))
+
+    def floor() -> None:
+        for _ in range(calls):
+            pin.aba(pin_model, data, q, v, tau)
+
+    def step() -> None:
+        env.core.steps.fill(0)  # the leader stays in its table; τ = 0 keeps the arms near the pose
+        env.step(zero)
+
+    t = time_alternating({"step": step, "floor": floor}, plan.repeats, plan.budget)
+    rows = [
+        _micros("issue23", "ur5 env step", t["step"]),
+        _micros("issue23", f"ur5 floor: {calls} pinocchio.aba calls", t["floor"]),
+    ]
+    ratio = _ratio("issue23", "ur5 env step / its ABA floor", t["step"], t["floor"], aba_calls=calls)
+    rows.append(_judge23(ratio, "ur5_over_aba_floor", plan, _load_note()))
+    return rows
+
+
+def _memory_rows(plan: Plan) -> list[Row]:
+    """Memory per follower of one env on a ring of ``memory_m`` followers: what its
+    construction keeps allocated (tracemalloc), beyond the numpy arrays it holds."""
+    import gc
+
+    m = plan.memory_m
+    gc.collect()
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    env = SyncVectorEnv(_scale_scenario(graphs.ring(m)), num_envs=1)
+    env.reset(seed=0)
+    kept = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    arrays: dict[int, int] = {}
+    seen: set[int] = set()
+    todo: list[Any] = [env]
+    while todo:  # every numpy array reachable from the env, counted once by its buffer
+        obj = todo.pop()
+        if id(obj) in seen or isinstance(obj, (type, type(os))):
+            continue
+        seen.add(id(obj))
+        if isinstance(obj, np.ndarray):
+            base = obj
+            while isinstance(base.base, np.ndarray):
+                base = base.base
+            arrays[id(base)] = base.nbytes
+            continue
+        todo.extend(gc.get_referents(obj))
+    beyond = (kept - sum(arrays.values())) / m / 1024
+    row = Row("issue23", f"memory per follower beyond its arrays, ring m = {m:,}", beyond, "kB",
+              {"m": m, "kept_MiB": kept / 2**20, "arrays_MiB": sum(arrays.values()) / 2**20})  # fmt: skip
+    return [_judge23(row, "memory_per_follower_kB", plan)]
+
+
+COLD_SNIPPET = """
+import json, sys, time
+start, cpu = time.perf_counter(), time.process_time()
+import sync_env
+env = sync_env.parallel_env("rl")
+env.reset(seed=0)
+for _ in range(100):
+    env.step({a: env.action_space(a).sample() for a in env.agents})
+    if not env.agents:
+        env.reset()
+print(json.dumps({"wall": time.perf_counter() - start, "cpu": time.process_time() - cpu,
+                  "backend": env.core.backend}))
+"""
+
+
+def _compile_rows(plan: Plan, cache_dir: Path) -> list[Row]:
+    """issue 21's first use: ``parallel_env("rl")`` plus 100 steps in a fresh process
+    with an empty numba cache (import, compile and steps), then again from that cache."""
+    rows = []
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
+    for label in ("empty numba cache", "warm cache"):
+        done = subprocess.run([sys.executable, "-c", COLD_SNIPPET], env=env, capture_output=True, text=True)
+        name = f"import + parallel_env('rl') + 100 steps, {label}"
+        if done.returncode != 0:
+            error = (done.stderr.strip().splitlines() or ["no output"])[-1]
+            rows.append(Row("issue23", f"{name}: failed ({error})", float("nan"), "s"))
+            continue
+        result = json.loads(done.stdout.strip().splitlines()[-1])
+        row = Row("issue23", name, result["wall"], "s", {"backend": result["backend"], "single_shot": True},
+                  cpu=result["cpu"], note=_load_note())  # fmt: skip
+        rows.append(_judge23(row, "compile_cold_s", plan) if label.startswith("empty") else row)
+    return rows
+
+
+def bench_issue23(plan: Plan) -> list[Row]:
+    """issue 23's targets (and issue 21's compile time), each met or MISSED, at an idle
+    machine and with one core held busy; every rate says which phase it measures."""
+    import tempfile
+
+    rows: list[Row] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        rows += _compile_rows(plan, Path(tmp))
+    rows += _threads_rows(plan, busy=False) + _threads_rows(plan, busy=True)
+    rows += _steady_rows(plan)
+    if kernels.jit_unavailable_reason() is None:
+        rows += _reference_rows(plan)
+    rows += _ur5_rows(plan) + _memory_rows(plan)
+    return rows
+
+
 def bench_glue(plan: Plan) -> list[Row]:
     """Where one ParallelEnv step on ``paper`` (B = 1) spends its time: each stage timed
     alone, µs, in alternation. The step is three parts: the action dict to torques, the
@@ -1022,6 +1336,7 @@ SECTIONS: dict[str, Callable[[Plan], list[Row]]] = {
     "scale": bench_scale,
     "targets": bench_targets,
     "glue": bench_glue,
+    "issue23": bench_issue23,
 }
 
 

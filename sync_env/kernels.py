@@ -397,6 +397,54 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
     return rewards
 
 
+def any_model_reward_loop(n: int, K: int):  # type: ignore[no-untyped-def]
+    """The log-shaped reward kernel for any model of n joints and K neighbour slots,
+    given the plant's static load (its gravity, computed by the model):
+
+    ``rewards(q, q0, tau, static_load, nbr_index, nbr_weight, w_track, w_sync, w_effort,
+    floor, log_norm, effort_norm, effort_ratio, out)`` writes out[0..2] = tracking,
+    sync and effort terms, each (B, m): q (after the step), τ (N·m) and static_load
+    g_i(q_applied) (N·m; a non-finite entry, from a poked start state, counts as 0):
+    (B, m, n); q0 (B, n); nbr_index (m, K); nbr_weight (1 or B, m, K); the constants as
+    :func:`reward_loop`'s, effort_ratio (n,); out (3, B, m) C-contiguous. The formulas
+    and order of :func:`sync_env.reward.reward_terms` (log shape): the same bits.
+    """
+
+    def rewards(  # type: ignore[no-untyped-def]
+        q, q0, tau, static_load, nbr_index, nbr_weight, w_track, w_sync, w_effort, floor, log_norm,
+        effort_norm, effort_ratio, out,
+    ):  # fmt: skip
+        shared_w = nbr_weight.shape[0] == 1
+        for b in range(q.shape[0]):
+            g = 0 if shared_w else b
+            for i in range(q.shape[1]):
+                track = 0.0
+                excess = 0.0
+                for c in range(n):  # Σ_c from 0.0: the same bits as x0² + x1² + ...
+                    d = q[b, i, c] - q0[b, c]
+                    track += d * d
+                    load = static_load[b, i, c]
+                    x = (tau[b, i, c] - (load if np.isfinite(load) else 0.0)) * effort_ratio[c]
+                    excess += x * x
+                weighted = 0.0
+                degree = 0.0
+                for k in range(K):
+                    j = nbr_index[i, k]
+                    dist = 0.0
+                    for c in range(n):
+                        e = q[b, i, c] - q[b, j, c]
+                        dist += e * e
+                    w = nbr_weight[g, i, k]
+                    weighted += w * dist
+                    degree += w
+                out[0, b, i] = np.sqrt(track)
+                out[1, b, i] = np.sqrt(weighted / degree) if degree > 0 else 0.0
+                out[2, b, i] = -w_effort * np.minimum(excess / effort_norm, 1.0)
+        log_reward_terms(out, w_track, w_sync, floor, log_norm)
+
+    return rewards
+
+
 FEATURE_INPUTS = (
     "own_q", "own_qd", "leader_q", "leader_qd", "leader_qdd", "leader_mask", "leader_gain",
     "nbr_q", "nbr_qd", "nbr_weight", "nbr_mask",
@@ -649,6 +697,12 @@ class Kernels:
     def rewards(self, K: int, threaded: bool = False) -> Any:
         """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`)."""
         return self._specialise(("rewards", K), reward_loop, None)
+
+    def any_model_rewards(self, n: int, K: int) -> Any:
+        """The log-shaped reward kernel of any model, given its static load (see
+        :func:`any_model_reward_loop`): the compiled reward path of the models that
+        have no two-link kernel (planar10, ur5)."""
+        return self._specialise(("any_model_rewards", n, K), any_model_reward_loop, None)
 
     def features(self, n: int, K: int, starts: tuple[int, ...], threaded: bool = False) -> Any:
         """The learning-feature kernel for this layout (see :func:`feature_loop`)."""

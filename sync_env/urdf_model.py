@@ -239,29 +239,29 @@ class URDFModel:
         self, q: FloatArray, qd: FloatArray, tau: FloatArray, params: FloatArray
     ) -> FloatArray:
         """q̈ = (s M)⁻¹ (τ − s (C q̇ + g)) = M⁻¹ (τ/s − C q̇ − g), (..., n), rad/s²: the
-        ABA of every arm in one C++ loop per gravity value in the batch (usually one);
-        the same bits as ``pinocchio.aba`` arm by arm."""
-        lead = np.broadcast_shapes(q.shape[:-1], qd.shape[:-1], tau.shape[:-1], params.shape[:-1])
-
-        def rows(a: FloatArray) -> FloatArray:
-            if a.shape[:-1] != lead:
-                a = np.broadcast_to(a, (*lead, a.shape[-1]))
-            return np.ascontiguousarray(a, dtype=np.float64).reshape(-1, a.shape[-1])
-
-        x, v, t, p = rows(q), rows(qd), rows(tau), rows(params)
-        scaled = t / p[:, :1]
+        ABA of every arm in one C++ loop per gravity value in the batch (usually one;
+        ``pinocchio.abaInParallel`` agrees with ``pinocchio.aba`` arm by arm to 1e-12)."""
+        n = q.shape[-1]
+        if not (q.shape == qd.shape == tau.shape and params.shape[:-1] == q.shape[-params.ndim : -1]):
+            lead = np.broadcast_shapes(q.shape[:-1], qd.shape[:-1], tau.shape[:-1], params.shape[:-1])
+            q, qd, tau = (np.broadcast_to(a, (*lead, n)) for a in (q, qd, tau))
+            params = np.broadcast_to(params, (*lead, params.shape[-1]))
+        lead = q.shape[:-1]  # params broadcast against it from the right: (m, P) or (B, m, P)
+        x, v = (np.ascontiguousarray(a, dtype=np.float64).reshape(-1, n) for a in (q, qd))
+        scaled = np.ascontiguousarray(tau / params[..., :1], dtype=np.float64).reshape(-1, n)
         out = np.empty_like(x)
-        gravities = p[:, 1]
-        g0 = gravities[0]
+        gravities = params[..., 1]
+        g0 = gravities.flat[0]
         if np.all(gravities == g0):
             self._batched_aba(float(g0), x, v, scaled, out)
         else:  # one C++ loop per gravity value
+            gravities = np.broadcast_to(gravities, lead).reshape(-1)
             for g in np.unique(gravities):
                 arms = gravities == g
-                part = np.empty((int(arms.sum()), x.shape[1]))
+                part = np.empty((int(arms.sum()), n))
                 self._batched_aba(float(g), x[arms], v[arms], scaled[arms], part)
                 out[arms] = part
-        return out.reshape(*lead, x.shape[1])
+        return out.reshape(*lead, n)
 
     def _batched_aba(
         self, g0: float, q: FloatArray, qd: FloatArray, tau: FloatArray, out: FloatArray
