@@ -1055,23 +1055,23 @@ def _ur5_rows(plan: Plan) -> list[Row]:
     return rows
 
 
-def _memory_rows(plan: Plan) -> list[Row]:
-    """Memory per follower of one env on a ring of ``memory_m`` followers: what its
-    construction keeps allocated (tracemalloc), beyond the numpy arrays it holds."""
+def _env_memory(m: int) -> tuple[int, int]:
+    """(bytes an env on a ring of m followers keeps allocated after its construction and
+    reset (tracemalloc), bytes of the numpy arrays reachable from it, by buffer)."""
     import gc
 
-    m = plan.memory_m
+    g = graphs.ring(m)
     gc.collect()
     tracemalloc.start()
     before = tracemalloc.get_traced_memory()[0]
-    env = SyncVectorEnv(_scale_scenario(graphs.ring(m)), num_envs=1)
+    env = SyncVectorEnv(_scale_scenario(g), num_envs=1)
     env.reset(seed=0)
     kept = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()
     arrays: dict[int, int] = {}
     seen: set[int] = set()
     todo: list[Any] = [env]
-    while todo:  # every numpy array reachable from the env, counted once by its buffer
+    while todo:
         obj = todo.pop()
         if id(obj) in seen or isinstance(obj, (type, type(os))):
             continue
@@ -1083,9 +1083,20 @@ def _memory_rows(plan: Plan) -> list[Row]:
             arrays[id(base)] = base.nbytes
             continue
         todo.extend(gc.get_referents(obj))
-    beyond = (kept - sum(arrays.values())) / m / 1024
-    row = Row("issue23", f"memory per follower beyond its arrays, ring m = {m:,}", beyond, "kB",
-              {"m": m, "kept_MiB": kept / 2**20, "arrays_MiB": sum(arrays.values()) / 2**20})  # fmt: skip
+    return kept, sum(arrays.values())
+
+
+def _memory_rows(plan: Plan) -> list[Row]:
+    """Memory per follower beyond the arrays: the growth of what an env keeps allocated
+    from a ring of m/10 to one of m followers, less the growth of its arrays' bytes,
+    over the 0.9 m followers added (fixed costs, such as modules imported on the way,
+    cancel out)."""
+    m = plan.memory_m
+    _env_memory(100)  # imports and compiles first: they are not per follower
+    small, large = _env_memory(m // 10), _env_memory(m)
+    per = ((large[0] - small[0]) - (large[1] - small[1])) / (m - m // 10) / 1024
+    cfg = {"m": m, "kept_MiB": large[0] / 2**20, "arrays_MiB": large[1] / 2**20}
+    row = Row("issue23", f"memory per follower beyond its arrays, ring m = {m:,}", per, "kB", cfg)
     return [_judge23(row, "memory_per_follower_kB", plan)]
 
 

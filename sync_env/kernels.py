@@ -68,8 +68,9 @@ _INLINED_FUNCTIONS = (
     robot.two_link_accel,
     integrator.rk4_two_link_step,
 )  # and this module's arm_reward_terms (see load)
-# Called, not inlined: small (LLVM inlines them) or a loop of their own
-_CALLED_FUNCTIONS = (robot.sincos, reward.log_cost, observation.symlog)
+# Called, not inlined: called many times per kernel (LLVM inlines them in the machine
+# code) or a loop of their own
+_CALLED_FUNCTIONS = (robot.sincos, observation.symlog)
 
 
 def _flag(name: str) -> bool:
@@ -165,6 +166,11 @@ def within(x, bound):  # type: ignore[no-untyped-def]
     return abs(x) <= bound
 
 
+# a few operations each, called at a few sites: copied in (a function compiled on its
+# own costs 30-60 ms of compile time)
+_INLINED_SMALL = (clip_value, within, reward.log_cost)
+
+
 ARM_BLOCK = 256
 """Arms per block of the advance kernel: a block's state, torques and parameters
 (11 float64 per arm, 22 KB) stay in the L1 cache over all substeps."""
@@ -214,7 +220,7 @@ def advance_two_link(  # type: ignore[no-untyped-def]
     x = np.empty((n_blocks, 11, ARM_BLOCK))
     for blk in range(n_blocks):
         lo = blk * ARM_BLOCK
-        size = min(ARM_BLOCK, N - lo)
+        size = ARM_BLOCK if N - lo > ARM_BLOCK else N - lo  # not min(): a function of its own
         b = lo // m
         i = lo - b * m
         for k in range(size):  # gather: (B, m, 2) rows into the block's columns
@@ -819,8 +825,10 @@ def load() -> Kernels | None:
     # inline the same functions at the untyped level, see _rebound).
     for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, feature_entries):
         register_jitable(error_model="numpy", inline="always")(fn)
-    for fn in (*_CALLED_FUNCTIONS, clip_value, within, log_reward_terms):
+    for fn in _CALLED_FUNCTIONS:
         register_jitable(error_model="numpy")(fn)
+    for fn in (clip_value, within, reward.log_cost, log_reward_terms):
+        register_jitable(error_model="numpy", inline="always")(fn)
     compile_fn, status = compiler()
     return Kernels(compile_fn, status)
 
@@ -924,7 +932,9 @@ def compiler(
         cache_class = functools.cache(functools.partial(_cache_class, numba, stamp))
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
         cache_class, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
-    inlined = frozenset((*_INLINED_FUNCTIONS, arm_reward_terms, feature_entries, *inline))
+    inlined = frozenset(
+        (*_INLINED_FUNCTIONS, *_INLINED_SMALL, arm_reward_terms, feature_entries, log_reward_terms, *inline)
+    )
     _cache_status.update(status)
     _listen_for_compiles()
 
