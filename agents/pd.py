@@ -2,7 +2,7 @@
 
     τ_i = −K_p,i ξ_i − K_d,i ξ̇_i + J_i q̈0
 
-ξ_i and ξ̇_i are the local neighbourhood errors of DESIGN.md §2 (the consensus
+ξ_i and ξ̇_i are the local neighbourhood errors of docs/theory/index.md §Error signals (the consensus
 terms Σ_j a_ij (q_i − q_j) + b_i (q_i − q0) and their rates), so the law is
 neighbour-only like the default backstepping law. It knows nothing of the robot: no
 M, C, g. The optional feedforward J_i q̈0 uses a scalar inertia guess J_i (kg·m²) and
@@ -59,6 +59,10 @@ PRESETS: dict[str, PDGains] = {
     # 24% at 200). No gravity compensation: ‖H⁻¹‖∞ = 4.0 on this graph, so holding the
     # 23.9 N·m static gravity torque alone costs up to ≈ 0.8 rad (quasi_static_bound).
     "rl": PDGains(kp=120.0, kd=6.0),
+    # ur5 (1 kHz): K_d held at 3 by the last wrist (dt·K_d·d_i/λmin(M) = 0.57).
+    "ur5": PDGains(kp=400.0, kd=3.0),
+    # planar10 (1 kHz, λmin(M) = 0.051 kg·m²): dt·K_d·d_i/λmin(M) = 0.59.
+    "planar10": PDGains(kp=200.0, kd=10.0),
 }
 
 
