@@ -167,8 +167,9 @@ def within(x, bound):  # type: ignore[no-untyped-def]
 
 
 # a few operations each, called at a few sites: copied in (a function compiled on its
-# own costs 30-60 ms of compile time)
-_INLINED_SMALL = (clip_value, within, reward.log_cost)
+# own costs 30-60 ms of compile time). Not clip_value: numba's inliner mis-scopes the
+# branches of a function it copies twice into one caller (NumbaIRAssumptionWarning)
+_INLINED_SMALL = (within, reward.log_cost)
 
 
 ARM_BLOCK = 256
@@ -825,9 +826,9 @@ def load() -> Kernels | None:
     # inline the same functions at the untyped level, see _rebound).
     for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, feature_entries):
         register_jitable(error_model="numpy", inline="always")(fn)
-    for fn in _CALLED_FUNCTIONS:
+    for fn in (*_CALLED_FUNCTIONS, clip_value):
         register_jitable(error_model="numpy")(fn)
-    for fn in (clip_value, within, reward.log_cost, log_reward_terms):
+    for fn in (within, reward.log_cost, log_reward_terms):
         register_jitable(error_model="numpy", inline="always")(fn)
     compile_fn, status = compiler()
     return Kernels(compile_fn, status)

@@ -29,12 +29,16 @@ def test_any_model_reward_kernel_equals_the_numpy_reward(preset: str) -> None:
     rewards = k.any_model_rewards(core.n, K)
     rng = np.random.default_rng(0)
     limit = np.asarray(core.torque_limit if core.torque_limit is not None else 10.0)
+    spec = core.scenario.reward
+    scale = 1.0 / (spec.tracking + spec.sync + spec.effort)
+    constants = (spec.tracking * scale, spec.sync * scale, spec.effort * scale, spec.error_floor,
+                 spec.log_norm, *core.effort_normaliser)  # fmt: skip
     for _ in range(5):
         q_applied = core.q.copy()
         res = core.step(rng.uniform(-limit, limit, (3, core.m, core.n)))
         load = core.model.gravity(q_applied, core.plant_params)
         q0 = core.leader()[0]
         out = np.empty((3, 3, core.m))
-        rewards(core.q, q0, res.torque, load, core.nbr_index, core.nbr_weight[None], *core._reward_constants, out)
+        rewards(core.q, q0, res.torque, load, core.nbr_index, core.nbr_weight[None], *constants, out)
         for c, name in enumerate(("tracking", "sync", "effort")):
             np.testing.assert_array_equal(out[c], res.reward_terms[name], err_msg=name)

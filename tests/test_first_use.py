@@ -47,24 +47,29 @@ def test_a_chosen_numpy_backend_says_nothing(
     assert not _notices(caplog, "sync-env")
 
 
-_COMPILE_ONE = """
-from sync_env import kernels
-compile_fn, _ = kernels.compiler()
-assert compile_fn(kernels.clip_value)(3.0, 2.0) == 2.0
-assert compile_fn(kernels.within)(1.0, 2.0)
+_COMPILE_RL = """
+import numpy as np
+from sync_env import SyncCore, make_scenario
+core = SyncCore(make_scenario("rl"))
+core.reset(seed=0)
+core.step(np.zeros((1, core.m, core.n)))
+assert core.backend == "numba"
 """
 
 
 @pytest.mark.needs_jit
 def test_the_first_compile_prints_one_line_and_a_cached_run_none(tmp_path: Path) -> None:
+    """A cold compile of the rl kernels (observations, features, advance, rewards),
+    under -W error: no numba warning either (a CI with an empty cache compiles them)."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
 
     def stderr() -> list[str]:
         run = subprocess.run(
-            [sys.executable, "-c", _COMPILE_ONE], env=env, capture_output=True, text=True, check=True
+            [sys.executable, "-W", "error", "-c", _COMPILE_RL], env=env, capture_output=True, text=True
         )
+        assert run.returncode == 0, run.stderr
         return [line for line in run.stderr.splitlines() if line.startswith("sync-env:")]
 
-    (line,) = stderr()  # two kernels compile, one line
+    (line,) = stderr()  # four kernels compile, one line
     assert line.startswith("sync-env: compiling the numba kernels") and "cached on disk" in line
     assert stderr() == []  # loaded from the disk cache: nothing to say
