@@ -97,9 +97,12 @@ def _register(jit: Jit) -> None:
 
 
 @functools.cache
-def _compiler(modules: tuple[str, ...]) -> tuple[Callable[[Callable[..., Any]], Any], dict[str, str]]:
-    """numba's compile function with the disk cache keyed on ``modules`` and this file."""
-    return env_kernels.compiler(tuple(sys.modules[name] for name in (*modules, __name__)))
+def _compiler(
+    modules: tuple[str, ...], inline: tuple[Callable[..., Any], ...] = ()
+) -> tuple[Callable[[Callable[..., Any]], Any], dict[str, str]]:
+    """numba's compile function with the disk cache keyed on ``modules`` and this file,
+    copying ``inline`` into the loops before typing (:func:`sync_env.kernels.compiler`)."""
+    return env_kernels.compiler(tuple(sys.modules[name] for name in (*modules, __name__)), inline)
 
 
 def cache_status(jit: Jit | None = None) -> str:
@@ -112,7 +115,7 @@ def kernel(jit: Jit, factory: Factory, *key: Any) -> Any:
     """The compiled loop ``factory(*key)``, after registering what ``jit`` names
     (compiled on first call, per argument types)."""
     _register(jit)
-    return _compiler(jit.modules)[0](factory(*key))
+    return _compiler(jit.modules, jit.inline)[0](factory(*key))
 
 
 def arm_loop(law: ElementwiseLaw, config: Any) -> Callable[..., None]:

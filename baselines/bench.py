@@ -1140,8 +1140,12 @@ def bench_issue23(plan: Plan) -> list[Row]:
     import tempfile
 
     rows: list[Row] = []
-    with tempfile.TemporaryDirectory() as tmp:
-        rows += _compile_rows(plan, Path(tmp))
+    if plan.compile_time:
+        with tempfile.TemporaryDirectory() as tmp:
+            rows += _compile_rows(plan, Path(tmp))
+    else:
+        row = Row("issue23", "import + parallel_env('rl') + 100 steps, empty numba cache", float("nan"), "s")
+        rows.append(_judge23(row, "compile_cold_s", plan, "measured in full runs only"))
     rows += _threads_rows(plan, busy=False) + _threads_rows(plan, busy=True)
     rows += _steady_rows(plan)
     if kernels.jit_unavailable_reason() is None:

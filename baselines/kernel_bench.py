@@ -11,8 +11,12 @@ time_alternating``) and printing medians:
 - the vector core's step (``SyncCore.step``) on ``paper`` and ``rl`` at B = 1, 64,
   1024, 4096, old and new, env-steps/s;
 - one env on a ring of m = 10⁴ followers (``paper`` rates), old and new, agent-steps/s;
-- ``rl`` with friction on and off (new), and the threaded kernel against the serial
-  one at each B (new), the figures behind ``kernels.PARALLEL_MIN_ARM_STEPS``.
+- ``rl`` with friction on and off (new), and the threaded call (slices on numba's
+  thread count) against the serial one at each B (new), the figures behind
+  ``kernels.PARALLEL_MIN_ARM_STEPS``.
+
+It also holds the independent C reference kernel that ``sync-env bench`` measures the
+kernel against (:func:`reference_kernel`).
 
 Timings are ratios on a shared machine: read the ratios, not the absolute rates.
 """
@@ -184,7 +188,8 @@ def _bare(k: Any, B: int, m: int, substeps: int, threaded: bool = False) -> Call
     params = np.array([[1.0, 0.8, 1.0, 0.8, 9.81]] * m)[None]
     q_out, qd_out, applied = np.empty_like(q), np.empty_like(q), np.empty_like(q)
     clipped, diverged = np.empty((B, m), dtype=bool), np.empty(B, dtype=bool)
-    fn = k.advance_two_link_threaded if threaded else k.advance_two_link
+    # the threaded call forced (advance_two_link_threaded itself chooses per call)
+    fn = k.advance_two_link_threaded.threaded if threaded else k.advance_two_link
     inf = np.inf
     # the torque limit: per joint (2,) since the per-joint limits, one number before
     per_joint = "limit[0]" in inspect.getsource(k.advance_two_link.py_func)

@@ -20,7 +20,17 @@ def test_quick_bench_prints_the_table_and_saves_it(
     out = tmp_path / "bench.json"
     assert cli.main(["bench", "--quick", "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    for section in ("[parallel]", "[vector]", "[stages]", "[controller]", "[scale]", "[targets]", "[glue]"):
+    sections = (
+        "[parallel]",
+        "[vector]",
+        "[stages]",
+        "[controller]",
+        "[scale]",
+        "[targets]",
+        "[glue]",
+        "[issue23]",
+    )
+    for section in sections:
         assert section in printed
     assert f"saved {out}" in printed
     record = json.loads(out.read_text(encoding="utf-8"))
@@ -47,14 +57,17 @@ def test_quick_bench_prints_the_table_and_saves_it(
             assert rows[f"{kind} m={m}: agent-steps/s"]["config"]["m"] == m
         assert rows[f"{kind} m={max(bench.QUICK.scale_sizes)}: peak memory while stepping"]["unit"] == "MiB"
     assert "backstepping B=1: agent-actions/s" in rows
+    keys23 = {r["config"].get("target_key") for r in record["rows"] if r["section"] == "issue23"}
+    assert keys23 == set(bench.ISSUE23_TARGETS)  # every issue-23 target has its row
     for r in record["rows"]:
-        if r["section"] in ("targets", "glue"):  # unavailable rows are NaN; glue differences may be < 0
+        if r["section"] in ("targets", "glue", "issue23"):  # unavailable rows are NaN; differences may be < 0
             continue
         assert math.isfinite(r["value"]), r["name"]
         if r["unit"] in ("steps/s", "env-steps/s", "agent-steps/s", "agent-actions/s", "µs", "s", "MiB", "x"):
             assert r["value"] > 0 or "remainder" in r["name"], r["name"]
     # a quick run judges no target: they are for the full sizes
-    assert all(r["met"] is None for r in record["rows"] if r["section"] in ("vector", "scale", "targets"))
+    sections_judged = ("vector", "scale", "targets", "issue23")
+    assert all(r["met"] is None for r in record["rows"] if r["section"] in sections_judged)
     keys = {r["config"].get("target_key") for r in record["rows"] if r["section"] == "targets"}
     assert keys >= set(bench.ISSUE13_TARGETS) - (
         {"bare_kernel_arm_steps_per_s"} if len(backends) == 1 else set()
@@ -108,3 +121,31 @@ def test_bad_arguments_are_refused(argv: list[str], message: str, capsys: pytest
         bench.main(argv)
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_reference_kernel_agrees_with_ours() -> None:
+    """The C reference that the kernel is measured against computes the same RK4 step
+    (another implementation: to rounding, not bit for bit)."""
+    from sync_env.baselines import kernel_bench
+
+    from sync_env import kernels
+
+    k = kernels.load()
+    if k is None:
+        pytest.skip("numba unavailable")
+    rng = np.random.default_rng(0)
+    B, m = 50, 3
+    q, qd, tau = rng.uniform(-2, 2, (B, m, 2)), rng.uniform(-3, 3, (B, m, 2)), rng.uniform(-20, 20, (B, m, 2))
+    params = np.array([[1.0, 0.8, 1.0, 0.8, 9.81]] * m)
+    ref = kernel_bench.reference_kernel(q, qd, tau, params, 1e-3, 1, 256)
+    if isinstance(ref, str):
+        pytest.skip(ref)
+    run, state = ref
+    run()
+    out = [np.empty_like(q), np.empty_like(q), np.empty_like(q), np.empty((B, m), bool), np.empty(B, bool)]
+    k.advance_two_link(
+        q, qd, tau, None, np.full(2, np.inf), params[None], 1e-3, 1, np.inf, np.inf, *out, None
+    )
+    ours = [out[0][..., 0], out[0][..., 1], out[1][..., 0], out[1][..., 1]]
+    for a, b in zip(state, ours, strict=True):
+        np.testing.assert_allclose(a, b.ravel(), rtol=0, atol=1e-13)
