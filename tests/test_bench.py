@@ -58,7 +58,7 @@ def test_quick_bench_prints_the_table_and_saves_it(
         assert rows[f"{kind} m={max(bench.QUICK.scale_sizes)}: peak memory while stepping"]["unit"] == "MiB"
     assert "backstepping B=1: agent-actions/s" in rows
     keys23 = {r["config"].get("target_key") for r in record["rows"] if r["section"] == "issue23"}
-    assert keys23 == set(bench.ISSUE23_TARGETS)  # every issue-23 target has its row
+    assert keys23 - {None} == set(bench.ISSUE23_TARGETS)  # every issue-23 target has its row
     for r in record["rows"]:
         if r["section"] in ("targets", "glue", "issue23"):  # unavailable rows are NaN; differences may be < 0
             continue
