@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import kernels, neighbour_sums
+from sync_env import kernels, neighbour_sums, validation
 from sync_env.arrays import BoolArray, FloatArray
 from sync_env.arrays import plain as _plain
 from sync_env.channel import make_channel
@@ -119,8 +119,7 @@ class SyncCore:
     def __init__(
         self, scenario: Scenario, num_envs: int = 1, obs_dtype: type = np.float32, backend: str = "auto"
     ) -> None:
-        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        num_envs = validation.count(num_envs, "num_envs")
         if np.dtype(obs_dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
             raise ValueError(f"obs_dtype must be float32 or float64, got {obs_dtype!r}")
         self.scenario = scenario
@@ -149,6 +148,7 @@ class SyncCore:
         channel = make_channel(scenario, B, self.nbr_index)  # None: perfect communication
         self.sim = SimState.zeros(B, m, n, plant_params, channel)
         self._obs_shape = (B, m, self.layout.dim)
+        self._reward_shape = (B, m)
         # the two-link arm (with or without friction) has a fused elementwise RK4 step
         self._fused_rk4 = elementwise_rk4(self.plant_model) is not None
         self._friction = self.plant_model.coefficient if friction.enabled else None  # (n,) N·m·s/rad
@@ -252,6 +252,7 @@ class SyncCore:
         state = self.__dict__.copy()
         for key in (
             "kernels",
+            "neighbour_kernels",
             "_observation_kernel",
             "_feature_kernel",
             "_model_advance",
@@ -269,7 +270,7 @@ class SyncCore:
 
     def seed(self, seed: int | None) -> None:
         """Re-seed the core's generator (the only source of randomness)."""
-        self.rng = np.random.default_rng(seed)
+        self.rng = np.random.default_rng(validation.seed_value(seed))
 
     def reset(
         self,
@@ -345,14 +346,9 @@ class SyncCore:
         return self.reset(mask=done), final_state
 
     def _check_state(self, name: str, value: FloatArray) -> FloatArray:
-        arr = np.asarray(value, dtype=np.float64)
-        if arr.shape != (self.m, self.n) or not np.all(np.isfinite(arr)):
-            raise ValueError(
-                f"initial {name} must be a finite array of shape ({self.m}, {self.n}) "
-                f"(followers, joints), got shape {arr.shape}"
-            )
         # beyond the divergence bounds the first observation would leave its Box
         bound, unit = (self.position_bound, "rad") if name == "q" else (self.scenario.speed_bound, "rad/s")
+        arr = validation.real_array(value, (self.m, self.n), f"initial {name}", "followers, joints", unit)
         if np.abs(arr).max(initial=0.0) > bound:
             raise ValueError(
                 f"initial {name} reaches |{name}| = {np.abs(arr).max():g} {unit}, beyond the bound "
@@ -364,21 +360,9 @@ class SyncCore:
 
     def check_action(self, tau: FloatArray) -> FloatArray:
         """Validate a torque batch (B, m, n); raise a clear error before touching state."""
-        tau = np.asarray(tau)
-        expected = (self.num_envs, self.m, self.n)
-        if tau.shape != expected:
-            raise ValueError(
-                f"torque batch must have shape {expected} (envs, followers, joints), got {tau.shape}"
-            )
-        if tau.dtype.kind not in "fiu":  # real numbers: float, signed or unsigned int
-            raise TypeError(f"torques must be real numbers, got dtype {tau.dtype}")
-        if not np.isfinite(tau).all():
-            bad = np.argwhere(~np.isfinite(tau))[0]
-            raise ValueError(
-                f"torque is not finite at (env, follower, joint) = {tuple(int(x) for x in bad)}: "
-                "actions must be finite numbers in N·m"
-            )
-        return tau.astype(np.float64, copy=False)
+        shape = (self.num_envs, self.m, self.n)
+        tau = validation.real_array(tau, shape, "torque batch", "envs, followers, joints", "N·m")
+        return np.ascontiguousarray(tau)  # the kernels' one array type
 
     def step(self, tau: FloatArray) -> StepResult:
         """Apply torques (B, m, n) in N·m for one control period and return the result."""
@@ -408,7 +392,7 @@ class SyncCore:
         leader = plan.leader(steps)
         graph = plan.graph(steps)
         terms = plan.rewards(q_applied, leader, applied, graph, diverged)
-        terms["divergence"] = self._divergence(diverged, any_diverged)
+        terms["divergence"] = self._divergence(diverged) if any_diverged else np.zeros(self._reward_shape)
         return StepResult(
             obs=plan.observe(leader, graph),
             reward=total_reward(terms),
@@ -421,13 +405,12 @@ class SyncCore:
             outside_limits=None if self.position_limits is None else self._outside_limits(),
         )
 
-    def _divergence(self, diverged: BoolArray, any_diverged: bool) -> FloatArray:
+    def _divergence(self, diverged: BoolArray) -> FloatArray:
         """The divergence term (B, m): the charge on the envs that diverged this step."""
-        divergence = np.zeros((self.num_envs, self.m))
-        if any_diverged:
-            steps_left = self._max_steps - self.sim.steps[diverged] + 1  # counting this step
-            charge = self.scenario.reward.divergence_charge(steps_left, self._worst_cost)
-            divergence[diverged] = charge[:, None]
+        divergence = np.zeros(self._reward_shape)
+        steps_left = self._max_steps - self.sim.steps[diverged] + 1  # counting this step
+        charge = self.scenario.reward.divergence_charge(steps_left, self._worst_cost)
+        divergence[diverged] = charge[:, None]
         return divergence
 
     # ------------------------------------------------------------------ stages
@@ -456,7 +439,7 @@ class SyncCore:
                 kernel = threaded if self._threaded and k.threads() > 1 else single
                 external = self._external(tau) if disturbances else None
                 params = fixed if fixed is not None else _plain(self.sim.plant_params)
-                return self._kernel_advance(kernel, _plain(tau), external, params)
+                return self._kernel_advance(kernel, tau, external, params)
 
             return fused_kernel, "fused two-link kernel"
         return self._advance_numpy, "numpy RK4"
@@ -531,7 +514,7 @@ class SyncCore:
         leader = self.plan.leader(steps)
         leader = (q0, leader[1], leader[2])
         terms = self.plan.rewards(q_applied, leader, applied, self.plan.graph(steps), diverged)
-        terms["divergence"] = self._divergence(diverged, bool(np.count_nonzero(diverged)))
+        terms["divergence"] = self._divergence(diverged)
         return terms, total_reward(terms)
 
     def arcs_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -711,8 +694,9 @@ class SyncCore:
                 write_features(self.layout, out)
             else:
                 self._feature_kernel(out)
-        for where, value in self._entries:
-            out[..., where] = value if isinstance(value, np.ndarray) else value(self)
+        if self._entries:
+            for where, value in self._entries:
+                out[..., where] = value if isinstance(value, np.ndarray) else value(self)
         return out
 
     def graph_now(self) -> tuple[FloatArray | None, FloatArray | None, FloatArray, FloatArray]:

@@ -52,8 +52,12 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import fastmath, integrator, observation, reward, robot
+from sync_env import fastmath, integrator, jit_cache, observation, reward, robot
 from sync_env.observation import ObservationLayout
+
+# a bad NUMBA_* variable is named in one line and leaves numba unused (jit_cache); the
+# kernels use no prange (threads run slices of a batch: see ThreadChoice)
+jit_cache.import_prange()
 
 DISABLE_ENV = "SYNC_ENV_DISABLE_JIT"
 
@@ -84,6 +88,8 @@ def jit_unavailable_reason() -> str | None:
         return f"{DISABLE_ENV} is set"
     if _flag("NUMBA_DISABLE_JIT"):
         return "NUMBA_DISABLE_JIT is set"
+    if jit_cache.problem() is not None:
+        return jit_cache.problem()
     try:
         import numba
     except ImportError as exc:
@@ -768,7 +774,8 @@ def _cache_class(numba: Any, stamp: str, suffix: str = "") -> Any:
     impl = type(
         "SyncEnvCacheImpl", (base_impl,), {"_locator_classes": locators, "get_filename_base": filename_base}
     )
-    return type("SyncEnvFunctionCache", (caching.FunctionCache,), {"_impl_class": impl})
+    # an unreadable entry (a run killed while writing it) is removed and recompiled
+    return jit_cache.healing(type("SyncEnvFunctionCache", (caching.FunctionCache,), {"_impl_class": impl}))
 
 
 @functools.cache

@@ -8,7 +8,7 @@ runs for the whole batch in one call of Pinocchio's C++ loop over configurations
 (``pinocchio.abaInParallel`` on one thread); the other methods, called once per step
 at most, loop over the arms in Python (a few µs of C++ per call for a UR5).
 
-Pinocchio is an optional dependency (the ``urdf`` extra: ``pip install 'sync-env[urdf]'``,
+Pinocchio is an optional dependency (the ``urdf`` extra: ``pip install "lagrangian-sync-env[urdf]"``,
 which brings ``pin`` and ``example-robot-data``); it is imported when a model is built,
 never by ``import sync_env``.
 
@@ -30,8 +30,9 @@ from typing import Any, ClassVar
 import numpy as np
 
 from sync_env.arrays import FloatArray
+from sync_env.extras import install_hint
 
-EXTRA_HINT = "pip install 'sync-env[urdf]' (the pin and example-robot-data packages)"
+EXTRA_HINT = f"{install_hint('urdf')} (the pin and example-robot-data packages)"
 
 # short names for URDFs shipped by example-robot-data (paths inside its robots/ folder)
 KNOWN_ROBOTS: dict[str, str] = {

@@ -3,6 +3,11 @@ several, each saved as it finishes."""
 
 from __future__ import annotations
 
+import os
+import signal
+import socket
+import sys
+import threading
 import time
 import warnings
 from typing import Any
@@ -10,10 +15,12 @@ from typing import Any
 import numpy as np
 from sync_env.agents import sampling_ratio
 from sync_env.agents.backstepping import inertia_range
+from sync_env.agents.lyapunov import lyapunov_rate, slow_mode_rate
 from sync_env.baselines.benchmark.store import ResultStore
-from sync_env.baselines.benchmark.suite import RunSpec, Suite
+from sync_env.baselines.benchmark.suite import RunSpec, Suite, SuiteError
 from sync_env.baselines.metrics import decay_rate, max_after, network, summarize, tracking_error
 from sync_env.baselines.output import jsonable
+from sync_env.baselines.progress import bar as progress_bar
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import run as run_rollout
 
@@ -21,9 +28,18 @@ from sync_env.scenario import Scenario
 from sync_env.topology import all_graphs
 
 
+def smallest_mode(h_matrix: Any) -> float:
+    """λmin(H) of a symmetric H; min Re λ(H) of a digraph's (the same number when symmetric)."""
+    H = np.asarray(h_matrix)
+    if np.array_equal(H, H.T):
+        return float(np.linalg.eigvalsh(H)[0])
+    return float(np.linalg.eigvals(H).real.min())
+
+
 def graph_facts(scenario: Scenario) -> dict[str, Any]:
-    """λmin(H) (the smallest over a switching schedule), size and degree of the graph."""
-    lam = min(float(np.linalg.eigvalsh(g.h_matrix)[0]) for g in all_graphs(scenario))
+    """λmin(H) (min Re λ(H) on a digraph; the smallest over a switching schedule), size
+    and degree of the graph."""
+    lam = min(smallest_mode(g.h_matrix) for g in all_graphs(scenario))
     g = scenario.graph
     return {
         "m": g.num_followers,
@@ -47,6 +63,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
         }
     facts = graph_facts(scenario)
     predicted = predicted_rate(controller, scenario)
+    bound = predicted_rate(controller, scenario, lyapunov=True)
     measured = float(decay_rate(rollout.t, network(tracking_error(rollout)))[0])
     ratio = _sampling_ratio(controller)
     worst = metrics.get(f"tracking_max_after_{suite.sync_after:g}s")
@@ -69,6 +86,7 @@ def execute(spec: RunSpec) -> dict[str, Any]:
             "diverged_at": diverged_at,
             "slow_time_constant": None if predicted is None else 1.0 / predicted,
             "predicted_rate": predicted,
+            "lyapunov_rate": bound,
             "measured_rate": measured,
             "sampling_ratio": ratio,
             "warnings": sorted({_short(str(w.message)) for w in caught}),
@@ -77,23 +95,33 @@ def execute(spec: RunSpec) -> dict[str, Any]:
     )
 
 
-def predicted_rate(controller: Any, scenario: Scenario) -> float | None:
+def predicted_rate(controller: Any, scenario: Scenario, lyapunov: bool = False) -> float | None:
     """The law's predicted slowest convergence rate on the scenario's graph (the
     slowest over a switching schedule), 1/s, or None when the law has no prediction.
 
     - A law with ``convergence_rate(H)`` (the computed-torque law): its exact-model
-      closed loop's slowest rate.
+      closed loop's slowest rate (the real parts of its eigenvalues, on a digraph too).
     - A law with gains k, p, k_z (backstepping, the RBF law), two time scales of
       ė = −k H e + z, M ż ≈ −p H e − k_z z, the smaller of
       - the graph's slow mode with z in quasi-steady state (z ≈ −(p/k_z) H e), so
-        ė = −diag(k + p/k_z) H e: λmin(G^½ H G^½) with G = diag(k + p/k_z), which is
-        k·λmin(H)·(1 + p/(k·k_z)) for common gains (Table 1: 1.125·k·λmin(H));
+        ė = −diag(k + p/k_z) H e: min Re λ(GH) with G = diag(k + p/k_z)
+        (:func:`sync_env.agents.lyapunov.slow_mode_rate`), which is λmin(G^½ H G^½) for an
+        undirected graph and k·λmin(H)·(1 + p/(k·k_z)) for common gains (Table 1:
+        1.125·k·λmin(H));
       - the z-loop's own rate min_i k_z,i / λmax(M_i) (20 / 3.98 = 5.0 1/s for the
         paper arm at Table 1's k_z), which is the slower one on the paper's graph.
-    - A law with gains k only: k·λmin(H) (λmin(K^½ H K^½)).
+    - A law with gains k only: k·λmin(H) (λmin(K^½ H K^½); min Re λ(KH) on a digraph).
+
+    ``lyapunov=True``: for the laws with gains k (and p, k_z), the graph's slow mode is
+    replaced by the rate the weighted Lyapunov function proves for ė = −GHe,
+    λmin(½(PH + HᵀP))·min_i G_i/P_i with Qu's weights P
+    (:func:`sync_env.agents.lyapunov.lyapunov_rate`): a lower bound, equal to the slow mode
+    on an undirected graph with common gains. Other laws: None.
     """
     graphs = all_graphs(scenario)
     if hasattr(controller, "convergence_rate"):
+        if lyapunov:
+            return None
         return min(float(controller.convergence_rate(g.h_matrix)) for g in graphs)
     k = getattr(controller, "k", None)
     if k is None:
@@ -105,8 +133,8 @@ def predicted_rate(controller: Any, scenario: Scenario) -> float | None:
         gain = gain + np.asarray(p, dtype=float) / np.asarray(k_z, dtype=float)
         heaviest = np.array([inertia_range(s)[1] for s in controller.specs])
         z_loop = float(np.min(np.asarray(k_z, dtype=float) / heaviest))
-    root = np.sqrt(gain)
-    slow = min(float(np.linalg.eigvalsh(root[:, None] * g.h_matrix * root[None, :])[0]) for g in graphs)
+    mode = lyapunov_rate if lyapunov else slow_mode_rate
+    slow = min(mode(g.h_matrix, gain) for g in graphs)
     return min(slow, z_loop)
 
 
@@ -156,17 +184,91 @@ def run_suite(
                 store.save(execute(spec))
                 bar.update(1)
         else:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-
-            with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(execute, spec) for spec in todo]
-                for fut in as_completed(futures):
-                    store.save(fut.result())
-                    bar.update(1)
+            _run_in_processes(todo, store, bar, jobs)
     finally:
         bar.close()
     return {k: store.load(k) for k in unique}, len(todo)
+
+
+def _run_in_processes(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int) -> None:
+    """Each run in a pool of ``jobs`` worker processes, each record saved here as it
+    finishes. An interrupt (SIGINT, or SIGTERM turned into one) cancels the queued runs
+    and ends the workers at once: what is saved stays, the rest is redone on resume.
+    The workers ignore SIGINT (this process decides) and end with this process, however
+    it ends (:func:`_worker_start`)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    pool = ProcessPoolExecutor(
+        jobs,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_worker_start,
+        initargs=(os.getpid(),),
+    )
+    futures = []
+    try:
+        futures = [pool.submit(execute, spec) for spec in todo]
+        for fut in as_completed(futures):
+            store.save(fut.result())
+            bar.update(1)
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        for process in list(getattr(pool, "_processes", {}).values()):  # the runs under way
+            process.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+PARENT_POLL_S = 1.0
+"""How often a worker checks that the benchmark process is still there, s."""
+
+
+def _worker_start(parent: int) -> None:
+    """A worker process's set-up: ignore SIGINT (the benchmark process handles Ctrl-C
+    and ends the workers), and end when that process is gone, even after a SIGKILL
+    (Linux: the kernel's parent-death signal; elsewhere a thread polling the parent)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # it ended before the line above
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+RAY_CONNECT_TIMEOUT_S = 10.0
+"""How long ``--address HOST:PORT`` may take to answer before the benchmark gives up, s."""
+
+
+def _check_reachable(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """SuiteError unless something accepts a connection at Ray address ``HOST:PORT``
+    (or ``ray://HOST:PORT``) within ``timeout_s``: ``ray.init`` would wait for minutes.
+    Other forms ("auto", "local") are left to Ray."""
+    bare = address.removeprefix("ray://")
+    host, sep, port = bare.rpartition(":")
+    if not sep or not port.isdigit():
+        return
+    try:
+        with socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise SuiteError(
+            f"nothing answers at the Ray address {address} within {timeout_s:g} s ({exc}): start the "
+            "cluster there, fix --address, or leave it out to start a local Ray"
+        ) from None
 
 
 def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, address: str | None) -> None:
@@ -175,6 +277,8 @@ def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, ad
 
     started = not ray.is_initialized()
     if started:  # a local instance of ``jobs`` CPUs, or the cluster at ``address``
+        if address is not None:
+            _check_reachable(address)
         local = {"num_cpus": jobs} if address is None else {}
         ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, **local)
     task = ray.remote(num_cpus=1)(execute)
@@ -193,8 +297,4 @@ def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, ad
 
 
 def _bar(total: int, done: int, enabled: bool) -> Any:
-    from tqdm.auto import tqdm
-
-    return tqdm(
-        total=total, initial=done, unit="run", desc="benchmark", disable=not enabled, dynamic_ncols=True
-    )
+    return progress_bar(enabled, total=total, initial=done, unit="run", desc="benchmark", dynamic_ncols=True)

@@ -17,6 +17,7 @@ from sync_env.render import RENDER_MODES, LazyRenderer
 from sync_env.reward import REWARD_INFO_KEYS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
+from sync_env.validation import real_array
 
 ENV_NAME = "sync_env_v0"
 # every agent's info keys, in order, at reset and at every step, under the built-in task; a task
@@ -25,13 +26,6 @@ INFO_KEYS = ("t", "torque", "torque_clipped", *REWARD_INFO_KEYS, "diverged", "ob
 POSITION_LIMIT_KEY = "outside_position_limits"
 """The info key added after INFO_KEYS when the scenario has position_limits: some joint
 of the follower is outside them after the step (False at reset)."""
-
-
-def _holds_a_bool(action: Any) -> bool:
-    """A list or tuple with a bool in it ([True, 1.0] would become [1.0, 1.0] N·m)."""
-    if isinstance(action, (list, tuple)):
-        return any(isinstance(v, (bool, np.bool_)) or _holds_a_bool(v) for v in action)
-    return False
 
 
 class SyncParallelEnv(ParallelEnv):
@@ -185,9 +179,8 @@ class SyncParallelEnv(ParallelEnv):
         self._term_names = self.core.reward_term_names  # the task's terms, then divergence
         self._info_keys = tuple(f"reward_{name}" for name in self._term_names)
         m = len(self.possible_agents)
-        self._no_charge = {
-            "divergence": np.zeros((1, m))
-        }  # the divergence term of a step that did not diverge
+        self._task_terms = self._term_names[:-1]  # the task's terms; divergence is last
+        self._no_charge = [0.0] * m  # the divergence term of a step that did not diverge
 
     @property
     def layout(self) -> ObservationLayout:
@@ -231,11 +224,12 @@ class SyncParallelEnv(ParallelEnv):
         terminated, truncated = bool(res.terminated[0]), bool(res.truncated[0])
         agents = self.possible_agents
         terms = res.reward_terms
-        charged = terms if terminated else self._no_charge  # divergence is charged on divergence only
+        # divergence is charged on divergence only
+        charged = terms["divergence"][0].tolist() if terminated else self._no_charge
         infos = self._agent_infos(
             res.torque[0],
             res.clipped[0].tolist(),
-            [charged[k][0].tolist() if k == "divergence" else terms[k][0].tolist() for k in self._term_names],
+            [*[terms[k][0].tolist() for k in self._task_terms], charged],
             terminated,
             bool(res.obs_clipped[0]),
             None if res.outside_limits is None else res.outside_limits[0].tolist(),
@@ -298,27 +292,7 @@ class SyncParallelEnv(ParallelEnv):
         n = self.core.n
         tau = np.empty((1, len(self.possible_agents), n))
         for i, a in enumerate(self.possible_agents):
-            try:
-                raw = np.asarray(actions[a])
-            except (TypeError, ValueError) as exc:
-                raise TypeError(
-                    f"action of {a} must be an array of {n} torques in N·m, got {actions[a]!r}"
-                ) from exc
-            if raw.dtype.kind not in "fiu" or _holds_a_bool(actions[a]):  # bool, complex, str, object
-                raise TypeError(
-                    f"action of {a} must be real numbers (torques in N·m), "
-                    f"got dtype {raw.dtype}: {actions[a]!r}"
-                )
-            act = raw.astype(np.float64)
-            if act.shape != (n,):
-                raise ValueError(
-                    f"action of {a} must have shape ({n},) (one torque per joint, N·m), got {act.shape}"
-                )
-            if not np.all(np.isfinite(act)):
-                raise ValueError(
-                    f"action of {a} is not finite ({act}); torques must be finite numbers in N·m"
-                )
-            tau[0, i] = act
+            tau[0, i] = real_array(actions[a], (n,), f"action of {a}", "joints", "N·m")
         return tau
 
     def _reset_infos(self) -> dict[str, dict[str, Any]]:
@@ -347,14 +321,29 @@ class SyncParallelEnv(ParallelEnv):
         t = float(self.core.t[0])
         keys = self._info_keys
         infos = {}
-        for a, tq, c, values in zip(
-            self.possible_agents, torque, clipped, zip(*terms, strict=True), strict=False
-        ):
-            info = {"t": t, "torque": tq, "torque_clipped": c}
-            info.update(zip(keys, values, strict=True))
-            info["diverged"] = diverged
-            info["obs_clipped"] = obs_clipped
-            infos[a] = info
+        if keys == REWARD_INFO_KEYS:  # the built-in task: a constant-key dict builds in one instruction
+            for a, tq, c, x_t, x_s, x_e, x_d in zip(
+                self.possible_agents, torque, clipped, *terms, strict=False
+            ):
+                infos[a] = {
+                    "t": t,
+                    "torque": tq,
+                    "torque_clipped": c,
+                    "reward_tracking": x_t,
+                    "reward_sync": x_s,
+                    "reward_effort": x_e,
+                    "reward_divergence": x_d,
+                    "diverged": diverged,
+                    "obs_clipped": obs_clipped,
+                }
+        else:  # a task's own terms, in its order
+            rows = zip(*terms, strict=True)
+            for a, tq, c, values in zip(self.possible_agents, torque, clipped, rows, strict=False):
+                info = {"t": t, "torque": tq, "torque_clipped": c}
+                info.update(zip(keys, values, strict=True))
+                info["diverged"] = diverged
+                info["obs_clipped"] = obs_clipped
+                infos[a] = info
         if outside is not None:
             for a, o in zip(self.possible_agents, outside, strict=False):
                 infos[a][POSITION_LIMIT_KEY] = o
