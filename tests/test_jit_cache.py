@@ -111,7 +111,8 @@ def test_a_bad_numba_variable_is_one_line_naming_it_and_numpy_runs(
 def test_an_unparseable_numba_setting_is_one_line_and_numba_keeps_its_default(tmp_path: Path) -> None:
     out = _python(STEP, tmp_path, NUMBA_OPT="x")
     assert out.returncode == 0 and out.stdout.split() == ["numba"], out.stderr
-    lines = out.stderr.strip().splitlines()
+    compiling = kernels.COMPILING.split("(")[0]  # the first compile's own notice
+    lines = [line for line in out.stderr.strip().splitlines() if not line.startswith(compiling)]
     assert len(lines) == 1 and "NUMBA_OPT='x'" in lines[0]
 
 
