@@ -54,6 +54,7 @@ import subprocess
 import sys
 import time
 import tracemalloc
+import weakref
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
@@ -1073,10 +1074,11 @@ def _env_memory(m: int) -> tuple[int, int]:
     todo: list[Any] = [env]
     while todo:
         obj = todo.pop()
-        if id(obj) in seen or isinstance(obj, (type, type(os))):
+        kind = type(obj)  # not isinstance: a dead weak proxy raises on any look through it
+        if id(obj) in seen or kind in weakref.ProxyTypes or issubclass(kind, (type, type(os))):
             continue
         seen.add(id(obj))
-        if isinstance(obj, np.ndarray):
+        if issubclass(kind, np.ndarray):
             base = obj
             while isinstance(base.base, np.ndarray):
                 base = base.base
