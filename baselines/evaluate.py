@@ -7,6 +7,8 @@ Each ``--policy`` is ``[label=]SPEC`` where SPEC is
 - a model trained by ``sync-env train``: its run folder, a checkpoint folder or a
   ``model.zip`` (loaded with :meth:`agents.LearnedPolicy.load`; one shared network
   drives every follower, a residual model on the law it was trained on);
+- the run folder of ``sync-env train --engine rllib`` (its final checkpoint, loaded
+  with :meth:`sync_env.agents.rllib_policy.RLlibPolicy.load`);
 - a mixed team, follower by follower: m of the above joined by commas, e.g.
   ``runs/ppo,backstepping,pd`` (follower_1 learned, follower_2 backstepping, ...).
 
@@ -17,10 +19,16 @@ single policy's ± is the std over the evaluation seeds. The ``return`` column i
 env's own episode return per follower (:mod:`sync_env.reward`), so a reader can check
 that it ranks the policies as their errors do.
 
+A model folder is code (its pickles run when loaded): it is checked against the sizes,
+sha256 and settings digest its ``model.json`` records before anything in it is loaded,
+and refused, by file, if it fails; ``--trust-model`` loads it anyway, with a warning.
+
 Every policy runs from the same initial states: seed s resets the env with
 ``reset(seed=s)``. Rollouts go through the shared runner (:mod:`sync_env.baselines.runner`) and
 the numbers through the shared metrics module (:mod:`sync_env.baselines.metrics`). The output
-folder (never overwritten) gets ``table.md``, ``results.json`` (every seed's values;
+folder (never overwritten; written whole into a temporary folder beside it and renamed
+into place, so a full disk or a kill leaves no folder that looks complete) gets
+``table.md``, ``results.json`` (every seed's values;
 NaN and infinities as "nan", "inf", "-inf", see :mod:`sync_env.baselines.output`) and
 ``errors.png`` (tracking and synchronisation errors over time, one panel per follower,
 all policies overlaid).
@@ -29,6 +37,7 @@ all policies overlaid).
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import sys
 from collections.abc import Sequence
@@ -40,15 +49,25 @@ import numpy as np
 from sync_env.agents import Controller
 from sync_env.agents.learned import LearnedPolicy, MixedTeam
 from sync_env.agents.residual import law_names, make_law
+from sync_env.agents.rllib_policy import RLlibPolicy, is_rllib_run
 from sync_env.baselines import metrics
 from sync_env.baselines.arguments import CommandParser, nonneg_float, nonneg_int, positive_float
-from sync_env.baselines.output import require_new_folder, save_figure, write_atomic, write_json
+from sync_env.baselines.output import (
+    json_text,
+    png_bytes,
+    require_new_folder,
+    write_folder,
+)
+from sync_env.baselines.progress import bar as progress_bar
+from sync_env.baselines.progress import wanted as progress_wanted
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import control_steps, run
 from sync_env.baselines.scenarios import build_scenario
 
 from sync_env import describe_agents
+from sync_env.extras import require
 from sync_env.scenario import PRESETS, Scenario
+from sync_env.tasks import Task
 
 
 @dataclass
@@ -64,8 +83,9 @@ class Entry:
 # ----------------------------------------------------------------------------- policies
 
 
-def parse_policy(text: str, scenario: Scenario, preset: str) -> Entry:
-    """``[label=]SPEC`` -> an Entry (see the module docstring for SPEC)."""
+def parse_policy(text: str, scenario: Scenario, preset: str, trust: bool = False) -> Entry:
+    """``[label=]SPEC`` -> an Entry (see the module docstring for SPEC); ``trust`` loads
+    a model folder that fails its check (:meth:`LearnedPolicy.load`) with a warning."""
     label, _, spec = text.rpartition("=")
     spec = spec.strip()
     if not spec:
@@ -78,8 +98,10 @@ def parse_policy(text: str, scenario: Scenario, preset: str) -> Entry:
         if item not in cache:
             if item in law_names():
                 cache[item] = make_law(item, specs, scenario=preset)
+            elif is_rllib_run(item):
+                cache[item] = RLlibPolicy.load(item, specs)
             elif Path(item).exists():
-                cache[item] = LearnedPolicy.load(item, specs)
+                cache[item] = LearnedPolicy.load(item, specs, trust=trust)
             else:
                 raise ValueError(
                     f"policy {item!r} is neither a scripted law ({', '.join(law_names())}) nor an "
@@ -121,12 +143,10 @@ def evaluate(
 ) -> tuple[dict[str, dict[str, list[float]]], dict[str, list[Rollout]]]:
     """Run every policy from every seed for ``horizon`` s (default the scenario's);
     returns (label -> metric -> per-seed values, label -> rollouts)."""
-    from tqdm.auto import tqdm
-
     values: dict[str, dict[str, list[float]]] = {}
     rollouts: dict[str, list[Rollout]] = {}
     steps = control_steps(scenario, horizon)
-    bar = tqdm(total=len(entries) * len(seeds) * steps, unit="step", disable=not progress)
+    bar = progress_bar(progress, total=len(entries) * len(seeds) * steps, unit="step")
     try:
         for entry in entries:
             per_metric = values.setdefault(entry.label, {})  # a repeated label: one more training run
@@ -135,6 +155,8 @@ def evaluate(
                 times = tuple(t for t in REPORT_TIMES if t <= r.t[-1]) or (float(r.t[-1]),)
                 for key, v in metrics.summarize(r, times=times, window=window, tol=tol).items():
                     per_metric.setdefault(key, []).append(float(v[0]))
+                for name, value in r.term_returns.items():  # the task's terms, then divergence
+                    per_metric.setdefault(f"{TERM_PREFIX}{name}", []).append(float(np.mean(value[0])))
                 rollouts.setdefault(entry.label, []).append(r)
     finally:
         bar.close()
@@ -142,6 +164,7 @@ def evaluate(
 
 
 REPORT_TIMES = (1.0, 2.0, 5.0)  # s: tracking error at these times (those within the run) in results.json
+TERM_PREFIX = "return_"  # per_seed keys of each reward term's episode return per follower
 
 
 def table(
@@ -157,6 +180,7 @@ def table(
         f"RMS tracking ({metrics.metric_unit('rms_tracking')})",
         f"RMS sync ({metrics.metric_unit('rms_sync')})",
         "return per follower",
+        "return by term",
         f"settling time to {tol:g} rad (s)",
         f"peak torque ({metrics.metric_unit('peak_torque')})",
         f"effort ({metrics.metric_unit('effort')})",
@@ -188,6 +212,11 @@ def table(
                 stat("rms_tracking"),
                 stat("rms_sync"),
                 stat("return"),
+                "; ".join(
+                    f"{key[len(TERM_PREFIX) :]} {np.mean(v[key]):.4g}"
+                    for key in v
+                    if key.startswith(TERM_PREFIX)
+                ),
                 settle_text,
                 f"{np.mean(v['peak_torque']):.1f}",
                 f"{np.mean(v['effort']):.4g}",
@@ -216,9 +245,9 @@ def _num(x: Any, fmt: str) -> str:
     return "—" if x is None else fmt.format(x)
 
 
-def plot(rollouts: dict[str, list[Rollout]], path: Path, tol: float) -> None:
-    """Tracking and sync errors over time: one column per follower, one line per policy
-    (median over seeds, band from the best to the worst seed), log scale."""
+def plot(rollouts: dict[str, list[Rollout]], tol: float) -> bytes:
+    """Tracking and sync errors over time, as PNG bytes: one column per follower, one
+    line per policy (median over seeds, band from the best to the worst seed), log scale."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -253,11 +282,29 @@ def plot(rollouts: dict[str, list[Rollout]], path: Path, tol: float) -> None:
     n_seeds = len(next(iter(rollouts.values())))
     fig.suptitle(f"scenario {first.scenario.name!r}: median over {n_seeds} seeds, band best to worst seed")
     fig.tight_layout()
-    save_figure(fig, path, dpi=120)
+    png = png_bytes(fig, dpi=120)
     plt.close(fig)
+    return png
 
 
 # ----------------------------------------------------------------------------- CLI
+
+
+def load_task(text: str) -> Task:
+    """The task named ``MODULE:NAME`` (a Task, or a function returning one)."""
+    module_name, sep, attr = text.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"--task must be MODULE:NAME (e.g. my_tasks:task), got {text!r}")
+    try:
+        found = getattr(importlib.import_module(module_name), attr)
+    except ImportError as exc:
+        raise ValueError(f"--task {text!r}: cannot import {module_name!r}: {exc}") from exc
+    except AttributeError as exc:
+        raise ValueError(f"--task {text!r}: module {module_name!r} has no {attr!r}") from exc
+    task = found() if callable(found) and not isinstance(found, Task) else found
+    if not isinstance(task, Task):
+        raise TypeError(f"--task {text!r} must name a sync_env.tasks.Task (or a function returning one)")
+    return task
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -274,6 +321,12 @@ def build_parser() -> argparse.ArgumentParser:
         "joined by commas (a mixed team, follower by follower); repeat for each policy",
     )
     p.add_argument("--scenario", default="rl", choices=sorted(PRESETS), help="scenario preset (default rl)")
+    p.add_argument(
+        "--task",
+        metavar="MODULE:NAME",
+        help="the scenario's task from your code: a sync_env.tasks.Task, or a function returning one "
+        "(importing MODULE runs its code, e.g. its register_term calls)",
+    )
     p.add_argument(
         "--mass-mismatch",
         type=float,
@@ -294,12 +347,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", type=Path, required=True, help="results folder to create (must not exist)")
     p.add_argument("--no-plot", action="store_true", help="skip errors.png")
+    p.add_argument(
+        "--trust-model",
+        action="store_true",
+        help="load model folders that fail their check against model.json (or predate it), with a "
+        "warning; a model folder's pickles run as code",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not args.no_plot:  # the extras first: a missing one fails before any rollout
+        require("plot", ["matplotlib"], "errors.png", "pass --no-plot")
     try:
         require_new_folder(args.out, "choose a new --out (results are never overwritten)")
         if not (math.isfinite(args.mass_mismatch) and args.mass_mismatch > -1):
@@ -309,7 +370,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"--window START END needs START < END, got {args.window[0]:g} {args.window[1]:g}"
             )
         scenario = build_scenario(args.scenario, mass_mismatch=args.mass_mismatch)
-        entries = [parse_policy(text, scenario, args.scenario) for text in args.policy]
+        if args.task is not None:
+            scenario = scenario.replace(task=load_task(args.task))
+        run_s = control_steps(scenario, args.horizon) * scenario.dt
+        if args.window is not None and args.window[1] > run_s * (1 + 1e-9):
+            raise ValueError(
+                f"--window {args.window[0]:g} {args.window[1]:g} ends after the run ({run_s:g} s): "
+                "give a window within it, or a longer --horizon"
+            )
+        entries = [parse_policy(text, scenario, args.scenario, args.trust_model) for text in args.policy]
         specs_by_label: dict[str, list[str]] = {}
         for e in entries:
             specs_by_label.setdefault(e.label, []).append(e.spec)
@@ -320,19 +389,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sync-env evaluate: {exc}", file=sys.stderr)
         return 2
     window = None if args.window is None else (float(args.window[0]), float(args.window[1]))
+    show_progress = progress_wanted("sync-env evaluate", not args.no_progress)
     values, rollouts = evaluate(
-        entries, scenario, args.seeds, args.tol, window, args.horizon, progress=not args.no_progress
+        entries, scenario, args.seeds, args.tol, window, args.horizon, progress=show_progress
     )
     text = table(entries, values, args.tol, len(args.seeds))
     span = "the second half of the run" if window is None else f"{window[0]:g}–{window[1]:g} s"
     caption = (
         f"Scenario {args.scenario!r}, plant mass error {args.mass_mismatch:+.0%}, seeds {args.seeds}; "
         f"mean ± std over the evaluation seeds, or over the training runs where runs > 1; RMS errors "
-        f"over {span}; return: the env's episode return per follower."
+        f"over {span}; return: the env's episode return per follower; return by term: its mean "
+        f"split into the task's reward terms ({scenario.task.name})."
     )
     print(caption + "\n\n" + text)
-    args.out.mkdir(parents=True)
-    write_atomic(args.out / "table.md", caption + "\n\n" + text + "\n")
     results = {
         "scenario": args.scenario,
         "mass_mismatch": args.mass_mismatch,
@@ -350,9 +419,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         },
         "command": ["sync-env", "evaluate", *(argv if argv is not None else sys.argv[1:])],
     }
-    write_json(args.out / "results.json", results)
+    files = {
+        "table.md": (caption + "\n\n" + text + "\n").encode("utf-8"),
+        "results.json": (json_text(results) + "\n").encode("utf-8"),
+    }
     if not args.no_plot:
-        plot(rollouts, args.out / "errors.png", args.tol)
+        files["errors.png"] = plot(rollouts, args.tol)
+    write_folder(args.out, files, overwrite=False)  # all or nothing: a temporary folder, renamed
     print(f"\nwritten to {args.out}", file=sys.stderr)
     return 0
 

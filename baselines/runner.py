@@ -10,7 +10,7 @@ A policy is anything with ``policy(obs (B, m, obs_dim)) -> torques (B, m, n)``: 
 :class:`sync_env.agents.base.Controller`, a learned policy wrapped to that signature, or a
 plain function. When it has ``reset(num_envs=...)`` and ``signals()`` (as
 controllers do), the runner resets it and records its internal signals. When it has
-``lyapunov_gains()``, the runner adds V(t) of DESIGN.md §3, computed from the recorded
+``lyapunov_gains()``, the runner adds V(t) of docs/theory/index.md §Backstepping, computed from the recorded
 global states (the controller itself never sees them).
 """
 
@@ -109,6 +109,7 @@ class _Recorder:
         self.alive: BoolArray = np.ones(B, dtype=bool)
         self.diverged_at = np.full(B, np.nan)
         self.returns = np.zeros((B, m))
+        self.term_returns = {name: np.zeros((B, m)) for name in core.reward_term_names}
         self.record_state(0)
 
     def record_state(self, k: int) -> None:
@@ -133,6 +134,8 @@ class _Recorder:
         command = np.where(alive[:, None, None], command, 0.0)
         res = self.core.step(command)
         self.returns[alive] += res.reward[alive]
+        for name, value in res.reward_terms.items():
+            self.term_returns[name][alive] += value[alive]
         newly = res.terminated & alive
         if (step + 1) % stride == 0 or newly.any():
             k = step // stride
@@ -165,6 +168,7 @@ class _Recorder:
             dt=sc.dt,
             stride=stride,
             config=policy.config() if hasattr(policy, "config") else {},
+            term_returns=self.term_returns,
         )
         gains = policy.lyapunov_gains() if hasattr(policy, "lyapunov_gains") else None
         if gains is not None:

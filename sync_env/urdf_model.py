@@ -3,10 +3,12 @@
 M(q) comes from the CRBA (``pinocchio.crba``), C(q, q̇) from
 ``pinocchio.computeCoriolisMatrix`` (the Christoffel form, so Ṁ − 2C is skew-symmetric),
 g(q) from ``pinocchio.computeGeneralizedGravity`` and q̈ from the articulated-body
-algorithm (``pinocchio.aba``). Pinocchio works on one configuration at a time, so the
-batched methods loop over the arms in Python (a few µs of C++ per call for a UR5).
+algorithm (``pinocchio.aba``). q̈, what the integrator calls four times per RK4 step,
+runs for the whole batch in one call of Pinocchio's C++ loop over configurations
+(``pinocchio.abaInParallel`` on one thread); the other methods, called once per step
+at most, loop over the arms in Python (a few µs of C++ per call for a UR5).
 
-Pinocchio is an optional dependency (the ``urdf`` extra: ``pip install 'sync-env[urdf]'``,
+Pinocchio is an optional dependency (the ``urdf`` extra: ``pip install "lagrangian-sync-env[urdf]"``,
 which brings ``pin`` and ``example-robot-data``); it is imported when a model is built,
 never by ``import sync_env``.
 
@@ -28,8 +30,9 @@ from typing import Any, ClassVar
 import numpy as np
 
 from sync_env.arrays import FloatArray
+from sync_env.extras import install_hint
 
-EXTRA_HINT = "pip install 'sync-env[urdf]' (the pin and example-robot-data packages)"
+EXTRA_HINT = f"{install_hint('urdf')} (the pin and example-robot-data packages)"
 
 # short names for URDFs shipped by example-robot-data (paths inside its robots/ folder)
 KNOWN_ROBOTS: dict[str, str] = {
@@ -131,6 +134,7 @@ class URDFModel:
             )
         self._pin, self._model, self._data = pin, model, model.createData()
         self._g0 = float(-model.gravity.linear[2])
+        self._pools: dict[float, Any] = {}  # the batched ABA's model and data, per gravity
         self.n_dof = int(model.nv)
         self.name = f"urdf_{model.name or self.path.stem}"
         self._tip_frame = len(model.frames) - 1
@@ -235,13 +239,41 @@ class URDFModel:
     def forward_dynamics(
         self, q: FloatArray, qd: FloatArray, tau: FloatArray, params: FloatArray
     ) -> FloatArray:
-        pin, model, data = self._pin, self._model, self._data
+        """q̈ = (s M)⁻¹ (τ − s (C q̇ + g)) = M⁻¹ (τ/s − C q̇ − g), (..., n), rad/s²: the
+        ABA of every arm in one C++ loop per gravity value in the batch (usually one;
+        ``pinocchio.abaInParallel`` agrees with ``pinocchio.aba`` arm by arm to 1e-12)."""
+        n = q.shape[-1]
+        if not (q.shape == qd.shape == tau.shape and params.shape[:-1] == q.shape[-params.ndim : -1]):
+            lead = np.broadcast_shapes(q.shape[:-1], qd.shape[:-1], tau.shape[:-1], params.shape[:-1])
+            q, qd, tau = (np.broadcast_to(a, (*lead, n)) for a in (q, qd, tau))
+            params = np.broadcast_to(params, (*lead, params.shape[-1]))
+        lead = q.shape[:-1]  # params broadcast against it from the right: (m, P) or (B, m, P)
+        x, v = (np.ascontiguousarray(a, dtype=np.float64).reshape(-1, n) for a in (q, qd))
+        scaled = np.ascontiguousarray(tau / params[..., :1], dtype=np.float64).reshape(-1, n)
+        out = np.empty_like(x)
+        gravities = params[..., 1]
+        g0 = gravities.flat[0]
+        if np.all(gravities == g0):
+            self._batched_aba(float(g0), x, v, scaled, out)
+        else:  # one C++ loop per gravity value
+            gravities = np.broadcast_to(gravities, lead).reshape(-1)
+            for g in np.unique(gravities):
+                arms = gravities == g
+                part = np.empty((int(arms.sum()), n))
+                self._batched_aba(float(g), x[arms], v[arms], scaled[arms], part)
+                out[arms] = part
+        return out.reshape(*lead, n)
 
-        def one(qk: FloatArray, vk: FloatArray, tk: FloatArray, s: float, g0: float) -> FloatArray:
-            self._set_gravity(g0)  # q̈ = (s M)⁻¹ (τ − s (C q̇ + g)) = M⁻¹ (τ/s − C q̇ − g)
-            return pin.aba(model, data, qk, vk, tk / s)
-
-        return self._each((q, qd, tau), params, one, (self.n_dof,))
+    def _batched_aba(
+        self, g0: float, q: FloatArray, qd: FloatArray, tau: FloatArray, out: FloatArray
+    ) -> None:
+        """``out`` (N, n) = the ABA of the N arms (rows of q, q̇, τ, C-contiguous) under gravity g0."""
+        pool = self._pools.get(g0)
+        if pool is None:  # a copy of the model with this gravity
+            self._set_gravity(g0)
+            pool = self._pools[g0] = self._pin.ModelPool(self._model, 1)
+        # rows (N, n) in C order are Pinocchio's (n, N) column-major batches, transposed
+        self._pin.abaInParallel(1, pool, q.T, qd.T, tau.T, out.T)
 
     def potential_energy(self, q: FloatArray, params: FloatArray) -> FloatArray:
         """Gravitational potential energy, world origin at height 0, J."""
