@@ -361,8 +361,10 @@ PRESETS: dict[str, RBFPreset] = {
     # sampled identity's gains (k = 10, p = 40, k_z = 5) 4e-3 to 3e-2 rad after 5 s however
     # λ, P(0), forgetting or Γ were set (2 starts each). Stiffer feedback holds the arm
     # against that error: k = 20, p = 200, k_z = 10 (dt·(k_z/λmin(M) + k·d_i) = 0.69 < 1):
-    # noise-free 2–3e-4 rad after 5 s (5.7e-4 at the old gains), noisy 1.3–3.7e-3 (4 starts
-    # of seeds 12, 13; the 16-start figures: docs/errata.md).
+    # noise-free 2–3e-4 rad after 5 s (5.7e-4 at the old gains), noisy 1.3–3.7e-3 (2 starts
+    # each of seeds 12, 13). On 16 starts of seed 0 (±0.1 rad around the preset's starts,
+    # as in the robots suite): 2.2e-3 [1.3e-3, 3.7e-3] rad after 5 s under that noise,
+    # 2.0e-4 [1.4e-4, 3.5e-4] noise-free (erratum 27).
     "ur5": RBFPreset(
         network="ur5",
         k=(20.0,) * 4,
@@ -383,10 +385,11 @@ PRESETS: dict[str, RBFPreset] = {
     # sync_env.agents.rbf_filter; issue 22): the torque identity over each hold period through
     # the low-pass 1/(1 + s/λ), so q̇'s noise enters the regressor times λ = 10 1/s instead
     # of 1/dt = 100 1/s; the paper's gradient term on with the covariance gain Γ·P/P(0).
-    # Measured over 16 starts of seed 11 (RMS tracking over 5–10 s, median [max]; the
-    # final figures on seed 0 are in docs/errata.md): noise-free 4.6e-5 [5.6e-5] rad
-    # (rl-sampled 4.6e-5 [5.7e-5]); under 1e-4 rad / 1e-3 rad/s noise 1.6e-4 [2.5e-4]
-    # (backstepping 1.3e-4 [1.7e-4], rl-sampled 8.0e-4 [1.4e-3]). λ = 5, 20, 40 (P(0) =
+    # Tuned on 16 starts of seed 11 (RMS tracking over 5–10 s, median [max]): noise-free
+    # 4.6e-5 [5.6e-5] rad (rl-sampled 4.6e-5 [5.7e-5]); under 1e-4 rad / 1e-3 rad/s noise
+    # 1.6e-4 [2.5e-4] (backstepping 1.3e-4 [1.7e-4], rl-sampled 8.0e-4 [1.4e-3]). On the
+    # 16 starts of seed 0, not used in tuning: 4.8e-5 [6.8e-5] and 1.37e-4 [2.6e-4]
+    # (backstepping 1.26e-4 [2.0e-4]), none diverged (erratum 27). λ = 5, 20, 40 (P(0) =
     # 1000, 8 starts): 1.3e-4, 6.4e-5, 5.2e-5 noise-free, 1.6e-4, 1.3e-4, 1.7e-4 noisy: the
     # identity's information grows with λ, its noise too. P(0) = 1e4 (the trace cap
     # N·P(0) with it) keeps the estimator's gain up: 4.6e-5 against 8.6e-5 at 1000, noisy

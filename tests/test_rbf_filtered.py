@@ -324,3 +324,16 @@ def test_under_encoder_sensing_the_identity_from_angle_differences_keeps_the_acc
     assert not differences.diverged.any()
     assert np.median(per_start(differences)) <= 4.0 * np.median(per_start(model))
     assert np.median(per_start(measured)) >= 5.0 * np.median(per_start(differences))
+
+
+@pytest.mark.slow
+def test_the_ur5_preset_stays_below_1e_2_rad_under_measurement_noise():
+    """Issue 22 on one start (16 of seed 0: 1.3e-3 to 3.7e-3 rad, docs/errata.md 27):
+    under 1e-4 rad / 1e-3 rad/s noise the largest error after 5 s is below 1e-2 rad."""
+    pytest.importorskip("pinocchio", reason="the urdf extra is not installed")
+    sc = sync_env.make_scenario("ur5", noise=NOISE)
+    law = RBFAdaptiveController(sync_env.describe_agents(sc), preset="ur5")
+    assert law.network.num_features == 126 and law.learning == "filtered"
+    r = run(law, sc, num_envs=1, seed=5)
+    assert not r.diverged.any()
+    assert metrics.tracking_error(r)[r.t >= 5.0].max() < 1e-2
