@@ -58,6 +58,7 @@ LAWS: dict[str, dict[str, dict[str, Any]]] = {
     },
     "ur5": {
         "backstepping": {"gains": "ur5"},
+        "rbf": {"preset": "ur5"},  # filtered composite learning on the ur5 leader's network
         "backstepping-paper": {"gains": "ur5"},
         "pd": {"preset": "ur5"},
         "pid": {"preset": "ur5"},
@@ -71,10 +72,6 @@ LAWS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 UNSTABLE: dict[str, dict[str, str]] = {
-    "ur5": {
-        "rbf": "the RBF law needs a network placed on the leader's region: "
-        "sync-env reproduce --scenario ur5 runs it (sync_env.agents.rbf_network.leader_region_network)",
-    },
     "planar10": {
         "rbf": "the RBF law needs a network placed on the leader's region: "
         "sync-env reproduce --scenario planar10 runs it",
