@@ -136,14 +136,26 @@ def reference_library(vector_bits: int) -> ctypes.CDLL | str:
         return "no C compiler (cc) on PATH"
     folder = Path(tempfile.mkdtemp(prefix="sync_env_reference_"))
     source, library = folder / "reference.c", folder / f"reference{vector_bits}.so"
+    objects = folder / f"reference{vector_bits}.o"
     source.write_text(REFERENCE_C)
-    command = [
-        cc, *REFERENCE_FLAGS, f"-mprefer-vector-width={vector_bits}", "-shared", "-fPIC",
-        "-o", str(library), str(source), "-lmvec", "-lm",
-    ]  # fmt: skip
-    done = subprocess.run(command, capture_output=True, text=True)
-    if done.returncode != 0:
-        return f"{Path(cc).name} failed: {(done.stderr.strip().splitlines() or ['?'])[-1]}"
+    # compiled with -ffast-math but linked without it: linking a library with -ffast-math
+    # adds crtfastmath, whose load sets flush-to-zero for the whole process (every later
+    # float in this interpreter, numpy's and hypothesis's subnormals included)
+    compile_cmd = [
+        cc,
+        *REFERENCE_FLAGS,
+        f"-mprefer-vector-width={vector_bits}",
+        "-fPIC",
+        "-c",
+        "-o",
+        str(objects),
+        str(source),
+    ]
+    link_cmd = [cc, "-shared", "-fopenmp", "-o", str(library), str(objects), "-lmvec", "-lm"]
+    for command in (compile_cmd, link_cmd):
+        done = subprocess.run(command, capture_output=True, text=True)
+        if done.returncode != 0:
+            return f"{Path(cc).name} failed: {(done.stderr.strip().splitlines() or ['?'])[-1]}"
     lib = ctypes.CDLL(str(library))
     lib.rk4.restype = None
     return lib

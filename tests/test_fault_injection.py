@@ -539,7 +539,8 @@ def test_a_write_error_on_stdout_is_a_nonzero_exit(command: list[str]) -> None:
             stdout=full, stderr=subprocess.PIPE, text=True, timeout=300,
         )  # fmt: skip
     assert out.returncode != 0
-    lines = out.stderr.strip().splitlines()
+    # the first-use compile notice may precede it (an empty numba cache)
+    lines = [line for line in out.stderr.strip().splitlines() if "compiling the numba kernels" not in line]
     assert len(lines) == 1 and "No space left on device" in lines[0], out.stderr
 
 

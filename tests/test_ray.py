@@ -19,6 +19,7 @@ def _records(folder: Path) -> dict[str, dict]:
     for p in (folder / "runs").glob("*.json"):
         record = json.loads(p.read_text())
         record.pop("wall_time_s")
+        record.pop("digest", None)  # of every field, the wall time included
         out[p.name] = record
     return out
 
