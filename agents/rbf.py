@@ -58,6 +58,7 @@ from sync_env.agents.base import (
 )
 from sync_env.agents.errors import LocalErrors, LocalErrorsLaw, feedback, virtual_control
 from sync_env.agents.layout import views
+from sync_env.agents.rbf_filter import FilteredRegressor, FilteredState, filter_weights, identity_step
 from sync_env.agents.rbf_network import (
     NETWORKS,
     RBFNetwork,
@@ -68,7 +69,9 @@ from sync_env.files import write_atomic
 
 FloatArray = NDArray[np.float64]
 Variant = Literal["neighbour", "paper"]
-Learning = Literal["gradient", "composite"]
+Learning = Literal["gradient", "composite", "filtered"]
+GradientGain = Literal["constant", "covariance"]
+IdentityVelocity = Literal["measured", "differences"]
 MAX_COVARIANCE_BYTES = 4 * 2**30  # composite learning's B·m N×N matrices, float64
 
 JIT = kernels.Jit(modules=(__name__,))
@@ -182,6 +185,21 @@ class RBFPreset:
         window: composite learning regresses on the torque identity over this many hold
             periods (K ≥ 1): the velocity difference over K·dt divides the measurement
             noise of the acceleration by K, the midpoint rule's error grows as (K·dt)².
+        filter_rate: λ, 1/s, the corner of the low-pass 1/(1 + s/λ) through which
+            ``learning="filtered"`` passes both sides of the torque identity
+            (:mod:`sync_env.agents.rbf_filter`): q̇'s noise enters its regressor times λ.
+        identity_velocity: the velocity the filtered identity reads: "measured" (the
+            observed q̇) or "differences" (the mean velocity over each period, from the
+            observed angles alone, with the identity between the periods' midpoints):
+            for velocities that are themselves estimated from encoder counts, whose lag
+            and errors at every torque step the identity would otherwise learn (see
+            docs/theory/filtered-composite.md); with a velocity sensor of its own noise
+            the differences are far noisier (√2·σ_q/dt).
+        gradient_gain: "constant", the gradient step's gain is Γ (the paper's); or
+            "covariance", Γ·P/P(0) with P the least-squares covariance (composite learning
+            only): Γ at the start, then shrinking with P in the directions the torque
+            identity has measured, the gain under which one Lyapunov function covers both
+            terms (docs/theory/filtered-composite.md).
     """
 
     network: str
@@ -197,6 +215,9 @@ class RBFPreset:
     forgetting: float = 1.0
     clip_estimate: bool = False
     window: int = 1
+    filter_rate: float = 10.0
+    gradient_gain: GradientGain = "constant"
+    identity_velocity: IdentityVelocity = "measured"
 
 
 # The paper's Table 2 (Case 2), for its 3 followers, with its switched-off network.
@@ -274,7 +295,8 @@ PRESETS: dict[str, RBFPreset] = {
         k_z=(6.0,) * 3,
         anti_windup=False,
     ),
-    # The "rl" scenario with composite learning (see RBFAdaptiveController) on the
+    # The "rl" scenario with composite learning on the sampled torque identity (see
+    # RBFAdaptiveController; "rl" until issue 22, kept to compare with the filtered "rl") on the
     # structured network: Ŵ learns from the torque identity of each 10 ms hold, an
     # estimator whose step the control period does not cap. Measured over 16 random
     # starts (seed 0, RMS tracking over 5–10 s; backstepping with gains="rl": 5.6e-5
@@ -293,7 +315,7 @@ PRESETS: dict[str, RBFPreset] = {
     # 50 N·m limit none does (1.7e-2 rad, backstepping 1.6e-2) and the noise-free result
     # moves from 4.4e-5 to 4.7e-5 rad. Normalising the regression instead (φ/√(1+‖φ‖²))
     # still lost 1 of 16.
-    "rl": RBFPreset(
+    "rl-sampled": RBFPreset(
         network="structured",
         k=(20.0,) * 3,
         p=(60.0,) * 3,
@@ -305,6 +327,97 @@ PRESETS: dict[str, RBFPreset] = {
         covariance=1000.0,
         forgetting=0.999,
         clip_estimate=True,
+    ),
+    # The "paper" scenario with filtered composite learning (see "rl" below) on the
+    # structured network, with the working preset's k, p, k_z (1 kHz: k_z·dt/λmin(M) = 0.62).
+    # Measured (RMS tracking over 5–20 s, largest error after 5 s, peak torque): 1.2e-6 rad,
+    # 7.7e-6 rad, 746 N·m against the working preset's 6.6e-5, 5.6e-4, 774 (backstepping:
+    # 1.9e-7, 6.7e-7, 737); Table 1's k, p with k_z = k/2: 1.6e-6 rad but 1265 N·m. Under
+    # 1e-4 rad / 1e-3 rad/s noise 2.2e-5 rad RMS (working 7.4e-5, backstepping 2.9e-5).
+    # The registry keeps "working" for the paper scenario (RBF's "paper" is Table 2).
+    "paper-composite": RBFPreset(
+        network="structured",
+        k=(10.0,) * 3,
+        p=(100.0,) * 3,
+        gamma=(1.0,) * 3,
+        sigma=(0.0,) * 3,
+        k_z=(80.0,) * 3,
+        learn_limit=0.1,
+        anti_windup=False,
+        learning="filtered",
+        covariance=1e4,
+        forgetting=0.9999,
+        clip_estimate=True,
+        filter_rate=10.0,
+        gradient_gain="covariance",
+    ),
+    # The "ur5" scenario (1 kHz, per-joint effort limits) with filtered composite learning
+    # on the structured network placed on the ur5 leader (network "ur5": leader_structured_network,
+    # 126 features, no Coriolis terms). The leader's joints swing as sinusoids, so q̈0 is a
+    # function of q0 along its path: the torque identity there cannot tell M(q) q̈ from g(q)
+    # (measured: Ŵ's M and g apart 2–7 kg·m² and 1–5 N·m while Ŵᵀφ is within 0.05 N·m of H
+    # at the law's inputs). Measurement noise moves α̇ off that path (k·d_i·σ = 0.03 rad/s²
+    # of white noise at 1e-3 rad/s), and the torque it drives excites the split: with the
+    # sampled identity's gains (k = 10, p = 40, k_z = 5) 4e-3 to 3e-2 rad after 5 s however
+    # λ, P(0), forgetting or Γ were set (2 starts each). Stiffer feedback holds the arm
+    # against that error: k = 20, p = 200, k_z = 10 (dt·(k_z/λmin(M) + k·d_i) = 0.69 < 1):
+    # noise-free 2–3e-4 rad after 5 s (5.7e-4 at the old gains), noisy 1.3–3.7e-3 (2 starts
+    # each of seeds 12, 13). On 16 starts of seed 0 (±0.1 rad around the preset's starts,
+    # as in the robots suite): 2.2e-3 [1.3e-3, 3.7e-3] rad after 5 s under that noise,
+    # 2.0e-4 [1.4e-4, 3.5e-4] noise-free (erratum 27).
+    "ur5": RBFPreset(
+        network="ur5",
+        k=(20.0,) * 4,
+        p=(200.0,) * 4,
+        gamma=(1.0,) * 4,
+        sigma=(0.0,) * 4,
+        k_z=(10.0,) * 4,
+        learn_limit=0.1,
+        anti_windup=False,
+        learning="filtered",
+        covariance=1000.0,
+        forgetting=0.9999,
+        clip_estimate=True,
+        filter_rate=10.0,
+        gradient_gain="covariance",
+    ),
+    # The "rl" scenario with filtered composite learning (learning="filtered",
+    # sync_env.agents.rbf_filter; issue 22): the torque identity over each hold period through
+    # the low-pass 1/(1 + s/λ), so q̇'s noise enters the regressor times λ = 10 1/s instead
+    # of 1/dt = 100 1/s; the paper's gradient term on with the covariance gain Γ·P/P(0).
+    # Tuned on 16 starts of seed 11 (RMS tracking over 5–10 s, median [max]): noise-free
+    # 4.6e-5 [5.6e-5] rad (rl-sampled 4.6e-5 [5.7e-5]); under 1e-4 rad / 1e-3 rad/s noise
+    # 1.6e-4 [2.5e-4] (backstepping 1.3e-4 [1.7e-4], rl-sampled 8.0e-4 [1.4e-3]). On the
+    # 16 starts of seed 0, not used in tuning: 4.8e-5 [6.8e-5] and 1.37e-4 [2.6e-4]
+    # (backstepping 1.26e-4 [2.0e-4]), none diverged (erratum 27). λ = 5, 20, 40 (P(0) =
+    # 1000, 8 starts): 1.3e-4, 6.4e-5, 5.2e-5 noise-free, 1.6e-4, 1.3e-4, 1.7e-4 noisy: the
+    # identity's information grows with λ, its noise too. P(0) = 1e4 (the trace cap
+    # N·P(0) with it) keeps the estimator's gain up: 4.6e-5 against 8.6e-5 at 1000, noisy
+    # 1.3e-4 alike; 3e4: 4.2e-5 and 1.4e-4. The forgetting hardly matters here (0.998,
+    # 0.9995: the same to 1%). The gradient term: with the paper's constant gain Γ = 0.1
+    # and z unclipped the worst start loses the leader (0.53 rad: the first second's z of
+    # ~10 rad/s winds Ŵ up); clipping the z it reads to ±0.1 rad/s (learn_limit) keeps
+    # Γ = 0.1 (4.6e-5), but Γ = 1 costs 6.3e-5 and at Γ = 3 the worst is lost again (0.40
+    # rad): a constant Γ and the least-squares step pull Ŵ apart. With the covariance gain,
+    # Γ·P/P(0) (the gain under which one Lyapunov function covers both terms), Γ = 1, 3,
+    # 10, 30: 4.6e-5 alike, noisy 1.4–1.6e-4, none lost; Γ = 1 keeps a 30× margin. Under
+    # a 5 N·m step at 2 s, 1.8e-2 (Γ = 0: 2.1e-2; backstepping 0.2). σ = 1, 10 (leak
+    # along P): 5.9e-5, 1.1e-4 noise-free, so σ = 0.
+    "rl": RBFPreset(
+        network="structured",
+        k=(20.0,) * 3,
+        p=(60.0,) * 3,
+        gamma=(1.0,) * 3,
+        sigma=(0.0,) * 3,
+        k_z=(6.0,) * 3,
+        learn_limit=0.1,
+        anti_windup=False,
+        learning="filtered",
+        covariance=1e4,
+        forgetting=0.999,
+        clip_estimate=True,
+        filter_rate=10.0,
+        gradient_gain="covariance",
     ),
 }
 
@@ -349,7 +462,7 @@ class RBFState:
 
     W: FloatArray
     estimate: FloatArray
-    composite: CompositeState | None = None
+    composite: CompositeState | FilteredState | None = None
 
     @property
     def weights(self) -> FloatArray:
@@ -363,8 +476,11 @@ class RBFAdaptiveController(Controller):
     Args:
         specs: one AgentSpec per follower (``env.agent_specs`` or ``describe_agents``).
         preset: "working" (default, learns; see PRESETS), "paper" (Table 2, network
-            off), "rl" (composite learning on the structured network, for the rl
-            scenario's 100 Hz hold) or "rl-gradient" (the gradient law there).
+            off), "paper-composite" (filtered composite learning for the paper scenario),
+            "rl" (filtered composite learning on the structured network, for the rl
+            scenario's 100 Hz hold), "rl-sampled" (composite learning on the sampled
+            identity there), "rl-gradient" (the gradient law there) or "ur5" (filtered
+            composite learning on the ur5 leader's structured network; needs the urdf extra).
         variant: "neighbour" (default; ξ_i, neighbour-only) or "paper" (e_i = q_i − q0;
             needs q0 at every follower).
         network: replaces the preset's RBFNetwork (an RBFNetwork or a :data:`NETWORKS` name).
@@ -392,6 +508,9 @@ class RBFAdaptiveController(Controller):
             :class:`RBFPreset`); None keeps the preset's.
         window: composite learning's hold periods per sample (see :class:`RBFPreset`);
             None keeps the preset's.
+        filter_rate, gradient_gain, identity_velocity: filtered composite learning's λ
+            (1/s), the gradient term's gain ("constant" Γ or "covariance" Γ·P/P(0)) and
+            the velocity its identity reads (see :class:`RBFPreset`); None keeps the preset's.
 
     Composite learning. The gradient update learns only through z, a loop closed
     through the arm whose gain the control period caps (see PRESETS["rl-gradient"]).
@@ -412,6 +531,15 @@ class RBFAdaptiveController(Controller):
     without delay, and costs B·m·N² numbers of memory (refused above 4 GiB). This is
     the composite adaptation of Slotine & Li (1989) with a least-squares estimator,
     on a sampled torque identity instead of their filtered one.
+
+    Filtered composite learning (``learning="filtered"``, :mod:`sync_env.agents.rbf_filter`):
+    the same least-squares step on the identity's mean over each hold period passed
+    through the low-pass 1/(1 + s/λ), whose regressor needs q and q̇ only (the α̇ part
+    of the features enters through its momentum h(q)·q̇); a velocity noise reaches it
+    times λ instead of 1/dt. The network's α̇ features must be linear in α̇ with
+    coefficients in q alone (the structured networks). With ``gradient_gain="covariance"``
+    the paper's gradient term takes the gain Γ·P/P(0), under which one Lyapunov function
+    covers both updates (docs/theory/filtered-composite.md).
 
     Attributes:
         initial_weights: Ŵ(0), (1, m, N, n) broadcast over envs, or (B, m, N, n) once
@@ -438,6 +566,9 @@ class RBFAdaptiveController(Controller):
         forgetting: float | None = None,
         clip_estimate: bool | None = None,
         window: int | None = None,
+        filter_rate: float | None = None,
+        gradient_gain: GradientGain | None = None,
+        identity_velocity: IdentityVelocity | None = None,
     ) -> None:
         super().__init__(specs, hold_compensation)
         pre = named_preset(PRESETS, preset, "RBF")
@@ -474,15 +605,32 @@ class RBFAdaptiveController(Controller):
         self.gamma_joint = scale
         self._step_size, self._leak = step[:, None] * scale, 1.0 - step * self.sigma  # (m, n), (m,)
         self._factors = (bool(np.any(self.sigma > 0)), bool(np.any(step > 0)))
+        self._leak_rate = step * self.sigma  # (m,) dtΓσ, per step
         self.learning = pre.learning if learning is None else learning
         self.covariance = float(pre.covariance if covariance is None else covariance)
         self.forgetting = float(pre.forgetting if forgetting is None else forgetting)
-        if self.learning not in ("gradient", "composite"):
-            raise ValueError(f"learning must be 'gradient' or 'composite', got {self.learning!r}")
+        if self.learning not in ("gradient", "composite", "filtered"):
+            raise ValueError(f"learning must be 'gradient', 'composite' or 'filtered', got {self.learning!r}")
         if not (math.isfinite(self.covariance) and self.covariance > 0):
             raise ValueError(f"covariance must be a finite number > 0, got {covariance!r}")
         if not (0.0 < self.forgetting <= 1.0):
             raise ValueError(f"forgetting must be in (0, 1] (1: no forgetting), got {forgetting!r}")
+        self.filter_rate = float(pre.filter_rate if filter_rate is None else filter_rate)
+        self._filter = filter_weights(self.filter_rate, self.dt)  # validates the rate
+        self._regressor = FilteredRegressor(self.network) if self.learning == "filtered" else None
+        self.identity_velocity = pre.identity_velocity if identity_velocity is None else identity_velocity
+        if self.identity_velocity not in ("measured", "differences"):
+            raise ValueError(
+                f"identity_velocity must be 'measured' or 'differences', got {self.identity_velocity!r}"
+            )
+        self.gradient_gain = pre.gradient_gain if gradient_gain is None else gradient_gain
+        if self.gradient_gain not in ("constant", "covariance"):
+            raise ValueError(f"gradient_gain must be 'constant' or 'covariance', got {self.gradient_gain!r}")
+        if self.gradient_gain == "covariance" and self.learning == "gradient":
+            raise ValueError(
+                "gradient_gain='covariance' scales Γ by composite learning's covariance: "
+                "use it with learning='composite' or 'filtered'"
+            )
         if self.learning == "composite":
             other = [name for name in self.network.inputs if name not in _PREDICTION_INPUTS]
             if other:
@@ -537,7 +685,9 @@ class RBFAdaptiveController(Controller):
         x, err, z = self.inputs(obs)
         W = law_state.W if reuse else law_state.W.copy()  # (B, m, n, N), the largest array here
         composite = law_state.composite
-        if composite is not None:  # first learn from the hold period just ended
+        if isinstance(composite, FilteredState):  # first learn from the hold period just ended
+            composite = self._filtered_step(composite, W, err.q, err.qd, reuse)
+        elif composite is not None:
             composite = self._least_squares_step(composite, W, err.q, err.qd, reuse)
         # the weights step after the torque used Ŵ_k, with φ and z sampled at t_k
         learn_z = z if self.learn_limit is None else np.clip(z, -self.learn_limit, self.learn_limit)
@@ -553,8 +703,20 @@ class RBFAdaptiveController(Controller):
             guess = feedback(model, coupling, z, self.p[:, None], self.k_z[:, None], False)
             sz = np.where(np.abs(guess) > self._limit, 0.0, sz)
         compiled = self.backend == "numba"
-        # Ŵᵀφ (B, m, n), N·m
-        estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
+        if self.gradient_gain == "covariance":
+            # Ŵᵀφ, then the gradient step with the gain Γ·P/P(0): Ŵ ← Ŵ − (φ (dtΓz)ᵀ + dtΓσŴ) P/P(0),
+            # which moves Ŵ along what the torque identity has not measured (P large there)
+            estimate = law_step(self.network, W, self._leak, sz, x, (False, False), compiled)
+            leaks, learns = self._factors
+            if leaks or learns:
+                P = composite.cov  # (B, m, N, N), symmetric
+                step = np.matmul(W, P) * self._leak_rate[:, None, None] if leaks else np.zeros_like(W)
+                if learns:
+                    p_phi = np.matmul(P, self.network.features(x)[..., None])[..., 0]  # (B, m, N)
+                    step += sz[..., None] * p_phi[:, :, None, :]
+                W -= step / self.covariance
+        else:  # Ŵᵀφ (B, m, n), N·m, and the gradient step
+            estimate = law_step(self.network, W, self._leak, sz, x, self._factors, compiled)
         tau = feedback(self._model_term(estimate), coupling, z, self.p[:, None], self.k_z[:, None], False)
         return RBFState(W, estimate, composite), tau
 
@@ -591,6 +753,42 @@ class RBFAdaptiveController(Controller):
         count = np.minimum(st.count + 1, K + 1)
         return CompositeState(cov, ring_q, ring_qd, applied, None, count, (slot + 1) % K, error)
 
+    def _filtered_step(
+        self, st: FilteredState, W: FloatArray, q: FloatArray, qd: FloatArray, reuse: bool
+    ) -> FilteredState:
+        """Filtered composite learning at the sample (q, q̇) (B, m, n): the filters over the
+        hold period just ended, then the least-squares step of Ŵᵀψ on F[τ_applied]
+        (:mod:`sync_env.agents.rbf_filter`), Ŵ (B, m, n, N) in place; the next state returned."""
+        w, dt = self._filter, self.dt
+        applied = (
+            st.last_applied
+            if st.sent is None
+            else np.clip(st.sent, -self._applied_limit, self._applied_limit)
+        )
+        if self.identity_velocity == "differences":
+            # the identity between the midpoints of the last two periods, from angles alone:
+            # their mean velocity (q_k − q_k−1)/dt and the mean of the two periods' torques
+            start = 1
+            sample_q, sample_qd = 0.5 * (q + st.last_q), (q - st.last_q) / dt
+            held = 0.5 * (st.last_applied + applied)
+        else:
+            start, sample_q, sample_qd, held = 0, q, qd, applied
+        direct, momentum = self._regressor.direct_and_momentum(sample_q, sample_qd)  # (B, m, N) each
+        valid = (st.count > start) & (st.sent is not None)  # a period held since the filters started
+        keep = valid[:, None, None]
+        last, now = (st.last_direct, st.last_momentum), (direct, momentum)
+        torque, psi = identity_step(w, dt, st.torque, st.regressor, held, last, now)
+        # envs whose filters start now: F[τ] = 0 = Ŵᵀψ, consistent for any Ŵ
+        torque, psi = np.where(keep, torque, 0.0), np.where(keep, psi, 0.0)
+        cov = st.cov if reuse else st.cov.copy()
+        error = np.zeros_like(q)
+        if valid.any():
+            cap = self.covariance * cov.shape[-1]  # trace(P) at most its start value N·P(0)
+            compiled = self.backend == "numba"
+            error = least_squares_step(cov, W, psi, torque, valid, self.forgetting, cap, compiled)
+        count = np.minimum(st.count + 1, start + 2)
+        return FilteredState(cov, torque, psi, direct, momentum, None, count, error, q, applied)
+
     def _step(self, state: State, obs: NDArray[np.floating], reuse: bool) -> tuple[State, FloatArray]:
         new, sent = super()._step(state, obs, reuse)
         law = new.law
@@ -610,8 +808,8 @@ class RBFAdaptiveController(Controller):
         W = np.ascontiguousarray(np.broadcast_to(init, (num_envs, *init.shape[1:])).transpose(0, 1, 3, 2))
         return RBFState(W, np.zeros((num_envs, self.m, self.n)), self._init_composite(num_envs))
 
-    def _init_composite(self, num_envs: int) -> CompositeState | None:
-        if self.learning != "composite":
+    def _init_composite(self, num_envs: int) -> CompositeState | FilteredState | None:
+        if self.learning == "gradient":
             return None
         N, B, m, n = self.network.num_features, num_envs, self.m, self.n
         need = B * m * N * N * 8
@@ -624,8 +822,12 @@ class RBFAdaptiveController(Controller):
             )
         cov = np.zeros((B, m, N, N))
         cov[..., np.arange(N), np.arange(N)] = self.covariance
-        ring = np.zeros((B, m, self.window, n))
         count = np.zeros(B, dtype=np.int64)
+        if self.learning == "filtered":  # the filters start at the first sample (count 0)
+            feats = [np.zeros((B, m, N)) for _ in range(3)]
+            joints = [np.zeros((B, m, n)) for _ in range(4)]  # F[τ], the error, the last q and τ
+            return FilteredState(cov, joints[0], *feats, None, count, *joints[1:])
+        ring = np.zeros((B, m, self.window, n))
         return CompositeState(cov, ring, ring.copy(), ring.copy(), None, count, 0, np.zeros((B, m, n)))
 
     def _reset_law_state(self, law_state: RBFState, mask: NDArray[np.bool_], reuse: bool) -> RBFState:
@@ -642,7 +844,7 @@ class RBFAdaptiveController(Controller):
         N = c.cov.shape[-1]
         c.cov[mask] = 0.0
         c.cov[mask, :, np.arange(N), np.arange(N)] = self.covariance
-        c.count[mask] = 0  # the stale ring entries are never read before K new samples
+        c.count[mask] = 0  # stale ring entries or filters are never read before new samples
         c.error[mask] = 0.0
         return replace(law_state, composite=c)
 
@@ -703,6 +905,17 @@ class RBFAdaptiveController(Controller):
                 if self.learning == "composite"
                 else {}
             ),
+            **(
+                {
+                    "covariance": self.covariance,
+                    "forgetting": self.forgetting,
+                    "filter_rate": self.filter_rate,
+                    "identity_velocity": self.identity_velocity,
+                }
+                if self.learning == "filtered"
+                else {}
+            ),
+            "gradient_gain": self.gradient_gain,
             "network": self.network.describe(),
         }
 
