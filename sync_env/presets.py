@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from sync_env import rl_tasks
 from sync_env.graph import paper_graph
 from sync_env.options import InitialState
 from sync_env.reward import Reward
@@ -218,3 +219,14 @@ def register_preset(
 
 for _name, _build in {"paper": paper, "rl": rl, "ur5": ur5, "planar10": planar10}.items():
     PRESETS[_name] = _build
+
+# The RL benchmark's tasks (sync_env.rl_tasks): the rl preset under model mismatch, an
+# imperfect network (one where backstepping still synchronises, one where it does not)
+# and a 10-follower random graph; the rl preset's gains on each.
+for _name, _build in {
+    "rl-mismatch": rl_tasks.rl_mismatch,
+    "rl-network": rl_tasks.rl_network,
+    "rl-network-severe": rl_tasks.rl_network_severe,
+    "rl-graph": rl_tasks.rl_graph,
+}.items():
+    register_preset(_name, _build, laws=LAWS["rl"])

@@ -97,6 +97,29 @@ ENV_IDS: tuple[EnvId, ...] = (
             "v1: the version of the multi-agent ids; the env is v0's",
         ),
     ),
+    *(
+        EnvId(
+            f"sync-env/{title}-v1",
+            "pettingzoo",
+            preset,
+            description,
+            ("v1: added with the RL benchmark's task suite (docs/RL-benchmark.md)",),
+        )
+        for title, preset, description in (
+            (
+                "RL-Mismatch",
+                "rl-mismatch",
+                "the RL task with every link mass drawn per episode from ×U(0.7, 1.3)",
+            ),
+            (
+                "RL-Network",
+                "rl-network",
+                "the RL task under 1e-3 rad noise and 0–1 step delays (backstepping holds)",
+            ),
+            ("RL-NetworkSevere", "rl-network-severe", "the RL task under 3e-3 rad noise and 2–5 step delays"),
+            ("RL-Graph", "rl-graph", "10 followers on a random graph, aggregated neighbours"),
+        )
+    ),
 )
 """Every id sync-env registers, one row each."""
 
