@@ -81,6 +81,7 @@ nav:
       - envs/index.md
       - Paper-v1: envs/paper.md
       - RL-v1: envs/rl.md
+      - RL benchmark tasks: envs/rl-tasks.md
       - SingleAgent-v1: envs/single-agent.md
   - Theory:
       - theory/index.md
@@ -91,6 +92,7 @@ nav:
   - Clients: clients.md
   - Tutorial: tutorial.ipynb
   - RL: RL.md
+  - RL benchmark: RL-benchmark.md
   - Results:
       - Paper reproduction: reproduce/table.md
       - UR5 reproduction: reproduce-ur5/table.md
