@@ -180,7 +180,10 @@ def resolve_terms(owner: str, terms: Any) -> tuple[RewardTerm, ...]:
         raise TypeError(
             f"{owner}.extra_terms must be a list or tuple of reward term names or RewardTerms, got {terms!r}"
         )
-    return tuple(resolve_term(t) for t in terms)
+    try:
+        return tuple(resolve_term(t) for t in terms)
+    except ValueError as exc:
+        raise ValueError(f"{owner}.extra_terms: {exc}") from None
 
 
 def resolve_term(term: str | RewardTerm) -> RewardTerm:
