@@ -624,10 +624,10 @@ def test_a_controller_gain_that_is_not_a_number_is_refused_when_the_suite_loads(
         parse_suite(data)
 
 
-LONG_SUITE = SUITE.replace("seeds = [0, 1, 2]", "seeds = [0, 1, 2, 3, 4, 5]").replace(
+LONG_SUITE = SUITE.replace("seeds = [0, 1, 2]", "seeds = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]").replace(
     "horizon = 0.2\ntimes = [0.1]\nwindow = [0.1, 0.2]\nsync_after = 0.1",
-    "horizon = 2.0\ntimes = [1.0]\nwindow = [1.0, 2.0]\nsync_after = 1.0",
-)  # 36 runs of 2 s: about 40 s on two workers
+    "horizon = 4.0\ntimes = [1.0]\nwindow = [1.0, 4.0]\nsync_after = 1.0",
+)  # 72 runs of 4 s: far more than is left when the first record lands, even with warm kernels
 
 
 def _start_benchmark(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:

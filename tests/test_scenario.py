@@ -237,7 +237,7 @@ def test_scenario_rejects_bad_settings(overrides: dict, error: type, match: str)
 
 def test_unknown_preset_and_bad_types() -> None:
     with pytest.raises(
-        ValueError, match=r"unknown scenario 'papr'; presets are \['paper', 'planar10', 'rl', 'ur5'\]"
+        ValueError, match=r"unknown scenario 'papr'; presets are \['paper', 'planar10', 'rl', 'rl-graph', "
     ):
         make_scenario("papr")
     with pytest.raises(TypeError, match="scenario must be a preset name or a Scenario"):
