@@ -635,7 +635,14 @@ def _start_benchmark(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
     out = tmp_path / "out"
     command = [sys.executable, "-m", "sync_env.baselines.benchmark", "--suite", str(suite_file),
                "--out", str(out), "--jobs", "2", "--no-progress", "--no-plots"]  # fmt: skip
-    proc = subprocess.Popen(command, stderr=subprocess.PIPE, text=True)
+    # a shell's background job (a CI runner's, say) starts with SIGINT ignored, and Python
+    # keeps an inherited SIG_IGN: give the benchmark the default disposition a user's has
+    proc = subprocess.Popen(
+        command,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     deadline = time.monotonic() + 240
     while not (out / "runs").is_dir() or not list((out / "runs").glob("*.json")):
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.stderr else ""
