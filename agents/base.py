@@ -389,3 +389,23 @@ def formation_view(layout: Any, specs: tuple[AgentSpec, ...], obs: NDArray[np.fl
     shift = (own[:, None, :] - slots) * mask  # (B, m, K, n)
     out[..., layout.slice("nbr_q")] += shift.reshape(*shift.shape[:2], -1)
     return out
+
+
+class NetworkPolicy(Controller):
+    """A stateless network's team policy: ``self.predict(obs)`` gives its actions and
+    ``self.team`` (a :class:`sync_env.team_actions.TeamActions`) turns them into torques;
+    the team keeps a residual law's state, reset with this policy's envs."""
+
+    team: Any
+
+    def predict(self, obs: NDArray[np.floating]) -> FloatArray:
+        raise NotImplementedError
+
+    def _law(self, law_state: None, obs: FloatArray, reuse: bool) -> tuple[None, FloatArray]:
+        return None, self.team(obs, self.predict(obs))
+
+    def _init_law_state(self, num_envs: int) -> None:
+        self.team.reset(num_envs)
+
+    def _reset_law_state(self, law_state: None, mask: BoolArray, reuse: bool) -> None:
+        self.team.reset(len(mask), mask)

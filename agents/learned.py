@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sync_env.agents.base import Controller, SpecsLike, State
+from sync_env.agents.base import Controller, NetworkPolicy, SpecsLike, State
 from sync_env.agents.residual import make_law
 from sync_env.agents.rllib_policy import is_rllib_run
 
@@ -134,7 +134,7 @@ def _import_sb3() -> Any:
     return stable_baselines3
 
 
-class LearnedPolicy(Controller):
+class LearnedPolicy(NetworkPolicy):
     """An SB3 model acting for every follower of a team (shared parameters).
 
     Args:
@@ -255,15 +255,6 @@ class LearnedPolicy(Controller):
 
     # The network is stateless; the residual's law keeps its own state in its stateful
     # wrapper (as TeamActions calls it), reset here with this policy's envs.
-
-    def _law(self, law_state: None, obs: FloatArray, reuse: bool) -> tuple[None, FloatArray]:
-        return None, self.team(obs, self.predict(obs))
-
-    def _init_law_state(self, num_envs: int) -> None:
-        self.team.reset(num_envs)
-
-    def _reset_law_state(self, law_state: None, mask: BoolArray, reuse: bool) -> None:
-        self.team.reset(len(mask), mask)
 
     def signals(self) -> dict[str, FloatArray]:
         return {} if self.law is None else self.law.signals()

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sync_env.agents.base import Controller, SpecsLike
+from sync_env.agents.base import NetworkPolicy, SpecsLike
 
 from sync_env.extras import require
 from sync_env.spec import agent_names
@@ -45,7 +45,7 @@ def is_rllib_run(path: str | Path) -> bool:
         return False
 
 
-class RLlibPolicy(Controller):
+class RLlibPolicy(NetworkPolicy):
     """The RL modules of an RLlib run acting for the followers (plain torques).
 
     Args:
@@ -113,15 +113,6 @@ class RLlibPolicy(Controller):
                 mean = dist.to_deterministic().sample().numpy()
             actions[:, rows] = mean.reshape(obs.shape[0], len(rows), self.n)
         return np.clip(actions, -1.0, 1.0)
-
-    def _law(self, law_state: None, obs: FloatArray, reuse: bool) -> tuple[None, FloatArray]:
-        return None, self.team(obs, self.predict(obs))
-
-    def _init_law_state(self, num_envs: int) -> None:
-        self.team.reset(num_envs)
-
-    def _reset_law_state(self, law_state: None, mask: BoolArray, reuse: bool) -> None:
-        self.team.reset(len(mask), mask)
 
     def config(self) -> dict[str, Any]:
         return {"controller": type(self).__name__, "mode": "plain", **self.info}
