@@ -11,7 +11,9 @@ even continues from its last checkpoint). ``--report-only`` rebuilds ``tables.md
 ``summary.json`` and ``performance_profile.png`` from the run files.
 
 Budgets come from a *profile* (:data:`PROFILES`): ``quick`` is what a few CPU-minutes
-per run allow, ``full`` the issue's table (5 SB3 seeds at 3M agent-steps, 3 BenchMARL seeds);
+per run allow, ``standard`` the committed table (5 SB3 seeds at 3M agent-steps, 3 BenchMARL
+seeds at 60k / 30k frames, 1.5-2 hours of two cores), ``full`` the same with BenchMARL at
+fair budgets (about 4 hours of two cores);
 ``--plan`` prints the runs and, with ``--fps FILE`` (written by ``--measure-fps``), the
 estimated CPU time of each (docs/RL-benchmark.md gives the measured costs).
 """
@@ -101,6 +103,13 @@ def _followers(train_task: str) -> int:
     return _train_scenario_overrides(train_task)[1]
 
 
+def _preset(train_task: str) -> str:
+    """The scenario preset of a training task (each task is registered as one)."""
+    if train_task not in TASKS:
+        raise ValueError(f"SB3 runs train on a task preset, one of {sorted(TASKS)}; got {train_task!r}")
+    return "rl" if train_task == "nominal" else f"rl-{train_task}"
+
+
 def _train_scenario_overrides(train_task: str) -> tuple[dict[str, Any], int]:
     """(Scenario overrides of the ``rl`` preset, followers) of a training task."""
     if train_task == "nominal-aggregated":
@@ -113,11 +122,44 @@ def _train_scenario_overrides(train_task: str) -> tuple[dict[str, Any], int]:
 
 
 @dataclass(frozen=True)
+class Sb3Row:
+    """One SB3 row: trained on ``train_task``, scored on each of ``eval_tasks``."""
+
+    label: str
+    train_task: str
+    eval_tasks: tuple[str, ...]
+    seeds: int
+    options: dict[str, Any]  # TrainConfig fields (total_timesteps included)
+
+
+def _sb3_rows(timesteps: int, seeds: int, mismatch_trained: bool) -> tuple[Sb3Row, ...]:
+    """PPO (local critic) and MAPPO (central critic) trained on the nominal task and scored on
+    it and on the mismatch task (robustness), the residual PPO of docs/RL.md, and, if asked,
+    MAPPO trained on the mismatch task itself."""
+    both = ("nominal", "mismatch")
+    residual = {
+        "mode": "residual",
+        "residual_scale": 0.5,
+        "gae_lambda": 1.0,
+        "net_arch": (64, 64),
+        "total_timesteps": min(timesteps, 500_000),
+    }
+    rows = [
+        Sb3Row("sb3-ppo-residual", "nominal", both, seeds, residual),
+        Sb3Row("sb3-mappo", "nominal", both, seeds, {"critic": "central", "total_timesteps": timesteps}),
+        Sb3Row("sb3-ppo", "nominal", both, seeds, {"critic": "local", "total_timesteps": timesteps}),
+    ]
+    if mismatch_trained:
+        opts = {"critic": "central", "total_timesteps": timesteps}
+        rows.append(Sb3Row("sb3-mappo-trained-on-mismatch", "mismatch", ("mismatch",), seeds, opts))
+    return tuple(rows)
+
+
+@dataclass(frozen=True)
 class Profile:
     """Budgets and seeds of one version of the table."""
 
-    sb3_seeds: dict[str, int]  # row -> training seeds (sb3-ppo: local critic, sb3-mappo: central)
-    sb3_timesteps: int  # agent-steps (3 per team step on the 3-follower tasks)
+    sb3_rows: tuple[Sb3Row, ...]
     benchmarl_frames: dict[str, int]  # algorithm -> team steps
     benchmarl_tasks: tuple[str, ...]
     benchmarl_seeds: int
@@ -127,18 +169,25 @@ class Profile:
 PROFILES = {
     # what a few CPU-minutes per run buy on this 2-core machine (docs/RL-benchmark.md)
     "quick": Profile(
-        sb3_seeds={"sb3-ppo": 5, "sb3-mappo": 3},
-        sb3_timesteps=600_000,
+        sb3_rows=_sb3_rows(600_000, seeds=3, mismatch_trained=False),
         benchmarl_frames={"mappo": 12_000, "ippo": 12_000, "masac": 6_000, "iddpg": 6_000},
         benchmarl_tasks=("nominal", "mismatch"),
         benchmarl_seeds=3,
         generalisation=("mappo",),
     ),
-    # the issue's table: sized to about 4 hours of this machine unshared (8 CPU-hours) at the
-    # --measure-fps rates; the BenchMARL runs measured half those rates (docs/RL-benchmark.md)
+    # the committed table (docs/RL-benchmark.md): about 160 CPU-minutes at the --measure-fps
+    # rates, i.e. 1.5-2 hours of this machine's two cores. SB3 at the 3M agent-steps that
+    # learn, 5 seeds; BenchMARL, 11-17x SB3's cost per frame, at 60k / 30k frames, 3 seeds.
+    "standard": Profile(
+        sb3_rows=_sb3_rows(3_000_000, seeds=5, mismatch_trained=True),
+        benchmarl_frames={"mappo": 60_000, "ippo": 60_000, "masac": 30_000, "iddpg": 30_000},
+        benchmarl_tasks=("nominal", "mismatch"),
+        benchmarl_seeds=3,
+        generalisation=("mappo",),
+    ),
+    # the issue's table at fair BenchMARL budgets: about 8 CPU-hours (4 hours unshared)
     "full": Profile(
-        sb3_seeds={"sb3-ppo": 5, "sb3-mappo": 5},
-        sb3_timesteps=3_000_000,
+        sb3_rows=_sb3_rows(3_000_000, seeds=5, mismatch_trained=True),
         benchmarl_frames={"mappo": 240_000, "ippo": 240_000, "masac": 150_000, "iddpg": 150_000},
         benchmarl_tasks=("nominal", "mismatch"),
         benchmarl_seeds=3,
@@ -148,9 +197,9 @@ PROFILES = {
 
 
 def plan(profile: Profile, tasks: Sequence[str]) -> list[Run]:
-    """Every run of the table, cheapest first: scripted rows on every task, SB3 on the
-    nominal task, BenchMARL seed by seed (seed 0 of every algorithm before seed 1),
-    then the generalisation rows."""
+    """Every run of the table, cheapest first: scripted rows on every task, SB3 row by row
+    (each seed scored on each of its tasks: one training, several evaluations), BenchMARL
+    seed by seed (seed 0 of every algorithm before seed 1), then the generalisation rows."""
     runs: list[Run] = []
     for task in tasks:
         for name in SCRIPTED:
@@ -160,11 +209,12 @@ def plan(profile: Profile, tasks: Sequence[str]) -> list[Run]:
         for task in (t for t in on if t in tasks):
             for seed in range(3):
                 runs.append(Run(task, label, "model", seed, options={"folder": pattern.format(seed=seed)}))
-    if "nominal" in tasks:
-        for critic, label in (("local", "sb3-ppo"), ("central", "sb3-mappo")):
-            for seed in range(profile.sb3_seeds[label]):
-                opts = {"total_timesteps": profile.sb3_timesteps, "critic": critic}
-                runs.append(Run("nominal", label, "sb3", seed, "nominal", opts))
+    for row in profile.sb3_rows:
+        if row.train_task not in tasks:
+            continue
+        for seed in range(row.seeds):
+            for task in (t for t in row.eval_tasks if t in tasks):
+                runs.append(Run(task, row.label, "sb3", seed, row.train_task, dict(row.options)))
     for seed in range(profile.benchmarl_seeds):
         for task in (t for t in profile.benchmarl_tasks if t in tasks):
             for algo, frames in profile.benchmarl_frames.items():
@@ -260,10 +310,9 @@ def _train_sb3(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFacto
 
     from sync_env import describe_agents
 
-    if run.train_task != "nominal":
-        raise ValueError("SB3 runs train on the nominal task only (TrainConfig builds presets)")
     folder = run.train_folder(out)
-    cfg = TrainConfig(seed=run.seed, checkpoint_every=100_000, **run.options)
+    options = {k: tuple(v) if isinstance(v, list) else v for k, v in run.options.items()}  # JSON lists
+    cfg = TrainConfig(scenario=_preset(run.train_task), seed=run.seed, checkpoint_every=100_000, **options)
     meter = Meter()
     code = train(cfg, folder, resume=(folder / "config.json").is_file(), progress=progress)
     if code == 130:  # stopped by a signal: it checkpointed; stop the whole command, not just this run
@@ -461,13 +510,24 @@ def measure_fps(out: Path, algorithms: Sequence[str], frames: int) -> dict[str, 
 
 
 def estimate(runs: Sequence[Run], fps: dict[str, Any], eval_cpu_s: float) -> list[tuple[Run, float | None]]:
-    """Each run's estimated CPU-s: training frames / measured frames per CPU-s + evaluation."""
+    """Each run's estimated CPU-s: training frames / measured frames per CPU-s + evaluation.
+    A training scored on several tasks is counted once, at its first run."""
     out = []
+    trained: set[tuple[str, str, int]] = set()
     for r in runs:
-        name = r.label if r.kind == "sb3" else f"benchmarl-{r.options.get('algorithm')}"
-        rate = fps.get(name, {}).get("frames_per_cpu_s") if r.kind in ("sb3", "benchmarl") else None
-        train_s = 0.0 if r.kind not in ("sb3", "benchmarl") else (r.frames() / rate if rate else None)
-        out.append((r, None if train_s is None else train_s + eval_cpu_s))
+        if r.kind not in ("sb3", "benchmarl"):
+            out.append((r, 0.0 if r.kind != "model" else eval_cpu_s))
+            continue
+        once = (r.train_task, r.label, r.seed)
+        if once in trained and r.kind == "sb3":  # the saved model is reloaded, not retrained
+            out.append((r, eval_cpu_s))
+            continue
+        trained.add(once)
+        name = ("sb3-mappo" if r.options.get("critic") == "central" else "sb3-ppo") if r.kind == "sb3" else (
+            f"benchmarl-{r.options.get('algorithm')}"
+        )
+        rate = fps.get(name, {}).get("frames_per_cpu_s")
+        out.append((r, r.frames() / rate + eval_cpu_s if rate else None))
     return out
 
 

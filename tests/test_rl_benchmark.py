@@ -99,3 +99,16 @@ def test_evaluate_scores_policies_on_a_benchmark_task(tmp_path: Path) -> None:
     assert all(0.0 < s < 1.0 for s in results["policies"]["pd"]["scores"])
     assert "| backstepping | 1.000 [1.000, 1.000] | yes |" in (out / "table.md").read_text()
     assert evaluate.main([*argv, "--out", str(out)]) == 2  # never overwritten
+
+
+def test_a_training_scored_on_two_tasks_is_trained_once() -> None:
+    runs = rl_benchmark.plan(rl_benchmark.PROFILES["standard"], ["nominal", "mismatch"])
+    mappo = [r for r in runs if r.label == "sb3-mappo" and r.seed == 0]
+    assert {r.task for r in mappo} == {"nominal", "mismatch"}
+    out = Path("/out")
+    assert len({r.train_folder(out) for r in mappo}) == 1  # the mismatch run reloads the nominal model
+    fps = {"sb3-mappo": {"frames_per_cpu_s": 1000.0}}
+    costs = dict((r.key, c) for r, c in rl_benchmark.estimate(mappo, fps, eval_cpu_s=10.0))
+    assert costs["nominal/sb3-mappo/seed_0"] == pytest.approx(1_000_000 / 1000.0 + 10.0)
+    assert costs["mismatch/sb3-mappo/seed_0"] == 10.0
+    assert rl_benchmark._preset("mismatch") == "rl-mismatch" and rl_benchmark._preset("nominal") == "rl"

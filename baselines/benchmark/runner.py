@@ -275,12 +275,21 @@ def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, ad
     """Each run as a Ray task; each record saved here as its task finishes (in any order)."""
     import ray
 
+    from sync_env.baselines.benchmark import reaper
+
     started = not ray.is_initialized()
+    watcher = None
     if started:  # a local instance of ``jobs`` CPUs, or the cluster at ``address``
         if address is not None:
             _check_reachable(address)
+        else:  # the local instance's processes end with this one, even after a SIGKILL
+            watcher = reaper.start()
         local = {"num_cpus": jobs} if address is None else {}
-        ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, **local)
+        try:
+            ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, **local)
+        except BaseException:
+            reaper.stop(watcher)
+            raise
     task = ray.remote(num_cpus=1)(execute)
     pending = {task.remote(spec): spec for spec in todo}
     try:
@@ -294,6 +303,7 @@ def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, ad
             ray.cancel(ref, force=True)
         if started:
             ray.shutdown()
+            reaper.stop(watcher)
 
 
 def _bar(total: int, done: int, enabled: bool) -> Any:
