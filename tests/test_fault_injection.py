@@ -630,11 +630,11 @@ LONG_SUITE = SUITE.replace("seeds = [0, 1, 2]", "seeds = [0, 1, 2, 3, 4, 5, 6, 7
 )  # 72 runs of 4 s: far more than is left when the first record lands, even with warm kernels
 
 
-def _start_benchmark(tmp_path: Path) -> tuple[subprocess.Popen[str], Path]:
+def _start_benchmark(tmp_path: Path, *extra: str) -> tuple[subprocess.Popen[str], Path]:
     suite_file = _suite_file(tmp_path, LONG_SUITE)
     out = tmp_path / "out"
     command = [sys.executable, "-m", "sync_env.baselines.benchmark", "--suite", str(suite_file),
-               "--out", str(out), "--jobs", "2", "--no-progress", "--no-plots"]  # fmt: skip
+               "--out", str(out), "--jobs", "2", "--no-progress", "--no-plots", *extra]  # fmt: skip
     # a shell's background job (a CI runner's, say) starts with SIGINT ignored, and Python
     # keeps an inherited SIG_IGN: give the benchmark the default disposition a user's has
     proc = subprocess.Popen(
@@ -684,6 +684,54 @@ def test_benchmark_workers_die_with_their_parent(tmp_path: Path) -> None:
     for p in alive:  # clean up before failing
         p.kill()
     assert not alive, f"{len(alive)} processes outlived the benchmark"
+
+
+@pytest.mark.slow
+def test_a_local_ray_s_processes_die_with_the_benchmark(tmp_path: Path) -> None:
+    psutil = pytest.importorskip("psutil")
+    pytest.importorskip("ray")
+    proc, _ = _start_benchmark(tmp_path, "--executor", "ray")
+    ray_processes = psutil.Process(proc.pid).children(recursive=True)  # GCS, raylet, agents, workers
+    names = " ".join(p.name() for p in ray_processes)
+    assert "raylet" in names and "gcs_server" in names, names
+    proc.kill()
+    proc.communicate(timeout=60)
+    _, alive = psutil.wait_procs(ray_processes, timeout=15)  # Ray's own agents lasted 30 s and more
+    for p in alive:
+        p.kill()
+    assert not alive, f"{[p.name() for p in alive]} outlived the benchmark"
+
+
+_REAPED_DRIVER = """
+import subprocess, sys, time
+older = subprocess.Popen(["sleep", "300"])  # started before the watcher: not the watcher's to end
+from sync_env.baselines.benchmark import reaper
+watcher = reaper.start()
+child = subprocess.Popen(["sh", "-c", "sleep 300 & exec sleep 301"])  # a child and a grandchild
+time.sleep(1.0)
+print(older.pid, child.pid, watcher.pid, flush=True)
+time.sleep(300)
+"""
+
+
+def test_the_reaper_ends_what_started_after_it_when_its_parent_is_killed() -> None:
+    psutil = pytest.importorskip("psutil")
+    driver = subprocess.Popen([sys.executable, "-c", _REAPED_DRIVER], stdout=subprocess.PIPE, text=True)
+    older_pid, child_pid, watcher_pid = map(int, driver.stdout.readline().split())  # type: ignore[union-attr]
+    child = psutil.Process(child_pid)
+    later = [child, *child.children(recursive=True)]
+    assert len(later) == 2
+    older = psutil.Process(older_pid)
+    driver.kill()
+    driver.wait(10)
+    _, alive = psutil.wait_procs([*later, psutil.Process(watcher_pid)], timeout=10)
+    try:
+        assert not alive, f"{alive} outlived the SIGKILLed parent"
+        assert older.is_running() and older.status() != psutil.STATUS_ZOMBIE  # never the older child
+    finally:
+        for p in [older, *alive]:
+            p.kill()
+        driver.stdout.close()  # type: ignore[union-attr]
 
 
 def test_a_ray_address_where_nothing_listens_fails_within_the_stated_timeout(
