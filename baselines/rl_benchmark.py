@@ -523,8 +523,10 @@ def estimate(runs: Sequence[Run], fps: dict[str, Any], eval_cpu_s: float) -> lis
             out.append((r, eval_cpu_s))
             continue
         trained.add(once)
-        name = ("sb3-mappo" if r.options.get("critic") == "central" else "sb3-ppo") if r.kind == "sb3" else (
-            f"benchmarl-{r.options.get('algorithm')}"
+        name = (
+            ("sb3-mappo" if r.options.get("critic") == "central" else "sb3-ppo")
+            if r.kind == "sb3"
+            else (f"benchmarl-{r.options.get('algorithm')}")
         )
         rate = fps.get(name, {}).get("frames_per_cpu_s")
         out.append((r, r.frames() / rate + eval_cpu_s if rate else None))

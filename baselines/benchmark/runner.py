@@ -274,7 +274,6 @@ def _check_reachable(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> 
 def _run_on_ray(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int, address: str | None) -> None:
     """Each run as a Ray task; each record saved here as its task finishes (in any order)."""
     import ray
-
     from sync_env.baselines.benchmark import reaper
 
     started = not ray.is_initialized()
