@@ -234,3 +234,13 @@ def test_seed_value_is_none_or_a_nonnegative_int(seed: Any) -> None:
     else:
         with pytest.raises((TypeError, ValueError), match="seed"):
             validation.seed_value(seed)
+
+
+@pytest.mark.parametrize("name", FRONTS)
+def test_a_nan_initial_state_is_refused_as_not_finite(name: str) -> None:
+    """REGRESSION: the SB3 adapter compared its sub-envs' options with NaN != NaN and
+    refused the same NaN ``q`` for every follower as options that disagree."""
+    front = make_front(name)
+    with pytest.raises(ValueError, match=r"initial q is not finite"):
+        front.reset(seed=0, options={"q": np.full((M, N), np.nan)})
+    front.reset(seed=0, options={"q": np.full((M, N), 0.1)})  # and a finite one is taken

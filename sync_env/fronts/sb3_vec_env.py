@@ -305,4 +305,16 @@ class SyncSB3VecEnv(VecEnv):
 
 
 def _same_options(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    return a.keys() == b.keys() and all(np.array_equal(np.asarray(a[key]), np.asarray(b[key])) for key in a)
+    return a.keys() == b.keys() and all(_same_value(a[key], b[key]) for key in a)
+
+
+def _same_value(x: Any, y: Any) -> bool:
+    """Equal values, NaN equal to NaN: the same NaN ``q`` given to every sub-env of a
+    network agrees (and is then refused as not finite, naming ``q``)."""
+    if x is y:
+        return True
+    x, y = np.asarray(x), np.asarray(y)
+    try:
+        return bool(np.array_equal(x, y, equal_nan=True))
+    except TypeError:  # strings or objects: no NaN to compare (the core refuses them by name)
+        return bool(np.array_equal(x, y))
