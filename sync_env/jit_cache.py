@@ -11,16 +11,25 @@ variables are named in one line, and a corrupt cache entry heals itself.
 - :func:`healing` wraps numba's per-function cache class: an entry that cannot be read
   (a truncated index gives ``EOFError``, a half-written data file ``UnpicklingError``,
   e.g. after a process was killed while writing it) is removed, the function compiled
-  again and the fresh entry saved, with one line on stderr saying so.
+  again and the fresh entry saved, with one line on stderr saying so. Its index key
+  hashes a closure's cells so that a compiled law in a closure (a numba dispatcher
+  there) gets the same key in every process: numba's own key pickles the dispatcher,
+  whose pickle carries a random per-process id, so such a kernel missed the cache and
+  was compiled again (and one more data file written) in every run.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import importlib
 import os
+import pickle
 import sys
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
+from types import CodeType, FunctionType
 from typing import Any
 
 THREADING_LAYERS = {
@@ -116,11 +125,91 @@ def _cache_files(cache: Any) -> list[Path]:
     return [folder / cache_file._index_name, *folder.glob(f"{base}.*.nbc")]
 
 
+_MAX_DEPTH = 8  # closures of closures: deeper than any kernel factory nests
+
+
+def _code_digest(code: CodeType) -> str:
+    """sha256 of a code object's bytecode, names and constants (nested code objects
+    recursively; a frozenset's items sorted): the same in every process (marshal's bytes
+    are not: they depend on reference counts)."""
+
+    def const(c: Any) -> str:
+        if isinstance(c, CodeType):
+            return _code_digest(c)
+        if isinstance(c, frozenset):
+            return "frozenset" + repr(sorted(repr(x) for x in c))
+        if isinstance(c, tuple):
+            return "(" + ",".join(const(x) for x in c) + ")"
+        return repr(c)
+
+    parts = (code.co_code.hex(), repr(code.co_names), repr(code.co_varnames), const(code.co_consts))
+    return hashlib.sha256("|".join(parts).encode()).hexdigest()
+
+
+def _stable(value: Any, depth: int = 0) -> Any:
+    """``value`` with every function (and numba dispatcher) replaced by what its compiled
+    code depends on (module, name, code, defaults and closure, recursively),
+    so that it pickles to the same bytes in every process; other values as they are."""
+    py_func = getattr(value, "py_func", None)
+    if isinstance(py_func, FunctionType) and not isinstance(value, FunctionType):  # a dispatcher
+        return ("numba dispatcher", _stable(py_func, depth))
+    if isinstance(value, FunctionType):
+        if depth >= _MAX_DEPTH:
+            return ("function", value.__module__, value.__qualname__)
+        code = _code_digest(value.__code__)
+        cells = tuple(_stable(c.cell_contents, depth + 1) for c in value.__closure__ or ())
+        defaults = _stable(value.__defaults__, depth + 1)
+        return ("function", value.__module__, value.__qualname__, code, defaults, cells)
+    if isinstance(value, (tuple, list)):
+        return (type(value).__qualname__, tuple(_stable(v, depth + 1) for v in value))
+    return value
+
+
+def closure_digest(fn: FunctionType) -> str:
+    """sha256 of what ``fn``'s closure holds, the same in every process for the same
+    contents (the cache index key's closure part)."""
+    if fn.__closure__ is None:
+        return hashlib.sha256(b"").hexdigest()
+    cells = tuple(c.cell_contents for c in fn.__closure__)
+    try:
+        data = pickle.dumps(_stable(cells), protocol=4)
+    except (pickle.PicklingError, TypeError, AttributeError):  # a cell pickle cannot take
+        from numba.core.serialize import dumps
+
+        data = dumps(cells)  # numba's own key (stable unless a cell holds a dispatcher)
+    return hashlib.sha256(data).hexdigest()
+
+
+@contextlib.contextmanager
+def _writer_lock(folder: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``folder``'s cache while one entry is saved: numba reads
+    the index, names the new data file by the index's length and writes both, so two
+    processes saving at once (benchmark workers compiling different laws on a cold
+    cache) could give two keys one data file name. Unlocked where flock or the folder
+    is not available (a read-only cache saves nothing anyway)."""
+    try:
+        import fcntl
+
+        handle = open(folder / ".sync-env-cache.lock", "a")
+    except (ImportError, OSError):
+        yield
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
+
+
 def healing(cache_class: type) -> type:
     """``cache_class`` (a numba ``FunctionCache``) whose unreadable entries are removed
     and recompiled, with one line on stderr, instead of failing every later run."""
 
     class HealingCache(cache_class):  # type: ignore[misc, valid-type]
+        def _index_key(self, sig: Any, codegen: Any) -> Any:
+            """numba's key (signature, target, bytecode hash, closure hash) with the
+            closure hashed by :func:`closure_digest`."""
+            code = hashlib.sha256(self._py_func.__code__.co_code).hexdigest()
+            return (sig, codegen.magic_tuple(), (code, closure_digest(self._py_func)))
+
         def _load_overload(self, sig: Any, target_context: Any) -> Any:
             try:
                 return super()._load_overload(sig, target_context)
@@ -129,6 +218,10 @@ def healing(cache_class: type) -> type:
                 return None  # numba compiles, then saves a fresh entry
 
         def _save_overload(self, sig: Any, data: Any) -> None:
+            with _writer_lock(Path(self._cache_path)):
+                self._save_locked(sig, data)
+
+        def _save_locked(self, sig: Any, data: Any) -> None:
             try:
                 super()._save_overload(sig, data)
             except (

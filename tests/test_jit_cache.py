@@ -121,3 +121,54 @@ def test_environment_problem_names_the_variable() -> None:
     assert jit_cache.environment_problem({"NUMBA_NUM_THREADS": "2", "NUMBA_THREADING_LAYER": "omp"}) is None
     assert "NUMBA_NUM_THREADS" in str(jit_cache.environment_problem({"NUMBA_NUM_THREADS": "1.5"}))
     assert "NUMBA_THREADING_LAYER" in str(jit_cache.environment_problem({"NUMBA_THREADING_LAYER": "x"}))
+
+
+CLOSURE = """
+import numba
+from numba.core import event
+from sync_env.kernels import compiler
+
+compiled = []
+
+
+class Count(event.Listener):
+    def on_start(self, ev):
+        compiled.append(getattr(ev.data.get("dispatcher"), "py_func", None))
+
+    def on_end(self, ev):
+        pass
+
+
+event.register("numba:compile", Count())
+compile_fn, status = compiler()
+law = numba.njit(lambda x: 3.0 * x)  # a dispatcher in the closure, as the agents' arm loops hold
+
+
+def make(law, offset):
+    def loop(x):
+        return law(x) + offset
+
+    return loop
+
+
+print(compile_fn(make(law, 1.0))(2.0), compile_fn(make(law, 2.0))(2.0), len(compiled), status["cache"])
+"""
+
+
+@needs_numba
+def test_a_closure_over_a_compiled_law_loads_from_the_cache_in_the_next_process(tmp_path: Path) -> None:
+    """REGRESSION: numba's index key pickles a closure's cells, and a dispatcher's pickle
+    carries a random per-process id: every run compiled the agents' arm loops again (3 s
+    a command) and wrote one more data file. Two closures that differ only in a cell
+    still get two entries."""
+    cache = tmp_path / "cache"
+    (tmp_path / "closure_prog.py").write_text(CLOSURE)
+    run = lambda: _python("import closure_prog", tmp_path, NUMBA_CACHE_DIR=str(cache))  # noqa: E731
+    first = run()
+    assert first.returncode == 0, first.stderr
+    values, compiles, status = first.stdout.split()[:2], int(first.stdout.split()[2]), first.stdout.split()[3]
+    assert values == ["7.0", "8.0"] and compiles >= 2 and status == "disk"
+    files = sorted(p.name for p in cache.rglob("*.nb*"))
+    second = run()
+    assert second.returncode == 0 and second.stdout.split() == ["7.0", "8.0", "0", "disk"], second.stdout
+    assert sorted(p.name for p in cache.rglob("*.nb*")) == files  # nothing new written
