@@ -198,7 +198,11 @@ def save_checkpoint(run: Path, model: Any, info: dict[str, Any]) -> Path | None:
         tmp.unlink()  # the link only, never what it points to
     elif tmp.exists():
         shutil.rmtree(tmp)  # this run's own, left by a kill
-    save_model_folder(tmp, model, {**info, "checkpoint": True})
+    try:
+        save_model_folder(tmp, model, {**info, "checkpoint": True})
+    except BaseException:  # a full disk, say: the half-written folder would keep it full
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     os.replace(tmp, final)
     ours = sorted(p for p in _checkpoint_folders(root) if not p.is_symlink() and _written_by(p, run_id))
     for old in ours[:-KEEP_CHECKPOINTS]:

@@ -27,6 +27,7 @@ import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -368,6 +369,24 @@ def test_pruning_a_shared_symlinked_checkpoints_folder_keeps_every_entry_it_did_
     assert 300 <= final["timesteps"] < 999_999  # resumed from its own checkpoint, not the foreign one
     mine = [p for p in shared.glob("step_*") if not p.is_symlink() and p.name not in foreign]
     assert len(mine) == train_mod.KEEP_CHECKPOINTS
+
+
+def test_a_checkpoint_cut_short_by_a_full_disk_leaves_no_temporary_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """REGRESSION: train on a full disk left checkpoints/.tmp_step_* behind (the space
+    stayed taken, and the folder looked like a checkpoint in the making)."""
+
+    def full(folder: Path, model: Any, info: dict[str, Any]) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "model.zip").write_bytes(b"half a model")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(train_mod, "save_model_folder", full)
+    model = SimpleNamespace(num_timesteps=50)
+    with pytest.raises(OSError, match="No space left"):
+        train_mod.save_checkpoint(tmp_path, model, {"run_id": "this-run"})
+    assert list((tmp_path / "checkpoints").iterdir()) == []
 
 
 def _edit_model_json(folder: Path, **changes: Any) -> None:
