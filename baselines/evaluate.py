@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 from sync_env.agents import Controller
+from sync_env.agents.base import NetworkPolicy
 from sync_env.agents.learned import LearnedPolicy, MixedTeam
 from sync_env.agents.residual import law_names, make_law
 from sync_env.agents.rllib_policy import RLlibPolicy, is_rllib_run
@@ -128,6 +129,35 @@ def parse_policy(text: str, scenario: Scenario, preset: str, trust: bool = False
             "throughput_steps_per_s": info.get("throughput_steps_per_s"),
         }
     return Entry(label=label.strip() or spec, spec=spec, policy=policy, training=training)
+
+
+def check_repeated_labels(entries: Sequence[Entry]) -> None:
+    """A label given to several policies names the training runs of one configuration:
+    model folders whose ``train_config`` (SB3's) differs in the seed alone. ValueError naming
+    the label otherwise (``A=pd --policy A=backstepping`` would average two laws)."""
+    by_label: dict[str, list[Entry]] = {}
+    for e in entries:
+        by_label.setdefault(e.label, []).append(e)
+    for label, group in by_label.items():
+        if len(group) < 2:
+            continue
+        configs = []
+        for e in group:
+            if not isinstance(e.policy, NetworkPolicy):  # a scripted law or a mixed team
+                raise ValueError(
+                    f"policy label {label!r} is given to {[g.spec for g in group]}: a repeated label names "
+                    f"the training runs of one learned configuration, and {e.spec!r} is not a model "
+                    "folder; give each policy its own label"
+                )
+            config = e.policy.info.get("train_config")  # SB3's record; an RLlib run's is its own
+            config = config if isinstance(config, dict) else {}
+            configs.append({k: v for k, v in config.items() if k != "seed"})
+        if any(c != configs[0] for c in configs[1:]):
+            keys = sorted({k for c in configs for k in c if any(c.get(k) != o.get(k) for o in configs)})
+            raise ValueError(
+                f"policy label {label!r} is given to models trained with different settings ({keys}), "
+                f"not only other seeds: {[g.spec for g in group]}; give each configuration its own label"
+            )
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -389,6 +419,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         for label, given in specs_by_label.items():
             if len(set(given)) != len(given):
                 raise ValueError(f"policy {label!r} is given the same spec twice: {given}")
+        check_repeated_labels(entries)
+        repeated = sorted({s for s in args.seeds if args.seeds.count(s) > 1})
+        if repeated:
+            raise ValueError(
+                f"--seeds repeats {repeated}: each seed is one evaluation episode, and a repeat would "
+                "count it twice in every mean; give distinct seeds"
+            )
     except (ValueError, TypeError, FileExistsError, FileNotFoundError) as exc:
         print(f"sync-env evaluate: {exc}", file=sys.stderr)
         return 2

@@ -17,6 +17,7 @@ import errno
 import json
 import os
 import pickle
+import re
 import shutil
 import signal
 import subprocess
@@ -505,6 +506,37 @@ def test_evaluate_refuses_a_window_beyond_the_run(tmp_path: Path, capsys: pytest
     assert evaluate_mod.main([*argv, "--window", "0", "1e9"]) == 2
     assert "ends after the run (0.5 s)" in capsys.readouterr().err
     assert not (tmp_path / "e").exists()
+
+
+@pytest.mark.parametrize(
+    ("policies", "match"),
+    [
+        (["--policy", "pd", "--seeds", "0", "0"], r"--seeds repeats \[0\]"),
+        (
+            ["--policy", "A=pd", "--policy", "A=backstepping", "--seeds", "0"],
+            r"label 'A' is given to \['pd', 'backstepping'\]",
+        ),
+    ],
+)
+def test_evaluate_refuses_a_repeated_seed_or_one_label_for_two_laws(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], policies: list[str], match: str
+) -> None:
+    """REGRESSION: both were accepted: a repeated seed counted twice in every mean, and
+    two laws under one label were averaged as if training runs of one configuration."""
+    argv = [*policies, "--horizon", "0.05", "--no-plot", "--no-progress", "--out", str(tmp_path / "e")]
+    assert evaluate_mod.main(argv) == 2
+    assert re.search(match, capsys.readouterr().err)
+    assert not (tmp_path / "e").exists()
+
+
+def test_one_label_takes_models_that_differ_in_their_seed_alone(sealed_folder: Path) -> None:
+    a, b = LearnedPolicy.load(sealed_folder, SPECS), LearnedPolicy.load(sealed_folder, SPECS)
+    b.info = {**b.info, "train_config": {**b.info["train_config"], "seed": 7}}
+    entries = [evaluate_mod.Entry("A", "run0", a), evaluate_mod.Entry("A", "run1", b)]
+    evaluate_mod.check_repeated_labels(entries)  # training runs of one configuration
+    b.info["train_config"]["gamma"] = 0.5
+    with pytest.raises(ValueError, match=r"different settings \(\['gamma'\]\)"):
+        evaluate_mod.check_repeated_labels(entries)
 
 
 def test_evaluate_on_a_full_disk_leaves_no_folder_that_looks_complete(
