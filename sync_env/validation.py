@@ -9,12 +9,14 @@ things with the same words:
   or flattened batch without a word, so bool, string, complex and object entries
   (also a bool inside a list of floats) and any other shape are refused;
 - a seed is None or an integer >= 0 (a Python or numpy int), never a bool or a list;
-- a count or an index is an integer (Python or numpy), never a bool.
+- a count or an index is an integer (Python or numpy), never a bool;
+- reset options are None or a mapping (unknown keys are flagged by the fronts, not
+  refused: PettingZoo's API test passes ``{"options": 1}``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -99,3 +101,16 @@ def indices(values: Iterable[Any], name: str, size: int) -> tuple[int, ...]:
     if len(set(out)) != len(out):
         raise ValueError(f"{name} has repeated indices: {list(values)!r}")
     return out
+
+
+def options_value(options: Any, name: str = "options") -> dict[str, Any] | None:
+    """Reset ``options`` as a dict, or None; TypeError naming ``name`` for anything that
+    is not a mapping (a list would fail deep inside with a message about sequences)."""
+    if options is None:
+        return None
+    if not isinstance(options, Mapping):
+        raise TypeError(
+            f"{name} must be None or a dict such as {{'q': (m, n) rad, 'qd': (m, n) rad/s}}, "
+            f"got {type(options).__name__} {options!r}"
+        )
+    return dict(options)

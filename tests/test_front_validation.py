@@ -244,3 +244,25 @@ def test_a_nan_initial_state_is_refused_as_not_finite(name: str) -> None:
     with pytest.raises(ValueError, match=r"initial q is not finite"):
         front.reset(seed=0, options={"q": np.full((M, N), np.nan)})
     front.reset(seed=0, options={"q": np.full((M, N), 0.1)})  # and a finite one is taken
+
+
+VECTOR_OPTIONS = pytest.mark.xfail(
+    strict=True, reason="SyncVectorEnv.reset does not call validation.options_value yet (vector_env.py)"
+)
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=[VECTOR_OPTIONS] if n == "vector" else []) for n in FRONTS]
+)
+@pytest.mark.parametrize("options", [[1, 2], "q", 3])
+def test_reset_options_that_are_not_a_dict_are_named(name: str, options: Any) -> None:
+    """REGRESSION: a list failed with 'cannot convert dictionary update sequence element'."""
+    with pytest.raises((TypeError, ValueError), match=r"options .*must be None"):
+        make_front(name).reset(seed=0, options=options)
+
+
+def test_options_value_is_none_or_a_dict() -> None:
+    assert validation.options_value(None) is None
+    assert validation.options_value({"q": 1}) == {"q": 1}
+    with pytest.raises(TypeError, match="options must be None or a dict"):
+        validation.options_value([("q", 1)])

@@ -17,7 +17,7 @@ from sync_env.render import RENDER_MODES, LazyRenderer
 from sync_env.reward import REWARD_INFO_KEYS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
-from sync_env.validation import real_array
+from sync_env.validation import options_value, real_array
 
 ENV_NAME = "sync_env_v0"
 # every agent's info keys, in order, at reset and at every step, under the built-in task; a task
@@ -200,6 +200,7 @@ class SyncParallelEnv(ParallelEnv):
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray], dict[str, dict[str, Any]]]:
         # unknown options are flagged, not refused: PettingZoo's API test passes {"options": 1}
+        options = options_value(options)
         obs, ignored = self.core.reset_from_options(seed, options, masked=False)
         self.agents = list(self.possible_agents)
         infos = self._reset_infos()

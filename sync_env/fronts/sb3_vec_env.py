@@ -35,7 +35,7 @@ from sync_env.render import LazyRenderer
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
-from sync_env.validation import count, indices, real_array, seed_value
+from sync_env.validation import count, indices, options_value, real_array, seed_value
 
 
 @dataclass(frozen=True)
@@ -142,6 +142,9 @@ class SyncSB3VecEnv(VecEnv):
 
     def reset(self) -> VecEnvObs:
         seed = next((s for s in self._seeds if s is not None), None)
+        self._options = [
+            options_value(o, f"the options of sub-env {i}") or {} for i, o in enumerate(self._options)
+        ]
         per_network = self._network_options()
         obs, _ = self.core.reset_from_options(seed)
         for options, mask in per_network:
@@ -183,6 +186,20 @@ class SyncSB3VecEnv(VecEnv):
                 mask[b] = True
                 groups.append((options, mask))
         return groups
+
+    def set_options(self, options: list[dict[str, Any]] | dict[str, Any] | None = None) -> None:
+        """SB3's set_options, checked: None, one dict for every sub-env, or a list of one
+        dict per sub-env (TypeError or ValueError naming what was given otherwise)."""
+        if isinstance(options, (list, tuple)):
+            if len(options) != self.num_envs:
+                raise ValueError(
+                    f"options must be None, a dict or a list of one dict per sub-env ({self.num_envs}), "
+                    f"got a list of {len(options)}"
+                )
+            options = [options_value(o, f"the options of sub-env {i}") or {} for i, o in enumerate(options)]
+        else:
+            options = options_value(options)
+        super().set_options(options)
 
     def seed(self, seed: int | None = None) -> list[int | None]:
         """Seed sub-env i with ``seed + i`` at the next reset (SB3's rule); the seed is

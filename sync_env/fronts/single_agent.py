@@ -19,7 +19,7 @@ from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
-from sync_env.validation import index, real_array, seed_value
+from sync_env.validation import index, options_value, real_array, seed_value
 
 
 class SingleAgentEnv(gym.Env):
@@ -92,6 +92,7 @@ class SingleAgentEnv(gym.Env):
     ) -> tuple[ObsArray, dict[str, Any]]:
         seed = seed_value(seed)  # a numpy int too (Gymnasium takes Python ints only), never a bool
         super().reset(seed=seed)
+        options = options_value(options)
         obs, ignored = self.core.reset_from_options(seed, options, masked=False)
         self.team.reset(1)
         self._obs = obs
