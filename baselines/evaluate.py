@@ -52,7 +52,7 @@ from sync_env.agents.learned import LearnedPolicy, MixedTeam
 from sync_env.agents.residual import law_names, make_law
 from sync_env.agents.rllib_policy import RLlibPolicy, is_rllib_run
 from sync_env.baselines import metrics
-from sync_env.baselines.arguments import CommandParser, nonneg_float, nonneg_int, positive_float
+from sync_env.baselines.arguments import CommandParser, folder_path, nonneg_float, nonneg_int, positive_float
 from sync_env.baselines.output import (
     json_text,
     png_bytes,
@@ -377,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("START", "END"),
         help="RMS window, s (default: second half)",
     )
-    p.add_argument("--out", type=Path, required=True, help="results folder to create (must not exist)")
+    p.add_argument("--out", type=folder_path, required=True, help="results folder to create (must not exist)")
     p.add_argument("--no-plot", action="store_true", help="skip errors.png")
     p.add_argument(
         "--trust-model",

@@ -54,7 +54,14 @@ import numpy as np
 from sync_env.agents.learned import INTEGRITY_KEY, read_train_json, seal, verify
 from sync_env.agents.residual import make_law
 from sync_env.baselines import progress as progress_bars
-from sync_env.baselines.arguments import CommandParser, UsageError, nonneg_int, positive_float, positive_int
+from sync_env.baselines.arguments import (
+    CommandParser,
+    UsageError,
+    folder_path,
+    nonneg_int,
+    positive_float,
+    positive_int,
+)
 from sync_env.baselines.output import FolderLock, FolderLockError, write_json
 from sync_env.baselines.rl_config import Algorithm, Critic, Mode, Schedule, TrainConfig
 from sync_env.baselines.scenarios import build_scenario
@@ -343,8 +350,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="sync-env train",
         description="Train a shared policy (plain or residual on a scripted law) with stable-baselines3.",
     )
-    p.add_argument("--out", type=Path, help="run folder to create (must not exist)")
-    p.add_argument("--resume", type=Path, help="continue the run in this folder from its newest checkpoint")
+    p.add_argument("--out", type=folder_path, help="run folder to create (must not exist)")
+    p.add_argument(
+        "--resume", type=folder_path, help="continue the run in this folder from its newest checkpoint"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--engine",

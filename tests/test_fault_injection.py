@@ -491,6 +491,32 @@ def test_a_255_byte_out_name_gets_its_lock_and_temporary_names(tmp_path: Path) -
 # ----------------------------------------------------------------------------- evaluate and output
 
 
+@pytest.mark.parametrize(
+    ("main", "argv"),
+    [
+        (train_mod.main, ["--out", ""]),
+        (train_mod.main, ["--resume", ""]),
+        (evaluate_mod.main, ["--policy", "pd", "--out", ""]),
+        (benchmark.main, ["--out", ""]),
+    ],
+)
+def test_an_empty_folder_argument_is_refused(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    main: Callable[[list[str]], int],
+    argv: list[str],
+) -> None:
+    """REGRESSION: ``--out ""`` (``--out "$OUT"`` with OUT unset) was the current folder:
+    train trained into it and benchmark ran the default suite there."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_:
+        main(argv)
+    assert exit_.value.code == 2
+    assert "expected a folder path, got an empty string" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_evaluate_refuses_a_window_beyond_the_run(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     argv = [
         "--seeds",

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from sync_env.baselines import progress
-from sync_env.baselines.arguments import CommandParser, positive_int
+from sync_env.baselines.arguments import CommandParser, folder_path, positive_int
 from sync_env.baselines.benchmark.report import aggregate, plot_sweeps, rows, summary_markdown, write_tables
 from sync_env.baselines.benchmark.runner import run_suite
 from sync_env.baselines.benchmark.store import ResultStore
@@ -49,7 +49,9 @@ def _main(argv: Sequence[str] | None) -> int:
     parser.add_argument(
         "--suite", default="default", help="suite TOML file, or a packaged suite name (default)"
     )
-    parser.add_argument("--out", type=Path, help="output folder (default results/benchmark/<suite>[-quick])")
+    parser.add_argument(
+        "--out", type=folder_path, help="output folder (default results/benchmark/<suite>[-quick])"
+    )
     parser.add_argument("--quick", action="store_true", help="the suite's seconds-long [quick] version")
     parser.add_argument("--fresh", action="store_true", help="move another suite's results in --out aside")
     parser.add_argument("--jobs", type=positive_int, default=1, help="worker processes (default 1)")
