@@ -10,6 +10,7 @@ things with the same words:
   (also a bool inside a list of floats) and any other shape are refused;
 - a seed is None or an integer >= 0 (a Python or numpy int), never a bool or a list;
 - a count or an index is an integer (Python or numpy), never a bool;
+- an observation dtype is float32 or float64, named when numpy cannot read it;
 - reset options are None or a mapping (unknown keys are flagged by the fronts, not
   refused: PettingZoo's API test passes ``{"options": 1}``).
 """
@@ -114,3 +115,16 @@ def options_value(options: Any, name: str = "options") -> dict[str, Any] | None:
             f"got {type(options).__name__} {options!r}"
         )
     return dict(options)
+
+
+def obs_dtype_value(obs_dtype: Any) -> type:
+    """``obs_dtype`` as numpy's float32 or float64 type; TypeError/ValueError naming
+    ``obs_dtype`` otherwise (numpy's own message, "data type 'x' not understood", does not
+    say which argument it was)."""
+    try:
+        dtype = np.dtype(obs_dtype)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"obs_dtype must be 'float32' or 'float64', got {obs_dtype!r}") from exc
+    if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f"obs_dtype must be 'float32' or 'float64', got {obs_dtype!r}")
+    return dtype.type

@@ -266,3 +266,19 @@ def test_options_value_is_none_or_a_dict() -> None:
     assert validation.options_value({"q": 1}) == {"q": 1}
     with pytest.raises(TypeError, match="options must be None or a dict"):
         validation.options_value([("q", 1)])
+
+
+@pytest.mark.parametrize(
+    "build",
+    [
+        lambda d: sync_env.parallel_env("rl", obs_dtype=d),
+        lambda d: SyncSB3VecEnv("rl", num_envs=1, obs_dtype=d),
+        lambda d: SingleAgentEnv("rl", follower=0, scripted=lambda o: o, obs_dtype=d),
+    ],
+    ids=["parallel", "sb3", "single"],
+)
+@pytest.mark.parametrize("dtype", ["bogus", "float16", int])
+def test_an_obs_dtype_other_than_float32_or_64_is_named(build: Callable[[Any], Any], dtype: Any) -> None:
+    """REGRESSION: 'bogus' gave numpy's "data type 'bogus' not understood", naming no argument."""
+    with pytest.raises((TypeError, ValueError), match="obs_dtype must be 'float32' or 'float64'"):
+        build(dtype)

@@ -17,7 +17,7 @@ from sync_env.render import RENDER_MODES, LazyRenderer
 from sync_env.reward import REWARD_INFO_KEYS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpec, agent_names, describe_agents
-from sync_env.validation import options_value, real_array
+from sync_env.validation import obs_dtype_value, options_value, real_array
 
 ENV_NAME = "sync_env_v0"
 # every agent's info keys, in order, at reset and at every step, under the built-in task; a task
@@ -161,7 +161,7 @@ class SyncParallelEnv(ParallelEnv):
         **overrides: Any,
     ) -> None:
         self.scenario = make_scenario(scenario, **overrides)
-        self.core = SyncCore(self.scenario, num_envs=1, obs_dtype=np.dtype(obs_dtype).type)
+        self.core = SyncCore(self.scenario, num_envs=1, obs_dtype=obs_dtype_value(obs_dtype))
         self.render_mode = render_mode
         self._renderer = LazyRenderer(self.core, render_mode)
         self.possible_agents = agent_names(self.scenario.num_followers)

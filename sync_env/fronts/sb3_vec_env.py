@@ -35,7 +35,7 @@ from sync_env.render import LazyRenderer
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
-from sync_env.validation import count, indices, options_value, real_array, seed_value
+from sync_env.validation import count, indices, obs_dtype_value, options_value, real_array, seed_value
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ class SyncSB3VecEnv(VecEnv):
             )
         num_envs = count(num_envs, "num_envs")
         self.scenario = make_scenario(scenario, **overrides)
-        self.core = SyncCore(self.scenario, num_envs=num_envs, obs_dtype=np.dtype(obs_dtype).type)
+        self.core = SyncCore(self.scenario, num_envs=num_envs, obs_dtype=obs_dtype_value(obs_dtype))
         m, n = self.core.m, self.core.n
         learned = tuple(range(m)) if learned is None else indices(learned, "learned", m)
         self.team = TeamActions(m, n, self.core.torque_limit, learned, scripted, residual_scale)

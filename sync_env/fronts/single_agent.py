@@ -8,7 +8,6 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from sync_env.arrays import ObsArray
 from sync_env.core import SyncCore
@@ -19,7 +18,7 @@ from sync_env.reward import REWARD_INFO_KEYS, REWARD_TERMS
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import agent_names
 from sync_env.team_actions import TeamActions, TeamPolicy, learned_action_space
-from sync_env.validation import index, options_value, real_array, seed_value
+from sync_env.validation import index, obs_dtype_value, options_value, real_array, seed_value
 
 
 class SingleAgentEnv(gym.Env):
@@ -70,7 +69,7 @@ class SingleAgentEnv(gym.Env):
             )
         self.render_mode = render_mode
         self.scenario = make_scenario(scenario, **overrides)
-        self.core = SyncCore(self.scenario, num_envs=1, obs_dtype=np.dtype(obs_dtype).type)
+        self.core = SyncCore(self.scenario, num_envs=1, obs_dtype=obs_dtype_value(obs_dtype))
         self._renderer = LazyRenderer(self.core, render_mode)
         m = self.core.m
         self.follower = index(follower, "follower", m)
