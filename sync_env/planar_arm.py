@@ -243,11 +243,42 @@ class PlanarArm:
     def compiled_advance(self) -> Any:
         """The compiled control-period step (:func:`advance_planar`), the same call as
         :func:`sync_env.kernels.advance_two_link`; None without numba."""
-        return _compiled_advance()
+        built = _compiled()
+        return None if built is None else built[0]
+
+    def compiled_gravity(self) -> Any:
+        """``gravity(q (B, m, n), params (1 or B, m, 5n + 1), out (B, m, n))``:
+        :meth:`gravity` compiled (:func:`gravity_planar`); None without numba."""
+        built = _compiled()
+        return None if built is None else built[1]
 
 
 # ----------------------------------------------------------------------------- compiled
 # Plain loops on one arm's arrays, registered with numba by ``_compiled_advance``.
+
+
+def planar_gravity_terms(q, p, n, phi, gamma, r):  # type: ignore[no-untyped-def]
+    """The absolute angles φ, γ_k = m_k c_k + l_k μ_{k+1} and g_φ of one arm into phi,
+    gamma and r (n,), from q (n,) and params p (5n + 1,): Tᵀ r is g(q)."""
+    a = 0.0
+    for k in range(n):
+        a += q[k]
+        phi[k] = a
+    g0 = p[5 * n]
+    outboard = 0.0  # μ_{k+1}, built from the tip inwards
+    for k in range(n - 1, -1, -1):
+        mk, lk, ck = p[k], p[n + k], p[2 * n + k]
+        gamma[k] = mk * ck + lk * outboard
+        r[k] = g0 * gamma[k] * math.cos(phi[k])
+        outboard += mk
+
+
+def planar_gravity(q, p, n, phi, gamma, out):  # type: ignore[no-untyped-def]
+    """g(q) of one arm into ``out`` (n,) (:meth:`PlanarArm.gravity`, the same sums in the
+    same order); phi, gamma (n,) are scratch."""
+    planar_gravity_terms(q, p, n, phi, gamma, out)
+    for k in range(n - 2, -1, -1):
+        out[k] += out[k + 1]
 
 
 def planar_accel(q, qd, tau, p, n, friction, phi, w, gamma, M, r, out):  # type: ignore[no-untyped-def]
@@ -255,20 +286,15 @@ def planar_accel(q, qd, tau, p, n, friction, phi, w, gamma, M, r, out):  # type:
     viscous joint friction ``friction`` (n,) N·m·s/rad or None (τ − c q̇, as
     :class:`sync_env.perturbations.FrictionModel`); phi, w, gamma, r (n,) and M (n, n)
     are scratch. The formulas of :class:`PlanarArm`, on scalars."""
-    a = 0.0
+    planar_gravity_terms(q, p, n, phi, gamma, r)  # r = g_φ; the Coriolis terms add below
     v = 0.0
     for k in range(n):
-        a += q[k]
         v += qd[k]
-        phi[k] = a
         w[k] = v
-    g0 = p[5 * n]
-    outboard = 0.0  # μ_{k+1}, built from the tip inwards
+    outboard = 0.0
     for k in range(n - 1, -1, -1):
         mk, lk, ck = p[k], p[n + k], p[2 * n + k]
-        gamma[k] = mk * ck + lk * outboard
         M[k, k] = mk * ck * ck + p[3 * n + k] + lk * lk * outboard
-        r[k] = g0 * gamma[k] * math.cos(phi[k])  # g_φ; the Coriolis terms add below
         outboard += mk
     for k in range(n):
         for j in range(k + 1, n):
@@ -387,16 +413,36 @@ def advance_planar(  # type: ignore[no-untyped-def]
         out[b] = bad
 
 
+def gravity_planar(q, params, out):  # type: ignore[no-untyped-def]
+    """out (B, m, n) = g(q) of every arm, q (B, m, n), params (1 or B, m, 5n + 1)."""
+    n = q.shape[2]
+    shared = params.shape[0] == 1
+    phi, gamma = np.empty(n), np.empty(n)
+    for b in range(q.shape[0]):
+        p = params[0] if shared else params[b]
+        for i in range(q.shape[1]):
+            planar_gravity(q[b, i], p[i], n, phi, gamma, out[b, i])
+
+
 @functools.cache
-def _compiled_advance() -> Any:
+def _compiled() -> Any:
+    """(advance, gravity): :func:`advance_planar` and :func:`gravity_planar` compiled;
+    None without numba."""
     if kernels.jit_unavailable_reason() is not None:
         return None
     from numba.extending import register_jitable
 
-    register_jitable(planar_accel)
-    register_jitable(rk4_planar)
+    for fn in (planar_gravity_terms, planar_gravity, planar_accel, rk4_planar):
+        register_jitable(fn)
     compile_fn, _status = kernels.compiler(modules=(sys.modules[__name__],))
-    return compile_fn(advance_planar)
+    return compile_fn(advance_planar), compile_fn(gravity_planar)
 
 
-__all__ = ["PlanarArm", "PlanarArmParams", "advance_planar", "planar_accel"]
+__all__ = [
+    "PlanarArm",
+    "PlanarArmParams",
+    "advance_planar",
+    "gravity_planar",
+    "planar_accel",
+    "planar_gravity",
+]

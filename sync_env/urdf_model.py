@@ -6,7 +6,12 @@ g(q) from ``pinocchio.computeGeneralizedGravity`` and q̈ from the articulated-b
 algorithm (``pinocchio.aba``). q̈, what the integrator calls four times per RK4 step,
 runs for the whole batch in one call of Pinocchio's C++ loop over configurations
 (``pinocchio.abaInParallel`` on one thread); the other methods, called once per step
-at most, loop over the arms in Python (a few µs of C++ per call for a UR5).
+at most, loop over the arms in Python (a few µs of C++ per call for a UR5). Those are the
+numpy backend's dynamics. The compiled backend steps the same chain without Pinocchio:
+:meth:`URDFModel.chain` hands the URDF's joints and inertias to
+:mod:`sync_env.chain_dynamics`, whose compiled ABA and RK4 are the model's
+:meth:`~URDFModel.compiled_advance` (and its gravity :meth:`~URDFModel.compiled_gravity`,
+the reward's static load); they agree with Pinocchio's to round-off (tests/test_chain_dynamics.py).
 
 Pinocchio is an optional dependency (the ``urdf`` extra: ``pip install "lagrangian-sync-env[urdf]"``,
 which brings ``pin`` and ``example-robot-data``); it is imported when a model is built,
@@ -20,6 +25,7 @@ geometry is the URDF's. :attr:`URDFModel.effort_limit` and
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import math
 import os
@@ -29,10 +35,23 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from sync_env import chain_dynamics
 from sync_env.arrays import FloatArray
 from sync_env.extras import install_hint
 
 EXTRA_HINT = f"{install_hint('urdf')} (the pin and example-robot-data packages)"
+
+# Pinocchio's one-DOF joints that sync_env.chain_dynamics steps: name -> (prismatic?, fixed axis or None)
+_CHAIN_JOINTS: dict[str, tuple[bool, tuple[float, float, float] | None]] = {
+    "JointModelRX": (False, (1.0, 0.0, 0.0)),
+    "JointModelRY": (False, (0.0, 1.0, 0.0)),
+    "JointModelRZ": (False, (0.0, 0.0, 1.0)),
+    "JointModelRevoluteUnaligned": (False, None),
+    "JointModelPX": (True, (1.0, 0.0, 0.0)),
+    "JointModelPY": (True, (0.0, 1.0, 0.0)),
+    "JointModelPZ": (True, (0.0, 0.0, 1.0)),
+    "JointModelPrismaticUnaligned": (True, None),
+}
 
 # short names for URDFs shipped by example-robot-data (paths inside its robots/ folder)
 KNOWN_ROBOTS: dict[str, str] = {
@@ -138,6 +157,8 @@ class URDFModel:
         self.n_dof = int(model.nv)
         self.name = f"urdf_{model.name or self.path.stem}"
         self._tip_frame = len(model.frames) - 1
+        self._chain = pinocchio_chain(model)
+        self._packed = None if self._chain is None else self._chain.packed()
 
     def __getstate__(self) -> dict[str, Any]:  # Pinocchio's objects are rebuilt, not pickled
         return {"path": self.path, "robot": self.robot, "plane": self.plane}
@@ -154,6 +175,25 @@ class URDFModel:
 
     def __repr__(self) -> str:
         return f"URDFModel({self.robot!r})"
+
+    @property
+    def chain(self) -> chain_dynamics.Chain | None:
+        """The URDF's joints and inertias as a :class:`sync_env.chain_dynamics.Chain`
+        (None when some joint is not a one-DOF revolute or prismatic one)."""
+        return self._chain
+
+    def compiled_advance(self) -> Any:
+        """The compiled control-period step (:func:`sync_env.chain_dynamics.advance_chain`
+        on this chain), the same call as :func:`sync_env.kernels.advance_two_link`; None
+        without numba or without a :attr:`chain`."""
+        built = chain_dynamics.compiled() if self._packed is not None else None
+        return None if built is None else functools.partial(built[0], self._packed)
+
+    def compiled_gravity(self) -> Any:
+        """``gravity(q (B, m, n), params (1 or B, m, 2), out (B, m, n))``: :meth:`gravity`
+        compiled (:func:`sync_env.chain_dynamics.gravity_arms`); None as for :meth:`compiled_advance`."""
+        built = chain_dynamics.compiled() if self._packed is not None else None
+        return None if built is None else functools.partial(built[1], self._packed)
 
     # ------------------------------------------------------------------ limits
 
@@ -322,6 +362,33 @@ class URDFModel:
         return np.full(params.shape[:-1], float(length))
 
 
+def pinocchio_chain(model: Any) -> chain_dynamics.Chain | None:
+    """A Pinocchio model's joints as a :class:`sync_env.chain_dynamics.Chain` (placements,
+    axes, inertias, armature), or None when some joint is not one of :data:`_CHAIN_JOINTS`."""
+    fields: dict[str, list[Any]] = {name: [] for name in chain_dynamics.Chain.__dataclass_fields__}
+    for j in range(1, model.njoints):
+        joint = model.joints[j]
+        kind = _CHAIN_JOINTS.get(joint.shortname())
+        if kind is None or joint.nq != 1:
+            return None
+        prismatic, axis = kind
+        place, body = model.jointPlacements[j], model.inertias[j]
+        values = {
+            "parent": int(model.parents[j]) - 1,  # Pinocchio's joint 0 is the base
+            "rotation": np.array(place.rotation),
+            "translation": np.array(place.translation),
+            "axis": np.array(joint.extract().axis if axis is None else axis, dtype=float),
+            "prismatic": prismatic,
+            "mass": float(body.mass),
+            "com": np.array(body.lever),
+            "inertia": np.array(body.inertia),
+            "armature": float(model.armature[joint.idx_v]),
+        }
+        for name, value in values.items():
+            fields[name].append(value)
+    return chain_dynamics.Chain(**{name: np.array(values) for name, values in fields.items()})
+
+
 def urdf_bounds(model: URDFModel) -> dict[str, Any]:
     """What a URDF's limits give a scenario, under the names of its fields:
     ``torque_limit``, the per-joint effort limits (a tuple of n floats, N·m; None when
@@ -343,6 +410,7 @@ __all__ = [
     "URDFParams",
     "example_robots_dir",
     "pinocchio",
+    "pinocchio_chain",
     "resolve_urdf",
     "urdf_bounds",
 ]

@@ -129,11 +129,14 @@ class ConsensusTask(Task):
 
 
 def _fused_stage(core: SyncCore) -> RewardStage:
-    """tracking, sync and effort together for this core: the compiled kernel for the
-    two-link arm under the log shape when numba is on, else numpy (same bits)."""
+    """tracking, sync and effort together for this core: under the log shape with numba
+    on, the two-link arm's compiled kernel, or for any other model on neighbour slots
+    the any-model kernel on its static load (:func:`_any_model_stage`); else numpy
+    (the same bits given the same load)."""
     kernels = core.kernels
     spec = core.scenario.reward
-    compiled = kernels is not None and isinstance(core.model, TwoLinkArm) and spec.shape == "log"
+    two_link = isinstance(core.model, TwoLinkArm)
+    compiled = kernels is not None and spec.shape == "log" and (two_link or not core.layout.aggregated)
     if not compiled:
 
         def numpy_stage(
@@ -149,11 +152,9 @@ def _fused_stage(core: SyncCore) -> RewardStage:
             )
 
         return numpy_stage
-    scale = 1.0 / (spec.tracking + spec.sync + spec.effort)  # weights over their sum, ε, log norm, effort
-    constants = (
-        spec.tracking * scale, spec.sync * scale, spec.effort * scale, spec.error_floor, spec.log_norm,
-        *core.effort_normaliser,
-    )  # fmt: skip
+    constants = _log_constants(core)
+    if not two_link:
+        return _any_model_stage(core, constants)
     B, m = core.num_envs, core.m
     fixed_weight = core.fixed_graph[0]
     arcs = core.arcs
@@ -194,3 +195,48 @@ def _fused_stage(core: SyncCore) -> RewardStage:
 
     padded_stage.kernel = kernel  # type: ignore[attr-defined]  # which build it runs (tests read it)
     return padded_stage
+
+
+def _log_constants(core: SyncCore) -> tuple[Any, ...]:
+    """The log-shape reward kernels' constants: the weights over their sum, ε, the log
+    norm, then the effort normaliser (n τ_ref², ratios (n,))."""
+    spec = core.scenario.reward
+    scale = 1.0 / (spec.tracking + spec.sync + spec.effort)
+    return (
+        spec.tracking * scale, spec.sync * scale, spec.effort * scale, spec.error_floor, spec.log_norm,
+        *core.effort_normaliser,
+    )  # fmt: skip
+
+
+def _any_model_stage(core: SyncCore, constants: tuple[Any, ...]) -> RewardStage:
+    """The compiled stage of a model without a two-link kernel, on neighbour slots: the
+    static load g_i(q_applied) from the model's compiled gravity when it has one
+    (``compiled_gravity()``: URDF robots, planar arms), else its numpy gravity, then
+    :func:`sync_env.kernels.any_model_reward_loop`. The numpy stage's formulas in its
+    order: the same bits given the same load (a compiled load differs from numpy's in
+    the last bits at most)."""
+    B, m, n = core.num_envs, core.m, core.n
+    kernel = core.kernels.any_model_rewards(n, core.nbr_index.shape[1])
+    hook = getattr(core.model, "compiled_gravity", None)
+    gravity = hook() if hook is not None else None
+    nbr_index, fixed_weight = core.nbr_index, core.fixed_graph[0]
+    fixed_params = _plain(core.sim.plant_params[None]) if core.sim.plant_params.ndim == 2 else None
+
+    def any_model_stage(
+        q_applied: FloatArray, leader: Any, applied: FloatArray, graph: Any, diverged: Any
+    ) -> Any:
+        sim = core.sim
+        if gravity is None:
+            load = _plain(core.model.gravity(q_applied, sim.plant_params))
+        else:
+            load = np.empty((B, m, n))
+            gravity(_plain(q_applied), fixed_params if fixed_params is not None else _plain(sim.plant_params),
+                    load)  # fmt: skip
+        weight = graph[0]
+        out = np.empty((3, B, m))
+        kernel(sim.q, leader[0], _plain(applied), load, nbr_index,
+               weight if weight.ndim == 3 else fixed_weight, *constants, out)  # fmt: skip
+        return {"tracking": out[0], "sync": out[1], "effort": out[2]}
+
+    any_model_stage.kernel = kernel  # type: ignore[attr-defined]  # which build it runs (tests read it)
+    return any_model_stage
