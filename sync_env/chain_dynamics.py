@@ -389,8 +389,10 @@ def chain_gravity(chain, q, g0, frames, vec, out):  # type: ignore[no-untyped-de
 
 
 def chain_energy(chain, q, qd, g0, frames, vec, world):  # type: ignore[no-untyped-def]
-    """(kinetic ½ Σ vᵢᵀ Iᵢ vᵢ, potential Σ mᵢ g0 zᵢ of the centres of mass) J of one arm,
-    base origin at height 0. Scratch: frames, world (n, 12), vec (n, 6, 6)."""
+    """(kinetic ½ Σ vᵢᵀ Iᵢ vᵢ + ½ Σ armatureᵢ q̇ᵢ², potential Σ mᵢ g0 zᵢ of the centres of
+    mass) J of one arm, base origin at height 0: the energy the ABA's dynamics conserve
+    without torque, ½ q̇ᵀ M q̇ + V with the armature on M's diagonal.
+    Scratch: frames, world (n, 12), vec (n, 6, 6)."""
     n = chain.shape[0]
     joint_frames(chain, q, frames)
     body_velocities(chain, qd, frames, vec)
@@ -421,6 +423,7 @@ def chain_energy(chain, q, qd, g0, frames, vec, world):  # type: ignore[no-untyp
             for k in range(6):
                 s += row[_INERTIA + 6 * r + k] * v[k]
             kinetic += 0.5 * v[r] * s
+        kinetic += 0.5 * row[_ARMATURE] * qd[i] * qd[i]
     return kinetic, potential
 
 
