@@ -7,9 +7,10 @@ For each preset and backend ("numba": the compiled kernels, with the planar arm'
 RK4 kernel; "numpy") it times ``steps`` control steps of a one-env :class:`SyncCore`,
 once with zero torques (the simulator alone) and once with the backstepping law in the
 loop (law + simulator). The contenders alternate within each round and the table gives
-the median over rounds, so a shared machine's noise hits them alike. The UR5's dynamics
-are Pinocchio calls looped in Python on both backends (numba cannot call them); the
-backend changes the observation kernels only.
+the median over rounds, so a shared machine's noise hits them alike. On "numba" the
+UR5 steps its URDF chain with the compiled ABA and RK4 of :mod:`sync_env.chain_dynamics`
+and both presets' rewards run compiled; on "numpy" the UR5's dynamics are Pinocchio's.
+The backstepping law's M, C and g are the model's numpy methods on both backends.
 """
 
 from __future__ import annotations
