@@ -403,6 +403,7 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
     for res in results:
         by_task.setdefault(res["run"]["task"], {}).setdefault(res["run"]["label"], []).append(res)
     summary: dict[str, Any] = {}
+    agreement: dict[str, float] = {}
     lines = []
     for task in [t for t in TASKS if t in by_task]:
         rows = by_task[task]
@@ -450,7 +451,18 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
                 "train_cpu_s_per_run": cpu,
                 "train_wall_s_per_run": wall,
             }
-        lines.append("")
+        tau = kendall_tau(
+            [stats[label][0] for label in order],
+            [-summary[task][label]["steady_median_rad"] for label in order],
+        )
+        agreement[task] = tau
+        lines += [
+            "",
+            f"Rank agreement: Kendall's τ = {tau:.2f} between the rows' score IQMs and their median "
+            "steady-state errors (1: the score orders the rows exactly as their errors do).",
+            "",
+        ]
+    lines += targets(summary)
     if planned is not None:
         done = {
             res["run"]["task"] + "/" + res["run"]["label"] + "/seed_" + str(res["run"]["seed"])
@@ -468,7 +480,7 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
             lines += [f"- {row}: {seeds}" for row, seeds in rows_missing.items()]
     text = "\n".join(lines) + "\n"
     write_atomic(out / "tables.md", text)
-    write_json(out / "summary.json", summary)
+    write_json(out / "summary.json", {"tasks": summary, "rank_agreement_kendall_tau": agreement})
     profile_scores = {
         task: {label: np.concatenate([r["scores"] for r in rs]) for label, rs in by_task[task].items()}
         for task in TASKS
@@ -477,6 +489,62 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
     if profile_scores:
         performance_profile(profile_scores, out / "performance_profile.png")
     return text
+
+
+def kendall_tau(a: Sequence[float], b: Sequence[float]) -> float:
+    """Kendall's τ-b of two equally long sequences (ties count as neither order)."""
+    concordant = discordant = ties_a = ties_b = 0
+    for i in range(len(a)):
+        for j in range(i + 1, len(a)):
+            da, db = np.sign(a[i] - a[j]), np.sign(b[i] - b[j])
+            if da == 0 and db == 0:
+                continue
+            if da == 0:
+                ties_a += 1
+            elif db == 0:
+                ties_b += 1
+            elif da == db:
+                concordant += 1
+            else:
+                discordant += 1
+    n = concordant + discordant
+    denom = math.sqrt((n + ties_a) * (n + ties_b))
+    return (concordant - discordant) / denom if denom else float("nan")
+
+
+NOMINAL_TARGET = 3.0
+"""The nominal task's target: the best learned row's median steady-state error within this
+factor of backstepping's."""
+
+
+def targets(summary: dict[str, Any]) -> list[str]:
+    """The issue's two targets, met or not, from the rows present (learned rows: not scripted)."""
+
+    def learned(task: str) -> dict[str, Any]:
+        return {k: v for k, v in summary.get(task, {}).items() if k not in SCRIPTED}
+
+    lines = ["### Targets", ""]
+    nominal, ref = learned("nominal"), summary.get("nominal", {}).get("backstepping")
+    if nominal and ref:
+        best = min(nominal, key=lambda k: nominal[k]["steady_median_rad"])
+        ratio = nominal[best]["steady_median_rad"] / ref["steady_median_rad"]
+        word = "met" if ratio <= NOMINAL_TARGET else "not met"
+        lines.append(
+            f"- nominal: the best learned row ({best}, {nominal[best]['runs']} runs) tracks at {ratio:.2f}× "
+            f"backstepping's median steady-state error (target ≤ {NOMINAL_TARGET:g}×): **{word}**"
+        )
+    mismatch, ref = learned("mismatch"), summary.get("mismatch", {}).get("backstepping")
+    if mismatch and ref:
+        best = max(mismatch, key=lambda k: mismatch[k]["score_iqm"])
+        lo = mismatch[best]["ci95"][0]
+        word = "met" if lo > ref["ci95"][1] else "not met"
+        lines.append(
+            f"- mismatch: the best learned row ({best}, {mismatch[best]['runs']} runs) scores "
+            f"{mismatch[best]['score_iqm']:.3f} [{lo:.3f}, {mismatch[best]['ci95'][1]:.3f}] against "
+            f"backstepping's {ref['score_iqm']:.3f} [{ref['ci95'][0]:.3f}, {ref['ci95'][1]:.3f}] "
+            f"(target: above it, CIs apart): **{word}**"
+        )
+    return [*lines, ""]
 
 
 # ----------------------------------------------------------------------------- frames/s

@@ -112,3 +112,20 @@ def test_a_training_scored_on_two_tasks_is_trained_once() -> None:
     assert costs["nominal/sb3-mappo/seed_0"] == pytest.approx(1_000_000 / 1000.0 + 10.0)
     assert costs["mismatch/sb3-mappo/seed_0"] == 10.0
     assert rl_benchmark._preset("mismatch") == "rl-mismatch" and rl_benchmark._preset("nominal") == "rl"
+
+
+def test_kendall_tau_and_the_targets_lines() -> None:
+    assert rl_benchmark.kendall_tau([3, 2, 1], [30, 20, 10]) == pytest.approx(1.0)
+    assert rl_benchmark.kendall_tau([3, 2, 1], [10, 20, 30]) == pytest.approx(-1.0)
+    assert rl_benchmark.kendall_tau([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(4 / 6)
+
+    def row(steady: float, iqm: float, ci: tuple[float, float]) -> dict:
+        return {"steady_median_rad": steady, "score_iqm": iqm, "ci95": list(ci), "runs": 5}
+
+    summary = {
+        "nominal": {"backstepping": row(1e-4, 1.0, (1.0, 1.0)), "sb3-x": row(2.9e-4, 0.9, (0.88, 0.92))},
+        "mismatch": {"backstepping": row(3e-2, 0.44, (0.41, 0.47)), "sb3-x": row(1e-3, 0.46, (0.45, 0.5))},
+    }
+    text = "\n".join(rl_benchmark.targets(summary))
+    assert "sb3-x, 5 runs) tracks at 2.90×" in text and "**met**" in text
+    assert "(target: above it, CIs apart): **not met**" in text  # 0.45 is inside backstepping's CI
