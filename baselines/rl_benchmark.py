@@ -105,6 +105,8 @@ def _followers(train_task: str) -> int:
 
 def _preset(train_task: str) -> str:
     """The scenario preset of a training task (each task is registered as one)."""
+    if train_task == "nominal-aggregated":
+        return "rl-aggregated"
     if train_task not in TASKS:
         raise ValueError(f"SB3 runs train on a task preset, one of {sorted(TASKS)}; got {train_task!r}")
     return "rl" if train_task == "nominal" else f"rl-{train_task}"
@@ -152,6 +154,8 @@ def _sb3_rows(timesteps: int, seeds: int, mismatch_trained: bool) -> tuple[Sb3Ro
     if mismatch_trained:
         opts = {"critic": "central", "total_timesteps": timesteps}
         rows.append(Sb3Row("sb3-mappo-trained-on-mismatch", "mismatch", ("mismatch",), seeds, opts))
+    # generalisation: 3 followers with aggregated neighbours, scored on the 10-follower graphs
+    rows.append(Sb3Row("sb3-ppo-residual-m3-aggregated", "nominal-aggregated", ("graph",), seeds, residual))
     return tuple(rows)
 
 
@@ -210,7 +214,7 @@ def plan(profile: Profile, tasks: Sequence[str]) -> list[Run]:
             for seed in range(3):
                 runs.append(Run(task, label, "model", seed, options={"folder": pattern.format(seed=seed)}))
     for row in profile.sb3_rows:
-        if row.train_task not in tasks:
+        if row.train_task.removesuffix("-aggregated") not in tasks:
             continue
         for seed in range(row.seeds):
             for task in (t for t in row.eval_tasks if t in tasks):

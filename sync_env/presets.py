@@ -222,11 +222,13 @@ for _name, _build in {"paper": paper, "rl": rl, "ur5": ur5, "planar10": planar10
 
 # The RL benchmark's tasks (sync_env.rl_tasks): the rl preset under model mismatch, an
 # imperfect network (one where backstepping still synchronises, one where it does not)
-# and a 10-follower random graph; the rl preset's gains on each.
+# and a 10-follower random graph, and the rl preset with aggregated neighbours (for training
+# the generalisation rows); the rl preset's gains on each.
 for _name, _build in {
     "rl-mismatch": rl_tasks.rl_mismatch,
     "rl-network": rl_tasks.rl_network,
     "rl-network-severe": rl_tasks.rl_network_severe,
     "rl-graph": rl_tasks.rl_graph,
+    "rl-aggregated": rl_tasks.rl_aggregated,
 }.items():
     register_preset(_name, _build, laws=LAWS["rl"])

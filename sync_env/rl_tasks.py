@@ -120,6 +120,12 @@ def rl_graph(graph_seed: int = TRAIN_GRAPH_SEED) -> Scenario:
     return _task("graph").replace(graph=graph_for(graph_seed))
 
 
+def rl_aggregated() -> Scenario:
+    """The ``rl`` preset with aggregated neighbour observations: a policy trained on it has
+    an observation of the same size on any graph (the generalisation rows)."""
+    return make_scenario("rl", neighbour_obs="aggregated").replace(name="rl-aggregated")
+
+
 TASKS: dict[str, Callable[[], Scenario]] = {
     "nominal": rl_nominal,
     "mismatch": rl_mismatch,
