@@ -58,3 +58,13 @@ class CentralCriticPolicy(ActorCriticPolicy):
         data = super()._get_constructor_parameters()
         data["local_dim"] = self.local_dim
         return data
+
+
+def load_objects(train_config: dict[str, Any]) -> dict[str, Any]:
+    """``custom_objects`` for SB3's ``load`` of a run trained with ``train_config``: the
+    policy class comes from the run's settings, not from the class path pickled in
+    ``model.zip`` (models saved before the package moved to ``sync_env.agents`` name
+    ``agents.central_critic``, which no longer imports)."""
+    if train_config.get("algorithm", "PPO") == "PPO" and train_config.get("critic") == "central":
+        return {"policy_class": CentralCriticPolicy}
+    return {}

@@ -213,7 +213,12 @@ class LearnedPolicy(NetworkPolicy):
         if algorithm not in ("PPO", "SAC"):
             raise ValueError(f"{folder / CONFIG_FILE} names algorithm {algorithm!r}; expected 'PPO' or 'SAC'")
         try:
-            model = getattr(sb3, algorithm).load(str(model_path), device="cpu")
+            objects: dict[str, Any] = {}
+            if train.get("critic") == "central":  # the class from the run's settings (torch: lazily)
+                from sync_env.agents.central_critic import load_objects
+
+                objects = load_objects(train)
+            model = getattr(sb3, algorithm).load(str(model_path), device="cpu", custom_objects=objects)
         except Exception as exc:  # a truncated zip, a foreign file: say which, not a zipfile traceback
             raise ValueError(
                 f"{model_path} is not a loadable {algorithm} model ({type(exc).__name__}: {exc})"

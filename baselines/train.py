@@ -743,7 +743,14 @@ def _load_newest(
             saved = json.loads((folder / "model.json").read_text())
             verify(folder, saved)  # before anything in it is unpickled
             venv = VecNormalize.load(str(folder / "vecnormalize.pkl"), env.venv)
-            model = getattr(sb3, cfg.algorithm).load(str(folder / "model.zip"), env=venv, device="cpu")
+            objects: dict[str, Any] = {}
+            if cfg.critic == "central":
+                from sync_env.agents.central_critic import load_objects
+
+                objects = load_objects(dataclasses.asdict(cfg))
+            model = getattr(sb3, cfg.algorithm).load(
+                str(folder / "model.zip"), env=venv, device="cpu", custom_objects=objects
+            )
             if (folder / "replay_buffer.pkl").exists():
                 model.load_replay_buffer(str(folder / "replay_buffer.pkl"))
             return model, folder, float(saved.get("wall_clock_s", 0.0))

@@ -129,3 +129,24 @@ def test_kendall_tau_and_the_targets_lines() -> None:
     text = "\n".join(rl_benchmark.targets(summary))
     assert "sb3-x, 5 runs) tracks at 2.90×" in text and "**met**" in text
     assert "(target: above it, CIs apart): **not met**" in text  # 0.45 is inside backstepping's CI
+
+
+@pytest.mark.parametrize(
+    "folder", sorted(p.name for p in rl_benchmark.COMMITTED_MODELS.iterdir() if p.is_dir())
+)
+def test_every_committed_model_loads_and_acts(folder: str) -> None:
+    """The committed models were saved before the package moved to sync_env.agents: their
+    pickled class paths (agents.central_critic) must not decide whether they load."""
+    pytest.importorskip("stable_baselines3")
+    from sync_env.agents.learned import LearnedPolicy
+
+    from sync_env import describe_agents, make_scenario, parallel_env
+
+    model = json.loads((rl_benchmark.COMMITTED_MODELS / folder / "model.json").read_text())
+    scenario = make_scenario(model["train_config"]["scenario"])
+    policy = LearnedPolicy.load(rl_benchmark.COMMITTED_MODELS / folder, describe_agents(scenario))
+    env = parallel_env(scenario)
+    obs, _ = env.reset(seed=0)
+    actions = policy.act(obs)
+    assert set(actions) == set(env.agents)
+    assert all(np.all(np.isfinite(a)) for a in actions.values())
