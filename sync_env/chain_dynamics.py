@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from sync_env import kernels
+from sync_env import chain_advance
 from sync_env.arrays import FloatArray, IntArray
 
 # the packed row of one joint: placement rotation (row-major) and translation, axis,
@@ -236,12 +236,19 @@ def add_inertia_to_parent(f, inertia, tmp, out):  # type: ignore[no-untyped-def]
         out[5, 3 + c] += tmp[5, 3 + c] + tmp[8, 3 + c] + tmp[6 + c, 5] - pap2
 
 
-def base_acceleration(f, g0, out):  # type: ignore[no-untyped-def]
-    """out = the base's acceleration against gravity, (0, 0, g0, 0, 0, 0) (g0 m/s² along
-    −z, as a fictitious upward acceleration), seen in the frame of placement f."""
-    for r in range(3):
-        out[r] = f[6 + r] * g0
-        out[3 + r] = 0.0
+def parent_acceleration(chain, i, frames, vec, g0):  # type: ignore[no-untyped-def]
+    """vec[i, 4] = body i's parent's acceleration vec[parent, 4] seen in body i's frame;
+    for the base, its acceleration against gravity, (0, 0, g0, 0, 0, 0) (g0 m/s² along
+    −z, as a fictitious upward acceleration)."""
+    f = frames[i]
+    a = vec[i, 4]
+    par = int(chain[i, _PARENT])
+    if par >= 0:
+        motion_in_child(f, vec[par, 4], a)
+    else:
+        for r in range(3):
+            a[r] = f[6 + r] * g0
+            a[3 + r] = 0.0
 
 
 def body_velocities(chain, qd, frames, vec):  # type: ignore[no-untyped-def]
@@ -341,12 +348,15 @@ def chain_aba(chain, q, qd, tau, g0, frames, vec, art, tmp, out):  # type: ignor
             add_force_to_parent(frames[i], pa, vec[par, 2])
     for i in range(n):  # a = X a_parent + c, q̈ = (u − Uᵀ a)/D, a += S q̈
         row = chain[i]
+        # parent_acceleration written out: as a call per joint it cost 25% of the ABA (measured)
         a = vec[i, 4]
         par = int(row[_PARENT])
         if par >= 0:
             motion_in_child(frames[i], vec[par, 4], a)
         else:
-            base_acceleration(frames[i], g0, a)
+            for r in range(3):
+                a[r] = frames[i][6 + r] * g0
+                a[3 + r] = 0.0
         c = vec[i, 1]
         U = vec[i, 3]
         s = 0.0
@@ -368,12 +378,8 @@ def chain_gravity(chain, q, g0, frames, vec, out):  # type: ignore[no-untyped-de
     joint_frames(chain, q, frames)
     for i in range(n):
         row = chain[i]
+        parent_acceleration(chain, i, frames, vec, g0)
         a = vec[i, 4]
-        par = int(row[_PARENT])
-        if par >= 0:
-            motion_in_child(frames[i], vec[par, 4], a)
-        else:
-            base_acceleration(frames[i], g0, a)
         force = vec[i, 2]
         for r in range(6):
             s = 0.0
@@ -444,44 +450,34 @@ def rk4_chain(chain, q, qd, tau, scale, g0, h, substeps, friction, work, q_out, 
     viscous ``friction`` c (n,) N·m·s/rad, or ABA(τ/scale) for None. ``work`` is
     :func:`scratch`'s."""
     frames, vec, art, tmp, st = work[0], work[1], work[2], work[3], work[4]
+    t, k1, k2, k3, k4, xq = st[0], st[1], st[2], st[3], st[4], st[5]
+    yq, yv, k2q, k3q, k4q = st[6], st[7], st[8], st[9], st[10]
     n = q.shape[0]
-    t, k1, k2, k3, k4 = st[0], st[1], st[2], st[3], st[4]
-    xq, xv, yq, yv, k2q, k3q = st[5], st[6], st[7], st[8], st[9], st[10]
     for i in range(n):
         yq[i] = q[i]
         yv[i] = qd[i]
-        t[i] = tau[i] / scale
+    # the stages written out, as rk4_planar's: a stage function with its many array
+    # arguments cost 10% of the step (measured)
     for _ in range(substeps):
-        if friction is not None:
-            for i in range(n):
-                t[i] = (tau[i] - friction[i] * yv[i]) / scale
+        for i in range(n):
+            t[i] = (tau[i] if friction is None else tau[i] - friction[i] * yv[i]) / scale
         chain_aba(chain, yq, yv, t, g0, frames, vec, art, tmp, k1)
         for i in range(n):
             xq[i] = yq[i] + 0.5 * h * yv[i]
-            xv[i] = yv[i] + 0.5 * h * k1[i]
-            k2q[i] = xv[i]
-            if friction is not None:
-                t[i] = (tau[i] - friction[i] * xv[i]) / scale
-        chain_aba(chain, xq, xv, t, g0, frames, vec, art, tmp, k2)
+            k2q[i] = yv[i] + 0.5 * h * k1[i]
+            t[i] = (tau[i] if friction is None else tau[i] - friction[i] * k2q[i]) / scale
+        chain_aba(chain, xq, k2q, t, g0, frames, vec, art, tmp, k2)
         for i in range(n):
             xq[i] = yq[i] + 0.5 * h * k2q[i]
-            xv[i] = yv[i] + 0.5 * h * k2[i]
-            k3q[i] = xv[i]
-            if friction is not None:
-                t[i] = (tau[i] - friction[i] * xv[i]) / scale
-        chain_aba(chain, xq, xv, t, g0, frames, vec, art, tmp, k3)
+            k3q[i] = yv[i] + 0.5 * h * k2[i]
+            t[i] = (tau[i] if friction is None else tau[i] - friction[i] * k3q[i]) / scale
+        chain_aba(chain, xq, k3q, t, g0, frames, vec, art, tmp, k3)
         for i in range(n):
             xq[i] = yq[i] + h * k3q[i]
-            xv[i] = yv[i] + h * k3[i]
-            if friction is not None:
-                t[i] = (tau[i] - friction[i] * xv[i]) / scale
-        chain_aba(chain, xq, xv, t, g0, frames, vec, art, tmp, k4)
-        for i in range(n):  # k4q = xv
-            yq[i] = yq[i] + (h / 6.0) * (yv[i] + 2.0 * k2q[i] + 2.0 * k3q[i] + xv[i])
-            yv[i] = yv[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    for i in range(n):
-        q_out[i] = yq[i]
-        qd_out[i] = yv[i]
+            k4q[i] = yv[i] + h * k3[i]
+            t[i] = (tau[i] if friction is None else tau[i] - friction[i] * k4q[i]) / scale
+        chain_aba(chain, xq, k4q, t, g0, frames, vec, art, tmp, k4)
+        chain_advance.rk4_update(yq, yv, k1, k2, k3, k4, k2q, k3q, k4q, h, q_out, qd_out)
 
 
 def advance_chain(  # type: ignore[no-untyped-def]
@@ -501,18 +497,11 @@ def advance_chain(  # type: ignore[no-untyped-def]
         p = params[0] if shared else params[b]
         bad = False
         for i in range(q.shape[1]):
-            hit = False
-            for k in range(n):
-                tk = min(max(tau[b, i, k], -limit[k]), limit[k])
-                applied[b, i, k] = tk
-                hit = hit or tk != tau[b, i, k]
-                t[k] = tk if external is None else tk + external[b, i, k]
-            clipped[b, i] = hit
+            clipped[b, i] = chain_advance.clip_arm_torque(tau, external, limit, b, i, applied, t)
             rk4_chain(chain, q[b, i], qd[b, i], t, p[i, 0], p[i, 1], h, substeps, friction, work,
                       q_out[b, i], qd_out[b, i])  # fmt: skip
-            for k in range(n):
-                ok = abs(q_out[b, i, k]) <= position_bound and abs(qd_out[b, i, k]) <= speed_bound
-                bad = bad or not ok
+            ok = chain_advance.within_bounds(q_out[b, i], qd_out[b, i], position_bound, speed_bound)
+            bad = bad or not ok
         out[b] = bad
 
 
@@ -532,7 +521,7 @@ def gravity_arms(chain, q, params, out):  # type: ignore[no-untyped-def]
 
 
 _ONE_ARM = (
-    joint_frames, motion_in_child, add_force_to_parent, add_inertia_to_parent, base_acceleration,
+    joint_frames, motion_in_child, add_force_to_parent, add_inertia_to_parent, parent_acceleration,
     body_velocities, subspace_dot, chain_aba, chain_gravity, chain_energy, scratch, rk4_chain,
 )  # fmt: skip
 
@@ -541,14 +530,7 @@ _ONE_ARM = (
 def compiled() -> Any:
     """(advance, gravity): :func:`advance_chain` and :func:`gravity_arms` compiled, or
     None without numba."""
-    if kernels.jit_unavailable_reason() is not None:
-        return None
-    from numba.extending import register_jitable
-
-    for fn in _ONE_ARM:
-        register_jitable(fn)
-    compile_fn, _status = kernels.compiler(modules=(sys.modules[__name__],))
-    return compile_fn(advance_chain), compile_fn(gravity_arms)
+    return chain_advance.compile_model_kernels(sys.modules[__name__], _ONE_ARM, (advance_chain, gravity_arms))
 
 
 __all__ = [

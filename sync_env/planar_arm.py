@@ -35,7 +35,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from sync_env import kernels
+from sync_env import chain_advance
 from sync_env.arrays import FloatArray
 
 
@@ -374,12 +374,7 @@ def rk4_planar(q, qd, tau, p, h, substeps, friction, scratch, q_out, qd_out):  #
             xq[i] = yq[i] + h * xv[i]
             xv[i] = yv[i] + h * k3[i]
         planar_accel(xq, xv, tau, p, n, friction, phi, w, gamma, M, r, k4)
-        for i in range(n):  # k4q = xv
-            yq[i] = yq[i] + (h / 6.0) * (yv[i] + 2.0 * q_out[i] + 2.0 * qd_out[i] + xv[i])
-            yv[i] = yv[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    for i in range(n):
-        q_out[i] = yq[i]
-        qd_out[i] = yv[i]
+        chain_advance.rk4_update(yq, yv, k1, k2, k3, k4, q_out, qd_out, xv, h, q_out, qd_out)  # k4q = xv
 
 
 def advance_planar(  # type: ignore[no-untyped-def]
@@ -399,17 +394,10 @@ def advance_planar(  # type: ignore[no-untyped-def]
         p = params[0] if shared else params[b]
         bad = False
         for i in range(q.shape[1]):
-            hit = False
-            for k in range(n):
-                tk = min(max(tau[b, i, k], -limit[k]), limit[k])
-                applied[b, i, k] = tk
-                hit = hit or tk != tau[b, i, k]
-                t[k] = tk if external is None else tk + external[b, i, k]
-            clipped[b, i] = hit
+            clipped[b, i] = chain_advance.clip_arm_torque(tau, external, limit, b, i, applied, t)
             rk4_planar(q[b, i], qd[b, i], t, p[i], h, substeps, friction, scratch, q_out[b, i], qd_out[b, i])
-            for k in range(n):
-                ok = abs(q_out[b, i, k]) <= position_bound and abs(qd_out[b, i, k]) <= speed_bound
-                bad = bad or not ok
+            ok = chain_advance.within_bounds(q_out[b, i], qd_out[b, i], position_bound, speed_bound)
+            bad = bad or not ok
         out[b] = bad
 
 
@@ -428,14 +416,10 @@ def gravity_planar(q, params, out):  # type: ignore[no-untyped-def]
 def _compiled() -> Any:
     """(advance, gravity): :func:`advance_planar` and :func:`gravity_planar` compiled;
     None without numba."""
-    if kernels.jit_unavailable_reason() is not None:
-        return None
-    from numba.extending import register_jitable
-
-    for fn in (planar_gravity_terms, planar_gravity, planar_accel, rk4_planar):
-        register_jitable(fn)
-    compile_fn, _status = kernels.compiler(modules=(sys.modules[__name__],))
-    return compile_fn(advance_planar), compile_fn(gravity_planar)
+    helpers = (planar_gravity_terms, planar_gravity, planar_accel, rk4_planar)
+    return chain_advance.compile_model_kernels(
+        sys.modules[__name__], helpers, (advance_planar, gravity_planar)
+    )
 
 
 __all__ = [
