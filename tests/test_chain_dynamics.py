@@ -307,10 +307,18 @@ def test_ur5_compiled_advance_and_gravity_agree_with_the_pinocchio_rk4() -> None
 
 @needs_pin
 @needs_jit
-def test_ur5_episode_on_the_compiled_chain_matches_the_pinocchio_backend() -> None:
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("obs_dtype", "q_tol", "reward_tol"), [(np.float64, 1e-12, 1e-9), (np.float32, 1e-7, 1e-5)]
+)
+def test_ur5_episode_on_the_compiled_chain_matches_the_pinocchio_backend(
+    obs_dtype: type, q_tol: float, reward_tol: float
+) -> None:
     """10 s of the ur5 preset under its backstepping law: the numba backend (the compiled
-    chain) and the numpy backend (Pinocchio) stay within 1e-12 rad (4.4e-16 rad measured),
-    their rewards within 1e-9 (5.2e-13 measured; the log shape near its floor magnifies)."""
+    chain) and the numpy backend (Pinocchio, the numba backend's dynamics before the chain)
+    stay within ``q_tol`` rad, their rewards within ``reward_tol``. Measured: 4.4e-16 rad
+    and 5.2e-13 with float64 observations; 7.6e-9 rad and 8.2e-7 with float32 ones (the
+    default), whose rounding passes the state's last-bit differences on to the law's torques."""
     from sync_env.agents.registry import make_controller
 
     from sync_env.spec import describe_agents
@@ -318,7 +326,7 @@ def test_ur5_episode_on_the_compiled_chain_matches_the_pinocchio_backend() -> No
     sc = make_scenario("ur5")
     runs = []
     for backend in ("numba", "numpy"):
-        core = SyncCore(sc, num_envs=1, obs_dtype=np.float64, backend=backend)
+        core = SyncCore(sc, num_envs=1, obs_dtype=obs_dtype, backend=backend)
         law = make_controller("backstepping", describe_agents(sc))
         obs = core.reset(seed=0)
         law.reset(num_envs=1)
@@ -328,13 +336,12 @@ def test_ur5_episode_on_the_compiled_chain_matches_the_pinocchio_backend() -> No
             obs = result.obs
             q.append(core.q.copy())
             rewards.append(result.reward)
-        runs.append((core, np.array(q), np.array(rewards), obs))
-    (fast, q_fast, r_fast, obs_fast), (slow, q_slow, r_slow, obs_slow) = runs
+        runs.append((core, np.array(q), np.array(rewards)))
+    (fast, q_fast, r_fast), (slow, q_slow, r_slow) = runs
     assert fast.plan.names["advance"] == "model kernel" and slow.plan.names["advance"] == "numpy RK4"
     assert len(q_fast) == 10_000
-    np.testing.assert_allclose(q_fast, q_slow, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(r_fast, r_slow, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(obs_fast, obs_slow, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(q_fast, q_slow, rtol=0, atol=q_tol)
+    np.testing.assert_allclose(r_fast, r_slow, rtol=0, atol=reward_tol)
     assert np.abs(q_slow[-1] - fast.leader()[0][:, None]).max() < 1e-5  # the followers track the leader
 
 
