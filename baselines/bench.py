@@ -1053,7 +1053,43 @@ def _ur5_rows(plan: Plan) -> list[Row]:
     ]
     ratio = _ratio("issue23", "ur5 env step / its ABA floor", t["step"], t["floor"], aba_calls=calls)
     rows.append(_judge23(ratio, "ur5_over_aba_floor", plan, _load_note()))
-    return rows
+    return rows + _planar10_rows(plan)
+
+
+PLANAR10_REWARD_SHARE = 0.25
+"""At most this share of the ``planar10`` env step in its reward stage: the issue's
+"dominated by the numpy reward path" was 0.68 (158 of 233 µs, CPU time)."""
+
+
+def _planar10_rows(plan: Plan) -> list[Row]:
+    """The ``planar10`` env step and its reward stage (the compiled path: the any-model
+    kernel on the arm's compiled gravity), timed interleaved; judged on the stage's share."""
+    env = SyncVectorEnv(make_scenario("planar10"), num_envs=1)
+    env.reset(seed=0)
+    core = env.core
+    zero = np.zeros((1, env.num_agents, core.n))
+    q_applied = core.q.copy()
+    leader, graph = core.plan.leader(core.steps), core.plan.graph(core.steps)
+    diverged = np.zeros(1, dtype=bool)
+
+    def step() -> None:
+        core.steps.fill(0)  # the leader stays in its table; τ = 0 keeps the arms near the pose
+        env.step(zero)
+
+    def rewards() -> None:
+        core.plan.rewards(q_applied, leader, zero, graph, diverged)
+
+    t = time_alternating({"step": step, "rewards": rewards}, plan.repeats, plan.budget)
+    binding = "compiled" if hasattr(core.plan.rewards, "kernel") else "numpy"
+    share = _ratio("issue23", f"planar10 reward stage ({binding}) / its env step", t["rewards"], t["step"])
+    if plan.judged:
+        _check(share, PLANAR10_REWARD_SHARE, False)
+    else:
+        share.target = _target_text(PLANAR10_REWARD_SHARE, False)
+        share.note = "not judged: quick sizes"
+    share.note = "; ".join(x for x in (share.note, _load_note()) if x)
+    return [_micros("issue23", "planar10 env step", t["step"]),
+            _micros("issue23", f"planar10 reward stage ({binding})", t["rewards"]), share]  # fmt: skip
 
 
 def _env_memory(m: int) -> tuple[int, int]:
