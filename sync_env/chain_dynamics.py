@@ -54,7 +54,7 @@ class Chain:
         translation: (n, 3) m, its origin there.
         axis: (n, 3) unit joint axes in the joint's own frame.
         prismatic: (n,) bool, True for a sliding joint (q in m), False for a revolute one (rad).
-        mass: (n,) kg, body i's mass (> 0 for at least one body).
+        mass: (n,) kg, body i's mass (>= 0).
         com: (n, 3) m, its centre of mass in joint i's frame.
         inertia: (n, 3, 3) kg·m², its rotational inertia about the centre of mass, joint frame.
         armature: (n,) kg·m² (or kg), rotor inertia added to the joint's own inertia.
@@ -85,6 +85,11 @@ class Chain:
             raise ValueError("Chain.rotation entries must be rotation matrices")
         if np.any(values["mass"] < 0) or np.any(values["armature"] < 0):
             raise ValueError("Chain.mass and Chain.armature must be >= 0")
+        inertia = values["inertia"]
+        scale = max(float(np.abs(inertia).max()), 1e-300)
+        symmetric = np.allclose(inertia, np.swapaxes(inertia, -1, -2), rtol=0, atol=1e-12 * scale)
+        if not symmetric or np.linalg.eigvalsh(inertia).min() < -1e-12 * scale:
+            raise ValueError("Chain.inertia entries must be symmetric positive semi-definite matrices")
         prismatic = np.array(self.prismatic, dtype=bool).reshape(-1)
         if prismatic.shape != (n,):
             raise ValueError(f"Chain.prismatic needs one flag per joint ({n}), got {prismatic.shape}")
@@ -129,10 +134,11 @@ class Chain:
 
 
 # ----------------------------------------------------------------------------- one arm
-# Plain loops on one arm's arrays, registered with numba by ``_compiled``. ``frames``
+# Plain loops on one arm's arrays, registered with numba by ``compiled``. ``frames``
 # (n, 12) holds each joint's placement in its parent's at the current q (R row-major,
-# then p); ``vec`` (n, 5, 6) the velocity, bias acceleration, bias force, U = I^A S and
-# acceleration of each body; ``art`` (n, 6, 6) the articulated inertias; ``tmp`` (6, 6).
+# then p); ``vec`` (n, 6, 6) rows: each body's velocity, bias acceleration, bias force,
+# U = I^A S (the momentum I v before it), acceleration, then (D, u) of its joint;
+# ``art`` (n, 6, 6) the articulated inertias; ``tmp`` (9, 6) work space.
 
 
 def joint_frames(chain, q, frames):  # type: ignore[no-untyped-def]

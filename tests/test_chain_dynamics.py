@@ -217,6 +217,8 @@ def test_a_bad_chain_is_rejected_naming_what_to_fix() -> None:
         cd.Chain(**{**fields, "axis": 2.0 * good.axis})
     with pytest.raises(ValueError, match="rotation matrices"):
         cd.Chain(**{**fields, "rotation": 1.1 * good.rotation})
+    with pytest.raises(ValueError, match="symmetric positive semi-definite"):
+        cd.Chain(**{**fields, "inertia": -good.inertia})
     with pytest.raises(ValueError, match=r"Chain.com must be finite with shape \(3, 3\)"):
         cd.Chain(**{**fields, "com": np.zeros((3, 2))})
 
