@@ -12,7 +12,7 @@ even continues from its last checkpoint). ``--report-only`` rebuilds ``tables.md
 
 Budgets come from a *profile* (:data:`PROFILES`): ``quick`` is what a few CPU-minutes
 per run allow, ``standard`` the committed table (5 SB3 seeds at 3M agent-steps, 3 BenchMARL
-seeds at 60k / 30k frames, 1.5-2 hours of two cores), ``full`` the same with BenchMARL at
+seeds at 30k / 15k frames), ``full`` the same with BenchMARL at
 fair budgets (about 4 hours of two cores);
 ``--plan`` prints the runs and, with ``--fps FILE`` (written by ``--measure-fps``), the
 estimated CPU time of each (docs/RL-benchmark.md gives the measured costs).
@@ -179,12 +179,12 @@ PROFILES = {
         benchmarl_seeds=3,
         generalisation=("mappo",),
     ),
-    # the committed table (docs/RL-benchmark.md): about 160 CPU-minutes at the --measure-fps
-    # rates, i.e. 1.5-2 hours of this machine's two cores. SB3 at the 3M agent-steps that
-    # learn, 5 seeds; BenchMARL, 11-17x SB3's cost per frame, at 60k / 30k frames, 3 seeds.
+    # the committed table (docs/RL-benchmark.md): SB3 at the 3M agent-steps that learn, 5
+    # seeds; BenchMARL, 11-17x SB3's cost per frame, at 30k / 15k frames, 3 seeds: what this
+    # shared machine's two cores could give it in one session (a pipeline check, not a fair budget)
     "standard": Profile(
         sb3_rows=_sb3_rows(3_000_000, seeds=5, mismatch_trained=True),
-        benchmarl_frames={"mappo": 60_000, "ippo": 60_000, "masac": 30_000, "iddpg": 30_000},
+        benchmarl_frames={"mappo": 30_000, "ippo": 30_000, "masac": 15_000, "iddpg": 15_000},
         benchmarl_tasks=("nominal", "mismatch"),
         benchmarl_seeds=3,
         generalisation=("mappo",),
@@ -350,6 +350,29 @@ def _train_benchmarl(run: Run, out: Path, progress: bool) -> tuple[scoring.Polic
     return (lambda sc: policy), record
 
 
+def set_aside_if_stale(run: Run, out: Path) -> Path | None:
+    """A run file made with other settings (another profile's budget, say) is not this run's
+    result: rename it to ``seed_<k>.stale-<n>.json`` (never deleted), say so, and return the
+    new path, so the run is redone. None if the file is this run's or there is none."""
+    path = run.result_path(out)
+    if not path.is_file():
+        return None
+    try:
+        recorded = json.loads(path.read_text())["run"]
+    except (ValueError, KeyError, TypeError):
+        recorded = None
+    if recorded == json.loads(json.dumps(asdict(run))):
+        return None
+    n = 0
+    while (aside := path.with_name(f"{path.stem}.stale-{n}.json")).exists():
+        n += 1
+    path.rename(aside)
+    print(
+        f"{run.key}: its file was made with other settings; set aside as {aside.name}, redoing it", flush=True
+    )
+    return aside
+
+
 def execute(run: Run, out: Path, episodes: int, progress: bool = False) -> dict[str, Any]:
     """Train (if learned) and evaluate one run; writes and returns its result."""
     eps = scoring.evaluation_episodes(run.task, episodes)
@@ -380,6 +403,8 @@ def load_results(out: Path) -> list[dict[str, Any]]:
     """Every run file under OUT/runs, with the episodes' non-finite values as floats again."""
     found = []
     for path in sorted((out / "runs").glob("*/*/seed_*.json")):
+        if not path.stem.removeprefix("seed_").isdigit():  # a set-aside seed_<k>.stale-<n>.json
+            continue
         res = json.loads(path.read_text())
         for ep in res["episodes"]:
             for key, value in ep.items():
@@ -678,6 +703,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     require("eval", ["rliable", "matplotlib"], "the benchmark's statistics and figure")
     if not args.report_only:
+        for r in runs:
+            set_aside_if_stale(r, out)
         todo = [r for r in runs if not r.result_path(out).is_file()]
         print(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run", flush=True)
         failed = 0

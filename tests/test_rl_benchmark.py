@@ -150,3 +150,25 @@ def test_every_committed_model_loads_and_acts(folder: str) -> None:
     actions = policy.act(obs)
     assert set(actions) == set(env.agents)
     assert all(np.all(np.isfinite(a)) for a in actions.values())
+
+
+def test_a_run_file_made_with_other_settings_is_set_aside_and_redone(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "bench"
+    argv = ["--out", str(out), "--tasks", "nominal", "--only", "zero", "--episodes", "2"]
+    assert rl_benchmark.main(argv) == 0
+    path = out / "runs" / "nominal" / "zero" / "seed_0.json"
+    record = json.loads(path.read_text())
+    record["run"]["options"] = {"frames": 1}  # as if another profile had made it
+    path.write_text(json.dumps(record))
+    capsys.readouterr()
+    assert rl_benchmark.main(argv) == 0
+    said = capsys.readouterr().out
+    assert (
+        "nominal/zero/seed_0: its file was made with other settings; set aside as seed_0.stale-0.json" in said
+    )
+    assert "1 runs, 0 already done, 1 to run" in said
+    assert json.loads((path.parent / "seed_0.stale-0.json").read_text())["run"]["options"] == {"frames": 1}
+    assert json.loads(path.read_text())["run"]["options"] == {}
+    assert "| zero | 1 × 2 |" in (out / "tables.md").read_text()  # the set-aside file is not read
