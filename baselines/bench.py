@@ -1058,14 +1058,14 @@ def _ur5_rows(plan: Plan) -> list[Row]:
 
 def _env_memory(m: int) -> tuple[int, int]:
     """(bytes an env on a ring of m followers keeps allocated after its construction and
-    reset (tracemalloc), bytes of the numpy arrays reachable from it, by buffer)."""
+    reset, graph included (tracemalloc), bytes of the numpy arrays reachable from it, by
+    buffer). The graph is built while tracing: its arrays count on both sides."""
     import gc
 
-    g = graphs.ring(m)
     gc.collect()
     tracemalloc.start()
     before = tracemalloc.get_traced_memory()[0]
-    env = SyncVectorEnv(_scale_scenario(g), num_envs=1)
+    env = SyncVectorEnv(_scale_scenario(graphs.ring(m)), num_envs=1)
     env.reset(seed=0)
     kept = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()

@@ -44,7 +44,7 @@ from sync_env.scenario import (
     Scenario,
     make_scenario,
 )
-from sync_env.spec import AgentSpec, describe_agents
+from sync_env.spec import AgentSpec, AgentSpecs, describe_agents
 from sync_env.tasks import ConsensusTask, FormationTask, RewardTerm, Task, register_term
 from sync_env.topology import TopologySchedule
 
@@ -81,6 +81,7 @@ __all__ = [
     "RL_ID",
     "TWO_LINK_ARM",
     "AgentSpec",
+    "AgentSpecs",
     "Broadcast",
     "CommDelay",
     "ConsensusTask",

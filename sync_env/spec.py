@@ -7,9 +7,11 @@ and the observation layout. Never the simulator, never another agent's state.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import operator
+import weakref
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 
@@ -73,57 +75,174 @@ def agent_names(m: int) -> list[str]:
     return [f"follower_{i + 1}" for i in range(m)]
 
 
-def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> tuple[AgentSpec, ...]:
+def describe_agents(scenario: Scenario, tables: NetworkTables | None = None) -> AgentSpecs:
     """One :class:`AgentSpec` per follower, in agent order (``tables``: the scenario's,
-    when already built, e.g. ``core.tables``)."""
-    tables = NetworkTables.build(scenario) if tables is None else tables
-    weight, layout, masks = tables.nbr_weight, tables.layout, tables.leader_mask
-    arcs = tables.arcs
-    nominal = scenario.nominal_params
-    limits = scenario.torque_limits
-    limit = None if limits is None else tuple(float(x) for x in limits)
-    offsets = scenario.task.offsets(scenario.num_followers, scenario.n_dof)
-    bias = None
-    if offsets is not None:
-        if scenario.topology is not None:
-            raise ValueError(
-                "a task with offsets (a formation) needs a fixed graph: its consensus bias "
-                "c = (L + B) δ changes when the graph switches; drop Scenario.topology"
-            )
-        bias = formation_bias(offsets, scenario.graph.h_matrix)
-        bias.setflags(write=False)
-    out = []
-    for i, name in enumerate(agent_names(scenario.num_followers)):
-        own = weight[i] if weight is not None else arcs.weights[0, arcs.indptr[i] : arcs.indptr[i + 1]]
-        p, w = nominal[i].copy(), own.copy()
-        p.setflags(write=False)
-        w.setflags(write=False)
-        out.append(
-            AgentSpec(
-                name=name,
-                index=i,
-                model=scenario.model,
-                nominal_params=p,
-                neighbour_weights=w,
-                pinning_gain=float(scenario.graph.pinning[i]),
-                receives=frozenset(f for f, on in zip(LEADER_MASK_FIELDS, masks[i], strict=False) if on),
-                layout=layout,
-                dt=scenario.dt,
-                torque_limit=limit,
-                laws=scenario.laws,
-                formation_offset=None if offsets is None else _frozen(offsets[i]),
-                neighbour_offsets=(
-                    None
-                    if offsets is None or tables.nbr_index is None
-                    else _frozen(offsets[tables.nbr_index[i]] * tables.nbr_mask[i][:, None])
-                ),
-                formation_bias=None if bias is None else _frozen(bias[i]),
-            )
+    when already built, e.g. ``core.tables``), as an :class:`AgentSpecs` sequence."""
+    return AgentSpecs(scenario, NetworkTables.build(scenario) if tables is None else tables)
+
+
+class AgentSpecs(Sequence[AgentSpec]):
+    """The followers' :class:`AgentSpec` objects, in agent order, built on access.
+
+    It holds the scenario's per-follower arrays once (read-only) and builds spec i when
+    it is asked for, so that an env of 10^5 followers does not keep 10^5 spec objects:
+    the same spec object is returned while anything still holds it. Indexing, slicing,
+    iteration and ``len`` behave as on the tuple of specs; the specs' array fields are
+    read-only views of the shared arrays; ``receives`` sets are shared between followers.
+    """
+
+    def __init__(self, scenario: Scenario, tables: NetworkTables) -> None:
+        m = scenario.num_followers
+        self._m = m
+        self._model = scenario.model
+        self._dt = scenario.dt
+        self._laws = scenario.laws
+        self._layout = tables.layout
+        limits = scenario.torque_limits
+        self._limit = None if limits is None else tuple(float(x) for x in limits)
+        self._nominal = _frozen(scenario.nominal_params)  # (m, P)
+        self._pinning = _frozen(scenario.graph.pinning)  # (m,)
+        if tables.nbr_weight is not None:  # a_ij per slot (m, K)
+            self._weights, self._indptr = _frozen(tables.nbr_weight), None
+        else:  # the aggregated mode without slots: each follower's arcs in increasing order
+            self._weights, self._indptr = _frozen(tables.arcs.weights[0]), tables.arcs.indptr
+        # which leader signals each follower receives: a code per follower, one set per code
+        bits = np.asarray(tables.leader_mask) != 0  # (m, 3)
+        self._receives_code = (bits @ (1 << np.arange(len(LEADER_MASK_FIELDS)))).astype(np.int8)
+        self._receives = {
+            int(c): frozenset(f for j, f in enumerate(LEADER_MASK_FIELDS) if c >> j & 1)
+            for c in np.unique(self._receives_code)
+        }
+        offsets = scenario.task.offsets(m, scenario.n_dof)
+        self._offsets = self._bias = None
+        self._nbr_index = self._nbr_mask = None
+        if offsets is not None:
+            if scenario.topology is not None:
+                raise ValueError(
+                    "a task with offsets (a formation) needs a fixed graph: its consensus bias "
+                    "c = (L + B) δ changes when the graph switches; drop Scenario.topology"
+                )
+            self._offsets = _frozen(offsets)  # δ (m, n) rad
+            self._bias = _frozen(formation_bias(offsets, scenario.graph.h_matrix))  # c (m, n) rad
+            self._nbr_index, self._nbr_mask = tables.nbr_index, tables.nbr_mask
+        self._built: weakref.WeakValueDictionary[int, AgentSpec] = weakref.WeakValueDictionary()
+
+    def __len__(self) -> int:
+        return self._m
+
+    @overload
+    def __getitem__(self, i: int) -> AgentSpec: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> tuple[AgentSpec, ...]: ...
+
+    def __getitem__(self, i: int | slice) -> AgentSpec | tuple[AgentSpec, ...]:
+        if isinstance(i, slice):
+            return tuple(self[j] for j in range(*i.indices(self._m)))
+        i = operator.index(i)
+        if not -self._m <= i < self._m:
+            raise IndexError(f"follower index {i} out of range for {self._m} followers")
+        i %= self._m
+        spec = self._built.get(i)
+        if spec is None:
+            spec = self._built[i] = self._build(i)
+        return spec
+
+    def __iter__(self) -> Iterator[AgentSpec]:
+        return (self[i] for i in range(self._m))
+
+    def __repr__(self) -> str:
+        return f"AgentSpecs({self._m} followers, {getattr(self._model, 'name', type(self._model).__name__)})"
+
+    def by_name(self) -> Mapping[str, AgentSpec]:
+        """The specs keyed by agent name (``follower_{i + 1}``), in agent order, built on access."""
+        return _SpecsByName(self)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_built"] = None  # weak references do not pickle: specs are rebuilt on access
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._built = weakref.WeakValueDictionary()
+
+    def _build(self, i: int) -> AgentSpec:
+        """Spec ``i`` (0 <= i < m) from the shared arrays."""
+        if self._indptr is None:
+            own = self._weights[i]
+        else:
+            own = self._weights[self._indptr[i] : self._indptr[i + 1]]
+        offsets = self._offsets
+        nbr_offsets = None
+        if offsets is not None and self._nbr_index is not None:
+            nbr_offsets = _frozen(offsets[self._nbr_index[i]] * self._nbr_mask[i][:, None])
+        return AgentSpec(
+            name=f"follower_{i + 1}",
+            index=i,
+            model=self._model,
+            nominal_params=self._nominal[i],
+            neighbour_weights=own,
+            pinning_gain=float(self._pinning[i]),
+            receives=self._receives[int(self._receives_code[i])],
+            layout=self._layout,
+            dt=self._dt,
+            torque_limit=self._limit,
+            laws=self._laws,
+            formation_offset=None if offsets is None else offsets[i],
+            neighbour_offsets=nbr_offsets,
+            formation_bias=None if self._bias is None else self._bias[i],
         )
-    return tuple(out)
+
+
+class _SpecsByName(Mapping[str, AgentSpec]):
+    """:class:`AgentSpecs` keyed by agent name (the ParallelEnv's ``agent_specs``)."""
+
+    def __init__(self, specs: AgentSpecs) -> None:
+        self._specs = specs
+
+    def __getitem__(self, name: str) -> AgentSpec:
+        i = _follower_index(name, len(self._specs))
+        if i is None:
+            raise KeyError(name)
+        return self._specs[i]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(agent_names(len(self._specs)))
+
+    def __len__(self) -> int:
+        return len(self._specs)
+
+    def __contains__(self, name: object) -> bool:
+        return _follower_index(name, len(self._specs)) is not None
+
+    def __repr__(self) -> str:
+        return f"{{follower_1 … follower_{len(self._specs)}: AgentSpec}}"
+
+
+def _follower_index(name: object, m: int) -> int | None:
+    """i for the agent name ``follower_{i + 1}`` of one of m followers, else None."""
+    if not isinstance(name, str) or not name.startswith("follower_"):
+        return None
+    digits = name[len("follower_") :]
+    if not digits.isdigit() or digits != str(int(digits)) or not 1 <= int(digits) <= m:
+        return None  # "follower_01" is not an agent name
+    return int(digits) - 1
+
+
+def _read_only_through(a: np.ndarray) -> bool:
+    """Whether neither ``a`` nor any array it views can be written (so a view of it never changes)."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return True
 
 
 def _frozen(a: FloatArray) -> FloatArray:
+    """A read-only float64 copy (the array itself when it already is one)."""
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and _read_only_through(a):
+        return a
     out = np.array(a, dtype=np.float64)
     out.setflags(write=False)
     return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -166,9 +167,8 @@ class SyncParallelEnv(ParallelEnv):
         self._renderer = LazyRenderer(self.core, render_mode)
         self.possible_agents = agent_names(self.scenario.num_followers)
         self.agents: list[str] = []
-        self.agent_specs: dict[str, AgentSpec] = {
-            s.name: s for s in describe_agents(self.scenario, self.core.tables)
-        }
+        # built on access (sync_env.spec.AgentSpecs), keyed by agent name
+        self.agent_specs: Mapping[str, AgentSpec] = describe_agents(self.scenario, self.core.tables).by_name()
         obs_space, act_space = observation_space(self.core), action_space(self.core)
         # one cached object per agent (PettingZoo requires the same object each call)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}

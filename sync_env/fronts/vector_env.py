@@ -20,7 +20,7 @@ from sync_env.core import SyncCore
 from sync_env.fronts.spaces import action_space, observation_space, state_space
 from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario, make_scenario
-from sync_env.spec import AgentSpec, agent_names, describe_agents
+from sync_env.spec import AgentSpecs, agent_names, describe_agents
 
 
 class SyncVectorEnv:
@@ -58,7 +58,7 @@ class SyncVectorEnv:
         self.autoreset = autoreset
         self.possible_agents = agent_names(self.scenario.num_followers)
         self.num_agents = len(self.possible_agents)
-        self.agent_specs: tuple[AgentSpec, ...] = describe_agents(self.scenario, self.core.tables)
+        self.agent_specs: AgentSpecs = describe_agents(self.scenario, self.core.tables)
         self.single_observation_space: spaces.Box = observation_space(self.core)
         self.single_action_space: spaces.Box = action_space(self.core)
         self.state_space: spaces.Box = state_space(self.core)
