@@ -958,16 +958,27 @@ def _steady_rows(plan: Plan) -> list[Row]:
     core = envs["random policy"].core
     mask = np.zeros(B, dtype=bool)
     mask[: min(3, B)] = True
+    # an autoreset of k envs after a step (what the fronts call): the step's result with k ended
+    ended = core.step(np.zeros((B, core.m, core.n)))
+    ended.terminated, ended.truncated = mask, np.zeros(B, dtype=bool)
     parts = time_alternating(
-        {"reset": lambda: core.reset(mask=mask), "observe": core.observe, "step": fns["±10 N·m"]},
+        {
+            "autoreset": lambda: core.restart_done(ended),
+            "reset": lambda: core.reset(mask=mask),
+            "observe": core.observe,
+            "step": fns["±10 N·m"],
+        },
         plan.repeats, plan.budget,
     )  # fmt: skip
     k = int(mask.sum())
     rows += [
-        _micros("issue23", f"rl, {B} envs: masked reset of {k} envs", parts["reset"], num_envs=B),
-        _micros("issue23", f"rl, {B} envs: observe() of all envs (in every reset)", parts["observe"]),
-        _ratio("issue23", f"rl, {B} envs: masked reset of {k} envs / one step", parts["reset"], parts["step"],
-               num_envs=B),
+        _micros("issue23", f"rl, {B} envs: autoreset of {k} envs (restart_done: their observations, the "
+                "batch's state)", parts["autoreset"], num_envs=B),
+        _micros("issue23", f"rl, {B} envs: reset(mask) of {k} envs without the current observations "
+                "(observes every env)", parts["reset"], num_envs=B),
+        _micros("issue23", f"rl, {B} envs: observe() of all envs", parts["observe"]),
+        _ratio("issue23", f"rl, {B} envs: autoreset of {k} envs / one step", parts["autoreset"],
+               parts["step"], num_envs=B),
     ]  # fmt: skip
     return rows
 

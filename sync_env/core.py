@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from sync_env import kernels, neighbour_sums, validation
-from sync_env.arrays import BoolArray, FloatArray
+from sync_env.arrays import BoolArray, FloatArray, IntArray
 from sync_env.arrays import plain as _plain
 from sync_env.channel import make_channel
 from sync_env.integrator import elementwise_rk4, rk4_zoh
@@ -77,8 +77,9 @@ class StepPlan:
         leader: steps (B,) -> (q0, q̇0, q̈0), each (B, n).
         graph: steps (B,) -> the graph in force (weight, mask, pinning, leader mask).
         rewards: the task's stage (:data:`sync_env.tasks.base.RewardStage`).
-        observe: (leader, graph) -> observations (B, m, dim), learning features and the
-            task's entries filled.
+        observe: (leader, graph, envs=None) -> observations (B, m, dim), learning features
+            and the task's entries filled; with ``envs`` (k,) env indices, and the leader
+            and graph at those envs' steps, only theirs, (k, m, dim).
         names: what each stage is bound to, for ``sync-env bench`` and tests.
     """
 
@@ -278,11 +279,16 @@ class SyncCore:
         seed: int | None = None,
         q: FloatArray | None = None,
         qd: FloatArray | None = None,
+        current: FloatArray | None = None,
     ) -> FloatArray:
         """Reset the envs where ``mask`` (B,) is True (all if None); return all observations.
 
         ``q`` (rad) and ``qd`` (rad/s), of shape (m, n), replace the scenario's initial
         state for the envs being reset (the seeded spread is then not applied to them).
+        ``current``: the observations (B, m, dim) of the batch's state as it is (e.g. the
+        last step's, a copy the caller may give away): only the reset envs are observed,
+        their rows written into it, and it is returned, so a masked reset costs in
+        proportion to the envs reset. Without it every env is observed.
         """
         if seed is not None:
             self.seed(seed)
@@ -309,7 +315,16 @@ class SyncCore:
                 )
             if self.channel is not None:
                 self.channel.reset(idx, self.q, self.qd, self.rng)
-        return self.observe()
+        if current is None or k == self.num_envs:
+            return self.observe()
+        if current.shape != self._obs_shape or current.dtype != self.obs_dtype:
+            raise ValueError(
+                f"current observations must be {self.obs_dtype} of shape {self._obs_shape}, got "
+                f"{current.dtype} {current.shape}"
+            )
+        if k:
+            current[idx] = self.observe(idx)
+        return current
 
     def reset_from_options(
         self, seed: int | None = None, options: dict[str, Any] | None = None, masked: bool = True
@@ -343,7 +358,8 @@ class SyncCore:
         if not done.any():
             return res.obs, None
         final_state = self.state()
-        return self.reset(mask=done), final_state
+        # only the new episodes are observed: the others' observations are the step's
+        return self.reset(mask=done, current=res.obs.copy()), final_state
 
     def _check_state(self, name: str, value: FloatArray) -> FloatArray:
         # beyond the divergence bounds the first observation would leave its Box
@@ -517,13 +533,13 @@ class SyncCore:
         terms["divergence"] = self._divergence(diverged)
         return terms, total_reward(terms)
 
-    def arcs_now(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def arcs_now(self, envs: IntArray | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(arc weights (·, A), degree (·, m), neighbour count (·, m)) of the graph in
-        force, with a leading axis of 1 for a fixed graph, else B."""
+        force, with a leading axis of 1 for a fixed graph, else B (or k, of envs ``envs``)."""
         arcs = self.arcs
         if self.topology is None:
             return arcs.weights, arcs.degree, arcs.count
-        g = self.topology.active(self.sim.steps)
+        g = self.topology.active(self.sim.steps if envs is None else self.sim.steps[envs])
         return arcs.weights[g], arcs.degree[g], arcs.count[g]
 
     _arcs_now = arcs_now
@@ -574,9 +590,13 @@ class SyncCore:
             rows = np.stack(self.scenario.leader.evaluate(steps * self.scenario.dt), axis=1)
         return rows[:, 0], rows[:, 1], rows[:, 2]
 
-    def observe(self) -> FloatArray:
-        """Observations of every agent at the current state, (B, m, dim)."""
-        return self.plan.observe(self.leader(), self._graph_now())
+    def observe(self, envs: IntArray | None = None) -> FloatArray:
+        """Observations of every agent at the current state, (B, m, dim); with ``envs``
+        (k,) env indices, only those envs', (k, m, dim)."""
+        if envs is None:
+            return self.plan.observe(self.leader(), self._graph_now())
+        steps = self.sim.steps[envs]
+        return self.plan.observe(self._leader_rows(steps), self.plan.graph(steps), envs)
 
     def _observe(
         self,
@@ -596,15 +616,22 @@ class SyncCore:
             weight, mask, gain, lmask = self.fixed_graph
             shape, dtype = self._obs_shape, self.obs_dtype
 
-            features = self._feature_kernel
-            if features is None or self._entries or not self.layout.features:
+            compiled = self._feature_kernel
+            if compiled is None or self._entries or not self.layout.features:
                 features = self._features  # numpy features or the task's entries: the general fill
+            else:
 
-            def padded_kernel(leader: Any, graph: Any) -> FloatArray:
+                def features(out: FloatArray, envs: IntArray | None) -> FloatArray:
+                    return compiled(out)  # features are per row: any envs' rows alike
+
+            def padded_kernel(leader: Any, graph: Any, envs: IntArray | None = None) -> FloatArray:
                 sim = self.sim
-                out = np.empty(shape, dtype=dtype)
-                kernel(sim.q, sim.qd, index, mask, *leader, lmask, gain, weight, out)
-                features(out)
+                if envs is None:
+                    q, qd, out = sim.q, sim.qd, np.empty(shape, dtype=dtype)
+                else:
+                    q, qd, out = sim.q[envs], sim.qd[envs], np.empty((len(envs), *shape[1:]), dtype=dtype)
+                kernel(q, qd, index, mask, *leader, lmask, gain, weight, out)
+                features(out, envs)
                 return out
 
             return padded_kernel, "padded kernel, fixed graph"
@@ -614,25 +641,29 @@ class SyncCore:
         self,
         leader: tuple[FloatArray, FloatArray, FloatArray],
         graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+        envs: IntArray | None = None,
     ) -> FloatArray:
         """Observations (B, m, dim) of the padded layout, of the true state or of what
-        each follower received when there is a channel."""
+        each follower received when there is a channel (of envs ``envs`` only: (k, m, dim))."""
         weight, mask, gain, lmask = graph
         ch = self.channel
+        rows = _rows(envs)
+        q, qd = rows(self.q), rows(self.qd)
+        out = np.empty(self._obs_rows(envs), dtype=self.obs_dtype)  # written once, in the output dtype
         if ch is None and self.kernels is not None:  # a switching topology: each env's graph
-            out = np.empty(self._obs_shape, dtype=self.obs_dtype)
-            self._observation_kernel(self.q, self.qd, self.nbr_index, mask, *leader, lmask, gain, weight, out)
-            return self._features(out)
+            self._observation_kernel(q, qd, self.nbr_index, mask, *leader, lmask, gain, weight, out)
+            return self._features(out, envs)
         if ch is None:
-            own_q, own_qd, stale = self.q, self.qd, None
+            own_q, own_qd, stale = q, qd, None
             # np.take: 6x faster than q[:, nbr_index], same values
-            nbr_q, nbr_qd = np.take(self.q, self.nbr_index, axis=1), np.take(self.qd, self.nbr_index, axis=1)
+            nbr_q, nbr_qd = np.take(q, self.nbr_index, axis=1), np.take(qd, self.nbr_index, axis=1)
         else:  # what the followers measure and receive (noisy, late, held)
-            own_q, own_qd, nbr_q, nbr_qd = ch.own_q, ch.own_qd, ch.nbr_q, ch.nbr_qd
-            leader = leader if ch.leader is None else ch.leader
-            stale = None if ch.nbr_stale is None else (ch.leader_stale * lmask.max(-1), ch.nbr_stale * mask)
+            own_q, own_qd, nbr_q, nbr_qd = rows(ch.own_q), rows(ch.own_qd), rows(ch.nbr_q), rows(ch.nbr_qd)
+            leader = leader if ch.leader is None else tuple(rows(x) for x in ch.leader)
+            stale = None
+            if ch.nbr_stale is not None:
+                stale = (rows(ch.leader_stale) * lmask.max(-1), rows(ch.nbr_stale) * mask)
         nbr_mask = mask[..., None] if mask.ndim == 3 else mask[None, :, :, None]  # padding slots read zeros
-        out = np.empty(self._obs_shape, dtype=self.obs_dtype)  # written once, in the output dtype
         build_observations(
             self.layout,
             own_q,
@@ -647,25 +678,29 @@ class SyncCore:
             out=out,
             stale=stale,
         )
-        return self._features(out)
+        return self._features(out, envs)
 
     def _observe_aggregated(
         self,
         leader: tuple[FloatArray, FloatArray, FloatArray],
         graph: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+        envs: IntArray | None = None,
     ) -> FloatArray:
         """Observations (B, m, dim) of the aggregated layout: sums over the arcs of the
-        true state, or over what each follower received when there is a channel."""
+        true state, or over what each follower received when there is a channel (of envs
+        ``envs`` only: (k, m, dim))."""
         weight, mask, gain, lmask = graph
         ch, arcs = self.channel, self.arcs
-        arc_weight, degree, count = self._arcs_now()
-        out = np.empty(self._obs_shape, dtype=self.obs_dtype)
+        rows = _rows(envs)
+        q, qd = rows(self.q), rows(self.qd)
+        arc_weight, degree, count = self._arcs_now(envs)
+        out = np.empty(self._obs_rows(envs), dtype=self.obs_dtype)
         if ch is None and self.kernels is not None:
             if self.topology is None:
                 gain, lmask = self.fixed_graph[2], self.fixed_graph[3]
             self._observation_kernel(
-                self.q,
-                self.qd,
+                q,
+                qd,
                 arcs.indptr,
                 arcs.indices,
                 arc_weight,
@@ -676,24 +711,29 @@ class SyncCore:
                 gain,
                 out,
             )
-            return self._features(out)
+            return self._features(out, envs)
         stale = None
         if ch is None:
-            own_q, own_qd = self.q, self.qd
-            sums = neighbour_sums.neighbour_sums(self.q, self.qd, arcs, arc_weight)
+            own_q, own_qd = q, qd
+            sums = neighbour_sums.neighbour_sums(q, qd, arcs, arc_weight)
         else:  # what the followers measure and receive (noisy, late, held), slot by slot
-            own_q, own_qd = ch.own_q, ch.own_qd
-            leader = leader if ch.leader is None else ch.leader
-            sums = neighbour_sums.received_sums(ch.nbr_q, ch.nbr_qd, weight, mask)
+            own_q, own_qd = rows(ch.own_q), rows(ch.own_qd)
+            leader = leader if ch.leader is None else tuple(rows(x) for x in ch.leader)
+            sums = neighbour_sums.received_sums(rows(ch.nbr_q), rows(ch.nbr_qd), weight, mask)
             if ch.nbr_stale is not None:  # a stale packet counts where the link is in force
-                stale = (ch.leader_stale * lmask.max(-1), (ch.nbr_stale * mask).sum(-1))
+                stale = (rows(ch.leader_stale) * lmask.max(-1), (rows(ch.nbr_stale) * mask).sum(-1))
         build_aggregated_observations(
             self.layout, own_q, own_qd, (*sums, degree, count), leader, lmask, gain, out=out, stale=stale
         )
-        return self._features(out)
+        return self._features(out, envs)
 
-    def _features(self, out: FloatArray) -> FloatArray:
-        """``out`` (B, m, dim) with its learning-feature fields and the task's entries filled."""
+    def _obs_rows(self, envs: IntArray | None) -> tuple[int, int, int]:
+        """The observation shape of envs ``envs`` (all when None): (k or B, m, dim)."""
+        return self._obs_shape if envs is None else (len(envs), *self._obs_shape[1:])
+
+    def _features(self, out: FloatArray, envs: IntArray | None = None) -> FloatArray:
+        """``out`` (B, m, dim), or (k, m, dim) of envs ``envs``, with its learning-feature
+        fields and the task's entries filled."""
         if self.layout.features:
             if self._feature_kernel is None:
                 write_features(self.layout, out)
@@ -701,7 +741,8 @@ class SyncCore:
                 self._feature_kernel(out)
         if self._entries:
             for where, value in self._entries:
-                out[..., where] = value if isinstance(value, np.ndarray) else value(self)
+                value = value if isinstance(value, np.ndarray) else value(self)
+                out[..., where] = value if envs is None or value.ndim < 3 else value[envs]
         return out
 
     def _fixed_graph_stage(self, steps: FloatArray) -> tuple[Any, Any, FloatArray, FloatArray]:
@@ -736,10 +777,14 @@ class SyncCore:
     def state(self) -> FloatArray:
         """Global state for centralised critics, (B, state_dim), in the observation dtype:
         [q (m·n) rad, q̇ (m·n) rad/s, q0, q̇0, q̈0 (3n), t (1) s]."""
-        q0, qd0, qdd0 = self.leader()
-        B = self.num_envs
-        parts = [self.q.reshape(B, -1), self.qd.reshape(B, -1), q0, qd0, qdd0, self.t[:, None]]
-        return np.concatenate(parts, axis=1).astype(self.obs_dtype)
+        B, mn, n = self.num_envs, self.m * self.n, self.n
+        out = np.empty((B, self.state_dim), dtype=self.obs_dtype)  # each part cast once, in place
+        out[:, :mn] = self.q.reshape(B, mn)
+        out[:, mn : 2 * mn] = self.qd.reshape(B, mn)
+        for j, part in enumerate(self.leader()):
+            out[:, 2 * mn + j * n : 2 * mn + (j + 1) * n] = part
+        out[:, -1] = self.t
+        return out
 
     def state_bounds(self) -> tuple[FloatArray, FloatArray]:
         """(low, high) of :meth:`state`, each (state_dim,): the observation's bounds for
@@ -760,6 +805,11 @@ class SyncCore:
     def energy(self) -> FloatArray:
         """Each follower's total mechanical energy, (B, m), J."""
         return self.model.energy(self.q, self.qd, self.plant_params)
+
+
+def _rows(envs: IntArray | None) -> Any:
+    """arr -> its rows ``envs`` along the env axis (arr itself when ``envs`` is None)."""
+    return (lambda arr: arr) if envs is None else (lambda arr: arr[envs])
 
 
 def warm_up_kernels() -> float:
