@@ -502,8 +502,8 @@ class SyncCore:
         clipped, diverged = np.empty(shape[:2], dtype=bool), np.empty(shape[0], dtype=bool)
         limit, h, substeps, speed_bound, position_bound = self._advance_constants
         advance(
-            sim.q, sim.qd, tau, external, limit, params, h, substeps, speed_bound, position_bound, q, qd,
-            applied, clipped, diverged, self._friction,
+            _plain(sim.q), _plain(sim.qd), tau, external, limit, params, h, substeps, speed_bound,
+            position_bound, q, qd, applied, clipped, diverged, self._friction,
         )  # fmt: skip
         sim.q, sim.qd = q, qd
         return applied, clipped, diverged

@@ -182,6 +182,10 @@ ARM_BLOCK = 256
 """Arms per block of the advance kernel: a block's state, torques and parameters
 (11 float64 per arm, 22 KB) stay in the L1 cache over all substeps."""
 
+ARM_VECTOR = 8
+"""Arms per vector of the advance kernel's inner loop (8 float64 in 512 bits): blocks
+of a multiple of it leave no scalar remainder."""
+
 PARALLEL_MIN_ARM_STEPS = 8192
 """Arm-substeps per control step (B·m·substeps) from which the core offers the advance
 kernel threads (``Kernels.advance_two_link_threaded``, a :class:`ThreadChoice`); below
@@ -204,15 +208,17 @@ def advance_two_link(  # type: ignore[no-untyped-def]
     (compiled out), integrate ``substeps`` RK4 steps of h s with params (1 or B, m, 5)
     and viscous ``friction`` (2,) N·m·s/rad or None into q_out, q̇_out, and flag in out
     (B,) every env with some |q| > position_bound, |q̇| > speed_bound or a non-finite
-    value.
+    value. Every array C-contiguous.
 
-    Structure of arrays: the arms are taken in blocks of ARM_BLOCK; each block is
-    copied into a (11, ARM_BLOCK) scratch (q1, q2, q̇1, q̇2, τ1, τ2, m1, m2, l1, l2, g0),
-    stepped with the substeps outside and the arms inside (the innermost loop, which
-    LLVM vectorises, 512 bits wide where the CPU has AVX-512: no branch, no libm call,
-    no division check with ``error_model="numpy"``), and copied back. Every arm's
-    arithmetic is the same wherever its block starts, so a batch stepped in slices (on
-    several threads) gives the same bits as stepped whole.
+    Structure of arrays: the B·m arms, taken flat, in blocks of about ARM_BLOCK (with
+    shared parameters, a multiple of m and of ARM_VECTOR where that fits); each block is copied into an
+    (11, block) scratch (q1, q2, q̇1, q̇2, τ1, τ2, m1, m2, l1, l2, g0), stepped with the
+    substeps outside and the arms inside (the innermost loop, which LLVM vectorises,
+    512 bits wide where the CPU has AVX-512: no branch, no libm call, no division check
+    with ``error_model="numpy"``), and copied back. Parameters shared by the envs are
+    copied into the scratch once per call (every block starts at follower 0). Every
+    arm's arithmetic is the same wherever its block starts, so a batch stepped in
+    slices (on several threads) gives the same bits as stepped whole.
     """
     B, m = q.shape[0], q.shape[1]
     N = B * m
@@ -223,63 +229,86 @@ def advance_two_link(  # type: ignore[no-untyped-def]
     if friction is not None:
         c1 = friction[0]
         c2 = friction[1]
-    n_blocks = (N + ARM_BLOCK - 1) // ARM_BLOCK
-    x = np.empty((n_blocks, 11, ARM_BLOCK))
-    for blk in range(n_blocks):
-        lo = blk * ARM_BLOCK
-        size = ARM_BLOCK if N - lo > ARM_BLOCK else N - lo  # not min(): a function of its own
-        b = lo // m
-        i = lo - b * m
-        for k in range(size):  # gather: (B, m, 2) rows into the block's columns
-            pb = 0 if shared else b
-            t1 = clip_value(tau[b, i, 0], limit[0])
-            t2 = clip_value(tau[b, i, 1], limit[1])
-            applied[b, i, 0] = t1
-            applied[b, i, 1] = t2
-            clipped[b, i] = t1 != tau[b, i, 0] or t2 != tau[b, i, 1]
-            if external is not None:  # external torques add to the clipped actuator torque
-                t1 = t1 + external[b, i, 0]
-                t2 = t2 + external[b, i, 1]
-            x[blk, 0, k] = q[b, i, 0]
-            x[blk, 1, k] = q[b, i, 1]
-            x[blk, 2, k] = qd[b, i, 0]
-            x[blk, 3, k] = qd[b, i, 1]
-            x[blk, 4, k] = t1
-            x[blk, 5, k] = t2
+    # flat views: arm f = b·m + i (plain loops over f vectorise; (b, i) counters do not)
+    qf, qdf, tauf = q.reshape(N, 2), qd.reshape(N, 2), tau.reshape(N, 2)
+    q_of, qd_of, appf, clf = (
+        q_out.reshape(N, 2),
+        qd_out.reshape(N, 2),
+        applied.reshape(N, 2),
+        clipped.reshape(N),
+    )
+    pf = params.reshape(params.shape[0] * m, 5)
+    if external is not None:  # compiled out with None
+        ef = external.reshape(N, 2)
+    # with shared parameters, blocks of whole followers (the same parameter rows in each)
+    # and of whole vectors (no scalar remainder): a multiple of lcm(m, ARM_VECTOR) arms
+    g = 1
+    while g < ARM_VECTOR and m % (2 * g) == 0:
+        g *= 2
+    unit = m * (ARM_VECTOR // g)
+    whole = shared and unit <= ARM_BLOCK
+    block = (ARM_BLOCK // unit) * unit if whole else ARM_BLOCK
+    x = np.empty((11, block))
+    arm_ok = np.empty(N, dtype=np.bool_)  # no |q|, |q̇| over its bound, nothing non-finite
+    if whole:
+        for k in range(block):
+            i = k % m
             for c in range(5):
-                x[blk, 6 + c, k] = params[pb, i, c]
-            i += 1
-            if i == m:
-                i = 0
-                b += 1
+                x[6 + c, k] = pf[i, c]
+    lim1 = limit[0]
+    lim2 = limit[1]
+    for lo in range(0, N, block):
+        size = block if N - lo > block else N - lo  # not min(): a function of its own
+        for k in range(size):  # gather the block's arms into the scratch's columns
+            f = lo + k
+            r1 = tauf[f, 0]
+            r2 = tauf[f, 1]
+            t1 = clip_value(r1, lim1)
+            t2 = clip_value(r2, lim2)
+            appf[f, 0] = t1
+            appf[f, 1] = t2
+            clf[f] = t1 != r1 or t2 != r2
+            if external is not None:  # external torques add to the clipped actuator torque
+                t1 = t1 + ef[f, 0]
+                t2 = t2 + ef[f, 1]
+            x[0, k] = qf[f, 0]
+            x[1, k] = qf[f, 1]
+            x[2, k] = qdf[f, 0]
+            x[3, k] = qdf[f, 1]
+            x[4, k] = t1
+            x[5, k] = t2
+        if not whole:
+            for k in range(size):
+                f = lo + k
+                row = f % m if shared else f
+                for c in range(5):
+                    x[6 + c, k] = pf[row, c]
         for _ in range(substeps):
             for k in range(size):  # the vectorised loop
                 q1, q2, qd1, qd2 = integrator.rk4_two_link_step(
-                    x[blk, 0, k], x[blk, 1, k], x[blk, 2, k], x[blk, 3, k], x[blk, 4, k], x[blk, 5, k],
-                    c1, c2, viscous, x[blk, 6, k], x[blk, 7, k], x[blk, 8, k], x[blk, 9, k], x[blk, 10, k], h,
+                    x[0, k], x[1, k], x[2, k], x[3, k], x[4, k], x[5, k],
+                    c1, c2, viscous, x[6, k], x[7, k], x[8, k], x[9, k], x[10, k], h,
                 )  # fmt: skip
-                x[blk, 0, k] = q1
-                x[blk, 1, k] = q2
-                x[blk, 2, k] = qd1
-                x[blk, 3, k] = qd2
-        b = lo // m
-        i = lo - b * m
-        for k in range(size):  # scatter back
-            q_out[b, i, 0] = x[blk, 0, k]
-            q_out[b, i, 1] = x[blk, 1, k]
-            qd_out[b, i, 0] = x[blk, 2, k]
-            qd_out[b, i, 1] = x[blk, 3, k]
-            i += 1
-            if i == m:
-                i = 0
-                b += 1
+                x[0, k] = q1
+                x[1, k] = q2
+                x[2, k] = qd1
+                x[3, k] = qd2
+        for k in range(size):  # scatter back, and check each arm (& not and: no branch)
+            f = lo + k
+            y1, y2, v1, v2 = x[0, k], x[1, k], x[2, k], x[3, k]
+            q_of[f, 0] = y1
+            q_of[f, 1] = y2
+            qd_of[f, 0] = v1
+            qd_of[f, 1] = v2
+            ok = within(y1, position_bound) & within(y2, position_bound)
+            arm_ok[f] = ok & within(v1, speed_bound) & within(v2, speed_bound)
+    f = 0
     for b in range(B):
-        bad = False
-        for i in range(m):
-            ok = within(q_out[b, i, 0], position_bound) and within(q_out[b, i, 1], position_bound)
-            ok = ok and within(qd_out[b, i, 0], speed_bound) and within(qd_out[b, i, 1], speed_bound)
-            bad = bad or not ok
-        out[b] = bad
+        ok = True
+        for _ in range(m):
+            ok = ok & arm_ok[f]
+            f += 1
+        out[b] = not ok
 
 
 OBSERVATION_FIELDS: tuple[str, ...] = ObservationLayout(n_dof=1, max_degree=1).names
