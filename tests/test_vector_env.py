@@ -101,6 +101,43 @@ def test_numba_kernels_equal_the_numpy_path(name: str, rng: np.random.Generator)
     assert np.abs(fast.q).max() > 0.1  # the arms moved
 
 
+@pytest.mark.needs_jit
+@pytest.mark.parametrize(
+    ("B", "m", "overrides"),
+    [
+        (200, 3, {}),  # 600 arms: blocks of 240 (whole followers and vectors) and a remainder
+        (9, 33, {}),  # lcm(33, 8) > ARM_BLOCK: blocks of 256 arms across followers
+        (70, 3, {"mismatch": {"mass": 0.2, "random": True}}),  # parameters per env
+        (40, 5, {"disturbances": (StepDisturbance(magnitude=(2.0, -1.0), start=0.0),)}),
+    ],
+)
+def test_the_advance_kernel_equals_numpy_across_its_blocks(
+    B: int, m: int, overrides: dict[str, Any], rng: np.random.Generator
+) -> None:
+    """Batches of several blocks (ARM_BLOCK) and a partial last one, with shared or
+    per-env parameters: state, clipping and divergence bit for bit, envs diverging."""
+    sc = make_scenario(
+        "rl",
+        graph=graph.ring(m),
+        initial={"q_spread": 0.5, "qd_spread": 1.0},
+        torque_limit=300.0,
+        **overrides,
+    )
+    fast = SyncCore(sc, num_envs=B, backend="numba")
+    slow = SyncCore(sc, num_envs=B, backend="numpy")
+    fast.reset(seed=5), slow.reset(seed=5)
+    diverged = 0
+    for _ in range(12):
+        tau = rng.uniform(-400, 400, (B, m, 2))  # beyond the limit; strong enough to diverge
+        a, b = fast.step(tau), slow.step(tau)
+        np.testing.assert_array_equal(fast.q, slow.q)
+        np.testing.assert_array_equal(fast.qd, slow.qd)
+        for field in ("terminated", "torque", "clipped"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+        diverged += int(a.terminated.sum())
+    assert diverged > 0  # the divergence check is exercised
+
+
 # The symlog features and the log-shaped reward terms use sync_env.fastmath.log1p, the
 # same operations on both backends (numpy's log1p and libm's differ in the last bit for
 # about 1% of arguments), so both paths agree bit for bit.
