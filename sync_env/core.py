@@ -42,6 +42,7 @@ from sync_env.observation import (
     write_features,
 )
 from sync_env.perturbations import FrictionModel, StepDisturbance, ViscousFriction, disturbance_torque
+from sync_env.recycling import Recycler
 from sync_env.reward import effort_normaliser, total_reward
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.state import SimState
@@ -192,6 +193,7 @@ class SyncCore:
         """Pick the backend's kernels and bind the step's stages (again after unpickling:
         compiled code does not pickle)."""
         self.kernels = select_kernels(self._requested_backend)
+        self._recycler = Recycler()  # the step's output arrays, reused once dropped
         self.backend = "numpy" if self.kernels is None else "numba"
         # a model with its own compiled step (sync_env.planar_arm) offers it as compiled_advance();
         # it takes the joint friction as an argument, as the two-link kernel does
@@ -259,6 +261,7 @@ class SyncCore:
             "_model_advance",
             "plan",
             "_entries",
+            "_recycler",
         ):
             state.pop(key, None)
         return state
@@ -359,7 +362,9 @@ class SyncCore:
             return res.obs, None
         final_state = self.state()
         # only the new episodes are observed: the others' observations are the step's
-        return self.reset(mask=done, current=res.obs.copy()), final_state
+        current = self._recycler.empty(res.obs.shape, res.obs.dtype)
+        np.copyto(current, res.obs)
+        return self.reset(mask=done, current=current), final_state
 
     def _check_state(self, name: str, value: FloatArray) -> FloatArray:
         # beyond the divergence bounds the first observation would leave its Box
@@ -497,9 +502,9 @@ class SyncCore:
         on torques τ (B, m, n) N·m, external torques or None and params (1 or B, m, P); the
         state becomes the kernel's new arrays. Returns (applied, clipped, diverged)."""
         sim = self.sim
-        shape = sim.q.shape
-        q, qd, applied = np.empty(shape), np.empty(shape), np.empty(shape)
-        clipped, diverged = np.empty(shape[:2], dtype=bool), np.empty(shape[0], dtype=bool)
+        shape, empty = sim.q.shape, self._recycler.empty
+        q, qd, applied = empty(shape), empty(shape), empty(shape)
+        clipped, diverged = empty(shape[:2], dtype=bool), empty(shape[:1], dtype=bool)
         limit, h, substeps, speed_bound, position_bound = self._advance_constants
         advance(
             _plain(sim.q), _plain(sim.qd), tau, external, limit, params, h, substeps, speed_bound,
@@ -622,15 +627,16 @@ class SyncCore:
             else:
 
                 def features(out: FloatArray, envs: IntArray | None) -> FloatArray:
-                    return compiled(out)  # features are per row: any envs' rows alike
+                    return (compiled if envs is None else _serial(compiled))(out)  # per row: any rows alike
 
             def padded_kernel(leader: Any, graph: Any, envs: IntArray | None = None) -> FloatArray:
                 sim = self.sim
                 if envs is None:
-                    q, qd, out = sim.q, sim.qd, np.empty(shape, dtype=dtype)
+                    q, qd, out = sim.q, sim.qd, self._recycler.empty(shape, dtype)
                 else:
                     q, qd, out = sim.q[envs], sim.qd[envs], np.empty((len(envs), *shape[1:]), dtype=dtype)
-                kernel(q, qd, index, mask, *leader, lmask, gain, weight, out)
+                run = kernel if envs is None else _serial(kernel)
+                run(q, qd, index, mask, *leader, lmask, gain, weight, out)
                 features(out, envs)
                 return out
 
@@ -649,9 +655,10 @@ class SyncCore:
         ch = self.channel
         rows = _rows(envs)
         q, qd = rows(self.q), rows(self.qd)
-        out = np.empty(self._obs_rows(envs), dtype=self.obs_dtype)  # written once, in the output dtype
+        out = self._obs_out(envs)  # written once, in the output dtype
         if ch is None and self.kernels is not None:  # a switching topology: each env's graph
-            self._observation_kernel(q, qd, self.nbr_index, mask, *leader, lmask, gain, weight, out)
+            kernel = self._observation_kernel if envs is None else _serial(self._observation_kernel)
+            kernel(q, qd, self.nbr_index, mask, *leader, lmask, gain, weight, out)
             return self._features(out, envs)
         if ch is None:
             own_q, own_qd, stale = q, qd, None
@@ -694,7 +701,7 @@ class SyncCore:
         rows = _rows(envs)
         q, qd = rows(self.q), rows(self.qd)
         arc_weight, degree, count = self._arcs_now(envs)
-        out = np.empty(self._obs_rows(envs), dtype=self.obs_dtype)
+        out = self._obs_out(envs)
         if ch is None and self.kernels is not None:
             if self.topology is None:
                 gain, lmask = self.fixed_graph[2], self.fixed_graph[3]
@@ -727,9 +734,11 @@ class SyncCore:
         )
         return self._features(out, envs)
 
-    def _obs_rows(self, envs: IntArray | None) -> tuple[int, int, int]:
-        """The observation shape of envs ``envs`` (all when None): (k or B, m, dim)."""
-        return self._obs_shape if envs is None else (len(envs), *self._obs_shape[1:])
+    def _obs_out(self, envs: IntArray | None) -> FloatArray:
+        """An uninitialised observation array of envs ``envs`` (all when None): (k or B, m, dim)."""
+        if envs is None:
+            return self._recycler.empty(self._obs_shape, self.obs_dtype)
+        return np.empty((len(envs), *self._obs_shape[1:]), dtype=self.obs_dtype)
 
     def _features(self, out: FloatArray, envs: IntArray | None = None) -> FloatArray:
         """``out`` (B, m, dim), or (k, m, dim) of envs ``envs``, with its learning-feature
@@ -738,7 +747,7 @@ class SyncCore:
             if self._feature_kernel is None:
                 write_features(self.layout, out)
             else:
-                self._feature_kernel(out)
+                (self._feature_kernel if envs is None else _serial(self._feature_kernel))(out)
         if self._entries:
             for where, value in self._entries:
                 value = value if isinstance(value, np.ndarray) else value(self)
@@ -778,7 +787,7 @@ class SyncCore:
         """Global state for centralised critics, (B, state_dim), in the observation dtype:
         [q (m·n) rad, q̇ (m·n) rad/s, q0, q̇0, q̈0 (3n), t (1) s]."""
         B, mn, n = self.num_envs, self.m * self.n, self.n
-        out = np.empty((B, self.state_dim), dtype=self.obs_dtype)  # each part cast once, in place
+        out = self._recycler.empty((B, self.state_dim), self.obs_dtype)  # each part cast once, in place
         out[:, :mn] = self.q.reshape(B, mn)
         out[:, mn : 2 * mn] = self.qd.reshape(B, mn)
         for j, part in enumerate(self.leader()):
@@ -805,6 +814,12 @@ class SyncCore:
     def energy(self) -> FloatArray:
         """Each follower's total mechanical energy, (B, m), J."""
         return self.model.energy(self.q, self.qd, self.plant_params)
+
+
+def _serial(kernel: Any) -> Any:
+    """The one-thread call of a kernel (a few envs' rows: threads would not pay, and a
+    :class:`sync_env.kernels.ThreadChoice` would time each row count as a workload)."""
+    return getattr(kernel, "serial", kernel)
 
 
 def _rows(envs: IntArray | None) -> Any:
