@@ -199,7 +199,7 @@ class SyncCore:
         # it takes the joint friction as an argument, as the two-link kernel does
         hook = getattr(self.model, "compiled_advance", None)
         self._model_advance = hook() if self.kernels is not None and hook is not None else None
-        self._feature_kernel = self._observation_kernel = None
+        self._feature_kernel = self._observation_kernel = self._observations_and_features = None
         # the compiled primitives a task's compiled form may bind (sync_env.tasks.consensus)
         self.neighbour_kernels = (
             neighbour_sums.load() if self.kernels is not None and self._aggregated else None
@@ -222,8 +222,10 @@ class SyncCore:
             self._observation_kernel = self.kernels.observations(self.n, K, starts, threaded)
             if self.layout.features:
                 names = (*kernels.FEATURE_INPUTS, *FEATURE_FIELDS)
-                self._feature_kernel = self.kernels.features(
-                    self.n, K, tuple(self.layout.slice(name).start for name in names), threaded
+                feature_starts = tuple(self.layout.slice(name).start for name in names)
+                self._feature_kernel = self.kernels.features(self.n, K, feature_starts, threaded)
+                self._observations_and_features = self.kernels.observations_and_features(
+                    self.n, K, starts, feature_starts, threaded
                 )
         # the task's extra observation entries: (slice, values (m, size) or a function of the core)
         self._entries = tuple(
@@ -259,6 +261,7 @@ class SyncCore:
             "_observation_kernel",
             "_feature_kernel",
             "_model_advance",
+            "_observations_and_features",
             "plan",
             "_entries",
             "_recycler",
@@ -621,13 +624,10 @@ class SyncCore:
             weight, mask, gain, lmask = self.fixed_graph
             shape, dtype = self._obs_shape, self.obs_dtype
 
-            compiled = self._feature_kernel
-            if compiled is None or self._entries or not self.layout.features:
-                features = self._features  # numpy features or the task's entries: the general fill
-            else:
-
-                def features(out: FloatArray, envs: IntArray | None) -> FloatArray:
-                    return (compiled if envs is None else _serial(compiled))(out)  # per row: any rows alike
+            features = self._features  # numpy features or the task's entries: the general fill
+            if self._feature_kernel is not None and not self._entries and self.layout.features:
+                # the compiled features fused into the observation call (one hand-off when threaded)
+                kernel, features = self._observations_and_features, None
 
             def padded_kernel(leader: Any, graph: Any, envs: IntArray | None = None) -> FloatArray:
                 sim = self.sim
@@ -637,7 +637,8 @@ class SyncCore:
                     q, qd, out = sim.q[envs], sim.qd[envs], np.empty((len(envs), *shape[1:]), dtype=dtype)
                 run = kernel if envs is None else _serial(kernel)
                 run(q, qd, index, mask, *leader, lmask, gain, weight, out)
-                features(out, envs)
+                if features is not None:
+                    features(out, envs)
                 return out
 
             return padded_kernel, "padded kernel, fixed graph"

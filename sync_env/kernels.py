@@ -195,8 +195,8 @@ measurement, so a busy machine never makes the threaded step slower than the ser
 one by more than :data:`EXPLORE_COST`. Results are bit-identical either way."""
 
 PARALLEL_MIN_AGENTS = 8192
-"""Agents per step (B·m) from which the core offers the observation and feature
-kernels threads (the same :class:`ThreadChoice`); the reward kernel runs on one."""
+"""Agents per step (B·m) from which the core offers the observation, feature and
+reward kernels threads (the same :class:`ThreadChoice`)."""
 
 
 def advance_two_link(  # type: ignore[no-untyped-def]
@@ -570,12 +570,14 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
 # needs: 13-20x slower than one thread at load 3-8.7), nothing extra is compiled, and
 # each arm's arithmetic is that of the serial call.
 
-# Per positional argument of a kernel: True for a per-env array, sliced where its
-# leading axis is the batch's (a shared one, leading axis 1, and None pass whole).
-# advance_two_link: q qd tau external | limit | params | h substeps bounds | outputs
-_ADVANCE_SPLIT = (True,) * 4 + (False, True) + (False,) * 4 + (True,) * 5
-_OBSERVATION_SPLIT = (True, True, False, True, True, True, True, True, True, True, True)
-_FEATURE_SPLIT = (True,)
+# Per positional argument of a kernel: the env axis of a per-env array, sliced where
+# that axis is the batch's (a shared one, of length 1 there, passes whole), or None
+# (passed whole). advance_two_link: q qd tau external | limit | params | h substeps
+# bounds | outputs; the reward kernel's out is (3, B, m)
+_ADVANCE_SPLIT = (0,) * 4 + (None, 0) + (None,) * 4 + (0,) * 5
+_OBSERVATION_SPLIT = (0, 0, None, 0, 0, 0, 0, 0, 0, 0, 0)
+_FEATURE_SPLIT = (0,)
+_REWARD_SPLIT = (0, 0, 0, 0, 0, None, 0) + (None,) * 7 + (1,)
 
 
 class _Pool:
@@ -591,7 +593,9 @@ class _Pool:
     def _forget(self) -> None:
         self._executor, self._workers = None, 0
 
-    def run(self, fn: Callable[..., Any], args: tuple[Any, ...], split: tuple[bool, ...], parts: int) -> None:
+    def run(
+        self, fn: Callable[..., Any], args: tuple[Any, ...], split: tuple[int | None, ...], parts: int
+    ) -> None:
         """``fn(*args)`` as ``parts`` calls on consecutive slices of the envs, at once."""
         B = args[0].shape[0]
         parts = min(parts, B)
@@ -599,10 +603,13 @@ class _Pool:
             fn(*args)
             return
         edges = [B * p // parts for p in range(parts + 1)]
+        axes = (*split, *(None,) * (len(args) - len(split)))
         chunks = [
             tuple(
-                a[lo:hi] if cut and isinstance(a, np.ndarray) and a.shape[0] == B else a
-                for a, cut in zip(args, (*split, *(False,) * (len(args) - len(split))), strict=True)
+                a
+                if axis is None or not isinstance(a, np.ndarray) or a.shape[axis] != B
+                else a[(slice(None),) * axis + (slice(lo, hi),)]
+                for a, axis in zip(args, axes, strict=True)
             )
             for lo, hi in itertools.pairwise(edges)
         ]
@@ -637,7 +644,7 @@ class ThreadChoice:
     the choice never changes a result.
     """
 
-    def __init__(self, serial: Any, split: tuple[bool, ...]) -> None:
+    def __init__(self, serial: Any, split: tuple[int | None, ...]) -> None:
         self.serial = serial
         self.split = split
         self._stats: dict[Any, _Workload] = {}
@@ -708,6 +715,23 @@ class _Workload:
             self.seconds[threaded] += (0.1 if in_use else 0.5) * (seconds - self.seconds[threaded])
 
 
+def _through_contiguous_out(kernel: Any) -> Callable[..., None]:
+    """``kernel(*args, out)`` for an ``out`` that may be a non-contiguous slice: the kernel
+    writes a contiguous scratch of its shape, copied into ``out`` (the same values)."""
+
+    def run(*args: Any) -> None:
+        out = args[-1]
+        if out.flags.c_contiguous:
+            kernel(*args)
+            return
+        scratch = np.empty(out.shape, dtype=out.dtype)
+        kernel(*args[:-1], scratch)
+        out[...] = scratch
+
+    run.serial = kernel  # type: ignore[attr-defined]  # the plain call (see sync_env.core)
+    return run
+
+
 class Kernels:
     """The compiled kernels (numba dispatchers with the signatures above); the
     observation kernels are built per (n, K) on first request. The ``threaded`` kernels
@@ -733,12 +757,19 @@ class Kernels:
         return self._status["cache"]
 
     # ``threaded``: a ThreadChoice over the serial kernel (every env's arithmetic is the
-    # same in a slice, so are the bits); the reward kernel writes (3, B, m), whose env
-    # slices are not contiguous, and is light: it runs on one thread
+    # same in a slice, so are the bits)
 
     def rewards(self, K: int, threaded: bool = False) -> Any:
-        """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`)."""
-        return self._specialise(("rewards", K), reward_loop, None)
+        """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`);
+        threaded, an env slice of its (3, B, m) output, not contiguous, is written through
+        a contiguous scratch (:func:`_through_contiguous_out`)."""
+        serial = self._specialise(("rewards", K), reward_loop, None)
+        if not threaded:
+            return serial
+        key = ("rewards", K, "threaded")
+        if key not in self._specialised:
+            self._specialised[key] = ThreadChoice(_through_contiguous_out(serial), _REWARD_SPLIT)
+        return self._specialised[key]
 
     def any_model_rewards(self, n: int, K: int) -> Any:
         """The log-shaped reward kernel of any model, given its static load (see
@@ -756,8 +787,25 @@ class Kernels:
         key = ("observations", n, K, tuple(int(s) for s in starts))
         return self._specialise(key, observation_loop, _OBSERVATION_SPLIT if threaded else None)
 
+    def observations_and_features(
+        self, n: int, K: int, starts: tuple[int, ...], feature_starts: tuple[int, ...], threaded: bool = False
+    ) -> Any:
+        """The observation kernel, then the feature kernel on its output, as one call of
+        the observation kernel's arguments: threaded, each slice of envs runs both on one
+        thread (one hand-off to the pool per step instead of two)."""
+        key = ("observations+features", n, K, tuple(int(s) for s in starts), tuple(feature_starts), threaded)
+        if key not in self._specialised:
+            observe, features = self.observations(n, K, starts), self.features(n, K, feature_starts)
+
+            def both(*args: Any) -> None:
+                observe(*args)
+                features(args[-1])
+
+            self._specialised[key] = ThreadChoice(both, _OBSERVATION_SPLIT) if threaded else both
+        return self._specialised[key]
+
     def _specialise(
-        self, key: tuple[Any, ...], build: Callable[..., Any], split: tuple[bool, ...] | None
+        self, key: tuple[Any, ...], build: Callable[..., Any], split: tuple[int | None, ...] | None
     ) -> Any:
         if key not in self._specialised:
             self._specialised[key] = self._compile(build(*key[1:]))

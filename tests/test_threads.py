@@ -43,7 +43,7 @@ def _choice(clock: _Clock, cost: dict[str, float]) -> tuple[kernels.ThreadChoice
 
         return fn
 
-    choice = kernels.ThreadChoice(build("serial"), (True,))
+    choice = kernels.ThreadChoice(build("serial"), (0,))
     choice.threaded = build("threaded")  # type: ignore[method-assign]
     return choice, calls
 
@@ -130,7 +130,7 @@ def test_threaded_calls_give_the_serial_bits_and_survive_a_fork() -> None:
 
     x, shared = np.arange(10.0).reshape(5, 2), np.array([[3.0, 3.0]])
     out = np.empty_like(x)
-    kernels._POOL.run(kernel, (x, shared, out), (True, True, True), parts=2)
+    kernels._POOL.run(kernel, (x, shared, out), (0, 0, 0), parts=2)
     np.testing.assert_array_equal(out, x * 3.0 + 1.0)
     assert sorted(calls) == [(2, 2), (3, 2)]  # the shared row passed whole, envs split
     context = multiprocessing.get_context("fork")
@@ -140,10 +140,25 @@ def test_threaded_calls_give_the_serial_bits_and_survive_a_fork() -> None:
             assert pool.apply(_threaded_sum_in_child, ()) == 2.0 * 7
 
 
+def test_an_output_split_on_its_second_axis_is_written_through_a_contiguous_scratch() -> None:
+    """The reward kernel's (3, B, m) output: env slices are not contiguous; the kernel
+    writes a contiguous scratch, copied into its slice."""
+    seen: list[bool] = []
+
+    def kernel(x: np.ndarray, out: np.ndarray) -> None:
+        seen.append(out.flags.c_contiguous)
+        out[:] = x[None] * np.arange(1.0, 4.0)[:, None, None]
+
+    x, out = np.arange(10.0).reshape(5, 2), np.zeros((3, 5, 2))
+    kernels._POOL.run(kernels._through_contiguous_out(kernel), (x, out), (0, 1), parts=2)
+    np.testing.assert_array_equal(out, x[None] * np.arange(1.0, 4.0)[:, None, None])
+    assert seen == [True, True]
+
+
 def _threaded_sum_in_child() -> float:
     def kernel(x: np.ndarray, out: np.ndarray) -> None:
         out[:] = 2.0 * x
 
     x, out = np.ones(7), np.empty(7)
-    kernels._POOL.run(kernel, (x, out), (True, True), parts=2)
+    kernels._POOL.run(kernel, (x, out), (0, 0), parts=2)
     return float(out.sum())
