@@ -376,10 +376,11 @@ def arm_reward_terms(  # type: ignore[no-untyped-def]
     d0 = q1 - q01
     d1 = q2 - q02
     track = d0 * d0 + d1 * d1
-    rms = np.sqrt(weighted / degree) if degree > 0 else 0.0
+    rms = np.sqrt(weighted / degree)  # then selected: a conditional sqrt does not vectorise
+    rms = rms if degree > 0 else 0.0
     g1, g2 = robot.two_link_gravity(qa1, qa2, m1, m2, l1, l2, g0)
-    g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
-    g2 = g2 if np.isfinite(g2) else 0.0
+    g1 = g1 if g1 - g1 == 0.0 else 0.0  # a poked, non-finite start state (x − x is 0 iff x is finite)
+    g2 = g2 if g2 - g2 == 0.0 else 0.0
     x0 = (tau1 - g1) * r1  # r = 1 (one effort scale): x·1 is x, the bits of the plain sum
     x1 = (tau2 - g2) * r2
     excess = (x0 * x0 + x1 * x1) / effort_norm
@@ -413,27 +414,58 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
         q, q_applied, q0, tau, params, nbr_index, nbr_weight, w_track, w_sync, w_effort, floor, log_norm,
         effort_norm, effort_ratio, out,
     ):  # fmt: skip
+        B, m = q.shape[0], q.shape[1]
+        N = B * m
         shared_w = nbr_weight.shape[0] == 1
         shared_p = params.shape[0] == 1
-        for b in range(q.shape[0]):
-            g = 0 if shared_w else b
-            pb = 0 if shared_p else b
-            for i in range(q.shape[1]):
+        r1 = effort_ratio[0]
+        r2 = effort_ratio[1]
+        flat = out.reshape(3, N)
+        x = np.empty((15, ARM_BLOCK))
+        for lo in range(0, N, ARM_BLOCK):
+            size = ARM_BLOCK if N - lo > ARM_BLOCK else N - lo  # not min(): a function of its own
+            b = lo // m
+            i = lo - b * m
+            for k in range(size):  # gather: the agent's inputs and its neighbour sums
+                g = 0 if shared_w else b
+                pb = 0 if shared_p else b
                 weighted = 0.0
                 degree = 0.0
-                for k in range(K):
-                    j = nbr_index[i, k]
+                for s in range(K):
+                    j = nbr_index[i, s]
                     e0 = q[b, i, 0] - q[b, j, 0]
                     e1 = q[b, i, 1] - q[b, j, 1]
-                    w = nbr_weight[g, i, k]
+                    w = nbr_weight[g, i, s]
                     weighted += w * (e0 * e0 + e1 * e1)
                     degree += w
-                out[0, b, i], out[1, b, i], out[2, b, i] = arm_reward_terms(
-                    q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree,
-                    q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
-                    params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
-                    w_effort, effort_norm, effort_ratio[0], effort_ratio[1],
+                x[0, k] = q[b, i, 0]
+                x[1, k] = q[b, i, 1]
+                x[2, k] = q0[b, 0]
+                x[3, k] = q0[b, 1]
+                x[4, k] = weighted
+                x[5, k] = degree
+                x[6, k] = q_applied[b, i, 0]
+                x[7, k] = q_applied[b, i, 1]
+                x[8, k] = tau[b, i, 0]
+                x[9, k] = tau[b, i, 1]
+                for c in range(5):
+                    x[10 + c, k] = params[pb, i, c]
+                i += 1
+                if i == m:
+                    i = 0
+                    b += 1
+            for k in range(size):  # the vectorised loop (it reads and writes the scratch only)
+                t0, t1, t2 = arm_reward_terms(
+                    x[0, k], x[1, k], x[2, k], x[3, k], x[4, k], x[5, k], x[6, k], x[7, k], x[8, k], x[9, k],
+                    x[10, k], x[11, k], x[12, k], x[13, k], x[14, k], w_effort, effort_norm, r1, r2,
                 )  # fmt: skip
+                x[0, k] = t0
+                x[1, k] = t1
+                x[2, k] = t2
+            for k in range(size):
+                flat[0, lo + k] = x[0, k]
+                flat[1, lo + k] = x[1, k]
+                flat[2, lo + k] = x[2, k]
         log_reward_terms(out, w_track, w_sync, floor, log_norm)
 
     return rewards
@@ -763,6 +795,8 @@ class Kernels:
         """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`);
         threaded, an env slice of its (3, B, m) output, not contiguous, is written through
         a contiguous scratch (:func:`_through_contiguous_out`)."""
+        # LLVM's default vector width: 512 bits measured no faster here (1.45x vs 1.42x over the
+        # one-loop kernel, 4096 envs, CPU time)
         serial = self._specialise(("rewards", K), reward_loop, None)
         if not threaded:
             return serial
