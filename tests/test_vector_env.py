@@ -111,11 +111,11 @@ def test_numba_kernels_equal_the_numpy_path(name: str, rng: np.random.Generator)
         (40, 5, {"disturbances": (StepDisturbance(magnitude=(2.0, -1.0), start=0.0),)}),
     ],
 )
-def test_the_advance_kernel_equals_numpy_across_its_blocks(
+def test_the_advance_and_reward_kernels_equal_numpy_across_their_blocks(
     B: int, m: int, overrides: dict[str, Any], rng: np.random.Generator
 ) -> None:
     """Batches of several blocks (ARM_BLOCK) and a partial last one, with shared or
-    per-env parameters: state, clipping and divergence bit for bit, envs diverging."""
+    per-env parameters: state, clipping, divergence and rewards bit for bit, envs diverging."""
     sc = make_scenario(
         "rl",
         graph=graph.ring(m),
@@ -134,6 +134,7 @@ def test_the_advance_kernel_equals_numpy_across_its_blocks(
         np.testing.assert_array_equal(fast.qd, slow.qd)
         for field in ("terminated", "torque", "clipped"):
             np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+        assert_same_rewards(a, b)  # the reward kernel's blocks too
         diverged += int(a.terminated.sum())
     assert diverged > 0  # the divergence check is exercised
 
