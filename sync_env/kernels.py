@@ -534,27 +534,46 @@ _ANGLE_NORM, _SPEED_NORM = (
 )
 
 
-def feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e):  # type: ignore[no-untyped-def]
-    """Write joint c's learning features into row (b, i) of ``out`` from its own q (rad),
-    q̇ (rad/s), the leader's q̇0 (rad/s), the consensus error ξ (rad), its rate ξ̇ (rad/s)
-    and the leader error e (rad), with the formulas and order of
-    :func:`sync_env.observation.write_features`. ``fields``: the starts of
-    observation.FEATURE_FIELDS, then that of the leader's q̈0. Shared by the padded and
-    the aggregated feature kernels (they differ only in how ξ is summed)."""
-    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2, s_l2 = fields
+def feature_values(q, qd, qd0, xi, xi_rate, e, qdd0):  # type: ignore[no-untyped-def]
+    """Joint c's eleven learning features, in the order of observation.FEATURE_FIELDS,
+    from its own q (rad), q̇ (rad/s), the leader's q̇0 (rad/s), the consensus error ξ
+    (rad), its rate ξ̇ (rad/s), the leader error e (rad) and the leader's q̈0 (rad/s²),
+    with the formulas and order of :func:`sync_env.observation.write_features`."""
     speed = observation.SPEED_SCALE
     sin_q, cos_q = robot.sincos(q)
-    out[b, i, f_sin + c] = sin_q
-    out[b, i, f_cos + c] = cos_q
-    out[b, i, f_qd + c] = qd / speed
-    out[b, i, f_xi + c] = xi / observation.ANGLE_SCALE
-    out[b, i, f_xil + c] = observation.symlog(xi, _ANGLE_FLOOR, _ANGLE_NORM)
-    out[b, i, f_xir + c] = xi_rate / speed
-    out[b, i, f_xirl + c] = observation.symlog(xi_rate, _SPEED_FLOOR, _SPEED_NORM)
-    out[b, i, f_e + c] = e / observation.ANGLE_SCALE
-    out[b, i, f_el + c] = observation.symlog(e, _ANGLE_FLOOR, _ANGLE_NORM)
-    out[b, i, f_l1 + c] = qd0 / speed
-    out[b, i, f_l2 + c] = np.float64(out[b, i, s_l2 + c]) / observation.ACCEL_SCALE
+    return (
+        sin_q,
+        cos_q,
+        qd / speed,
+        xi / observation.ANGLE_SCALE,
+        observation.symlog(xi, _ANGLE_FLOOR, _ANGLE_NORM),
+        xi_rate / speed,
+        observation.symlog(xi_rate, _SPEED_FLOOR, _SPEED_NORM),
+        e / observation.ANGLE_SCALE,
+        observation.symlog(e, _ANGLE_FLOOR, _ANGLE_NORM),
+        qd0 / speed,
+        qdd0 / observation.ACCEL_SCALE,
+    )
+
+
+def feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e):  # type: ignore[no-untyped-def]
+    """Write joint c's learning features (:func:`feature_values`) into row (b, i) of
+    ``out``. ``fields``: the starts of observation.FEATURE_FIELDS, then that of the
+    leader's q̈0 (read from ``out``). The aggregated feature kernel's writer
+    (:mod:`sync_env.neighbour_sums`; the padded one writes through a scratch)."""
+    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2, s_l2 = fields
+    v = feature_values(q, qd, qd0, xi, xi_rate, e, np.float64(out[b, i, s_l2 + c]))
+    out[b, i, f_sin + c] = v[0]
+    out[b, i, f_cos + c] = v[1]
+    out[b, i, f_qd + c] = v[2]
+    out[b, i, f_xi + c] = v[3]
+    out[b, i, f_xil + c] = v[4]
+    out[b, i, f_xir + c] = v[5]
+    out[b, i, f_xirl + c] = v[6]
+    out[b, i, f_e + c] = v[7]
+    out[b, i, f_el + c] = v[8]
+    out[b, i, f_l1 + c] = v[9]
+    out[b, i, f_l2 + c] = v[10]
 
 
 def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-untyped-def]
@@ -563,30 +582,74 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
     formulas and order of :func:`sync_env.observation.write_features`. ``starts``: the
     starts of FEATURE_INPUTS, then of observation.FEATURE_FIELDS."""
     s_q, s_qd, s_l0, s_l1, s_l2, s_lm, s_lg, s_nq, s_nqd, s_nw, s_nm = starts[:11]
-    fields = (*starts[11:], s_l2)  # FEATURE_FIELDS' starts, then the leader q̈0's
+    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2 = starts[11:]
 
     def features(out):  # type: ignore[no-untyped-def]
-        for b in range(out.shape[0]):
-            for i in range(out.shape[1]):
-                gain = np.float64(out[b, i, s_lg])
-                gain_q = gain * np.float64(out[b, i, s_lm])
-                gain_qd = gain * np.float64(out[b, i, s_lm + 1])
-                has_q0 = np.float64(out[b, i, s_lm])
+        # as the advance kernel: a gather pass fills a scratch, one column per (agent,
+        # joint), a loop that reads and writes the scratch only (LLVM vectorises it) does
+        # the arithmetic, a scatter pass writes the fields
+        B, m = out.shape[0], out.shape[1]
+        N = B * m
+        o = out.reshape(N, out.shape[2])
+        per = ARM_BLOCK // n  # agents per block
+        x = np.empty((18, per * n))
+        for lo in range(0, N, per):
+            size = per if N - lo > per else N - lo  # not min(): a function of its own
+            for a in range(size):  # gather (plain indexing, no row views: see observation_loop)
+                f = lo + a
+                gain = np.float64(o[f, s_lg])
+                gain_q = gain * np.float64(o[f, s_lm])
+                gain_qd = gain * np.float64(o[f, s_lm + 1])
+                has_q0 = np.float64(o[f, s_lm])
                 for c in range(n):
-                    q = np.float64(out[b, i, s_q + c])
-                    qd = np.float64(out[b, i, s_qd + c])
-                    q0 = np.float64(out[b, i, s_l0 + c])
-                    qd0 = np.float64(out[b, i, s_l1 + c])
+                    q = np.float64(o[f, s_q + c])
+                    qd = np.float64(o[f, s_qd + c])
+                    q0 = np.float64(o[f, s_l0 + c])
+                    qd0 = np.float64(o[f, s_l1 + c])
                     xi = 0.0
                     xi_rate = 0.0
                     for k in range(K):
-                        w = np.float64(out[b, i, s_nw + k]) * np.float64(out[b, i, s_nm + k])
-                        xi += w * (q - np.float64(out[b, i, s_nq + k * n + c]))
-                        xi_rate += w * (qd - np.float64(out[b, i, s_nqd + k * n + c]))
-                    xi = xi + gain_q * (q - q0)
-                    xi_rate = xi_rate + gain_qd * (qd - qd0)
-                    e = has_q0 * (q - q0)
-                    feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e)
+                        w = np.float64(o[f, s_nw + k]) * np.float64(o[f, s_nm + k])
+                        xi += w * (q - np.float64(o[f, s_nq + k * n + c]))
+                        xi_rate += w * (qd - np.float64(o[f, s_nqd + k * n + c]))
+                    col = a * n + c
+                    x[0, col] = q
+                    x[1, col] = qd
+                    x[2, col] = qd0
+                    x[3, col] = xi + gain_q * (q - q0)
+                    x[4, col] = xi_rate + gain_qd * (qd - qd0)
+                    x[5, col] = has_q0 * (q - q0)
+                    x[6, col] = np.float64(o[f, s_l2 + c])
+            for col in range(size * n):  # the vectorised loop
+                v = feature_values(
+                    x[0, col], x[1, col], x[2, col], x[3, col], x[4, col], x[5, col], x[6, col]
+                )
+                x[7, col] = v[0]
+                x[8, col] = v[1]
+                x[9, col] = v[2]
+                x[10, col] = v[3]
+                x[11, col] = v[4]
+                x[12, col] = v[5]
+                x[13, col] = v[6]
+                x[14, col] = v[7]
+                x[15, col] = v[8]
+                x[16, col] = v[9]
+                x[17, col] = v[10]
+            for a in range(size):  # scatter, cast to the observation dtype
+                f = lo + a
+                for c in range(n):
+                    col = a * n + c
+                    o[f, f_sin + c] = x[7, col]
+                    o[f, f_cos + c] = x[8, col]
+                    o[f, f_qd + c] = x[9, col]
+                    o[f, f_xi + c] = x[10, col]
+                    o[f, f_xil + c] = x[11, col]
+                    o[f, f_xir + c] = x[12, col]
+                    o[f, f_xirl + c] = x[13, col]
+                    o[f, f_e + c] = x[14, col]
+                    o[f, f_el + c] = x[15, col]
+                    o[f, f_l1 + c] = x[16, col]
+                    o[f, f_l2 + c] = x[17, col]
 
     return features
 
@@ -942,7 +1005,7 @@ def load() -> Kernels | None:
     fastmath.register()
     # As overloads too, for loops compiled by other means than :func:`compiler` (those
     # inline the same functions at the untyped level, see _rebound).
-    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, feature_entries):
+    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, feature_values, feature_entries):
         register_jitable(error_model="numpy", inline="always")(fn)
     for fn in (*_CALLED_FUNCTIONS, clip_value):
         register_jitable(error_model="numpy")(fn)
@@ -1052,7 +1115,15 @@ def compiler(
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
         cache_class, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
     inlined = frozenset(
-        (*_INLINED_FUNCTIONS, *_INLINED_SMALL, arm_reward_terms, feature_entries, log_reward_terms, *inline)
+        (
+            *_INLINED_FUNCTIONS,
+            *_INLINED_SMALL,
+            arm_reward_terms,
+            feature_values,
+            feature_entries,
+            log_reward_terms,
+            *inline,
+        )
     )
     _cache_status.update(status)
     _listen_for_compiles()
