@@ -112,3 +112,63 @@ def test_a_training_scored_on_two_tasks_is_trained_once() -> None:
     assert costs["nominal/sb3-mappo/seed_0"] == pytest.approx(1_000_000 / 1000.0 + 10.0)
     assert costs["mismatch/sb3-mappo/seed_0"] == 10.0
     assert rl_benchmark._preset("mismatch") == "rl-mismatch" and rl_benchmark._preset("nominal") == "rl"
+
+
+def test_kendall_tau_and_the_targets_lines() -> None:
+    assert rl_benchmark.kendall_tau([3, 2, 1], [30, 20, 10]) == pytest.approx(1.0)
+    assert rl_benchmark.kendall_tau([3, 2, 1], [10, 20, 30]) == pytest.approx(-1.0)
+    assert rl_benchmark.kendall_tau([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(4 / 6)
+
+    def row(steady: float, iqm: float, ci: tuple[float, float]) -> dict:
+        return {"steady_median_rad": steady, "score_iqm": iqm, "ci95": list(ci), "runs": 5}
+
+    summary = {
+        "nominal": {"backstepping": row(1e-4, 1.0, (1.0, 1.0)), "sb3-x": row(2.9e-4, 0.9, (0.88, 0.92))},
+        "mismatch": {"backstepping": row(3e-2, 0.44, (0.41, 0.47)), "sb3-x": row(1e-3, 0.46, (0.45, 0.5))},
+    }
+    text = "\n".join(rl_benchmark.targets(summary))
+    assert "sb3-x, 5 runs) tracks at 2.90×" in text and "**met**" in text
+    assert "(target: above it, CIs apart): **not met**" in text  # 0.45 is inside backstepping's CI
+
+
+@pytest.mark.parametrize(
+    "folder", sorted(p.name for p in rl_benchmark.COMMITTED_MODELS.iterdir() if p.is_dir())
+)
+def test_every_committed_model_loads_and_acts(folder: str) -> None:
+    """The committed models were saved before the package moved to sync_env.agents: their
+    pickled class paths (agents.central_critic) must not decide whether they load."""
+    pytest.importorskip("stable_baselines3")
+    from sync_env.agents.learned import LearnedPolicy
+
+    from sync_env import describe_agents, make_scenario, parallel_env
+
+    model = json.loads((rl_benchmark.COMMITTED_MODELS / folder / "model.json").read_text())
+    scenario = make_scenario(model["train_config"]["scenario"])
+    policy = LearnedPolicy.load(rl_benchmark.COMMITTED_MODELS / folder, describe_agents(scenario))
+    env = parallel_env(scenario)
+    obs, _ = env.reset(seed=0)
+    actions = policy.act(obs)
+    assert set(actions) == set(env.agents)
+    assert all(np.all(np.isfinite(a)) for a in actions.values())
+
+
+def test_a_run_file_made_with_other_settings_is_set_aside_and_redone(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "bench"
+    argv = ["--out", str(out), "--tasks", "nominal", "--only", "zero", "--episodes", "2"]
+    assert rl_benchmark.main(argv) == 0
+    path = out / "runs" / "nominal" / "zero" / "seed_0.json"
+    record = json.loads(path.read_text())
+    record["run"]["options"] = {"frames": 1}  # as if another profile had made it
+    path.write_text(json.dumps(record))
+    capsys.readouterr()
+    assert rl_benchmark.main(argv) == 0
+    said = capsys.readouterr().out
+    assert (
+        "nominal/zero/seed_0: its file was made with other settings; set aside as seed_0.stale-0.json" in said
+    )
+    assert "1 runs, 0 already done, 1 to run" in said
+    assert json.loads((path.parent / "seed_0.stale-0.json").read_text())["run"]["options"] == {"frames": 1}
+    assert json.loads(path.read_text())["run"]["options"] == {}
+    assert "| zero | 1 × 2 |" in (out / "tables.md").read_text()  # the set-aside file is not read
