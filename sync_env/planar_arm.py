@@ -35,7 +35,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from sync_env import kernels
+from sync_env import chain_advance
 from sync_env.arrays import FloatArray
 
 
@@ -243,11 +243,42 @@ class PlanarArm:
     def compiled_advance(self) -> Any:
         """The compiled control-period step (:func:`advance_planar`), the same call as
         :func:`sync_env.kernels.advance_two_link`; None without numba."""
-        return _compiled_advance()
+        built = _compiled()
+        return None if built is None else built[0]
+
+    def compiled_gravity(self) -> Any:
+        """``gravity(q (B, m, n), params (1 or B, m, 5n + 1), out (B, m, n))``:
+        :meth:`gravity` compiled (:func:`gravity_planar`); None without numba."""
+        built = _compiled()
+        return None if built is None else built[1]
 
 
 # ----------------------------------------------------------------------------- compiled
 # Plain loops on one arm's arrays, registered with numba by ``_compiled_advance``.
+
+
+def planar_gravity_terms(q, p, n, phi, gamma, r):  # type: ignore[no-untyped-def]
+    """The absolute angles φ, γ_k = m_k c_k + l_k μ_{k+1} and g_φ of one arm into phi,
+    gamma and r (n,), from q (n,) and params p (5n + 1,): Tᵀ r is g(q)."""
+    a = 0.0
+    for k in range(n):
+        a += q[k]
+        phi[k] = a
+    g0 = p[5 * n]
+    outboard = 0.0  # μ_{k+1}, built from the tip inwards
+    for k in range(n - 1, -1, -1):
+        mk, lk, ck = p[k], p[n + k], p[2 * n + k]
+        gamma[k] = mk * ck + lk * outboard
+        r[k] = g0 * gamma[k] * math.cos(phi[k])
+        outboard += mk
+
+
+def planar_gravity(q, p, n, phi, gamma, out):  # type: ignore[no-untyped-def]
+    """g(q) of one arm into ``out`` (n,) (:meth:`PlanarArm.gravity`, the same sums in the
+    same order); phi, gamma (n,) are scratch."""
+    planar_gravity_terms(q, p, n, phi, gamma, out)
+    for k in range(n - 2, -1, -1):
+        out[k] += out[k + 1]
 
 
 def planar_accel(q, qd, tau, p, n, friction, phi, w, gamma, M, r, out):  # type: ignore[no-untyped-def]
@@ -255,20 +286,15 @@ def planar_accel(q, qd, tau, p, n, friction, phi, w, gamma, M, r, out):  # type:
     viscous joint friction ``friction`` (n,) N·m·s/rad or None (τ − c q̇, as
     :class:`sync_env.perturbations.FrictionModel`); phi, w, gamma, r (n,) and M (n, n)
     are scratch. The formulas of :class:`PlanarArm`, on scalars."""
-    a = 0.0
+    planar_gravity_terms(q, p, n, phi, gamma, r)  # r = g_φ; the Coriolis terms add below
     v = 0.0
     for k in range(n):
-        a += q[k]
         v += qd[k]
-        phi[k] = a
         w[k] = v
-    g0 = p[5 * n]
-    outboard = 0.0  # μ_{k+1}, built from the tip inwards
+    outboard = 0.0
     for k in range(n - 1, -1, -1):
         mk, lk, ck = p[k], p[n + k], p[2 * n + k]
-        gamma[k] = mk * ck + lk * outboard
         M[k, k] = mk * ck * ck + p[3 * n + k] + lk * lk * outboard
-        r[k] = g0 * gamma[k] * math.cos(phi[k])  # g_φ; the Coriolis terms add below
         outboard += mk
     for k in range(n):
         for j in range(k + 1, n):
@@ -348,12 +374,7 @@ def rk4_planar(q, qd, tau, p, h, substeps, friction, scratch, q_out, qd_out):  #
             xq[i] = yq[i] + h * xv[i]
             xv[i] = yv[i] + h * k3[i]
         planar_accel(xq, xv, tau, p, n, friction, phi, w, gamma, M, r, k4)
-        for i in range(n):  # k4q = xv
-            yq[i] = yq[i] + (h / 6.0) * (yv[i] + 2.0 * q_out[i] + 2.0 * qd_out[i] + xv[i])
-            yv[i] = yv[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    for i in range(n):
-        q_out[i] = yq[i]
-        qd_out[i] = yv[i]
+        chain_advance.rk4_update(yq, yv, k1, k2, k3, k4, q_out, qd_out, xv, h, q_out, qd_out)  # k4q = xv
 
 
 def advance_planar(  # type: ignore[no-untyped-def]
@@ -373,30 +394,39 @@ def advance_planar(  # type: ignore[no-untyped-def]
         p = params[0] if shared else params[b]
         bad = False
         for i in range(q.shape[1]):
-            hit = False
-            for k in range(n):
-                tk = min(max(tau[b, i, k], -limit[k]), limit[k])
-                applied[b, i, k] = tk
-                hit = hit or tk != tau[b, i, k]
-                t[k] = tk if external is None else tk + external[b, i, k]
-            clipped[b, i] = hit
+            clipped[b, i] = chain_advance.clip_arm_torque(tau, external, limit, b, i, applied, t)
             rk4_planar(q[b, i], qd[b, i], t, p[i], h, substeps, friction, scratch, q_out[b, i], qd_out[b, i])
-            for k in range(n):
-                ok = abs(q_out[b, i, k]) <= position_bound and abs(qd_out[b, i, k]) <= speed_bound
-                bad = bad or not ok
+            ok = chain_advance.within_bounds(q_out[b, i], qd_out[b, i], position_bound, speed_bound)
+            bad = bad or not ok
         out[b] = bad
 
 
+def gravity_planar(q, params, out):  # type: ignore[no-untyped-def]
+    """out (B, m, n) = g(q) of every arm, q (B, m, n), params (1 or B, m, 5n + 1)."""
+    n = q.shape[2]
+    shared = params.shape[0] == 1
+    phi, gamma = np.empty(n), np.empty(n)
+    for b in range(q.shape[0]):
+        p = params[0] if shared else params[b]
+        for i in range(q.shape[1]):
+            planar_gravity(q[b, i], p[i], n, phi, gamma, out[b, i])
+
+
 @functools.cache
-def _compiled_advance() -> Any:
-    if kernels.jit_unavailable_reason() is not None:
-        return None
-    from numba.extending import register_jitable
-
-    register_jitable(planar_accel)
-    register_jitable(rk4_planar)
-    compile_fn, _status = kernels.compiler(modules=(sys.modules[__name__],))
-    return compile_fn(advance_planar)
+def _compiled() -> Any:
+    """(advance, gravity): :func:`advance_planar` and :func:`gravity_planar` compiled;
+    None without numba."""
+    helpers = (planar_gravity_terms, planar_gravity, planar_accel, rk4_planar)
+    return chain_advance.compile_model_kernels(
+        sys.modules[__name__], helpers, (advance_planar, gravity_planar)
+    )
 
 
-__all__ = ["PlanarArm", "PlanarArmParams", "advance_planar", "planar_accel"]
+__all__ = [
+    "PlanarArm",
+    "PlanarArmParams",
+    "advance_planar",
+    "gravity_planar",
+    "planar_accel",
+    "planar_gravity",
+]
