@@ -249,7 +249,6 @@ def advance_two_link(  # type: ignore[no-untyped-def]
     whole = shared and unit <= ARM_BLOCK
     block = (ARM_BLOCK // unit) * unit if whole else ARM_BLOCK
     x = np.empty((11, block))
-    arm_ok = np.empty(N, dtype=np.bool_)  # no |q|, |q̇| over its bound, nothing non-finite
     if whole:
         for k in range(block):
             i = k % m
@@ -293,22 +292,21 @@ def advance_two_link(  # type: ignore[no-untyped-def]
                 x[1, k] = q2
                 x[2, k] = qd1
                 x[3, k] = qd2
-        for k in range(size):  # scatter back, and check each arm (& not and: no branch)
+        for k in range(size):  # scatter back
             f = lo + k
-            y1, y2, v1, v2 = x[0, k], x[1, k], x[2, k], x[3, k]
-            q_of[f, 0] = y1
-            q_of[f, 1] = y2
-            qd_of[f, 0] = v1
-            qd_of[f, 1] = v2
-            ok = within(y1, position_bound) & within(y2, position_bound)
-            arm_ok[f] = ok & within(v1, speed_bound) & within(v2, speed_bound)
-    f = 0
+            q_of[f, 0] = x[0, k]
+            q_of[f, 1] = x[1, k]
+            qd_of[f, 0] = x[2, k]
+            qd_of[f, 1] = x[3, k]
+    # the check on its own (fused into the scatter it measured no faster and took 0.5 s
+    # longer to compile)
     for b in range(B):
-        ok = True
-        for _ in range(m):
-            ok = ok & arm_ok[f]
-            f += 1
-        out[b] = not ok
+        bad = False
+        for i in range(m):
+            ok = within(q_out[b, i, 0], position_bound) and within(q_out[b, i, 1], position_bound)
+            ok = ok and within(qd_out[b, i, 0], speed_bound) and within(qd_out[b, i, 1], speed_bound)
+            bad = bad or not ok
+        out[b] = bad
 
 
 OBSERVATION_FIELDS: tuple[str, ...] = ObservationLayout(n_dof=1, max_degree=1).names
