@@ -15,6 +15,7 @@ and at that end of file the watcher terminates what it recorded (SIGTERM, then S
 from __future__ import annotations
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -31,16 +32,28 @@ GRACE_S = 2.0
 Process = tuple[int, int]  # (pid, start time in clock ticks since boot)
 
 
+READY_TIMEOUT_S = 30.0
+"""How long :func:`start` waits for the watcher's first record of the descendants, s."""
+
+
 def start() -> subprocess.Popen[bytes] | None:
-    """Start the watcher of this process's descendants (None where ``/proc`` is missing).
-    Keep the returned handle alive; :func:`stop` ends the watcher after a clean shutdown."""
+    """Start the watcher of this process's descendants (None where ``/proc`` is missing) and
+    return once it watches: what this process starts from then on is recorded within
+    :data:`POLL_S`. Keep the handle; :func:`stop` ends the watcher after a clean shutdown."""
     if not Path("/proc/self/stat").is_file():
         return None
-    return subprocess.Popen(
-        [sys.executable, "-m", "sync_env.baselines.benchmark.reaper", str(os.getpid())],
+    watcher = subprocess.Popen(  # this file as a script: the standard library only, a fast start
+        [sys.executable, "-I", "-S", str(Path(__file__).resolve()), str(os.getpid())],
         stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
         start_new_session=True,  # a Ctrl-C to the terminal's group must not end it first
     )
+    assert watcher.stdout is not None
+    ready, _, _ = select.select([watcher.stdout], [], [], READY_TIMEOUT_S)
+    if not ready or watcher.stdout.readline() != b"watching\n":
+        stop(watcher, timeout_s=1.0)
+        raise RuntimeError(f"the Ray process watcher did not start within {READY_TIMEOUT_S:g} s")
+    return watcher
 
 
 def stop(watcher: subprocess.Popen[bytes] | None, timeout_s: float = 10.0) -> None:
@@ -119,8 +132,14 @@ def watch(parent: int) -> None:
     born = _stat(me)
     after = born[1] if born else 0  # only what started after the watcher: Ray's, not older children
     seen: set[Process] = set()
-    while not closed.wait(POLL_S):
+    told = False
+    while not closed.is_set():
         seen |= {p for p in descendants(parent) if p[0] != me and p[1] >= after}
+        if not told:  # the parent waits for this line: from now on what it starts is seen
+            sys.stdout.buffer.write(b"watching\n")
+            sys.stdout.buffer.flush()
+            told = True
+        closed.wait(POLL_S)
     # what was started from a recorded process after the last poll is reparented now: take
     # the recorded ones' current descendants too
     for proc in list(seen):
