@@ -1,10 +1,14 @@
 """A BenchMARL task for sync-env (needs benchmarl, torchrl and tensordict; see the README).
 
 BenchMARL tasks are an Enum (``Task``) whose members name tasks, and a ``TaskClass`` that
-builds the TorchRL env. BenchMARL's own PettingZoo class builds its envs from PettingZoo
-module names; :class:`SyncEnvClass` keeps its spec helpers (observation, info and state
-split by agent group) and builds the env from ``sync_env.parallel_env`` through TorchRL's
-plain ``PettingZooWrapper`` (with the global state, for MAPPO's critic).
+builds the TorchRL env. :class:`SyncEnvClass` builds one batched env of all the networks a
+collector asks for (:class:`sync_env.fronts.torchrl_env.SyncTorchRLEnv`, ``batch_size``
+[num_envs]), laid out as TorchRL's ``PettingZooWrapper`` lays out ``sync_env.parallel_env``
+(one group ``follower``, with the global state for MAPPO's critic). BenchMARL wraps an env
+without a batch size in a ``SerialEnv`` of ``num_envs`` copies and takes a batched one as
+it is (as for VMAS). :class:`SerialSyncEnvClass` is the same task through the wrapper, one
+network per env in BenchMARL's ``SerialEnv``: the route the batched env replaces, kept to
+check it against (it costs about 10x more CPU per frame).
 
 >>> from sync_env.fronts.benchmarl_task import SyncEnvTask
 >>> task = SyncEnvTask.RL.get_task()  # the "rl" preset
@@ -35,10 +39,12 @@ from benchmarl.environments import _task_class_registry, task_config_registry
 from benchmarl.environments.common import Task
 from benchmarl.environments.pettingzoo.common import PettingZooClass
 from benchmarl.utils import _read_yaml_config
+from torchrl.data import Composite
 from torchrl.envs import EnvBase
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
 from sync_env.fronts.parallel_env import SyncParallelEnv
+from sync_env.fronts.torchrl_env import SyncTorchRLEnv
 from sync_env.scenario import make_scenario
 
 
@@ -52,7 +58,11 @@ class TaskConfig:
 
 
 class SyncEnvClass(PettingZooClass):
-    """sync-env as a BenchMARL task: one group ``follower``, continuous torques, a global state."""
+    """sync-env as a BenchMARL task: one group ``follower``, continuous torques, a global
+    state; ``num_envs`` networks in one batched env.
+
+    The spec helpers are PettingZoo's (observation, info and state split by agent group)
+    read from the unbatched specs, so they hold for a batched env and for one network."""
 
     def _options(self) -> dict[str, Any]:
         return {**asdict(TaskConfig()), **copy.deepcopy(self.config)}
@@ -60,15 +70,46 @@ class SyncEnvClass(PettingZooClass):
     def get_env_fun(
         self, num_envs: int, continuous_actions: bool, seed: int | None, device: Any
     ) -> Callable[[], EnvBase]:
-        options = self._options()  # num_envs: BenchMARL batches these envs itself (SerialEnv)
+        options = self._options()
 
         def make() -> EnvBase:
-            env = SyncParallelEnv(options["preset"], obs_dtype=options["obs_dtype"], **options["overrides"])
-            return PettingZooWrapper(
-                env=env, return_state=True, use_mask=False, categorical_actions=True, seed=seed, device=device
+            return SyncTorchRLEnv(
+                options["preset"],
+                num_envs=num_envs,
+                obs_dtype=options["obs_dtype"],
+                seed=seed,
+                device=device,
+                **options["overrides"],
             )
 
         return make
+
+    def observation_spec(self, env: EnvBase) -> Composite:
+        return self._group_entries(env, "observation")
+
+    def info_spec(self, env: EnvBase) -> Composite:
+        return self._group_entries(env, "info")
+
+    def state_spec(self, env: EnvBase) -> Composite | None:
+        spec = env.observation_spec_unbatched
+        return Composite({"state": spec["state"].clone()}) if "state" in spec.keys() else None
+
+    def action_mask_spec(self, env: EnvBase) -> Composite | None:
+        return None  # every torque is always allowed
+
+    def action_spec(self, env: EnvBase) -> Composite:
+        return env.full_action_spec_unbatched
+
+    def _group_entries(self, env: EnvBase, entry: str) -> Composite:
+        """The unbatched observation spec with only ``entry`` under each group."""
+        spec = env.observation_spec_unbatched.clone()
+        for group in self.group_map(env):
+            for key in list(spec[group].keys()):
+                if key != entry:
+                    del spec[group][key]
+        if "state" in spec.keys():
+            del spec["state"]
+        return spec
 
     def supports_continuous_actions(self) -> bool:
         return True
@@ -92,6 +133,27 @@ class SyncEnvClass(PettingZooClass):
     @staticmethod
     def env_name() -> str:
         return "sync_env"
+
+
+class SerialSyncEnvClass(SyncEnvClass):
+    """The same task through TorchRL's ``PettingZooWrapper``, one network per env, which
+    BenchMARL batches in a ``SerialEnv``: the route :class:`SyncEnvClass` replaces.
+
+    Every env of that SerialEnv is seeded with the same seed, so its ``num_envs`` networks
+    start every episode from the same state; the batched env draws a start per network."""
+
+    def get_env_fun(
+        self, num_envs: int, continuous_actions: bool, seed: int | None, device: Any
+    ) -> Callable[[], EnvBase]:
+        options = self._options()  # num_envs: BenchMARL batches these envs itself (SerialEnv)
+
+        def make() -> EnvBase:
+            env = SyncParallelEnv(options["preset"], obs_dtype=options["obs_dtype"], **options["overrides"])
+            return PettingZooWrapper(
+                env=env, return_state=True, use_mask=False, categorical_actions=True, seed=seed, device=device
+            )
+
+        return make
 
 
 class SyncEnvTask(Task):
