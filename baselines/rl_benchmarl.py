@@ -85,11 +85,35 @@ def train_benchmarl(
         )
     _silence_third_party()
     import torch
+
+    from sync_env.fronts.benchmarl_task import SyncEnvTask
+
+    task = SyncEnvTask.RL.get_task({"preset": "rl", "overrides": dict(overrides)})
+    experiment = make_experiment(algorithm, task, seed, budget, folder)
+    if not progress:  # BenchMARL draws a tqdm bar per iteration; the benchmark prints its own lines
+        import benchmarl.experiment.experiment as bm
+
+        bm.tqdm = _quiet_tqdm(bm.tqdm)
+    experiment.run()
+    info = {
+        "frames": int(experiment.total_frames),
+        "iterations": int(experiment.n_iters_performed),
+        "final_train_return": float(experiment.mean_return),
+    }
+    policy = BenchmarlPolicy(experiment.policy, experiment.group_map)
+    torch.save(experiment.policy.state_dict(), folder / "policy_state_dict.pt")
+    return policy, info
+
+
+def make_experiment(algorithm: str, task: Any, seed: int, budget: BenchmarlBudget, folder: Path) -> Any:
+    """The BenchMARL ``Experiment`` of ``algorithm`` on ``task`` (a BenchMARL TaskClass) with
+    the benchmark's settings: BenchMARL's yaml defaults with ``budget`` applied, on the CPU
+    with one torch thread, no loggers, evaluation or checkpoints, saved under ``folder``."""
+    _silence_third_party()
+    import torch
     from benchmarl import algorithms
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models.mlp import MlpConfig
-
-    from sync_env.fronts.benchmarl_task import SyncEnvTask
 
     torch.set_num_threads(1)
     cfg = ExperimentConfig.get_from_yaml()
@@ -115,8 +139,7 @@ def train_benchmarl(
         setattr(cfg, key, value)
     folder.mkdir(parents=True, exist_ok=True)
     cfg.save_folder = str(folder)
-    task = SyncEnvTask.RL.get_task({"preset": "rl", "overrides": dict(overrides)})
-    experiment = Experiment(
+    return Experiment(
         task=task,
         algorithm_config=getattr(algorithms, ALGORITHMS[algorithm]).get_from_yaml(),
         model_config=MlpConfig.get_from_yaml(),
@@ -124,19 +147,6 @@ def train_benchmarl(
         seed=seed,
         config=cfg,
     )
-    if not progress:  # BenchMARL draws a tqdm bar per iteration; the benchmark prints its own lines
-        import benchmarl.experiment.experiment as bm
-
-        bm.tqdm = _quiet_tqdm(bm.tqdm)
-    experiment.run()
-    info = {
-        "frames": int(experiment.total_frames),
-        "iterations": int(experiment.n_iters_performed),
-        "final_train_return": float(experiment.mean_return),
-    }
-    policy = BenchmarlPolicy(experiment.policy, experiment.group_map)
-    torch.save(experiment.policy.state_dict(), folder / "policy_state_dict.pt")
-    return policy, info
 
 
 def _quiet_tqdm(tqdm: Any) -> Any:
