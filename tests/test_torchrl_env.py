@@ -15,6 +15,7 @@ from torchrl.envs.utils import check_env_specs
 
 import sync_env
 from sync_env.fronts.torchrl_env import GROUP, SyncTorchRLEnv
+from sync_env.rl_tasks import TASK_OVERRIDES
 
 # third-party only: TorchRL's PettingZoo wrapper names the one PettingZoo it was tested with
 WRAPPER_WARNING = "ignore:PettingZoo in TorchRL is tested:UserWarning"
@@ -89,6 +90,18 @@ def test_check_env_specs_passes(obs_dtype: str) -> None:
     assert env.group_map == {GROUP: ["follower_1", "follower_2", "follower_3"]}
 
 
+@pytest.mark.parametrize("task", sorted(TASK_OVERRIDES))
+def test_check_env_specs_passes_on_every_rl_task(task: str) -> None:
+    env = SyncTorchRLEnv("rl", num_envs=2, seed=0, **{**TASK_OVERRIDES[task], "horizon": 0.1})
+    check_env_specs(env)
+    m = env.scenario.num_followers
+    assert env.observation_spec[GROUP, "observation"].shape == (
+        2,
+        m,
+        env.vec.single_observation_space.shape[0],
+    )
+
+
 def test_check_env_specs_passes_with_position_limits() -> None:
     limits = np.array([[-1.0, -1.0], [1.0, 1.0]])
     env = SyncTorchRLEnv("rl", num_envs=2, seed=0, horizon=0.2, position_limits=limits)
@@ -147,18 +160,21 @@ def test_partial_resets_equal_a_serial_env_of_wrappers() -> None:
     assert truncated[:, 2].nonzero().flatten().tolist() == [87]  # restarted after steps 12 and 47
 
 
-def test_random_starts_and_partial_resets_equal_the_vector_env() -> None:
-    """B = 4 of the rl task (random starts): the batched env equals SyncVectorEnv stepped
-    directly with the same seed and actions, through its autoresets and two partial
-    resets; every network draws its own start."""
+@pytest.mark.parametrize("task", ["nominal", "mismatch", "network-severe"])
+def test_random_starts_and_partial_resets_equal_the_vector_env(task: str) -> None:
+    """B = 4 of an rl task (random starts; masses drawn per episode; noise and delays drawn
+    per step and episode): the batched env equals SyncVectorEnv stepped directly with the
+    same seed and actions, through its autoresets and two partial resets; every network
+    draws its own start."""
+    overrides = {**TASK_OVERRIDES[task], "horizon": 0.25}
     torques = _torques(np.random.default_rng(3), 70, (4, 3, 2), 50.0)
     resets = {9: [True, False, False, True], 33: [False, True, False, False]}
-    env = SyncTorchRLEnv("rl", num_envs=4, seed=7, horizon=0.25)
+    env = SyncTorchRLEnv("rl", num_envs=4, seed=7, **overrides)
     new = _drive(env, torques, resets)
     starts = new[0][GROUP, "observation"]
     assert len({tuple(row.flatten().tolist()) for row in starts}) == 4
 
-    vec = sync_env.SyncVectorEnv("rl", num_envs=4, horizon=0.25)
+    vec = sync_env.SyncVectorEnv("rl", num_envs=4, **overrides)
     vec.reset(seed=7)
     obs, _ = vec.reset()
     for k, tau in enumerate(torques):
