@@ -9,8 +9,8 @@ Two measurements, each in a fresh process per run, the two routes alternating ru
   (network steps) per CPU second.
 - ``iteration``: ``--iterations`` MAPPO iterations of the RL benchmark's BenchMARL
   settings (:func:`sync_env.baselines.rl_benchmarl.make_experiment`, 6000 frames each)
-  after one warm-up iteration: frames per CPU second of the whole iteration and of its
-  collection part alone (the collector's batches).
+  after one warm-up iteration: frames per CPU second of the whole iteration (collecting
+  a batch and training on it) and of its collection part alone.
 
 CPU time is the process's (``time.process_time``: all its threads; torch runs one). The
 report gives each run, each pair's new/old ratio and the medians, and the load average.
@@ -66,11 +66,13 @@ def measure_collect(route: str, envs: int, steps: int) -> dict[str, float]:
 
 
 class _TimedCollector:
-    """A collector whose batches' CPU time is summed (the collection part of an iteration)."""
+    """A collector that notes the process's CPU time when each batch is handed over and
+    how much of it went into collecting that batch."""
 
     def __init__(self, collector: Any) -> None:
         self._collector = collector
-        self.cpu_s = 0.0
+        self.handed: list[float] = []  # CPU s at each hand-over
+        self.collect: list[float] = []  # CPU s collecting each batch
 
     def __iter__(self) -> Iterator[Any]:
         batches = iter(self._collector)
@@ -80,7 +82,8 @@ class _TimedCollector:
                 batch = next(batches)
             except StopIteration:
                 return
-            self.cpu_s += time.process_time() - start
+            self.handed.append(time.process_time())
+            self.collect.append(self.handed[-1] - start)
             yield batch
 
     def __getattr__(self, name: str) -> Any:
@@ -88,29 +91,30 @@ class _TimedCollector:
 
 
 def measure_iteration(route: str, iterations: int, folder: Path) -> dict[str, float]:
-    """Frames per CPU-s of MAPPO iterations with the benchmark's BenchMARL settings, after one
-    warm-up iteration; the collection part alone too."""
+    """Frames per CPU-s of ``iterations`` MAPPO iterations with the benchmark's BenchMARL
+    settings, and of their collection part alone. One experiment collects iterations + 2
+    batches; an iteration is the CPU time between two hand-overs (training on one batch,
+    collecting the next), and the first (first batch, first training) is left out."""
     import benchmarl.experiment.experiment as bm
     from sync_env.baselines.rl_benchmarl import BenchmarlBudget, _quiet_tqdm, make_experiment
 
     bm.tqdm = _quiet_tqdm(bm.tqdm)
-    budget = BenchmarlBudget()
-    runs = []
-    for n in (1, 1 + iterations):  # the difference of the two leaves the first iteration out
-        cfg_budget = BenchmarlBudget(frames=n * budget.frames_per_batch)
-        experiment = make_experiment("mappo", _task(route, {}), 0, cfg_budget, folder / f"{route}{n}")
-        experiment.collector = timed = _TimedCollector(experiment.collector)
-        cpu = time.process_time()
-        experiment.run()
-        runs.append((time.process_time() - cpu, timed.cpu_s, int(experiment.total_frames)))
-    (cpu0, col0, f0), (cpu1, col1, f1) = runs
-    frames = f1 - f0
+    per_batch = BenchmarlBudget().frames_per_batch
+    budget = BenchmarlBudget(frames=(iterations + 2) * per_batch)
+    experiment = make_experiment("mappo", _task(route, {}), 0, budget, folder)
+    experiment.collector = timed = _TimedCollector(experiment.collector)
+    experiment.run()
+    if len(timed.handed) != iterations + 2:
+        raise RuntimeError(f"expected {iterations + 2} batches, the experiment collected {len(timed.handed)}")
+    cpu = timed.handed[-1] - timed.handed[1]
+    collection = sum(timed.collect[2:])
+    frames = iterations * per_batch
     return {
         "frames": float(frames),
-        "cpu_s": cpu1 - cpu0,
-        "frames_per_cpu_s": frames / (cpu1 - cpu0),
-        "collection_cpu_s": col1 - col0,
-        "collection_frames_per_cpu_s": frames / (col1 - col0),
+        "cpu_s": cpu,
+        "frames_per_cpu_s": frames / cpu,
+        "collection_cpu_s": collection,
+        "collection_frames_per_cpu_s": frames / collection,
     }
 
 
