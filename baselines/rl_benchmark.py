@@ -180,7 +180,7 @@ PROFILES = {
         generalisation=("mappo",),
     ),
     # the committed table (docs/RL-benchmark.md): SB3 at the 3M agent-steps that learn, 5
-    # seeds; BenchMARL, 11-17x SB3's cost per frame, at 30k / 15k frames, 3 seeds: what this
+    # seeds; BenchMARL (its actor evaluation alone about 100 CPU-s a run) at 30k / 15k frames, 3 seeds: what this
     # shared machine's two cores could give it in one session (a pipeline check, not a fair budget)
     "standard": Profile(
         sb3_rows=_sb3_rows(3_000_000, seeds=5, mismatch_trained=True),
