@@ -180,8 +180,9 @@ PROFILES = {
         generalisation=("mappo",),
     ),
     # the committed table (docs/RL-benchmark.md): SB3 at the 3M agent-steps that learn, 5
-    # seeds; BenchMARL (its actor evaluation alone about 100 CPU-s a run) at 30k / 15k frames, 3 seeds: what this
-    # shared machine's two cores could give it in one session (a pipeline check, not a fair budget)
+    # seeds; BenchMARL (its actor's evaluation alone about 100 CPU-s a run) at 30k / 15k
+    # frames, 3 seeds: what this shared machine's two cores could give it in one session (a
+    # pipeline check, not a fair budget)
     "standard": Profile(
         sb3_rows=_sb3_rows(3_000_000, seeds=5, mismatch_trained=True),
         benchmarl_frames={"mappo": 30_000, "ippo": 30_000, "masac": 15_000, "iddpg": 15_000},
