@@ -958,16 +958,27 @@ def _steady_rows(plan: Plan) -> list[Row]:
     core = envs["random policy"].core
     mask = np.zeros(B, dtype=bool)
     mask[: min(3, B)] = True
+    # an autoreset of k envs after a step (what the fronts call): the step's result with k ended
+    ended = core.step(np.zeros((B, core.m, core.n)))
+    ended.terminated, ended.truncated = mask, np.zeros(B, dtype=bool)
     parts = time_alternating(
-        {"reset": lambda: core.reset(mask=mask), "observe": core.observe, "step": fns["±10 N·m"]},
+        {
+            "autoreset": lambda: core.restart_done(ended),
+            "reset": lambda: core.reset(mask=mask),
+            "observe": core.observe,
+            "step": fns["±10 N·m"],
+        },
         plan.repeats, plan.budget,
     )  # fmt: skip
     k = int(mask.sum())
     rows += [
-        _micros("issue23", f"rl, {B} envs: masked reset of {k} envs", parts["reset"], num_envs=B),
-        _micros("issue23", f"rl, {B} envs: observe() of all envs (in every reset)", parts["observe"]),
-        _ratio("issue23", f"rl, {B} envs: masked reset of {k} envs / one step", parts["reset"], parts["step"],
-               num_envs=B),
+        _micros("issue23", f"rl, {B} envs: autoreset of {k} envs (restart_done: their observations, the "
+                "batch's state)", parts["autoreset"], num_envs=B),
+        _micros("issue23", f"rl, {B} envs: reset(mask) of {k} envs without the current observations "
+                "(observes every env)", parts["reset"], num_envs=B),
+        _micros("issue23", f"rl, {B} envs: observe() of all envs", parts["observe"]),
+        _ratio("issue23", f"rl, {B} envs: autoreset of {k} envs / one step", parts["autoreset"],
+               parts["step"], num_envs=B),
     ]  # fmt: skip
     return rows
 
@@ -1094,14 +1105,14 @@ def _planar10_rows(plan: Plan) -> list[Row]:
 
 def _env_memory(m: int) -> tuple[int, int]:
     """(bytes an env on a ring of m followers keeps allocated after its construction and
-    reset (tracemalloc), bytes of the numpy arrays reachable from it, by buffer)."""
+    reset, graph included (tracemalloc), bytes of the numpy arrays reachable from it, by
+    buffer). The graph is built while tracing: its arrays count on both sides."""
     import gc
 
-    g = graphs.ring(m)
     gc.collect()
     tracemalloc.start()
     before = tracemalloc.get_traced_memory()[0]
-    env = SyncVectorEnv(_scale_scenario(g), num_envs=1)
+    env = SyncVectorEnv(_scale_scenario(graphs.ring(m)), num_envs=1)
     env.reset(seed=0)
     kept = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()

@@ -182,6 +182,10 @@ ARM_BLOCK = 256
 """Arms per block of the advance kernel: a block's state, torques and parameters
 (11 float64 per arm, 22 KB) stay in the L1 cache over all substeps."""
 
+ARM_VECTOR = 8
+"""Arms per vector of the advance kernel's inner loop (8 float64 in 512 bits): blocks
+of a multiple of it leave no scalar remainder."""
+
 PARALLEL_MIN_ARM_STEPS = 8192
 """Arm-substeps per control step (B·m·substeps) from which the core offers the advance
 kernel threads (``Kernels.advance_two_link_threaded``, a :class:`ThreadChoice`); below
@@ -191,8 +195,8 @@ measurement, so a busy machine never makes the threaded step slower than the ser
 one by more than :data:`EXPLORE_COST`. Results are bit-identical either way."""
 
 PARALLEL_MIN_AGENTS = 8192
-"""Agents per step (B·m) from which the core offers the observation and feature
-kernels threads (the same :class:`ThreadChoice`); the reward kernel runs on one."""
+"""Agents per step (B·m) from which the core offers the observation, feature and
+reward kernels threads (the same :class:`ThreadChoice`)."""
 
 
 def advance_two_link(  # type: ignore[no-untyped-def]
@@ -204,15 +208,17 @@ def advance_two_link(  # type: ignore[no-untyped-def]
     (compiled out), integrate ``substeps`` RK4 steps of h s with params (1 or B, m, 5)
     and viscous ``friction`` (2,) N·m·s/rad or None into q_out, q̇_out, and flag in out
     (B,) every env with some |q| > position_bound, |q̇| > speed_bound or a non-finite
-    value.
+    value. Every array C-contiguous.
 
-    Structure of arrays: the arms are taken in blocks of ARM_BLOCK; each block is
-    copied into a (11, ARM_BLOCK) scratch (q1, q2, q̇1, q̇2, τ1, τ2, m1, m2, l1, l2, g0),
-    stepped with the substeps outside and the arms inside (the innermost loop, which
-    LLVM vectorises, 512 bits wide where the CPU has AVX-512: no branch, no libm call,
-    no division check with ``error_model="numpy"``), and copied back. Every arm's
-    arithmetic is the same wherever its block starts, so a batch stepped in slices (on
-    several threads) gives the same bits as stepped whole.
+    Structure of arrays: the B·m arms, taken flat, in blocks of about ARM_BLOCK (with
+    shared parameters, a multiple of m and of ARM_VECTOR where that fits); each block is copied into an
+    (11, block) scratch (q1, q2, q̇1, q̇2, τ1, τ2, m1, m2, l1, l2, g0), stepped with the
+    substeps outside and the arms inside (the innermost loop, which LLVM vectorises,
+    512 bits wide where the CPU has AVX-512: no branch, no libm call, no division check
+    with ``error_model="numpy"``), and copied back. Parameters shared by the envs are
+    copied into the scratch once per call (every block starts at follower 0). Every
+    arm's arithmetic is the same wherever its block starts, so a batch stepped in
+    slices (on several threads) gives the same bits as stepped whole.
     """
     B, m = q.shape[0], q.shape[1]
     N = B * m
@@ -223,56 +229,77 @@ def advance_two_link(  # type: ignore[no-untyped-def]
     if friction is not None:
         c1 = friction[0]
         c2 = friction[1]
-    n_blocks = (N + ARM_BLOCK - 1) // ARM_BLOCK
-    x = np.empty((n_blocks, 11, ARM_BLOCK))
-    for blk in range(n_blocks):
-        lo = blk * ARM_BLOCK
-        size = ARM_BLOCK if N - lo > ARM_BLOCK else N - lo  # not min(): a function of its own
-        b = lo // m
-        i = lo - b * m
-        for k in range(size):  # gather: (B, m, 2) rows into the block's columns
-            pb = 0 if shared else b
-            t1 = clip_value(tau[b, i, 0], limit[0])
-            t2 = clip_value(tau[b, i, 1], limit[1])
-            applied[b, i, 0] = t1
-            applied[b, i, 1] = t2
-            clipped[b, i] = t1 != tau[b, i, 0] or t2 != tau[b, i, 1]
-            if external is not None:  # external torques add to the clipped actuator torque
-                t1 = t1 + external[b, i, 0]
-                t2 = t2 + external[b, i, 1]
-            x[blk, 0, k] = q[b, i, 0]
-            x[blk, 1, k] = q[b, i, 1]
-            x[blk, 2, k] = qd[b, i, 0]
-            x[blk, 3, k] = qd[b, i, 1]
-            x[blk, 4, k] = t1
-            x[blk, 5, k] = t2
+    # flat views: arm f = b·m + i (plain loops over f vectorise; (b, i) counters do not)
+    qf, qdf, tauf = q.reshape(N, 2), qd.reshape(N, 2), tau.reshape(N, 2)
+    q_of, qd_of, appf, clf = (
+        q_out.reshape(N, 2),
+        qd_out.reshape(N, 2),
+        applied.reshape(N, 2),
+        clipped.reshape(N),
+    )
+    pf = params.reshape(params.shape[0] * m, 5)
+    if external is not None:  # compiled out with None
+        ef = external.reshape(N, 2)
+    # with shared parameters, blocks of whole followers (the same parameter rows in each)
+    # and of whole vectors (no scalar remainder): a multiple of lcm(m, ARM_VECTOR) arms
+    g = 1
+    while g < ARM_VECTOR and m % (2 * g) == 0:
+        g *= 2
+    unit = m * (ARM_VECTOR // g)
+    whole = shared and unit <= ARM_BLOCK
+    block = (ARM_BLOCK // unit) * unit if whole else ARM_BLOCK
+    x = np.empty((11, block))
+    if whole:
+        for k in range(block):
+            i = k % m
             for c in range(5):
-                x[blk, 6 + c, k] = params[pb, i, c]
-            i += 1
-            if i == m:
-                i = 0
-                b += 1
+                x[6 + c, k] = pf[i, c]
+    lim1 = limit[0]
+    lim2 = limit[1]
+    for lo in range(0, N, block):
+        size = block if N - lo > block else N - lo  # not min(): a function of its own
+        for k in range(size):  # gather the block's arms into the scratch's columns
+            f = lo + k
+            r1 = tauf[f, 0]
+            r2 = tauf[f, 1]
+            t1 = clip_value(r1, lim1)
+            t2 = clip_value(r2, lim2)
+            appf[f, 0] = t1
+            appf[f, 1] = t2
+            clf[f] = t1 != r1 or t2 != r2
+            if external is not None:  # external torques add to the clipped actuator torque
+                t1 = t1 + ef[f, 0]
+                t2 = t2 + ef[f, 1]
+            x[0, k] = qf[f, 0]
+            x[1, k] = qf[f, 1]
+            x[2, k] = qdf[f, 0]
+            x[3, k] = qdf[f, 1]
+            x[4, k] = t1
+            x[5, k] = t2
+        if not whole:
+            for k in range(size):
+                f = lo + k
+                row = f % m if shared else f
+                for c in range(5):
+                    x[6 + c, k] = pf[row, c]
         for _ in range(substeps):
             for k in range(size):  # the vectorised loop
                 q1, q2, qd1, qd2 = integrator.rk4_two_link_step(
-                    x[blk, 0, k], x[blk, 1, k], x[blk, 2, k], x[blk, 3, k], x[blk, 4, k], x[blk, 5, k],
-                    c1, c2, viscous, x[blk, 6, k], x[blk, 7, k], x[blk, 8, k], x[blk, 9, k], x[blk, 10, k], h,
+                    x[0, k], x[1, k], x[2, k], x[3, k], x[4, k], x[5, k],
+                    c1, c2, viscous, x[6, k], x[7, k], x[8, k], x[9, k], x[10, k], h,
                 )  # fmt: skip
-                x[blk, 0, k] = q1
-                x[blk, 1, k] = q2
-                x[blk, 2, k] = qd1
-                x[blk, 3, k] = qd2
-        b = lo // m
-        i = lo - b * m
+                x[0, k] = q1
+                x[1, k] = q2
+                x[2, k] = qd1
+                x[3, k] = qd2
         for k in range(size):  # scatter back
-            q_out[b, i, 0] = x[blk, 0, k]
-            q_out[b, i, 1] = x[blk, 1, k]
-            qd_out[b, i, 0] = x[blk, 2, k]
-            qd_out[b, i, 1] = x[blk, 3, k]
-            i += 1
-            if i == m:
-                i = 0
-                b += 1
+            f = lo + k
+            q_of[f, 0] = x[0, k]
+            q_of[f, 1] = x[1, k]
+            qd_of[f, 0] = x[2, k]
+            qd_of[f, 1] = x[3, k]
+    # the check on its own (fused into the scatter it measured no faster and took 0.5 s
+    # longer to compile)
     for b in range(B):
         bad = False
         for i in range(m):
@@ -347,10 +374,11 @@ def arm_reward_terms(  # type: ignore[no-untyped-def]
     d0 = q1 - q01
     d1 = q2 - q02
     track = d0 * d0 + d1 * d1
-    rms = np.sqrt(weighted / degree) if degree > 0 else 0.0
+    rms = np.sqrt(weighted / degree)  # then selected: a conditional sqrt does not vectorise
+    rms = rms if degree > 0 else 0.0
     g1, g2 = robot.two_link_gravity(qa1, qa2, m1, m2, l1, l2, g0)
-    g1 = g1 if np.isfinite(g1) else 0.0  # a poked, non-finite start state
-    g2 = g2 if np.isfinite(g2) else 0.0
+    g1 = g1 if g1 - g1 == 0.0 else 0.0  # a poked, non-finite start state (x − x is 0 iff x is finite)
+    g2 = g2 if g2 - g2 == 0.0 else 0.0
     x0 = (tau1 - g1) * r1  # r = 1 (one effort scale): x·1 is x, the bits of the plain sum
     x1 = (tau2 - g2) * r2
     excess = (x0 * x0 + x1 * x1) / effort_norm
@@ -384,27 +412,58 @@ def reward_loop(K: int):  # type: ignore[no-untyped-def]
         q, q_applied, q0, tau, params, nbr_index, nbr_weight, w_track, w_sync, w_effort, floor, log_norm,
         effort_norm, effort_ratio, out,
     ):  # fmt: skip
+        B, m = q.shape[0], q.shape[1]
+        N = B * m
         shared_w = nbr_weight.shape[0] == 1
         shared_p = params.shape[0] == 1
-        for b in range(q.shape[0]):
-            g = 0 if shared_w else b
-            pb = 0 if shared_p else b
-            for i in range(q.shape[1]):
+        r1 = effort_ratio[0]
+        r2 = effort_ratio[1]
+        flat = out.reshape(3, N)
+        x = np.empty((15, ARM_BLOCK))
+        for lo in range(0, N, ARM_BLOCK):
+            size = ARM_BLOCK if N - lo > ARM_BLOCK else N - lo  # not min(): a function of its own
+            b = lo // m
+            i = lo - b * m
+            for k in range(size):  # gather: the agent's inputs and its neighbour sums
+                g = 0 if shared_w else b
+                pb = 0 if shared_p else b
                 weighted = 0.0
                 degree = 0.0
-                for k in range(K):
-                    j = nbr_index[i, k]
+                for s in range(K):
+                    j = nbr_index[i, s]
                     e0 = q[b, i, 0] - q[b, j, 0]
                     e1 = q[b, i, 1] - q[b, j, 1]
-                    w = nbr_weight[g, i, k]
+                    w = nbr_weight[g, i, s]
                     weighted += w * (e0 * e0 + e1 * e1)
                     degree += w
-                out[0, b, i], out[1, b, i], out[2, b, i] = arm_reward_terms(
-                    q[b, i, 0], q[b, i, 1], q0[b, 0], q0[b, 1], weighted, degree,
-                    q_applied[b, i, 0], q_applied[b, i, 1], tau[b, i, 0], tau[b, i, 1],
-                    params[pb, i, 0], params[pb, i, 1], params[pb, i, 2], params[pb, i, 3], params[pb, i, 4],
-                    w_effort, effort_norm, effort_ratio[0], effort_ratio[1],
+                x[0, k] = q[b, i, 0]
+                x[1, k] = q[b, i, 1]
+                x[2, k] = q0[b, 0]
+                x[3, k] = q0[b, 1]
+                x[4, k] = weighted
+                x[5, k] = degree
+                x[6, k] = q_applied[b, i, 0]
+                x[7, k] = q_applied[b, i, 1]
+                x[8, k] = tau[b, i, 0]
+                x[9, k] = tau[b, i, 1]
+                for c in range(5):
+                    x[10 + c, k] = params[pb, i, c]
+                i += 1
+                if i == m:
+                    i = 0
+                    b += 1
+            for k in range(size):  # the vectorised loop (it reads and writes the scratch only)
+                t0, t1, t2 = arm_reward_terms(
+                    x[0, k], x[1, k], x[2, k], x[3, k], x[4, k], x[5, k], x[6, k], x[7, k], x[8, k], x[9, k],
+                    x[10, k], x[11, k], x[12, k], x[13, k], x[14, k], w_effort, effort_norm, r1, r2,
                 )  # fmt: skip
+                x[0, k] = t0
+                x[1, k] = t1
+                x[2, k] = t2
+            for k in range(size):
+                flat[0, lo + k] = x[0, k]
+                flat[1, lo + k] = x[1, k]
+                flat[2, lo + k] = x[2, k]
         log_reward_terms(out, w_track, w_sync, floor, log_norm)
 
     return rewards
@@ -473,27 +532,46 @@ _ANGLE_NORM, _SPEED_NORM = (
 )
 
 
-def feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e):  # type: ignore[no-untyped-def]
-    """Write joint c's learning features into row (b, i) of ``out`` from its own q (rad),
-    q̇ (rad/s), the leader's q̇0 (rad/s), the consensus error ξ (rad), its rate ξ̇ (rad/s)
-    and the leader error e (rad), with the formulas and order of
-    :func:`sync_env.observation.write_features`. ``fields``: the starts of
-    observation.FEATURE_FIELDS, then that of the leader's q̈0. Shared by the padded and
-    the aggregated feature kernels (they differ only in how ξ is summed)."""
-    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2, s_l2 = fields
+def feature_values(q, qd, qd0, xi, xi_rate, e, qdd0):  # type: ignore[no-untyped-def]
+    """Joint c's eleven learning features, in the order of observation.FEATURE_FIELDS,
+    from its own q (rad), q̇ (rad/s), the leader's q̇0 (rad/s), the consensus error ξ
+    (rad), its rate ξ̇ (rad/s), the leader error e (rad) and the leader's q̈0 (rad/s²),
+    with the formulas and order of :func:`sync_env.observation.write_features`."""
     speed = observation.SPEED_SCALE
     sin_q, cos_q = robot.sincos(q)
-    out[b, i, f_sin + c] = sin_q
-    out[b, i, f_cos + c] = cos_q
-    out[b, i, f_qd + c] = qd / speed
-    out[b, i, f_xi + c] = xi / observation.ANGLE_SCALE
-    out[b, i, f_xil + c] = observation.symlog(xi, _ANGLE_FLOOR, _ANGLE_NORM)
-    out[b, i, f_xir + c] = xi_rate / speed
-    out[b, i, f_xirl + c] = observation.symlog(xi_rate, _SPEED_FLOOR, _SPEED_NORM)
-    out[b, i, f_e + c] = e / observation.ANGLE_SCALE
-    out[b, i, f_el + c] = observation.symlog(e, _ANGLE_FLOOR, _ANGLE_NORM)
-    out[b, i, f_l1 + c] = qd0 / speed
-    out[b, i, f_l2 + c] = np.float64(out[b, i, s_l2 + c]) / observation.ACCEL_SCALE
+    return (
+        sin_q,
+        cos_q,
+        qd / speed,
+        xi / observation.ANGLE_SCALE,
+        observation.symlog(xi, _ANGLE_FLOOR, _ANGLE_NORM),
+        xi_rate / speed,
+        observation.symlog(xi_rate, _SPEED_FLOOR, _SPEED_NORM),
+        e / observation.ANGLE_SCALE,
+        observation.symlog(e, _ANGLE_FLOOR, _ANGLE_NORM),
+        qd0 / speed,
+        qdd0 / observation.ACCEL_SCALE,
+    )
+
+
+def feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e):  # type: ignore[no-untyped-def]
+    """Write joint c's learning features (:func:`feature_values`) into row (b, i) of
+    ``out``. ``fields``: the starts of observation.FEATURE_FIELDS, then that of the
+    leader's q̈0 (read from ``out``). The aggregated feature kernel's writer
+    (:mod:`sync_env.neighbour_sums`; the padded one writes through a scratch)."""
+    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2, s_l2 = fields
+    v = feature_values(q, qd, qd0, xi, xi_rate, e, np.float64(out[b, i, s_l2 + c]))
+    out[b, i, f_sin + c] = v[0]
+    out[b, i, f_cos + c] = v[1]
+    out[b, i, f_qd + c] = v[2]
+    out[b, i, f_xi + c] = v[3]
+    out[b, i, f_xil + c] = v[4]
+    out[b, i, f_xir + c] = v[5]
+    out[b, i, f_xirl + c] = v[6]
+    out[b, i, f_e + c] = v[7]
+    out[b, i, f_el + c] = v[8]
+    out[b, i, f_l1 + c] = v[9]
+    out[b, i, f_l2 + c] = v[10]
 
 
 def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-untyped-def]
@@ -502,30 +580,74 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
     formulas and order of :func:`sync_env.observation.write_features`. ``starts``: the
     starts of FEATURE_INPUTS, then of observation.FEATURE_FIELDS."""
     s_q, s_qd, s_l0, s_l1, s_l2, s_lm, s_lg, s_nq, s_nqd, s_nw, s_nm = starts[:11]
-    fields = (*starts[11:], s_l2)  # FEATURE_FIELDS' starts, then the leader q̈0's
+    f_sin, f_cos, f_qd, f_xi, f_xil, f_xir, f_xirl, f_e, f_el, f_l1, f_l2 = starts[11:]
 
     def features(out):  # type: ignore[no-untyped-def]
-        for b in range(out.shape[0]):
-            for i in range(out.shape[1]):
-                gain = np.float64(out[b, i, s_lg])
-                gain_q = gain * np.float64(out[b, i, s_lm])
-                gain_qd = gain * np.float64(out[b, i, s_lm + 1])
-                has_q0 = np.float64(out[b, i, s_lm])
+        # as the advance kernel: a gather pass fills a scratch, one column per (agent,
+        # joint), a loop that reads and writes the scratch only (LLVM vectorises it) does
+        # the arithmetic, a scatter pass writes the fields
+        B, m = out.shape[0], out.shape[1]
+        N = B * m
+        o = out.reshape(N, out.shape[2])
+        per = ARM_BLOCK // n  # agents per block
+        x = np.empty((18, per * n))
+        for lo in range(0, N, per):
+            size = per if N - lo > per else N - lo  # not min(): a function of its own
+            for a in range(size):  # gather (plain indexing, no row views: see observation_loop)
+                f = lo + a
+                gain = np.float64(o[f, s_lg])
+                gain_q = gain * np.float64(o[f, s_lm])
+                gain_qd = gain * np.float64(o[f, s_lm + 1])
+                has_q0 = np.float64(o[f, s_lm])
                 for c in range(n):
-                    q = np.float64(out[b, i, s_q + c])
-                    qd = np.float64(out[b, i, s_qd + c])
-                    q0 = np.float64(out[b, i, s_l0 + c])
-                    qd0 = np.float64(out[b, i, s_l1 + c])
+                    q = np.float64(o[f, s_q + c])
+                    qd = np.float64(o[f, s_qd + c])
+                    q0 = np.float64(o[f, s_l0 + c])
+                    qd0 = np.float64(o[f, s_l1 + c])
                     xi = 0.0
                     xi_rate = 0.0
                     for k in range(K):
-                        w = np.float64(out[b, i, s_nw + k]) * np.float64(out[b, i, s_nm + k])
-                        xi += w * (q - np.float64(out[b, i, s_nq + k * n + c]))
-                        xi_rate += w * (qd - np.float64(out[b, i, s_nqd + k * n + c]))
-                    xi = xi + gain_q * (q - q0)
-                    xi_rate = xi_rate + gain_qd * (qd - qd0)
-                    e = has_q0 * (q - q0)
-                    feature_entries(out, b, i, c, fields, q, qd, qd0, xi, xi_rate, e)
+                        w = np.float64(o[f, s_nw + k]) * np.float64(o[f, s_nm + k])
+                        xi += w * (q - np.float64(o[f, s_nq + k * n + c]))
+                        xi_rate += w * (qd - np.float64(o[f, s_nqd + k * n + c]))
+                    col = a * n + c
+                    x[0, col] = q
+                    x[1, col] = qd
+                    x[2, col] = qd0
+                    x[3, col] = xi + gain_q * (q - q0)
+                    x[4, col] = xi_rate + gain_qd * (qd - qd0)
+                    x[5, col] = has_q0 * (q - q0)
+                    x[6, col] = np.float64(o[f, s_l2 + c])
+            for col in range(size * n):  # the vectorised loop
+                v = feature_values(
+                    x[0, col], x[1, col], x[2, col], x[3, col], x[4, col], x[5, col], x[6, col]
+                )
+                x[7, col] = v[0]
+                x[8, col] = v[1]
+                x[9, col] = v[2]
+                x[10, col] = v[3]
+                x[11, col] = v[4]
+                x[12, col] = v[5]
+                x[13, col] = v[6]
+                x[14, col] = v[7]
+                x[15, col] = v[8]
+                x[16, col] = v[9]
+                x[17, col] = v[10]
+            for a in range(size):  # scatter, cast to the observation dtype
+                f = lo + a
+                for c in range(n):
+                    col = a * n + c
+                    o[f, f_sin + c] = x[7, col]
+                    o[f, f_cos + c] = x[8, col]
+                    o[f, f_qd + c] = x[9, col]
+                    o[f, f_xi + c] = x[10, col]
+                    o[f, f_xil + c] = x[11, col]
+                    o[f, f_xir + c] = x[12, col]
+                    o[f, f_xirl + c] = x[13, col]
+                    o[f, f_e + c] = x[14, col]
+                    o[f, f_el + c] = x[15, col]
+                    o[f, f_l1 + c] = x[16, col]
+                    o[f, f_l2 + c] = x[17, col]
 
     return features
 
@@ -541,12 +663,14 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
 # needs: 13-20x slower than one thread at load 3-8.7), nothing extra is compiled, and
 # each arm's arithmetic is that of the serial call.
 
-# Per positional argument of a kernel: True for a per-env array, sliced where its
-# leading axis is the batch's (a shared one, leading axis 1, and None pass whole).
-# advance_two_link: q qd tau external | limit | params | h substeps bounds | outputs
-_ADVANCE_SPLIT = (True,) * 4 + (False, True) + (False,) * 4 + (True,) * 5
-_OBSERVATION_SPLIT = (True, True, False, True, True, True, True, True, True, True, True)
-_FEATURE_SPLIT = (True,)
+# Per positional argument of a kernel: the env axis of a per-env array, sliced where
+# that axis is the batch's (a shared one, of length 1 there, passes whole), or None
+# (passed whole). advance_two_link: q qd tau external | limit | params | h substeps
+# bounds | outputs; the reward kernel's out is (3, B, m)
+_ADVANCE_SPLIT = (0,) * 4 + (None, 0) + (None,) * 4 + (0,) * 5
+_OBSERVATION_SPLIT = (0, 0, None, 0, 0, 0, 0, 0, 0, 0, 0)
+_FEATURE_SPLIT = (0,)
+_REWARD_SPLIT = (0, 0, 0, 0, 0, None, 0) + (None,) * 7 + (1,)
 
 
 class _Pool:
@@ -562,7 +686,9 @@ class _Pool:
     def _forget(self) -> None:
         self._executor, self._workers = None, 0
 
-    def run(self, fn: Callable[..., Any], args: tuple[Any, ...], split: tuple[bool, ...], parts: int) -> None:
+    def run(
+        self, fn: Callable[..., Any], args: tuple[Any, ...], split: tuple[int | None, ...], parts: int
+    ) -> None:
         """``fn(*args)`` as ``parts`` calls on consecutive slices of the envs, at once."""
         B = args[0].shape[0]
         parts = min(parts, B)
@@ -570,10 +696,13 @@ class _Pool:
             fn(*args)
             return
         edges = [B * p // parts for p in range(parts + 1)]
+        axes = (*split, *(None,) * (len(args) - len(split)))
         chunks = [
             tuple(
-                a[lo:hi] if cut and isinstance(a, np.ndarray) and a.shape[0] == B else a
-                for a, cut in zip(args, (*split, *(False,) * (len(args) - len(split))), strict=True)
+                a
+                if axis is None or not isinstance(a, np.ndarray) or a.shape[axis] != B
+                else a[(slice(None),) * axis + (slice(lo, hi),)]
+                for a, axis in zip(args, axes, strict=True)
             )
             for lo, hi in itertools.pairwise(edges)
         ]
@@ -608,7 +737,7 @@ class ThreadChoice:
     the choice never changes a result.
     """
 
-    def __init__(self, serial: Any, split: tuple[bool, ...]) -> None:
+    def __init__(self, serial: Any, split: tuple[int | None, ...]) -> None:
         self.serial = serial
         self.split = split
         self._stats: dict[Any, _Workload] = {}
@@ -679,6 +808,23 @@ class _Workload:
             self.seconds[threaded] += (0.1 if in_use else 0.5) * (seconds - self.seconds[threaded])
 
 
+def _through_contiguous_out(kernel: Any) -> Callable[..., None]:
+    """``kernel(*args, out)`` for an ``out`` that may be a non-contiguous slice: the kernel
+    writes a contiguous scratch of its shape, copied into ``out`` (the same values)."""
+
+    def run(*args: Any) -> None:
+        out = args[-1]
+        if out.flags.c_contiguous:
+            kernel(*args)
+            return
+        scratch = np.empty(out.shape, dtype=out.dtype)
+        kernel(*args[:-1], scratch)
+        out[...] = scratch
+
+    run.serial = kernel  # type: ignore[attr-defined]  # the plain call (see sync_env.core)
+    return run
+
+
 class Kernels:
     """The compiled kernels (numba dispatchers with the signatures above); the
     observation kernels are built per (n, K) on first request. The ``threaded`` kernels
@@ -704,12 +850,21 @@ class Kernels:
         return self._status["cache"]
 
     # ``threaded``: a ThreadChoice over the serial kernel (every env's arithmetic is the
-    # same in a slice, so are the bits); the reward kernel writes (3, B, m), whose env
-    # slices are not contiguous, and is light: it runs on one thread
+    # same in a slice, so are the bits)
 
     def rewards(self, K: int, threaded: bool = False) -> Any:
-        """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`)."""
-        return self._specialise(("rewards", K), reward_loop, None)
+        """The two-link arm's log-shaped reward kernel for K slots (see :func:`reward_loop`);
+        threaded, an env slice of its (3, B, m) output, not contiguous, is written through
+        a contiguous scratch (:func:`_through_contiguous_out`)."""
+        # LLVM's default vector width: 512 bits measured no faster here (1.45x vs 1.42x over the
+        # one-loop kernel, 4096 envs, CPU time)
+        serial = self._specialise(("rewards", K), reward_loop, None)
+        if not threaded:
+            return serial
+        key = ("rewards", K, "threaded")
+        if key not in self._specialised:
+            self._specialised[key] = ThreadChoice(_through_contiguous_out(serial), _REWARD_SPLIT)
+        return self._specialised[key]
 
     def any_model_rewards(self, n: int, K: int) -> Any:
         """The log-shaped reward kernel of any model, given its static load (see
@@ -727,8 +882,25 @@ class Kernels:
         key = ("observations", n, K, tuple(int(s) for s in starts))
         return self._specialise(key, observation_loop, _OBSERVATION_SPLIT if threaded else None)
 
+    def observations_and_features(
+        self, n: int, K: int, starts: tuple[int, ...], feature_starts: tuple[int, ...], threaded: bool = False
+    ) -> Any:
+        """The observation kernel, then the feature kernel on its output, as one call of
+        the observation kernel's arguments: threaded, each slice of envs runs both on one
+        thread (one hand-off to the pool per step instead of two)."""
+        key = ("observations+features", n, K, tuple(int(s) for s in starts), tuple(feature_starts), threaded)
+        if key not in self._specialised:
+            observe, features = self.observations(n, K, starts), self.features(n, K, feature_starts)
+
+            def both(*args: Any) -> None:
+                observe(*args)
+                features(args[-1])
+
+            self._specialised[key] = ThreadChoice(both, _OBSERVATION_SPLIT) if threaded else both
+        return self._specialised[key]
+
     def _specialise(
-        self, key: tuple[Any, ...], build: Callable[..., Any], split: tuple[bool, ...] | None
+        self, key: tuple[Any, ...], build: Callable[..., Any], split: tuple[int | None, ...] | None
     ) -> Any:
         if key not in self._specialised:
             self._specialised[key] = self._compile(build(*key[1:]))
@@ -831,7 +1003,7 @@ def load() -> Kernels | None:
     fastmath.register()
     # As overloads too, for loops compiled by other means than :func:`compiler` (those
     # inline the same functions at the untyped level, see _rebound).
-    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, feature_entries):
+    for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, feature_values, feature_entries):
         register_jitable(error_model="numpy", inline="always")(fn)
     for fn in (*_CALLED_FUNCTIONS, clip_value):
         register_jitable(error_model="numpy")(fn)
@@ -941,7 +1113,15 @@ def compiler(
     except (ImportError, AttributeError, TypeError) as exc:  # numba internals moved
         cache_class, status["cache"] = None, f"no disk cache ({type(exc).__name__}: {exc})"
     inlined = frozenset(
-        (*_INLINED_FUNCTIONS, *_INLINED_SMALL, arm_reward_terms, feature_entries, log_reward_terms, *inline)
+        (
+            *_INLINED_FUNCTIONS,
+            *_INLINED_SMALL,
+            arm_reward_terms,
+            feature_values,
+            feature_entries,
+            log_reward_terms,
+            *inline,
+        )
     )
     _cache_status.update(status)
     _listen_for_compiles()
