@@ -47,7 +47,7 @@ from sync_env.agents import (
 from sync_env.agents.rbf_network import leader_region_network
 from sync_env.agents.registry import law, make_controller
 from sync_env.baselines import metrics, plots, progress
-from sync_env.baselines.arguments import CommandParser, UsageError, positive_float
+from sync_env.baselines.arguments import CommandParser, UsageError, folder_path, positive_float
 from sync_env.baselines.output import json_text, png_bytes, stamped_sibling, write_folder
 from sync_env.baselines.rollout import Rollout
 from sync_env.baselines.runner import control_steps, run
@@ -718,7 +718,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     ap.add_argument(
         "--out",
-        type=Path,
+        type=folder_path,
         default=None,
         help=f"output folder (default {DEFAULT_OUT}, or {DEFAULT_OUT}-SCENARIO)",
     )

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 from sync_env.baselines import score as scoring
-from sync_env.baselines.arguments import CommandParser, positive_int
+from sync_env.baselines.arguments import CommandParser, folder_path, positive_int
 from sync_env.baselines.output import write_atomic, write_json
 
 from sync_env.extras import require
@@ -639,7 +639,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="sync-env rl-benchmark",
         description="The RL benchmark: every task, scripted and learned rows, resumable run by run.",
     )
-    p.add_argument("--out", type=Path, required=True, help="results folder (created, or resumed)")
+    p.add_argument("--out", type=folder_path, required=True, help="results folder (created, or resumed)")
     p.add_argument("--profile", choices=sorted(PROFILES), default="quick", help="budgets (default quick)")
     p.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS), help="tasks (default all)")
     p.add_argument("--only", nargs="+", metavar="LABEL", help="run only these rows (labels)")

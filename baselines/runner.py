@@ -16,6 +16,7 @@ global states (the controller itself never sees them).
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -23,7 +24,7 @@ from sync_env.baselines.metrics import lyapunov
 from sync_env.baselines.rollout import BoolArray, FloatArray, Policy, Rollout
 
 from sync_env.core import SyncCore
-from sync_env.scenario import Scenario, make_scenario
+from sync_env.scenario import MAX_EPISODE_STEPS, Scenario, make_scenario
 
 __all__ = ["Policy", "Rollout", "control_steps", "run"]
 
@@ -89,7 +90,13 @@ def control_steps(scenario: Scenario, horizon: float | None = None) -> int:
         return scenario.max_steps
     if not (isinstance(horizon, (int, float)) and horizon >= scenario.dt):
         raise ValueError(f"horizon must be at least one control period ({scenario.dt} s), got {horizon!r}")
-    return round(horizon / scenario.dt)
+    steps = horizon / scenario.dt
+    if not math.isfinite(steps) or steps > MAX_EPISODE_STEPS:
+        raise ValueError(
+            f"horizon {horizon:g} s is {steps:.3g} control steps of {scenario.dt:g} s; at most "
+            f"{MAX_EPISODE_STEPS:,} are supported: shorten the horizon"
+        )
+    return round(steps)
 
 
 class _Recorder:

@@ -246,14 +246,7 @@ def test_a_nan_initial_state_is_refused_as_not_finite(name: str) -> None:
     front.reset(seed=0, options={"q": np.full((M, N), 0.1)})  # and a finite one is taken
 
 
-VECTOR_OPTIONS = pytest.mark.xfail(
-    strict=True, reason="SyncVectorEnv.reset does not call validation.options_value yet (vector_env.py)"
-)
-
-
-@pytest.mark.parametrize(
-    "name", [pytest.param(n, marks=[VECTOR_OPTIONS] if n == "vector" else []) for n in FRONTS]
-)
+@pytest.mark.parametrize("name", FRONTS)
 @pytest.mark.parametrize("options", [[1, 2], "q", 3])
 def test_reset_options_that_are_not_a_dict_are_named(name: str, options: Any) -> None:
     """REGRESSION: a list failed with 'cannot convert dictionary update sequence element'."""
@@ -282,3 +275,11 @@ def test_an_obs_dtype_other_than_float32_or_64_is_named(build: Callable[[Any], A
     """REGRESSION: 'bogus' gave numpy's "data type 'bogus' not understood", naming no argument."""
     with pytest.raises((TypeError, ValueError), match="obs_dtype must be 'float32' or 'float64'"):
         build(dtype)
+
+
+def test_the_vector_env_refuses_a_step_before_its_first_reset() -> None:
+    env = sync_env.SyncVectorEnv("rl", num_envs=2)
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
+        env.step(np.zeros((2, 3, 2)))
+    env.reset(seed=0)
+    env.step(np.zeros((2, 3, 2)))  # and steps once reset

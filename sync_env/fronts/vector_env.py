@@ -21,6 +21,7 @@ from sync_env.fronts.spaces import action_space, observation_space, state_space
 from sync_env.observation import ObservationLayout
 from sync_env.scenario import Scenario, make_scenario
 from sync_env.spec import AgentSpecs, agent_names, describe_agents
+from sync_env.validation import obs_dtype_value, options_value
 
 
 class SyncVectorEnv:
@@ -52,7 +53,7 @@ class SyncVectorEnv:
     ) -> None:
         self.scenario = make_scenario(scenario, **overrides)
         self.core = SyncCore(
-            self.scenario, num_envs=num_envs, obs_dtype=np.dtype(obs_dtype).type, backend=backend
+            self.scenario, num_envs=num_envs, obs_dtype=obs_dtype_value(obs_dtype), backend=backend
         )
         self.num_envs = self.core.num_envs
         self.autoreset = autoreset
@@ -63,6 +64,7 @@ class SyncVectorEnv:
         self.single_action_space: spaces.Box = action_space(self.core)
         self.state_space: spaces.Box = state_space(self.core)
         self._ended = np.zeros(self.num_envs, dtype=bool)  # without autoreset: episode over
+        self._reset_once = False  # Gymnasium's contract: reset() before the first step()
 
     @property
     def layout(self) -> ObservationLayout:
@@ -75,7 +77,9 @@ class SyncVectorEnv:
         """Reset every env. ``options`` may hold "mask" (B,) bool to reset only some, and
         "q" (rad) / "qd" (rad/s), shape (m, n), to start the reset envs from that state;
         any other key is ignored and listed in ``info["ignored_options"]``."""
+        options = options_value(options)
         obs, ignored = self.core.reset_from_options(seed, options)
+        self._reset_once = True
         mask = (options or {}).get("mask")
         self._ended[slice(None) if mask is None else np.asarray(mask)] = False
         infos: dict[str, Any] = {"t": self.core.t.copy()}
@@ -88,6 +92,8 @@ class SyncVectorEnv:
     ) -> tuple[ObsArray, ObsArray, NDArray[np.bool_], NDArray[np.bool_], dict[str, Any]]:
         """Step with torques (B, m, n) in N·m. Without autoreset, an env whose episode
         has ended must be reset (``options={"mask": ...}``) before the next step."""
+        if not self._reset_once:
+            raise RuntimeError("call reset() before step(): the envs have no episode yet")
         if not self.autoreset and self._ended.any():
             raise RuntimeError(
                 f"envs {np.flatnonzero(self._ended).tolist()} have ended their episodes and autoreset is "
