@@ -319,6 +319,7 @@ def _train_sb3(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFacto
     options = {k: tuple(v) if isinstance(v, list) else v for k, v in run.options.items()}  # JSON lists
     cfg = TrainConfig(scenario=_preset(run.train_task), seed=run.seed, checkpoint_every=100_000, **options)
     meter = Meter()
+    trained_before = (folder / "model.json").is_file()  # by this row's run on another task
     code = train(cfg, folder, resume=(folder / "config.json").is_file(), progress=progress)
     if code == 130:  # stopped by a signal: it checkpointed; stop the whole command, not just this run
         raise KeyboardInterrupt
@@ -332,7 +333,19 @@ def _train_sb3(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFacto
         "train_cpu_s": meter.read()["cpu_s"],
         "model": str(folder.relative_to(out)),
     }
+    if trained_before:  # the CPU time is the training run's, not this reload's
+        record["train_cpu_s"] = _training_cpu_s(run, out, record["model"])
     return (lambda sc: LearnedPolicy.load(folder, describe_agents(sc))), record
+
+
+def _training_cpu_s(run: Run, out: Path, model: str) -> float | None:
+    """The CPU time recorded by the run that trained ``model`` (a run of the same row and
+    seed on another task), or None if no such run file is found."""
+    for path in sorted((out / "runs").glob(f"*/{run.label}/seed_{run.seed}.json")):
+        training = json.loads(path.read_text()).get("training") or {}
+        if training.get("model") == model and path != run.result_path(out):
+            return training.get("train_cpu_s")
+    return None
 
 
 def _train_benchmarl(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory, dict[str, Any]]:
@@ -474,6 +487,10 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
                 "ci95": [lo, hi],
                 "per_run_mean_score": [float(np.mean(r["scores"])) for r in rs],
                 "steady_median_rad": _median(steady),
+                # for the rank agreement: a diverged episode's error counts as infinite
+                "steady_median_all_rad": float(
+                    np.median([np.inf if e["diverged"] else e["steady"] for e in eps])
+                ),
                 "transient_median_rad": _median(transient),
                 "diverged": diverged,
                 "episodes": len(eps),
@@ -483,13 +500,14 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
             }
         tau = kendall_tau(
             [stats[label][0] for label in order],
-            [-summary[task][label]["steady_median_rad"] for label in order],
+            [-summary[task][label]["steady_median_all_rad"] for label in order],
         )
         agreement[task] = tau
         lines += [
             "",
-            f"Rank agreement: Kendall's τ = {tau:.2f} between the rows' score IQMs and their median "
-            "steady-state errors (1: the score orders the rows exactly as their errors do).",
+            f"Rank agreement: Kendall's τ-b = {tau:.2f} between the rows' score IQMs and their median "
+            "steady-state errors, a diverged episode's error counted as infinite (1: the score orders "
+            "the rows exactly as their errors do; rows tied in both are not counted).",
             "",
         ]
     lines += targets(summary)
@@ -522,11 +540,15 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
 
 
 def kendall_tau(a: Sequence[float], b: Sequence[float]) -> float:
-    """Kendall's τ-b of two equally long sequences (ties count as neither order)."""
+    """Kendall's τ-b of two equally long sequences (ties count as neither order; ±inf are
+    ordinary values, NaN is refused)."""
+    if np.isnan(np.asarray(a, dtype=float)).any() or np.isnan(np.asarray(b, dtype=float)).any():
+        raise ValueError("kendall_tau: NaN has no order")
     concordant = discordant = ties_a = ties_b = 0
     for i in range(len(a)):
         for j in range(i + 1, len(a)):
-            da, db = np.sign(a[i] - a[j]), np.sign(b[i] - b[j])
+            da = (a[i] > a[j]) - (a[i] < a[j])  # not np.sign(a - b): inf - inf is NaN
+            db = (b[i] > b[j]) - (b[i] < b[j])
             if da == 0 and db == 0:
                 continue
             if da == 0:
@@ -542,6 +564,9 @@ def kendall_tau(a: Sequence[float], b: Sequence[float]) -> float:
     return (concordant - discordant) / denom if denom else float("nan")
 
 
+MIN_SEEDS = 5
+"""Training seeds a learned row needs to count for the targets (fewer: only if no row has them)."""
+
 NOMINAL_TARGET = 3.0
 """The nominal task's target: the best learned row's median steady-state error within this
 factor of backstepping's."""
@@ -551,7 +576,10 @@ def targets(summary: dict[str, Any]) -> list[str]:
     """The issue's two targets, met or not, from the rows present (learned rows: not scripted)."""
 
     def learned(task: str) -> dict[str, Any]:
-        return {k: v for k, v in summary.get(task, {}).items() if k not in SCRIPTED}
+        """The learned rows with at least MIN_SEEDS runs (all learned rows if none has)."""
+        rows = {k: v for k, v in summary.get(task, {}).items() if k not in SCRIPTED}
+        enough = {k: v for k, v in rows.items() if v["runs"] >= MIN_SEEDS}
+        return enough or rows
 
     lines = ["### Targets", ""]
     nominal, ref = learned("nominal"), summary.get("nominal", {}).get("backstepping")

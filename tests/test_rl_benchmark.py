@@ -172,3 +172,11 @@ def test_a_run_file_made_with_other_settings_is_set_aside_and_redone(
     assert json.loads((path.parent / "seed_0.stale-0.json").read_text())["run"]["options"] == {"frames": 1}
     assert json.loads(path.read_text())["run"]["options"] == {}
     assert "| zero | 1 × 2 |" in (out / "tables.md").read_text()  # the set-aside file is not read
+
+
+def test_rank_agreement_counts_diverged_rows_as_worst_and_refuses_nan() -> None:
+    inf = float("inf")
+    # scores (IQM) against minus the median error: two rows fully diverged tie in both
+    assert rl_benchmark.kendall_tau([1.0, 0.5, -1.0, -1.0], [-1e-4, -1e-2, -inf, -inf]) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="NaN"):
+        rl_benchmark.kendall_tau([1.0, 0.0], [float("nan"), 1.0])
