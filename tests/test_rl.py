@@ -610,27 +610,25 @@ def test_evaluate_cli_compares_laws_models_and_a_mixed_team(trained_run: Path, t
 
 
 def test_evaluate_groups_runs_given_one_label_into_mean_and_std_over_runs(tmp_path: Path) -> None:
-    """Two policies under one label are one configuration over two training runs: one
-    row, runs = 2, mean ± std over the runs of each run's seed mean."""
+    """Two model folders of one configuration (they differ in their seed alone) under one
+    label are two training runs: one row, runs = 2, mean ± std over the runs of each run's
+    seed mean. (Two different laws under one label are refused: test_fault_injection.)"""
+    pytest.importorskip("stable_baselines3")
+    models = Path(__file__).resolve().parent.parent / "docs" / "models"
+    runs = [str(models / "ppo_plain_s0"), str(models / "ppo_plain_s1")]
     out = tmp_path / "eval"
     argv = [
         "--scenario", "rl", "--seeds", "0", "1", "--horizon", "0.5", "--out", str(out), "--no-plot",
-        "--policy", "laws=backstepping", "--policy", "laws=pd", "--policy", "backstepping",
+        "--policy", f"ppo={runs[0]}", "--policy", f"ppo={runs[1]}", "--policy", "backstepping",
     ]  # fmt: skip
     assert evaluate_mod.main(argv) == 0
     results = json.loads((out / "results.json").read_text())
-    per_seed = results["policies"]["laws"]["per_seed"]
-    assert len(per_seed["rms_tracking"]) == 4 and results["policies"]["laws"]["specs"] == [
-        "backstepping",
-        "pd",
-    ]
+    per_seed = results["policies"]["ppo"]["per_seed"]
+    assert len(per_seed["rms_tracking"]) == 4 and len(results["policies"]["ppo"]["specs"]) == 2
     run_means = np.asarray(per_seed["rms_tracking"]).reshape(2, 2).mean(axis=1)
-    row = next(line for line in (out / "table.md").read_text().splitlines() if line.startswith("| laws |"))
+    row = next(line for line in (out / "table.md").read_text().splitlines() if line.startswith("| ppo |"))
     assert row.split(" | ")[1] == "2"
     assert row.split(" | ")[2] == f"{run_means.mean():.3g} ± {run_means.std():.2g}"
-    # the return column ranks them as their errors do: backstepping alone beats the mix with PD
-    single = results["policies"]["backstepping"]["per_seed"]
-    assert np.mean(single["return"]) > np.mean(per_seed["return"])
     same_twice = ["--scenario", "rl", "--out", str(tmp_path / "dup"), "--policy", "a=pd", "--policy", "a=pd"]
     assert evaluate_mod.main(same_twice) == 2  # one run given twice is not two runs
 

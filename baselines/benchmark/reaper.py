@@ -66,6 +66,9 @@ def stop(watcher: subprocess.Popen[bytes] | None, timeout_s: float = 10.0) -> No
         watcher.wait(timeout_s)
     except subprocess.TimeoutExpired:
         watcher.kill()
+        watcher.wait()
+    if watcher.stdout is not None:
+        watcher.stdout.close()
 
 
 def _stat(pid: int) -> tuple[int, int] | None:
