@@ -238,7 +238,8 @@ def test_scenario_rejects_bad_settings(overrides: dict, error: type, match: str)
 def test_unknown_preset_and_bad_types() -> None:
     with pytest.raises(
         ValueError,
-        match=r"unknown scenario 'papr'; presets are \['paper', 'planar10', 'rl', 'rl-aggregated', 'rl-graph', ",
+        match=r"unknown scenario 'papr'; presets are "
+        r"\['paper', 'planar10', 'rl', 'rl-aggregated', 'rl-graph', ",
     ):
         make_scenario("papr")
     with pytest.raises(TypeError, match="scenario must be a preset name or a Scenario"):
