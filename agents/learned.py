@@ -212,13 +212,12 @@ class LearnedPolicy(NetworkPolicy):
         algorithm = train.get("algorithm")
         if algorithm not in ("PPO", "SAC"):
             raise ValueError(f"{folder / CONFIG_FILE} names algorithm {algorithm!r}; expected 'PPO' or 'SAC'")
-        try:
-            objects: dict[str, Any] = {}
-            if train.get("critic") == "central":  # the class from the run's settings (torch: lazily)
-                from sync_env.agents.central_critic import load_objects
+        from sync_env.agents.central_critic import load_objects  # torch is loaded by SB3 by now
 
-                objects = load_objects(train)
-            model = getattr(sb3, algorithm).load(str(model_path), device="cpu", custom_objects=objects)
+        try:
+            model = getattr(sb3, algorithm).load(
+                str(model_path), device="cpu", custom_objects=load_objects(train)
+            )
         except Exception as exc:  # a truncated zip, a foreign file: say which, not a zipfile traceback
             raise ValueError(
                 f"{model_path} is not a loadable {algorithm} model ({type(exc).__name__}: {exc})"

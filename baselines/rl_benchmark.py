@@ -27,7 +27,7 @@ import resource
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -170,6 +170,18 @@ class Profile:
     generalisation: tuple[str, ...]  # BenchMARL algorithms trained on nominal-aggregated, scored on graph
 
 
+# the committed table (docs/RL-benchmark.md): SB3 at the 3M agent-steps that learn, 5 seeds;
+# BenchMARL (its actor's evaluation alone about 100 CPU-s a run) at 30k / 15k frames, 3 seeds:
+# what this shared machine's two cores could give it in one session (a pipeline check, not a
+# fair budget)
+STANDARD = Profile(
+    sb3_rows=_sb3_rows(3_000_000, seeds=5, mismatch_trained=True),
+    benchmarl_frames={"mappo": 30_000, "ippo": 30_000, "masac": 15_000, "iddpg": 15_000},
+    benchmarl_tasks=("nominal", "mismatch"),
+    benchmarl_seeds=3,
+    generalisation=("mappo",),
+)
+
 PROFILES = {
     # what a few CPU-minutes per run buy on this 2-core machine (docs/RL-benchmark.md)
     "quick": Profile(
@@ -179,24 +191,10 @@ PROFILES = {
         benchmarl_seeds=3,
         generalisation=("mappo",),
     ),
-    # the committed table (docs/RL-benchmark.md): SB3 at the 3M agent-steps that learn, 5
-    # seeds; BenchMARL (its actor's evaluation alone about 100 CPU-s a run) at 30k / 15k
-    # frames, 3 seeds: what this shared machine's two cores could give it in one session (a
-    # pipeline check, not a fair budget)
-    "standard": Profile(
-        sb3_rows=_sb3_rows(3_000_000, seeds=5, mismatch_trained=True),
-        benchmarl_frames={"mappo": 30_000, "ippo": 30_000, "masac": 15_000, "iddpg": 15_000},
-        benchmarl_tasks=("nominal", "mismatch"),
-        benchmarl_seeds=3,
-        generalisation=("mappo",),
-    ),
+    "standard": STANDARD,
     # the table at fair BenchMARL budgets: about 8 CPU-hours (4 hours unshared)
-    "full": Profile(
-        sb3_rows=_sb3_rows(3_000_000, seeds=5, mismatch_trained=True),
-        benchmarl_frames={"mappo": 240_000, "ippo": 240_000, "masac": 150_000, "iddpg": 150_000},
-        benchmarl_tasks=("nominal", "mismatch"),
-        benchmarl_seeds=3,
-        generalisation=("mappo",),
+    "full": replace(
+        STANDARD, benchmarl_frames={"mappo": 240_000, "ippo": 240_000, "masac": 150_000, "iddpg": 150_000}
     ),
 }
 

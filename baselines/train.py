@@ -750,19 +750,18 @@ def _load_newest(
     a corrupt one is reported and the next older one tried."""
     import stable_baselines3 as sb3
     from stable_baselines3.common.vec_env import VecNormalize
+    from sync_env.agents.central_critic import load_objects
 
     for _, folder in candidates:
         try:
             saved = json.loads((folder / "model.json").read_text())
             verify(folder, saved)  # before anything in it is unpickled
             venv = VecNormalize.load(str(folder / "vecnormalize.pkl"), env.venv)
-            objects: dict[str, Any] = {}
-            if cfg.critic == "central":
-                from sync_env.agents.central_critic import load_objects
-
-                objects = load_objects(dataclasses.asdict(cfg))
             model = getattr(sb3, cfg.algorithm).load(
-                str(folder / "model.zip"), env=venv, device="cpu", custom_objects=objects
+                str(folder / "model.zip"),
+                env=venv,
+                device="cpu",
+                custom_objects=load_objects(dataclasses.asdict(cfg)),
             )
             if (folder / "replay_buffer.pkl").exists():
                 model.load_replay_buffer(str(folder / "replay_buffer.pkl"))

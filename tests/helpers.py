@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 
 from sync_env import Scenario, SyncCore, SyncParallelEnv
+from sync_env.graph import Graph
+from sync_env.topology import TopologySchedule
 
 Action = None | np.ndarray | dict | Callable[[Any], Any]
 
@@ -144,3 +146,10 @@ label = "delay (ms)"
 paths = ["delay.steps"]
 values = [0, 3]
 """
+
+
+def switching_three_followers() -> TopologySchedule:
+    """A 3-follower topology that switches twice within 0.1 s (a different pinned set each)."""
+    g1 = Graph.from_edges(3, [(0, 1), (0, 2)], [0.3, 0.9], [0.5, 0.0, 0.4])
+    g2 = Graph.from_edges(3, [(1, 2)], [1.2], [0.5, 0.4, 0.0])
+    return TopologySchedule(((0.03, g1), (0.07, g2)))

@@ -13,6 +13,7 @@ import pickle
 import gymnasium.utils.env_checker as gym_checker
 import numpy as np
 import pytest
+from helpers import switching_three_followers
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pettingzoo.test import parallel_api_test
@@ -25,7 +26,6 @@ import sync_env
 from sync_env import describe_agents, graph, make_scenario
 from sync_env.core import SyncCore
 from sync_env.fronts.single_agent import SingleAgentEnv
-from sync_env.graph import Graph
 from sync_env.neighbour_sums import neighbour_sums
 from sync_env.options import CommDelay, MeasurementNoise, PacketLoss
 from sync_env.tables import NetworkTables
@@ -75,18 +75,12 @@ def _assert_same(padded: SyncCore, agg: SyncCore, obs_p: np.ndarray, obs_a: np.n
             )
 
 
-def _switching() -> TopologySchedule:
-    g1 = Graph.from_edges(3, [(0, 1), (0, 2)], [0.3, 0.9], [0.5, 0.0, 0.4])
-    g2 = Graph.from_edges(3, [(1, 2)], [1.2], [0.5, 0.4, 0.0])
-    return TopologySchedule(((0.03, g1), (0.07, g2)))
-
-
 CASES = {
     "paper": ("paper", {}),
     "rl-features": ("rl", {}),
     "star": ("rl", {"graph": graph.star(40, pinned=[0, 3])}),
     "random": ("rl", {"graph": graph.random_connected(25, seed=3, average_degree=5.0, pinned=[1])}),
-    "switching": ("rl", {"topology": _switching()}),
+    "switching": ("rl", {"topology": switching_three_followers()}),
     "quadratic": ("rl", {"graph": graph.star(6, pinned=[2]), "reward": {"shape": "quadratic"}}),
 }
 
@@ -167,7 +161,7 @@ def test_aggregated_matches_padded_step_by_step(case: str, backend: str) -> None
 
 
 def test_the_switching_topology_changes_degree_and_count() -> None:
-    _padded, agg = _pair("rl", **SHORT, topology=_switching())
+    _padded, agg = _pair("rl", **SHORT, topology=switching_three_followers())
     counts = []
     agg.reset(seed=0)
     for _ in range(9):
@@ -225,7 +219,7 @@ CHANNELS = {
         "noise": MeasurementNoise(nbr_q=1e-3),
         "delay": CommDelay(steps=2),
         "loss": PacketLoss(probability=0.3),
-        "topology": _switching(),
+        "topology": switching_three_followers(),
     },
 }
 

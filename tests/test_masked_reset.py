@@ -4,22 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import switching_three_followers
 
 from sync_env import FormationTask, graph, make_scenario
 from sync_env.core import SyncCore
 from sync_env.fronts.vector_env import SyncVectorEnv
-from sync_env.graph import Graph
 from sync_env.options import CommDelay, MeasurementNoise, PacketLoss
-from sync_env.topology import TopologySchedule
 
 B = 6
 OFFSETS = np.array([[0.1, 0.0], [0.0, 0.2], [-0.1, 0.1]])  # δ (3, 2) rad
-
-
-def _switching() -> TopologySchedule:
-    g1 = Graph.from_edges(3, [(0, 1), (0, 2)], [0.3, 0.9], [0.5, 0.0, 0.4])
-    g2 = Graph.from_edges(3, [(1, 2)], [1.2], [0.5, 0.4, 0.0])
-    return TopologySchedule(((0.03, g1), (0.07, g2)))
 
 
 CASES = {
@@ -27,8 +20,8 @@ CASES = {
     "rl features": ("rl", {}),
     "mismatch": ("rl-mismatch", {}),
     "aggregated": ("rl", {"graph": graph.star(7, pinned=[0, 3]), "neighbour_obs": "aggregated"}),
-    "switching": ("rl", {"topology": _switching()}),
-    "switching aggregated": ("rl", {"topology": _switching(), "neighbour_obs": "aggregated"}),
+    "switching": ("rl", {"topology": switching_three_followers()}),
+    "switching aggregated": ("rl", {"topology": switching_three_followers(), "neighbour_obs": "aggregated"}),
     "channel": (
         "rl",
         {
