@@ -362,19 +362,26 @@ def _train_benchmarl(run: Run, out: Path, progress: bool) -> tuple[scoring.Polic
     return (lambda sc: policy), record
 
 
-def set_aside_if_stale(run: Run, out: Path) -> Path | None:
-    """A run file made with other settings (another profile's budget, say) is not this run's
-    result: rename it to ``seed_<k>.stale-<n>.json`` (never deleted), say so, and return the
-    new path, so the run is redone. None if the file is this run's or there is none."""
+def is_stale(run: Run, out: Path) -> bool:
+    """Whether the run's file exists but was made with other settings (another profile's
+    budget, say), so it is not this run's result."""
     path = run.result_path(out)
     if not path.is_file():
-        return None
+        return False
     try:
         recorded = json.loads(path.read_text())["run"]
     except (ValueError, KeyError, TypeError):
         recorded = None
-    if recorded == json.loads(json.dumps(asdict(run))):
+    return recorded != json.loads(json.dumps(asdict(run)))
+
+
+def set_aside_if_stale(run: Run, out: Path) -> Path | None:
+    """A stale run file (:func:`is_stale`) is renamed to ``seed_<k>.stale-<n>.json`` (never
+    deleted), said so, and its new path returned, so the run is redone. None if the file
+    is this run's or there is none."""
+    if not is_stale(run, out):
         return None
+    path = run.result_path(out)
     n = 0
     while (aside := path.with_name(f"{path.stem}.stale-{n}.json")).exists():
         n += 1
@@ -722,11 +729,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         fps = json.loads(args.fps.read_text()) if args.fps else {}
         total = 0.0
         for r, cost in estimate(runs, fps, eval_cpu_s=10.0):
-            state = "done" if r.result_path(out).is_file() else "todo"
+            # stale: its file has other settings; the run will set it aside and redo it
+            state = "stale" if is_stale(r, out) else "done" if r.result_path(out).is_file() else "todo"
             shown = _fmt(cost) if cost is not None else "?"
-            print(f"{state}  {r.key:<55} frames {r.frames():>9,}  est. CPU-s {shown}")
-            total += cost or 0.0
-        print(f"{len(runs)} runs; estimated CPU time of those with a rate: {total / 60:.1f} min")
+            print(f"{state:<5}  {r.key:<55} frames {r.frames():>9,}  est. CPU-s {shown}")
+            total += (cost or 0.0) if state != "done" else 0.0
+        print(f"{len(runs)} runs; estimated CPU time of those to run (todo, stale) with a rate: "
+              f"{total / 60:.1f} min")  # fmt: skip
         return 0
     require("eval", ["rliable", "matplotlib"], "the benchmark's statistics and figure")
     if not args.report_only:

@@ -163,6 +163,8 @@ def test_a_run_file_made_with_other_settings_is_set_aside_and_redone(
     record["run"]["options"] = {"frames": 1}  # as if another profile had made it
     path.write_text(json.dumps(record))
     capsys.readouterr()
+    assert rl_benchmark.main([*argv, "--plan"]) == 0  # the plan calls it stale, not done
+    assert capsys.readouterr().out.startswith("stale  nominal/zero/seed_0 ")
     assert rl_benchmark.main(argv) == 0
     said = capsys.readouterr().out
     assert (
