@@ -408,7 +408,13 @@ def execute(run: Run, out: Path, episodes: int, progress: bool = False) -> dict[
         "training": training,
         "evaluation": {"episodes": len(eps), "eval_wall_s": spent["wall_s"], "eval_cpu_s": spent["cpu_s"]},
     }
-    write_json(run.result_path(out), result)
+    path = run.result_path(out)
+    if path.exists():  # another instance finished this run meanwhile: keep its file
+        n = 0
+        while (path := run.result_path(out).with_name(f"seed_{run.seed}.duplicate-{n}.json")).exists():
+            n += 1
+        print(f"{run.key}: another instance wrote this run meanwhile; this result is {path.name}", flush=True)
+    write_json(path, result)
     return result
 
 
@@ -745,6 +751,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to run", flush=True)
         failed = 0
         for k, r in enumerate(todo, 1):
+            if r.result_path(out).is_file():  # another instance on this folder did it meanwhile
+                print(f"[{k}/{len(todo)}] {r.key}: done meanwhile by another instance, skipped", flush=True)
+                continue
             meter = Meter()
             print(f"[{k}/{len(todo)}] {r.key} (frames {r.frames():,}) ...", flush=True)
             try:

@@ -182,3 +182,32 @@ def test_rank_agreement_counts_diverged_rows_as_worst_and_refuses_nan() -> None:
     assert rl_benchmark.kendall_tau([1.0, 0.5, -1.0, -1.0], [-1e-4, -1e-2, -inf, -inf]) == pytest.approx(1.0)
     with pytest.raises(ValueError, match="NaN"):
         rl_benchmark.kendall_tau([1.0, 0.0], [float("nan"), 1.0])
+
+
+def test_two_instances_on_one_folder_skip_each_others_runs_and_keep_both_results(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "bench"
+    argv = ["--out", str(out), "--tasks", "nominal", "--only", "zero", "pd", "--episodes", "2"]
+    real = rl_benchmark.execute
+    runs = {r.label: r for r in rl_benchmark.plan(rl_benchmark.PROFILES["quick"], ["nominal"])}
+
+    def execute_and_meanwhile_the_other_instance_finishes_zero(run, *args, **kwargs):  # type: ignore[no-untyped-def]
+        result = real(run, *args, **kwargs)
+        if run.label == "pd":
+            real(runs["zero"], *args, **kwargs)  # the other instance, between our two runs
+        return result
+
+    monkeypatch.setattr(rl_benchmark, "execute", execute_and_meanwhile_the_other_instance_finishes_zero)
+    assert rl_benchmark.main(argv) == 0
+    said = capsys.readouterr().out
+    assert "[2/2] nominal/zero/seed_0: done meanwhile by another instance, skipped" in said
+    # a run both instances finished: the first file stays, the second result is kept beside it
+    zero = out / "runs" / "nominal" / "zero" / "seed_0.json"
+    first = zero.read_text()
+    real(runs["zero"], out, 2)
+    assert zero.read_text() == first
+    assert json.loads((zero.parent / "seed_0.duplicate-0.json").read_text())["scores"] == [0.0, 0.0]
+    assert "another instance wrote this run meanwhile; this result is seed_0.duplicate-0.json" in (
+        capsys.readouterr().out
+    )
