@@ -270,8 +270,9 @@ def references(out: Path, task: str, episodes: list[scoring.EvalEpisode]) -> lis
     return refs
 
 
-def _factory(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory, dict[str, Any]]:
-    """The run's policy factory and its training record (trains a learned run)."""
+def _factory(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory | None, dict[str, Any]]:
+    """The run's policy factory and its training record (trains a learned run); None for a
+    training that failed (its record says why)."""
     if run.kind == "law":
         return scoring.law(run.options["law"]), {}
     if run.kind == "zero":
@@ -346,20 +347,43 @@ def _training_cpu_s(run: Run, out: Path, model: str) -> float | None:
     return None
 
 
-def _train_benchmarl(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFactory, dict[str, Any]]:
+def _train_benchmarl(
+    run: Run, out: Path, progress: bool
+) -> tuple[scoring.PolicyFactory | None, dict[str, Any]]:
     require("torchrl", ["torchrl", "benchmarl"], "the BenchMARL rows")
     from sync_env.baselines.rl_benchmarl import BenchmarlBudget, train_benchmarl
+
+    from sync_env.validation import NonFiniteError
 
     opts = dict(run.options)
     algorithm = opts.pop("algorithm")
     overrides, _ = _train_scenario_overrides(run.train_task)
     meter = Meter()
     folder = run.train_folder(out)
-    policy, info = train_benchmarl(algorithm, overrides, run.seed, BenchmarlBudget(**opts), folder, progress)
+    try:
+        policy, info = train_benchmarl(
+            algorithm, overrides, run.seed, BenchmarlBudget(**opts), folder, progress
+        )
+    except NonFiniteError as exc:  # the algorithm's own instability: a result of this seed, not a crash
+        spent = meter.read()
+        failed = f"the policy acted with non-finite torques during training ({exc})"
+        print(f"{run.key}: {failed}; its episodes score the floor", flush=True)
+        return None, {"failed": failed, "frames": None, "train_wall_s": spent["wall_s"],
+                      "train_cpu_s": spent["cpu_s"], "model": None}  # fmt: skip
     spent = meter.read()
     record = {**info, "train_wall_s": spent["wall_s"], "train_cpu_s": spent["cpu_s"]}
     record["model"] = str(folder.relative_to(out))
     return (lambda sc: policy), record
+
+
+def _nanmean(values: Sequence[float]) -> float:
+    """The mean of the finite values (a failed training's episodes have no return), NaN if none."""
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def _fmt_return(value: float) -> str:
+    return f"{value:.1f}" if math.isfinite(value) else "—"
 
 
 def is_stale(run: Run, out: Path) -> bool:
@@ -398,7 +422,13 @@ def execute(run: Run, out: Path, episodes: int, progress: bool = False) -> dict[
     refs = references(out, run.task, eps)
     factory, training = _factory(run, out, progress)
     meter = Meter()
-    results = scoring.run_episodes(factory, eps)
+    if factory is None:  # training failed (see _train_benchmarl): no policy, every episode at the floor
+        nan = float("nan")
+        results = [
+            {"seed": ep.seed, "steady": nan, "transient": nan, "return": nan, "diverged": 1.0} for ep in eps
+        ]
+    else:
+        results = scoring.run_episodes(factory, eps)
     spent = meter.read()
     result = {
         "run": asdict(run),
@@ -471,6 +501,7 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
             "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         summary[task] = {}
+        failures: list[tuple[str, int]] = []
         order = sorted(rows, key=lambda label: -stats[label][0])
         for label in order:
             rs = rows[label]
@@ -480,14 +511,16 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
             transient = np.array([e["transient"] for e in eps])
             diverged = int(sum(e["diverged"] for e in eps))
             tr = [r["training"] for r in rs if r["training"]]
-            frames = np.mean([t["frames"] for t in tr]) if tr else None
+            counted = [t["frames"] for t in tr if t.get("frames") is not None]  # not a failed training
+            frames = np.mean(counted) if counted else None
+            failures += [(label, r["run"]["seed"]) for r in rs if (r["training"] or {}).get("failed")]
             cpus = [t["train_cpu_s"] for t in tr if t.get("train_cpu_s") is not None]
             cpu = np.mean(cpus) if cpus else None
             wall = np.mean([t["train_wall_s"] for t in tr]) if tr else None
             lines.append(
                 f"| {label} | {len(rs)} × {len(rs[0]['episodes'])} | {iqm:.3f} [{lo:.3f}, {hi:.3f}] | "
                 f"{'yes' if iqm >= scoring.SOLVED else 'no'} | {_fmt(_median(steady))} | "
-                f"{_fmt(_median(transient))} | {np.mean([e['return'] for e in eps]):.1f} | "
+                f"{_fmt(_median(transient))} | {_fmt_return(_nanmean([e['return'] for e in eps]))} | "
                 f"{diverged}/{len(eps)} | {'—' if frames is None else f'{frames:,.0f}'} | "
                 f"{'—' if cpu is None else f'{cpu:.0f}'} | {'—' if wall is None else f'{wall:.0f}'} |"
             )
@@ -514,6 +547,13 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
             [-summary[task][label]["steady_median_all_rad"] for label in order],
         )
         agreement[task] = tau
+        if failures:
+            which = ", ".join(f"{label} seed {seed}" for label, seed in failures)
+            lines += [
+                "",
+                "Trainings that failed (the policy acted with non-finite torques; no policy, each of the "
+                f"run's episodes counted as diverged at the score's floor): {which}.",
+            ]
         lines += [
             "",
             f"Rank agreement: Kendall's τ-b = {tau:.2f} between the rows' score IQMs and their median "

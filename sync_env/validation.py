@@ -25,6 +25,13 @@ import numpy as np
 from sync_env.arrays import FloatArray
 
 
+class NonFiniteError(ValueError):
+    """An array given to the env (an action, a torque batch, a state) holds NaN or ±inf.
+
+    A ValueError, so existing handlers keep working; its own class so a trainer can tell
+    a policy that produced non-finite actions from any other bad input."""
+
+
 def _holds_a_bool(value: Any) -> bool:
     """A list or tuple with a bool anywhere in it ([True, 1.0] would become [1.0, 1.0])."""
     if isinstance(value, (list, tuple)):
@@ -64,7 +71,7 @@ def real_array(value: Any, shape: tuple[int, ...], name: str, axes: str, unit: s
     finite = np.isfinite(out)
     if not finite.all():
         at = tuple(int(i) for i in np.argwhere(~finite)[0])
-        raise ValueError(f"{name} is not finite at ({axes}) = {at}: give finite numbers in {unit}")
+        raise NonFiniteError(f"{name} is not finite at ({axes}) = {at}: give finite numbers in {unit}")
     return out
 
 

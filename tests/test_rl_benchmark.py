@@ -211,3 +211,33 @@ def test_two_instances_on_one_folder_skip_each_others_runs_and_keep_both_results
     assert "another instance wrote this run meanwhile; this result is seed_0.duplicate-0.json" in (
         capsys.readouterr().out
     )
+
+
+def test_a_benchmarl_training_whose_policy_acts_with_nan_is_a_result_at_the_floor(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("benchmarl")
+    from sync_env.baselines import rl_benchmarl
+
+    from sync_env.fronts.vector_env import SyncVectorEnv
+
+    def unstable_training(*args: object, **kwargs: object) -> None:
+        env = SyncVectorEnv("rl", num_envs=2)  # what the collector does with a NaN policy
+        env.reset(seed=0)
+        env.step(np.full((2, 3, 2), np.nan))
+
+    monkeypatch.setattr(rl_benchmarl, "train_benchmarl", unstable_training)
+    out = tmp_path / "bench"
+    run = rl_benchmark.Run(
+        "nominal", "benchmarl-mappo", "benchmarl", 0, "nominal", {"algorithm": "mappo", "frames": 10}
+    )
+    result = rl_benchmark.execute(run, out, episodes=2)
+    assert "non-finite torques during training (torque batch is not finite" in result["training"]["failed"]
+    assert result["scores"] == [rl_benchmark.scoring.SCORE_FLOOR] * 2
+    assert all(e["diverged"] == 1.0 for e in result["episodes"])
+    assert json.loads(run.result_path(out).read_text())["training"]["frames"] is None
+    capsys.readouterr()
+    assert rl_benchmark.main(["--out", str(out), "--report-only"]) == 0
+    tables = (out / "tables.md").read_text()
+    assert "| benchmarl-mappo | 1 × 2 | -1.000 [-1.000, -1.000] | no | — | — | — | 2/2 | — |" in tables
+    assert "Trainings that failed" in tables and "benchmarl-mappo seed 0." in tables
