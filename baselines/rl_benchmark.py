@@ -486,6 +486,14 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
     by_task: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for res in results:
         by_task.setdefault(res["run"]["task"], {}).setdefault(res["run"]["label"], []).append(res)
+    # one model scored on several tasks: each run shows the training's CPU time, the
+    # largest any of them recorded (a run that only reloaded the model spent about 0;
+    # files written before the reloading runs looked it up recorded that)
+    trained_cpu: dict[str, float] = {}
+    for res in results:
+        tr = res["training"] or {}
+        if tr.get("model") and tr.get("train_cpu_s") is not None:
+            trained_cpu[tr["model"]] = max(trained_cpu.get(tr["model"], 0.0), tr["train_cpu_s"])
     summary: dict[str, Any] = {}
     agreement: dict[str, float] = {}
     lines = []
@@ -514,7 +522,11 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
             counted = [t["frames"] for t in tr if t.get("frames") is not None]  # not a failed training
             frames = np.mean(counted) if counted else None
             failures += [(label, r["run"]["seed"]) for r in rs if (r["training"] or {}).get("failed")]
-            cpus = [t["train_cpu_s"] for t in tr if t.get("train_cpu_s") is not None]
+            cpus = [
+                trained_cpu.get(t.get("model"), t["train_cpu_s"])
+                for t in tr
+                if t.get("train_cpu_s") is not None
+            ]
             cpu = np.mean(cpus) if cpus else None
             wall = np.mean([t["train_wall_s"] for t in tr]) if tr else None
             lines.append(

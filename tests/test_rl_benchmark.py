@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -241,3 +242,21 @@ def test_a_benchmarl_training_whose_policy_acts_with_nan_is_a_result_at_the_floo
     tables = (out / "tables.md").read_text()
     assert "| benchmarl-mappo | 1 × 2 | -1.000 [-1.000, -1.000] | no | — | — | — | 2/2 | — |" in tables
     assert "Trainings that failed" in tables and "benchmarl-mappo seed 0." in tables
+
+
+def test_a_model_scored_on_two_tasks_shows_its_training_cpu_time_on_both(tmp_path: Path) -> None:
+    def result(task: str, cpu: float) -> dict[str, object]:
+        run = rl_benchmark.Run(task, "sb3-ppo", "sb3", 0, "nominal", {})
+        episodes = [{"seed": 10_000, "steady": 1e-3, "transient": 0.1, "return": -300.0, "diverged": 0.0}]
+        training = {
+            "frames": 1000,
+            "train_wall_s": 9.0,
+            "train_cpu_s": cpu,
+            "model": "train/nominal/sb3-ppo/seed_0",
+        }
+        return {"run": asdict(run), "episodes": episodes, "scores": [0.8], "training": training}
+
+    # the mismatch run only reloaded the model (an old file recorded that reload's 0 CPU-s)
+    text = rl_benchmark.report(tmp_path, [result("nominal", 250.0), result("mismatch", 0.0)])
+    rows = [line for line in text.splitlines() if line.startswith("| sb3-ppo |")]
+    assert len(rows) == 2 and all(row.endswith("| 1,000 | 250 | 9 |") for row in rows)
