@@ -738,6 +738,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--episodes", type=positive_int, default=scoring.EPISODES, help="evaluation episodes (default 20)"
     )
+    p.add_argument(
+        "--benchmarl-frames",
+        nargs="+",
+        type=_algorithm_frames,
+        metavar="ALGO=FRAMES",
+        help="the profile's BenchMARL budget of these algorithms (mappo, ippo, masac, iddpg), team steps",
+    )
     p.add_argument("--plan", action="store_true", help="print the runs (and their estimated cost) and exit")
     p.add_argument("--fps", type=Path, help="fps.json of --measure-fps, for --plan's estimates")
     p.add_argument("--report-only", action="store_true", help="rebuild the tables from the run files")
@@ -752,6 +759,25 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-progress", action="store_true", help="no trainer progress bars (the per-run lines stay)"
     )
     return p
+
+
+def _algorithm_frames(text: str) -> tuple[str, int]:
+    """``ALGO=FRAMES`` of --benchmarl-frames as (algorithm, team steps)."""
+    algo, sep, frames = text.partition("=")
+    known = sorted(STANDARD.benchmarl_frames)
+    if not sep or algo not in known:
+        raise argparse.ArgumentTypeError(f"give ALGO=FRAMES with ALGO one of {known}, got {text!r}")
+    if not frames.isdigit() or int(frames) < 1:
+        raise argparse.ArgumentTypeError(f"FRAMES must be a whole number >= 1 (team steps), got {text!r}")
+    return algo, int(frames)
+
+
+def _profile(args: argparse.Namespace) -> Profile:
+    """The chosen profile, with --benchmarl-frames' budgets in place of its own."""
+    profile = PROFILES[args.profile]
+    if not args.benchmarl_frames:
+        return profile
+    return replace(profile, benchmarl_frames={**profile.benchmarl_frames, **dict(args.benchmarl_frames)})
 
 
 def _select(runs: list[Run], only: Sequence[str] | None, max_seed: int | None) -> list[Run]:
@@ -778,7 +804,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         measure_fps(out, algos, args.fps_frames)
         return 0
     try:
-        everything = plan(PROFILES[args.profile], args.tasks)
+        everything = plan(_profile(args), args.tasks)
         runs = _select(everything, args.only, args.max_seed)
     except ValueError as exc:
         print(f"sync-env rl-benchmark: {exc}", file=sys.stderr)

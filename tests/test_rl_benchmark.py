@@ -260,3 +260,18 @@ def test_a_model_scored_on_two_tasks_shows_its_training_cpu_time_on_both(tmp_pat
     text = rl_benchmark.report(tmp_path, [result("nominal", 250.0), result("mismatch", 0.0)])
     rows = [line for line in text.splitlines() if line.startswith("| sb3-ppo |")]
     assert len(rows) == 2 and all(row.endswith("| 1,000 | 250 | 9 |") for row in rows)
+
+
+def test_benchmarl_frames_replace_the_profile_s_budget(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["--out", str(tmp_path / "b"), "--profile", "full", "--only", "benchmarl-masac", "--plan"]
+    assert rl_benchmark.main([*argv, "--benchmarl-frames", "masac=500000", "mappo=7"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("todo   nominal/benchmarl-masac/seed_0 ") and "frames   500,000" in lines[0]
+    assert len(lines) == 7  # 3 seeds x (nominal, mismatch), then the total
+    with pytest.raises(SystemExit):
+        rl_benchmark.main([*argv, "--benchmarl-frames", "sac=5"])
+    assert "give ALGO=FRAMES with ALGO one of ['iddpg', 'ippo', 'mappo', 'masac'], got 'sac=5'" in (
+        capsys.readouterr().err
+    )
