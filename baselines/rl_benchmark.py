@@ -11,9 +11,10 @@ even continues from its last checkpoint). ``--report-only`` rebuilds ``tables.md
 ``summary.json`` and ``performance_profile.png`` from the run files.
 
 Budgets come from a *profile* (:data:`PROFILES`): ``quick`` is what a few CPU-minutes
-per run allow, ``standard`` the committed table (5 SB3 seeds at 3M agent-steps, 3 BenchMARL
-seeds at 30k / 15k frames), ``full`` the same with BenchMARL at
-fair budgets (about 4 hours of two cores);
+per run allow, ``standard`` 5 SB3 seeds at 3M agent-steps and BenchMARL as a pipeline check
+(3 seeds at 30k / 15k frames), ``full`` the committed table (the same SB3 rows, BenchMARL at
+240k / 150k frames and 5 seeds: about 2 hours of this machine's two cores);
+``--benchmarl-frames`` replaces a profile's BenchMARL budgets;
 ``--plan`` prints the runs and, with ``--fps FILE`` (written by ``--measure-fps``), the
 estimated CPU time of each (docs/RL-benchmark.md gives the measured costs).
 """
@@ -170,10 +171,8 @@ class Profile:
     generalisation: tuple[str, ...]  # BenchMARL algorithms trained on nominal-aggregated, scored on graph
 
 
-# the committed table (docs/RL-benchmark.md): SB3 at the 3M agent-steps that learn, 5 seeds;
-# BenchMARL (its actor's evaluation alone about 100 CPU-s a run) at 30k / 15k frames, 3 seeds:
-# what this shared machine's two cores could give it in one session (a pipeline check, not a
-# fair budget)
+# SB3 at the 3M agent-steps that learn, 5 seeds; BenchMARL at 30k / 15k frames, 3 seeds: a
+# check that each algorithm runs end to end on every task (the previous round's table)
 STANDARD = Profile(
     sb3_rows=_sb3_rows(3_000_000, seeds=5, mismatch_trained=True),
     benchmarl_frames={"mappo": 30_000, "ippo": 30_000, "masac": 15_000, "iddpg": 15_000},
@@ -192,9 +191,12 @@ PROFILES = {
         generalisation=("mappo",),
     ),
     "standard": STANDARD,
-    # the issue's table at fair BenchMARL budgets: about 8 CPU-hours (4 hours unshared)
+    # the committed table (docs/RL-benchmark.md): BenchMARL at 240k / 150k frames, 5 seeds;
+    # about 4 CPU-hours in all (2 hours of this machine with two instances)
     "full": replace(
-        STANDARD, benchmarl_frames={"mappo": 240_000, "ippo": 240_000, "masac": 150_000, "iddpg": 150_000}
+        STANDARD,
+        benchmarl_frames={"mappo": 240_000, "ippo": 240_000, "masac": 150_000, "iddpg": 150_000},
+        benchmarl_seeds=5,
     ),
 }
 
@@ -735,6 +737,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", nargs="+", choices=list(TASKS), default=list(TASKS), help="tasks (default all)")
     p.add_argument("--only", nargs="+", metavar="LABEL", help="run only these rows (labels)")
     p.add_argument("--max-seed", type=int, help="run only seeds below this")
+    p.add_argument("--min-seed", type=int, help="run only seeds from this one on")
     p.add_argument(
         "--episodes", type=positive_int, default=scoring.EPISODES, help="evaluation episodes (default 20)"
     )
@@ -780,7 +783,9 @@ def _profile(args: argparse.Namespace) -> Profile:
     return replace(profile, benchmarl_frames={**profile.benchmarl_frames, **dict(args.benchmarl_frames)})
 
 
-def _select(runs: list[Run], only: Sequence[str] | None, max_seed: int | None) -> list[Run]:
+def _select(
+    runs: list[Run], only: Sequence[str] | None, max_seed: int | None, min_seed: int | None = None
+) -> list[Run]:
     if only:
         labels = {r.label for r in runs}
         unknown = sorted(set(only) - labels)
@@ -789,6 +794,8 @@ def _select(runs: list[Run], only: Sequence[str] | None, max_seed: int | None) -
         runs = [r for r in runs if r.label in only]
     if max_seed is not None:
         runs = [r for r in runs if r.seed < max_seed]
+    if min_seed is not None:
+        runs = [r for r in runs if r.seed >= min_seed]
     return runs
 
 
@@ -805,7 +812,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         everything = plan(_profile(args), args.tasks)
-        runs = _select(everything, args.only, args.max_seed)
+        runs = _select(everything, args.only, args.max_seed, args.min_seed)
     except ValueError as exc:
         print(f"sync-env rl-benchmark: {exc}", file=sys.stderr)
         return 2
