@@ -269,7 +269,12 @@ def test_benchmarl_frames_replace_the_profile_s_budget(
     assert rl_benchmark.main([*argv, "--benchmarl-frames", "masac=500000", "mappo=7"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith("todo   nominal/benchmarl-masac/seed_0 ") and "frames   500,000" in lines[0]
-    assert len(lines) == 7  # 3 seeds x (nominal, mismatch), then the total
+    assert len(lines) == 11  # 5 seeds x (nominal, mismatch), then the total
+    assert rl_benchmark.main([*argv, "--min-seed", "3", "--max-seed", "4"]) == 0
+    assert [line.split()[1] for line in capsys.readouterr().out.splitlines()[:-1]] == [
+        "nominal/benchmarl-masac/seed_3",
+        "mismatch/benchmarl-masac/seed_3",
+    ]
     with pytest.raises(SystemExit):
         rl_benchmark.main([*argv, "--benchmarl-frames", "sac=5"])
     assert "give ALGO=FRAMES with ALGO one of ['iddpg', 'ippo', 'mappo', 'masac'], got 'sac=5'" in (
