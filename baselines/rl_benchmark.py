@@ -39,6 +39,7 @@ from sync_env.baselines.output import write_atomic, write_json
 
 from sync_env.extras import require
 from sync_env.rl_tasks import TASK_IDS, TASK_OVERRIDES, TASKS
+from sync_env.validation import NonFiniteError
 
 SCRIPTED = ("backstepping", "rbf", "computed-torque", "pd", "zero", "random")
 """The scripted rows of every task (the laws with the rl gains, zero torque, uniform random)."""
@@ -355,8 +356,6 @@ def _train_benchmarl(
     require("torchrl", ["torchrl", "benchmarl"], "the BenchMARL rows")
     from sync_env.baselines.rl_benchmarl import BenchmarlBudget, train_benchmarl
 
-    from sync_env.validation import NonFiniteError
-
     opts = dict(run.options)
     algorithm = opts.pop("algorithm")
     overrides, _ = _train_scenario_overrides(run.train_task)
@@ -424,13 +423,18 @@ def execute(run: Run, out: Path, episodes: int, progress: bool = False) -> dict[
     refs = references(out, run.task, eps)
     factory, training = _factory(run, out, progress)
     meter = Meter()
-    if factory is None:  # training failed (see _train_benchmarl): no policy, every episode at the floor
+    results = None
+    if factory is not None:
+        try:
+            results = scoring.run_episodes(factory, eps)
+        except NonFiniteError as exc:  # e.g. a last update left NaN weights: the training's result
+            training = {**training, "failed": f"the trained policy acted with non-finite torques ({exc})"}
+            print(f"{run.key}: {training['failed']}; its episodes score the floor", flush=True)
+    if results is None:  # no usable policy (see _train_benchmarl): every episode at the floor
         nan = float("nan")
         results = [
             {"seed": ep.seed, "steady": nan, "transient": nan, "return": nan, "diverged": 1.0} for ep in eps
         ]
-    else:
-        results = scoring.run_episodes(factory, eps)
     spent = meter.read()
     result = {
         "run": asdict(run),
@@ -565,8 +569,8 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
             which = ", ".join(f"{label} seed {seed}" for label, seed in failures)
             lines += [
                 "",
-                "Trainings that failed (the policy acted with non-finite torques; no policy, each of the "
-                f"run's episodes counted as diverged at the score's floor): {which}.",
+                "Trainings that failed (the policy acted with non-finite torques in training or "
+                f"evaluation; each of the run's episodes counted as diverged at the floor): {which}.",
             ]
         lines += [
             "",

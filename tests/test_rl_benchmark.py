@@ -280,3 +280,23 @@ def test_benchmarl_frames_replace_the_profile_s_budget(
     assert "give ALGO=FRAMES with ALGO one of ['iddpg', 'ippo', 'mappo', 'masac'], got 'sac=5'" in (
         capsys.readouterr().err
     )
+
+
+def test_a_trained_benchmarl_policy_that_acts_with_nan_scores_the_floor(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("benchmarl")
+    from sync_env.baselines import rl_benchmarl
+
+    def nan_policy(obs: np.ndarray) -> np.ndarray:  # what NaN weights after the last update give
+        return np.full((*obs.shape[:2], 2), np.nan)
+
+    info = {"frames": 10, "iterations": 1, "final_train_return": -1.0}
+    monkeypatch.setattr(rl_benchmarl, "train_benchmarl", lambda *args, **kwargs: (nan_policy, info))
+    run = rl_benchmark.Run(
+        "nominal", "benchmarl-ippo", "benchmarl", 1, "nominal", {"algorithm": "ippo", "frames": 10}
+    )
+    result = rl_benchmark.execute(run, tmp_path / "bench", episodes=2)
+    assert result["training"]["failed"].startswith("the trained policy acted with non-finite torques (")
+    assert result["training"]["frames"] == 10  # it trained; its policy is what failed
+    assert result["scores"] == [rl_benchmark.scoring.SCORE_FLOOR] * 2
