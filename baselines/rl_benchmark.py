@@ -752,6 +752,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ALGO=FRAMES",
         help="the profile's BenchMARL budget of these algorithms (mappo, ippo, masac, iddpg), team steps",
     )
+    p.add_argument(
+        "--benchmarl-seeds",
+        type=positive_int,
+        help="training seeds of every BenchMARL row (the profile's: 5 in full)",
+    )
     p.add_argument("--plan", action="store_true", help="print the runs (and their estimated cost) and exit")
     p.add_argument("--fps", type=Path, help="fps.json of --measure-fps, for --plan's estimates")
     p.add_argument("--report-only", action="store_true", help="rebuild the tables from the run files")
@@ -780,11 +785,15 @@ def _algorithm_frames(text: str) -> tuple[str, int]:
 
 
 def _profile(args: argparse.Namespace) -> Profile:
-    """The chosen profile, with --benchmarl-frames' budgets in place of its own."""
+    """The chosen profile, with --benchmarl-frames' budgets and --benchmarl-seeds in place of its own."""
     profile = PROFILES[args.profile]
-    if not args.benchmarl_frames:
-        return profile
-    return replace(profile, benchmarl_frames={**profile.benchmarl_frames, **dict(args.benchmarl_frames)})
+    if args.benchmarl_frames:
+        profile = replace(
+            profile, benchmarl_frames={**profile.benchmarl_frames, **dict(args.benchmarl_frames)}
+        )
+    if args.benchmarl_seeds:
+        profile = replace(profile, benchmarl_seeds=args.benchmarl_seeds)
+    return profile
 
 
 def _select(

@@ -270,6 +270,8 @@ def test_benchmarl_frames_replace_the_profile_s_budget(
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith("todo   nominal/benchmarl-masac/seed_0 ") and "frames   500,000" in lines[0]
     assert len(lines) == 11  # 5 seeds x (nominal, mismatch), then the total
+    assert rl_benchmark.main([*argv, "--benchmarl-seeds", "3"]) == 0
+    assert len(capsys.readouterr().out.splitlines()) == 7  # 3 seeds x 2 tasks, then the total
     assert rl_benchmark.main([*argv, "--min-seed", "3", "--max-seed", "4"]) == 0
     assert [line.split()[1] for line in capsys.readouterr().out.splitlines()[:-1]] == [
         "nominal/benchmarl-masac/seed_3",
