@@ -68,6 +68,7 @@ _INLINED_MODULES: tuple[ModuleType, ...] = (integrator, robot, reward, observati
 # vectorising. sincos is small enough for LLVM to inline.
 _INLINED_FUNCTIONS = (
     robot.two_link_gravity,
+    robot.two_link_gravity_trig,
     robot.two_link_terms,
     robot.two_link_accel,
     integrator.rk4_two_link_step,

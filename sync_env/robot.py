@@ -154,6 +154,7 @@ def two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0):  # type: ignore[no-unt
     Written on scalars-or-arrays so that one formula serves numpy broadcasting and a
     JIT loop alike. Returns (M11, M12, M22, Cqd1, Cqd2, g1, g2).
     """
+    s1, c1 = sincos(q1)
     s2, c2 = sincos(q2)
     m2l2 = m2 * l2 * l2
     m2l1l2 = m2 * l1 * l2
@@ -164,14 +165,23 @@ def two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0):  # type: ignore[no-unt
     # C q̇ with C = [[h q̇2, h (q̇1 + q̇2)], [−h q̇1, 0]]
     Cqd1 = h * qd2 * qd1 + h * (qd1 + qd2) * qd2
     Cqd2 = -h * qd1 * qd1
-    g1, g2 = two_link_gravity(q1, q2, m1, m2, l1, l2, g0)
+    g1, g2 = two_link_gravity_trig(s1, c1, s2, c2, m1, m2, l1, l2, g0)
     return M11, M12, M22, Cqd1, Cqd2, g1, g2
 
 
 def two_link_gravity(q1, q2, m1, m2, l1, l2, g0):  # type: ignore[no-untyped-def]
     """Elementwise g(q) = (g1, g2) of the two-link arm, N·m (scalars or arrays)."""
-    g2 = m2 * g0 * l2 * sincos(q1 + q2)[1]
-    g1 = (m1 + m2) * g0 * l1 * sincos(q1)[1] + g2
+    s1, c1 = sincos(q1)
+    s2, c2 = sincos(q2)
+    return two_link_gravity_trig(s1, c1, s2, c2, m1, m2, l1, l2, g0)
+
+
+def two_link_gravity_trig(s1, c1, s2, c2, m1, m2, l1, l2, g0):  # type: ignore[no-untyped-def]
+    """:func:`two_link_gravity` from the joint angles' sines and cosines."""
+    # cos(q1 + q2) from the angles' own sin and cos: two range reductions per
+    # evaluation instead of three (the kernels' dynamics are mostly these)
+    g2 = m2 * g0 * l2 * (c1 * c2 - s1 * s2)
+    g1 = (m1 + m2) * g0 * l1 * c1 + g2
     return g1, g2
 
 
