@@ -139,8 +139,9 @@ class Plan:
 FULL = Plan(
     repeats=7, batches=(1, 64, 1024, 4096), scale_sizes=(10, 100, 1000, 10_000), budget=0.1, compile_time=True
 )
+# quick: short repeats, but enough of them that the least CPU time is found at load 3
 QUICK = Plan(
-    repeats=3, batches=(1, 64), scale_sizes=(10, 100), budget=0.005, compile_time=False,
+    repeats=11, batches=(1, 64), scale_sizes=(10, 100), budget=0.003, compile_time=False,
     target_batch=64, target_m=100, star_m=50, rbf_batch=8, small_batch=8, memory_m=1000,
 )  # fmt: skip
 
@@ -157,10 +158,10 @@ class Row:
     unit: str
     config: dict[str, Any] = field(default_factory=dict)
     spread: tuple[float, float] | None = None  # (min, max) over the repeats, wall clock
-    cpu: float | None = None  # the median from CPU time
+    cpu: float | None = None  # from the repeats' least CPU time (see _cpu_figure)
     target: str = ""
     met: bool | None = None  # judged on the wall-clock median
-    met_cpu: bool | None = None  # judged on the CPU-time median
+    met_cpu: bool | None = None  # judged on the CPU-time figure
     note: str = ""  # printed after the verdict: peak fractions, why a row is not judged
 
 
@@ -210,6 +211,15 @@ def _median(x: np.ndarray) -> float:
     return float(np.median(x))
 
 
+def _cpu_least(x: np.ndarray) -> float:
+    """The CPU-time figure of one contender: its least CPU seconds per call over the
+    repeats. Another process can only add to a call's CPU time (the caches and memory
+    bandwidth it takes, interrupts), never remove from it, so the least is the figure a
+    busy machine disturbs least: at load 3-4, two quick runs' medians of paired CPU
+    ratios were up to 39% apart."""
+    return float(np.min(x))
+
+
 def _spread(x: np.ndarray) -> tuple[float, float]:
     return float(np.min(x)), float(np.max(x))
 
@@ -217,18 +227,21 @@ def _spread(x: np.ndarray) -> tuple[float, float]:
 def _rate(section: str, name: str, t: Timing, per_call: float, unit: str, **config: Any) -> Row:
     """per_call / seconds: env-steps/s and the like."""
     rates = per_call / t.wall
-    return Row(section, name, _median(rates), unit, config, _spread(rates), cpu=_median(per_call / t.cpu))
+    return Row(section, name, _median(rates), unit, config, _spread(rates), cpu=per_call / _cpu_least(t.cpu))
 
 
 def _micros(section: str, name: str, t: Timing, **config: Any) -> Row:
     us = t.wall * 1e6
-    return Row(section, name, _median(us), "µs", config, _spread(us), cpu=_median(t.cpu * 1e6))
+    return Row(section, name, _median(us), "µs", config, _spread(us), cpu=_cpu_least(t.cpu) * 1e6)
 
 
-def _ratio(section: str, name: str, a: Timing, b: Timing, **config: Any) -> Row:
-    """a / b, paired repeat by repeat (both timed in the same repeat)."""
+def _ratio(section: str, name: str, a: Timing, b: Timing, wall_only: bool = False, **config: Any) -> Row:
+    """a / b: wall clock paired repeat by repeat (both timed in the same repeat), CPU
+    time as the ratio of the two least CPU times (:func:`_cpu_least`); ``wall_only`` for a
+    threaded speed-up, which has no CPU-time equivalent (CPU time counts every thread)."""
     r = a.wall / b.wall
-    return Row(section, name, _median(r), "x", config, _spread(r), cpu=_median(a.cpu / b.cpu))
+    cpu = None if wall_only else _cpu_least(a.cpu) / _cpu_least(b.cpu)
+    return Row(section, name, _median(r), "x", config, _spread(r), cpu=cpu)
 
 
 def _target_text(target: float, at_least: bool) -> str:
@@ -499,7 +512,7 @@ def bench_scale(plan: Plan) -> list[Row]:
                 "ns",
                 cfg,
                 _spread(per_agent.wall),
-                cpu=_median(per_agent.cpu),
+                cpu=_cpu_least(per_agent.cpu),
             ),
             Row("scale", f"{kind} m={m}: graph construction", built, "s", cfg),
             Row("scale", f"{kind} m={m}: env construction", made, "s", cfg),
@@ -729,7 +742,7 @@ def _target_star(plan: Plan) -> list[Row]:
         ms = Timing(t[mode].wall * 1e3, t[mode].cpu * 1e3)
         row = Row(
             "targets", name, _median(ms.wall), "ms", {"m": m, "neighbour_obs": mode},
-            _spread(ms.wall), cpu=_median(ms.cpu),
+            _spread(ms.wall), cpu=_cpu_least(ms.cpu),
         )  # fmt: skip
         rows.append(_judge(row, "star_aggregated_step_ms", plan) if mode == "aggregated" else row)
     return rows
@@ -800,7 +813,7 @@ def _target_threads(plan: Plan) -> list[Row]:
             t = time_alternating({str(k): f for k, f in fns.items()}, plan.repeats, plan.budget)
         finally:
             numba.set_num_threads(old)
-        row = _ratio("targets", name, t["1"], t["2"], num_envs=B, load_average=load)
+        row = _ratio("targets", name, t["1"], t["2"], wall_only=True, num_envs=B, load_average=load)
         rows.append(_judge(row, key, plan, idle))
     return rows
 
@@ -921,11 +934,11 @@ def _threads_rows(plan: Plan, busy: bool) -> list[Row]:
             t = time_alternating({"1": on(1), "default": on(default)}, plan.repeats, max(plan.budget, 0.05))
     finally:
         numba.set_num_threads(old)
-    rows = [_judge23(_ratio("issue23", name, t["1"], t["default"], num_envs=B, threads=default), key, plan,
+    rows = [_judge23(_ratio("issue23", name, t["1"], t["default"], True, num_envs=B, threads=default), key, plan,
                      f"{note}; wall only: a threaded speed-up has no CPU-time equivalent")]  # fmt: skip
     if not busy:
         gain = _ratio("issue23", f"2 threads / 1 thread gain, rl, {B} envs, idle", t["1"], t["default"],
-                      num_envs=B, threads=default)  # fmt: skip
+                      True, num_envs=B, threads=default)  # fmt: skip
         rows.append(_judge23(gain, "threads_gain_idle", plan, note))
     return rows
 

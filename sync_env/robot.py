@@ -171,15 +171,16 @@ def two_link_terms(q1, q2, qd1, qd2, m1, m2, l1, l2, g0):  # type: ignore[no-unt
 
 def two_link_gravity(q1, q2, m1, m2, l1, l2, g0):  # type: ignore[no-untyped-def]
     """Elementwise g(q) = (g1, g2) of the two-link arm, N·m (scalars or arrays)."""
-    s1, c1 = sincos(q1)
-    s2, c2 = sincos(q2)
-    return two_link_gravity_trig(s1, c1, s2, c2, m1, m2, l1, l2, g0)
+    g2 = m2 * g0 * l2 * sincos(q1 + q2)[1]
+    g1 = (m1 + m2) * g0 * l1 * sincos(q1)[1] + g2
+    return g1, g2
 
 
 def two_link_gravity_trig(s1, c1, s2, c2, m1, m2, l1, l2, g0):  # type: ignore[no-untyped-def]
-    """:func:`two_link_gravity` from the joint angles' sines and cosines."""
-    # cos(q1 + q2) from the angles' own sin and cos: two range reductions per
-    # evaluation instead of three (the kernels' dynamics are mostly these)
+    """:func:`two_link_gravity` from the joint angles' sines and cosines (the same
+    value to rounding; not its bits)."""
+    # cos(q1 + q2) from the angles' own sin and cos: where sin q2 and cos q2 are needed
+    # anyway (the dynamics), two range reductions instead of three, 1.27x the RK4 kernel
     g2 = m2 * g0 * l2 * (c1 * c2 - s1 * s2)
     g1 = (m1 + m2) * g0 * l1 * c1 + g2
     return g1, g2

@@ -89,17 +89,21 @@ def test_default_output_is_timestamped() -> None:
 
 
 def test_ratios_pair_the_repeats_and_targets_judge_both_clocks() -> None:
-    step = bench.Timing(wall=np.array([2.0, 4.0, 3.0]), cpu=np.array([1.0, 1.0, 1.0]))
-    kernel = bench.Timing(wall=np.array([1.0, 4.0, 1.0]), cpu=np.array([1.0, 0.5, 1.0]))
+    step = bench.Timing(wall=np.array([2.0, 4.0, 3.0]), cpu=np.array([1.0, 1.2, 1.1]))
+    kernel = bench.Timing(wall=np.array([1.0, 4.0, 1.0]), cpu=np.array([1.0, 0.9, 1.5]))
     row = bench._ratio("vector", "r", step, kernel)
     assert row.value == 2.0  # median of (2, 1, 3), not median(step) / median(kernel) = 3
-    assert row.cpu == 1.0 and row.spread == (1.0, 3.0)
+    assert row.spread == (1.0, 3.0)
+    # CPU time: each contender's least over the repeats (a neighbour only adds to it)
+    assert row.cpu == pytest.approx(1.0 / 0.9)
     bench._check(row, 1.5, at_least=False)
     assert (row.met, row.met_cpu, row.target) == (False, True, "≤ 1.5")
     rate = bench._rate("vector", "rate", kernel, per_call=10.0, unit="env-steps/s")
-    assert rate.value == 10.0 and rate.cpu == 10.0
+    assert rate.value == 10.0 and rate.cpu == pytest.approx(10.0 / 0.9)
     table = bench.format_table([row, rate])
     assert "wall MISSED, cpu met" in table and "[vector]" in table
+    # a threaded speed-up has no CPU-time figure (CPU time counts every thread)
+    assert bench._ratio("targets", "threads", step, kernel, wall_only=True).cpu is None
 
 
 def test_only_runs_the_chosen_sections(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
