@@ -934,8 +934,8 @@ def _threads_rows(plan: Plan, busy: bool) -> list[Row]:
             t = time_alternating({"1": on(1), "default": on(default)}, plan.repeats, max(plan.budget, 0.05))
     finally:
         numba.set_num_threads(old)
-    rows = [_judge23(_ratio("issue23", name, t["1"], t["default"], True, num_envs=B, threads=default), key, plan,
-                     f"{note}; wall only: a threaded speed-up has no CPU-time equivalent")]  # fmt: skip
+    speed_up = _ratio("issue23", name, t["1"], t["default"], True, num_envs=B, threads=default)
+    rows = [_judge23(speed_up, key, plan, f"{note}; wall only: a threaded speed-up has no CPU-time equivalent")]
     if not busy:
         gain = _ratio("issue23", f"2 threads / 1 thread gain, rl, {B} envs, idle", t["1"], t["default"],
                       True, num_envs=B, threads=default)  # fmt: skip
