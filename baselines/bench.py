@@ -935,7 +935,8 @@ def _threads_rows(plan: Plan, busy: bool) -> list[Row]:
     finally:
         numba.set_num_threads(old)
     speed_up = _ratio("issue23", name, t["1"], t["default"], True, num_envs=B, threads=default)
-    rows = [_judge23(speed_up, key, plan, f"{note}; wall only: a threaded speed-up has no CPU-time equivalent")]
+    wall_only = f"{note}; wall only: a threaded speed-up has no CPU-time equivalent"
+    rows = [_judge23(speed_up, key, plan, wall_only)]
     if not busy:
         gain = _ratio("issue23", f"2 threads / 1 thread gain, rl, {B} envs, idle", t["1"], t["default"],
                       True, num_envs=B, threads=default)  # fmt: skip
