@@ -934,12 +934,12 @@ def _threads_rows(plan: Plan, busy: bool) -> list[Row]:
             t = time_alternating({"1": on(1), "default": on(default)}, plan.repeats, max(plan.budget, 0.05))
     finally:
         numba.set_num_threads(old)
-    speed_up = _ratio("issue23", name, t["1"], t["default"], True, num_envs=B, threads=default)
-    wall_only = f"{note}; wall only: a threaded speed-up has no CPU-time equivalent"
-    rows = [_judge23(speed_up, key, plan, wall_only)]
+    speed_up = _ratio("issue23", name, t["1"], t["default"], wall_only=True, num_envs=B, threads=default)
+    why = f"{note}; wall only: a threaded speed-up has no CPU-time equivalent"
+    rows = [_judge23(speed_up, key, plan, why)]
     if not busy:
         gain = _ratio("issue23", f"2 threads / 1 thread gain, rl, {B} envs, idle", t["1"], t["default"],
-                      True, num_envs=B, threads=default)  # fmt: skip
+                      wall_only=True, num_envs=B, threads=default)  # fmt: skip
         rows.append(_judge23(gain, "threads_gain_idle", plan, note))
     return rows
 

@@ -321,7 +321,6 @@ def _train_sb3(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFacto
     options = {k: tuple(v) if isinstance(v, list) else v for k, v in run.options.items()}  # JSON lists
     cfg = TrainConfig(scenario=_preset(run.train_task), seed=run.seed, checkpoint_every=100_000, **options)
     meter = Meter()
-    trained_before = (folder / "model.json").is_file()  # by this row's run on another task
     code = train(cfg, folder, resume=(folder / "config.json").is_file(), progress=progress)
     if code == 130:  # stopped by a signal: it checkpointed; stop the whole command, not just this run
         raise KeyboardInterrupt
@@ -335,19 +334,7 @@ def _train_sb3(run: Run, out: Path, progress: bool) -> tuple[scoring.PolicyFacto
         "train_cpu_s": meter.read()["cpu_s"],
         "model": str(folder.relative_to(out)),
     }
-    if trained_before:  # the CPU time is the training run's, not this reload's
-        record["train_cpu_s"] = _training_cpu_s(run, out, record["model"])
     return (lambda sc: LearnedPolicy.load(folder, describe_agents(sc))), record
-
-
-def _training_cpu_s(run: Run, out: Path, model: str) -> float | None:
-    """The CPU time recorded by the run that trained ``model`` (a run of the same row and
-    seed on another task), or None if no such run file is found."""
-    for path in sorted((out / "runs").glob(f"*/{run.label}/seed_{run.seed}.json")):
-        training = json.loads(path.read_text()).get("training") or {}
-        if training.get("model") == model and path != run.result_path(out):
-            return training.get("train_cpu_s")
-    return None
 
 
 def _train_benchmarl(
@@ -400,6 +387,14 @@ def is_stale(run: Run, out: Path) -> bool:
     return recorded != json.loads(json.dumps(asdict(run)))
 
 
+def _free_name(path: Path, tag: str) -> Path:
+    """``seed_<k>.<tag>-<n>.json`` beside the run file ``path``, the first n not taken."""
+    n = 0
+    while (free := path.with_name(f"{path.stem}.{tag}-{n}.json")).exists():
+        n += 1
+    return free
+
+
 def set_aside_if_stale(run: Run, out: Path) -> Path | None:
     """A stale run file (:func:`is_stale`) is renamed to ``seed_<k>.stale-<n>.json`` (never
     deleted), said so, and its new path returned, so the run is redone. None if the file
@@ -407,9 +402,7 @@ def set_aside_if_stale(run: Run, out: Path) -> Path | None:
     if not is_stale(run, out):
         return None
     path = run.result_path(out)
-    n = 0
-    while (aside := path.with_name(f"{path.stem}.stale-{n}.json")).exists():
-        n += 1
+    aside = _free_name(path, "stale")
     path.rename(aside)
     print(
         f"{run.key}: its file was made with other settings; set aside as {aside.name}, redoing it", flush=True
@@ -446,9 +439,7 @@ def execute(run: Run, out: Path, episodes: int, progress: bool = False) -> dict[
     }
     path = run.result_path(out)
     if path.exists():  # another instance finished this run meanwhile: keep its file
-        n = 0
-        while (path := run.result_path(out).with_name(f"seed_{run.seed}.duplicate-{n}.json")).exists():
-            n += 1
+        path = _free_name(path, "duplicate")
         print(f"{run.key}: another instance wrote this run meanwhile; this result is {path.name}", flush=True)
     write_json(path, result)
     return result
@@ -493,8 +484,7 @@ def report(out: Path, results: list[dict[str, Any]], planned: list[Run] | None =
     for res in results:
         by_task.setdefault(res["run"]["task"], {}).setdefault(res["run"]["label"], []).append(res)
     # one model scored on several tasks: each run shows the training's CPU time, the
-    # largest any of them recorded (a run that only reloaded the model spent about 0;
-    # files written before the reloading runs looked it up recorded that)
+    # largest any of them recorded (a run that only reloaded the model records about 0)
     trained_cpu: dict[str, float] = {}
     for res in results:
         tr = res["training"] or {}
