@@ -82,6 +82,9 @@ class StepPlan:
             and the task's entries filled; with ``envs`` (k,) env indices, and the leader
             and graph at those envs' steps, only theirs, (k, m, dim).
         names: what each stage is bound to, for ``sync-env bench`` and tests.
+        fused: None, or (τ, the leader at the step's end) -> (applied τ, clipped,
+            diverged, reward terms, observations): advance, sanitise, rewards and
+            observe as one call of their kernels (one pool hand-off when threaded).
     """
 
     advance: Any
@@ -90,6 +93,7 @@ class StepPlan:
     rewards: RewardStage
     observe: Any
     names: dict[str, str]
+    fused: Any = None
 
 
 def select_kernels(backend: str) -> kernels.Kernels | None:
@@ -239,18 +243,22 @@ class SyncCore:
         self._worst_cost = 1.0 + sum(t.worst_cost for t in terms if t not in BUILT_IN_TERMS)
         advance, advance_name = self._bind_advance()
         observe, observe_name = self._bind_observe()
+        rewards = self.task.bind(self)
+        fused = self._bind_fused(rewards)
         self.plan = StepPlan(
             advance=advance,
             leader=self._leader_rows,
             graph=self._graph_at if self.topology is not None else self._fixed_graph_stage,
-            rewards=self.task.bind(self),
+            rewards=rewards,
             observe=observe,
             names={
                 "advance": advance_name,
                 "observe": observe_name,
                 "rewards": f"{self.task.name} ({self.backend})",
                 "graph": "switching" if self.topology is not None else "fixed",
+                "fused": "none" if fused is None else "advance, sanitise, rewards, observe",
             },
+            fused=fused,
         )
 
     def __getstate__(self) -> dict[str, Any]:
@@ -400,7 +408,11 @@ class SyncCore:
         The one step sequence; each stage is the plan's binding for this core."""
         plan, sim = self.plan, self.sim
         q_applied = sim.q  # the state τ is applied in (the advance replaces the arrays)
-        applied, clipped, diverged = plan.advance(tau)
+        if plan.fused is not None:  # the stages below in one call, diverged envs sanitised
+            leader = plan.leader(sim.steps + 1)
+            applied, clipped, diverged, terms, obs = plan.fused(tau, leader)
+        else:
+            applied, clipped, diverged = plan.advance(tau)
         steps = sim.steps
         steps += 1
         sim.t = steps * self.scenario.dt  # no accumulated round-off in t
@@ -408,17 +420,20 @@ class SyncCore:
         truncated = steps >= self._max_steps
         obs_clipped = diverged.copy()  # a diverged state is sanitised to keep obs finite
         if any_diverged:
-            self._sanitise(diverged)
+            if plan.fused is None:
+                self._sanitise(diverged)
             truncated &= ~diverged
-        if sim.channel is not None:
-            sim.channel.update(sim.q, sim.qd, steps, sim.rng)
-            obs_clipped |= sim.channel.velocity_clipped
-        leader = plan.leader(steps)
-        graph = plan.graph(steps)
-        terms = plan.rewards(q_applied, leader, applied, graph, diverged)
+        if plan.fused is None:
+            if sim.channel is not None:
+                sim.channel.update(sim.q, sim.qd, steps, sim.rng)
+                obs_clipped |= sim.channel.velocity_clipped
+            leader = plan.leader(steps)
+            graph = plan.graph(steps)
+            terms = plan.rewards(q_applied, leader, applied, graph, diverged)
+            obs = plan.observe(leader, graph)
         terms["divergence"] = self._divergence(diverged) if any_diverged else np.zeros(self._reward_shape)
         return StepResult(
-            obs=plan.observe(leader, graph),
+            obs=obs,
             reward=total_reward(terms),
             reward_terms=terms,
             terminated=diverged,
@@ -643,6 +658,56 @@ class SyncCore:
 
             return padded_kernel, "padded kernel, fixed graph"
         return self._observe_padded, f"padded ({self.backend})"
+
+    def _bind_fused(self, rewards: RewardStage) -> Any:
+        """The step's kernels as one call (see :meth:`sync_env.kernels.Kernels.step_chain`)
+        where every stage is a compiled two-link kernel on the fixed graph and the batch
+        is large enough to be offered threads; else None (the stages run one by one)."""
+        k = self.kernels
+        compiled_features = not self.layout.features or self._feature_kernel is not None
+        if not (
+            k is not None
+            and self.threaded_agents
+            and self._fused_rk4
+            and self._model_advance is None
+            and not self._aggregated
+            and self.sim.channel is None
+            and self.topology is None
+            and not self._entries
+            and compiled_features
+            and getattr(rewards, "arguments", None) is not None
+        ):
+            return None
+        reward_kernel = _serial(rewards.kernel)
+        reward_kernel = getattr(reward_kernel, "serial", reward_kernel)  # the chain slices its out itself
+        features = _serial(self._feature_kernel) if self.layout.features else None
+        chain = k.step_chain(reward_kernel, _serial(self._observation_kernel), features, threaded=True)
+        envs = np.arange(self.num_envs)
+        ack = np.zeros(2, dtype=np.int64)  # what a serial call acknowledges to: no one
+        graph, index = self.fixed_graph, self.nbr_index
+        weight, mask, gain, lmask = graph
+        limit, h, substeps, speed_bound, position_bound = self._advance_constants
+        disturbances = self.scenario.disturbances
+        B, m = self.num_envs, self.m
+
+        def fused(tau: FloatArray, leader: Any) -> tuple[Any, ...]:
+            sim = self.sim
+            shape, empty = sim.q.shape, self._recycler.empty
+            q0, qd0 = _plain(sim.q), _plain(sim.qd)
+            q, qd, applied = empty(shape), empty(shape), empty(shape)
+            clipped, diverged = empty(shape[:2], dtype=bool), empty(shape[:1], dtype=bool)
+            terms, obs = np.empty((3, B, m)), empty(self._obs_shape, self.obs_dtype)
+            external = self._external(tau) if disturbances else None
+            chain(
+                envs, ack, q0, qd0, tau, external, limit, self._params(), h, substeps, speed_bound,
+                position_bound, q, qd, applied, clipped, diverged, self._friction,
+                *rewards.arguments(q, q0, leader, applied, graph, terms),
+                index, mask, *leader, lmask, gain, weight, obs,
+            )  # fmt: skip
+            sim.q, sim.qd = q, qd
+            return applied, clipped, diverged, rewards.terms(terms), obs
+
+        return fused
 
     def _observe_padded(
         self,

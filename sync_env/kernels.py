@@ -40,19 +40,16 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
-import itertools
 import logging
 import os
-import threading
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from types import CellType, FunctionType, ModuleType
 from typing import Any
 
 import numpy as np
 
-from sync_env import fastmath, integrator, jit_cache, observation, reward, robot
+from sync_env import fastmath, integrator, jit_cache, observation, reward, robot, thread_pool
 from sync_env.observation import ObservationLayout
 
 # a bad NUMBA_* variable is named in one line and leaves numba unused (jit_cache); the
@@ -308,6 +305,67 @@ def advance_two_link(  # type: ignore[no-untyped-def]
             ok = ok and within(qd_out[b, i, 0], speed_bound) and within(qd_out[b, i, 1], speed_bound)
             bad = bad or not ok
         out[b] = bad
+
+
+def finite_within(x, bound):  # type: ignore[no-untyped-def]
+    """np.clip(np.nan_to_num(x, nan=0.0), -bound, bound) of one value: NaN to 0, ±inf to
+    ±the largest float, then clipped."""
+    x = 0.0 if x != x else x
+    x = 1.7976931348623157e308 if x == np.inf else (-1.7976931348623157e308 if x == -np.inf else x)
+    return -bound if x < -bound else (bound if x > bound else x)
+
+
+def sanitise_diverged(q, qd, diverged, position_bound, speed_bound):  # type: ignore[no-untyped-def]
+    """In every env flagged in ``diverged`` (B,), q (B, m, n) rad and q̇ rad/s made finite
+    and inside ±position_bound and ±speed_bound, as :meth:`sync_env.core.SyncCore._sanitise`
+    does in numpy (the same values)."""
+    for b in range(q.shape[0]):
+        if diverged[b]:
+            for i in range(q.shape[1]):
+                for c in range(q.shape[2]):
+                    q[b, i, c] = finite_within(q[b, i, c], position_bound)
+                    qd[b, i, c] = finite_within(qd[b, i, c], speed_bound)
+
+
+def no_features(obs):  # type: ignore[no-untyped-def]
+    """The feature stage of a layout without learning features."""
+
+
+def step_chain_loop(acknowledge, advance, sanitise, rewards, observe, features):  # type: ignore[no-untyped-def]
+    """One step's stage kernels in turn, as one compiled function, after
+    ``acknowledge(ack)`` (:attr:`sync_env.thread_pool.Spinner.acknowledge`): ``advance``
+    (:func:`advance_two_link`, 16 arguments), :func:`sanitise_diverged` on its new
+    state, ``rewards`` (:func:`reward_loop`'s, 15 arguments, its out (3, B, m) whole),
+    ``observe`` (:func:`observation_loop`'s, 11 arguments) and ``features`` on the
+    observations. ``envs`` (b,) are the indices of the envs in the call (an env slice
+    of the batch when threaded): the reward terms of envs lo..lo+b go to out[:, lo:lo+b]."""
+
+    def chain(  # type: ignore[no-untyped-def]
+        envs, ack, q0, qd0, tau, external, limit, params, h, substeps, speed_bound, position_bound, q, qd,
+        applied, clipped, diverged, friction, rq, rq_applied, rq0, rtau, rparams, rindex, rweight, w_track,
+        w_sync, w_effort, floor, log_norm, effort_norm, effort_ratio, terms, index, mask, leader_q, leader_qd,
+        leader_qdd, leader_mask, gain, weight, obs,
+    ):  # fmt: skip
+        acknowledge(ack)
+        advance(
+            q0, qd0, tau, external, limit, params, h, substeps, speed_bound, position_bound, q, qd, applied,
+            clipped, diverged, friction,
+        )  # fmt: skip
+        sanitise(q, qd, diverged, position_bound, speed_bound)
+        b = envs.shape[0]
+        lo = envs[0]
+        whole = b == terms.shape[1]
+        out = terms if whole else np.empty((3, b, terms.shape[2]))
+        rewards(
+            rq, rq_applied, rq0, rtau, rparams, rindex, rweight, w_track, w_sync, w_effort, floor, log_norm,
+            effort_norm, effort_ratio, out,
+        )  # fmt: skip
+        if not whole:
+            terms[:, lo : lo + b] = out
+        observe(q, qd, index, mask, leader_q, leader_qd, leader_qdd, leader_mask, gain, weight, obs)
+        features(obs)
+
+    return chain
 
 
 OBSERVATION_FIELDS: tuple[str, ...] = ObservationLayout(n_dof=1, max_degree=1).names
@@ -672,55 +730,12 @@ _ADVANCE_SPLIT = (0,) * 4 + (None, 0) + (None,) * 4 + (0,) * 5
 _OBSERVATION_SPLIT = (0, 0, None, 0, 0, 0, 0, 0, 0, 0, 0)
 _FEATURE_SPLIT = (0,)
 _REWARD_SPLIT = (0, 0, 0, 0, 0, None, 0) + (None,) * 7 + (1,)
+# the step chain: envs, ack, the advance kernel's 16, the reward kernel's 15 but its out (whole:
+# the chain writes its rows), the observation kernel's 11 but q, q̇ (the advance's)
+_CHAIN_SPLIT = (0, None, *_ADVANCE_SPLIT, None, *_REWARD_SPLIT[:-1], None, *_OBSERVATION_SPLIT[2:])
 
 
-class _Pool:
-    """Worker threads that run slices of a batch through a kernel."""
-
-    def __init__(self) -> None:
-        self._executor: ThreadPoolExecutor | None = None
-        self._workers = 0
-        self._lock = threading.Lock()
-        if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads
-            os.register_at_fork(after_in_child=self._forget)
-
-    def _forget(self) -> None:
-        self._executor, self._workers = None, 0
-
-    def run(
-        self, fn: Callable[..., Any], args: tuple[Any, ...], split: tuple[int | None, ...], parts: int
-    ) -> None:
-        """``fn(*args)`` as ``parts`` calls on consecutive slices of the envs, at once."""
-        B = args[0].shape[0]
-        parts = min(parts, B)
-        if parts < 2:
-            fn(*args)
-            return
-        edges = [B * p // parts for p in range(parts + 1)]
-        axes = (*split, *(None,) * (len(args) - len(split)))
-        chunks = [
-            tuple(
-                a
-                if axis is None or not isinstance(a, np.ndarray) or a.shape[axis] != B
-                else a[(slice(None),) * axis + (slice(lo, hi),)]
-                for a, axis in zip(args, axes, strict=True)
-            )
-            for lo, hi in itertools.pairwise(edges)
-        ]
-        with self._lock:
-            if self._executor is None or self._workers < parts - 1:
-                if self._executor is not None:
-                    self._executor.shutdown(wait=False)
-                self._executor = ThreadPoolExecutor(parts - 1, thread_name_prefix="sync_env")
-                self._workers = parts - 1
-            executor = self._executor
-        futures = [executor.submit(fn, *chunk) for chunk in chunks[1:]]
-        fn(*chunks[0])  # this thread takes the first slice
-        for future in futures:
-            future.result()
-
-
-_POOL = _Pool()
+_POOL = thread_pool.POOL
 
 
 class ThreadChoice:
@@ -738,14 +753,15 @@ class ThreadChoice:
     the choice never changes a result.
     """
 
-    def __init__(self, serial: Any, split: tuple[int | None, ...]) -> None:
+    def __init__(self, serial: Any, split: tuple[int | None, ...], ack: int | None = None) -> None:
         self.serial = serial
         self.split = split
+        self.ack = ack  # the position of the kernel's acknowledgement argument (thread_pool.Pool.run)
         self._stats: dict[Any, _Workload] = {}
 
     def threaded(self, *args: Any) -> None:
         """The call on numba's thread count, whatever the timings say."""
-        _POOL.run(self.serial, args, self.split, Kernels.threads())
+        _POOL.run(self.serial, args, self.split, Kernels.threads(), self.ack)
 
     def __call__(self, *args: Any) -> Any:
         if Kernels.threads() == 1:
@@ -900,6 +916,27 @@ class Kernels:
             self._specialised[key] = ThreadChoice(both, _OBSERVATION_SPLIT) if threaded else both
         return self._specialised[key]
 
+    def step_chain(self, rewards: Any, observe: Any, features: Any, threaded: bool) -> Any:
+        """The two-link step's kernels as one compiled call (see :func:`step_chain_loop`)
+        of the serial ``rewards``, ``observe`` and ``features`` (or None) kernels.
+        Threaded, a :class:`ThreadChoice` over it: each env slice runs all four stages
+        on one thread without the GIL, one hand-off to the pool per step instead of three."""
+        key = ("step chain", rewards, observe, features, threaded)
+        if key not in self._specialised:
+            if "sanitise" not in self._specialised:
+                self._specialised["sanitise"] = self._compile(sanitise_diverged)
+                self._specialised["no features"] = self._compile(no_features)
+            spinner = thread_pool.load_spinner()
+            assert spinner is not None  # the kernels exist, so numba does
+            chain = self._compile(
+                step_chain_loop(
+                    spinner.acknowledge, self.advance_two_link, self._specialised["sanitise"], rewards,
+                    observe, self._specialised["no features"] if features is None else features,
+                )
+            )  # fmt: skip
+            self._specialised[key] = ThreadChoice(chain, _CHAIN_SPLIT, ack=1) if threaded else chain
+        return self._specialised[key]
+
     def _specialise(
         self, key: tuple[Any, ...], build: Callable[..., Any], split: tuple[int | None, ...] | None
     ) -> Any:
@@ -1006,7 +1043,7 @@ def load() -> Kernels | None:
     # inline the same functions at the untyped level, see _rebound).
     for fn in (*_INLINED_FUNCTIONS, arm_reward_terms, feature_values, feature_entries):
         register_jitable(error_model="numpy", inline="always")(fn)
-    for fn in (*_CALLED_FUNCTIONS, clip_value):
+    for fn in (*_CALLED_FUNCTIONS, clip_value, finite_within):
         register_jitable(error_model="numpy")(fn)
     for fn in (within, reward.log_cost, log_reward_terms):
         register_jitable(error_model="numpy", inline="always")(fn)

@@ -9,7 +9,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from sync_env import kernels
+from sync_env import kernels, thread_pool
 
 
 class _Clock:
@@ -162,3 +162,44 @@ def _threaded_sum_in_child() -> float:
     x, out = np.ones(7), np.empty(7)
     kernels._POOL.run(kernel, (x, out), (0, 0), parts=2)
     return float(out.sum())
+
+
+def test_a_worker_error_reaches_the_caller_and_the_pool_goes_on() -> None:
+    def kernel(x: np.ndarray, out: np.ndarray) -> None:
+        if x[0] >= 3:  # the worker's slice
+            raise ValueError("bad slice")
+        out[:] = x
+
+    x, out = np.arange(6.0), np.zeros(6)
+    with pytest.raises(ValueError, match="bad slice"):
+        kernels._POOL.run(kernel, (x, out), (0, 0), parts=2)
+    kernels._POOL.run(lambda x, out: out.__setitem__(slice(None), 2 * x), (x, out), (0, 0), parts=2)
+    np.testing.assert_array_equal(out, 2 * x)
+
+
+@pytest.mark.skipif(kernels.jit_unavailable_reason() is not None, reason="numba is not available")
+@pytest.mark.parametrize("pause", [0.0, 3 * thread_pool.SPIN_SECONDS])
+def test_acknowledged_calls_after_a_spin_or_a_sleep(pause: float) -> None:
+    """A kernel that acknowledges its start (the step chain's protocol) runs its slices
+    whether the worker is still spinning for work or has gone to sleep."""
+    import time
+
+    import numba
+
+    spinner = thread_pool.load_spinner()
+    assert spinner is not None and spinner.loads() > 0
+    acknowledge = spinner.acknowledge
+
+    @numba.njit(nogil=True)
+    def kernel(x, ack, out):  # type: ignore[no-untyped-def]
+        acknowledge(ack)
+        for i in range(x.shape[0]):
+            out[i] = 3.0 * x[i]
+
+    x = np.arange(101.0)
+    for k in range(20):
+        out, ack = np.zeros(101), np.zeros(2, dtype=np.int64)
+        time.sleep(pause)
+        kernels._POOL.run(kernel, (x + k, ack, out), (0, None, 0), parts=2, ack=1)
+        np.testing.assert_array_equal(out, 3.0 * (x + k))
+    assert kernels._POOL._workers[0].ack[0] == kernels._POOL._workers[0].ack[1]  # the worker acknowledged

@@ -172,7 +172,7 @@ def _fused_stage(core: SyncCore) -> RewardStage:
                 sim.q, _plain(q_applied), leader[0], _plain(applied), _plain(params), arcs.indptr,
                 arcs.indices, arc_weight, degree, *constants, out,
             )  # fmt: skip
-            return {"tracking": out[0], "sync": out[1], "effort": out[2]}
+            return _terms(out)
 
         aggregated_stage.kernel = kernel  # type: ignore[attr-defined]
         return aggregated_stage
@@ -182,19 +182,32 @@ def _fused_stage(core: SyncCore) -> RewardStage:
 
     fixed_params = _plain(core.sim.plant_params[None]) if core.sim.plant_params.ndim == 2 else None
 
+    def arguments(
+        q: FloatArray, q_applied: FloatArray, leader: Any, applied: FloatArray, graph: Any, out: FloatArray
+    ) -> tuple[Any, ...]:
+        """The kernel's arguments for the terms at state q into out (3, B, m)."""
+        weight = graph[0]
+        w = weight if weight.ndim == 3 else fixed_weight
+        params = fixed_params if fixed_params is not None else _plain(core.sim.plant_params)
+        return (q, q_applied, leader[0], applied, params, nbr_index, w, *constants, out)
+
     def padded_stage(
         q_applied: FloatArray, leader: Any, applied: FloatArray, graph: Any, diverged: Any
     ) -> Any:
         out = np.empty((3, B, m))
-        weight = graph[0]
-        w = weight if weight.ndim == 3 else fixed_weight
-        sim = core.sim
-        params = fixed_params if fixed_params is not None else _plain(sim.plant_params)
-        kernel(sim.q, q_applied, leader[0], applied, params, nbr_index, w, *constants, out)
-        return {"tracking": out[0], "sync": out[1], "effort": out[2]}
+        kernel(*arguments(core.sim.q, q_applied, leader, applied, graph, out))
+        return _terms(out)
 
     padded_stage.kernel = kernel  # type: ignore[attr-defined]  # which build it runs (tests read it)
+    # for a core that runs the step's kernels in one call (SyncCore._bind_fused)
+    padded_stage.arguments = arguments  # type: ignore[attr-defined]
+    padded_stage.terms = _terms  # type: ignore[attr-defined]
     return padded_stage
+
+
+def _terms(out: FloatArray) -> dict[str, FloatArray]:
+    """The terms of a reward kernel's output (3, B, m), by name."""
+    return {"tracking": out[0], "sync": out[1], "effort": out[2]}
 
 
 def _log_constants(core: SyncCore) -> tuple[Any, ...]:
@@ -236,7 +249,7 @@ def _any_model_stage(core: SyncCore, constants: tuple[Any, ...]) -> RewardStage:
         out = np.empty((3, B, m))
         kernel(sim.q, leader[0], _plain(applied), load, nbr_index,
                weight if weight.ndim == 3 else fixed_weight, *constants, out)  # fmt: skip
-        return {"tracking": out[0], "sync": out[1], "effort": out[2]}
+        return _terms(out)
 
     any_model_stage.kernel = kernel  # type: ignore[attr-defined]  # which build it runs (tests read it)
     return any_model_stage

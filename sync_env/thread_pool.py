@@ -1,0 +1,276 @@
+"""The worker threads that run env slices of a batch through a compiled kernel.
+
+A kernel call on several threads hands each worker a slice and runs the first slice
+itself. Waking a sleeping thread on another core is slow on virtual machines: a
+no-op round trip through ``concurrent.futures`` measured 100 µs at 2 vCPUs, 40-90 µs
+of it the wake-up, against a 1 ms step. So a worker that has finished a task waits for
+the next one by spinning for :data:`SPIN_SECONDS` first, and the caller waits for the
+workers the same way. The spin runs in compiled code that holds no GIL, reading a
+sequence number with an acquire load; only then does the thread sleep on an event.
+A spin is bounded, so on a machine where another process holds the cores the pool
+costs at most that spin per call, and :class:`sync_env.kernels.ThreadChoice` stops
+calling it where threads lose.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+SPIN_SECONDS = 0.0005
+"""How long a thread waits by spinning before it sleeps: longer than the Python between
+the kernels of a step (about 0.2 ms at 4096 envs), so a step's hand-offs find the
+worker awake."""
+
+
+class Spinner(NamedTuple):
+    """The compiled waits (GIL-free) and how many flag loads a second they make."""
+
+    spin: Callable[[Any, int, int], bool]
+    """``spin(flag, value, loads)``: whether flag[0] ≥ value within that many loads."""
+    post_then_spin: Callable[[Any, int, Any, int, int], bool]
+    """``post_then_spin(posted, v, flag, value, loads)``: posted[0] = v (a release
+    store, made after the GIL is let go, so the thread it wakes finds the GIL free),
+    then :attr:`spin` on flag."""
+    acknowledge: Callable[[Any], None]
+    """``acknowledge(ack)``: ack[0] = ack[1] (a release store); a kernel that takes an
+    ack argument calls it first, so :meth:`Pool.run` knows the worker holds no GIL."""
+    loads_per_s: float
+
+    def loads(self) -> int:
+        return int(SPIN_SECONDS * self.loads_per_s)
+
+
+YIELD_EVERY = 256
+"""Flag loads between two ``sched_yield`` calls in a spin (about 0.1 µs of loads, then
+the call): on a machine where every core is taken, a spinning thread lets the thread
+that would use its core run, instead of holding the core for its whole spin."""
+
+
+def _sched_yield() -> Any:
+    """libc's ``sched_yield`` as a ctypes function numba can call, or a compiled no-op
+    where there is none (Windows)."""
+    import ctypes
+    import ctypes.util
+
+    import numba
+
+    try:
+        fn = ctypes.CDLL(ctypes.util.find_library("c")).sched_yield
+    except (OSError, AttributeError, TypeError):
+
+        @numba.njit(nogil=True)
+        def no_yield() -> int:
+            return 0
+
+        return no_yield
+    fn.argtypes, fn.restype = [], ctypes.c_int
+    return fn
+
+
+@functools.cache
+def load_spinner() -> Spinner | None:
+    """The compiled waits, or None without numba (threads then only sleep)."""
+    from sync_env import kernels
+
+    if kernels.jit_unavailable_reason() is not None:
+        return None
+    import numba
+    from numba import types
+    from numba.extending import intrinsic
+
+    # atomic accesses: an ordinary load in the loop could be hoisted out of it
+    @intrinsic
+    def load_acquire(typingctx: Any, flag: Any) -> Any:
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            array = context.make_array(signature.args[0])(context, builder, args[0])
+            return builder.load_atomic(array.data, "acquire", 8)
+
+        return types.int64(flag), codegen
+
+    @intrinsic
+    def store_release(typingctx: Any, flag: Any, value: Any) -> Any:
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            array = context.make_array(signature.args[0])(context, builder, args[0])
+            builder.store_atomic(args[1], array.data, "release", 8)
+            return context.get_dummy_value()
+
+        return types.none(flag, types.int64), codegen
+
+    yield_cpu = _sched_yield()
+
+    @numba.njit(nogil=True)
+    def spin(flag: Any, value: int, loads: int) -> bool:
+        for k in range(loads):
+            if load_acquire(flag) >= value:
+                return True
+            if k % YIELD_EVERY == YIELD_EVERY - 1:
+                yield_cpu()  # a thread waiting for this core runs first
+        return False
+
+    @numba.njit(nogil=True)
+    def post_then_spin(posted: Any, v: int, flag: Any, value: int, loads: int) -> bool:
+        store_release(posted, v)
+        return spin(flag, value, loads)
+
+    @numba.njit(nogil=True)
+    def acknowledge(ack: Any) -> None:
+        store_release(ack, ack[1])
+
+    never = np.zeros(1, dtype=np.int64)
+    post_then_spin(np.zeros(1, dtype=np.int64), 0, never, 1, 1)  # compile both
+    acknowledge(np.zeros(2, dtype=np.int64))
+    loads, seconds = 100_000, []
+    for _ in range(5):  # the fastest of five: a slow one was interrupted
+        start = time.perf_counter()
+        spin(never, 1, loads)
+        seconds.append(time.perf_counter() - start)
+    return Spinner(spin, post_then_spin, acknowledge, loads / max(min(seconds), 1e-9))
+
+
+class _Signal:
+    """A sequence number one thread advances and another waits for: by spinning on it
+    first, then asleep on an event (set by a post while the waiter sleeps)."""
+
+    __slots__ = ("event", "sleeping", "value")
+
+    def __init__(self) -> None:
+        self.value = np.zeros(1, dtype=np.int64)
+        self.event = threading.Event()
+        self.sleeping = False
+
+    def post(self, value: int) -> None:
+        self.value[0] = value
+        self.wake()
+
+    def wake(self) -> None:
+        if self.sleeping:  # read after the post, under the GIL: a waiter sees one or the other
+            self.event.set()
+
+    def wait(self, value: int, spinner: Spinner | None, spun: bool = False) -> None:
+        """Return once the number reaches ``value``; ``spun``: the caller has spun already."""
+        if not spun and spinner is not None and spinner.spin(self.value, value, spinner.loads()):
+            return
+        self.sleeping = True
+        while self.value[0] < value:
+            self.event.wait(0.001)  # a timeout: a post made without the GIL sets no event
+            self.event.clear()
+        self.sleeping = False
+
+
+class _Worker:
+    """One pool thread: runs the task posted with each new sequence number."""
+
+    def __init__(self) -> None:
+        self.task: tuple[Callable[..., Any], tuple[Any, ...]] | None = None
+        self.error: BaseException | None = None
+        self.start, self.done = _Signal(), _Signal()
+        self.ack = np.zeros(2, dtype=np.int64)  # [acknowledged, to acknowledge]: see Spinner.acknowledge
+        self.seq = 0
+        threading.Thread(target=self._loop, name="sync_env", daemon=True).start()
+
+    def _loop(self) -> None:
+        spinner, seq = load_spinner(), 1
+        self.start.wait(seq, spinner)
+        while True:
+            fn, args = self.task  # type: ignore[misc]
+            try:
+                fn(*args)
+            except BaseException as exc:  # re-raised in the caller
+                self.error = exc
+            if spinner is None:
+                self.done.post(seq)
+                self.start.wait(seq + 1, None)
+            else:  # the caller finds the GIL free when it sees the post
+                done, start = self.done.value, self.start.value
+                started = spinner.post_then_spin(done, seq, start, seq + 1, spinner.loads())
+                self.done.wake()
+                if not started:
+                    self.start.wait(seq + 1, spinner, spun=True)
+            seq += 1
+
+
+class Pool:
+    """Worker threads that run slices of a batch through a kernel."""
+
+    def __init__(self) -> None:
+        self._workers: list[_Worker] = []
+        self._lock = threading.Lock()
+        if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads
+            os.register_at_fork(after_in_child=self._forget)
+
+    def _forget(self) -> None:
+        self._workers = []
+        self._lock = threading.Lock()
+
+    def run(
+        self,
+        fn: Callable[..., Any],
+        args: tuple[Any, ...],
+        split: tuple[int | None, ...],
+        parts: int,
+        ack: int | None = None,
+    ) -> None:
+        """``fn(*args)`` as ``parts`` calls on consecutive slices of the envs, at once:
+        an argument whose ``split`` entry is an axis of length B is sliced on it.
+
+        ``ack``: the position of an argument ``fn`` passes to
+        :attr:`Spinner.acknowledge` before its work. Each worker gets its own there,
+        and this thread waits (spinning, GIL-free) until every worker has acknowledged
+        before it takes its own slice: the workers then take the GIL, to start, while no
+        one holds it. Without it, a worker waits for the GIL this thread holds while it
+        slices and calls, and a sleeping wait costs tens of µs to end on a VM."""
+        B = args[0].shape[0]
+        parts = min(parts, B)
+        if parts < 2:
+            fn(*args)
+            return
+        edges = [B * p // parts for p in range(parts + 1)]
+        axes = (*split, *(None,) * (len(args) - len(split)))
+        sliced = [
+            axis is not None and isinstance(a, np.ndarray) and a.shape[axis] == B
+            for a, axis in zip(args, axes, strict=True)
+        ]
+        cut = [(slice(None),) * axis if s else None for axis, s in zip(axes, sliced, strict=True)]
+
+        def chunk(lo: int, hi: int) -> tuple[Any, ...]:
+            return tuple(a if c is None else a[(*c, slice(lo, hi))] for a, c in zip(args, cut, strict=True))
+
+        with self._lock:  # one batch on the workers at a time
+            while len(self._workers) < parts - 1:
+                self._workers.append(_Worker())
+            workers = self._workers[: parts - 1]
+            spinner = load_spinner()
+            for p, worker in enumerate(workers, start=1):  # theirs first, to start sooner
+                theirs = chunk(edges[p], edges[p + 1])
+                worker.seq += 1
+                if ack is not None:
+                    worker.ack[1] = worker.seq
+                    theirs = (*theirs[:ack], worker.ack, *theirs[ack + 1 :])
+                worker.task, worker.error = (fn, theirs), None
+                if ack is None or spinner is None or worker.start.sleeping:
+                    worker.start.post(worker.seq)
+                # posted without the GIL, the worker finds it free; then a bounded wait
+                elif not spinner.post_then_spin(
+                    worker.start.value, worker.seq, worker.ack, worker.seq, spinner.loads()
+                ):
+                    worker.start.wake()  # it may have gone to sleep meanwhile
+            mine = chunk(edges[0], edges[1])
+            try:
+                fn(*mine)  # this thread takes the first slice
+            finally:
+                for worker in workers:
+                    worker.done.wait(worker.seq, spinner)
+            for worker in workers:
+                if worker.error is not None:
+                    raise worker.error
+
+
+POOL = Pool()
+"""The process's pool (its threads start on first use)."""
