@@ -897,8 +897,9 @@ def warm_up_kernels() -> float:
     """Compile (or load from the disk cache) the kernels on exactly the argument types
     the core passes, by stepping small cores: the paper preset for each observation
     dtype (the fused step), once with an external torque and once with friction (the
-    advance kernel's variants), and the threaded advance kernel on the same arguments.
-    Returns the seconds it took (0.0 without the JIT)."""
+    advance kernel's variants), and the threaded advance kernel on the same arguments;
+    then the default paper core at the batch from which it runs its step as one chained
+    call (:meth:`SyncCore._bind_fused`). Returns the seconds it took (0.0 without the JIT)."""
     if kernels.load() is None:
         return 0.0
     start = time.perf_counter()
@@ -914,4 +915,9 @@ def warm_up_kernels() -> float:
         core.step(np.zeros((1, core.m, core.n)))
         core._threaded = True  # the same step through the threaded kernel
         core.step(np.zeros((1, core.m, core.n)))
+    scenario = make_scenario("paper")
+    m = scenario.graph.num_followers
+    core = SyncCore(scenario, num_envs=-(-kernels.PARALLEL_MIN_AGENTS // m))
+    core.reset()
+    core.step(np.zeros((core.num_envs, core.m, core.n)))
     return time.perf_counter() - start

@@ -360,8 +360,11 @@ def step_chain_loop(acknowledge, advance, sanitise, rewards, observe, features):
             rq, rq_applied, rq0, rtau, rparams, rindex, rweight, w_track, w_sync, w_effort, floor, log_norm,
             effort_norm, effort_ratio, out,
         )  # fmt: skip
-        if not whole:
-            terms[:, lo : lo + b] = out
+        if not whole:  # loops: a slice assignment took 5 s to compile
+            for r in range(3):
+                for e in range(b):
+                    for i in range(terms.shape[2]):
+                        terms[r, lo + e, i] = out[r, e, i]
         observe(q, qd, index, mask, leader_q, leader_qd, leader_qdd, leader_mask, gain, weight, obs)
         features(obs)
 
@@ -716,11 +719,13 @@ def feature_loop(n: int, K: int, starts: tuple[int, ...]):  # type: ignore[no-un
 
 # ----------------------------------------------------------------------------- threads
 # A threaded call runs the serial kernel on slices of the batch (split along the env
-# axis), one slice per thread: numba's thread count of Python threads, the kernels
-# release the GIL (nogil). Waiting threads block, they never spin (numba's OpenMP
-# layer spins, and on a busy machine a spinning thread takes the core its partner
-# needs: 13-20x slower than one thread at load 3-8.7), nothing extra is compiled, and
-# each arm's arithmetic is that of the serial call.
+# axis), one slice per thread: numba's thread count of Python threads (sync_env.thread_pool),
+# the kernels release the GIL (nogil). A waiting thread spins for at most
+# thread_pool.SPIN_SECONDS, yielding its core to any thread that wants it, then sleeps
+# (numba's OpenMP layer spins for longer, and on a busy machine a spinning thread took
+# the core its partner needed: 13-20x slower than one thread at load 3-8.7). Nothing
+# extra is compiled but the two-link step chain, and each arm's arithmetic is that of
+# the serial call.
 
 # Per positional argument of a kernel: the env axis of a per-env array, sliced where
 # that axis is the batch's (a shared one, of length 1 there, passes whole), or None
