@@ -36,9 +36,7 @@ continuation, for every client, with no wrapper.
 
 from __future__ import annotations
 
-import functools
 import math
-import operator
 from dataclasses import dataclass
 from typing import Literal
 
@@ -266,4 +264,13 @@ def _sum_of_squares(x: FloatArray) -> FloatArray:
 def total_reward(terms: dict[str, FloatArray]) -> FloatArray:
     """Sum the terms in their order (the task's terms, then divergence), left to right,
     so the info terms add up to the reward exactly."""
-    return functools.reduce(operator.add, terms.values())  # ((t + s) + e) + ..., in C
+    first, *rest = terms.values()
+    if not rest:
+        return first
+    total = first + rest[0]  # a new array: the terms stay as they are
+    for part in rest[1:]:  # ((t + s) + e) + ...: in place where that is the same addition
+        if part.shape == total.shape and part.dtype == total.dtype:
+            total += part
+        else:
+            total = total + part
+    return total
