@@ -159,7 +159,9 @@ class _Signal:
             return
         self.sleeping = True
         while self.value[0] < value:
-            self.event.wait(0.001)  # a timeout: a post made without the GIL sets no event
+            # a post made without the GIL sets no event: its poster wakes the waiter after
+            # (Pool.run, _Worker._loop); the timeout only guards against a missed wake
+            self.event.wait(0.05)
             self.event.clear()
         self.sleeping = False
 
