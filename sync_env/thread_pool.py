@@ -256,12 +256,17 @@ class Pool:
                     worker.ack[1] = worker.seq
                     theirs = (*theirs[:ack], worker.ack, *theirs[ack + 1 :])
                 worker.task, worker.error = (fn, theirs), None
-                if ack is None or spinner is None or worker.start.sleeping:
+                if ack is None or spinner is None:
                     worker.start.post(worker.seq)
-                # posted without the GIL, the worker finds it free; then a bounded wait
-                elif not spinner.post_then_spin(
-                    worker.start.value, worker.seq, worker.ack, worker.seq, spinner.loads()
-                ):
+                    continue
+                # then a bounded wait for the start, without the GIL, so the worker finds it free
+                if worker.start.sleeping:
+                    worker.start.post(worker.seq)
+                    acked = spinner.spin(worker.ack, worker.seq, spinner.loads())
+                else:  # posted without the GIL too
+                    start = worker.start.value
+                    acked = spinner.post_then_spin(start, worker.seq, worker.ack, worker.seq, spinner.loads())
+                if not acked:
                     worker.start.wake()  # it may have gone to sleep meanwhile
             mine = chunk(edges[0], edges[1])
             try:
