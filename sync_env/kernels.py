@@ -740,7 +740,13 @@ _REWARD_SPLIT = (0, 0, 0, 0, 0, None, 0) + (None,) * 7 + (1,)
 _CHAIN_SPLIT = (0, None, *_ADVANCE_SPLIT, None, *_REWARD_SPLIT[:-1], None, *_OBSERVATION_SPLIT[2:])
 
 
-_POOL = thread_pool.POOL
+def _spinner() -> thread_pool.Spinner | None:
+    """The pool's compiled waits where numba is in use."""
+    return thread_pool.load_spinner() if jit_unavailable_reason() is None else None
+
+
+_POOL = thread_pool.Pool(_spinner)
+"""The process's pool of threads (they start on first use)."""
 
 
 class ThreadChoice:
@@ -931,8 +937,7 @@ class Kernels:
             if "sanitise" not in self._specialised:
                 self._specialised["sanitise"] = self._compile(sanitise_diverged)
                 self._specialised["no features"] = self._compile(no_features)
-            spinner = thread_pool.load_spinner()
-            assert spinner is not None  # the kernels exist, so numba does
+            spinner = thread_pool.load_spinner()  # the kernels exist: numba is in use
             chain = self._compile(
                 step_chain_loop(
                     spinner.acknowledge, self.advance_two_link, self._specialised["sanitise"], rewards,

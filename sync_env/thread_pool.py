@@ -7,9 +7,9 @@ of it the wake-up, against a 1 ms step. So a worker that has finished a task wai
 the next one by spinning for :data:`SPIN_SECONDS` first, and the caller waits for the
 workers the same way. The spin runs in compiled code that holds no GIL, reading a
 sequence number with an acquire load; only then does the thread sleep on an event.
-A spin is bounded, so on a machine where another process holds the cores the pool
-costs at most that spin per call, and :class:`sync_env.kernels.ThreadChoice` stops
-calling it where threads lose.
+A spin is bounded and yields the core every few hundred reads, so on a machine where
+another process holds the cores the pool costs at most that spin per call, and
+:class:`sync_env.kernels.ThreadChoice` stops calling it where threads lose.
 """
 
 from __future__ import annotations
@@ -75,12 +75,8 @@ def _sched_yield() -> Any:
 
 
 @functools.cache
-def load_spinner() -> Spinner | None:
-    """The compiled waits, or None without numba (threads then only sleep)."""
-    from sync_env import kernels
-
-    if kernels.jit_unavailable_reason() is not None:
-        return None
+def load_spinner() -> Spinner:
+    """The compiled waits (numba must be usable: the caller checks)."""
     import numba
     from numba import types
     from numba.extending import intrinsic
@@ -169,7 +165,8 @@ class _Signal:
 class _Worker:
     """One pool thread: runs the task posted with each new sequence number."""
 
-    def __init__(self) -> None:
+    def __init__(self, spinner: Callable[[], Spinner | None]) -> None:
+        self.spinner = spinner
         self.task: tuple[Callable[..., Any], tuple[Any, ...]] | None = None
         self.error: BaseException | None = None
         self.start, self.done = _Signal(), _Signal()
@@ -178,7 +175,7 @@ class _Worker:
         threading.Thread(target=self._loop, name="sync_env", daemon=True).start()
 
     def _loop(self) -> None:
-        spinner, seq = load_spinner(), 1
+        spinner, seq = self.spinner(), 1
         self.start.wait(seq, spinner)
         while True:
             fn, args = self.task  # type: ignore[misc]
@@ -199,9 +196,12 @@ class _Worker:
 
 
 class Pool:
-    """Worker threads that run slices of a batch through a kernel."""
+    """Worker threads that run slices of a batch through a kernel. ``spinner`` gives
+    the compiled waits (:func:`load_spinner`), or None where numba is not to be used:
+    threads then only sleep."""
 
-    def __init__(self) -> None:
+    def __init__(self, spinner: Callable[[], Spinner | None]) -> None:
+        self._spinner = spinner
         self._workers: list[_Worker] = []
         self._lock = threading.Lock()
         if hasattr(os, "register_at_fork"):  # a forked child has none of the parent's threads
@@ -246,9 +246,9 @@ class Pool:
 
         with self._lock:  # one batch on the workers at a time
             while len(self._workers) < parts - 1:
-                self._workers.append(_Worker())
+                self._workers.append(_Worker(self._spinner))
             workers = self._workers[: parts - 1]
-            spinner = load_spinner()
+            spinner = self._spinner()
             for p, worker in enumerate(workers, start=1):  # theirs first, to start sooner
                 theirs = chunk(edges[p], edges[p + 1])
                 worker.seq += 1
@@ -277,7 +277,3 @@ class Pool:
             for worker in workers:
                 if worker.error is not None:
                     raise worker.error
-
-
-POOL = Pool()
-"""The process's pool (its threads start on first use)."""

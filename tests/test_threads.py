@@ -186,7 +186,7 @@ def test_acknowledged_calls_after_a_spin_or_a_sleep(pause: float) -> None:
 
     import numba
 
-    spinner = thread_pool.load_spinner()
+    spinner = thread_pool.load_spinner() if kernels.jit_unavailable_reason() is None else None
     assert spinner is not None and spinner.loads() > 0
     acknowledge = spinner.acknowledge
 
