@@ -183,9 +183,9 @@ class _Worker:
                 fn(*args)
             except BaseException as exc:  # re-raised in the caller
                 self.error = exc
-            if spinner is None:
+            if spinner is None or self.done.sleeping:  # a caller asleep is woken at once
                 self.done.post(seq)
-                self.start.wait(seq + 1, None)
+                self.start.wait(seq + 1, spinner)
             else:  # the caller finds the GIL free when it sees the post
                 done, start = self.done.value, self.start.value
                 started = spinner.post_then_spin(done, seq, start, seq + 1, spinner.loads())

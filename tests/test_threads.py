@@ -203,3 +203,23 @@ def test_acknowledged_calls_after_a_spin_or_a_sleep(pause: float) -> None:
         kernels._POOL.run(kernel, (x + k, ack, out), (0, None, 0), parts=2, ack=1)
         np.testing.assert_array_equal(out, 3.0 * (x + k))
     assert kernels._POOL._workers[0].ack[0] == kernels._POOL._workers[0].ack[1]  # the worker acknowledged
+
+
+def test_a_caller_that_went_to_sleep_is_woken_when_the_worker_finishes() -> None:
+    """The worker's slice outlasts the caller's spin: the caller sleeps and is woken by
+    the worker's post, not by its sleep's timeout."""
+    import time
+
+    def kernel(x: np.ndarray, out: np.ndarray) -> None:
+        if x[0] >= 3:  # the worker's slice
+            time.sleep(4 * thread_pool.SPIN_SECONDS)
+        out[:] = x
+
+    x, out = np.arange(6.0), np.zeros(6)
+    took = []
+    for _ in range(5):
+        start = time.perf_counter()
+        kernels._POOL.run(kernel, (x, out), (0, 0), parts=2)
+        took.append(time.perf_counter() - start)
+    np.testing.assert_array_equal(out, x)
+    assert min(took) < 4 * thread_pool.SPIN_SECONDS + 0.02  # the poll timeout is 50 ms
