@@ -47,80 +47,14 @@ class Spinner(NamedTuple):
         return int(SPIN_SECONDS * self.loads_per_s)
 
 
-YIELD_EVERY = 256
-"""Flag loads between two ``sched_yield`` calls in a spin (about 0.1 µs of loads, then
-the call): on a machine where every core is taken, a spinning thread lets the thread
-that would use its core run, instead of holding the core for its whole spin."""
-
-
-def _sched_yield() -> Any:
-    """libc's ``sched_yield`` as a ctypes function numba can call, or a compiled no-op
-    where there is none (Windows)."""
-    import ctypes
-    import ctypes.util
-
-    import numba
-
-    try:
-        fn = ctypes.CDLL(ctypes.util.find_library("c")).sched_yield
-    except (OSError, AttributeError, TypeError):
-
-        @numba.njit(nogil=True)
-        def no_yield() -> int:
-            return 0
-
-        return no_yield
-    fn.argtypes, fn.restype = [], ctypes.c_int
-    return fn
-
-
 @functools.cache
 def load_spinner() -> Spinner:
-    """The compiled waits (numba must be usable: the caller checks)."""
-    import numba
-    from numba import types
-    from numba.extending import intrinsic
-
-    # atomic accesses: an ordinary load in the loop could be hoisted out of it
-    @intrinsic
-    def load_acquire(typingctx: Any, flag: Any) -> Any:
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-            array = context.make_array(signature.args[0])(context, builder, args[0])
-            return builder.load_atomic(array.data, "acquire", 8)
-
-        return types.int64(flag), codegen
-
-    @intrinsic
-    def store_release(typingctx: Any, flag: Any, value: Any) -> Any:
-        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
-            array = context.make_array(signature.args[0])(context, builder, args[0])
-            builder.store_atomic(args[1], array.data, "release", 8)
-            return context.get_dummy_value()
-
-        return types.none(flag, types.int64), codegen
-
-    yield_cpu = _sched_yield()
-
-    @numba.njit(nogil=True)
-    def spin(flag: Any, value: int, loads: int) -> bool:
-        for k in range(loads):
-            if load_acquire(flag) >= value:
-                return True
-            if k % YIELD_EVERY == YIELD_EVERY - 1:
-                yield_cpu()  # a thread waiting for this core runs first
-        return False
-
-    @numba.njit(nogil=True)
-    def post_then_spin(posted: Any, v: int, flag: Any, value: int, loads: int) -> bool:
-        store_release(posted, v)
-        return spin(flag, value, loads)
-
-    @numba.njit(nogil=True)
-    def acknowledge(ack: Any) -> None:
-        store_release(ack, ack[1])
+    """The compiled waits (:mod:`sync_env.spin_waits`; numba must be usable: the caller
+    checks), with their read rate measured here."""
+    from sync_env.spin_waits import acknowledge, post_then_spin, spin
 
     never = np.zeros(1, dtype=np.int64)
-    post_then_spin(np.zeros(1, dtype=np.int64), 0, never, 1, 1)  # compile both
+    post_then_spin(np.zeros(1, dtype=np.int64), 0, never, 1, 1)  # compile or load both
     acknowledge(np.zeros(2, dtype=np.int64))
     loads, seconds = 100_000, []
     for _ in range(5):  # the fastest of five: a slow one was interrupted
