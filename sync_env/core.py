@@ -420,10 +420,10 @@ class SyncCore:
         truncated = steps >= self._max_steps
         obs_clipped = diverged.copy()  # a diverged state is sanitised to keep obs finite
         if any_diverged:
-            if plan.fused is None:
-                self._sanitise(diverged)
             truncated &= ~diverged
         if plan.fused is None:
+            if any_diverged:
+                self._sanitise(diverged)
             if sim.channel is not None:
                 sim.channel.update(sim.q, sim.qd, steps, sim.rng)
                 obs_clipped |= sim.channel.velocity_clipped
@@ -520,9 +520,7 @@ class SyncCore:
         on torques τ (B, m, n) N·m, external torques or None and params (1 or B, m, P); the
         state becomes the kernel's new arrays. Returns (applied, clipped, diverged)."""
         sim = self.sim
-        shape, empty = sim.q.shape, self._recycler.empty
-        q, qd, applied = empty(shape), empty(shape), empty(shape)
-        clipped, diverged = empty(shape[:2], dtype=bool), empty(shape[:1], dtype=bool)
+        q, qd, applied, clipped, diverged = self._advance_outputs()
         limit, h, substeps, speed_bound, position_bound = self._advance_constants
         advance(
             _plain(sim.q), _plain(sim.qd), tau, external, limit, params, h, substeps, speed_bound,
@@ -530,6 +528,13 @@ class SyncCore:
         )  # fmt: skip
         sim.q, sim.qd = q, qd
         return applied, clipped, diverged
+
+    def _advance_outputs(self) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray, BoolArray]:
+        """Arrays for a compiled advance to write: new q, q̇ and the applied τ (B, m, n),
+        clipped (B, m) and diverged (B,)."""
+        shape, empty = self.sim.q.shape, self._recycler.empty
+        flags = empty(shape[:2], dtype=bool), empty(shape[:1], dtype=bool)
+        return empty(shape), empty(shape), empty(shape), *flags
 
     def _clip(self, tau: FloatArray) -> tuple[FloatArray, BoolArray]:
         """(applied torque (B, m, n) N·m, clipped (B, m)) under the per-joint torque limits."""
@@ -692,11 +697,9 @@ class SyncCore:
 
         def fused(tau: FloatArray, leader: Any) -> tuple[Any, ...]:
             sim = self.sim
-            shape, empty = sim.q.shape, self._recycler.empty
             q0, qd0 = _plain(sim.q), _plain(sim.qd)
-            q, qd, applied = empty(shape), empty(shape), empty(shape)
-            clipped, diverged = empty(shape[:2], dtype=bool), empty(shape[:1], dtype=bool)
-            terms, obs = np.empty((3, B, m)), empty(self._obs_shape, self.obs_dtype)
+            q, qd, applied, clipped, diverged = self._advance_outputs()
+            terms, obs = np.empty((3, B, m)), self._recycler.empty(self._obs_shape, self.obs_dtype)
             external = self._external(tau) if disturbances else None
             chain(
                 envs, ack, q0, qd0, tau, external, limit, self._params(), h, substeps, speed_bound,

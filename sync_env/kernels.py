@@ -312,7 +312,7 @@ def finite_within(x, bound):  # type: ignore[no-untyped-def]
     ±the largest float, then clipped."""
     x = 0.0 if x != x else x
     x = 1.7976931348623157e308 if x == np.inf else (-1.7976931348623157e308 if x == -np.inf else x)
-    return -bound if x < -bound else (bound if x > bound else x)
+    return clip_value(x, bound)
 
 
 def sanitise_diverged(q, qd, diverged, position_bound, speed_bound):  # type: ignore[no-untyped-def]
@@ -333,7 +333,7 @@ def no_features(obs):  # type: ignore[no-untyped-def]
 
 def step_chain_loop(acknowledge, advance, sanitise, rewards, observe, features):  # type: ignore[no-untyped-def]
     """One step's stage kernels in turn, as one compiled function, after
-    ``acknowledge(ack)`` (:attr:`sync_env.thread_pool.Spinner.acknowledge`): ``advance``
+    ``acknowledge(ack)`` (:func:`sync_env.spin_waits.acknowledge`): ``advance``
     (:func:`advance_two_link`, 16 arguments), :func:`sanitise_diverged` on its new
     state, ``rewards`` (:func:`reward_loop`'s, 15 arguments, its out (3, B, m) whole),
     ``observe`` (:func:`observation_loop`'s, 11 arguments) and ``features`` on the
@@ -740,6 +740,7 @@ _REWARD_SPLIT = (0, 0, 0, 0, 0, None, 0) + (None,) * 7 + (1,)
 _CHAIN_SPLIT = (0, None, *_ADVANCE_SPLIT, None, *_REWARD_SPLIT[:-1], None, *_OBSERVATION_SPLIT[2:])
 
 
+@functools.cache  # asked at every threaded call
 def _spinner() -> thread_pool.Spinner | None:
     """The pool's compiled waits where numba is in use."""
     return thread_pool.load_spinner() if jit_unavailable_reason() is None else None
@@ -937,10 +938,11 @@ class Kernels:
             if "sanitise" not in self._specialised:
                 self._specialised["sanitise"] = self._compile(sanitise_diverged)
                 self._specialised["no features"] = self._compile(no_features)
-            spinner = thread_pool.load_spinner()  # the kernels exist: numba is in use
+            from sync_env.spin_waits import acknowledge  # the kernels exist: numba is in use
+
             chain = self._compile(
                 step_chain_loop(
-                    spinner.acknowledge, self.advance_two_link, self._specialised["sanitise"], rewards,
+                    acknowledge, self.advance_two_link, self._specialised["sanitise"], rewards,
                     observe, self._specialised["no features"] if features is None else features,
                 )
             )  # fmt: skip

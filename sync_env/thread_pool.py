@@ -38,9 +38,6 @@ class Spinner(NamedTuple):
     """``post_then_spin(posted, v, flag, value, loads)``: posted[0] = v (a release
     store, made after the GIL is let go, so the thread it wakes finds the GIL free),
     then :attr:`spin` on flag."""
-    acknowledge: Callable[[Any], None]
-    """``acknowledge(ack)``: ack[0] = ack[1] (a release store); a kernel that takes an
-    ack argument calls it first, so :meth:`Pool.run` knows the worker holds no GIL."""
     loads_per_s: float
 
     def loads(self) -> int:
@@ -51,17 +48,16 @@ class Spinner(NamedTuple):
 def load_spinner() -> Spinner:
     """The compiled waits (:mod:`sync_env.spin_waits`; numba must be usable: the caller
     checks), with their read rate measured here."""
-    from sync_env.spin_waits import acknowledge, post_then_spin, spin
+    from sync_env.spin_waits import post_then_spin, spin
 
     never = np.zeros(1, dtype=np.int64)
     post_then_spin(np.zeros(1, dtype=np.int64), 0, never, 1, 1)  # compile or load both
-    acknowledge(np.zeros(2, dtype=np.int64))
     loads, seconds = 100_000, []
     for _ in range(5):  # the fastest of five: a slow one was interrupted
         start = time.perf_counter()
         spin(never, 1, loads)
         seconds.append(time.perf_counter() - start)
-    return Spinner(spin, post_then_spin, acknowledge, loads / max(min(seconds), 1e-9))
+    return Spinner(spin, post_then_spin, loads / max(min(seconds), 1e-9))
 
 
 class _Signal:
@@ -104,7 +100,7 @@ class _Worker:
         self.task: tuple[Callable[..., Any], tuple[Any, ...]] | None = None
         self.error: BaseException | None = None
         self.start, self.done = _Signal(), _Signal()
-        self.ack = np.zeros(2, dtype=np.int64)  # [acknowledged, to acknowledge]: see Spinner.acknowledge
+        self.ack = np.zeros(2, dtype=np.int64)  # [acknowledged, to acknowledge]: spin_waits.acknowledge
         self.seq = 0
         threading.Thread(target=self._loop, name="sync_env", daemon=True).start()
 
@@ -157,7 +153,7 @@ class Pool:
         an argument whose ``split`` entry is an axis of length B is sliced on it.
 
         ``ack``: the position of an argument ``fn`` passes to
-        :attr:`Spinner.acknowledge` before its work. Each worker gets its own there,
+        :func:`sync_env.spin_waits.acknowledge` before its work. Each worker gets its own there,
         and this thread waits (spinning, GIL-free) until every worker has acknowledged
         before it takes its own slice: the workers then take the GIL, to start, while no
         one holds it. Without it, a worker waits for the GIL this thread holds while it

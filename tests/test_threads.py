@@ -188,7 +188,7 @@ def test_acknowledged_calls_after_a_spin_or_a_sleep(pause: float) -> None:
 
     spinner = thread_pool.load_spinner() if kernels.jit_unavailable_reason() is None else None
     assert spinner is not None and spinner.loads() > 0
-    acknowledge = spinner.acknowledge
+    from sync_env.spin_waits import acknowledge
 
     @numba.njit(nogil=True)
     def kernel(x, ack, out):  # type: ignore[no-untyped-def]
