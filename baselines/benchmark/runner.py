@@ -192,8 +192,8 @@ def run_suite(
 
 def _run_in_processes(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: int) -> None:
     """Each run in a pool of ``jobs`` worker processes, each record saved here as it
-    finishes. An interrupt (SIGINT, or SIGTERM turned into one) cancels the queued runs
-    and ends the workers at once: what is saved stays, the rest is redone on resume.
+    finishes. An interrupt (SIGINT, or SIGTERM turned into one) ends the workers at once,
+    which fails the queued runs: what is saved stays, the rest is redone on resume.
     The workers ignore SIGINT (this process decides) and end with this process, however
     it ends (:func:`_worker_start`)."""
     import multiprocessing
@@ -212,13 +212,18 @@ def _run_in_processes(todo: list[RunSpec], store: ResultStore, bar: Any, jobs: i
             store.save(fut.result())
             bar.update(1)
     except BaseException:
-        for fut in futures:
-            fut.cancel()
-        for process in list(getattr(pool, "_processes", {}).values()):  # the runs under way
+        # ending the workers breaks the pool, which fails every queued run. Not cancelled
+        # as well: Python 3.11's executor then fails a cancelled future and prints a
+        # traceback (InvalidStateError) from its manager thread
+        processes = list(getattr(pool, "_processes", {}).values())  # the runs under way
+        for process in processes:
             process.terminate()
+        if not processes:  # none started: nothing breaks the pool
+            for fut in futures:
+                fut.cancel()
         raise
     finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+        pool.shutdown(wait=True)
 
 
 PARENT_POLL_S = 1.0
